@@ -1,0 +1,23 @@
+//! One module per subcommand.
+
+mod motions;
+mod robot;
+mod setup;
+
+use crate::cli::{Cli, Command};
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Setup(args) => setup::run(args),
+        Command::Robot(args) => robot::run(args),
+        Command::Motions(cmd) => motions::run(cmd),
+    }
+}
+
+/// Prints a value as the one JSON object of a `--json` run.
+pub fn print_json(value: &serde_json::Value) {
+    println!(
+        "{}",
+        serde_json::to_string(value).expect("JSON value serialises")
+    );
+}

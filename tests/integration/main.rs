@@ -1,0 +1,5 @@
+//! End-to-end tests of the `gentrack` binary, one module per area. They need the registry assets
+//! (`deploy/setup.sh`), as the README's test command provides.
+
+mod cli;
+mod motions;
