@@ -73,6 +73,29 @@ pub struct Collider {
     pub link: String,
 }
 
+impl Collider {
+    /// Lowest world z of the shape placed at `pose` (the shape's own frame in the world).
+    pub fn lowest_z(&self, pose: &Isometry3<f64>) -> f64 {
+        let centre = pose.translation.z;
+        let axis_z = (pose.rotation * Vector3::z()).z.abs();
+        match self.shape {
+            Shape::Sphere { radius } => centre - radius,
+            // A disc of radius r tilted so its axis has vertical component a reaches r * sqrt(1 - a^2) down.
+            Shape::Cylinder { radius, length } => {
+                centre - 0.5 * length * axis_z - radius * (1.0 - axis_z * axis_z).max(0.0).sqrt()
+            }
+            Shape::Capsule { radius, length } => centre - 0.5 * length * axis_z - radius,
+            Shape::Box { half_extents } => {
+                let r = pose.rotation.to_rotation_matrix();
+                let down: f64 = (0..3)
+                    .map(|i| r.matrix()[(2, i)].abs() * half_extents[i])
+                    .sum();
+                centre - down
+            }
+        }
+    }
+}
+
 /// A frame rigidly attached to a body: a merged fixed link (e.g. `head_link`, `left_foot_contact_point`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
@@ -342,6 +365,18 @@ impl Model {
     /// A merged fixed-link frame by name.
     pub fn frame(&self, name: &str) -> Option<&Frame> {
         self.frames.iter().find(|f| f.name == name)
+    }
+
+    /// Height of the lowest point of any collision shape, given the world poses of the bodies:
+    /// where the robot would touch a flat floor.
+    pub fn lowest_collider_z(&self, poses: &[Isometry3<f64>]) -> f64 {
+        let mut lowest = f64::INFINITY;
+        for (body, pose) in self.bodies.iter().zip(poses) {
+            for c in &body.colliders {
+                lowest = lowest.min(c.lowest_z(&(pose * c.origin)));
+            }
+        }
+        lowest
     }
 
     /// Parent body of every body (`None` for the pelvis), for drawing skeletons.

@@ -122,3 +122,29 @@ fn a_urdf_with_a_missing_link_is_refused_by_name() {
         "{err}"
     );
 }
+
+#[test]
+fn the_soles_are_the_lowest_collision_geometry_when_standing() {
+    let model = Model::load_g1().unwrap();
+    let kin = Kinematics::new(&model);
+    let poses = kin.body_poses(
+        &Isometry3::translation(0.0, 0.0, PELVIS_HEIGHT_DEFAULT_POSE),
+        &default_pose(),
+    );
+    let lowest = model.lowest_collider_z(&poses);
+    // Standing knees-bent at the published pelvis height puts the feet on the floor (within 2 cm).
+    assert!(lowest.abs() < 0.02, "lowest collider at {lowest} m");
+    let feet: f64 = gentrack_robot::constants::FOOT_BODIES
+        .iter()
+        .flat_map(|&b| {
+            model.bodies[b]
+                .colliders
+                .iter()
+                .map(move |c| c.lowest_z(&(poses[b] * c.origin)))
+        })
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        (feet - lowest).abs() < 1e-12,
+        "a foot collider is the lowest: {feet} vs {lowest}"
+    );
+}
