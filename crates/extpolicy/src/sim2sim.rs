@@ -1,0 +1,128 @@
+//! Sim-to-sim: the external policy tracks its own dance in one of our engines.
+//!
+//! The run follows SPEC.md section 11: start at frame 0 with the reference joints and joint
+//! velocities, the pelvis placed from the reference torso pose through FK and lowered until the
+//! lowest collision point touches the floor; then at 50 Hz observe, act, hold the PD targets for one
+//! control step, and advance the reference by one frame. No randomisation, no noise. The run goes to
+//! the end of the clip (termination off, as the evaluation protocol says) and records when the
+//! fall-only rule (pelvis height error over 0.25 m) first trips.
+
+use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::{Engine, RobotState};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+
+use crate::{BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, Proprioception, action_to_targets, observation};
+
+/// Pelvis height error (m) beyond which a frame counts as a fall (the paper's fall-only rule).
+pub const FALL_HEIGHT_ERROR_M: f64 = 0.25;
+
+/// What one sim-to-sim run measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Sim2SimReport {
+    pub engine: String,
+    pub frames: usize,
+    pub duration_s: f64,
+    /// Time (s) at which the fall rule first tripped; `None` if it never did.
+    pub fell_at_s: Option<f64>,
+    /// Seconds tracked before the first fall (the whole clip without one).
+    pub survived_s: f64,
+    /// Mean root-relative position error of the 14 tracked bodies (mm).
+    pub mpjpe_mm: f64,
+    /// Mean global position error of the 14 tracked bodies after start-XY alignment (mm).
+    pub e_g_mm: f64,
+    pub joint_error_mean_rad: f64,
+    pub pelvis_height_error_mean_m: f64,
+    pub pelvis_height_error_max_m: f64,
+    pub final_horizontal_drift_m: f64,
+    /// Control steps per second of wall time, policy included.
+    pub steps_per_s: f64,
+}
+
+/// The reference's pelvis pose at frame `t`, placed so that its torso has the baked pose.
+fn reference_root(kin: &Kinematics, r: &BakedReference, t: usize) -> Isometry3<f64> {
+    let torso_in_pelvis = kin.body_poses(&Isometry3::identity(), &r.joint_pos[t])[ANCHOR_BODY];
+    Isometry3::from_parts(Translation3::from(r.torso_pos[t]), r.torso_rot[t]) * torso_in_pelvis.inverse()
+}
+
+/// Runs the policy for `frames` frames of its reference (all of them if `None`).
+pub fn run(engine: &mut dyn Engine, policy: &ExternalPolicy, model: &Model, frames: Option<usize>) -> Result<Sim2SimReport, PolicyError> {
+    let kin = Kinematics::new(model);
+    let r = &policy.reference;
+    let frames = frames.unwrap_or(r.frames()).min(r.frames());
+    let root0 = reference_root(&kin, r, 0);
+    let lowest = model.lowest_collider_z(&kin.body_poses(&root0, &r.joint_pos[0]));
+    let floor_shift = Vector3::new(0.0, 0.0, -lowest);
+    let start = RobotState {
+        root_pos: root0.translation.vector + floor_shift,
+        root_rot: root0.rotation,
+        root_lin_vel: Vector3::zeros(),
+        root_ang_vel: Vector3::zeros(),
+        q: r.joint_pos[0],
+        qd: r.joint_vel[0],
+    };
+    engine.reset(0, &start);
+
+    let mut last_action = [0.0f32; NUM_JOINTS];
+    let mut fell_at = None;
+    let (mut mpjpe, mut eg, mut jerr, mut herr_sum, mut herr_max) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+    let mut drift = 0.0;
+    let clock = std::time::Instant::now();
+    for t in 0..frames {
+        let state = engine.robot_state(0);
+        let bodies = engine.body_states(0);
+        let reference_root = reference_root(&kin, r, t);
+        let ref_root = Isometry3::from_parts(Translation3::from(reference_root.translation.vector + floor_shift), reference_root.rotation);
+        let ref_bodies = kin.body_poses(&ref_root, &r.joint_pos[t]);
+        measure(&bodies.map(|b| b.pose), &ref_bodies, &mut mpjpe, &mut eg);
+        jerr += (0..NUM_JOINTS).map(|j| (state.q[j] - r.joint_pos[t][j]).abs()).sum::<f64>() / NUM_JOINTS as f64;
+        let herr = (state.root_pos.z - ref_root.translation.z).abs();
+        herr_sum += herr;
+        herr_max = herr_max.max(herr);
+        if herr > FALL_HEIGHT_ERROR_M && fell_at.is_none() {
+            fell_at = Some(t as f64 / POLICY_HZ);
+        }
+        drift = (state.root_pos.xy() - ref_root.translation.vector.xy()).norm();
+
+        let robot = Proprioception {
+            q: state.q,
+            qd: state.qd,
+            base_ang_vel: state.root_rot.inverse() * state.root_ang_vel,
+            torso_rot: bodies[ANCHOR_BODY].pose.rotation,
+        };
+        let obs = observation(&robot, &last_action, r, t);
+        let action = policy.act(&obs, t)?;
+        engine.set_targets(0, &action_to_targets(&action));
+        engine.step();
+        last_action = action;
+    }
+    let elapsed = clock.elapsed().as_secs_f64();
+    let n = frames.max(1) as f64;
+    let duration_s = frames.saturating_sub(1) as f64 / POLICY_HZ;
+    Ok(Sim2SimReport {
+        engine: engine.name().to_owned(),
+        frames,
+        duration_s,
+        fell_at_s: fell_at,
+        survived_s: fell_at.unwrap_or(duration_s),
+        mpjpe_mm: mpjpe / (n * TRACKED_BODIES.len() as f64) * 1e3,
+        e_g_mm: eg / (n * TRACKED_BODIES.len() as f64) * 1e3,
+        joint_error_mean_rad: jerr / n,
+        pelvis_height_error_mean_m: herr_sum / n,
+        pelvis_height_error_max_m: herr_max,
+        final_horizontal_drift_m: drift,
+        steps_per_s: n / elapsed.max(1e-9),
+    })
+}
+
+/// Adds one frame's summed MPJPE (root-relative) and global errors over the tracked bodies. The
+/// robot starts at the reference's XY, so start-XY alignment is the identity here.
+fn measure(exec: &[Isometry3<f64>; NUM_BODIES], reference: &[Isometry3<f64>; NUM_BODIES], mpjpe: &mut f64, eg: &mut f64) {
+    let p = |x: &Isometry3<f64>| Point3::from(x.translation.vector);
+    let (er, rr) = (p(&exec[0]), p(&reference[0]));
+    for &b in &TRACKED_BODIES {
+        let (e, r) = (p(&exec[b]), p(&reference[b]));
+        *mpjpe += ((e - er) - (r - rr)).norm();
+        *eg += (e - r).norm();
+    }
+}
