@@ -23,6 +23,7 @@ use gentrack_robot::constants::{JOINTS, NUM_JOINTS, default_pose};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use tract_onnx::prelude::*;
 
+pub mod bench;
 pub mod sim2sim;
 
 /// Registry package and member of the policy.
@@ -42,7 +43,11 @@ pub enum PolicyError {
     #[error("{path}: {reason}")]
     Load { path: PathBuf, reason: String },
     #[error("{path}: metadata '{key}': {reason}")]
-    Metadata { path: PathBuf, key: String, reason: String },
+    Metadata {
+        path: PathBuf,
+        key: String,
+        reason: String,
+    },
     #[error("{path}: inference failed: {reason}")]
     Run { path: PathBuf, reason: String },
     #[error(transparent)]
@@ -81,23 +86,44 @@ pub struct ExternalPolicy {
 
 impl std::fmt::Debug for ExternalPolicy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ExternalPolicy").field("path", &self.path).field("frames", &self.reference.frames()).finish()
+        f.debug_struct("ExternalPolicy")
+            .field("path", &self.path)
+            .field("frames", &self.reference.frames())
+            .finish()
     }
 }
 
 fn metadata(model: &InferenceModel, path: &Path, key: &str) -> Result<String, PolicyError> {
-    let err = |reason: &str| PolicyError::Metadata { path: path.to_owned(), key: key.to_owned(), reason: reason.to_owned() };
-    let tensor = model.properties.get(&format!("onnx.metadata_props.{key}")).ok_or_else(|| err("missing"))?;
+    let err = |reason: &str| PolicyError::Metadata {
+        path: path.to_owned(),
+        key: key.to_owned(),
+        reason: reason.to_owned(),
+    };
+    let tensor = model
+        .properties
+        .get(&format!("onnx.metadata_props.{key}"))
+        .ok_or_else(|| err("missing"))?;
     tensor
         .try_as_plain_ram()
         .and_then(|v| v.to_scalar::<String>().cloned())
         .map_err(|e| err(&e.to_string()))
 }
 
-fn metadata_array(model: &InferenceModel, path: &Path, key: &str) -> Result<[f64; NUM_JOINTS], PolicyError> {
-    let err = |reason: String| PolicyError::Metadata { path: path.to_owned(), key: key.to_owned(), reason };
-    let values: Vec<f64> = serde_json::from_str(&metadata(model, path, key)?).map_err(|e| err(e.to_string()))?;
-    values.try_into().map_err(|v: Vec<f64>| err(format!("{} values, expected 29", v.len())))
+fn metadata_array(
+    model: &InferenceModel,
+    path: &Path,
+    key: &str,
+) -> Result<[f64; NUM_JOINTS], PolicyError> {
+    let err = |reason: String| PolicyError::Metadata {
+        path: path.to_owned(),
+        key: key.to_owned(),
+        reason,
+    };
+    let values: Vec<f64> =
+        serde_json::from_str(&metadata(model, path, key)?).map_err(|e| err(e.to_string()))?;
+    values
+        .try_into()
+        .map_err(|v: Vec<f64>| err(format!("{} values, expected 29", v.len())))
 }
 
 impl ExternalPolicy {
@@ -109,11 +135,17 @@ impl ExternalPolicy {
 
     /// Loads a holosoma whole-body-tracking ONNX policy and reads out its baked reference.
     pub fn load(path: &Path) -> Result<ExternalPolicy, PolicyError> {
-        let load = |e: anyhow_like::Error| PolicyError::Load { path: path.to_owned(), reason: e.to_string() };
+        let load = |e: anyhow_like::Error| PolicyError::Load {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        };
         let model = tract_onnx::onnx().model_for_path(path).map_err(load)?;
-        let names: Vec<String> = serde_json::from_str(&metadata(&model, path, "dof_names")?).map_err(|e| {
-            PolicyError::Metadata { path: path.to_owned(), key: "dof_names".into(), reason: e.to_string() }
-        })?;
+        let names: Vec<String> = serde_json::from_str(&metadata(&model, path, "dof_names")?)
+            .map_err(|e| PolicyError::Metadata {
+                path: path.to_owned(),
+                key: "dof_names".into(),
+                reason: e.to_string(),
+            })?;
         let canonical: Vec<&str> = JOINTS.iter().map(|j| j.name).collect();
         if names != canonical {
             return Err(PolicyError::Metadata {
@@ -135,7 +167,12 @@ impl ExternalPolicy {
             plan,
             kp,
             kd,
-            reference: BakedReference { joint_pos: vec![], joint_vel: vec![], torso_pos: vec![], torso_rot: vec![] },
+            reference: BakedReference {
+                joint_pos: vec![],
+                joint_vel: vec![],
+                torso_pos: vec![],
+                torso_rot: vec![],
+            },
         };
         policy.reference = policy.read_reference()?;
         Ok(policy)
@@ -146,7 +183,10 @@ impl ExternalPolicy {
     }
 
     fn run(&self, obs: &[f32; OBS_DIM], time_step: usize) -> Result<TVec<TValue>, PolicyError> {
-        let run = |e: anyhow_like::Error| PolicyError::Run { path: self.path.clone(), reason: e.to_string() };
+        let run = |e: anyhow_like::Error| PolicyError::Run {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        };
         let obs = Tensor::from_shape(&[1, OBS_DIM], obs).map_err(run)?;
         let ts = Tensor::from_shape(&[1, 1], &[time_step as f32]).map_err(run)?;
         self.plan.run(tvec![obs.into(), ts.into()]).map_err(run)
@@ -155,8 +195,14 @@ impl ExternalPolicy {
     fn output(&self, outputs: &TVec<TValue>, i: usize) -> Result<Vec<f64>, PolicyError> {
         let values = outputs[i]
             .try_as_plain_ram()
-            .and_then(|v| v.as_slice::<f32>().map(|s| s.iter().map(|&x| x as f64).collect()))
-            .map_err(|e| PolicyError::Run { path: self.path.clone(), reason: e.to_string() })?;
+            .and_then(|v| {
+                v.as_slice::<f32>()
+                    .map(|s| s.iter().map(|&x| x as f64).collect())
+            })
+            .map_err(|e| PolicyError::Run {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })?;
         Ok(values)
     }
 
@@ -164,7 +210,12 @@ impl ExternalPolicy {
     /// clips `time_step` to its last frame, so the first repeated row marks the end).
     fn read_reference(&self) -> Result<BakedReference, PolicyError> {
         let zero = [0.0f32; OBS_DIM];
-        let mut r = BakedReference { joint_pos: vec![], joint_vel: vec![], torso_pos: vec![], torso_rot: vec![] };
+        let mut r = BakedReference {
+            joint_pos: vec![],
+            joint_vel: vec![],
+            torso_pos: vec![],
+            torso_rot: vec![],
+        };
         let mut last: Option<Vec<f64>> = None;
         for t in 0.. {
             let out = self.run(&zero, t)?;
@@ -172,22 +223,36 @@ impl ExternalPolicy {
             let jv = self.output(&out, 2)?;
             let pos = self.output(&out, 3)?;
             let quat = self.output(&out, 4)?;
-            let row: Vec<f64> = jp.iter().chain(&jv).chain(&pos).chain(&quat).copied().collect();
+            let row: Vec<f64> = jp
+                .iter()
+                .chain(&jv)
+                .chain(&pos)
+                .chain(&quat)
+                .copied()
+                .collect();
             if last.as_ref() == Some(&row) {
                 break;
             }
             r.joint_pos.push(jp.try_into().expect("29 joint positions"));
-            r.joint_vel.push(jv.try_into().expect("29 joint velocities"));
+            r.joint_vel
+                .push(jv.try_into().expect("29 joint velocities"));
             r.torso_pos.push(Vector3::new(pos[0], pos[1], pos[2]));
             // The graph stores the torso quaternion as x, y, z, w.
-            r.torso_rot.push(UnitQuaternion::from_quaternion(Quaternion::new(quat[3], quat[0], quat[1], quat[2])));
+            r.torso_rot
+                .push(UnitQuaternion::from_quaternion(Quaternion::new(
+                    quat[3], quat[0], quat[1], quat[2],
+                )));
             last = Some(row);
         }
         Ok(r)
     }
 
     /// The raw action (29, canonical order) for an observation at reference frame `time_step`.
-    pub fn act(&self, obs: &[f32; OBS_DIM], time_step: usize) -> Result<[f32; NUM_JOINTS], PolicyError> {
+    pub fn act(
+        &self,
+        obs: &[f32; OBS_DIM],
+        time_step: usize,
+    ) -> Result<[f32; NUM_JOINTS], PolicyError> {
         let out = self.run(obs, time_step)?;
         let a = self.output(&out, 0)?;
         Ok(std::array::from_fn(|j| a[j] as f32))
@@ -206,7 +271,12 @@ pub struct Proprioception {
 }
 
 /// Builds the 154-number observation (see the crate docs for the layout).
-pub fn observation(robot: &Proprioception, last_action: &[f32; NUM_JOINTS], reference: &BakedReference, t: usize) -> [f32; OBS_DIM] {
+pub fn observation(
+    robot: &Proprioception,
+    last_action: &[f32; NUM_JOINTS],
+    reference: &BakedReference,
+    t: usize,
+) -> [f32; OBS_DIM] {
     let t = t.min(reference.frames() - 1);
     let default = default_pose();
     let mut obs = [0.0f32; OBS_DIM];
@@ -251,10 +321,26 @@ mod tests {
     fn the_dance_policy_loads_with_our_gains_and_a_131_s_reference() {
         let p = ExternalPolicy::load_dance().unwrap();
         assert_eq!(p.reference.frames(), 6574);
-        assert!((p.reference.duration_s() - 131.46).abs() < 0.05, "{}", p.reference.duration_s());
+        assert!(
+            (p.reference.duration_s() - 131.46).abs() < 0.05,
+            "{}",
+            p.reference.duration_s()
+        );
         for (j, spec) in JOINTS.iter().enumerate() {
-            assert!((p.kp[j] - spec.motor.kp()).abs() < 1e-6, "{} kp {} vs ours {}", spec.name, p.kp[j], spec.motor.kp());
-            assert!((p.kd[j] - spec.motor.kd()).abs() < 1e-6, "{} kd {} vs ours {}", spec.name, p.kd[j], spec.motor.kd());
+            assert!(
+                (p.kp[j] - spec.motor.kp()).abs() < 1e-6,
+                "{} kp {} vs ours {}",
+                spec.name,
+                p.kp[j],
+                spec.motor.kp()
+            );
+            assert!(
+                (p.kd[j] - spec.motor.kd()).abs() < 1e-6,
+                "{} kd {} vs ours {}",
+                spec.name,
+                p.kd[j],
+                spec.motor.kd()
+            );
         }
         // The torso frame sits at the waist, a few centimetres above a standing pelvis (0.76-0.79 m).
         let z = p.reference.torso_pos[0].z;
@@ -282,7 +368,10 @@ mod tests {
         let obs = observation(&robot, &last, &reference, 0);
         assert_eq!(obs[0], 100.0, "last action clipped");
         assert_eq!(&obs[29..32], &[0.1, 0.2, 0.3]);
-        assert!(obs[32..61].iter().all(|&v| v == 0.0), "dof_pos is relative to the default pose");
+        assert!(
+            obs[32..61].iter().all(|&v| v == 0.0),
+            "dof_pos is relative to the default pose"
+        );
         assert!(obs[61..90].iter().all(|&v| v == 1.5));
         assert!(obs[90..119].iter().all(|&v| v == 0.5));
         assert!(obs[119..148].iter().all(|&v| v == -0.25));

@@ -12,7 +12,10 @@ use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{Engine, RobotState};
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
-use crate::{BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, Proprioception, action_to_targets, observation};
+use crate::{
+    BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, Proprioception, action_to_targets,
+    observation,
+};
 
 /// Pelvis height error (m) beyond which a frame counts as a fall (the paper's fall-only rule).
 pub const FALL_HEIGHT_ERROR_M: f64 = 0.25;
@@ -40,27 +43,40 @@ pub struct Sim2SimReport {
 }
 
 /// The reference's pelvis pose at frame `t`, placed so that its torso has the baked pose.
-fn reference_root(kin: &Kinematics, r: &BakedReference, t: usize) -> Isometry3<f64> {
+pub fn reference_root(kin: &Kinematics, r: &BakedReference, t: usize) -> Isometry3<f64> {
     let torso_in_pelvis = kin.body_poses(&Isometry3::identity(), &r.joint_pos[t])[ANCHOR_BODY];
-    Isometry3::from_parts(Translation3::from(r.torso_pos[t]), r.torso_rot[t]) * torso_in_pelvis.inverse()
+    Isometry3::from_parts(Translation3::from(r.torso_pos[t]), r.torso_rot[t])
+        * torso_in_pelvis.inverse()
 }
 
-/// Runs the policy for `frames` frames of its reference (all of them if `None`).
-pub fn run(engine: &mut dyn Engine, policy: &ExternalPolicy, model: &Model, frames: Option<usize>) -> Result<Sim2SimReport, PolicyError> {
-    let kin = Kinematics::new(model);
-    let r = &policy.reference;
-    let frames = frames.unwrap_or(r.frames()).min(r.frames());
-    let root0 = reference_root(&kin, r, 0);
+/// The state of frame 0 (reference joints and joint velocities, pelvis from the torso pose, at
+/// rest otherwise) lowered so the lowest collision point touches the floor, and that height shift.
+pub fn start_state(kin: &Kinematics, model: &Model, r: &BakedReference) -> (RobotState, f64) {
+    let root0 = reference_root(kin, r, 0);
     let lowest = model.lowest_collider_z(&kin.body_poses(&root0, &r.joint_pos[0]));
-    let floor_shift = Vector3::new(0.0, 0.0, -lowest);
-    let start = RobotState {
-        root_pos: root0.translation.vector + floor_shift,
+    let state = RobotState {
+        root_pos: root0.translation.vector - Vector3::new(0.0, 0.0, lowest),
         root_rot: root0.rotation,
         root_lin_vel: Vector3::zeros(),
         root_ang_vel: Vector3::zeros(),
         q: r.joint_pos[0],
         qd: r.joint_vel[0],
     };
+    (state, -lowest)
+}
+
+/// Runs the policy for `frames` frames of its reference (all of them if `None`).
+pub fn run(
+    engine: &mut dyn Engine,
+    policy: &ExternalPolicy,
+    model: &Model,
+    frames: Option<usize>,
+) -> Result<Sim2SimReport, PolicyError> {
+    let kin = Kinematics::new(model);
+    let r = &policy.reference;
+    let frames = frames.unwrap_or(r.frames()).min(r.frames());
+    let (start, shift) = start_state(&kin, model, r);
+    let floor_shift = Vector3::new(0.0, 0.0, shift);
     engine.reset(0, &start);
 
     let mut last_action = [0.0f32; NUM_JOINTS];
@@ -72,10 +88,16 @@ pub fn run(engine: &mut dyn Engine, policy: &ExternalPolicy, model: &Model, fram
         let state = engine.robot_state(0);
         let bodies = engine.body_states(0);
         let reference_root = reference_root(&kin, r, t);
-        let ref_root = Isometry3::from_parts(Translation3::from(reference_root.translation.vector + floor_shift), reference_root.rotation);
+        let ref_root = Isometry3::from_parts(
+            Translation3::from(reference_root.translation.vector + floor_shift),
+            reference_root.rotation,
+        );
         let ref_bodies = kin.body_poses(&ref_root, &r.joint_pos[t]);
         measure(&bodies.map(|b| b.pose), &ref_bodies, &mut mpjpe, &mut eg);
-        jerr += (0..NUM_JOINTS).map(|j| (state.q[j] - r.joint_pos[t][j]).abs()).sum::<f64>() / NUM_JOINTS as f64;
+        jerr += (0..NUM_JOINTS)
+            .map(|j| (state.q[j] - r.joint_pos[t][j]).abs())
+            .sum::<f64>()
+            / NUM_JOINTS as f64;
         let herr = (state.root_pos.z - ref_root.translation.z).abs();
         herr_sum += herr;
         herr_max = herr_max.max(herr);
@@ -117,7 +139,12 @@ pub fn run(engine: &mut dyn Engine, policy: &ExternalPolicy, model: &Model, fram
 
 /// Adds one frame's summed MPJPE (root-relative) and global errors over the tracked bodies. The
 /// robot starts at the reference's XY, so start-XY alignment is the identity here.
-fn measure(exec: &[Isometry3<f64>; NUM_BODIES], reference: &[Isometry3<f64>; NUM_BODIES], mpjpe: &mut f64, eg: &mut f64) {
+fn measure(
+    exec: &[Isometry3<f64>; NUM_BODIES],
+    reference: &[Isometry3<f64>; NUM_BODIES],
+    mpjpe: &mut f64,
+    eg: &mut f64,
+) {
     let p = |x: &Isometry3<f64>| Point3::from(x.translation.vector);
     let (er, rr) = (p(&exec[0]), p(&reference[0]));
     for &b in &TRACKED_BODIES {
