@@ -14,5 +14,5 @@ mod setup;
 
 pub use cache::{AssetCache, CACHE_ENV, MANIFEST_REL, manifest_path, project_root};
 pub use error::AssetError;
-pub use manifest::{Manifest, Package, wheel_distribution};
+pub use manifest::{Link, Manifest, Package, wheel_distribution};
 pub use setup::{PackageReport, SetupOptions, SetupReport, Status, setup, sha256_file};
