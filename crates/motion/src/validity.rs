@@ -207,15 +207,19 @@ impl std::fmt::Display for Reason {
 struct Tally {
     first: Option<usize>,
     count: usize,
+    /// The reported value of the most severe hit, and that severity (they differ in kind: a joint
+    /// limit reports the angle but ranks by the excursion beyond the limit).
     worst: f64,
+    worst_severity: f64,
 }
 
 impl Tally {
     fn hit(&mut self, frame: usize, severity: f64, value: f64) {
         self.first.get_or_insert(frame);
         self.count += 1;
-        if severity > self.worst.abs() || self.count == 1 {
+        if self.count == 1 || severity > self.worst_severity {
             self.worst = value;
+            self.worst_severity = severity;
         }
     }
 }
