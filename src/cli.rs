@@ -24,6 +24,62 @@ pub enum Command {
     /// The clip library: import, list, inspect, export and validate motions.
     #[command(subcommand)]
     Motions(MotionsCommand),
+    /// Run holosoma's externally trained dance policy in our engines (SPEC.md section 11).
+    Sim2sim(Sim2SimArgs),
+    /// Benchmarks, measured side by side with the reference in the same run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// Which engines, and rapier's settings.
+#[derive(Debug, Args)]
+pub struct EngineArgs {
+    /// rapier, mujoco or both (MuJoCo needs a build with `--features mujoco`).
+    #[arg(long, default_value = "both")]
+    pub engine: String,
+    /// rapier's joint model: tree, multibody, limbs or impulse (default: the engine's default).
+    #[arg(long)]
+    pub rapier_joints: Option<String>,
+    /// rapier's solver iterations per physics step (default: the engine's default).
+    #[arg(long)]
+    pub rapier_iterations: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct Sim2SimArgs {
+    #[command(flatten)]
+    pub engines: EngineArgs,
+    /// Run only the first this many seconds of the clip (default: all of it).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// G1 control steps per second per core under the external policy, rapier against MuJoCo.
+    Physics(BenchPhysicsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchPhysicsArgs {
+    #[command(flatten)]
+    pub engines: EngineArgs,
+    /// Robots per process (per engine), comma separated.
+    #[arg(long, default_value = "1,4,16", value_delimiter = ',')]
+    pub robots: Vec<usize>,
+    /// Cores (threads, each with its own engine), comma separated; default 1 and every core.
+    #[arg(long, value_delimiter = ',')]
+    pub cores: Vec<usize>,
+    /// Control steps per measurement (50 Hz; from the start of the dance).
+    #[arg(long, default_value_t = 250)]
+    pub steps: usize,
+    /// Also write the report as JSON to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 mod motions;
+mod physics;
 mod robot;
 mod setup;
 
@@ -11,6 +12,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Setup(args) => setup::run(args),
         Command::Robot(args) => robot::run(args),
         Command::Motions(cmd) => motions::run(cmd),
+        Command::Sim2sim(args) => physics::sim2sim(args),
+        Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
     }
 }
 

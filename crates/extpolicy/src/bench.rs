@@ -88,3 +88,51 @@ pub fn measure(
         fallen: fallen.iter().filter(|&&f| f).count(),
     })
 }
+
+/// What `cores` threads measured side by side, each stepping its own engine.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ParallelSample {
+    pub cores: usize,
+    /// One sample per thread, measured while all threads ran.
+    pub per_core: Vec<PhysicsSample>,
+    /// Sum of the threads' robot control steps per second of physics time.
+    pub robot_steps_per_s: f64,
+    /// Mean over threads: the per-core rate when `cores` cores are busy.
+    pub robot_steps_per_s_per_core: f64,
+}
+
+/// Runs [`measure`] on `cores` threads at once, each on an engine from `build`.
+pub fn measure_parallel(
+    build: &(dyn Fn() -> Result<Box<dyn Engine>, String> + Sync),
+    policy: &ExternalPolicy,
+    model: &Model,
+    steps: usize,
+    cores: usize,
+) -> Result<ParallelSample, String> {
+    let cores = cores.max(1);
+    let results: Vec<Result<PhysicsSample, String>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..cores)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut engine = build()?;
+                    measure(engine.as_mut(), policy, model, steps).map_err(|e| e.to_string())
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("a bench thread panicked".into()))
+            })
+            .collect()
+    });
+    let per_core = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let total: f64 = per_core.iter().map(|s| s.robot_steps_per_s).sum();
+    Ok(ParallelSample {
+        cores,
+        robot_steps_per_s: total,
+        robot_steps_per_s_per_core: total / cores as f64,
+        per_core,
+    })
+}

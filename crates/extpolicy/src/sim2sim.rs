@@ -65,12 +65,14 @@ pub fn start_state(kin: &Kinematics, model: &Model, r: &BakedReference) -> (Robo
     (state, -lowest)
 }
 
-/// Runs the policy for `frames` frames of its reference (all of them if `None`).
+/// Runs the policy for `frames` frames of its reference (all of them if `None`), calling
+/// `progress` with the number of frames done after each control step.
 pub fn run(
     engine: &mut dyn Engine,
     policy: &ExternalPolicy,
     model: &Model,
     frames: Option<usize>,
+    progress: &mut dyn FnMut(usize),
 ) -> Result<Sim2SimReport, PolicyError> {
     let kin = Kinematics::new(model);
     let r = &policy.reference;
@@ -117,6 +119,7 @@ pub fn run(
         engine.set_targets(0, &action_to_targets(&action));
         engine.step();
         last_action = action;
+        progress(t + 1);
     }
     let elapsed = clock.elapsed().as_secs_f64();
     let n = frames.max(1) as f64;

@@ -38,6 +38,9 @@
 
 mod convert;
 mod template;
+pub mod tree;
+
+pub use tree::TreeSettings;
 
 use gentrack_robot::Model;
 use gentrack_robot::constants::{FOOT_BODIES, NUM_BODIES, NUM_JOINTS};
@@ -56,6 +59,11 @@ const FOOT_CONTACT_FORCE: f64 = 1.0;
 /// How the 29 joints are simulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JointModel {
+    /// One reduced-coordinate tree stepped by `gentrack-articulated` (world-frame composite
+    /// inertias, Cholesky, projected Gauss-Seidel for contacts and limits) on contact manifolds
+    /// from parry, rapier's geometry layer. Holds the limits like the multibody at a fraction of
+    /// its cost (see [`tree`]).
+    Tree,
     /// One reduced-coordinate multibody rooted at the pelvis, with per-DoF armature.
     Multibody,
     /// Five multibodies (trunk with waist, two legs, two arms) joined by impulse joints at the
@@ -91,6 +99,8 @@ pub struct RapierConfig {
     /// Threads that step the batch's robots, each on its own share of the worlds. Default 1:
     /// callers usually run engines in parallel already. Results do not depend on it.
     pub threads: usize,
+    /// Solver settings of [`JointModel::Tree`].
+    pub tree: TreeSettings,
 }
 
 impl Default for RapierConfig {
@@ -101,6 +111,7 @@ impl Default for RapierConfig {
             min_link_mass: 0.01,
             min_link_inertia: 1e-6,
             threads: 1,
+            tree: TreeSettings::default(),
         }
     }
 }
@@ -114,12 +125,22 @@ struct Env {
     torques: [f64; NUM_JOINTS],
 }
 
+/// The robots of a batch, in the joint model's representation.
+enum Batch {
+    /// rapier worlds ([`JointModel::Multibody`], [`JointModel::Limbs`], [`JointModel::Impulse`]).
+    Worlds { template: Template, envs: Vec<Env> },
+    /// Reduced-coordinate trees ([`JointModel::Tree`]).
+    Trees {
+        model: tree::TreeModel,
+        envs: Vec<tree::TreeEnv>,
+    },
+}
+
 /// A batch of G1s in rapier3d. See the crate documentation for the model.
 pub struct RapierEngine {
     config: SimConfig,
     rapier: RapierConfig,
-    template: Template,
-    envs: Vec<Env>,
+    batch: Batch,
 }
 
 impl std::fmt::Debug for RapierEngine {
@@ -144,19 +165,35 @@ impl RapierEngine {
         cfg: SimConfig,
         rapier: RapierConfig,
     ) -> Result<RapierEngine, SimError> {
-        let template = Template::new(model, &cfg, &rapier).map_err(|reason| SimError::Build {
+        let build_error = |reason| SimError::Build {
             engine: ENGINE,
             source_file: model.source.display().to_string(),
             reason,
-        })?;
-        let envs = (0..cfg.num_envs)
-            .map(|_| new_env(&template, &template.standing))
-            .collect();
+        };
+        let batch = if rapier.joints == JointModel::Tree {
+            Template::check(model, &cfg, &rapier).map_err(build_error)?;
+            let tree = tree::TreeModel::new(
+                model,
+                &cfg,
+                &rapier.tree,
+                rapier.min_link_mass,
+                rapier.min_link_inertia,
+            )
+            .map_err(build_error)?;
+            let standing = template::standing(model);
+            let envs = (0..cfg.num_envs).map(|_| tree.new_env(&standing)).collect();
+            Batch::Trees { model: tree, envs }
+        } else {
+            let template = Template::new(model, &cfg, &rapier).map_err(build_error)?;
+            let envs = (0..cfg.num_envs)
+                .map(|_| new_env(&template, &template.standing))
+                .collect();
+            Batch::Worlds { template, envs }
+        };
         Ok(RapierEngine {
             config: cfg,
             rapier,
-            template,
-            envs,
+            batch,
         })
     }
 
@@ -165,28 +202,34 @@ impl RapierEngine {
         &self.rapier
     }
 
-    fn env(&self, env: usize) -> &Env {
-        match self.envs.get(env) {
-            Some(e) => e,
-            None => panic!("{}", self.bad_env(env)),
+    fn check_env(&self, env: usize) {
+        if env >= self.config.num_envs {
+            panic!(
+                "{}",
+                SimError::BadEnv {
+                    engine: ENGINE,
+                    env,
+                    batch: self.config.num_envs,
+                }
+            );
         }
     }
+}
 
-    fn env_mut(&mut self, env: usize) -> &mut Env {
-        let err = self.bad_env(env);
-        match self.envs.get_mut(env) {
-            Some(e) => e,
-            None => panic!("{err}"),
-        }
+/// Runs `f` on every robot, spread over up to `threads` threads.
+fn for_each_parallel<E: Send>(envs: &mut [E], threads: usize, f: impl Fn(&mut E) + Sync) {
+    let threads = threads.clamp(1, envs.len().max(1));
+    if threads == 1 {
+        envs.iter_mut().for_each(f);
+        return;
     }
-
-    fn bad_env(&self, env: usize) -> SimError {
-        SimError::BadEnv {
-            engine: ENGINE,
-            env,
-            batch: self.envs.len(),
+    let share = envs.len().div_ceil(threads);
+    let f = &f;
+    std::thread::scope(|scope| {
+        for chunk in envs.chunks_mut(share) {
+            scope.spawn(move || chunk.iter_mut().for_each(f));
         }
-    }
+    });
 }
 
 fn new_env(template: &Template, state: &RobotState) -> Env {
@@ -251,7 +294,9 @@ impl Env {
             let about = rot[joint.child] * joint.axis.into_inner() * tau;
             body_torque[joint.child] += about;
             match template.joint_model() {
-                JointModel::Multibody | JointModel::Limbs => body_torque[joint.parent] -= about,
+                JointModel::Multibody | JointModel::Limbs | JointModel::Tree => {
+                    body_torque[joint.parent] -= about
+                }
                 JointModel::Impulse => {
                     pass_reaction_up(template, &rot, joint.parent, -about, &mut body_torque)
                 }
@@ -307,55 +352,11 @@ fn wrap_angle(a: f64) -> f64 {
     if w > PI { w - TAU } else { w }
 }
 
-impl Engine for RapierEngine {
-    fn name(&self) -> &'static str {
-        ENGINE
-    }
-
-    fn config(&self) -> &SimConfig {
-        &self.config
-    }
-
-    fn reset(&mut self, env: usize, state: &RobotState) {
-        // A fresh world rather than teleporting bodies in the old one: contact manifolds, warm
-        // starts and the broad phase then carry nothing over, so a reset state always evolves
-        // the same way whatever ran before.
-        let fresh = new_env(&self.template, state);
-        *self.env_mut(env) = fresh;
-    }
-
-    fn set_targets(&mut self, env: usize, q_target: &[f64; NUM_JOINTS]) {
-        self.env_mut(env).targets = *q_target;
-    }
-
-    fn step(&mut self) {
-        let template = &self.template;
-        let decimation = self.config.decimation;
-        let advance = |envs: &mut [Env]| {
-            for env in envs {
-                for _ in 0..decimation {
-                    env.physics_step(template);
-                }
-            }
-        };
-        let threads = self.rapier.threads.clamp(1, self.envs.len().max(1));
-        if threads == 1 {
-            advance(&mut self.envs);
-        } else {
-            let share = self.envs.len().div_ceil(threads);
-            std::thread::scope(|scope| {
-                for chunk in self.envs.chunks_mut(share) {
-                    scope.spawn(move || advance(chunk));
-                }
-            });
-        }
-    }
-
-    fn robot_state(&self, env: usize) -> RobotState {
-        let e = self.env(env);
-        let root = e.pose(&self.template, 0);
-        let (lin, ang) = e.origin_velocity(&self.template, 0);
-        let (q, qd) = e.joints(&self.template, &e.rotations());
+impl Env {
+    fn robot_state(&self, template: &Template) -> RobotState {
+        let root = self.pose(template, 0);
+        let (lin, ang) = self.origin_velocity(template, 0);
+        let (q, qd) = self.joints(template, &self.rotations());
         RobotState {
             root_pos: root.translation.vector,
             root_rot: root.rotation,
@@ -366,31 +367,30 @@ impl Engine for RapierEngine {
         }
     }
 
-    fn body_states(&self, env: usize) -> [BodyState; NUM_BODIES] {
-        let e = self.env(env);
+    fn body_states(&self, template: &Template) -> [BodyState; NUM_BODIES] {
         std::array::from_fn(|b| {
-            let (lin_vel, ang_vel) = e.origin_velocity(&self.template, b);
+            let (lin_vel, ang_vel) = self.origin_velocity(template, b);
             BodyState {
-                pose: e.pose(&self.template, b),
+                pose: self.pose(template, b),
                 lin_vel,
                 ang_vel,
             }
         })
     }
 
-    fn contacts(&self, env: usize) -> Contacts {
-        let e = self.env(env);
+    /// Ground normal force on each body over the last physics step.
+    fn body_forces(&self) -> [f64; NUM_BODIES] {
         let mut body_force = [0.0; NUM_BODIES];
         // Impulses are what the solver applied over the whole last physics step (all substeps);
         // the ground's normal is +z, so the normal impulses are the vertical support.
-        let inv_dt = 1.0 / e.world.integration_parameters.dt as f64;
-        for pair in e.world.narrow_phase.contact_pairs_with(e.ground) {
-            let other = if pair.collider1 == e.ground {
+        let inv_dt = 1.0 / self.world.integration_parameters.dt as f64;
+        for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
+            let other = if pair.collider1 == self.ground {
                 pair.collider2
             } else {
                 pair.collider1
             };
-            let tag = e.world.colliders[other].user_data;
+            let tag = self.world.colliders[other].user_data;
             if tag == GROUND_TAG {
                 continue;
             }
@@ -402,6 +402,83 @@ impl Engine for RapierEngine {
                 .sum();
             body_force[tag as usize] += impulse * inv_dt;
         }
+        body_force
+    }
+}
+
+impl Engine for RapierEngine {
+    fn name(&self) -> &'static str {
+        ENGINE
+    }
+
+    fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    fn reset(&mut self, env: usize, state: &RobotState) {
+        self.check_env(env);
+        // A fresh robot rather than teleporting the old one: contact manifolds, warm starts and
+        // the broad phase then carry nothing over, so a reset state always evolves the same way
+        // whatever ran before.
+        match &mut self.batch {
+            Batch::Worlds { template, envs } => envs[env] = new_env(template, state),
+            Batch::Trees { model, envs } => envs[env] = model.new_env(state),
+        }
+    }
+
+    fn set_targets(&mut self, env: usize, q_target: &[f64; NUM_JOINTS]) {
+        self.check_env(env);
+        match &mut self.batch {
+            Batch::Worlds { envs, .. } => envs[env].targets = *q_target,
+            Batch::Trees { envs, .. } => envs[env].targets = *q_target,
+        }
+    }
+
+    fn step(&mut self) {
+        let decimation = self.config.decimation;
+        let threads = self.rapier.threads;
+        match &mut self.batch {
+            Batch::Worlds { template, envs } => {
+                let template = &*template;
+                for_each_parallel(envs, threads, |env| {
+                    for _ in 0..decimation {
+                        env.physics_step(template);
+                    }
+                })
+            }
+            Batch::Trees { model, envs } => {
+                let model = &*model;
+                for_each_parallel(envs, threads, |env| {
+                    for _ in 0..decimation {
+                        env.physics_step(model);
+                    }
+                })
+            }
+        }
+    }
+
+    fn robot_state(&self, env: usize) -> RobotState {
+        self.check_env(env);
+        match &self.batch {
+            Batch::Worlds { template, envs } => envs[env].robot_state(template),
+            Batch::Trees { envs, .. } => envs[env].robot_state(),
+        }
+    }
+
+    fn body_states(&self, env: usize) -> [BodyState; NUM_BODIES] {
+        self.check_env(env);
+        match &self.batch {
+            Batch::Worlds { template, envs } => envs[env].body_states(template),
+            Batch::Trees { model, envs } => envs[env].body_states(model),
+        }
+    }
+
+    fn contacts(&self, env: usize) -> Contacts {
+        self.check_env(env);
+        let body_force = match &self.batch {
+            Batch::Worlds { envs, .. } => envs[env].body_forces(),
+            Batch::Trees { envs, .. } => envs[env].body_force,
+        };
         Contacts {
             feet: FOOT_BODIES.map(|b| body_force[b] > FOOT_CONTACT_FORCE),
             body_force,
@@ -409,13 +486,24 @@ impl Engine for RapierEngine {
     }
 
     fn applied_torques(&self, env: usize) -> [f64; NUM_JOINTS] {
-        self.env(env).torques
+        self.check_env(env);
+        match &self.batch {
+            Batch::Worlds { envs, .. } => envs[env].torques,
+            Batch::Trees { envs, .. } => envs[env].torques,
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn worlds(engine: &RapierEngine) -> (&Template, &[Env]) {
+        match &engine.batch {
+            Batch::Worlds { template, envs } => (template, envs),
+            Batch::Trees { .. } => panic!("a rapier-world engine"),
+        }
+    }
     use gentrack_robot::constants::JOINTS;
 
     fn model() -> Model {
@@ -434,7 +522,7 @@ mod tests {
         let mut engine = RapierEngine::with_config(&model, SimConfig::default(), cfg).unwrap();
         // rapier combines collider and additional mass properties on the first step.
         engine.step();
-        let env = &engine.envs[0];
+        let env = &worlds(&engine).1[0];
         for (b, body) in model.bodies.iter().enumerate() {
             let mp = &env.world.bodies[env.bodies[b]]
                 .mass_properties()
@@ -471,7 +559,7 @@ mod tests {
             ..RapierConfig::default()
         };
         let engine = RapierEngine::with_config(&model, SimConfig::default(), cfg).unwrap();
-        let env = &engine.envs[0];
+        let env = &worlds(&engine).1[0];
         let link = env
             .world
             .multibody_joints
@@ -495,13 +583,13 @@ mod tests {
     fn bodies_never_sleep() {
         let model = model();
         let mut engine = RapierEngine::new(&model, SimConfig::default()).unwrap();
-        let state = engine.template.standing.clone();
+        let state = worlds(&engine).0.standing.clone();
         engine.reset(0, &state);
         engine.set_targets(0, &state.q);
         for _ in 0..60 {
             engine.step();
         }
-        let env = &engine.envs[0];
+        let env = &worlds(&engine).1[0];
         for (b, h) in env.bodies.iter().enumerate() {
             assert!(!env.world.bodies[*h].is_sleeping(), "body {b} fell asleep");
         }

@@ -97,7 +97,8 @@ pub(crate) struct Template {
 }
 
 impl Template {
-    pub fn new(model: &Model, sim: &SimConfig, cfg: &RapierConfig) -> Result<Template, String> {
+    /// Checks what every joint model needs of the model and the settings.
+    pub fn check(model: &Model, sim: &SimConfig, cfg: &RapierConfig) -> Result<(), String> {
         if model.bodies.len() != NUM_BODIES || model.joints.len() != NUM_JOINTS {
             return Err(format!(
                 "expected {NUM_BODIES} bodies and {NUM_JOINTS} joints, found {} and {}",
@@ -118,8 +119,16 @@ impl Template {
         if cfg.solver_iterations == 0 {
             return Err("solver_iterations must be at least 1".into());
         }
+        if cfg.tree.max_sweeps == 0 {
+            return Err("tree.max_sweeps must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    pub fn new(model: &Model, sim: &SimConfig, cfg: &RapierConfig) -> Result<Template, String> {
+        Template::check(model, sim, cfg)?;
         let in_multibody: [bool; NUM_JOINTS] = std::array::from_fn(|j| match cfg.joints {
-            JointModel::Multibody => true,
+            JointModel::Multibody | JointModel::Tree => true,
             JointModel::Limbs => !LIMB_ROOTS.contains(&(j + 1)),
             JointModel::Impulse => false,
         });
@@ -210,7 +219,7 @@ impl Template {
             let colliders = body
                 .colliders
                 .iter()
-                .map(|c| shape(&c.shape, &(to_frame * c.origin)))
+                .map(|c| collider_shape(&c.shape, &(to_frame * c.origin)))
                 .collect();
             bodies.push(BodyData {
                 mass_properties,
@@ -220,10 +229,7 @@ impl Template {
         }
 
         let kinematics = Kinematics::new(model);
-        let q = gentrack_robot::constants::default_pose();
-        let poses = kinematics.body_poses(&Isometry3::identity(), &q);
-        let lowest = model.lowest_collider_z(&poses);
-        let standing = RobotState::at_rest(Isometry3::translation(0.0, 0.0, -lowest), q);
+        let standing = standing(model);
         Ok(Template {
             bodies,
             joints,
@@ -420,6 +426,14 @@ impl Template {
     }
 }
 
+/// The default pose at rest with its lowest collision point on the floor.
+pub(crate) fn standing(model: &Model) -> RobotState {
+    let q = gentrack_robot::constants::default_pose();
+    let poses = Kinematics::new(model).body_poses(&Isometry3::identity(), &q);
+    let lowest = model.lowest_collider_z(&poses);
+    RobotState::at_rest(Isometry3::translation(0.0, 0.0, -lowest), q)
+}
+
 /// Mass properties with every principal moment floored: parry treats a zero moment as an
 /// infinite one (its inverse is stored as 0), which would lock a link's rotation about that axis.
 fn mass_properties(
@@ -445,7 +459,10 @@ fn mass_properties(
 }
 
 /// A URDF shape in rapier's conventions, with its pose in the body frame.
-fn shape(shape: &Shape, origin: &Isometry3<f64>) -> (SharedShape, Isometry3<f64>) {
+pub(crate) fn collider_shape(
+    shape: &Shape,
+    origin: &Isometry3<f64>,
+) -> (SharedShape, Isometry3<f64>) {
     // URDF cylinders and capsules run along their local z, rapier's along y: a quarter turn about
     // x takes rapier's y onto the URDF z.
     let y_to_z = Isometry3::rotation(Vector3::x() * std::f64::consts::FRAC_PI_2);

@@ -1,0 +1,251 @@
+use super::solver::Constraints;
+use super::*;
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+    fn vec(&mut self) -> Vector3<f64> {
+        Vector3::new(self.next(), self.next(), self.next())
+    }
+}
+
+/// A branching tree of 7 bodies with random axes, offsets and inertias.
+fn random_tree(rng: &mut Lcg) -> Tree {
+    let parents = [None, Some(0), Some(1), Some(0), Some(3), Some(4), Some(1)];
+    let bodies = parents
+        .iter()
+        .map(|&parent| {
+            let a = rng.vec();
+            let l = Matrix3::from_fn(|_, _| rng.next());
+            Body {
+                parent,
+                joint_origin: Isometry3::new(rng.vec() * 0.3, rng.vec()),
+                axis: Unit::new_normalize(a),
+                mass: 0.5 + rng.next().abs() * 3.0,
+                com: Point3::from(rng.vec() * 0.1),
+                inertia: l * l.transpose() * 0.02 + Matrix3::identity() * 1e-3,
+                armature: 0.01 * rng.next().abs(),
+            }
+        })
+        .collect();
+    Tree::new(bodies).unwrap()
+}
+
+fn random_state(rng: &mut Lcg, tree: &Tree) -> (Isometry3<f64>, Vec<f64>, Vec<f64>) {
+    let root = Isometry3::new(rng.vec(), rng.vec() * 2.0);
+    let q = (1..tree.bodies().len()).map(|_| rng.next() * 2.0).collect();
+    let v = (0..tree.ndofs()).map(|_| rng.next() * 2.0).collect();
+    (root, q, v)
+}
+
+/// Poses after moving along `v` for `h` seconds (root: world twist at its origin).
+fn advance(
+    tree: &Tree,
+    root: &Isometry3<f64>,
+    q: &[f64],
+    v: &[f64],
+    h: f64,
+) -> (Isometry3<f64>, Vec<f64>) {
+    let w = Vector3::new(v[0], v[1], v[2]) * h;
+    let r = Isometry3::from_parts(
+        (root.translation.vector + Vector3::new(v[3], v[4], v[5]) * h).into(),
+        UnitQuaternion::from_scaled_axis(w) * root.rotation,
+    );
+    let q = q.iter().enumerate().map(|(i, qi)| qi + v[6 + i] * h).collect();
+    let _ = tree;
+    (r, q)
+}
+
+/// Kinetic energy from finite-differenced body poses, independent of the mass matrix.
+fn kinetic_energy_fd(tree: &Tree, root: &Isometry3<f64>, q: &[f64], v: &[f64]) -> f64 {
+    let h = 1e-6;
+    let mut d = Dynamics::new(tree);
+    let zero = vec![0.0; tree.ndofs()];
+    let (r1, q1) = advance(tree, root, q, v, -h);
+    let (r2, q2) = advance(tree, root, q, v, h);
+    d.update(tree, &r1, &q1, &zero, &Vector3::zeros());
+    let before = d.poses.clone();
+    d.update(tree, &r2, &q2, &zero, &Vector3::zeros());
+    let after = d.poses.clone();
+    let mut e = 0.0;
+    for (i, b) in tree.bodies().iter().enumerate() {
+        let c1 = before[i] * b.com;
+        let c2 = after[i] * b.com;
+        let vc = (c2 - c1) / (2.0 * h);
+        let dr = after[i].rotation * before[i].rotation.inverse();
+        let w = dr.scaled_axis() / (2.0 * h);
+        let mid = before[i].rotation.to_rotation_matrix();
+        let iw = mid.matrix() * b.inertia * mid.matrix().transpose();
+        e += 0.5 * b.mass * vc.norm_squared() + 0.5 * w.dot(&(iw * w));
+        // The rotor spins with its joint speed.
+        if i > 0 {
+            e += 0.5 * b.armature * v[Tree::dof(i)].powi(2);
+        }
+    }
+    e
+}
+
+#[test]
+fn mass_matrix_gives_the_kinetic_energy_of_finite_differenced_motion() {
+    let mut rng = Lcg(7);
+    for _ in 0..5 {
+        let tree = random_tree(&mut rng);
+        let (root, q, v) = random_state(&mut rng, &tree);
+        let mut d = Dynamics::new(&tree);
+        d.update(&tree, &root, &q, &v, &Vector3::zeros());
+        let n = tree.ndofs();
+        let mut e = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                e += 0.5 * v[i] * d.mass(i, j) * v[j];
+            }
+        }
+        let want = kinetic_energy_fd(&tree, &root, &q, &v);
+        assert!((e - want).abs() < 1e-6 * want.max(1.0), "{e} vs {want}");
+    }
+}
+
+#[test]
+fn static_bias_is_the_gradient_of_potential_energy() {
+    let mut rng = Lcg(11);
+    let tree = random_tree(&mut rng);
+    let (root, q, _) = random_state(&mut rng, &tree);
+    let g = Vector3::new(0.0, 0.0, -9.81);
+    let zero = vec![0.0; tree.ndofs()];
+    let mut d = Dynamics::new(&tree);
+    let potential = |d: &mut Dynamics, r: &Isometry3<f64>, q: &[f64]| {
+        d.update(&tree, r, q, &zero, &g);
+        tree.bodies()
+            .iter()
+            .enumerate()
+            .map(|(i, b)| -b.mass * g.dot(&(d.poses[i] * b.com).coords))
+            .sum::<f64>()
+    };
+    d.update(&tree, &root, &q, &zero, &g);
+    let bias = d.bias.clone();
+    let h = 1e-6;
+    for dof in 0..tree.ndofs() {
+        let mut dir = vec![0.0; tree.ndofs()];
+        dir[dof] = 1.0;
+        let (r1, q1) = advance(&tree, &root, &q, &dir, -h);
+        let (r2, q2) = advance(&tree, &root, &q, &dir, h);
+        let grad = (potential(&mut d, &r2, &q2) - potential(&mut d, &r1, &q1)) / (2.0 * h);
+        assert!((bias[dof] - grad).abs() < 1e-5, "dof {dof}: {} vs {grad}", bias[dof]);
+    }
+}
+
+#[test]
+fn velocity_bias_does_no_work_beyond_the_mass_matrix_rate() {
+    // Without forces M vdot = -C conserves kinetic energy: v.C = v.(Mdot v)/2.
+    let mut rng = Lcg(13);
+    for _ in 0..5 {
+        let tree = random_tree(&mut rng);
+        let (root, q, v) = random_state(&mut rng, &tree);
+        let n = tree.ndofs();
+        let mut d = Dynamics::new(&tree);
+        let h = 1e-6;
+        let quad = |d: &mut Dynamics, r: &Isometry3<f64>, q: &[f64]| {
+            d.update(&tree, r, q, &v, &Vector3::zeros());
+            (0..n)
+                .flat_map(|i| (0..n).map(move |j| (i, j)))
+                .map(|(i, j)| v[i] * d.mass(i, j) * v[j])
+                .sum::<f64>()
+        };
+        let (r1, q1) = advance(&tree, &root, &q, &v, -h);
+        let (r2, q2) = advance(&tree, &root, &q, &v, h);
+        let mdot = (quad(&mut d, &r2, &q2) - quad(&mut d, &r1, &q1)) / (2.0 * h);
+        d.update(&tree, &root, &q, &v, &Vector3::zeros());
+        let vc: f64 = v.iter().zip(&d.bias).map(|(a, b)| a * b).sum();
+        assert!((vc - 0.5 * mdot).abs() < 1e-4 * (1.0 + vc.abs()), "{vc} vs {}", 0.5 * mdot);
+    }
+}
+
+#[test]
+fn cholesky_solves_the_mass_matrix() {
+    let mut rng = Lcg(17);
+    let tree = random_tree(&mut rng);
+    let (root, q, v) = random_state(&mut rng, &tree);
+    let mut d = Dynamics::new(&tree);
+    d.update(&tree, &root, &q, &v, &Vector3::zeros());
+    let n = tree.ndofs();
+    let m: Vec<f64> = (0..n * n).map(|k| d.mass(k / n, k % n)).collect();
+    d.factor().unwrap();
+    let b: Vec<f64> = (0..n).map(|_| rng.next()).collect();
+    let mut x = b.clone();
+    d.solve(&mut x);
+    for i in 0..n {
+        let mx: f64 = (0..n).map(|j| m[i * n + j] * x[j]).sum();
+        assert!((mx - b[i]).abs() < 1e-9, "row {i}");
+    }
+}
+
+/// One free body resting on four corner contacts of a plane.
+fn box_tree() -> Tree {
+    Tree::new(vec![Body {
+        parent: None,
+        joint_origin: Isometry3::identity(),
+        axis: Vector3::x_axis(),
+        mass: 2.0,
+        com: Point3::origin(),
+        inertia: Matrix3::identity() * 0.02,
+        armature: 0.0,
+    }])
+    .unwrap()
+}
+
+fn corner_contacts(d: &Dynamics, c: &mut Constraints, mu: f64) {
+    c.clear();
+    for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+        let x = d.poses[0] * Point3::new(0.1 * sx, 0.1 * sy, -0.05);
+        let row = c.add_contact(0.0, mu, [0.0; 3]);
+        for (k, dir) in [Vector3::z(), Vector3::x(), Vector3::y()].iter().enumerate() {
+            let w = Dynamics::point_wrench(&x.coords, dir);
+            let subspace = d.subspace.clone();
+            let jac = c.jacobian_mut(row + k);
+            for (dof, s) in subspace.iter().enumerate() {
+                jac[dof] = dot6(&w, s);
+            }
+        }
+    }
+}
+
+#[test]
+fn contacts_carry_the_weight_and_friction_stops_at_mu_g() {
+    let tree = box_tree();
+    let g = Vector3::new(0.0, 0.0, -9.81);
+    let dt = 0.005;
+    let mut d = Dynamics::new(&tree);
+    let mut c = Constraints::new(6);
+    let root = Isometry3::translation(0.0, 0.0, 0.05);
+    // At rest: the normal impulses sum to m g dt and nothing moves.
+    let mut v = vec![0.0; 6];
+    d.update(&tree, &root, &[], &v, &g);
+    d.factor().unwrap();
+    let mut acc = d.bias.iter().map(|b| -b * dt).collect::<Vec<_>>();
+    d.solve(&mut acc);
+    for (vi, a) in v.iter_mut().zip(&acc) {
+        *vi += a;
+    }
+    corner_contacts(&d, &mut c, 0.5);
+    let stats = c.solve(&d, &mut v, 200, 1e-12);
+    let support: f64 = (0..4).map(|k| c.impulse(3 * k)).sum();
+    assert!((support - 2.0 * 9.81 * dt).abs() < 1e-9, "{support} ({stats:?})");
+    assert!(v.iter().all(|x| x.abs() < 1e-9), "{v:?}");
+
+    // Sliding at 1 m/s along x: friction decelerates it by mu g per second.
+    let mut v = vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+    d.update(&tree, &root, &[], &v, &g);
+    d.factor().unwrap();
+    let mut acc = d.bias.iter().map(|b| -b * dt).collect::<Vec<_>>();
+    d.solve(&mut acc);
+    for (vi, a) in v.iter_mut().zip(&acc) {
+        *vi += a;
+    }
+    corner_contacts(&d, &mut c, 0.5);
+    c.solve(&d, &mut v, 200, 1e-12);
+    assert!((v[3] - (1.0 - 0.5 * 9.81 * dt)).abs() < 1e-6, "{v:?}");
+    assert!(v[5].abs() < 1e-9 && v[4].abs() < 1e-9, "{v:?}");
+}
