@@ -43,6 +43,9 @@ pub struct EngineArgs {
     /// rapier's solver iterations per physics step (default: the engine's default).
     #[arg(long)]
     pub rapier_iterations: Option<usize>,
+    /// Most Gauss-Seidel sweeps per physics step of rapier's tree joint model.
+    #[arg(long)]
+    pub tree_sweeps: Option<usize>,
 }
 
 #[derive(Debug, Args)]

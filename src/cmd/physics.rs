@@ -36,6 +36,10 @@ fn specs(args: &EngineArgs, num_envs: usize) -> anyhow::Result<Vec<EngineSpec>> 
                     ),
                 };
             }
+            if let Some(n) = args.tree_sweeps {
+                anyhow::ensure!(n > 0, "--tree-sweeps: must be at least 1");
+                spec.rapier.tree.max_sweeps = n;
+            }
             if let Some(n) = args.rapier_iterations {
                 anyhow::ensure!(n > 0, "--rapier-iterations: must be at least 1");
                 spec.rapier.solver_iterations = n;

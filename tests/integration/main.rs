@@ -3,3 +3,4 @@
 
 mod cli;
 mod motions;
+mod physics;

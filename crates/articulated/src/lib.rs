@@ -66,8 +66,12 @@ pub struct Body {
 pub struct Tree {
     bodies: Vec<Body>,
     /// For each body, the generalized-velocity indices that move it: the root's six, then every
-    /// joint from the root down to its own.
+    /// joint from the root down to its own (increasing).
     paths: Vec<Vec<usize>>,
+    /// For each generalized velocity, the ones above it: the root's six form a chain, and a
+    /// joint's are its body's path without itself. The mass matrix couples a DoF only with these
+    /// and its descendants, which is the sparsity the factorisation keeps.
+    ancestors: Vec<Vec<usize>>,
 }
 
 impl Tree {
@@ -91,7 +95,15 @@ impl Tree {
             };
             paths.push(path);
         }
-        Ok(Tree { bodies, paths })
+        let mut ancestors: Vec<Vec<usize>> = (0..6).map(|k| (0..k).collect()).collect();
+        for path in &paths[1..] {
+            ancestors.push(path[..path.len() - 1].to_vec());
+        }
+        Ok(Tree {
+            bodies,
+            paths,
+            ancestors,
+        })
     }
 
     pub fn bodies(&self) -> &[Body] {
@@ -133,6 +145,7 @@ pub struct Dynamics {
     /// World spatial inertias of every body and, accumulated, of its subtree (6 x 6, row-major).
     inertia: Vec<[f64; 36]>,
     composite: Vec<[f64; 36]>,
+    ancestors: Vec<Vec<usize>>,
     factored: bool,
 }
 
@@ -140,7 +153,12 @@ pub struct Dynamics {
 fn mul6(m: &[f64; 36], v: &Spatial) -> Spatial {
     std::array::from_fn(|r| {
         let row = &m[r * 6..r * 6 + 6];
-        row[0] * v[0] + row[1] * v[1] + row[2] * v[2] + row[3] * v[3] + row[4] * v[4] + row[5] * v[5]
+        row[0] * v[0]
+            + row[1] * v[1]
+            + row[2] * v[2]
+            + row[3] * v[3]
+            + row[4] * v[4]
+            + row[5] * v[5]
     })
 }
 
@@ -191,6 +209,7 @@ impl Dynamics {
             velocity: vec![[0.0; 6]; nb],
             inertia: vec![[0.0; 36]; nb],
             composite: vec![[0.0; 36]; nb],
+            ancestors: tree.ancestors.clone(),
             factored: false,
         }
     }
@@ -315,60 +334,81 @@ impl Dynamics {
         self.mass[i * self.n + j]
     }
 
-    /// Replaces the mass matrix by its Cholesky factor `L` (`M = L L^T`).
+    /// Replaces the mass matrix by its factor `L` with `M = L^T L`, `L` lower triangular with the
+    /// tree's sparsity (Featherstone's LTL): `L[i][j]` is nonzero only for `j` above `i`, so
+    /// nothing fills in and every solve below touches only ancestor pairs.
     pub fn factor(&mut self) -> Result<(), String> {
         let n = self.n;
-        let m = &mut self.mass;
-        for j in 0..n {
-            let mut d = m[j * n + j];
-            for k in 0..j {
-                d -= m[j * n + k] * m[j * n + k];
-            }
-            if !(d > 0.0) {
-                return Err(format!("mass matrix not positive definite at {j} ({d})"));
+        let h = &mut self.mass;
+        for k in (0..n).rev() {
+            let d = h[k * n + k];
+            if d.is_nan() || d <= 0.0 {
+                return Err(format!("mass matrix not positive definite at {k} ({d})"));
             }
             let d = d.sqrt();
-            m[j * n + j] = d;
-            for i in j + 1..n {
-                let mut s = m[i * n + j];
-                for k in 0..j {
-                    s -= m[i * n + k] * m[j * n + k];
+            h[k * n + k] = d;
+            let above = &self.ancestors[k];
+            for &i in above {
+                h[k * n + i] /= d;
+            }
+            for (a, &i) in above.iter().enumerate() {
+                let hki = h[k * n + i];
+                for &j in &above[..a] {
+                    h[i * n + j] -= hki * h[k * n + j];
                 }
-                m[i * n + j] = s / d;
+                h[i * n + i] -= hki * hki;
             }
         }
         self.factored = true;
         Ok(())
     }
 
-    /// `x <- L^{-1} x`.
-    pub fn solve_lower(&self, x: &mut [f64]) {
-        debug_assert!(self.factored);
-        let n = self.n;
-        for i in 0..n {
-            let row = &self.mass[i * n..i * n + i];
-            let s: f64 = row.iter().zip(&x[..i]).map(|(a, b)| a * b).sum();
-            x[i] = (x[i] - s) / self.mass[i * n + i];
-        }
-    }
-
     /// `x <- L^{-T} x`.
-    pub fn solve_upper(&self, x: &mut [f64]) {
+    pub fn solve_transposed(&self, x: &mut [f64]) {
         debug_assert!(self.factored);
         let n = self.n;
         for i in (0..n).rev() {
             let xi = x[i] / self.mass[i * n + i];
             x[i] = xi;
-            for (k, xk) in x[..i].iter_mut().enumerate() {
-                *xk -= self.mass[i * n + k] * xi;
+            for &j in &self.ancestors[i] {
+                x[j] -= self.mass[i * n + j] * xi;
+            }
+        }
+    }
+
+    /// `x <- L^{-1} x`.
+    pub fn solve_factor(&self, x: &mut [f64]) {
+        debug_assert!(self.factored);
+        let n = self.n;
+        for i in 0..n {
+            let s: f64 = self.ancestors[i]
+                .iter()
+                .map(|&j| self.mass[i * n + j] * x[j])
+                .sum();
+            x[i] = (x[i] - s) / self.mass[i * n + i];
+        }
+    }
+
+    /// `y <- L^{-T} y` for a `y` that is zero outside `path` (a body's path, increasing): the
+    /// result is too, so only `values[k]` at `path[k]` are read and written.
+    pub fn solve_transposed_on_path(&self, path: &[usize], values: &mut [f64]) {
+        debug_assert!(self.factored);
+        let n = self.n;
+        for k in (0..path.len()).rev() {
+            let i = path[k];
+            let yi = values[k] / self.mass[i * n + i];
+            values[k] = yi;
+            // The ancestors of path[k] are exactly path[..k].
+            for (vj, &j) in values[..k].iter_mut().zip(&path[..k]) {
+                *vj -= self.mass[i * n + j] * yi;
             }
         }
     }
 
     /// `x <- M^{-1} x`.
     pub fn solve(&self, x: &mut [f64]) {
-        self.solve_lower(x);
-        self.solve_upper(x);
+        self.solve_transposed(x);
+        self.solve_factor(x);
     }
 
     /// The wrench of a unit force along `dir` at world point `x` (moment about the origin,

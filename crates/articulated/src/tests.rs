@@ -4,7 +4,10 @@ use super::*;
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
     fn vec(&mut self) -> Vector3<f64> {
@@ -54,7 +57,11 @@ fn advance(
         (root.translation.vector + Vector3::new(v[3], v[4], v[5]) * h).into(),
         UnitQuaternion::from_scaled_axis(w) * root.rotation,
     );
-    let q = q.iter().enumerate().map(|(i, qi)| qi + v[6 + i] * h).collect();
+    let q = q
+        .iter()
+        .enumerate()
+        .map(|(i, qi)| qi + v[6 + i] * h)
+        .collect();
     let _ = tree;
     (r, q)
 }
@@ -133,7 +140,11 @@ fn static_bias_is_the_gradient_of_potential_energy() {
         let (r1, q1) = advance(&tree, &root, &q, &dir, -h);
         let (r2, q2) = advance(&tree, &root, &q, &dir, h);
         let grad = (potential(&mut d, &r2, &q2) - potential(&mut d, &r1, &q1)) / (2.0 * h);
-        assert!((bias[dof] - grad).abs() < 1e-5, "dof {dof}: {} vs {grad}", bias[dof]);
+        assert!(
+            (bias[dof] - grad).abs() < 1e-5,
+            "dof {dof}: {} vs {grad}",
+            bias[dof]
+        );
     }
 }
 
@@ -159,7 +170,11 @@ fn velocity_bias_does_no_work_beyond_the_mass_matrix_rate() {
         let mdot = (quad(&mut d, &r2, &q2) - quad(&mut d, &r1, &q1)) / (2.0 * h);
         d.update(&tree, &root, &q, &v, &Vector3::zeros());
         let vc: f64 = v.iter().zip(&d.bias).map(|(a, b)| a * b).sum();
-        assert!((vc - 0.5 * mdot).abs() < 1e-4 * (1.0 + vc.abs()), "{vc} vs {}", 0.5 * mdot);
+        assert!(
+            (vc - 0.5 * mdot).abs() < 1e-4 * (1.0 + vc.abs()),
+            "{vc} vs {}",
+            0.5 * mdot
+        );
     }
 }
 
@@ -196,17 +211,19 @@ fn box_tree() -> Tree {
     .unwrap()
 }
 
-fn corner_contacts(d: &Dynamics, c: &mut Constraints, mu: f64) {
+fn corner_contacts(tree: &Tree, d: &Dynamics, c: &mut Constraints, mu: f64) {
     c.clear();
     for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
         let x = d.poses[0] * Point3::new(0.1 * sx, 0.1 * sy, -0.05);
-        let row = c.add_contact(0.0, mu, [0.0; 3]);
-        for (k, dir) in [Vector3::z(), Vector3::x(), Vector3::y()].iter().enumerate() {
+        let row = c.add_contact(tree.path(0), 0.0, mu, [0.0; 3]);
+        for (k, dir) in [Vector3::z(), Vector3::x(), Vector3::y()]
+            .iter()
+            .enumerate()
+        {
             let w = Dynamics::point_wrench(&x.coords, dir);
-            let subspace = d.subspace.clone();
             let jac = c.jacobian_mut(row + k);
-            for (dof, s) in subspace.iter().enumerate() {
-                jac[dof] = dot6(&w, s);
+            for (&dof, j) in tree.path(0).iter().zip(jac.iter_mut()) {
+                *j = dot6(&w, &d.subspace[dof]);
             }
         }
     }
@@ -229,10 +246,13 @@ fn contacts_carry_the_weight_and_friction_stops_at_mu_g() {
     for (vi, a) in v.iter_mut().zip(&acc) {
         *vi += a;
     }
-    corner_contacts(&d, &mut c, 0.5);
+    corner_contacts(&tree, &d, &mut c, 0.5);
     let stats = c.solve(&d, &mut v, 200, 1e-12);
     let support: f64 = (0..4).map(|k| c.impulse(3 * k)).sum();
-    assert!((support - 2.0 * 9.81 * dt).abs() < 1e-9, "{support} ({stats:?})");
+    assert!(
+        (support - 2.0 * 9.81 * dt).abs() < 1e-9,
+        "{support} ({stats:?})"
+    );
     assert!(v.iter().all(|x| x.abs() < 1e-9), "{v:?}");
 
     // Sliding at 1 m/s along x: friction decelerates it by mu g per second.
@@ -244,8 +264,149 @@ fn contacts_carry_the_weight_and_friction_stops_at_mu_g() {
     for (vi, a) in v.iter_mut().zip(&acc) {
         *vi += a;
     }
-    corner_contacts(&d, &mut c, 0.5);
+    corner_contacts(&tree, &d, &mut c, 0.5);
     c.solve(&d, &mut v, 200, 1e-12);
     assert!((v[3] - (1.0 - 0.5 * 9.81 * dt)).abs() < 1e-6, "{v:?}");
     assert!(v[5].abs() < 1e-9 && v[4].abs() < 1e-9, "{v:?}");
+}
+
+#[test]
+fn sparse_rows_solve_the_complementarity_problem_of_the_dense_system() {
+    let mut rng = Lcg(23);
+    let tree = random_tree(&mut rng);
+    let (root, q, v0) = random_state(&mut rng, &tree);
+    let n = tree.ndofs();
+    let mut d = Dynamics::new(&tree);
+    d.update(&tree, &root, &q, &v0, &Vector3::zeros());
+    let mass: Vec<f64> = (0..n * n).map(|k| d.mass(k / n, k % n)).collect();
+    d.factor().unwrap();
+    // Point rows on every body, with targets that make some of them active.
+    let mut c = Constraints::new(n);
+    let mut rows = Vec::new();
+    for b in 0..tree.bodies().len() {
+        let x = d.poses[b] * Point3::from(rng.vec() * 0.1);
+        let dir = Unit::new_normalize(rng.vec()).into_inner();
+        let w = Dynamics::point_wrench(&x.coords, &dir);
+        let mut dense = vec![0.0; n];
+        for &dof in tree.path(b) {
+            dense[dof] = dot6(&w, &d.subspace[dof]);
+        }
+        let target = rng.next();
+        let r = c.add_unilateral(tree.path(b), target, 0.0);
+        for (j, &dof) in c.jacobian_mut(r).iter_mut().zip(tree.path(b)) {
+            *j = dense[dof];
+        }
+        rows.push((dense, target));
+    }
+    let mut v = v0.clone();
+    c.solve(&d, &mut v, 10_000, 1e-13);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    // M (v - v0) = sum J_r^T lambda_r, checked against the matrix before factoring.
+    let mut impulse = vec![0.0; n];
+    for (r, (jr, _)) in rows.iter().enumerate() {
+        for (i, j) in jr.iter().enumerate() {
+            impulse[i] += j * c.impulse(r);
+        }
+    }
+    for i in 0..n {
+        let mdv: f64 = (0..n).map(|k| mass[i * n + k] * (v[k] - v0[k])).sum();
+        assert!(
+            (mdv - impulse[i]).abs() < 1e-8,
+            "dof {i}: {mdv} vs {}",
+            impulse[i]
+        );
+    }
+    let mut active = 0;
+    for (r, (jr, target)) in rows.iter().enumerate() {
+        let w = dot(jr, &v);
+        assert!(w >= target - 1e-8, "row {r}: {w} < {target}");
+        assert!(c.impulse(r) >= 0.0);
+        if c.impulse(r) > 1e-9 {
+            active += 1;
+            assert!(
+                (w - target).abs() < 1e-7,
+                "row {r} pushes but is not at its target"
+            );
+        }
+    }
+    assert!(active > 0, "the test should exercise active rows");
+}
+
+/// Total linear and angular momentum (about the world origin) from the body velocities.
+fn momentum(tree: &Tree, d: &Dynamics) -> (Vector3<f64>, Vector3<f64>) {
+    let mut p = Vector3::zeros();
+    let mut l = Vector3::zeros();
+    for (i, b) in tree.bodies().iter().enumerate() {
+        let c = (d.poses[i] * b.com).coords;
+        let (w, vo) = split(&d.velocity[i]);
+        let vc = vo + w.cross(&c);
+        let r = d.poses[i].rotation.to_rotation_matrix();
+        let ic = r.matrix() * b.inertia * r.matrix().transpose();
+        p += b.mass * vc;
+        l += ic * w + c.cross(&(b.mass * vc));
+    }
+    (p, l)
+}
+
+#[test]
+fn free_flight_conserves_momentum_and_energy() {
+    // Without armature the tree is a closed system: linear and angular momentum are constant,
+    // which checks every component of the velocity bias (the energy test only checks v . C).
+    let mut rng = Lcg(29);
+    let mut tree = random_tree(&mut rng);
+    for b in tree.bodies.iter_mut() {
+        b.armature = 0.0;
+    }
+    let (root, q, v) = random_state(&mut rng, &tree);
+    let n = tree.ndofs();
+    let zero_g = Vector3::zeros();
+    let mut d = Dynamics::new(&tree);
+    let accel = |d: &mut Dynamics, r: &Isometry3<f64>, q: &[f64], v: &[f64]| {
+        d.update(&tree, r, q, v, &zero_g);
+        let mut a: Vec<f64> = d.bias.iter().map(|b| -b).collect();
+        d.factor().unwrap();
+        d.solve(&mut a);
+        a
+    };
+    // RK4 on (pose, q, v); the root pose advances along its twist.
+    let h = 1e-4;
+    let (mut r, mut q, mut v) = (root, q, v);
+    d.kinematics(&tree, &r, &q, &v);
+    let (p0, l0) = momentum(&tree, &d);
+    let e0 = kinetic_energy_fd(&tree, &r, &q, &v);
+    for _ in 0..1000 {
+        let k1 = accel(&mut d, &r, &q, &v);
+        let step =
+            |s: f64, k: &[f64]| -> Vec<f64> { v.iter().zip(k).map(|(a, b)| a + s * b).collect() };
+        let v2 = step(0.5 * h, &k1);
+        let (r2, q2) = advance(&tree, &r, &q, &v2, 0.5 * h);
+        let k2 = accel(&mut d, &r2, &q2, &v2);
+        let v3 = step(0.5 * h, &k2);
+        let (r3, q3) = advance(&tree, &r, &q, &v3, 0.5 * h);
+        let k3 = accel(&mut d, &r3, &q3, &v3);
+        let v4 = step(h, &k3);
+        let (r4, q4) = advance(&tree, &r, &q, &v4, h);
+        let k4 = accel(&mut d, &r4, &q4, &v4);
+        let vel: Vec<f64> = (0..n)
+            .map(|i| (v[i] + 2.0 * v2[i] + 2.0 * v3[i] + v4[i]) / 6.0)
+            .collect();
+        let (rn, qn) = advance(&tree, &r, &q, &vel, h);
+        v = (0..n)
+            .map(|i| v[i] + h * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0)
+            .collect();
+        r = rn;
+        q = qn;
+    }
+    d.kinematics(&tree, &r, &q, &v);
+    let (p1, l1) = momentum(&tree, &d);
+    let e1 = kinetic_energy_fd(&tree, &r, &q, &v);
+    assert!(
+        (p1 - p0).norm() < 1e-4 * (1.0 + p0.norm()),
+        "linear {p0} -> {p1}"
+    );
+    assert!(
+        (l1 - l0).norm() < 1e-4 * (1.0 + l0.norm()),
+        "angular {l0} -> {l1}"
+    );
+    assert!((e1 - e0).abs() < 1e-4 * e0, "energy {e0} -> {e1}");
 }

@@ -108,6 +108,14 @@ impl EngineSpec {
             sim.physics_dt, sim.decimation, sim.friction
         );
         match self.kind {
+            EngineKind::Rapier if self.rapier.joints == JointModel::Tree => {
+                let t = &self.rapier.tree;
+                format!(
+                    "{common}, Tree joints, at most {} sweeps to {} m/s, contact margin {} m, \
+                     limit margin {} rad, Baumgarte {}",
+                    t.max_sweeps, t.tolerance, t.contact_margin, t.limit_margin, t.baumgarte
+                )
+            }
             EngineKind::Rapier => format!(
                 "{common}, {:?} joints, {} solver iterations",
                 self.rapier.joints, self.rapier.solver_iterations

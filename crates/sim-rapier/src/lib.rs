@@ -1,30 +1,43 @@
-//! GenTrack's default physics engine: a batch of Unitree G1s simulated by rapier3d (pure Rust),
-//! behind [`gentrack_sim::Engine`].
+//! GenTrack's default physics engine: a batch of Unitree G1s on rapier3d (pure Rust), behind
+//! [`gentrack_sim::Engine`].
 //!
-//! Each robot lives in its own rapier world with its own flat ground, so robots cannot touch each
-//! other and one robot's trajectory does not depend, to the bit, on how many others share the
-//! engine (a shared world would mix their constraints in the same solver batches and islands).
-//! Within a robot, colliders only test against the ground: self-collision is off, as in
-//! BeyondMimic and mjlab, where only robot-ground contacts matter.
+//! Each robot is isolated: its own ground and, in the rapier-world joint models, its own rapier
+//! world, so robots cannot touch each other and one robot's trajectory does not depend, to the
+//! bit, on how many others share the engine. Within a robot, colliders only test against the
+//! ground: self-collision is off, as in BeyondMimic and mjlab, where only robot-ground contacts
+//! matter.
 //!
-//! The 29 joints are, by default, one rapier multibody (reduced coordinates, [`JointModel`]): joint
-//! limits hold and the armature (reflected rotor inertia) sits on each joint's degree of freedom
-//! exactly as MuJoCo's `armature` does. Impulse joints were the first choice for speed but fail on
-//! this robot: its light links between heavy ones (ankle pitch 0.074 kg between a 1.9 kg shank and
-//! a 0.6 kg foot, waist roll 0.086 kg under a 7.8 kg torso, the wrist roll link) stall rapier's
-//! Gauss-Seidel solver, so with the PD reaction on the parent the explicit PD diverges, and with
-//! the reaction moved up the chain the ankle, waist and wrist roll limits stop acting, even at 32
-//! iterations. [`JointModel::Impulse`] is kept for comparison, and [`JointModel::Limbs`] (five
-//! multibodies joined at hips and shoulders) trades accuracy for about 2.5x the speed.
+//! Joint models ([`JointModel`]):
+//! - **[`JointModel::Tree`], the default**: the 29 joints as one reduced-coordinate tree stepped by
+//!   `gentrack-articulated`, on the contact manifolds that parry (rapier's geometry layer) makes
+//!   for the URDF's primitive colliders against the ground. Measured over the holosoma dance it
+//!   tracks like MuJoCo (MPJPE 29.3 vs 29.1 mm, no fall in 131 s), holds the limits (under 0.001
+//!   rad where MuJoCo's soft limits give 0.015) and runs 1.6-1.7x MuJoCo's physics rate. See
+//!   [`tree`].
+//! - [`JointModel::Multibody`]: one rapier multibody, rapier's own pipeline end to end. Faithful
+//!   (the whole dance, MPJPE 29.7 mm) but rapier rebuilds its dense mass matrix from per-link
+//!   `J^T M J` products every substep: 0.06x MuJoCo.
+//! - [`JointModel::Limbs`] (five multibodies joined at hips and shoulders): about 2.5x the
+//!   multibody's speed, less accurate.
+//! - [`JointModel::Impulse`]: impulse joints between free bodies. The fastest rapier path but it
+//!   fails on this robot: its light links between heavy ones (ankle pitch 0.074 kg between a 1.9
+//!   kg shank and a 0.6 kg foot, waist roll 0.086 kg under a 7.8 kg torso, the wrist roll link)
+//!   stall rapier's Gauss-Seidel solver, so with the PD reaction on the parent the explicit PD
+//!   diverges (the dance falls in 0.3 s), and with the reaction moved up the chain the ankle,
+//!   waist and wrist roll limits stop acting, even at 32 iterations.
+//!
+//! In the multibody models the armature (reflected rotor inertia) sits on each joint's degree of
+//! freedom exactly as MuJoCo's `armature` does; the tree adds it to the mass matrix's diagonal,
+//! which is the same thing.
 //!
 //! Actuation is the SPEC's explicit clipped PD, [`gentrack_sim::pd_torque`], recomputed before every
-//! physics step from the joint state read off the bodies and applied as equal and opposite torques
-//! about the joint axis on child and parent (rapier maps them to exactly that joint torque). A
-//! rapier joint motor is an implicit spring whose force limit clips an impulse per substep, so it
-//! could not reproduce that torque.
+//! physics step from the joint state; in the tree it is the joint's generalized force, in the
+//! rapier worlds equal and opposite torques about the joint axis on child and parent (rapier maps
+//! them to exactly that joint torque). A rapier joint motor is an implicit spring whose force
+//! limit clips an impulse per substep, so it could not reproduce that torque.
 //!
-//! rapier3d computes in f32 (its f64 build is a separate crate); everything at the interface is
-//! f64, converted once per crossing (see `convert`).
+//! rapier3d computes in f32 (its f64 build is a separate crate); the tree computes in f64, and
+//! everything at the interface is f64, converted once per crossing (see `convert`).
 //!
 //! ```no_run
 //! use gentrack_sim::{Engine, SimConfig};
@@ -82,7 +95,7 @@ pub enum JointModel {
 /// simulation and hold the joint limits; the crate's ignored benchmark prints the alternatives.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RapierConfig {
-    /// Default [`JointModel::Multibody`].
+    /// Default [`JointModel::Tree`].
     pub joints: JointModel,
     /// Solver iterations per physics step. In rapier these are substeps: each integrates
     /// positions and, for a multibody, rebuilds its mass matrix, so cost is about linear in them.
@@ -106,7 +119,7 @@ pub struct RapierConfig {
 impl Default for RapierConfig {
     fn default() -> Self {
         RapierConfig {
-            joints: JointModel::Multibody,
+            joints: JointModel::Tree,
             solver_iterations: 2,
             min_link_mass: 0.01,
             min_link_inertia: 1e-6,
@@ -128,10 +141,13 @@ struct Env {
 /// The robots of a batch, in the joint model's representation.
 enum Batch {
     /// rapier worlds ([`JointModel::Multibody`], [`JointModel::Limbs`], [`JointModel::Impulse`]).
-    Worlds { template: Template, envs: Vec<Env> },
+    Worlds {
+        template: Box<Template>,
+        envs: Vec<Env>,
+    },
     /// Reduced-coordinate trees ([`JointModel::Tree`]).
     Trees {
-        model: tree::TreeModel,
+        model: Box<tree::TreeModel>,
         envs: Vec<tree::TreeEnv>,
     },
 }
@@ -182,13 +198,19 @@ impl RapierEngine {
             .map_err(build_error)?;
             let standing = template::standing(model);
             let envs = (0..cfg.num_envs).map(|_| tree.new_env(&standing)).collect();
-            Batch::Trees { model: tree, envs }
+            Batch::Trees {
+                model: Box::new(tree),
+                envs,
+            }
         } else {
             let template = Template::new(model, &cfg, &rapier).map_err(build_error)?;
             let envs = (0..cfg.num_envs)
                 .map(|_| new_env(&template, &template.standing))
                 .collect();
-            Batch::Worlds { template, envs }
+            Batch::Worlds {
+                template: Box::new(template),
+                envs,
+            }
         };
         Ok(RapierEngine {
             config: cfg,
@@ -500,7 +522,7 @@ mod tests {
 
     fn worlds(engine: &RapierEngine) -> (&Template, &[Env]) {
         match &engine.batch {
-            Batch::Worlds { template, envs } => (template, envs),
+            Batch::Worlds { template, envs } => (&**template, envs),
             Batch::Trees { .. } => panic!("a rapier-world engine"),
         }
     }
@@ -582,7 +604,11 @@ mod tests {
     #[test]
     fn bodies_never_sleep() {
         let model = model();
-        let mut engine = RapierEngine::new(&model, SimConfig::default()).unwrap();
+        let cfg = RapierConfig {
+            joints: JointModel::Multibody,
+            ..RapierConfig::default()
+        };
+        let mut engine = RapierEngine::with_config(&model, SimConfig::default(), cfg).unwrap();
         let state = worlds(&engine).0.standing.clone();
         engine.reset(0, &state);
         engine.set_targets(0, &state.q);

@@ -30,7 +30,9 @@ use crate::template::collider_shape;
 /// Settings of the tree solver (see [`crate::RapierConfig`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TreeSettings {
-    /// Most Gauss-Seidel sweeps per physics step. Default 30.
+    /// Most Gauss-Seidel sweeps per physics step. Default 10: over the whole dance 5, 10, 20 and
+    /// 30 sweeps track alike (MPJPE 29.2-29.6 mm, no fall, limits within 0.001 rad), 10 at
+    /// 1.6-1.7x MuJoCo's rate.
     pub max_sweeps: usize,
     /// A sweep whose largest velocity change is below this ends the solve (m/s). Default 1e-5.
     pub tolerance: f64,
@@ -39,15 +41,19 @@ pub struct TreeSettings {
     pub contact_margin: f64,
     /// Share of a penetration (or limit overshoot) removed per step. Default 0.2.
     pub baumgarte: f64,
+    /// Joints closer to a limit than this plus one step at their top speed (rad) get a limit row
+    /// even when their free motion stays inside. Default 0.02.
+    pub limit_margin: f64,
 }
 
 impl Default for TreeSettings {
     fn default() -> Self {
         TreeSettings {
-            max_sweeps: 30,
+            max_sweeps: 10,
             tolerance: 1e-5,
             contact_margin: 0.005,
             baumgarte: 0.2,
+            limit_margin: 0.02,
         }
     }
 }
@@ -69,6 +75,7 @@ pub(crate) struct TreeModel {
     effort: [f64; NUM_JOINTS],
     lower: [f64; NUM_JOINTS],
     upper: [f64; NUM_JOINTS],
+    top_speed: [f64; NUM_JOINTS],
     friction: f64,
     dt: f64,
     gravity: Vector3<f64>,
@@ -105,7 +112,10 @@ impl TreeModel {
             if let Some(j) = joint
                 && (j.child != b || j.parent >= b)
             {
-                return Err(format!("joint {} must move body {b} from an earlier parent", j.name));
+                return Err(format!(
+                    "joint {} must move body {b} from an earlier parent",
+                    j.name
+                ));
             }
         }
         let tree = Tree::new(bodies)?;
@@ -132,6 +142,7 @@ impl TreeModel {
             effort: JOINTS.map(|j| j.motor.effort()),
             lower: std::array::from_fn(|j| model.joints[j].lower),
             upper: std::array::from_fn(|j| model.joints[j].upper),
+            top_speed: JOINTS.map(|j| j.motor.velocity()),
             friction: sim.friction,
             dt: sim.physics_dt,
             gravity: Vector3::new(0.0, 0.0, -9.81),
@@ -183,6 +194,8 @@ enum Source {
     Contact(usize, usize),
     /// Joint, and +1 for its lower limit or -1 for its upper.
     Limit(usize, f64),
+    /// A joint at its top speed.
+    Speed,
 }
 
 impl TreeEnv {
@@ -246,12 +259,16 @@ impl TreeEnv {
                 } else {
                     -m.settings.baumgarte * dist / dt
                 };
-                let row = c.add_contact(target, m.friction, point.data);
-                for (r, dir) in [Vector3::z(), Vector3::x(), Vector3::y()].iter().enumerate() {
+                let path = tree.path(col.body);
+                let row = c.add_contact(path, target, m.friction, point.data);
+                for (r, dir) in [Vector3::z(), Vector3::x(), Vector3::y()]
+                    .iter()
+                    .enumerate()
+                {
                     let w = Dynamics::point_wrench(&x.coords, dir);
                     let jac = c.jacobian_mut(row + r);
-                    for &dof in tree.path(col.body) {
-                        jac[dof] = dot6(&w, &d.subspace[dof]);
+                    for (j, &dof) in jac.iter_mut().zip(path) {
+                        *j = dot6(&w, &d.subspace[dof]);
                     }
                 }
                 sources.push(Source::Contact(k, p));
@@ -260,11 +277,16 @@ impl TreeEnv {
         for j in 0..NUM_JOINTS {
             let (q, qd) = (self.q[j], self.v[6 + j]);
             let next = q + dt * qd;
-            let dof = Tree::dof(j + 1);
             for (sign, bound) in [(1.0, m.lower[j]), (-1.0, m.upper[j])] {
                 // sign * (q - bound) >= 0 is inside the range.
                 let gap = sign * (q - bound);
-                if sign * (next - bound) >= 0.0 {
+                // Rows for every joint that could reach a limit this step, not only for those
+                // whose free motion does: the impulses solved with them (a foot landing on its
+                // edge, a limit stopping the next joint up) can drive a joint into a limit it was
+                // not heading for, at up to its top speed.
+                if sign * (next - bound) >= 0.0
+                    && gap > m.settings.limit_margin + dt * m.top_speed[j]
+                {
                     continue;
                 }
                 let target = if gap >= 0.0 {
@@ -273,17 +295,29 @@ impl TreeEnv {
                     -m.settings.baumgarte * gap / dt
                 };
                 let warm = (sign * self.limit_warm[j]).max(0.0);
-                let row = c.add_unilateral(target, warm);
-                c.jacobian_mut(row)[dof] = sign;
+                // The joint's own DoF is the last of its body's path.
+                let row = c.add_unilateral(tree.path(j + 1), target, warm);
+                *c.jacobian_mut(row)
+                    .last_mut()
+                    .expect("a joint's path ends at it") = sign;
                 sources.push(Source::Limit(j, sign));
             }
         }
-        c.solve(
-            d,
-            &mut self.v,
-            m.settings.max_sweeps,
-            m.settings.tolerance,
-        );
+        for j in 0..NUM_JOINTS {
+            // The motors' top speed (SPEC.md section 2), held as PhysX's joint velocity limit
+            // holds it in the simulator the BeyondMimic recipe trains in. Explicit integration
+            // is unstable for a link spinning over ~0.5 rad per step (a wrist at 100 rad/s under
+            // full effort), so this is also what keeps a flailing robot finite.
+            let (qd, top) = (self.v[6 + j], m.top_speed[j]);
+            if qd.abs() > top {
+                let row = c.add_unilateral(tree.path(j + 1), -top, 0.0);
+                *c.jacobian_mut(row)
+                    .last_mut()
+                    .expect("a joint's path ends at it") = -qd.signum();
+                sources.push(Source::Speed);
+            }
+        }
+        c.solve(d, &mut self.v, m.settings.max_sweeps, m.settings.tolerance);
 
         // Impulses back for the next warm start and the contact readout.
         self.body_force = [0.0; NUM_BODIES];
@@ -301,6 +335,7 @@ impl TreeEnv {
                     self.limit_warm[j] += sign * c.impulse(row);
                     row += 1;
                 }
+                Source::Speed => row += 1,
             }
         }
 

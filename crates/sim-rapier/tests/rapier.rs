@@ -220,7 +220,8 @@ fn benchmark_standing_under_pd() {
         ..RapierConfig::default()
     };
     let configs = [
-        ("multibody, 2 iterations (default)", RapierConfig::default()),
+        ("tree, 10 sweeps (default)", RapierConfig::default()),
+        ("multibody, 2 iterations", with(JointModel::Multibody, 2)),
         ("multibody, 1 iteration", with(JointModel::Multibody, 1)),
         ("multibody, 4 iterations", with(JointModel::Multibody, 4)),
         ("limbs, 2 iterations", with(JointModel::Limbs, 2)),
@@ -259,4 +260,36 @@ fn benchmark_standing_under_pd() {
         engine.reset(0, &standing);
     }
     println!("reset: {:.0} us", start.elapsed().as_secs_f64() * 1e4);
+}
+
+/// The default (tree) joint model holds every limit within 0.01 rad while each joint is driven
+/// 0.5 rad past alternating limits at full effort, in the air, and while it lands.
+#[test]
+fn tree_holds_the_limits_under_full_effort() {
+    let model = model();
+    let mut flailing = standing_state(&model);
+    flailing.root_pos.z += 0.4;
+    let past_limits = |k: usize| -> [f64; NUM_JOINTS] {
+        std::array::from_fn(|j| {
+            if (k / 10 + j).is_multiple_of(2) {
+                JOINTS[j].upper + 0.5
+            } else {
+                JOINTS[j].lower - 0.5
+            }
+        })
+    };
+    let (_, worst) = run(
+        &model,
+        1,
+        100,
+        RapierConfig::default(),
+        &flailing,
+        past_limits,
+    );
+    assert!(worst < 0.01, "worst limit overshoot {worst} rad");
+    // The same run with rows only for joints about to cross shows what the margin is for.
+    let mut no_margin = RapierConfig::default();
+    no_margin.tree.limit_margin = 0.0;
+    let (_, loose) = run(&model, 1, 100, no_margin, &flailing, past_limits);
+    assert!(loose >= worst, "{loose} < {worst}");
 }
