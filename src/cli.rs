@@ -76,7 +76,7 @@ pub struct BenchPhysicsArgs {
     #[arg(long, value_delimiter = ',')]
     pub cores: Vec<usize>,
     /// Control steps per measurement (50 Hz; from the start of the dance).
-    #[arg(long, default_value_t = 250)]
+    #[arg(long, default_value_t = 1000)]
     pub steps: usize,
     /// Also write the report as JSON to this file.
     #[arg(long)]
