@@ -104,7 +104,7 @@ pub fn sim2sim(args: Sim2SimArgs) -> anyhow::Result<()> {
     }
     println!(
         "sim2sim: {DANCE_MEMBER}, frames 0..{frames} of {clip_frames} ({:.1} s of {:.1} s), \
-         no randomisation; fall = pelvis height error > 0.25 m",
+         no randomisation; metrics at 30 FPS, fall = pelvis height error > 0.25 m",
         (frames - 1) as f64 / POLICY_HZ,
         policy.reference.duration_s()
     );
@@ -128,6 +128,10 @@ pub fn sim2sim(args: Sim2SimArgs) -> anyhow::Result<()> {
     });
     row("MPJPE (mm)", &|r| format!("{:.1}", r.mpjpe_mm));
     row("E_g (mm)", &|r| format!("{:.1}", r.e_g_mm));
+    row("MPJVE (m/s)", &|r| format!("{:.3}", r.mpjve_mps));
+    row("RootVelErr (m/s)", &|r| {
+        format!("{:.3}", r.root_vel_err_mps)
+    });
     row("mean joint error (rad)", &|r| {
         format!("{:.4}", r.joint_error_mean_rad)
     });

@@ -58,7 +58,8 @@ pub fn measure(
             for (j, spec) in JOINTS.iter().enumerate() {
                 overshoot = overshoot.max((spec.lower - state.q[j]).max(state.q[j] - spec.upper));
             }
-            fallen[env] |= ref_z - state.root_pos.z > crate::sim2sim::FALL_HEIGHT_ERROR_M;
+            fallen[env] |=
+                ref_z - state.root_pos.z > gentrack_metrics::protocol::FALL_HEIGHT_ERROR_M;
             let bodies = engine.body_states(env);
             let robot = Proprioception {
                 q: state.q,

@@ -52,6 +52,8 @@ pub enum PolicyError {
     Run { path: PathBuf, reason: String },
     #[error(transparent)]
     Asset(#[from] gentrack_assets::AssetError),
+    #[error("measuring the rollout: {0}")]
+    Metrics(#[from] gentrack_metrics::MetricsError),
 }
 
 /// The reference baked into the policy, at 50 Hz.

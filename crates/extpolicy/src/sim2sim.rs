@@ -4,21 +4,20 @@
 //! velocities, the pelvis placed from the reference torso pose through FK and lowered until the
 //! lowest collision point touches the floor; then at 50 Hz observe, act, hold the PD targets for one
 //! control step, and advance the reference by one frame. No randomisation, no noise. The run goes to
-//! the end of the clip (termination off, as the evaluation protocol says) and records when the
-//! fall-only rule (pelvis height error over 0.25 m) first trips.
+//! the end of the clip (termination off, as the evaluation protocol says); reference and execution
+//! are then exported at 30 FPS and measured by `gentrack-metrics`, the code every tracker's
+//! evaluation uses (fall-only rule, MPJPE, E_g, MPJVE, RootVelErr).
 
-use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES};
+use gentrack_metrics::{Trajectory, protocol};
+use gentrack_robot::constants::{ANCHOR_BODY, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{Engine, RobotState};
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 
 use crate::{
     BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, Proprioception, action_to_targets,
     observation,
 };
-
-/// Pelvis height error (m) beyond which a frame counts as a fall (the paper's fall-only rule).
-pub const FALL_HEIGHT_ERROR_M: f64 = 0.25;
 
 /// What one sim-to-sim run measured.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -26,14 +25,15 @@ pub struct Sim2SimReport {
     pub engine: String,
     pub frames: usize,
     pub duration_s: f64,
-    /// Time (s) at which the fall rule first tripped; `None` if it never did.
+    /// Time (s) at which the fall rule first tripped at 30 FPS; `None` if it never did.
     pub fell_at_s: Option<f64>,
     /// Seconds tracked before the first fall (the whole clip without one).
     pub survived_s: f64,
-    /// Mean root-relative position error of the 14 tracked bodies (mm).
+    /// The protocol's metrics over the 30 FPS export (see `gentrack-metrics`).
     pub mpjpe_mm: f64,
-    /// Mean global position error of the 14 tracked bodies after start-XY alignment (mm).
     pub e_g_mm: f64,
+    pub mpjve_mps: f64,
+    pub root_vel_err_mps: f64,
     pub joint_error_mean_rad: f64,
     pub pelvis_height_error_mean_m: f64,
     pub pelvis_height_error_max_m: f64,
@@ -82,9 +82,10 @@ pub fn run(
     engine.reset(0, &start);
 
     let mut last_action = [0.0f32; NUM_JOINTS];
-    let mut fell_at = None;
-    let (mut mpjpe, mut eg, mut jerr, mut herr_sum, mut herr_max) = (0.0, 0.0, 0.0, 0.0, 0.0f64);
+    let (mut jerr, mut herr_sum, mut herr_max) = (0.0, 0.0, 0.0f64);
     let mut drift = 0.0;
+    let mut reference = Trajectory::new(POLICY_HZ);
+    let mut execution = Trajectory::new(POLICY_HZ);
     let clock = std::time::Instant::now();
     for t in 0..frames {
         let state = engine.robot_state(0);
@@ -94,8 +95,8 @@ pub fn run(
             Translation3::from(reference_root.translation.vector + floor_shift),
             reference_root.rotation,
         );
-        let ref_bodies = kin.body_poses(&ref_root, &r.joint_pos[t]);
-        measure(&bodies.map(|b| b.pose), &ref_bodies, &mut mpjpe, &mut eg);
+        reference.push_poses(&kin.body_poses(&ref_root, &r.joint_pos[t]));
+        execution.push_poses(&bodies.map(|b| b.pose));
         jerr += (0..NUM_JOINTS)
             .map(|j| (state.q[j] - r.joint_pos[t][j]).abs())
             .sum::<f64>()
@@ -103,9 +104,6 @@ pub fn run(
         let herr = (state.root_pos.z - ref_root.translation.z).abs();
         herr_sum += herr;
         herr_max = herr_max.max(herr);
-        if herr > FALL_HEIGHT_ERROR_M && fell_at.is_none() {
-            fell_at = Some(t as f64 / POLICY_HZ);
-        }
         drift = (state.root_pos.xy() - ref_root.translation.vector.xy()).norm();
 
         let robot = Proprioception {
@@ -124,14 +122,23 @@ pub fn run(
     let elapsed = clock.elapsed().as_secs_f64();
     let n = frames.max(1) as f64;
     let duration_s = frames.saturating_sub(1) as f64 / POLICY_HZ;
+    let case = gentrack_metrics::evaluate(
+        &reference.resample(protocol::EXPORT_FPS),
+        &execution.resample(protocol::EXPORT_FPS),
+    )?;
+    let fell_at = case
+        .first_fall_frame
+        .map(|f| f as f64 / protocol::EXPORT_FPS);
     Ok(Sim2SimReport {
         engine: engine.name().to_owned(),
         frames,
         duration_s,
         fell_at_s: fell_at,
         survived_s: fell_at.unwrap_or(duration_s),
-        mpjpe_mm: mpjpe / (n * TRACKED_BODIES.len() as f64) * 1e3,
-        e_g_mm: eg / (n * TRACKED_BODIES.len() as f64) * 1e3,
+        mpjpe_mm: case.mpjpe_mm(),
+        e_g_mm: case.e_g_mm(),
+        mpjve_mps: case.mpjve_mps(),
+        root_vel_err_mps: case.root_vel_err_mps(),
         joint_error_mean_rad: jerr / n,
         pelvis_height_error_mean_m: herr_sum / n,
         pelvis_height_error_max_m: herr_max,
@@ -140,19 +147,15 @@ pub fn run(
     })
 }
 
-/// Adds one frame's summed MPJPE (root-relative) and global errors over the tracked bodies. The
-/// robot starts at the reference's XY, so start-XY alignment is the identity here.
-fn measure(
-    exec: &[Isometry3<f64>; NUM_BODIES],
-    reference: &[Isometry3<f64>; NUM_BODIES],
-    mpjpe: &mut f64,
-    eg: &mut f64,
-) {
-    let p = |x: &Isometry3<f64>| Point3::from(x.translation.vector);
-    let (er, rr) = (p(&exec[0]), p(&reference[0]));
-    for &b in &TRACKED_BODIES {
-        let (e, r) = (p(&exec[b]), p(&reference[b]));
-        *mpjpe += ((e - er) - (r - rr)).norm();
-        *eg += (e - r).norm();
+/// The policy's baked reference as a clip (50 FPS, the pelvis placed from the torso pose through
+/// FK), so that it can be hashed, exported and evaluated like any library clip.
+pub fn reference_clip(kin: &Kinematics, r: &BakedReference) -> gentrack_motion::Clip {
+    let roots: Vec<Isometry3<f64>> = (0..r.frames()).map(|t| reference_root(kin, r, t)).collect();
+    gentrack_motion::Clip {
+        fps: POLICY_HZ,
+        root_pos: roots.iter().map(|p| p.translation.vector).collect(),
+        root_rot: roots.iter().map(|p| p.rotation).collect(),
+        joints: r.joint_pos.clone(),
+        scene: Vec::new(),
     }
 }
