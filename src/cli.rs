@@ -29,6 +29,37 @@ pub enum Command {
     /// Benchmarks, measured side by side with the reference in the same run.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The paper's evaluation protocol (SPEC.md section 6).
+    #[command(subcommand)]
+    Eval(EvalCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// A tracker on frozen splits: every reference from frame 0 to its end, termination off, no
+    /// noise; fall-only SR, MPJPE, E_g, MPJVE, RootVelErr per split and pooled.
+    Tracker(EvalTrackerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct EvalTrackerArgs {
+    /// Who tracks: `pd` (PD holding the reference joints) or `external` (holosoma's dance policy,
+    /// on its own clip only).
+    #[arg(long, default_value = "pd")]
+    pub controller: String,
+    /// Split names (assets/splits) or manifest paths; repeatable. Default: every test split.
+    #[arg(long)]
+    pub split: Vec<String>,
+    /// rapier or mujoco.
+    #[arg(long, default_value = "rapier")]
+    pub engine: String,
+    /// Folder for report.md, report.json and one MCAP (reference and execution) per case.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Which engines, and rapier's settings.

@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+mod eval;
 mod motions;
 mod physics;
 mod robot;
@@ -14,6 +15,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Motions(cmd) => motions::run(cmd),
         Command::Sim2sim(args) => physics::sim2sim(args),
         Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
+        Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
     }
 }
 

@@ -24,7 +24,7 @@ pub fn run(cmd: MotionsCommand) -> anyhow::Result<()> {
     }
 }
 
-fn open(arg: &LibraryArg) -> anyhow::Result<Library> {
+pub(crate) fn open(arg: &LibraryArg) -> anyhow::Result<Library> {
     let root = match &arg.library {
         Some(p) => p.clone(),
         None => Library::default_root()?,

@@ -91,3 +91,57 @@ fn physics_commands_refuse_bad_flags_with_the_reason() {
         assert!(err.contains("--features mujoco"), "{err}");
     }
 }
+
+#[test]
+fn eval_tracker_measures_the_splits_and_writes_the_report_and_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    let library = dir.path().join("library");
+    json(
+        &["motions", "import", "--registry", "--json"],
+        Some(&library),
+    );
+    let out = dir.path().join("eval");
+    let report = json(
+        &[
+            "eval",
+            "tracker",
+            "--controller",
+            "pd",
+            "--split",
+            "registry-heldout",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+        Some(&library),
+    );
+    let cases = report["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 5, "{report}");
+    // Open-loop PD cannot balance the G1: every held-out clip ends in a fall.
+    assert_eq!(report["all"]["sr_percent"], 0.0, "{report}");
+    assert!(report["all"]["mpjpe_mm"].as_f64().unwrap() > 100.0);
+    for c in cases {
+        let file = out.join("registry-heldout").join(format!(
+            "{}.mcap",
+            c["id"].as_str().unwrap().replace('/', "__")
+        ));
+        assert!(file.is_file(), "{}", file.display());
+    }
+    assert!(out.join("report.md").is_file() && out.join("report.json").is_file());
+
+    // The external policy runs only on its own clip, and dances it.
+    let report = json(
+        &[
+            "eval",
+            "tracker",
+            "--controller",
+            "external",
+            "--split",
+            "dance",
+            "--json",
+        ],
+        Some(&library),
+    );
+    assert_eq!(report["all"]["sr_percent"], 100.0, "{report}");
+    assert_eq!(report["all"]["frames"], 3944);
+}

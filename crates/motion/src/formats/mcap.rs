@@ -16,6 +16,16 @@ pub fn write_mcap(
     track: &str,
     metadata: &BTreeMap<String, String>,
 ) -> Result<RecordingSummary, MotionError> {
+    write_mcap_tracks(&[(clip, track, Rgba(0.2, 0.6, 1.0, 1.0))], path, metadata)
+}
+
+/// Writes several clips, each as its own named and coloured track, into one new MCAP file (a
+/// reference and its execution, played side by side). Frames are interleaved by time.
+pub fn write_mcap_tracks(
+    tracks: &[(&Clip, &str, Rgba)],
+    path: &Path,
+    metadata: &BTreeMap<String, String>,
+) -> Result<RecordingSummary, MotionError> {
     let kin = g1()?;
     let model = crate::g1_model()?;
     let skeleton = Skeleton {
@@ -24,14 +34,19 @@ pub fn write_mcap(
     };
     let joint_names: Vec<String> = JOINTS.iter().map(|j| j.name.to_owned()).collect();
     let mut rec = RecordingWriter::create(path, metadata)?;
-    let id = rec.add_track(track, &skeleton, Rgba(0.2, 0.6, 1.0, 1.0))?;
-    for (t, poses) in clip.body_poses(kin).iter().enumerate() {
-        rec.write_frame(
-            id,
-            t as f64 / clip.fps,
-            poses,
-            Some((&joint_names, &clip.joints[t])),
-        )?;
+    let mut ids = Vec::new();
+    let mut poses = Vec::new();
+    for (clip, name, colour) in tracks {
+        ids.push(rec.add_track(name, &skeleton, *colour)?);
+        poses.push(clip.body_poses(kin));
+    }
+    let longest = tracks.iter().map(|(c, _, _)| c.frames()).max().unwrap_or(0);
+    for t in 0..longest {
+        for ((clip, _, _), (id, track)) in tracks.iter().zip(ids.iter().zip(&poses)) {
+            if let (Some(p), Some(q)) = (track.get(t), clip.joints.get(t)) {
+                rec.write_frame(*id, t as f64 / clip.fps, p, Some((&joint_names, q)))?;
+            }
+        }
     }
     Ok(rec.finish()?)
 }

@@ -26,9 +26,10 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use crate::{Clip, MotionError};
 
 pub use self::csv::{read_lafan1_csv, write_lafan1_csv};
-pub use self::mcap::write_mcap;
+pub use self::mcap::{write_mcap, write_mcap_tracks};
 pub use self::npz::{read_beyondmimic, read_holosoma, read_mjlab, write_mjlab_npz};
 pub use self::recorded::{FkAgreement, fk_agreement};
+pub use gentrack_recording::Rgba;
 
 /// A motion file format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

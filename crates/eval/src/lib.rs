@@ -1,0 +1,347 @@
+//! The tracker evaluation of the paper (SPEC.md section 6): every reference of a split rolled out
+//! from frame 0 to its end with termination off, no observation noise, no reset perturbation and no
+//! randomisation; reference and execution exported at 30 FPS and measured by `gentrack-metrics`,
+//! pooled frame-micro per split and over all splits.
+//!
+//! A [`Controller`] is whatever turns the robot's state into PD targets: the trained tracker, the
+//! external policy ([`ExternalDance`], only on its own clip), or the plain PD baseline
+//! ([`HoldReference`]) that holds the reference joint angles. Every controller is run by the same
+//! [`rollout`] and measured by the same code.
+//!
+//! Placement: the robot starts in the reference's frame-0 state (pose, finite-difference
+//! velocities) moved vertically so that its lowest collision point touches the floor, and the
+//! whole reference moves with it, so a clip recorded a few millimetres into or above the floor is
+//! compared on the floor it is executed on.
+
+pub mod cases;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use gentrack_extpolicy::{ExternalPolicy, Proprioception, action_to_targets, observation};
+use gentrack_metrics::{CaseMetrics, Pooled, Summary, Trajectory, protocol};
+use gentrack_motion::Clip;
+use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::{BodyState, Engine, RobotState};
+use nalgebra::Vector3;
+
+pub use cases::{Case, load_cases};
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Split(#[from] gentrack_splits::SplitError),
+    #[error(transparent)]
+    Library(#[from] gentrack_library::LibraryError),
+    #[error(transparent)]
+    Policy(#[from] gentrack_extpolicy::PolicyError),
+    #[error(transparent)]
+    Motion(#[from] gentrack_motion::MotionError),
+    #[error("case `{case}`: {source}")]
+    Metrics {
+        case: String,
+        source: gentrack_metrics::MetricsError,
+    },
+    #[error("{0}")]
+    Controller(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Turns the robot's state into PD targets, one control step at a time.
+pub trait Controller {
+    fn name(&self) -> String;
+    /// Whether this controller can run `case` (the external policy only knows its own clip).
+    fn accepts(&self, case: &Case) -> bool;
+    /// Called before a case's first step.
+    fn begin(&mut self, case: &Case) -> Result<(), EvalError>;
+    /// PD targets for control step `t` of the case.
+    fn act(
+        &mut self,
+        t: usize,
+        robot: &RobotState,
+        bodies: &[BodyState; NUM_BODIES],
+    ) -> Result<[f64; NUM_JOINTS], EvalError>;
+}
+
+/// The plain PD baseline: targets are the reference joint angles of the current frame.
+#[derive(Debug, Default)]
+pub struct HoldReference {
+    joints: Vec<[f64; NUM_JOINTS]>,
+}
+
+impl Controller for HoldReference {
+    fn name(&self) -> String {
+        "PD holding the reference joints".into()
+    }
+    fn accepts(&self, _case: &Case) -> bool {
+        true
+    }
+    fn begin(&mut self, case: &Case) -> Result<(), EvalError> {
+        self.joints = case.clip.joints.clone();
+        Ok(())
+    }
+    fn act(
+        &mut self,
+        t: usize,
+        _robot: &RobotState,
+        _bodies: &[BodyState; NUM_BODIES],
+    ) -> Result<[f64; NUM_JOINTS], EvalError> {
+        Ok(self.joints[t.min(self.joints.len() - 1)])
+    }
+}
+
+/// holosoma's dance policy on its own baked clip (the paper's external-tracker rows).
+#[derive(Debug)]
+pub struct ExternalDance<'a> {
+    policy: &'a ExternalPolicy,
+    last: [f32; NUM_JOINTS],
+}
+
+impl<'a> ExternalDance<'a> {
+    /// Case id of the policy's clip in the `dance` split.
+    pub const CASE: &'static str = cases::DANCE_ID;
+
+    pub fn new(policy: &'a ExternalPolicy) -> ExternalDance<'a> {
+        ExternalDance {
+            policy,
+            last: [0.0; NUM_JOINTS],
+        }
+    }
+}
+
+impl Controller for ExternalDance<'_> {
+    fn name(&self) -> String {
+        "holosoma dance policy (external)".into()
+    }
+    fn accepts(&self, case: &Case) -> bool {
+        case.id == Self::CASE
+    }
+    fn begin(&mut self, _case: &Case) -> Result<(), EvalError> {
+        self.last = [0.0; NUM_JOINTS];
+        Ok(())
+    }
+    fn act(
+        &mut self,
+        t: usize,
+        robot: &RobotState,
+        bodies: &[BodyState; NUM_BODIES],
+    ) -> Result<[f64; NUM_JOINTS], EvalError> {
+        let r = &self.policy.reference;
+        let t = t.min(r.frames() - 1);
+        let proprio = Proprioception {
+            q: robot.q,
+            qd: robot.qd,
+            base_ang_vel: robot.root_rot.inverse() * robot.root_ang_vel,
+            torso_rot: bodies[ANCHOR_BODY].pose.rotation,
+        };
+        let action = self
+            .policy
+            .act(&observation(&proprio, &self.last, r, t), t)?;
+        self.last = action;
+        Ok(action_to_targets(&action))
+    }
+}
+
+/// One case's outcome.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CaseResult {
+    pub split: String,
+    pub id: String,
+    pub metrics: CaseMetrics,
+    /// Share of the reference tracked before the first fall (a diagnostic, not in the main table).
+    pub completion: f64,
+    /// Mean absolute joint error over the 29 joints and all frames (rad, diagnostic).
+    pub joint_error_rad: f64,
+    #[serde(skip)]
+    pub reference: Clip,
+    #[serde(skip)]
+    pub execution: Clip,
+}
+
+/// Rolls `controller` out on `case` in robot 0 of `engine`.
+pub fn rollout(
+    engine: &mut dyn Engine,
+    model: &Model,
+    kin: &Kinematics,
+    controller: &mut dyn Controller,
+    case: &Case,
+) -> Result<CaseResult, EvalError> {
+    let control_hz = 1.0 / engine.config().control_dt();
+    let clip = case.clip.resample(control_hz);
+    // Onto the floor, reference and robot together (see the crate docs).
+    let start = RobotState::from_clip(&clip, 0);
+    let lowest = model.lowest_collider_z(&start.body_poses(kin));
+    let lift = Vector3::new(0.0, 0.0, -lowest);
+    let mut reference = clip.clone();
+    reference.root_pos.iter_mut().for_each(|p| *p += lift);
+    let mut state = RobotState::from_clip(&reference, 0);
+    state.root_pos = reference.root_pos[0];
+    engine.reset(0, &state);
+    controller.begin(case)?;
+
+    let frames = reference.frames();
+    let mut exec = Clip {
+        fps: control_hz,
+        root_pos: Vec::with_capacity(frames),
+        root_rot: Vec::with_capacity(frames),
+        joints: Vec::with_capacity(frames),
+        scene: Vec::new(),
+    };
+    let (mut ref_traj, mut exec_traj) = (Trajectory::new(control_hz), Trajectory::new(control_hz));
+    let mut joint_error = 0.0;
+    for (t, ref_poses) in reference.body_poses(kin).iter().enumerate() {
+        let robot = engine.robot_state(0);
+        let bodies = engine.body_states(0);
+        ref_traj.push_poses(ref_poses);
+        exec_traj.push_poses(&bodies.map(|b| b.pose));
+        exec.root_pos.push(robot.root_pos);
+        exec.root_rot.push(robot.root_rot);
+        exec.joints.push(robot.q);
+        joint_error += (0..NUM_JOINTS)
+            .map(|j| (robot.q[j] - reference.joints[t][j]).abs())
+            .sum::<f64>()
+            / NUM_JOINTS as f64;
+        if t + 1 < frames {
+            let targets = controller.act(t, &robot, &bodies)?;
+            engine.set_targets(0, &targets);
+            engine.step();
+        }
+    }
+    let metrics = gentrack_metrics::evaluate(
+        &ref_traj.resample(protocol::EXPORT_FPS),
+        &exec_traj.resample(protocol::EXPORT_FPS),
+    )
+    .map_err(|source| EvalError::Metrics {
+        case: case.id.clone(),
+        source,
+    })?;
+    let completion = metrics
+        .first_fall_frame
+        .map_or(1.0, |f| f as f64 / metrics.frames.max(1) as f64);
+    Ok(CaseResult {
+        split: case.split.clone(),
+        id: case.id.clone(),
+        metrics,
+        completion,
+        joint_error_rad: joint_error / frames.max(1) as f64,
+        reference: reference.resample(protocol::EXPORT_FPS),
+        execution: exec.resample(protocol::EXPORT_FPS),
+    })
+}
+
+/// Every case a controller accepts, pooled per split and over all.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Report {
+    pub controller: String,
+    pub engine: String,
+    pub cases: Vec<CaseResult>,
+    pub splits: BTreeMap<String, Summary>,
+    pub all: Summary,
+    /// Cases the controller cannot run (the external policy off its own clip).
+    pub skipped: Vec<String>,
+}
+
+/// Runs `controller` on every case it accepts; `progress` is called after each case.
+pub fn evaluate(
+    engine: &mut dyn Engine,
+    model: &Model,
+    controller: &mut dyn Controller,
+    cases: &[Case],
+    progress: &mut dyn FnMut(&CaseResult),
+) -> Result<Report, EvalError> {
+    let kin = Kinematics::new(model);
+    let mut results = Vec::new();
+    let mut skipped = Vec::new();
+    let mut per_split: BTreeMap<String, Pooled> = BTreeMap::new();
+    let mut all = Pooled::default();
+    for case in cases {
+        if !controller.accepts(case) {
+            skipped.push(format!("{}/{}", case.split, case.id));
+            continue;
+        }
+        let r = rollout(engine, model, &kin, controller, case)?;
+        per_split
+            .entry(r.split.clone())
+            .or_default()
+            .add(&r.metrics);
+        all.add(&r.metrics);
+        progress(&r);
+        results.push(r);
+    }
+    Ok(Report {
+        controller: controller.name(),
+        engine: engine.name().to_owned(),
+        cases: results,
+        splits: per_split
+            .into_iter()
+            .map(|(k, p)| (k, p.summary()))
+            .collect(),
+        all: all.summary(),
+        skipped,
+    })
+}
+
+impl Report {
+    /// The main table in Markdown: one row per split and the pooled row.
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "{} ({})\n\n| split | cases | frames | SR (%) | MPJPE (mm) | E_g (mm) | MPJVE (m/s) | RootVelErr (m/s) |\n|---|---|---|---|---|---|---|---|\n",
+            self.controller, self.engine
+        );
+        let row = |name: &str, x: &Summary| {
+            format!(
+                "| {name} | {} | {} | {:.1} | {:.1} | {:.1} | {:.3} | {:.3} |\n",
+                x.cases,
+                x.frames,
+                x.sr_percent,
+                x.mpjpe_mm,
+                x.e_g_mm,
+                x.mpjve_mps,
+                x.root_vel_err_mps
+            )
+        };
+        for (name, x) in &self.splits {
+            s += &row(name, x);
+        }
+        s += &row("all (frame-micro)", &self.all);
+        s
+    }
+
+    /// One MCAP per case with the reference and the execution as two tracks, under
+    /// `dir/<split>/<case id with / as __>.mcap`.
+    pub fn write_recordings(&self, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
+        use gentrack_motion::formats::{Rgba, write_mcap_tracks};
+        let mut written = Vec::new();
+        for c in &self.cases {
+            let folder = dir.join(&c.split);
+            std::fs::create_dir_all(&folder).map_err(|source| EvalError::Io {
+                path: folder.clone(),
+                source,
+            })?;
+            let path = folder.join(format!("{}.mcap", c.id.replace('/', "__")));
+            let metadata = BTreeMap::from([
+                ("controller".to_owned(), self.controller.clone()),
+                ("engine".to_owned(), self.engine.clone()),
+                ("case".to_owned(), c.id.clone()),
+            ]);
+            write_mcap_tracks(
+                &[
+                    (&c.reference, "reference", Rgba(0.2, 0.6, 1.0, 0.6)),
+                    (&c.execution, "execution", Rgba(1.0, 0.5, 0.1, 1.0)),
+                ],
+                &path,
+                &metadata,
+            )?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,110 @@
+//! `gentrack eval tracker`: a controller on frozen splits, measured as the paper's protocol says.
+
+use std::path::Path;
+
+use anyhow::Context;
+use gentrack_engines::{EngineKind, EngineSpec};
+use gentrack_eval::{Controller, ExternalDance, HoldReference, load_cases};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::SimConfig;
+use gentrack_splits::{Split, SplitSet};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::cli::EvalTrackerArgs;
+
+pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
+    let set = SplitSet::committed()?;
+    let loaded: Vec<Split>;
+    let splits: Vec<&Split> = if args.split.is_empty() {
+        set.test_splits().collect()
+    } else {
+        loaded = args
+            .split
+            .iter()
+            .map(|s| {
+                if s.ends_with(".toml") {
+                    Ok(Split::load(Path::new(s))?)
+                } else {
+                    Ok(set.get(s)?.clone())
+                }
+            })
+            .collect::<anyhow::Result<_>>()?;
+        loaded.iter().collect()
+    };
+    let library = super::motions::open(&args.library)?;
+    let model = Model::load_g1()?;
+    let kin = Kinematics::new(&model);
+    let mut policy = None;
+    if args.controller == "external" {
+        policy = Some(gentrack_extpolicy::ExternalPolicy::load_dance()?);
+    }
+    let cases = load_cases(&splits, &library, &mut policy, &kin).context(
+        "loading the splits' references (the library needs `gentrack motions import --registry`)",
+    )?;
+    let mut pd = HoldReference::default();
+    let mut external;
+    let controller: &mut dyn Controller = match args.controller.as_str() {
+        "pd" => &mut pd,
+        "external" => {
+            external = ExternalDance::new(policy.as_ref().expect("loaded for external"));
+            &mut external
+        }
+        other => anyhow::bail!("--controller: unknown controller `{other}` (pd or external)"),
+    };
+    let kind: EngineKind = args.engine.parse()?;
+    let mut engine = EngineSpec::new(kind, SimConfig::default()).build(&model)?;
+
+    let runnable = cases.iter().filter(|c| controller.accepts(c)).count();
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(runnable as u64).with_style(
+            ProgressStyle::with_template("eval [{bar:40}] {pos}/{len} {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        )
+    };
+    let report = gentrack_eval::evaluate(engine.as_mut(), &model, controller, &cases, &mut |r| {
+        bar.set_message(r.id.clone());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+
+    let json = serde_json::to_value(&report)?;
+    if let Some(out) = &args.out {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        report.write_recordings(out)?;
+        gentrack_atomic::write_bytes(&out.join("report.md"), report.markdown().as_bytes())?;
+        gentrack_atomic::write_bytes(
+            &out.join("report.json"),
+            serde_json::to_string_pretty(&json)?.as_bytes(),
+        )?;
+    }
+    if args.json {
+        super::print_json(&json);
+        return Ok(());
+    }
+    print!("{}", report.markdown());
+    if !report.skipped.is_empty() {
+        println!(
+            "\nskipped {} case(s) this controller cannot run: {}",
+            report.skipped.len(),
+            report.skipped.join(", ")
+        );
+    }
+    println!("\nper case (diagnostics apart from the table: completion, mean joint error):");
+    for c in &report.cases {
+        println!(
+            "  {:<18} {:<48} {:>5} frames  {}  MPJPE {:>6.1} mm  E_g {:>7.1} mm  completion {:>5.1} %  joints {:.3} rad",
+            c.split,
+            c.id,
+            c.metrics.frames,
+            if c.metrics.fell { "FELL" } else { "ok  " },
+            c.metrics.mpjpe_mm(),
+            c.metrics.e_g_mm(),
+            100.0 * c.completion,
+            c.joint_error_rad
+        );
+    }
+    Ok(())
+}
