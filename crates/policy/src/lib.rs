@@ -32,6 +32,16 @@ pub enum PolicyError {
 
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
+/// The device networks run on: CUDA 0 when built with the `cuda` feature and one is present,
+/// else the CPU.
+pub fn candle_device() -> Device {
+    #[cfg(feature = "cuda")]
+    if let Ok(d) = Device::new_cuda(0) {
+        return d;
+    }
+    Device::Cpu
+}
+
 /// Network sizes.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NetConfig {

@@ -1,0 +1,515 @@
+//! The tracking task of SPEC.md section 4 (BeyondMimic's MDP) as a batch of environments
+//! ([`gentrack_ppo::VecEnv`]) over any physics [`Engine`]: many references at once, each robot
+//! tracking its own clip from a sampled start.
+//!
+//! - [`Pool`]: the references at the control rate with FK body poses and finite-difference
+//!   velocities, precomputed once.
+//! - Observation (actor): the command, i.e. for each of [`task::COMMAND_STEPS`] future frames the
+//!   reference joint positions and velocities and the reference anchor (torso) pose relative to the
+//!   robot's anchor, position in its yaw frame and orientation as a 6-D rotation; then
+//!   proprioception: pelvis angular velocity (pelvis frame), projected gravity, joint positions
+//!   minus default, joint velocities, last action. The critic also sees the 14 tracked bodies'
+//!   poses in the anchor frame (privileged).
+//! - Rewards, terminations, reset noise and adaptive start sampling: [`task`], one table. Rewards
+//!   are summed as IsaacLab's manager does, each term times the control step (0.02 s).
+//! - Actions: PD targets `default + action_scale * a` (SPEC.md section 2), raw actions clipped to
+//!   +-100.
+//!
+//! Not yet randomised (domain randomisation of SPEC.md section 4 needs per-robot friction and mass
+//! in the engine interface): friction, default joint offsets, torso centre of mass, pushes.
+
+pub mod task;
+
+use std::collections::BTreeMap;
+
+use gentrack_motion::Clip;
+use gentrack_policy::{Layout, Noise};
+use gentrack_ppo::{StepResult, VecEnv};
+use gentrack_robot::constants::{
+    ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES, default_pose,
+};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::{Engine, RobotState};
+use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
+
+use crate::task::Kernel;
+
+/// Bodies whose ground contact is expected (ankle-roll and wrist-yaw links).
+const CONTACT_ALLOWED: [usize; 4] = [6, 12, 22, 29];
+/// Bodies whose height error ends an episode (the same end effectors).
+const END_EFFECTORS: [usize; 4] = [6, 12, 22, 29];
+
+pub const ACTOR_OBS: usize = task::COMMAND_STEPS.len() * (2 * NUM_JOINTS + 9) + 6 + 3 * NUM_JOINTS;
+pub const CRITIC_OBS: usize = ACTOR_OBS + TRACKED_BODIES.len() * 9;
+
+/// Raw actions are clipped to this before they become targets.
+pub const ACTION_CLIP: f32 = 100.0;
+
+/// One reference at the control rate.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    pub id: String,
+    pub fps: f64,
+    pub q: Vec<[f64; NUM_JOINTS]>,
+    pub qd: Vec<[f64; NUM_JOINTS]>,
+    pub poses: Vec<[Isometry3<f64>; NUM_BODIES]>,
+    pub lin_vel: Vec<[Vector3<f64>; NUM_BODIES]>,
+    pub ang_vel: Vec<[Vector3<f64>; NUM_BODIES]>,
+    pub clip: Clip,
+}
+
+impl Reference {
+    pub fn new(id: &str, clip: &Clip, control_hz: f64, kin: &Kinematics) -> Reference {
+        let clip = clip.resample(control_hz);
+        let n = clip.frames();
+        let poses = clip.body_poses(kin);
+        let span = |t: usize| ((t.saturating_sub(1)), (t + 1).min(n - 1));
+        let mut lin_vel = Vec::with_capacity(n);
+        let mut ang_vel = Vec::with_capacity(n);
+        let mut qd = Vec::with_capacity(n);
+        for t in 0..n {
+            let (a, b) = span(t);
+            let dt = ((b - a) as f64 / control_hz).max(1e-9);
+            lin_vel.push(std::array::from_fn(|k| {
+                (poses[b][k].translation.vector - poses[a][k].translation.vector) / dt
+            }));
+            ang_vel.push(std::array::from_fn(|k| {
+                (poses[b][k].rotation * poses[a][k].rotation.inverse()).scaled_axis() / dt
+            }));
+            qd.push(std::array::from_fn(|j| {
+                (clip.joints[b][j] - clip.joints[a][j]) / dt
+            }));
+        }
+        Reference {
+            id: id.to_owned(),
+            fps: control_hz,
+            q: clip.joints.clone(),
+            qd,
+            poses,
+            lin_vel,
+            ang_vel,
+            clip,
+        }
+    }
+
+    pub fn frames(&self) -> usize {
+        self.q.len()
+    }
+}
+
+/// The references a tracker trains on, with the adaptive start sampler's bins over them.
+#[derive(Debug, Clone)]
+pub struct Pool {
+    pub references: Vec<Reference>,
+    /// (reference, first frame, frames) of every sampling bin.
+    bins: Vec<(usize, usize, usize)>,
+    failure: Vec<f64>,
+}
+
+impl Pool {
+    pub fn new(references: Vec<Reference>) -> Pool {
+        let mut bins = Vec::new();
+        for (r, reference) in references.iter().enumerate() {
+            let width = ((task::SAMPLING_BIN_S * reference.fps).round() as usize).max(1);
+            // A start needs at least one step before the reference ends.
+            let usable = reference.frames().saturating_sub(1).max(1);
+            let mut start = 0;
+            while start < usable {
+                bins.push((r, start, width.min(usable - start)));
+                start += width;
+            }
+        }
+        let failure = vec![0.0; bins.len()];
+        Pool {
+            references,
+            bins,
+            failure,
+        }
+    }
+
+    pub fn bins(&self) -> usize {
+        self.bins.len()
+    }
+
+    /// A start: (bin, reference, frame), from the failure-weighted mix of SPEC.md section 4.
+    fn sample(&self, noise: &mut Noise) -> (usize, usize, usize) {
+        let n = self.bins.len();
+        let total: f64 = self.failure.iter().sum();
+        let u = noise.unit();
+        let bin = if total <= 0.0 || u < task::SAMPLING_UNIFORM {
+            ((noise.unit() * n as f64) as usize).min(n - 1)
+        } else {
+            let mut x = noise.unit() * total;
+            let mut pick = n - 1;
+            for (b, f) in self.failure.iter().enumerate() {
+                if x < *f {
+                    pick = b;
+                    break;
+                }
+                x -= f;
+            }
+            pick
+        };
+        let (r, start, width) = self.bins[bin];
+        let frame = start + ((noise.unit() * width as f64) as usize).min(width - 1);
+        (bin, r, frame)
+    }
+
+    /// Folds an episode's outcome into its start bin's failure EMA.
+    fn record(&mut self, bin: usize, failed: bool) {
+        let a = task::SAMPLING_EMA;
+        self.failure[bin] = (1.0 - a) * self.failure[bin] + a * f64::from(u8::from(failed));
+    }
+}
+
+/// The layout a tracker checkpoint is made for: what the observation and action numbers mean.
+pub fn layout() -> Layout {
+    let names: Vec<&str> = JOINTS.iter().map(|j| j.name).collect();
+    let join = |v: Vec<String>| v.join(",");
+    Layout::from([
+        ("joints".to_owned(), names.join(",")),
+        (
+            "kp".to_owned(),
+            join(
+                JOINTS
+                    .iter()
+                    .map(|j| format!("{:.6}", j.motor.kp()))
+                    .collect(),
+            ),
+        ),
+        (
+            "kd".to_owned(),
+            join(
+                JOINTS
+                    .iter()
+                    .map(|j| format!("{:.6}", j.motor.kd()))
+                    .collect(),
+            ),
+        ),
+        (
+            "action_scale".to_owned(),
+            join(
+                JOINTS
+                    .iter()
+                    .map(|j| format!("{:.6}", j.motor.action_scale()))
+                    .collect(),
+            ),
+        ),
+        (
+            "default_pose".to_owned(),
+            join(JOINTS.iter().map(|j| format!("{:.6}", j.default)).collect()),
+        ),
+        (
+            "actor_observation".to_owned(),
+            format!(
+                "command steps {:?} x (joint_pos 29, joint_vel 29, anchor_pos_yaw 3, anchor_rot6 6), base_ang_vel 3, projected_gravity 3, joint_pos-default 29, joint_vel 29, last_action 29 = {ACTOR_OBS}",
+                task::COMMAND_STEPS
+            ),
+        ),
+        (
+            "critic_observation".to_owned(),
+            format!(
+                "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) = {CRITIC_OBS}",
+                TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
+            ),
+        ),
+        ("anchor".to_owned(), BODY_NAMES[ANCHOR_BODY].to_owned()),
+        ("control_hz".to_owned(), "50".to_owned()),
+    ])
+}
+
+fn yaw(q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let x = q * Vector3::x();
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x))
+}
+
+fn rot6(q: &UnitQuaternion<f64>, out: &mut Vec<f32>) {
+    let m: Rotation3<f64> = q.to_rotation_matrix();
+    for c in 0..2 {
+        for r in 0..3 {
+            out.push(m[(r, c)] as f32);
+        }
+    }
+}
+
+fn kernel(k: Kernel, err: f64) -> f64 {
+    k.weight * (-err / (k.sigma * k.sigma)).exp()
+}
+
+/// One robot's episode.
+#[derive(Debug, Clone)]
+struct Slot {
+    reference: usize,
+    frame: usize,
+    bin: usize,
+    last_action: [f32; NUM_JOINTS],
+}
+
+/// The batch of tracking environments.
+pub struct TrackingEnv {
+    engine: Box<dyn Engine>,
+    pub pool: Pool,
+    kin: Kinematics,
+    model: Model,
+    slots: Vec<Slot>,
+    noise: Noise,
+    default: [f64; NUM_JOINTS],
+    scale: [f64; NUM_JOINTS],
+    soft: [(f64, f64); NUM_JOINTS],
+    dt: f64,
+}
+
+impl std::fmt::Debug for TrackingEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrackingEnv")
+            .field("robots", &self.slots.len())
+            .field("references", &self.pool.references.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl TrackingEnv {
+    /// Every robot of `engine` starts on a sampled reference frame.
+    pub fn new(engine: Box<dyn Engine>, model: &Model, pool: Pool, seed: u64) -> TrackingEnv {
+        assert!(!pool.references.is_empty(), "a pool needs a reference");
+        let n = engine.num_envs();
+        let dt = engine.config().control_dt();
+        let mut env = TrackingEnv {
+            engine,
+            pool,
+            kin: Kinematics::new(model),
+            model: model.clone(),
+            slots: Vec::with_capacity(n),
+            noise: Noise::new(seed),
+            default: default_pose(),
+            scale: JOINTS.map(|j| j.motor.action_scale()),
+            soft: JOINTS.map(|j| j.soft_limits()),
+            dt,
+        };
+        for e in 0..n {
+            let slot = env.start(e);
+            env.slots.push(slot);
+        }
+        env
+    }
+
+    pub fn engine(&self) -> &dyn Engine {
+        self.engine.as_ref()
+    }
+
+    /// PD targets for raw actions.
+    pub fn targets(&self, action: &[f32]) -> [f64; NUM_JOINTS] {
+        std::array::from_fn(|j| {
+            self.default[j] + self.scale[j] * action[j].clamp(-ACTION_CLIP, ACTION_CLIP) as f64
+        })
+    }
+
+    /// Reference-state initialisation with noise at a sampled start; returns the new episode.
+    fn start(&mut self, e: usize) -> Slot {
+        let (bin, r, frame) = self.pool.sample(&mut self.noise);
+        let reference = &self.pool.references[r];
+        let mut state = RobotState::from_clip(&reference.clip, frame);
+        let mut u = |h: f64| (2.0 * self.noise.unit() - 1.0) * h;
+        state.root_pos.x += u(task::RESET_XY_M);
+        state.root_pos.y += u(task::RESET_XY_M);
+        state.root_pos.z += u(task::RESET_Z_M);
+        let tilt = UnitQuaternion::from_euler_angles(
+            u(task::RESET_ROLL_PITCH_RAD),
+            u(task::RESET_ROLL_PITCH_RAD),
+            u(task::RESET_YAW_RAD),
+        );
+        state.root_rot = tilt * state.root_rot;
+        for (q, spec) in state.q.iter_mut().zip(JOINTS.iter()) {
+            *q = (*q + u(task::RESET_JOINT_RAD)).clamp(spec.lower, spec.upper);
+        }
+        // Never start inside the floor.
+        let lowest = self.model.lowest_collider_z(&state.body_poses(&self.kin));
+        if lowest < 0.0 {
+            state.root_pos.z -= lowest;
+        }
+        self.engine.reset(e, &state);
+        Slot {
+            reference: r,
+            frame,
+            bin,
+            last_action: [0.0; NUM_JOINTS],
+        }
+    }
+
+    fn observe_one(&self, e: usize, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
+        let slot = &self.slots[e];
+        let reference = &self.pool.references[slot.reference];
+        let robot = self.engine.robot_state(e);
+        let bodies = self.engine.body_states(e);
+        let anchor = bodies[ANCHOR_BODY].pose;
+        let anchor_yaw_inv = yaw(&anchor.rotation).inverse();
+        let start = actor.len();
+        let last = reference.frames() - 1;
+        for k in task::COMMAND_STEPS {
+            let f = (slot.frame + k).min(last);
+            actor.extend(reference.q[f].iter().map(|x| *x as f32));
+            actor.extend(reference.qd[f].iter().map(|x| *x as f32));
+            let ref_anchor = reference.poses[f][ANCHOR_BODY];
+            let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
+            actor.extend([d.x as f32, d.y as f32, d.z as f32]);
+            rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), actor);
+        }
+        let w = robot.root_rot.inverse() * robot.root_ang_vel;
+        let g = robot.root_rot.inverse() * -Vector3::z();
+        actor.extend([
+            w.x as f32, w.y as f32, w.z as f32, g.x as f32, g.y as f32, g.z as f32,
+        ]);
+        actor.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - self.default[j]) as f32));
+        actor.extend(robot.qd.iter().map(|x| *x as f32));
+        actor.extend(slot.last_action);
+        debug_assert_eq!(actor.len() - start, ACTOR_OBS);
+        critic.extend_from_slice(&actor[start..]);
+        let anchor_inv = anchor.inverse();
+        for b in TRACKED_BODIES {
+            let p = anchor_inv * bodies[b].pose;
+            let t = p.translation.vector;
+            critic.extend([t.x as f32, t.y as f32, t.z as f32]);
+            rot6(&p.rotation, critic);
+        }
+    }
+
+    /// Rewards (per term) and termination of robot `e` after its step into `slot.frame`.
+    fn judge(&self, e: usize, action: &[f32], terms: &mut BTreeMap<String, f64>) -> (f64, bool) {
+        let slot = &self.slots[e];
+        let reference = &self.pool.references[slot.reference];
+        let f = slot.frame.min(reference.frames() - 1);
+        let robot = self.engine.robot_state(e);
+        let bodies = self.engine.body_states(e);
+        let contacts = self.engine.contacts(e);
+        let ref_poses = &reference.poses[f];
+        let (ra, aa) = (&ref_poses[ANCHOR_BODY], &bodies[ANCHOR_BODY].pose);
+        // BeyondMimic's relative reference: the reference turned by the anchors' yaw difference
+        // and moved onto the robot's anchor in x, y (keeping its own height).
+        let delta = yaw(&(aa.rotation * ra.rotation.inverse()));
+        let mut base = aa.translation.vector;
+        base.z = ra.translation.z;
+        let n = TRACKED_BODIES.len() as f64;
+        let (mut pos, mut ori, mut lin, mut ang) = (0.0, 0.0, 0.0, 0.0);
+        for b in TRACKED_BODIES {
+            let rel = base + delta * (ref_poses[b].translation.vector - ra.translation.vector);
+            pos += (rel - bodies[b].pose.translation.vector).norm_squared() / n;
+            ori += (delta * ref_poses[b].rotation)
+                .angle_to(&bodies[b].pose.rotation)
+                .powi(2)
+                / n;
+            lin += (reference.lin_vel[f][b] - bodies[b].lin_vel).norm_squared() / n;
+            ang += (reference.ang_vel[f][b] - bodies[b].ang_vel).norm_squared() / n;
+        }
+        let rate: f64 = action
+            .iter()
+            .zip(&slot.last_action)
+            .map(|(a, p)| ((*a - *p) as f64).powi(2))
+            .sum();
+        let limits: f64 = (0..NUM_JOINTS)
+            .map(|j| {
+                let (lo, hi) = self.soft[j];
+                (lo - robot.q[j]).max(0.0) + (robot.q[j] - hi).max(0.0)
+            })
+            .sum();
+        let undesired = (0..NUM_BODIES)
+            .filter(|b| !CONTACT_ALLOWED.contains(b))
+            .filter(|b| contacts.body_force[*b] > task::UNDESIRED_CONTACT_N)
+            .count() as f64;
+        let values = [
+            (
+                "anchor_pos",
+                kernel(
+                    task::ANCHOR_POS,
+                    (ra.translation.vector - aa.translation.vector).norm_squared(),
+                ),
+            ),
+            (
+                "anchor_ori",
+                kernel(task::ANCHOR_ORI, ra.rotation.angle_to(&aa.rotation).powi(2)),
+            ),
+            ("body_pos", kernel(task::BODY_POS, pos)),
+            ("body_ori", kernel(task::BODY_ORI, ori)),
+            ("body_lin_vel", kernel(task::BODY_LIN_VEL, lin)),
+            ("body_ang_vel", kernel(task::BODY_ANG_VEL, ang)),
+            ("action_rate", task::ACTION_RATE_WEIGHT * rate),
+            ("joint_limit", task::JOINT_LIMIT_WEIGHT * limits),
+            (
+                "undesired_contacts",
+                task::UNDESIRED_CONTACT_WEIGHT * undesired,
+            ),
+        ];
+        let mut reward = 0.0;
+        for (name, v) in values {
+            let v = v * self.dt;
+            reward += v;
+            *terms.entry(name.to_owned()).or_insert(0.0) += v;
+        }
+        let gz = |q: &UnitQuaternion<f64>| (q.inverse() * -Vector3::z()).z;
+        let fell = (ra.translation.z - aa.translation.z).abs() > task::ANCHOR_HEIGHT_ERROR_M
+            || (gz(&ra.rotation) - gz(&aa.rotation)).abs() > task::GRAVITY_Z_ERROR
+            || END_EFFECTORS.iter().any(|b| {
+                (ref_poses[*b].translation.z - bodies[*b].pose.translation.z).abs()
+                    > task::END_EFFECTOR_HEIGHT_ERROR_M
+            });
+        (reward, fell)
+    }
+}
+
+impl VecEnv for TrackingEnv {
+    fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+    fn actor_obs_dim(&self) -> usize {
+        ACTOR_OBS
+    }
+    fn critic_obs_dim(&self) -> usize {
+        CRITIC_OBS
+    }
+    fn action_dim(&self) -> usize {
+        NUM_JOINTS
+    }
+
+    fn observe(&mut self, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
+        actor.clear();
+        critic.clear();
+        for e in 0..self.slots.len() {
+            self.observe_one(e, actor, critic);
+        }
+    }
+
+    fn step(&mut self, actions: &[f32]) -> StepResult {
+        let n = self.slots.len();
+        for e in 0..n {
+            let targets = self.targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
+            self.engine.set_targets(e, &targets);
+        }
+        self.engine.step();
+        let mut out = StepResult {
+            reward: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            terms: BTreeMap::new(),
+        };
+        for e in 0..n {
+            self.slots[e].frame += 1;
+            let action = &actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS];
+            let (reward, fell) = self.judge(e, action, &mut out.terms);
+            out.reward[e] = reward as f32;
+            let slot = &mut self.slots[e];
+            slot.last_action = std::array::from_fn(|j| action[j].clamp(-ACTION_CLIP, ACTION_CLIP));
+            let end = slot.frame + 1 >= self.pool.references[slot.reference].frames();
+            out.terminated[e] = fell;
+            out.truncated[e] = end && !fell;
+            if fell || end {
+                let bin = slot.bin;
+                self.pool.record(bin, fell);
+                let fresh = self.start(e);
+                self.slots[e] = fresh;
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,64 @@
+//! The numbers of the tracking task (SPEC.md section 4), cited once: reward weights and sigmas,
+//! termination thresholds, reset noise, adaptive sampling, and the command's future frames.
+
+/// One `w * exp(-err / sigma^2)` term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kernel {
+    pub weight: f64,
+    pub sigma: f64,
+}
+
+pub const ANCHOR_POS: Kernel = Kernel {
+    weight: 0.5,
+    sigma: 0.3,
+};
+pub const ANCHOR_ORI: Kernel = Kernel {
+    weight: 0.5,
+    sigma: 0.4,
+};
+pub const BODY_POS: Kernel = Kernel {
+    weight: 1.0,
+    sigma: 0.3,
+};
+pub const BODY_ORI: Kernel = Kernel {
+    weight: 1.0,
+    sigma: 0.4,
+};
+pub const BODY_LIN_VEL: Kernel = Kernel {
+    weight: 1.0,
+    sigma: 1.0,
+};
+// SPEC.md (and BeyondMimic) write 3.14, not pi.
+#[allow(clippy::approx_constant)]
+pub const BODY_ANG_VEL: Kernel = Kernel {
+    weight: 1.0,
+    sigma: 3.14,
+};
+/// Weight of `sum (a - a_prev)^2`.
+pub const ACTION_RATE_WEIGHT: f64 = -0.1;
+/// Weight of the summed excursion beyond the joints' soft limits (rad).
+pub const JOINT_LIMIT_WEIGHT: f64 = -10.0;
+/// Weight of the number of bodies other than ankle-roll and wrist-yaw links pushed by more than
+/// [`UNDESIRED_CONTACT_N`].
+pub const UNDESIRED_CONTACT_WEIGHT: f64 = -0.1;
+pub const UNDESIRED_CONTACT_N: f64 = 1.0;
+
+/// Training terminations.
+pub const ANCHOR_HEIGHT_ERROR_M: f64 = 0.25;
+pub const GRAVITY_Z_ERROR: f64 = 0.8;
+pub const END_EFFECTOR_HEIGHT_ERROR_M: f64 = 0.25;
+
+/// Reference-state initialisation noise (uniform half-ranges).
+pub const RESET_XY_M: f64 = 0.05;
+pub const RESET_Z_M: f64 = 0.01;
+pub const RESET_ROLL_PITCH_RAD: f64 = 0.1;
+pub const RESET_YAW_RAD: f64 = 0.2;
+pub const RESET_JOINT_RAD: f64 = 0.1;
+
+/// Adaptive start sampling: bin width (s), failure EMA rate, uniform share.
+pub const SAMPLING_BIN_S: f64 = 1.0;
+pub const SAMPLING_EMA: f64 = 0.1;
+pub const SAMPLING_UNIFORM: f64 = 0.1;
+
+/// Future reference frames in the command, in control steps (ProtoMotions' G1 choice).
+pub const COMMAND_STEPS: [usize; 4] = [1, 2, 4, 8];

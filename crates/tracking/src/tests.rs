@@ -1,0 +1,128 @@
+use super::*;
+use gentrack_policy::{ActorCritic, NetConfig};
+use gentrack_ppo::{Ppo, PpoConfig};
+use gentrack_sim::SimConfig;
+use gentrack_sim_rapier::RapierEngine;
+
+fn model() -> Model {
+    Model::load_g1().expect("G1 model (run deploy/setup.sh)")
+}
+
+/// The default pose held on the floor for `seconds`.
+fn standing(model: &Model, seconds: f64) -> Reference {
+    let kin = Kinematics::new(model);
+    let q = default_pose();
+    let lowest = model.lowest_collider_z(&kin.body_poses(&Isometry3::identity(), &q));
+    let frames = (seconds * 50.0) as usize + 1;
+    let clip = Clip {
+        fps: 50.0,
+        root_pos: vec![Vector3::new(0.0, 0.0, -lowest); frames],
+        root_rot: vec![UnitQuaternion::identity(); frames],
+        joints: vec![q; frames],
+        scene: Vec::new(),
+    };
+    Reference::new("stand", &clip, 50.0, &kin)
+}
+
+fn env(model: &Model, robots: usize, seconds: f64, seed: u64) -> TrackingEnv {
+    let cfg = SimConfig {
+        num_envs: robots,
+        ..SimConfig::default()
+    };
+    let engine = Box::new(RapierEngine::new(model, cfg).unwrap());
+    TrackingEnv::new(
+        engine,
+        model,
+        Pool::new(vec![standing(model, seconds)]),
+        seed,
+    )
+}
+
+#[test]
+fn observations_have_the_layouts_sizes_and_a_robot_on_its_reference_scores_high() {
+    let model = model();
+    let mut e = env(&model, 2, 2.0, 1);
+    let (mut a, mut c) = (Vec::new(), Vec::new());
+    e.observe(&mut a, &mut c);
+    assert_eq!((a.len(), c.len()), (2 * ACTOR_OBS, 2 * CRITIC_OBS));
+    assert!(layout()["actor_observation"].ends_with(&ACTOR_OBS.to_string()));
+    // Put robot 0 exactly on its reference frame and judge it with a zero action.
+    let r = &e.pool.references[0];
+    let state = RobotState::from_clip(&r.clip, 10);
+    e.engine.reset(0, &state);
+    e.slots[0].frame = 10;
+    e.slots[0].last_action = [0.0; NUM_JOINTS];
+    let mut terms = BTreeMap::new();
+    let (reward, fell) = e.judge(0, &[0.0; NUM_JOINTS], &mut terms);
+    assert!(!fell);
+    // The six tracking kernels are at their maxima (weights 0.5 + 0.5 + 4 x 1, times 0.02 s).
+    assert!((reward - 5.0 * 0.02).abs() < 1e-3, "{reward} {terms:?}");
+    // 30 cm lower is a fall.
+    let mut low = state.clone();
+    low.root_pos.z -= 0.3;
+    e.engine.reset(0, &low);
+    let (_, fell) = e.judge(0, &[0.0; NUM_JOINTS], &mut terms);
+    assert!(fell);
+}
+
+#[test]
+fn starts_favour_the_bins_that_fail() {
+    let model = model();
+    let mut pool = Pool::new(vec![standing(&model, 4.0)]);
+    assert_eq!(pool.bins(), 4);
+    for _ in 0..50 {
+        pool.record(2, true);
+    }
+    let mut noise = Noise::new(9);
+    let mut count = [0usize; 4];
+    for _ in 0..4000 {
+        count[pool.sample(&mut noise).0] += 1;
+    }
+    // 90 % on the failing bin, 10 % spread uniformly.
+    assert!(
+        count[2] > 3500 && count.iter().all(|c| *c > 50),
+        "{count:?}"
+    );
+}
+
+/// The learning check of the tracker issue: on one easy reference (standing), the return rises and
+/// the episodes lengthen. It starts from a standard deviation of 0.3, not the recipe's 1.0: at 1.0
+/// the action-rate penalty (-0.1 x 29 x 2 sigma^2 per second) outweighs every tracking term at
+/// first, and a run this short learns to end its episodes sooner (return -3.0 -> -1.1, length
+/// 40 -> 17 steps, measured) before the deviation has shrunk. Measured at 0.3: return 2.53 ->
+/// 2.95, length 50 -> 54 steps over 80 iterations of 16 robots (deterministic from the seeds).
+#[test]
+fn ppo_learns_to_stand_longer() {
+    let model = model();
+    let mut env = env(&model, 16, 10.0, 3);
+    let policy = ActorCritic::new(
+        NetConfig {
+            actor_obs: ACTOR_OBS,
+            critic_obs: CRITIC_OBS,
+            actions: NUM_JOINTS,
+            hidden: vec![128, 64],
+            init_std: 0.3,
+        },
+        &gentrack_policy::candle_device(),
+        3,
+    )
+    .unwrap();
+    let mut ppo = Ppo::new(policy, PpoConfig::default(), 3).unwrap();
+    let mut returns = Vec::new();
+    let mut lengths = Vec::new();
+    for _ in 0..80 {
+        let s = ppo.iterate(&mut env).unwrap();
+        if let (Some(r), Some(l)) = (s.mean_episode_return, s.mean_episode_length) {
+            returns.push(r);
+            lengths.push(l);
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let k = (returns.len() / 4).max(1);
+    let (r0, r1) = (mean(&returns[..k]), mean(&returns[returns.len() - k..]));
+    let (l0, l1) = (mean(&lengths[..k]), mean(&lengths[lengths.len() - k..]));
+    assert!(
+        r1 > r0 && l1 > l0,
+        "return {r0:.3} -> {r1:.3}, length {l0:.1} -> {l1:.1}"
+    );
+}
