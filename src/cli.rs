@@ -32,6 +32,49 @@ pub enum Command {
     /// The paper's evaluation protocol (SPEC.md section 6).
     #[command(subcommand)]
     Eval(EvalCommand),
+    /// Training.
+    #[command(subcommand)]
+    Train(TrainCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrainCommand {
+    /// PPO on a frozen training pool (SPEC.md section 4); resumes from `--out` if it exists.
+    Tracker(TrainTrackerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainTrackerArgs {
+    /// Training split (a `train` manifest of assets/splits).
+    #[arg(long, default_value = "base")]
+    pub pool: String,
+    /// Total environment steps (robots x 50 Hz steps), counting earlier stretches.
+    #[arg(long)]
+    pub budget: usize,
+    /// Checkpoint to write (and resume from).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robots simulated at once.
+    #[arg(long, default_value_t = 64)]
+    pub robots: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// rapier or mujoco.
+    #[arg(long, default_value = "rapier")]
+    pub engine: String,
+    /// Physics threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Iterations between checkpoints.
+    #[arg(long, default_value_t = 10)]
+    pub save_every: usize,
+    /// Hidden layer widths (default SPEC.md's 512,256,128).
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Option<Vec<usize>>,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -44,9 +87,12 @@ pub enum EvalCommand {
 #[derive(Debug, Args)]
 pub struct EvalTrackerArgs {
     /// Who tracks: `pd` (PD holding the reference joints) or `external` (holosoma's dance policy,
-    /// on its own clip only).
+    /// on its own clip only); ignored with `--ckpt`.
     #[arg(long, default_value = "pd")]
     pub controller: String,
+    /// A trained tracker checkpoint (`gentrack train tracker --out`).
+    #[arg(long)]
+    pub ckpt: Option<PathBuf>,
     /// Split names (assets/splits) or manifest paths; repeatable. Default: every test split.
     #[arg(long)]
     pub split: Vec<String>,

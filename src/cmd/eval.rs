@@ -43,7 +43,12 @@ pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
     )?;
     let mut pd = HoldReference::default();
     let mut external;
+    let mut tracker;
     let controller: &mut dyn Controller = match args.controller.as_str() {
+        _ if args.ckpt.is_some() => {
+            tracker = gentrack_eval::Tracker::load(args.ckpt.as_deref().expect("checked"), &model)?;
+            &mut tracker
+        }
         "pd" => &mut pd,
         "external" => {
             external = ExternalDance::new(policy.as_ref().expect("loaded for external"));

@@ -1,10 +1,12 @@
 //! One module per subcommand.
 
+mod curves;
 mod eval;
 mod motions;
 mod physics;
 mod robot;
 mod setup;
+mod train;
 
 use crate::cli::{Cli, Command};
 
@@ -16,6 +18,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim2sim(args) => physics::sim2sim(args),
         Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
+        Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
     }
 }
 

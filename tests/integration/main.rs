@@ -4,3 +4,4 @@
 mod cli;
 mod motions;
 mod physics;
+mod tracker;

@@ -229,44 +229,39 @@ fn corner_contacts(tree: &Tree, d: &Dynamics, c: &mut Constraints, mu: f64) {
     }
 }
 
-#[test]
-fn contacts_carry_the_weight_and_friction_stops_at_mu_g() {
+/// One step of the box from velocity `v` resting on its corners: the unconstrained update, then
+/// the contacts. Returns the new velocity and the solved rows.
+fn box_step(v: &[f64]) -> (Vec<f64>, Constraints) {
     let tree = box_tree();
     let g = Vector3::new(0.0, 0.0, -9.81);
-    let dt = 0.005;
     let mut d = Dynamics::new(&tree);
     let mut c = Constraints::new(6);
     let root = Isometry3::translation(0.0, 0.0, 0.05);
-    // At rest: the normal impulses sum to m g dt and nothing moves.
-    let mut v = vec![0.0; 6];
+    let mut v = v.to_vec();
     d.update(&tree, &root, &[], &v, &g);
     d.factor().unwrap();
-    let mut acc = d.bias.iter().map(|b| -b * dt).collect::<Vec<_>>();
-    d.solve(&mut acc);
-    for (vi, a) in v.iter_mut().zip(&acc) {
-        *vi += a;
-    }
-    corner_contacts(&tree, &d, &mut c, 0.5);
-    let stats = c.solve(&d, &mut v, 200, 1e-12);
-    let support: f64 = (0..4).map(|k| c.impulse(3 * k)).sum();
-    assert!(
-        (support - 2.0 * 9.81 * dt).abs() < 1e-9,
-        "{support} ({stats:?})"
-    );
-    assert!(v.iter().all(|x| x.abs() < 1e-9), "{v:?}");
-
-    // Sliding at 1 m/s along x: friction decelerates it by mu g per second.
-    let mut v = vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
-    d.update(&tree, &root, &[], &v, &g);
-    d.factor().unwrap();
-    let mut acc = d.bias.iter().map(|b| -b * dt).collect::<Vec<_>>();
+    let mut acc = d.bias.iter().map(|b| -b * BOX_DT).collect::<Vec<_>>();
     d.solve(&mut acc);
     for (vi, a) in v.iter_mut().zip(&acc) {
         *vi += a;
     }
     corner_contacts(&tree, &d, &mut c, 0.5);
     c.solve(&d, &mut v, 200, 1e-12);
-    assert!((v[3] - (1.0 - 0.5 * 9.81 * dt)).abs() < 1e-6, "{v:?}");
+    (v, c)
+}
+
+const BOX_DT: f64 = 0.005;
+
+#[test]
+fn contacts_carry_the_weight_and_friction_stops_at_mu_g() {
+    // At rest: the normal impulses sum to m g dt and nothing moves.
+    let (v, c) = box_step(&[0.0; 6]);
+    let support: f64 = (0..4).map(|k| c.impulse(3 * k)).sum();
+    assert!((support - 2.0 * 9.81 * BOX_DT).abs() < 1e-9, "{support}");
+    assert!(v.iter().all(|x| x.abs() < 1e-9), "{v:?}");
+    // Sliding at 1 m/s along x: friction decelerates it by mu g per second.
+    let (v, _) = box_step(&[0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+    assert!((v[3] - (1.0 - 0.5 * 9.81 * BOX_DT)).abs() < 1e-6, "{v:?}");
     assert!(v[5].abs() < 1e-9 && v[4].abs() < 1e-9, "{v:?}");
 }
 

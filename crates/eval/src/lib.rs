@@ -57,8 +57,9 @@ pub trait Controller {
     fn name(&self) -> String;
     /// Whether this controller can run `case` (the external policy only knows its own clip).
     fn accepts(&self, case: &Case) -> bool;
-    /// Called before a case's first step.
-    fn begin(&mut self, case: &Case) -> Result<(), EvalError>;
+    /// Called before a case's first step with the reference as it is run: at the control rate,
+    /// placed on the floor with the robot.
+    fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError>;
     /// PD targets for control step `t` of the case.
     fn act(
         &mut self,
@@ -81,8 +82,8 @@ impl Controller for HoldReference {
     fn accepts(&self, _case: &Case) -> bool {
         true
     }
-    fn begin(&mut self, case: &Case) -> Result<(), EvalError> {
-        self.joints = case.clip.joints.clone();
+    fn begin(&mut self, _case: &Case, reference: &Clip) -> Result<(), EvalError> {
+        self.joints = reference.joints.clone();
         Ok(())
     }
     fn act(
@@ -121,7 +122,7 @@ impl Controller for ExternalDance<'_> {
     fn accepts(&self, case: &Case) -> bool {
         case.id == Self::CASE
     }
-    fn begin(&mut self, _case: &Case) -> Result<(), EvalError> {
+    fn begin(&mut self, _case: &Case, _reference: &Clip) -> Result<(), EvalError> {
         self.last = [0.0; NUM_JOINTS];
         Ok(())
     }
@@ -144,6 +145,104 @@ impl Controller for ExternalDance<'_> {
             .act(&observation(&proprio, &self.last, r, t), t)?;
         self.last = action;
         Ok(action_to_targets(&action))
+    }
+}
+
+/// A trained tracker (`gentrack-policy` checkpoint for the `gentrack-tracking` layout), acting on
+/// its means: no exploration noise in evaluation.
+pub struct Tracker {
+    pub policy: gentrack_policy::ActorCritic,
+    pub label: String,
+    kin: Kinematics,
+    reference: Option<gentrack_tracking::Reference>,
+    last: [f32; NUM_JOINTS],
+    actor: Vec<f32>,
+    critic: Vec<f32>,
+}
+
+impl std::fmt::Debug for Tracker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Tracker")
+            .field("label", &self.label)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Tracker {
+    pub fn new(policy: gentrack_policy::ActorCritic, label: &str, model: &Model) -> Tracker {
+        Tracker {
+            policy,
+            label: label.to_owned(),
+            kin: Kinematics::new(model),
+            reference: None,
+            last: [0.0; NUM_JOINTS],
+            actor: Vec::new(),
+            critic: Vec::new(),
+        }
+    }
+
+    /// Loads a checkpoint, refusing one made for another observation or action layout.
+    pub fn load(path: &Path, model: &Model) -> Result<Tracker, EvalError> {
+        let ck = gentrack_policy::Checkpoint::load(
+            path,
+            &gentrack_tracking::layout(),
+            &gentrack_policy::candle_device(),
+        )
+        .map_err(|e| EvalError::Controller(e.to_string()))?;
+        Ok(Tracker::new(
+            ck.policy,
+            &format!("tracker {}", path.display()),
+            model,
+        ))
+    }
+}
+
+impl Controller for Tracker {
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+    fn accepts(&self, _case: &Case) -> bool {
+        true
+    }
+    fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError> {
+        self.reference = Some(gentrack_tracking::Reference::new(
+            &case.id,
+            reference,
+            reference.fps,
+            &self.kin,
+        ));
+        self.last = [0.0; NUM_JOINTS];
+        Ok(())
+    }
+    fn act(
+        &mut self,
+        t: usize,
+        robot: &RobotState,
+        bodies: &[BodyState; NUM_BODIES],
+    ) -> Result<[f64; NUM_JOINTS], EvalError> {
+        let reference = self.reference.as_ref().expect("begin runs first");
+        self.actor.clear();
+        self.critic.clear();
+        gentrack_tracking::observe(
+            reference,
+            t,
+            &self.last,
+            robot,
+            bodies,
+            &mut self.actor,
+            &mut self.critic,
+        );
+        let a = self
+            .policy
+            .act_mean(&self.actor)
+            .map_err(|e| EvalError::Controller(e.to_string()))?;
+        for (l, x) in self.last.iter_mut().zip(&a) {
+            *l = x.clamp(
+                -gentrack_tracking::ACTION_CLIP,
+                gentrack_tracking::ACTION_CLIP,
+            );
+        }
+        Ok(gentrack_tracking::action_targets(&a))
     }
 }
 
@@ -182,7 +281,7 @@ pub fn rollout(
     let mut state = RobotState::from_clip(&reference, 0);
     state.root_pos = reference.root_pos[0];
     engine.reset(0, &state);
-    controller.begin(case)?;
+    controller.begin(case, &reference)?;
 
     let frames = reference.frames();
     let mut exec = Clip {

@@ -28,7 +28,19 @@ pub struct Checkpoint {
 impl Checkpoint {
     /// Writes the checkpoint atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let p = &self.policy;
+        save_policy(&self.policy, &self.layout, &self.provenance, path)
+    }
+}
+
+/// Writes `policy` with its layout and provenance as a checkpoint at `path`, atomically.
+pub fn save_policy(
+    policy: &ActorCritic,
+    layout: &Layout,
+    provenance: &BTreeMap<String, String>,
+    path: &Path,
+) -> Result<()> {
+    {
+        let p = policy;
         let mut tensors: Vec<(String, Tensor)> = p
             .varmap()
             .data()
@@ -55,11 +67,11 @@ impl Checkpoint {
         );
         metadata.insert(
             "layout".to_owned(),
-            serde_json::to_string(&self.layout).expect("layout serialises"),
+            serde_json::to_string(layout).expect("layout serialises"),
         );
         metadata.insert(
             "provenance".to_owned(),
-            serde_json::to_string(&self.provenance).expect("provenance serialises"),
+            serde_json::to_string(provenance).expect("provenance serialises"),
         );
         let bytes =
             safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
@@ -72,7 +84,9 @@ impl Checkpoint {
             source,
         })
     }
+}
 
+impl Checkpoint {
     /// Reads a checkpoint and checks that it was made for `expected` (every key equal).
     pub fn load(path: &Path, expected: &Layout, device: &Device) -> Result<Checkpoint> {
         let shown = path.display().to_string();

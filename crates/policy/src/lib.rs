@@ -14,7 +14,7 @@ use candle_nn::{Linear, VarBuilder, VarMap};
 #[cfg(test)]
 use std::collections::BTreeMap;
 
-pub use checkpoint::{Checkpoint, Layout};
+pub use checkpoint::{Checkpoint, Layout, save_policy};
 pub use normalizer::Normalizer;
 
 #[derive(Debug, thiserror::Error)]

@@ -160,6 +160,18 @@ fn threads_do_not_change_results() {
     assert_eq!(run(1), run(2));
 }
 
+/// Every joint driven 0.5 rad past its upper or lower limit, switching every `period` control steps
+/// and alternating between neighbours: full effort against the limits.
+fn past_limits(k: usize, period: usize) -> [f64; NUM_JOINTS] {
+    std::array::from_fn(|j| {
+        if (k / period + j).is_multiple_of(2) {
+            JOINTS[j].upper + 0.5
+        } else {
+            JOINTS[j].lower - 0.5
+        }
+    })
+}
+
 /// Robots stepped under PD from `state`, with targets from `target(step, env)`: control steps per
 /// second and the worst joint-limit overshoot seen after any control step.
 fn run(
@@ -205,15 +217,7 @@ fn benchmark_standing_under_pd() {
     // Every joint driven 0.5 rad past alternating limits at full effort, high in the air (1 s).
     let mut flailing = standing.clone();
     flailing.root_pos.z += 10.0;
-    let past_limits = |k: usize| -> [f64; NUM_JOINTS] {
-        std::array::from_fn(|j| {
-            if (k / 25 + j).is_multiple_of(2) {
-                JOINTS[j].upper + 0.5
-            } else {
-                JOINTS[j].lower - 0.5
-            }
-        })
-    };
+    let past_limits = |k: usize| past_limits(k, 25);
     let with = |joints: JointModel, solver_iterations: usize| RapierConfig {
         joints,
         solver_iterations,
@@ -269,15 +273,7 @@ fn tree_holds_the_limits_under_full_effort() {
     let model = model();
     let mut flailing = standing_state(&model);
     flailing.root_pos.z += 0.4;
-    let past_limits = |k: usize| -> [f64; NUM_JOINTS] {
-        std::array::from_fn(|j| {
-            if (k / 10 + j).is_multiple_of(2) {
-                JOINTS[j].upper + 0.5
-            } else {
-                JOINTS[j].lower - 0.5
-            }
-        })
-    };
+    let past_limits = |k: usize| past_limits(k, 10);
     let (_, worst) = run(
         &model,
         1,

@@ -19,6 +19,7 @@
 //! in the engine interface): friction, default joint offsets, torso centre of mass, pushes.
 
 pub mod task;
+pub mod train;
 
 use std::collections::BTreeMap;
 
@@ -29,7 +30,7 @@ use gentrack_robot::constants::{
     ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES, default_pose,
 };
 use gentrack_robot::{Kinematics, Model};
-use gentrack_sim::{Engine, RobotState};
+use gentrack_sim::{BodyState, Engine, RobotState};
 use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::task::Kernel;
@@ -236,6 +237,58 @@ fn kernel(k: Kernel, err: f64) -> f64 {
     k.weight * (-err / (k.sigma * k.sigma)).exp()
 }
 
+/// Appends the actor and critic observations of a robot at `frame` of `reference` (see the crate
+/// docs): what training and evaluation both feed the policy.
+pub fn observe(
+    reference: &Reference,
+    frame: usize,
+    last_action: &[f32; NUM_JOINTS],
+    robot: &RobotState,
+    bodies: &[BodyState; NUM_BODIES],
+    actor: &mut Vec<f32>,
+    critic: &mut Vec<f32>,
+) {
+    let default = default_pose();
+    let anchor = bodies[ANCHOR_BODY].pose;
+    let anchor_yaw_inv = yaw(&anchor.rotation).inverse();
+    let start = actor.len();
+    let last = reference.frames() - 1;
+    for k in task::COMMAND_STEPS {
+        let f = (frame + k).min(last);
+        actor.extend(reference.q[f].iter().map(|x| *x as f32));
+        actor.extend(reference.qd[f].iter().map(|x| *x as f32));
+        let ref_anchor = reference.poses[f][ANCHOR_BODY];
+        let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
+        actor.extend([d.x as f32, d.y as f32, d.z as f32]);
+        rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), actor);
+    }
+    let w = robot.root_rot.inverse() * robot.root_ang_vel;
+    let g = robot.root_rot.inverse() * -Vector3::z();
+    actor.extend([
+        w.x as f32, w.y as f32, w.z as f32, g.x as f32, g.y as f32, g.z as f32,
+    ]);
+    actor.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - default[j]) as f32));
+    actor.extend(robot.qd.iter().map(|x| *x as f32));
+    actor.extend(last_action);
+    debug_assert_eq!(actor.len() - start, ACTOR_OBS);
+    critic.extend_from_slice(&actor[start..]);
+    let anchor_inv = anchor.inverse();
+    for b in TRACKED_BODIES {
+        let p = anchor_inv * bodies[b].pose;
+        let t = p.translation.vector;
+        critic.extend([t.x as f32, t.y as f32, t.z as f32]);
+        rot6(&p.rotation, critic);
+    }
+}
+
+/// PD targets for raw actions: `default + action_scale * clip(a, +-100)`.
+pub fn action_targets(action: &[f32]) -> [f64; NUM_JOINTS] {
+    std::array::from_fn(|j| {
+        JOINTS[j].default
+            + JOINTS[j].motor.action_scale() * action[j].clamp(-ACTION_CLIP, ACTION_CLIP) as f64
+    })
+}
+
 /// One robot's episode.
 #[derive(Debug, Clone)]
 struct Slot {
@@ -253,8 +306,6 @@ pub struct TrackingEnv {
     model: Model,
     slots: Vec<Slot>,
     noise: Noise,
-    default: [f64; NUM_JOINTS],
-    scale: [f64; NUM_JOINTS],
     soft: [(f64, f64); NUM_JOINTS],
     dt: f64,
 }
@@ -281,8 +332,6 @@ impl TrackingEnv {
             model: model.clone(),
             slots: Vec::with_capacity(n),
             noise: Noise::new(seed),
-            default: default_pose(),
-            scale: JOINTS.map(|j| j.motor.action_scale()),
             soft: JOINTS.map(|j| j.soft_limits()),
             dt,
         };
@@ -295,13 +344,6 @@ impl TrackingEnv {
 
     pub fn engine(&self) -> &dyn Engine {
         self.engine.as_ref()
-    }
-
-    /// PD targets for raw actions.
-    pub fn targets(&self, action: &[f32]) -> [f64; NUM_JOINTS] {
-        std::array::from_fn(|j| {
-            self.default[j] + self.scale[j] * action[j].clamp(-ACTION_CLIP, ACTION_CLIP) as f64
-        })
     }
 
     /// Reference-state initialisation with noise at a sampled start; returns the new episode.
@@ -338,39 +380,15 @@ impl TrackingEnv {
 
     fn observe_one(&self, e: usize, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
         let slot = &self.slots[e];
-        let reference = &self.pool.references[slot.reference];
-        let robot = self.engine.robot_state(e);
-        let bodies = self.engine.body_states(e);
-        let anchor = bodies[ANCHOR_BODY].pose;
-        let anchor_yaw_inv = yaw(&anchor.rotation).inverse();
-        let start = actor.len();
-        let last = reference.frames() - 1;
-        for k in task::COMMAND_STEPS {
-            let f = (slot.frame + k).min(last);
-            actor.extend(reference.q[f].iter().map(|x| *x as f32));
-            actor.extend(reference.qd[f].iter().map(|x| *x as f32));
-            let ref_anchor = reference.poses[f][ANCHOR_BODY];
-            let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
-            actor.extend([d.x as f32, d.y as f32, d.z as f32]);
-            rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), actor);
-        }
-        let w = robot.root_rot.inverse() * robot.root_ang_vel;
-        let g = robot.root_rot.inverse() * -Vector3::z();
-        actor.extend([
-            w.x as f32, w.y as f32, w.z as f32, g.x as f32, g.y as f32, g.z as f32,
-        ]);
-        actor.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - self.default[j]) as f32));
-        actor.extend(robot.qd.iter().map(|x| *x as f32));
-        actor.extend(slot.last_action);
-        debug_assert_eq!(actor.len() - start, ACTOR_OBS);
-        critic.extend_from_slice(&actor[start..]);
-        let anchor_inv = anchor.inverse();
-        for b in TRACKED_BODIES {
-            let p = anchor_inv * bodies[b].pose;
-            let t = p.translation.vector;
-            critic.extend([t.x as f32, t.y as f32, t.z as f32]);
-            rot6(&p.rotation, critic);
-        }
+        observe(
+            &self.pool.references[slot.reference],
+            slot.frame,
+            &slot.last_action,
+            &self.engine.robot_state(e),
+            &self.engine.body_states(e),
+            actor,
+            critic,
+        );
     }
 
     /// Rewards (per term) and termination of robot `e` after its step into `slot.frame`.
@@ -480,7 +498,7 @@ impl VecEnv for TrackingEnv {
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let n = self.slots.len();
         for e in 0..n {
-            let targets = self.targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
+            let targets = action_targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
             self.engine.set_targets(e, &targets);
         }
         self.engine.step();

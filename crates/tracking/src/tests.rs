@@ -126,3 +126,60 @@ fn ppo_learns_to_stand_longer() {
         "return {r0:.3} -> {r1:.3}, length {l0:.1} -> {l1:.1}"
     );
 }
+
+#[test]
+fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() {
+    use crate::train::{TrainSettings, Trainer};
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t.safetensors");
+    let settings = |budget| TrainSettings {
+        budget_env_steps: budget,
+        seed: 5,
+        save_every: 1,
+        net: NetConfig {
+            hidden: vec![32],
+            ..train::spec_net()
+        },
+        ppo: PpoConfig {
+            steps_per_env: 4,
+            epochs: 1,
+            minibatches: 1,
+            ..PpoConfig::default()
+        },
+    };
+    let provenance = BTreeMap::from([("command".to_owned(), "test".to_owned())]);
+    let mut first = Trainer::new_or_resume(
+        &out,
+        env(&model, 2, 2.0, 1),
+        settings(16),
+        provenance.clone(),
+    )
+    .unwrap();
+    while !first.done() {
+        first.iterate().unwrap();
+    }
+    assert_eq!((first.iterations, first.env_steps), (2, 16));
+    drop(first);
+    let mut second =
+        Trainer::new_or_resume(&out, env(&model, 2, 2.0, 1), settings(32), provenance).unwrap();
+    assert_eq!((second.iterations, second.env_steps), (2, 16));
+    while !second.done() {
+        second.iterate().unwrap();
+    }
+    assert_eq!(second.iterations, 4);
+    let lines = std::fs::read_to_string(second.metrics_path()).unwrap();
+    let iterations: Vec<u64> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(iterations, vec![1, 2, 3, 4]);
+    let ck = gentrack_policy::Checkpoint::load(&out, &layout(), &gentrack_policy::candle_device())
+        .unwrap();
+    assert_eq!(ck.provenance["iterations"], "4");
+    assert_eq!(ck.provenance["command"], "test");
+}

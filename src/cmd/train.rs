@@ -1,0 +1,153 @@
+//! `gentrack train tracker`: PPO on a frozen training pool, resumable, with metrics and curves.
+
+use std::collections::BTreeMap;
+
+use anyhow::Context;
+use gentrack_engines::{EngineKind, EngineSpec};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::SimConfig;
+use gentrack_splits::SplitSet;
+use gentrack_tracking::train::{TrainSettings, Trainer, spec_net};
+use gentrack_tracking::{Pool, Reference, TrackingEnv};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use crate::cli::TrainTrackerArgs;
+
+fn git_revision() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.robots > 0, "--robots: must be at least 1");
+    anyhow::ensure!(
+        args.budget > 0,
+        "--budget: must be at least 1 environment step"
+    );
+    let set = SplitSet::committed()?;
+    let pool_split = set.training_pool(&args.pool)?;
+    let library = super::motions::open(&args.library)?;
+    pool_split.verify(&library).context(
+        "the training pool does not match the library (run `gentrack motions import --registry`)",
+    )?;
+    let model = Model::load_g1()?;
+    let kin = Kinematics::new(&model);
+    let sim = SimConfig {
+        num_envs: args.robots,
+        ..SimConfig::default()
+    };
+    let control_hz = 1.0 / sim.control_dt();
+    let references = pool_split
+        .clips
+        .iter()
+        .map(|c| {
+            Ok(Reference::new(
+                &c.id,
+                &library.load(&c.id)?,
+                control_hz,
+                &kin,
+            ))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let kind: EngineKind = args.engine.parse()?;
+    let mut spec = EngineSpec::new(kind, sim);
+    spec.rapier.threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let engine = spec.build(&model)?;
+    let env = TrackingEnv::new(engine, &model, Pool::new(references), args.seed);
+
+    let mut net = spec_net();
+    if let Some(h) = &args.hidden {
+        net.hidden = h.clone();
+    }
+    let settings = TrainSettings {
+        budget_env_steps: args.budget,
+        seed: args.seed,
+        save_every: args.save_every,
+        net,
+        ppo: gentrack_ppo::PpoConfig::default(),
+    };
+    let command: Vec<String> = std::env::args().collect();
+    let provenance = BTreeMap::from([
+        ("command".to_owned(), command.join(" ")),
+        ("pool".to_owned(), pool_split.name.clone()),
+        (
+            "pool_hashes".to_owned(),
+            pool_split
+                .clips
+                .iter()
+                .map(|c| format!("{}={}", c.id, &c.hash[..16]))
+                .collect::<Vec<_>>()
+                .join(","),
+        ),
+        ("git_revision".to_owned(), git_revision()),
+        ("engine".to_owned(), spec.describe()),
+        ("robots".to_owned(), args.robots.to_string()),
+    ]);
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    let mut trainer = Trainer::new_or_resume(&args.out, env, settings, provenance)?;
+    let resumed = trainer.iterations;
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(args.budget as u64).with_style(
+            ProgressStyle::with_template(
+                "train [{bar:40}] {pos}/{len} env steps {per_sec} eta {eta} {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        )
+    };
+    bar.set_position(trainer.env_steps as u64);
+    while !trainer.done() {
+        let r = trainer.iterate()?;
+        bar.set_message(format!(
+            "it {} return {} len {} kl {:.4}",
+            r["iteration"],
+            r["mean_episode_return"]
+                .as_f64()
+                .map_or("-".into(), |v| format!("{v:.2}")),
+            r["mean_episode_length"]
+                .as_f64()
+                .map_or("-".into(), |v| format!("{v:.0}")),
+            r["kl"].as_f64().unwrap_or(0.0)
+        ));
+        bar.set_position(trainer.env_steps as u64);
+    }
+    trainer.save()?;
+    bar.finish_and_clear();
+    let curves = super::curves::write_learning_curves(&trainer.history, &args.out)?;
+    let last = trainer.history.last().cloned().unwrap_or(json!({}));
+    let report = json!({
+        "checkpoint": args.out,
+        "metrics": trainer.metrics_path(),
+        "curves_png": curves,
+        "resumed_at_iteration": resumed,
+        "iterations": trainer.iterations,
+        "env_steps": trainer.env_steps,
+        "last": last,
+    });
+    if args.json {
+        super::print_json(&report);
+    } else {
+        println!(
+            "trained {} iterations ({} env steps, resumed at {resumed}); checkpoint {}, metrics {}, curves {}",
+            trainer.iterations,
+            trainer.env_steps,
+            args.out.display(),
+            trainer.metrics_path().display(),
+            curves.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `gentrack train tracker` and `gentrack eval tracker --ckpt` end to end: a tiny run on the base
+//! pool, resumed, evaluated; test splits refused as training pools.
+
+use crate::cli::{gentrack, json};
+
+#[test]
+fn a_tiny_training_run_resumes_and_its_checkpoint_is_evaluated() {
+    let dir = tempfile::tempdir().unwrap();
+    let library = dir.path().join("library");
+    json(
+        &["motions", "import", "--registry", "--json"],
+        Some(&library),
+    );
+    let ckpt = dir.path().join("t.safetensors");
+    let ckpt_s = ckpt.to_str().unwrap();
+    let train = |budget: &str| {
+        json(
+            &[
+                "train",
+                "tracker",
+                "--pool",
+                "base",
+                "--budget",
+                budget,
+                "--out",
+                ckpt_s,
+                "--robots",
+                "4",
+                "--hidden",
+                "32",
+                "--save-every",
+                "1",
+                "--json",
+            ],
+            Some(&library),
+        )
+    };
+    let first = train("96");
+    assert_eq!(first["iterations"], 1, "{first}");
+    let second = train("192");
+    assert_eq!(second["resumed_at_iteration"], 1, "{second}");
+    assert_eq!(second["iterations"], 2);
+    let png = std::fs::read(second["curves_png"].as_str().unwrap()).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    let metrics = std::fs::read_to_string(second["metrics"].as_str().unwrap()).unwrap();
+    assert_eq!(metrics.lines().count(), 2);
+
+    let report = json(
+        &[
+            "eval",
+            "tracker",
+            "--ckpt",
+            ckpt_s,
+            "--split",
+            "registry-heldout",
+            "--json",
+        ],
+        Some(&library),
+    );
+    assert_eq!(report["cases"].as_array().unwrap().len(), 5, "{report}");
+    assert!(
+        report["controller"]
+            .as_str()
+            .unwrap()
+            .contains("t.safetensors")
+    );
+}
+
+#[test]
+fn test_splits_are_refused_as_training_pools() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = gentrack(
+        &[
+            "train",
+            "tracker",
+            "--pool",
+            "registry-heldout",
+            "--budget",
+            "10",
+            "--out",
+            dir.path().join("x.safetensors").to_str().unwrap(),
+        ],
+        None,
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is a test split"), "{err}");
+}
