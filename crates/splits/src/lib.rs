@@ -114,24 +114,19 @@ impl Split {
             return Err(field("clip".into(), "a split needs at least one entry"));
         }
         let mut seen = BTreeSet::new();
-        for (k, c) in split.clips.iter().enumerate() {
-            if !seen.insert(c.id.as_str()) {
-                return Err(field(format!("clip[{k}].id"), "appears twice"));
+        let entries = (split.clips.iter().enumerate())
+            .map(|(k, c)| (format!("clip[{k}]"), &c.id, &c.hash))
+            .chain(
+                (split.externals.iter().enumerate())
+                    .map(|(k, e)| (format!("external[{k}]"), &e.id, &e.hash)),
+            );
+        for (at, id, hash) in entries {
+            if !seen.insert(id.as_str()) {
+                return Err(field(format!("{at}.id"), "appears twice"));
             }
-            if c.hash.len() != 64 || !c.hash.bytes().all(|b| b.is_ascii_hexdigit()) {
+            if hash.len() != 64 || !hash.bytes().all(|b| b.is_ascii_hexdigit()) {
                 return Err(field(
-                    format!("clip[{k}].hash"),
-                    "must be 64 hex digits (SHA-256)",
-                ));
-            }
-        }
-        for (k, e) in split.externals.iter().enumerate() {
-            if !seen.insert(e.id.as_str()) {
-                return Err(field(format!("external[{k}].id"), "appears twice"));
-            }
-            if e.hash.len() != 64 || !e.hash.bytes().all(|b| b.is_ascii_hexdigit()) {
-                return Err(field(
-                    format!("external[{k}].hash"),
+                    format!("{at}.hash"),
                     "must be 64 hex digits (SHA-256)",
                 ));
             }
