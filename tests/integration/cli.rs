@@ -29,6 +29,17 @@ pub fn json(args: &[&str], library: Option<&Path>) -> serde_json::Value {
     serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"))
 }
 
+/// A scratch library holding every registry clip, and the folder that keeps it alive.
+pub fn registry_library() -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let library = dir.path().join("library");
+    json(
+        &["motions", "import", "--registry", "--json"],
+        Some(&library),
+    );
+    (dir, library)
+}
+
 #[test]
 fn setup_is_idempotent_and_offline_once_cached() {
     let report = json(&["setup", "--offline", "--json"], None);

@@ -1,7 +1,7 @@
 //! `gentrack sim2sim` and `gentrack bench physics` end to end: the external policy dancing in our
 //! engines, reported as one JSON object. MuJoCo takes part when the binary has the feature.
 
-use crate::cli::{gentrack, json};
+use crate::cli::{gentrack, json, registry_library};
 
 fn engines() -> &'static str {
     if cfg!(feature = "mujoco") {
@@ -94,12 +94,7 @@ fn physics_commands_refuse_bad_flags_with_the_reason() {
 
 #[test]
 fn eval_tracker_measures_the_splits_and_writes_the_report_and_recordings() {
-    let dir = tempfile::tempdir().unwrap();
-    let library = dir.path().join("library");
-    json(
-        &["motions", "import", "--registry", "--json"],
-        Some(&library),
-    );
+    let (dir, library) = registry_library();
     let out = dir.path().join("eval");
     let report = json(
         &[

@@ -1,16 +1,11 @@
 //! `gentrack train tracker` and `gentrack eval tracker --ckpt` end to end: a tiny run on the base
 //! pool, resumed, evaluated; test splits refused as training pools.
 
-use crate::cli::{gentrack, json};
+use crate::cli::{gentrack, json, registry_library};
 
 #[test]
 fn a_tiny_training_run_resumes_and_its_checkpoint_is_evaluated() {
-    let dir = tempfile::tempdir().unwrap();
-    let library = dir.path().join("library");
-    json(
-        &["motions", "import", "--registry", "--json"],
-        Some(&library),
-    );
+    let (dir, library) = registry_library();
     let ckpt = dir.path().join("t.safetensors");
     let ckpt_s = ckpt.to_str().unwrap();
     let train = |budget: &str| {

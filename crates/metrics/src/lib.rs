@@ -249,14 +249,16 @@ pub struct Summary {
 
 impl Pooled {
     pub fn add(&mut self, case: &CaseMetrics) {
-        self.cases += 1;
-        self.successes += usize::from(!case.fell);
-        self.frames += case.frames;
-        self.velocity_frames += case.velocity_frames;
-        self.mpjpe_sum_m += case.mpjpe_sum_m;
-        self.e_g_sum_m += case.e_g_sum_m;
-        self.mpjve_sum_mps += case.mpjve_sum_mps;
-        self.root_vel_sum_mps += case.root_vel_sum_mps;
+        self.merge(&Pooled {
+            cases: 1,
+            successes: usize::from(!case.fell),
+            frames: case.frames,
+            velocity_frames: case.velocity_frames,
+            mpjpe_sum_m: case.mpjpe_sum_m,
+            e_g_sum_m: case.e_g_sum_m,
+            mpjve_sum_mps: case.mpjve_sum_mps,
+            root_vel_sum_mps: case.root_vel_sum_mps,
+        });
     }
 
     pub fn merge(&mut self, other: &Pooled) {
