@@ -140,6 +140,36 @@ pub struct Sim2SimArgs {
 pub enum BenchCommand {
     /// G1 control steps per second per core under the external policy, rapier against MuJoCo.
     Physics(BenchPhysicsArgs),
+    /// Tracker training throughput on one core and on all: physics, task, inference and update
+    /// apart, and peak memory.
+    Tracker(BenchTrackerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTrackerArgs {
+    /// Training split the robots track.
+    #[arg(long, default_value = "base")]
+    pub pool: String,
+    #[arg(long, default_value_t = 64)]
+    pub robots: usize,
+    /// Measured PPO iterations (after one warm-up iteration).
+    #[arg(long, default_value_t = 3)]
+    pub iterations: usize,
+    /// Core counts to measure, each in its own process; default 1 and every core.
+    #[arg(long, value_delimiter = ',')]
+    pub cores: Vec<usize>,
+    /// Hidden layer widths (default SPEC.md's 512,256,128).
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Option<Vec<usize>>,
+    /// Internal: run one measurement in this process on `--threads` cores.
+    #[arg(long, hide = true)]
+    pub worker: bool,
+    #[arg(long, hide = true, default_value_t = 1)]
+    pub threads: usize,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

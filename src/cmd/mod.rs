@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+mod bench_tracker;
 mod curves;
 mod eval;
 mod motions;
@@ -17,6 +18,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Motions(cmd) => motions::run(cmd),
         Command::Sim2sim(args) => physics::sim2sim(args),
         Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
+        Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
     }

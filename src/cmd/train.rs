@@ -24,22 +24,33 @@ fn git_revision() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(args.robots > 0, "--robots: must be at least 1");
-    anyhow::ensure!(
-        args.budget > 0,
-        "--budget: must be at least 1 environment step"
-    );
+/// The environments of a training run: the pool's references from the library, on `robots`
+/// robots of the chosen engine with `threads` physics threads.
+pub(crate) struct TrainingSetup {
+    pub env: TrackingEnv,
+    pub pool: gentrack_splits::Split,
+    pub engine: String,
+}
+
+pub(crate) fn training_setup(
+    pool: &str,
+    library: &crate::cli::LibraryArg,
+    robots: usize,
+    seed: u64,
+    engine: &str,
+    threads: Option<usize>,
+) -> anyhow::Result<TrainingSetup> {
+    anyhow::ensure!(robots > 0, "--robots: must be at least 1");
     let set = SplitSet::committed()?;
-    let pool_split = set.training_pool(&args.pool)?;
-    let library = super::motions::open(&args.library)?;
+    let pool_split = set.training_pool(pool)?.clone();
+    let library = super::motions::open(library)?;
     pool_split.verify(&library).context(
         "the training pool does not match the library (run `gentrack motions import --registry`)",
     )?;
     let model = Model::load_g1()?;
     let kin = Kinematics::new(&model);
     let sim = SimConfig {
-        num_envs: args.robots,
+        num_envs: robots,
         ..SimConfig::default()
     };
     let control_hz = 1.0 / sim.control_dt();
@@ -55,13 +66,33 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
             ))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let kind: EngineKind = args.engine.parse()?;
+    let kind: EngineKind = engine.parse()?;
     let mut spec = EngineSpec::new(kind, sim);
-    spec.rapier.threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let engine = spec.build(&model)?;
-    let env = TrackingEnv::new(engine, &model, Pool::new(references), args.seed);
+    spec.rapier.threads =
+        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let built = spec.build(&model)?;
+    Ok(TrainingSetup {
+        env: TrackingEnv::new(built, &model, Pool::new(references), seed),
+        pool: pool_split,
+        engine: spec.describe(),
+    })
+}
+
+pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.budget > 0,
+        "--budget: must be at least 1 environment step"
+    );
+    let setup = training_setup(
+        &args.pool,
+        &args.library,
+        args.robots,
+        args.seed,
+        &args.engine,
+        args.threads,
+    )?;
+    let pool_split = &setup.pool;
+    let env = setup.env;
 
     let mut net = spec_net();
     if let Some(h) = &args.hidden {
@@ -88,7 +119,7 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
                 .join(","),
         ),
         ("git_revision".to_owned(), git_revision()),
-        ("engine".to_owned(), spec.describe()),
+        ("engine".to_owned(), setup.engine.clone()),
         ("robots".to_owned(), args.robots.to_string()),
     ]);
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {

@@ -81,3 +81,39 @@ fn test_splits_are_refused_as_training_pools() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("is a test split"), "{err}");
 }
+
+#[test]
+fn bench_tracker_splits_the_iteration_time_per_core_count() {
+    let (_dir, library) = registry_library();
+    let report = json(
+        &[
+            "bench",
+            "tracker",
+            "--robots",
+            "4",
+            "--iterations",
+            "1",
+            "--hidden",
+            "32",
+            "--cores",
+            "1",
+            "--json",
+        ],
+        Some(&library),
+    );
+    let run = &report["runs"][0];
+    assert_eq!(run["cores"], 1, "{report}");
+    let shares: f64 = [
+        "physics_share",
+        "task_share",
+        "inference_share",
+        "update_share",
+    ]
+    .iter()
+    .map(|k| run[*k].as_f64().unwrap())
+    .sum();
+    assert!((shares - 1.0).abs() < 1e-9, "{run}");
+    assert!(run["physics_share"].as_f64().unwrap() > 0.0);
+    assert!(run["env_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(run["peak_rss_mib"].as_f64().unwrap() > 10.0);
+}

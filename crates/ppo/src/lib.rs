@@ -75,6 +75,10 @@ pub trait VecEnv {
     fn observe(&mut self, actor: &mut Vec<f32>, critic: &mut Vec<f32>);
     /// Applies `actions` (row-major) and advances every environment by one step.
     fn step(&mut self, actions: &[f32]) -> StepResult;
+    /// Seconds spent in the physics engine since the last call (0 for environments without one).
+    fn take_physics_seconds(&mut self) -> f64 {
+        0.0
+    }
 }
 
 /// One collected batch.
@@ -111,6 +115,10 @@ pub struct IterationStats {
     pub mean_std: f64,
     /// Seconds spent collecting (simulation and inference) and updating.
     pub collect_s: f64,
+    /// Of `collect_s`: in the environments (observing, stepping, rewards, resets) and, of that,
+    /// in the physics engine alone (as the environment reports it).
+    pub simulate_s: f64,
+    pub physics_s: f64,
     pub update_s: f64,
 }
 
@@ -198,8 +206,12 @@ impl Ppo {
         let (mut finished_return, mut finished_length) = (0.0, 0usize);
         let (mut raw_a, mut raw_c) = (Vec::new(), Vec::new());
         let log_norm: f32 = log_std.iter().sum::<f32>() + du as f32 * 0.918_938_5;
+        let mut simulate = 0.0;
+        env.take_physics_seconds();
         for _ in 0..steps {
+            let clock = std::time::Instant::now();
             env.observe(&mut raw_a, &mut raw_c);
+            simulate += clock.elapsed().as_secs_f64();
             self.policy.actor_norm.update(&raw_a);
             self.policy.critic_norm.update(&raw_c);
             let a_obs = self.policy.actor_norm.normalize(&raw_a);
@@ -223,7 +235,9 @@ impl Ppo {
                 }
                 r.log_probs.push(lp);
             }
+            let clock = std::time::Instant::now();
             let out = env.step(&actions);
+            simulate += clock.elapsed().as_secs_f64();
             for (e, value_e) in value.iter().enumerate() {
                 let mut reward = out.reward[e];
                 self.episode_return[e] += reward as f64;
@@ -287,6 +301,8 @@ impl Ppo {
             .for_each(|a| *a = (*a - m) / (s + 1e-8));
 
         let total = (steps * n) as f64;
+        stats.simulate_s = simulate;
+        stats.physics_s = env.take_physics_seconds();
         stats.env_steps = steps * n;
         stats.mean_step_reward /= total;
         stats.terms.values_mut().for_each(|v| *v /= total);

@@ -308,6 +308,7 @@ pub struct TrackingEnv {
     noise: Noise,
     soft: [(f64, f64); NUM_JOINTS],
     dt: f64,
+    physics_s: f64,
 }
 
 impl std::fmt::Debug for TrackingEnv {
@@ -334,6 +335,7 @@ impl TrackingEnv {
             noise: Noise::new(seed),
             soft: JOINTS.map(|j| j.soft_limits()),
             dt,
+            physics_s: 0.0,
         };
         for e in 0..n {
             let slot = env.start(e);
@@ -495,13 +497,19 @@ impl VecEnv for TrackingEnv {
         }
     }
 
+    fn take_physics_seconds(&mut self) -> f64 {
+        std::mem::take(&mut self.physics_s)
+    }
+
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let n = self.slots.len();
         for e in 0..n {
             let targets = action_targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
             self.engine.set_targets(e, &targets);
         }
+        let clock = std::time::Instant::now();
         self.engine.step();
+        self.physics_s += clock.elapsed().as_secs_f64();
         let mut out = StepResult {
             reward: vec![0.0; n],
             terminated: vec![false; n],

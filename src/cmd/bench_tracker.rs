@@ -1,0 +1,137 @@
+//! `gentrack bench tracker`: where a training iteration's time goes, on one core and on all.
+//!
+//! Each core count runs in its own process (this binary with `--worker`), because candle's thread
+//! pool is sized once per process: `RAYON_NUM_THREADS` and the physics threads are both set to it.
+
+use std::process::Command;
+
+use anyhow::Context;
+use gentrack_ppo::{Ppo, PpoConfig};
+use gentrack_tracking::train::spec_net;
+use serde_json::{Value, json};
+
+use crate::cli::BenchTrackerArgs;
+
+/// Peak resident memory of this process (MiB), from /proc/self/status.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
+    let setup = super::train::training_setup(
+        &args.pool,
+        &args.library,
+        args.robots,
+        0,
+        "rapier",
+        Some(args.threads),
+    )?;
+    let mut env = setup.env;
+    let mut net = spec_net();
+    if let Some(h) = &args.hidden {
+        net.hidden = h.clone();
+    }
+    let policy = gentrack_policy::ActorCritic::new(net, &gentrack_policy::candle_device(), 0)?;
+    let mut ppo = Ppo::new(policy, PpoConfig::default(), 0)?;
+    ppo.iterate(&mut env)?;
+    let (mut steps, mut physics, mut simulate, mut collect, mut update) = (0, 0.0, 0.0, 0.0, 0.0);
+    for _ in 0..args.iterations.max(1) {
+        let s = ppo.iterate(&mut env)?;
+        steps += s.env_steps;
+        physics += s.physics_s;
+        simulate += s.simulate_s;
+        collect += s.collect_s;
+        update += s.update_s;
+    }
+    Ok(json!({
+        "cores": args.threads, "robots": args.robots, "env_steps": steps,
+        "physics_s": physics, "task_s": simulate - physics, "inference_s": collect - simulate,
+        "update_s": update, "peak_rss_mib": peak_rss_mib(),
+    }))
+}
+
+pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
+    if args.worker {
+        super::print_json(&worker(&args)?);
+        return Ok(());
+    }
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut cores = if args.cores.is_empty() {
+        vec![1, all]
+    } else {
+        args.cores.clone()
+    };
+    cores.sort_unstable();
+    cores.dedup();
+    let exe = std::env::current_exe().context("locating this binary")?;
+    let mut rows = Vec::new();
+    for &c in &cores {
+        anyhow::ensure!(c > 0, "--cores: give positive counts");
+        let mut cmd = Command::new(&exe);
+        cmd.args(["bench", "tracker", "--worker", "--json"])
+            .args(["--pool", &args.pool])
+            .args(["--robots", &args.robots.to_string()])
+            .args(["--iterations", &args.iterations.to_string()])
+            .args(["--threads", &c.to_string()])
+            .env("RAYON_NUM_THREADS", c.to_string());
+        if let Some(h) = &args.hidden {
+            let h: Vec<String> = h.iter().map(usize::to_string).collect();
+            cmd.args(["--hidden", &h.join(",")]);
+        }
+        if let Some(lib) = &args.library.library {
+            cmd.arg("--library").arg(lib);
+        }
+        let out = cmd.output().context("running a bench worker")?;
+        anyhow::ensure!(
+            out.status.success(),
+            "bench worker on {c} cores failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut row: Value =
+            serde_json::from_slice(&out.stdout).context("reading a bench worker")?;
+        let parts = ["physics_s", "task_s", "inference_s", "update_s"]
+            .map(|k| (k, row[k].as_f64().unwrap_or(0.0)));
+        let total: f64 = parts.iter().map(|(_, v)| v).sum::<f64>().max(1e-9);
+        let physics = parts[0].1.max(1e-9);
+        let steps = row["env_steps"].as_f64().unwrap_or(0.0);
+        row["env_steps_per_s"] = json!(steps / total);
+        row["physics_only_env_steps_per_s"] = json!(steps / physics);
+        row["overhead_over_physics_percent"] = json!(100.0 * (total / physics - 1.0));
+        for (k, v) in parts {
+            row[format!("{}_share", k.trim_end_matches("_s"))] = json!(v / total);
+        }
+        rows.push(row);
+    }
+    let report = json!({"robots": args.robots, "iterations": args.iterations, "pool": args.pool, "runs": rows});
+    if args.json {
+        super::print_json(&report);
+        return Ok(());
+    }
+    println!(
+        "bench tracker: PPO on `{}`, {} robots, {} iterations after a warm-up (SPEC networks unless --hidden)",
+        args.pool, args.robots, args.iterations
+    );
+    println!(
+        "{:>5} {:>12} {:>9} {:>7} {:>9} {:>7} {:>10} {:>9}",
+        "cores", "env steps/s", "physics", "task", "inference", "update", "overhead", "peak MiB"
+    );
+    for r in &rows {
+        let p = |k: &str| 100.0 * r[k].as_f64().unwrap_or(0.0);
+        println!(
+            "{:>5} {:>12.0} {:>8.1}% {:>6.1}% {:>8.1}% {:>6.1}% {:>9.0}% {:>9.0}",
+            r["cores"],
+            r["env_steps_per_s"].as_f64().unwrap_or(0.0),
+            p("physics_share"),
+            p("task_share"),
+            p("inference_share"),
+            p("update_share"),
+            r["overhead_over_physics_percent"].as_f64().unwrap_or(0.0),
+            r["peak_rss_mib"].as_f64().unwrap_or(0.0),
+        );
+    }
+    println!("overhead: time beyond the physics engine's, relative to it (target 25 %)");
+    Ok(())
+}
