@@ -58,18 +58,10 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
         super::print_json(&worker(&args)?);
         return Ok(());
     }
-    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut cores = if args.cores.is_empty() {
-        vec![1, all]
-    } else {
-        args.cores.clone()
-    };
-    cores.sort_unstable();
-    cores.dedup();
+    let cores = super::core_counts(&args.cores)?;
     let exe = std::env::current_exe().context("locating this binary")?;
     let mut rows = Vec::new();
     for &c in &cores {
-        anyhow::ensure!(c > 0, "--cores: give positive counts");
         let mut cmd = Command::new(&exe);
         cmd.args(["bench", "tracker", "--worker", "--json"])
             .args(["--pool", &args.pool])

@@ -24,6 +24,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// The `--cores` of a benchmark: the counts asked for, or 1 and every core; sorted, unique, positive.
+pub fn core_counts(requested: &[usize]) -> anyhow::Result<Vec<usize>> {
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut cores = if requested.is_empty() {
+        vec![1, all]
+    } else {
+        requested.to_vec()
+    };
+    cores.sort_unstable();
+    cores.dedup();
+    anyhow::ensure!(
+        cores.iter().all(|c| *c > 0),
+        "--cores: give positive counts"
+    );
+    Ok(cores)
+}
+
 /// Prints a value as the one JSON object of a `--json` run.
 pub fn print_json(value: &serde_json::Value) {
     println!(

@@ -159,18 +159,7 @@ pub fn bench(args: BenchPhysicsArgs) -> anyhow::Result<()> {
         !args.robots.is_empty() && args.robots.iter().all(|r| *r > 0),
         "--robots: give positive counts"
     );
-    let available = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut cores = if args.cores.is_empty() {
-        vec![1, available]
-    } else {
-        args.cores.clone()
-    };
-    cores.sort_unstable();
-    cores.dedup();
-    anyhow::ensure!(
-        cores.iter().all(|c| *c > 0),
-        "--cores: give positive counts"
-    );
+    let cores = super::core_counts(&args.cores)?;
 
     let model = Model::load_g1()?;
     let policy = ExternalPolicy::load_dance()?;
