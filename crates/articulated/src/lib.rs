@@ -145,6 +145,10 @@ pub struct Dynamics {
     /// World spatial inertias of every body and, accumulated, of its subtree (6 x 6, row-major).
     inertia: Vec<[f64; 36]>,
     composite: Vec<[f64; 36]>,
+    /// Newton-Euler scratch (bias accelerations and forces per body), kept to spare the physics
+    /// step two allocations.
+    accel: Vec<Spatial>,
+    force: Vec<Spatial>,
     ancestors: Vec<Vec<usize>>,
     factored: bool,
 }
@@ -209,6 +213,8 @@ impl Dynamics {
             velocity: vec![[0.0; 6]; nb],
             inertia: vec![[0.0; 36]; nb],
             composite: vec![[0.0; 36]; nb],
+            accel: vec![[0.0; 6]; nb],
+            force: vec![[0.0; 6]; nb],
             ancestors: tree.ancestors.clone(),
             factored: false,
         }
@@ -298,7 +304,7 @@ impl Dynamics {
         // upward acceleration of the root.
         let (w0, _) = split(&self.velocity[0]);
         let vo = Vector3::new(v[3], v[4], v[5]);
-        let mut accel = vec![[0.0; 6]; nb];
+        let accel = &mut self.accel;
         accel[0] = join(&Vector3::zeros(), &(vo.cross(&w0) - gravity));
         for i in 1..nb {
             let p = tree.bodies[i].parent.expect("non-root");
@@ -306,14 +312,13 @@ impl Dynamics {
             let c = cross_motion(&self.velocity[i], &self.subspace[di]);
             accel[i] = std::array::from_fn(|k| accel[p][k] + c[k] * v[di]);
         }
-        let mut force: Vec<Spatial> = (0..nb)
-            .map(|i| {
-                let ia = mul6(&self.inertia[i], &accel[i]);
-                let h = mul6(&self.inertia[i], &self.velocity[i]);
-                let vxh = cross_force(&self.velocity[i], &h);
-                std::array::from_fn(|k| ia[k] + vxh[k])
-            })
-            .collect();
+        let force = &mut self.force;
+        for i in 0..nb {
+            let ia = mul6(&self.inertia[i], &accel[i]);
+            let h = mul6(&self.inertia[i], &self.velocity[i]);
+            let vxh = cross_force(&self.velocity[i], &h);
+            force[i] = std::array::from_fn(|k| ia[k] + vxh[k]);
+        }
         for i in (1..nb).rev() {
             let p = tree.bodies[i].parent.expect("non-root");
             let fi = force[i];
@@ -323,7 +328,7 @@ impl Dynamics {
             }
         }
         for d in 0..6 {
-            self.bias[d] = dot6(&self.subspace[d], &force[0]);
+            self.bias[d] = dot6(&self.subspace[d], &self.force[0]);
         }
         self.factored = false;
     }

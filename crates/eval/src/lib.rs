@@ -278,9 +278,7 @@ pub fn rollout(
     let lift = Vector3::new(0.0, 0.0, -lowest);
     let mut reference = clip.clone();
     reference.root_pos.iter_mut().for_each(|p| *p += lift);
-    let mut state = RobotState::from_clip(&reference, 0);
-    state.root_pos = reference.root_pos[0];
-    engine.reset(0, &state);
+    engine.reset(0, &RobotState::from_clip(&reference, 0));
     controller.begin(case, &reference)?;
 
     let frames = reference.frames();

@@ -106,8 +106,8 @@ impl std::fmt::Debug for ActorCritic {
     }
 }
 
-/// ln(2 pi) / 2.
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+/// ln(2 pi) / 2: the Gaussian log-density's constant per dimension.
+pub const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 impl ActorCritic {
     /// A fresh network with weights drawn from `seed` (PyTorch's default `Linear` init,

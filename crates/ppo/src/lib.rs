@@ -205,7 +205,8 @@ impl Ppo {
         let mut stats = IterationStats::default();
         let (mut finished_return, mut finished_length) = (0.0, 0usize);
         let (mut raw_a, mut raw_c) = (Vec::new(), Vec::new());
-        let log_norm: f32 = log_std.iter().sum::<f32>() + du as f32 * 0.918_938_5;
+        let log_norm: f32 =
+            log_std.iter().sum::<f32>() + du as f32 * gentrack_policy::HALF_LN_2PI as f32;
         let mut simulate = 0.0;
         env.take_physics_seconds();
         for _ in 0..steps {

@@ -167,6 +167,7 @@ impl TreeModel {
             torques: [0.0; NUM_JOINTS],
             body_force: [0.0; NUM_BODIES],
             scratch: Vec::new(),
+            sources: Vec::new(),
         }
     }
 }
@@ -186,6 +187,8 @@ pub(crate) struct TreeEnv {
     /// Ground normal force (N) on each body in the last physics step.
     pub body_force: [f64; NUM_BODIES],
     scratch: Vec<f64>,
+    /// Where each constraint row group came from, kept between steps to spare an allocation.
+    sources: Vec<Source>,
 }
 
 /// Which contact (collider, manifold point) and which limit each row group came from.
@@ -233,7 +236,8 @@ impl TreeEnv {
         // Constraint rows.
         let c = &mut self.constraints;
         c.clear();
-        let mut sources = Vec::new();
+        let mut sources = std::mem::take(&mut self.sources);
+        sources.clear();
         let halfspace = HalfSpace::new(rapier3d::math::Vector::Z);
         for (k, col) in m.colliders.iter().enumerate() {
             let pose = d.poses[col.body] * col.origin;
@@ -323,7 +327,7 @@ impl TreeEnv {
         self.body_force = [0.0; NUM_BODIES];
         self.limit_warm = [0.0; NUM_JOINTS];
         let mut row = 0;
-        for source in sources {
+        for &source in &sources {
             match source {
                 Source::Contact(k, p) => {
                     let lambda = [c.impulse(row), c.impulse(row + 1), c.impulse(row + 2)];
@@ -338,6 +342,8 @@ impl TreeEnv {
                 Source::Speed => row += 1,
             }
         }
+
+        self.sources = sources;
 
         // Positions from the constrained velocity.
         let w = Vector3::new(self.v[0], self.v[1], self.v[2]);

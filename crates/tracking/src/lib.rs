@@ -51,7 +51,6 @@ pub const ACTION_CLIP: f32 = 100.0;
 pub struct Reference {
     pub id: String,
     pub fps: f64,
-    pub q: Vec<[f64; NUM_JOINTS]>,
     pub qd: Vec<[f64; NUM_JOINTS]>,
     pub poses: Vec<[Isometry3<f64>; NUM_BODIES]>,
     pub lin_vel: Vec<[Vector3<f64>; NUM_BODIES]>,
@@ -84,7 +83,6 @@ impl Reference {
         Reference {
             id: id.to_owned(),
             fps: control_hz,
-            q: clip.joints.clone(),
             qd,
             poses,
             lin_vel,
@@ -94,7 +92,7 @@ impl Reference {
     }
 
     pub fn frames(&self) -> usize {
-        self.q.len()
+        self.clip.frames()
     }
 }
 
@@ -255,7 +253,7 @@ pub fn observe(
     let last = reference.frames() - 1;
     for k in task::COMMAND_STEPS {
         let f = (frame + k).min(last);
-        actor.extend(reference.q[f].iter().map(|x| *x as f32));
+        actor.extend(reference.clip.joints[f].iter().map(|x| *x as f32));
         actor.extend(reference.qd[f].iter().map(|x| *x as f32));
         let ref_anchor = reference.poses[f][ANCHOR_BODY];
         let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
