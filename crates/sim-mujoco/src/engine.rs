@@ -13,8 +13,10 @@
 
 use std::sync::Arc;
 
-use gentrack_robot::constants::{FOOT_BODIES, NUM_BODIES, NUM_JOINTS};
-use gentrack_sim::{BodyState, Contacts, Engine, RobotState, SimConfig, SimError, pd_torque};
+use gentrack_robot::constants::{ANCHOR_BODY, FOOT_BODIES, NUM_BODIES, NUM_JOINTS};
+use gentrack_sim::{
+    BodyState, Contacts, Engine, RobotPhysics, RobotState, SimConfig, SimError, pd_torque,
+};
 use mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
@@ -38,6 +40,9 @@ struct Env {
     targets: [f64; NUM_JOINTS],
     torques: [f64; NUM_JOINTS],
     contacts: Contacts,
+    /// The shared model's parameters unless [`Engine::set_robot_physics`] gave this robot a model
+    /// of its own.
+    physics: RobotPhysics,
 }
 
 impl std::fmt::Debug for MujocoEngine {
@@ -111,6 +116,7 @@ impl MujocoEngine {
                 targets: [0.0; NUM_JOINTS],
                 torques: [0.0; NUM_JOINTS],
                 contacts: Contacts::default(),
+                physics: RobotPhysics::nominal(&cfg),
             };
             env.targets = std::array::from_fn(|j| env.data.qpos()[layout.joint_qpos[j]]);
             env.contacts = floor_contacts(&layout, &env.data);
@@ -326,6 +332,57 @@ impl Engine for MujocoEngine {
 
     fn applied_torques(&self, env: usize) -> [f64; NUM_JOINTS] {
         self.env(env).torques
+    }
+
+    fn set_robot_physics(&mut self, env: usize, physics: &RobotPhysics) -> Result<(), SimError> {
+        physics.check(ENGINE_NAME)?;
+        let model = if *physics == RobotPhysics::nominal(&self.cfg) {
+            Arc::clone(&self.model)
+        } else {
+            // A model of the robot's own: MuJoCo reads friction and centres of mass from the
+            // model, which every other robot shares.
+            let mut model = (*self.model).clone();
+            let floor = self.layout.floor_geom;
+            model.geom_friction_mut()[floor][0] = physics.friction;
+            for pair in model.pair_friction_mut() {
+                pair[0] = physics.friction;
+                pair[1] = physics.friction;
+            }
+            let torso = self.layout.body_id[ANCHOR_BODY];
+            for (k, x) in model.body_ipos_mut()[torso].iter_mut().enumerate() {
+                *x = self.model.body_ipos()[torso][k] + physics.torso_com_offset[k];
+            }
+            Arc::new(model)
+        };
+        let e = self.env_mut(env);
+        let mut data = MjData::try_new(model).map_err(|err| SimError::Other {
+            engine: ENGINE_NAME,
+            reason: format!("allocating simulation data: {err}"),
+        })?;
+        data.qpos_mut().copy_from_slice(e.data.qpos());
+        data.qvel_mut().copy_from_slice(e.data.qvel());
+        data.forward();
+        e.data = data;
+        e.physics = physics.clone();
+        Ok(())
+    }
+
+    fn robot_physics(&self, env: usize) -> RobotPhysics {
+        self.env(env).physics.clone()
+    }
+
+    fn push(&mut self, env: usize, lin: &Vector3<f64>, ang: &Vector3<f64>) {
+        let (r, d) = (self.layout.root_qpos, self.layout.root_dof);
+        let e = self.env_mut(env);
+        let rot = unit_quat(&e.data.qpos()[r + 3..r + 7]);
+        // The free joint's angular velocity is in the pelvis frame.
+        let ang_local = rot.inverse_transform_vector(ang);
+        let qvel = e.data.qvel_mut();
+        for k in 0..3 {
+            qvel[d + k] += lin[k];
+            qvel[d + 3 + k] += ang_local[k];
+        }
+        e.data.forward();
     }
 }
 

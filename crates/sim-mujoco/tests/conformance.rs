@@ -39,3 +39,13 @@ fn robots_are_isolated() {
 fn is_deterministic() {
     conformance::is_deterministic(&make);
 }
+
+#[test]
+fn friction_is_per_robot() {
+    conformance::friction_is_per_robot(&make);
+}
+
+#[test]
+fn torso_com_offset_loads_the_waist() {
+    conformance::torso_com_offset_loads_the_waist(&make);
+}

@@ -57,7 +57,7 @@ pub use tree::TreeSettings;
 
 use gentrack_robot::Model;
 use gentrack_robot::constants::{FOOT_BODIES, NUM_BODIES, NUM_JOINTS};
-use gentrack_sim::{BodyState, Contacts, Engine, RobotState, SimConfig, SimError};
+use gentrack_sim::{BodyState, Contacts, Engine, RobotPhysics, RobotState, SimConfig, SimError};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rapier3d::prelude::{ColliderHandle, PhysicsWorld, RigidBodyHandle};
 
@@ -136,6 +136,7 @@ struct Env {
     ground: ColliderHandle,
     targets: [f64; NUM_JOINTS],
     torques: [f64; NUM_JOINTS],
+    physics: RobotPhysics,
 }
 
 /// The robots of a batch, in the joint model's representation.
@@ -197,7 +198,9 @@ impl RapierEngine {
             )
             .map_err(build_error)?;
             let standing = template::standing(model);
-            let envs = (0..cfg.num_envs).map(|_| tree.new_env(&standing)).collect();
+            let envs = (0..cfg.num_envs)
+                .map(|_| tree.new_env(&standing, tree.nominal_physics()))
+                .collect();
             Batch::Trees {
                 model: Box::new(tree),
                 envs,
@@ -205,7 +208,7 @@ impl RapierEngine {
         } else {
             let template = Template::new(model, &cfg, &rapier).map_err(build_error)?;
             let envs = (0..cfg.num_envs)
-                .map(|_| new_env(&template, &template.standing))
+                .map(|_| new_env(&template, &template.standing, RobotPhysics::nominal(&cfg)))
                 .collect();
             Batch::Worlds {
                 template: Box::new(template),
@@ -254,14 +257,15 @@ fn for_each_parallel<E: Send>(envs: &mut [E], threads: usize, f: impl Fn(&mut E)
     });
 }
 
-fn new_env(template: &Template, state: &RobotState) -> Env {
-    let built = template.instantiate(state);
+fn new_env(template: &Template, state: &RobotState, physics: RobotPhysics) -> Env {
+    let built = template.instantiate(state, physics.friction as f32);
     Env {
         world: built.world,
         bodies: built.bodies,
         ground: built.ground,
         targets: state.q,
         torques: [0.0; NUM_JOINTS],
+        physics,
     }
 }
 
@@ -443,8 +447,14 @@ impl Engine for RapierEngine {
         // the broad phase then carry nothing over, so a reset state always evolves the same way
         // whatever ran before.
         match &mut self.batch {
-            Batch::Worlds { template, envs } => envs[env] = new_env(template, state),
-            Batch::Trees { model, envs } => envs[env] = model.new_env(state),
+            Batch::Worlds { template, envs } => {
+                let physics = envs[env].physics.clone();
+                envs[env] = new_env(template, state, physics)
+            }
+            Batch::Trees { model, envs } => {
+                let physics = envs[env].physics.clone();
+                envs[env] = model.new_env(state, physics)
+            }
         }
     }
 
@@ -512,6 +522,62 @@ impl Engine for RapierEngine {
         match &self.batch {
             Batch::Worlds { envs, .. } => envs[env].torques,
             Batch::Trees { envs, .. } => envs[env].torques,
+        }
+    }
+
+    fn set_robot_physics(&mut self, env: usize, physics: &RobotPhysics) -> Result<(), SimError> {
+        self.check_env(env);
+        physics.check(ENGINE)?;
+        match &mut self.batch {
+            Batch::Worlds { template, envs } => {
+                // The rapier worlds convert between origin and centre-of-mass velocities with the
+                // model's centres of mass; only the tree (the default) moves one per robot.
+                if physics.torso_com_offset != Vector3::zeros() {
+                    return Err(SimError::Other {
+                        engine: ENGINE,
+                        reason: format!(
+                            "robot physics: torso_com_offset needs the tree joint model, not {:?}",
+                            template.joint_model()
+                        ),
+                    });
+                }
+                let state = envs[env].robot_state(template);
+                let targets = envs[env].targets;
+                envs[env] = new_env(template, &state, physics.clone());
+                envs[env].targets = targets;
+            }
+            Batch::Trees { model, envs } => {
+                envs[env].physics = model.physics(physics).map_err(|reason| SimError::Other {
+                    engine: ENGINE,
+                    reason: format!("robot physics: {reason}"),
+                })?;
+            }
+        }
+        Ok(())
+    }
+
+    fn robot_physics(&self, env: usize) -> RobotPhysics {
+        self.check_env(env);
+        match &self.batch {
+            Batch::Worlds { envs, .. } => envs[env].physics.clone(),
+            Batch::Trees { envs, .. } => envs[env].physics.params.clone(),
+        }
+    }
+
+    fn push(&mut self, env: usize, lin: &Vector3<f64>, ang: &Vector3<f64>) {
+        self.check_env(env);
+        match &mut self.batch {
+            Batch::Worlds { template, envs } => {
+                // A multibody's root velocity is a generalized coordinate rapier derives the
+                // links' from: rebuild the robot at its pushed state (contacts restart).
+                let mut state = envs[env].robot_state(template);
+                state.root_lin_vel += lin;
+                state.root_ang_vel += ang;
+                let (targets, physics) = (envs[env].targets, envs[env].physics.clone());
+                envs[env] = new_env(template, &state, physics);
+                envs[env].targets = targets;
+            }
+            Batch::Trees { envs, .. } => envs[env].push(lin, ang),
         }
     }
 }

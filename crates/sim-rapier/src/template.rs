@@ -91,7 +91,6 @@ pub(crate) struct Template {
     /// Whether joint `j` is a multibody joint (else an impulse joint).
     in_multibody: [bool; NUM_JOINTS],
     joint_model: JointModel,
-    friction: f32,
     dt: f32,
     solver_iterations: usize,
 }
@@ -240,7 +239,6 @@ impl Template {
             frames,
             in_multibody,
             joint_model: cfg.joints,
-            friction: sim.friction as f32,
             dt: sim.physics_dt as f32,
             solver_iterations: cfg.solver_iterations,
         })
@@ -261,7 +259,7 @@ impl Template {
     }
 
     /// A new world holding one robot in `state` on a flat ground.
-    pub fn instantiate(&self, state: &RobotState) -> World {
+    pub fn instantiate(&self, state: &RobotState, friction: f32) -> World {
         let mut world = PhysicsWorld::new();
         world.gravity = rapier3d::math::Vector::new(0.0, 0.0, -9.81);
         let params = &mut world.integration_parameters;
@@ -272,7 +270,7 @@ impl Template {
 
         let ground = world.insert_collider(
             ColliderBuilder::new(SharedShape::halfspace(rapier3d::math::Vector::Z))
-                .friction(self.friction)
+                .friction(friction)
                 .collision_groups(InteractionGroups::new(
                     GROUND_GROUP,
                     ROBOT_GROUP,
@@ -307,7 +305,7 @@ impl Template {
                         .position(pose_to_rapier(origin))
                         // Mass comes from the model's inertials, not from the shapes' volumes.
                         .density(0.0)
-                        .friction(self.friction)
+                        .friction(friction)
                         .collision_groups(InteractionGroups::new(
                             ROBOT_GROUP,
                             GROUND_GROUP,

@@ -18,8 +18,10 @@
 use gentrack_articulated::solver::Constraints;
 use gentrack_articulated::{Body, Dynamics, Tree};
 use gentrack_robot::Model;
-use gentrack_robot::constants::{JOINTS, NUM_BODIES, NUM_JOINTS};
-use gentrack_sim::{BodyState, RobotState, SimConfig};
+use std::sync::Arc;
+
+use gentrack_robot::constants::{ANCHOR_BODY, JOINTS, NUM_BODIES, NUM_JOINTS};
+use gentrack_sim::{BodyState, RobotPhysics, RobotState, SimConfig};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rapier3d::parry::query::{ContactManifold, DefaultQueryDispatcher, PersistentQueryDispatcher};
 use rapier3d::parry::shape::{HalfSpace, SharedShape};
@@ -69,6 +71,8 @@ struct TreeCollider {
 /// What every robot of the batch shares.
 pub(crate) struct TreeModel {
     tree: Tree,
+    /// The bodies `tree` was built from, to build a robot whose torso mass sits elsewhere.
+    bodies: Vec<Body>,
     colliders: Vec<TreeCollider>,
     kp: [f64; NUM_JOINTS],
     kd: [f64; NUM_JOINTS],
@@ -118,7 +122,7 @@ impl TreeModel {
                 ));
             }
         }
-        let tree = Tree::new(bodies)?;
+        let tree = Tree::new(bodies.clone())?;
         let colliders = model
             .bodies
             .iter()
@@ -136,6 +140,7 @@ impl TreeModel {
             .collect();
         Ok(TreeModel {
             tree,
+            bodies,
             colliders,
             kp: JOINTS.map(|j| j.motor.kp()),
             kd: JOINTS.map(|j| j.motor.kd()),
@@ -150,7 +155,33 @@ impl TreeModel {
         })
     }
 
-    pub fn new_env(&self, state: &RobotState) -> TreeEnv {
+    /// What a robot with `physics` runs on: its friction and, when its torso's centre of mass is
+    /// moved, a tree of its own (the composite inertias depend on it).
+    pub fn physics(&self, physics: &RobotPhysics) -> Result<TreePhysics, String> {
+        let tree = if physics.torso_com_offset == Vector3::zeros() {
+            None
+        } else {
+            let mut bodies = self.bodies.clone();
+            bodies[ANCHOR_BODY].com += physics.torso_com_offset;
+            Some(Arc::new(Tree::new(bodies)?))
+        };
+        Ok(TreePhysics {
+            params: physics.clone(),
+            tree,
+        })
+    }
+
+    pub fn nominal_physics(&self) -> TreePhysics {
+        TreePhysics {
+            params: RobotPhysics {
+                friction: self.friction,
+                torso_com_offset: Vector3::zeros(),
+            },
+            tree: None,
+        }
+    }
+
+    pub fn new_env(&self, state: &RobotState, physics: TreePhysics) -> TreeEnv {
         let mut v = vec![0.0; self.tree.ndofs()];
         v[0..3].copy_from_slice(state.root_ang_vel.as_slice());
         v[3..6].copy_from_slice(state.root_lin_vel.as_slice());
@@ -168,8 +199,17 @@ impl TreeModel {
             body_force: [0.0; NUM_BODIES],
             scratch: Vec::new(),
             sources: Vec::new(),
+            physics,
         }
     }
+}
+
+/// One robot's physical parameters, as the tree uses them.
+#[derive(Clone)]
+pub(crate) struct TreePhysics {
+    pub params: RobotPhysics,
+    /// The robot's own tree when its mass distribution differs from the model's.
+    tree: Option<Arc<Tree>>,
 }
 
 /// One robot's state and what its solver keeps between steps.
@@ -189,6 +229,7 @@ pub(crate) struct TreeEnv {
     scratch: Vec<f64>,
     /// Where each constraint row group came from, kept between steps to spare an allocation.
     sources: Vec<Source>,
+    pub physics: TreePhysics,
 }
 
 /// Which contact (collider, manifold point) and which limit each row group came from.
@@ -203,7 +244,8 @@ enum Source {
 
 impl TreeEnv {
     pub fn physics_step(&mut self, m: &TreeModel) {
-        let tree = &m.tree;
+        let tree = self.physics.tree.as_deref().unwrap_or(&m.tree);
+        let friction = self.physics.params.friction;
         let dt = m.dt;
         self.dynamics
             .update(tree, &self.root, &self.q, &self.v, &m.gravity);
@@ -264,7 +306,7 @@ impl TreeEnv {
                     -m.settings.baumgarte * dist / dt
                 };
                 let path = tree.path(col.body);
-                let row = c.add_contact(path, target, m.friction, point.data);
+                let row = c.add_contact(path, target, friction, point.data);
                 for (r, dir) in [Vector3::z(), Vector3::x(), Vector3::y()]
                     .iter()
                     .enumerate()
@@ -367,9 +409,18 @@ impl TreeEnv {
         }
     }
 
+    /// A push: the root's velocity changes, nothing else does.
+    pub fn push(&mut self, lin: &Vector3<f64>, ang: &Vector3<f64>) {
+        for k in 0..3 {
+            self.v[k] += ang[k];
+            self.v[3 + k] += lin[k];
+        }
+    }
+
     pub fn body_states(&self, m: &TreeModel) -> [BodyState; NUM_BODIES] {
-        let mut d = Dynamics::new(&m.tree);
-        d.kinematics(&m.tree, &self.root, &self.q, &self.v);
+        let tree = self.physics.tree.as_deref().unwrap_or(&m.tree);
+        let mut d = Dynamics::new(tree);
+        d.kinematics(tree, &self.root, &self.q, &self.v);
         std::array::from_fn(|b| {
             let pose = d.poses[b];
             BodyState {

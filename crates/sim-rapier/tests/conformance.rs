@@ -45,3 +45,13 @@ fn robots_are_isolated() {
 fn is_deterministic() {
     run(conformance::is_deterministic);
 }
+
+#[test]
+fn friction_is_per_robot() {
+    run(conformance::friction_is_per_robot);
+}
+
+#[test]
+fn torso_com_offset_loads_the_waist() {
+    run(conformance::torso_com_offset_loads_the_waist);
+}

@@ -207,3 +207,107 @@ pub fn is_deterministic(make: Factory) {
     };
     assert_eq!(run(), run());
 }
+
+/// Friction is the robot's own: pushed sideways at 1 m/s, a robot on ice slides on, one on rubber
+/// stops its feet; and the parameters survive a reset.
+pub fn friction_is_per_robot(make: Factory) {
+    let model = model();
+    let state = standing_state(&model);
+    let mut engine = make(SimConfig {
+        num_envs: 2,
+        ..SimConfig::default()
+    });
+    let ice = crate::RobotPhysics {
+        friction: 0.02,
+        ..engine.robot_physics(0)
+    };
+    engine
+        .set_robot_physics(0, &ice)
+        .expect("friction is supported");
+    for env in 0..2 {
+        engine.reset(env, &state);
+    }
+    assert_eq!(
+        engine.robot_physics(0),
+        ice,
+        "a reset keeps the robot's physics"
+    );
+    assert_eq!(engine.robot_physics(1).friction, 1.0);
+    for _ in 0..5 {
+        for env in 0..2 {
+            engine.set_targets(env, &state.q);
+        }
+        engine.step();
+    }
+    let feet = |e: &dyn Engine, env: usize| {
+        let b = e.body_states(env);
+        let [l, r] = gentrack_robot::constants::FOOT_BODIES;
+        (b[l].pose.translation.vector + b[r].pose.translation.vector).xy() / 2.0
+    };
+    let before = [feet(&*engine, 0), feet(&*engine, 1)];
+    for env in 0..2 {
+        engine.push(
+            env,
+            &nalgebra::Vector3::new(0.0, 1.0, 0.0),
+            &nalgebra::Vector3::zeros(),
+        );
+    }
+    for _ in 0..10 {
+        for env in 0..2 {
+            engine.set_targets(env, &state.q);
+        }
+        engine.step();
+    }
+    let slide = |env: usize| (feet(&*engine, env) - before[env]).norm();
+    // 0.2 s at 1 m/s, decelerated by 0.02 g: about 0.2 m on ice.
+    assert!(slide(0) > 0.12, "on ice the feet slid only {} m", slide(0));
+    assert!(
+        slide(1) < 0.05,
+        "at friction 1 the feet slid {} m",
+        slide(1)
+    );
+}
+
+/// Moving the torso's centre of mass forward by 5 cm loads the waist pitch joint with the torso's
+/// weight times 5 cm, against the forward pitch (negative about y). Within a factor: the stance
+/// under open-loop PD is already tipping, and tips faster with the load forward.
+pub fn torso_com_offset_loads_the_waist(make: Factory) {
+    use gentrack_robot::constants::{ANCHOR_BODY, joint_index};
+    let model = model();
+    let state = standing_state(&model);
+    let waist = joint_index("waist_pitch_joint").expect("G1 waist pitch");
+    let mut engine = make(SimConfig {
+        num_envs: 2,
+        ..SimConfig::default()
+    });
+    let shift = 0.05;
+    let forward = crate::RobotPhysics {
+        torso_com_offset: nalgebra::Vector3::new(shift, 0.0, 0.0),
+        ..engine.robot_physics(0)
+    };
+    engine
+        .set_robot_physics(1, &forward)
+        .expect("torso CoM shifts are supported");
+    let (mut tau, mut n) = ([0.0; 2], 0.0);
+    for env in 0..2 {
+        engine.reset(env, &state);
+    }
+    for k in 0..15 {
+        for env in 0..2 {
+            engine.set_targets(env, &state.q);
+        }
+        engine.step();
+        if k >= 5 {
+            for (env, t) in tau.iter_mut().enumerate() {
+                *t += engine.applied_torques(env)[waist];
+            }
+            n += 1.0;
+        }
+    }
+    let got = (tau[1] - tau[0]) / n;
+    let want = model.bodies[ANCHOR_BODY].inertial.mass * 9.81 * shift;
+    assert!(
+        -1.6 * want < got && got < -0.7 * want,
+        "waist pitch torque changed by {got} N m, the shifted weight makes -{want}"
+    );
+}

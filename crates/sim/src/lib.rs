@@ -17,6 +17,7 @@ pub mod state;
 pub use state::{BodyState, Contacts, RobotState};
 
 use gentrack_robot::constants::{NUM_BODIES, NUM_JOINTS};
+use nalgebra::Vector3;
 
 /// Errors an engine reports. Each names what failed and why.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +72,49 @@ impl SimConfig {
     }
 }
 
+/// The physical parameters of one robot that domain randomisation varies (SPEC.md section 4).
+/// They belong to the robot, not to its state: they persist across [`Engine::reset`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotPhysics {
+    /// Coulomb friction coefficient between this robot and its ground.
+    pub friction: f64,
+    /// Shift of the torso link's centre of mass, in the torso frame (m).
+    pub torso_com_offset: Vector3<f64>,
+}
+
+impl RobotPhysics {
+    /// The parameters every robot of an engine built from `cfg` starts with.
+    pub fn nominal(cfg: &SimConfig) -> RobotPhysics {
+        RobotPhysics {
+            friction: cfg.friction,
+            torso_com_offset: Vector3::zeros(),
+        }
+    }
+
+    /// Refuses parameters no engine can simulate, naming the field.
+    pub fn check(&self, engine: &'static str) -> Result<(), SimError> {
+        let bad = |reason: String| Err(SimError::Other { engine, reason });
+        if !(self.friction.is_finite() && self.friction >= 0.0) {
+            return bad(format!(
+                "robot physics: friction must be non-negative, got {}",
+                self.friction
+            ));
+        }
+        // A torso is about 0.3 m tall: a larger shift is a unit error, not a randomisation.
+        if !self
+            .torso_com_offset
+            .iter()
+            .all(|x| x.is_finite() && x.abs() <= 0.2)
+        {
+            return bad(format!(
+                "robot physics: torso_com_offset must be within 0.2 m on each axis, got {:?}",
+                self.torso_com_offset.as_slice()
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A batch of simulated G1s.
 pub trait Engine: Send {
     /// Engine name for reports (`"rapier"`, `"mujoco"`).
@@ -93,6 +137,15 @@ pub trait Engine: Send {
     fn contacts(&self, env: usize) -> Contacts;
     /// Torques (N m) the actuators applied in the last physics step.
     fn applied_torques(&self, env: usize) -> [f64; NUM_JOINTS];
+    /// Gives robot `env` new physical parameters, kept until the next call (resets keep them).
+    /// The robot's state is unchanged.
+    fn set_robot_physics(&mut self, env: usize, physics: &RobotPhysics) -> Result<(), SimError>;
+    /// The physical parameters robot `env` runs with.
+    fn robot_physics(&self, env: usize) -> RobotPhysics;
+    /// A push: adds `lin` (m/s) and `ang` (rad/s), both in the world frame, to the root's velocity
+    /// (pelvis origin), leaving joints, contacts and solver history as they are, as Isaac Lab's
+    /// `push_by_setting_velocity` does.
+    fn push(&mut self, env: usize, lin: &Vector3<f64>, ang: &Vector3<f64>);
 }
 
 /// PD torque of one joint with the effort clip (SPEC.md section 2).
