@@ -71,6 +71,9 @@ pub struct TrainTrackerArgs {
     /// Hidden layer widths (default SPEC.md's 512,256,128).
     #[arg(long, value_delimiter = ',')]
     pub hidden: Option<Vec<usize>>,
+    /// Initial action standard deviation (default: SPEC.md's 1.0). Ignored on resume.
+    #[arg(long)]
+    pub init_std: Option<f64>,
     #[command(flatten)]
     pub library: LibraryArg,
     #[arg(long)]

@@ -72,7 +72,13 @@ pub(crate) fn training_setup(
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let built = spec.build(&model)?;
     Ok(TrainingSetup {
-        env: TrackingEnv::new(built, &model, Pool::new(references), seed),
+        env: TrackingEnv::new(
+            built,
+            &model,
+            Pool::new(references),
+            gentrack_tracking::task::RANDOMIZATION,
+            seed,
+        )?,
         pool: pool_split,
         engine: spec.describe(),
     })
@@ -98,6 +104,13 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
     if let Some(h) = &args.hidden {
         net.hidden = h.clone();
     }
+    if let Some(std) = args.init_std {
+        anyhow::ensure!(
+            std.is_finite() && std > 0.0,
+            "--init-std: must be positive, got {std}"
+        );
+        net.init_std = std;
+    }
     let settings = TrainSettings {
         budget_env_steps: args.budget,
         seed: args.seed,
@@ -121,6 +134,10 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         ("git_revision".to_owned(), git_revision()),
         ("engine".to_owned(), setup.engine.clone()),
         ("robots".to_owned(), args.robots.to_string()),
+        (
+            "randomization".to_owned(),
+            serde_json::to_string(&gentrack_tracking::task::RANDOMIZATION)?,
+        ),
     ]);
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)

@@ -9,8 +9,10 @@ pub struct Normalizer {
     pub var: Vec<f64>,
 }
 
-/// Normalised values are clipped to this many standard deviations.
-pub const CLIP: f32 = 5.0;
+/// Added to the standard deviation, as rsl_rl's `EmpiricalNormalization` does: an observation that
+/// barely varies (a standing reference's velocities) is not blown up to unit scale, where a change
+/// of a few thousandths would move the policy as much as a real feature.
+pub const STD_EPS: f64 = 1e-2;
 
 impl Normalizer {
     pub fn new(dim: usize) -> Normalizer {
@@ -54,15 +56,14 @@ impl Normalizer {
         self.count += n as f64;
     }
 
-    /// `(x - mean) / sqrt(var + eps)`, clipped to +-[`CLIP`].
+    /// `(x - mean) / (std + eps)` (rsl_rl's form, unclipped).
     pub fn normalize(&self, raw: &[f32]) -> Vec<f32> {
         let d = self.dim();
         raw.iter()
             .enumerate()
             .map(|(i, x)| {
                 let k = i % d;
-                let z = (*x as f64 - self.mean[k]) / (self.var[k] + 1e-8).sqrt();
-                (z as f32).clamp(-CLIP, CLIP)
+                ((*x as f64 - self.mean[k]) / (self.var[k].sqrt() + STD_EPS)) as f32
             })
             .collect()
     }

@@ -61,8 +61,18 @@ fn batched_normaliser_updates_equal_the_whole_data_statistics() {
         assert!((n.var[k] - v).abs() < 1e-6 * v, "var {k}");
     }
     assert_eq!(n.count, 1000.0);
-    let z = n.normalize(&[n.mean[0] as f32, 1e9, -1e9]);
-    assert!(z[0].abs() < 1e-6 && z[1] == normalizer::CLIP && z[2] == -normalizer::CLIP);
+    let one_std = |k: usize| (n.mean[k] + n.var[k].sqrt()) as f32;
+    let z = n.normalize(&[n.mean[0] as f32, one_std(1), one_std(2)]);
+    assert!(z[0].abs() < 1e-6, "the mean maps to 0");
+    for (k, zk) in z.iter().enumerate().skip(1) {
+        let s = n.var[k].sqrt();
+        let want = s / (s + normalizer::STD_EPS);
+        assert!((*zk as f64 - want).abs() < 1e-5, "one std maps to {zk}");
+    }
+    // A feature that never varies stays at its offset from the mean, not blown up.
+    let mut flat = Normalizer::new(1);
+    flat.update(&[2.0; 10]);
+    assert!((flat.normalize(&[2.001])[0] - 0.1).abs() < 1e-4);
 }
 
 #[test]

@@ -15,8 +15,8 @@
 //! - Actions: PD targets `default + action_scale * a` (SPEC.md section 2), raw actions clipped to
 //!   +-100.
 //!
-//! Not yet randomised (domain randomisation of SPEC.md section 4 needs per-robot friction and mass
-//! in the engine interface): friction, default joint offsets, torso centre of mass, pushes.
+//! - Domain randomisation ([`task::Randomization`]): per-robot friction, joint calibration offsets
+//!   and torso centre of mass drawn when the batch is built, and pushes on a per-robot timer.
 
 pub mod task;
 pub mod train;
@@ -30,10 +30,10 @@ use gentrack_robot::constants::{
     ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES, default_pose,
 };
 use gentrack_robot::{Kinematics, Model};
-use gentrack_sim::{BodyState, Engine, RobotState};
+use gentrack_sim::{BodyState, Engine, RobotState, SimError};
 use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
 
-use crate::task::Kernel;
+use crate::task::{Kernel, Randomization};
 
 /// Bodies whose ground contact is expected (ankle-roll and wrist-yaw links).
 const CONTACT_ALLOWED: [usize; 4] = [6, 12, 22, 29];
@@ -287,6 +287,20 @@ pub fn action_targets(action: &[f32]) -> [f64; NUM_JOINTS] {
     })
 }
 
+/// Uniform in `[lo, hi]` (exactly `lo` for an empty or infinite range).
+fn between(noise: &mut Noise, (lo, hi): (f64, f64)) -> f64 {
+    if hi > lo && (hi - lo).is_finite() {
+        lo + (hi - lo) * noise.unit()
+    } else {
+        lo
+    }
+}
+
+/// Uniform in `[-h, h]`.
+fn symmetric(noise: &mut Noise, h: f64) -> f64 {
+    (2.0 * noise.unit() - 1.0) * h
+}
+
 /// One robot's episode.
 #[derive(Debug, Clone)]
 struct Slot {
@@ -307,6 +321,11 @@ pub struct TrackingEnv {
     soft: [(f64, f64); NUM_JOINTS],
     dt: f64,
     physics_s: f64,
+    randomization: Randomization,
+    /// Each robot's joint calibration offset (rad).
+    joint_offset: Vec<[f64; NUM_JOINTS]>,
+    /// Seconds until each robot's next push.
+    next_push: Vec<f64>,
 }
 
 impl std::fmt::Debug for TrackingEnv {
@@ -319,27 +338,76 @@ impl std::fmt::Debug for TrackingEnv {
 }
 
 impl TrackingEnv {
-    /// Every robot of `engine` starts on a sampled reference frame.
-    pub fn new(engine: Box<dyn Engine>, model: &Model, pool: Pool, seed: u64) -> TrackingEnv {
+    /// Every robot of `engine` gets its randomised physics and starts on a sampled reference
+    /// frame. Fails when the engine cannot simulate the randomised parameters.
+    pub fn new(
+        mut engine: Box<dyn Engine>,
+        model: &Model,
+        pool: Pool,
+        randomization: Randomization,
+        seed: u64,
+    ) -> Result<TrackingEnv, SimError> {
         assert!(!pool.references.is_empty(), "a pool needs a reference");
         let n = engine.num_envs();
         let dt = engine.config().control_dt();
+        let mut noise = Noise::new(seed);
+        let mut joint_offset = Vec::with_capacity(n);
+        let mut next_push = Vec::with_capacity(n);
+        let r = &randomization;
+        for e in 0..n {
+            let mut physics = engine.robot_physics(e);
+            physics.friction = between(&mut noise, r.friction);
+            physics.torso_com_offset =
+                Vector3::from_fn(|k, _| symmetric(&mut noise, r.torso_com_m[k]));
+            engine.set_robot_physics(e, &physics)?;
+            joint_offset.push(std::array::from_fn(|_| {
+                symmetric(&mut noise, r.joint_offset_rad)
+            }));
+            next_push.push(between(&mut noise, r.push_interval_s));
+        }
         let mut env = TrackingEnv {
             engine,
             pool,
             kin: Kinematics::new(model),
             model: model.clone(),
             slots: Vec::with_capacity(n),
-            noise: Noise::new(seed),
+            noise,
             soft: JOINTS.map(|j| j.soft_limits()),
             dt,
             physics_s: 0.0,
+            randomization,
+            joint_offset,
+            next_push,
         };
         for e in 0..n {
             let slot = env.start(e);
             env.slots.push(slot);
         }
-        env
+        Ok(env)
+    }
+
+    /// The calibration offsets robot `e` runs with.
+    pub fn joint_offset(&self, e: usize) -> &[f64; NUM_JOINTS] {
+        &self.joint_offset[e]
+    }
+
+    /// Pushes every robot whose timer ran out, and restarts its timer.
+    fn push_due(&mut self) {
+        let r = &self.randomization;
+        for e in 0..self.next_push.len() {
+            self.next_push[e] -= self.dt;
+            if self.next_push[e] > 0.0 {
+                continue;
+            }
+            let v: [f64; 6] =
+                std::array::from_fn(|k| symmetric(&mut self.noise, r.push_velocity[k]));
+            self.engine.push(
+                e,
+                &Vector3::new(v[0], v[1], v[2]),
+                &Vector3::new(v[3], v[4], v[5]),
+            );
+            self.next_push[e] = between(&mut self.noise, r.push_interval_s);
+        }
     }
 
     pub fn engine(&self) -> &dyn Engine {
@@ -380,11 +448,16 @@ impl TrackingEnv {
 
     fn observe_one(&self, e: usize, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
         let slot = &self.slots[e];
+        // What the encoders read.
+        let mut robot = self.engine.robot_state(e);
+        for (q, offset) in robot.q.iter_mut().zip(&self.joint_offset[e]) {
+            *q -= offset;
+        }
         observe(
             &self.pool.references[slot.reference],
             slot.frame,
             &slot.last_action,
-            &self.engine.robot_state(e),
+            &robot,
             &self.engine.body_states(e),
             actor,
             critic,
@@ -502,9 +575,13 @@ impl VecEnv for TrackingEnv {
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let n = self.slots.len();
         for e in 0..n {
-            let targets = action_targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
+            let mut targets = action_targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
+            for (t, offset) in targets.iter_mut().zip(&self.joint_offset[e]) {
+                *t += offset;
+            }
             self.engine.set_targets(e, &targets);
         }
+        self.push_due();
         let clock = std::time::Instant::now();
         self.engine.step();
         self.physics_s += clock.elapsed().as_secs_f64();

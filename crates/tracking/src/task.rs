@@ -62,3 +62,41 @@ pub const SAMPLING_UNIFORM: f64 = 0.1;
 
 /// Future reference frames in the command, in control steps (ProtoMotions' G1 choice).
 pub const COMMAND_STEPS: [usize; 4] = [1, 2, 4, 8];
+
+/// Domain randomisation (SPEC.md section 4; the ranges and the push schedule SPEC.md leaves open
+/// are BeyondMimic's `EventCfg`). Friction, joint offsets and the torso's centre of mass are drawn
+/// once per robot when the batch is built (Isaac Lab's `startup` events), pushes on a timer.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Randomization {
+    /// Ground friction, uniform in this range.
+    pub friction: (f64, f64),
+    /// Half-range of each joint's calibration offset (rad): the encoders read `q - offset` and
+    /// the action's zero is `default + offset`.
+    pub joint_offset_rad: f64,
+    /// Half-ranges of the torso centre-of-mass shift (m), x, y, z in the torso frame.
+    pub torso_com_m: [f64; 3],
+    /// Seconds between pushes, uniform in this range.
+    pub push_interval_s: (f64, f64),
+    /// Half-ranges of a push's root velocity change: x, y, z (m/s), roll, pitch, yaw (rad/s).
+    pub push_velocity: [f64; 6],
+}
+
+/// The randomisation tracker training uses.
+pub const RANDOMIZATION: Randomization = Randomization {
+    friction: (0.3, 1.6),
+    joint_offset_rad: 0.01,
+    torso_com_m: [0.025, 0.05, 0.05],
+    push_interval_s: (1.0, 3.0),
+    push_velocity: [0.5, 0.5, 0.2, 0.52, 0.52, 0.78],
+};
+
+impl Randomization {
+    /// Nothing randomised: the nominal robot, never pushed (evaluation, tests).
+    pub const NONE: Randomization = Randomization {
+        friction: (1.0, 1.0),
+        joint_offset_rad: 0.0,
+        torso_com_m: [0.0; 3],
+        push_interval_s: (f64::INFINITY, f64::INFINITY),
+        push_velocity: [0.0; 6],
+    };
+}

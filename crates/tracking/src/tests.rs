@@ -25,6 +25,16 @@ fn standing(model: &Model, seconds: f64) -> Reference {
 }
 
 fn env(model: &Model, robots: usize, seconds: f64, seed: u64) -> TrackingEnv {
+    randomized_env(model, robots, seconds, Randomization::NONE, seed)
+}
+
+fn randomized_env(
+    model: &Model,
+    robots: usize,
+    seconds: f64,
+    randomization: Randomization,
+    seed: u64,
+) -> TrackingEnv {
     let cfg = SimConfig {
         num_envs: robots,
         ..SimConfig::default()
@@ -34,8 +44,78 @@ fn env(model: &Model, robots: usize, seconds: f64, seed: u64) -> TrackingEnv {
         engine,
         model,
         Pool::new(vec![standing(model, seconds)]),
+        randomization,
         seed,
     )
+    .unwrap()
+}
+
+#[test]
+fn every_robot_gets_its_own_physics_within_the_ranges() {
+    let model = model();
+    let r = crate::task::RANDOMIZATION;
+    let e = randomized_env(&model, 8, 2.0, r.clone(), 3);
+    let frictions: Vec<f64> = (0..8)
+        .map(|k| e.engine().robot_physics(k).friction)
+        .collect();
+    assert!(
+        frictions
+            .iter()
+            .all(|f| (r.friction.0..=r.friction.1).contains(f))
+    );
+    let spread = frictions.iter().cloned().fold(f64::NAN, f64::max)
+        - frictions.iter().cloned().fold(f64::NAN, f64::min);
+    assert!(spread > 0.3, "frictions {frictions:?}");
+    for k in 0..8 {
+        let com = e.engine().robot_physics(k).torso_com_offset;
+        assert!((0..3).all(|i| com[i].abs() <= r.torso_com_m[i]), "{com}");
+        assert!(com.norm() > 0.0);
+        let offset = e.joint_offset(k);
+        assert!(offset.iter().all(|o| o.abs() <= r.joint_offset_rad));
+        assert!(offset.iter().any(|o| *o != 0.0));
+    }
+    // The encoders read the calibration error: the observed joint positions are off by it.
+    let (mut a, mut c) = (Vec::new(), Vec::new());
+    let mut e = e;
+    e.observe(&mut a, &mut c);
+    let q = e.engine().robot_state(0).q;
+    let base = task::COMMAND_STEPS.len() * (2 * NUM_JOINTS + 9) + 6;
+    for j in 0..NUM_JOINTS {
+        let seen = a[base + j] as f64;
+        let want = q[j] - e.joint_offset(0)[j] - JOINTS[j].default;
+        assert!((seen - want).abs() < 1e-5, "joint {j}: {seen} vs {want}");
+    }
+}
+
+#[test]
+fn pushes_change_the_root_velocity_on_their_timer() {
+    let model = model();
+    let every_step = |push: [f64; 6]| Randomization {
+        push_interval_s: (0.02, 0.02),
+        push_velocity: push,
+        ..Randomization::NONE
+    };
+    let mut calm = randomized_env(&model, 2, 2.0, every_step([0.0; 6]), 4);
+    let mut pushed = randomized_env(
+        &model,
+        2,
+        2.0,
+        every_step([0.5, 0.5, 0.0, 0.0, 0.0, 0.0]),
+        4,
+    );
+    let zero = vec![0.0f32; 2 * NUM_JOINTS];
+    calm.step(&zero);
+    pushed.step(&zero);
+    for k in 0..2 {
+        let dv = (pushed.engine().robot_state(k).root_lin_vel
+            - calm.engine().robot_state(k).root_lin_vel)
+            .xy()
+            .norm();
+        assert!(
+            dv > 1e-3 && dv < 0.75,
+            "robot {k}: push changed the velocity by {dv}"
+        );
+    }
 }
 
 #[test]
@@ -89,12 +169,14 @@ fn starts_favour_the_bins_that_fail() {
 /// the episodes lengthen. It starts from a standard deviation of 0.3, not the recipe's 1.0: at 1.0
 /// the action-rate penalty (-0.1 x 29 x 2 sigma^2 per second) outweighs every tracking term at
 /// first, and a run this short learns to end its episodes sooner (return -3.0 -> -1.1, length
-/// 40 -> 17 steps, measured) before the deviation has shrunk. Measured at 0.3: return 2.53 ->
-/// 2.95, length 50 -> 54 steps over 80 iterations of 16 robots (deterministic from the seeds).
+/// 40 -> 17 steps, measured) before the deviation has shrunk. 64 robots, not fewer: with 16 the
+/// minibatch gradients are too noisy for 80 iterations to show a trend (lengths wander 42-62).
+/// Measured (first vs last quarter of 60 iterations, deterministic from the seeds): return 2.4 ->
+/// 3.0, length 47 -> 54 steps.
 #[test]
 fn ppo_learns_to_stand_longer() {
     let model = model();
-    let mut env = env(&model, 16, 10.0, 3);
+    let mut env = env(&model, 64, 10.0, 3);
     let policy = ActorCritic::new(
         NetConfig {
             actor_obs: ACTOR_OBS,
@@ -110,7 +192,7 @@ fn ppo_learns_to_stand_longer() {
     let mut ppo = Ppo::new(policy, PpoConfig::default(), 3).unwrap();
     let mut returns = Vec::new();
     let mut lengths = Vec::new();
-    for _ in 0..80 {
+    for _ in 0..60 {
         let s = ppo.iterate(&mut env).unwrap();
         if let (Some(r), Some(l)) = (s.mean_episode_return, s.mean_episode_length) {
             returns.push(r);
