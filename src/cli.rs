@@ -89,10 +89,14 @@ pub enum EvalCommand {
 
 #[derive(Debug, Args)]
 pub struct EvalTrackerArgs {
-    /// Who tracks: `pd` (PD holding the reference joints) or `external` (holosoma's dance policy,
-    /// on its own clip only); ignored with `--ckpt`.
+    /// Who tracks: `pd` (PD holding the reference joints), `external` (holosoma's dance policy,
+    /// on its own clip only) or `untrained` (the SPEC networks as `train tracker --seed` starts
+    /// them); ignored with `--ckpt`.
     #[arg(long, default_value = "pd")]
     pub controller: String,
+    /// Seed of the `untrained` controller's weights.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// A trained tracker checkpoint (`gentrack train tracker --out`).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,

@@ -34,8 +34,10 @@ fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
     if let Some(h) = &args.hidden {
         net.hidden = h.clone();
     }
-    let policy = gentrack_policy::ActorCritic::new(net, &gentrack_policy::candle_device(), 0)?;
-    let mut ppo = Ppo::new(policy, PpoConfig::default(), 0)?;
+    let device = gentrack_policy::candle_device();
+    let policy = gentrack_policy::ActorCritic::new(net.clone(), &device, 0)?;
+    let config = PpoConfig::default();
+    let mut ppo = Ppo::new(policy, config.clone(), 0)?;
     ppo.iterate(&mut env)?;
     let (mut steps, mut physics, mut simulate, mut collect, mut update) = (0, 0.0, 0.0, 0.0, 0.0);
     for _ in 0..args.iterations.max(1) {
@@ -46,10 +48,29 @@ fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
         collect += s.collect_s;
         update += s.update_s;
     }
+    // The roofline: how fast this device multiplies matrices of a minibatch's shapes, and what
+    // the networks' arithmetic alone would then cost per environment step.
+    let minibatch = (args.robots * config.steps_per_env / config.minibatches.max(1)).max(1);
+    let first = net.hidden.first().copied().unwrap_or(net.actions);
+    let second = net.hidden.get(1).copied().unwrap_or(first);
+    let ceiling = gentrack_policy::matmul_gflops(&device, minibatch, net.actor_obs, first, 0.5)?
+        .max(gentrack_policy::matmul_gflops(
+            &device, minibatch, first, second, 0.5,
+        )?);
+    let (actor, critic) = net.macs_per_sample();
+    let forward_flop = 2.0 * (actor + critic) as f64;
+    // Backward is two products per forward one; every sample passes `epochs` times.
+    let update_flop = 3.0 * forward_flop * config.epochs as f64 * steps as f64;
+    let inference_flop = forward_flop * steps as f64;
+    let floor_s = (update_flop + inference_flop) / (ceiling * 1e9);
     Ok(json!({
         "cores": args.threads, "robots": args.robots, "env_steps": steps,
         "physics_s": physics, "task_s": simulate - physics, "inference_s": collect - simulate,
         "update_s": update, "peak_rss_mib": peak_rss_mib(),
+        "matmul_ceiling_gflop_per_s": ceiling,
+        "update_gflop_per_s": update_flop / update.max(1e-9) / 1e9,
+        "network_flop_per_env_step": (update_flop + inference_flop) / steps.max(1) as f64,
+        "overhead_at_ceiling_percent": 100.0 * (floor_s + simulate - physics) / physics.max(1e-9),
     }))
 }
 
@@ -107,13 +128,23 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
         args.pool, args.robots, args.iterations
     );
     println!(
-        "{:>5} {:>12} {:>9} {:>7} {:>9} {:>7} {:>10} {:>9}",
-        "cores", "env steps/s", "physics", "task", "inference", "update", "overhead", "peak MiB"
+        "{:>5} {:>12} {:>9} {:>7} {:>9} {:>7} {:>10} {:>9} {:>13} {:>14} {:>12}",
+        "cores",
+        "env steps/s",
+        "physics",
+        "task",
+        "inference",
+        "update",
+        "overhead",
+        "peak MiB",
+        "update GF/s",
+        "matmul GF/s",
+        "at ceiling"
     );
     for r in &rows {
         let p = |k: &str| 100.0 * r[k].as_f64().unwrap_or(0.0);
         println!(
-            "{:>5} {:>12.0} {:>8.1}% {:>6.1}% {:>8.1}% {:>6.1}% {:>9.0}% {:>9.0}",
+            "{:>5} {:>12.0} {:>8.1}% {:>6.1}% {:>8.1}% {:>6.1}% {:>9.0}% {:>9.0} {:>13.1} {:>14.1} {:>11.0}%",
             r["cores"],
             r["env_steps_per_s"].as_f64().unwrap_or(0.0),
             p("physics_share"),
@@ -122,8 +153,15 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
             p("update_share"),
             r["overhead_over_physics_percent"].as_f64().unwrap_or(0.0),
             r["peak_rss_mib"].as_f64().unwrap_or(0.0),
+            r["update_gflop_per_s"].as_f64().unwrap_or(0.0),
+            r["matmul_ceiling_gflop_per_s"].as_f64().unwrap_or(0.0),
+            r["overhead_at_ceiling_percent"].as_f64().unwrap_or(0.0),
         );
     }
     println!("overhead: time beyond the physics engine's, relative to it (target 25 %)");
+    println!(
+        "at ceiling: the overhead if every network product ran at the measured matmul rate \
+         (update + inference FLOPs, plus the task's own time): the floor on this device"
+    );
     Ok(())
 }

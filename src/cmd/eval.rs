@@ -50,11 +50,28 @@ pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
             &mut tracker
         }
         "pd" => &mut pd,
+        "untrained" => {
+            // T_0 before its first update: the networks `train tracker` starts from for this seed.
+            // Evaluation acts on the mean, so the initial deviation does not matter.
+            let policy = gentrack_policy::ActorCritic::new(
+                gentrack_tracking::train::spec_net(),
+                &gentrack_policy::candle_device(),
+                args.seed,
+            )?;
+            tracker = gentrack_eval::Tracker::new(
+                policy,
+                &format!("untrained (seed {})", args.seed),
+                &model,
+            );
+            &mut tracker
+        }
         "external" => {
             external = ExternalDance::new(policy.as_ref().expect("loaded for external"));
             &mut external
         }
-        other => anyhow::bail!("--controller: unknown controller `{other}` (pd or external)"),
+        other => {
+            anyhow::bail!("--controller: unknown controller `{other}` (pd, external or untrained)")
+        }
     };
     let kind: EngineKind = args.engine.parse()?;
     let mut engine = EngineSpec::new(kind, SimConfig::default()).build(&model)?;

@@ -116,4 +116,34 @@ fn bench_tracker_splits_the_iteration_time_per_core_count() {
     assert!(run["physics_share"].as_f64().unwrap() > 0.0);
     assert!(run["env_steps_per_s"].as_f64().unwrap() > 0.0);
     assert!(run["peak_rss_mib"].as_f64().unwrap() > 10.0);
+    assert!(run["matmul_ceiling_gflop_per_s"].as_f64().unwrap() > 0.0);
+    assert!(run["update_gflop_per_s"].as_f64().unwrap() > 0.0);
+    assert!(
+        run["overhead_at_ceiling_percent"]
+            .as_f64()
+            .unwrap()
+            .is_finite()
+    );
+}
+
+#[test]
+fn an_untrained_policy_is_a_baseline_that_falls() {
+    let (_dir, library) = registry_library();
+    let report = json(
+        &[
+            "eval",
+            "tracker",
+            "--controller",
+            "untrained",
+            "--seed",
+            "0",
+            "--split",
+            "registry-heldout",
+            "--json",
+        ],
+        Some(&library),
+    );
+    assert_eq!(report["controller"], "untrained (seed 0)", "{report}");
+    assert_eq!(report["cases"].as_array().unwrap().len(), 5);
+    assert_eq!(report["all"]["sr_percent"], 0.0, "{}", report["all"]);
 }

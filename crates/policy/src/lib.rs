@@ -54,6 +54,51 @@ pub struct NetConfig {
     pub init_std: f64,
 }
 
+impl NetConfig {
+    /// Multiply-accumulates of one sample through the actor and through the critic (the matrix
+    /// products; biases and activations are a few per cent more).
+    pub fn macs_per_sample(&self) -> (usize, usize) {
+        let chain = |input: usize, output: usize| {
+            let mut widths = vec![input];
+            widths.extend(&self.hidden);
+            widths.push(output);
+            widths.windows(2).map(|w| w[0] * w[1]).sum::<usize>()
+        };
+        (
+            chain(self.actor_obs, self.actions),
+            chain(self.critic_obs, 1),
+        )
+    }
+}
+
+/// What this device's matrix product sustains (GFLOP/s) on `(rows x inner) x (inner x cols)`,
+/// the shape of a minibatch through one layer, timed over about `seconds`: the ceiling any
+/// network update on it can reach.
+pub fn matmul_gflops(
+    device: &Device,
+    rows: usize,
+    inner: usize,
+    cols: usize,
+    seconds: f64,
+) -> Result<f64> {
+    let a = Tensor::ones((rows, inner), DType::F32, device)?;
+    // Transposed, as a linear layer multiplies by its weight.
+    let w = Tensor::ones((cols, inner), DType::F32, device)?;
+    let run = || -> Result<()> {
+        a.matmul(&w.t()?)?.sum_all()?.to_scalar::<f32>()?;
+        Ok(())
+    };
+    run()?;
+    let clock = std::time::Instant::now();
+    let mut n = 0usize;
+    while n < 3 || clock.elapsed().as_secs_f64() < seconds {
+        run()?;
+        n += 1;
+    }
+    let flop = 2.0 * (rows * inner * cols) as f64 * n as f64;
+    Ok(flop / clock.elapsed().as_secs_f64() / 1e9)
+}
+
 /// An ELU multilayer perceptron with a linear output.
 #[derive(Debug)]
 struct Mlp {

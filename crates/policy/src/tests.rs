@@ -139,3 +139,20 @@ fn checkpoints_round_trip_and_refuse_another_layout() {
         "{err}"
     );
 }
+
+#[test]
+fn multiply_accumulates_follow_the_layer_widths() {
+    let net = NetConfig {
+        actor_obs: 10,
+        critic_obs: 12,
+        actions: 3,
+        hidden: vec![8, 4],
+        init_std: 1.0,
+    };
+    assert_eq!(
+        net.macs_per_sample(),
+        (10 * 8 + 8 * 4 + 4 * 3, 12 * 8 + 8 * 4 + 4)
+    );
+    let rate = matmul_gflops(&Device::Cpu, 64, 64, 64, 0.0).unwrap();
+    assert!(rate.is_finite() && rate > 0.0);
+}

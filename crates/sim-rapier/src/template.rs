@@ -261,7 +261,7 @@ impl Template {
     /// A new world holding one robot in `state` on a flat ground.
     pub fn instantiate(&self, state: &RobotState, friction: f32) -> World {
         let mut world = PhysicsWorld::new();
-        world.gravity = rapier3d::math::Vector::new(0.0, 0.0, -9.81);
+        world.gravity = rapier3d::math::Vector::new(0.0, 0.0, -gentrack_sim::GRAVITY as f32);
         let params = &mut world.integration_parameters;
         params.dt = self.dt;
         // rapier's solver iterations are substeps (TGS): each one integrates positions, and with

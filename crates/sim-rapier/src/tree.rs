@@ -150,7 +150,7 @@ impl TreeModel {
             top_speed: JOINTS.map(|j| j.motor.velocity()),
             friction: sim.friction,
             dt: sim.physics_dt,
-            gravity: Vector3::new(0.0, 0.0, -9.81),
+            gravity: Vector3::new(0.0, 0.0, -gentrack_sim::GRAVITY),
             settings: settings.clone(),
         })
     }

@@ -75,7 +75,7 @@ pub fn falls_under_gravity(make: Factory) {
     }
     let t = steps as f64 * engine.config().control_dt();
     let drop = state.root_pos.z - engine.robot_state(0).root_pos.z;
-    let want = 0.5 * 9.81 * t * t;
+    let want = 0.5 * crate::GRAVITY * t * t;
     assert!(
         (drop - want).abs() < 0.01,
         "fell {drop} m in {t} s, expected {want}"
@@ -117,7 +117,7 @@ pub fn stands_under_default_pd(make: Factory) {
     assert!(up.z > 0.98, "pelvis tilted: up = {up}");
     let c = engine.contacts(0);
     assert_eq!(c.feet, [true, true], "both feet on the ground");
-    let weight = model.mass() * 9.81;
+    let weight = model.mass() * crate::GRAVITY;
     let support: f64 = c.body_force.iter().sum();
     assert!(
         (support - weight).abs() < 0.3 * weight,
@@ -305,7 +305,7 @@ pub fn torso_com_offset_loads_the_waist(make: Factory) {
         }
     }
     let got = (tau[1] - tau[0]) / n;
-    let want = model.bodies[ANCHOR_BODY].inertial.mass * 9.81 * shift;
+    let want = model.bodies[ANCHOR_BODY].inertial.mass * crate::GRAVITY * shift;
     assert!(
         -1.6 * want < got && got < -0.7 * want,
         "waist pitch torque changed by {got} N m, the shifted weight makes -{want}"

@@ -19,6 +19,10 @@ pub use state::{BodyState, Contacts, RobotState};
 use gentrack_robot::constants::{NUM_BODIES, NUM_JOINTS};
 use nalgebra::Vector3;
 
+/// Standard gravity (m/s^2), downwards along z: MuJoCo's default, which the reference engine reads
+/// from the MJCF and the rapier engine is given.
+pub const GRAVITY: f64 = 9.81;
+
 /// Errors an engine reports. Each names what failed and why.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
