@@ -227,6 +227,16 @@ impl ActorCritic {
         self.varmap.all_vars()
     }
 
+    /// Every trainable variable with its checkpoint name, sorted by name (a stable order for
+    /// optimiser state).
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let mut vars: Vec<(String, Var)> =
+            data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars
+    }
+
     pub(crate) fn varmap(&self) -> &VarMap {
         &self.varmap
     }

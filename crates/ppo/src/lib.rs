@@ -8,11 +8,15 @@
 //! the clipped value loss and the entropy bonus, with global gradient-norm clipping and a learning
 //! rate that adapts to keep the KL divergence near its target.
 
-use std::collections::BTreeMap;
+mod adam;
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use gentrack_policy::{ActorCritic, Noise, PolicyError};
+
+pub use adam::Adam;
 
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
@@ -126,7 +130,7 @@ pub struct IterationStats {
 pub struct Ppo {
     pub policy: ActorCritic,
     pub config: PpoConfig,
-    optimizer: AdamW,
+    optimizer: Adam,
     pub learning_rate: f64,
     noise: Noise,
     episode_return: Vec<f64>,
@@ -144,14 +148,7 @@ impl std::fmt::Debug for Ppo {
 
 impl Ppo {
     pub fn new(policy: ActorCritic, config: PpoConfig, seed: u64) -> Result<Ppo> {
-        let optimizer = AdamW::new(
-            policy.vars(),
-            ParamsAdamW {
-                lr: config.learning_rate,
-                weight_decay: 0.0,
-                ..ParamsAdamW::default()
-            },
-        )?;
+        let optimizer = Adam::new(policy.named_vars(), config.learning_rate)?;
         Ok(Ppo {
             learning_rate: config.learning_rate,
             policy,
@@ -165,6 +162,68 @@ impl Ppo {
 
     fn device(&self) -> Device {
         self.policy.device().clone()
+    }
+
+    /// Writes the optimiser's moments, its step count, the adapted learning rate and `tag` (what
+    /// the caller pairs the file with, e.g. an iteration count) to `path`, atomically.
+    pub fn save_optimizer(&self, path: &Path, tag: &str) -> Result<()> {
+        let label = path.display().to_string();
+        let tensors = self.optimizer.state();
+        let metadata = HashMap::from([
+            ("adam_steps".to_owned(), self.optimizer.steps().to_string()),
+            ("learning_rate".to_owned(), self.learning_rate.to_string()),
+            ("tag".to_owned(), tag.to_owned()),
+        ]);
+        let bytes =
+            safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(metadata))
+                .map_err(|e| PolicyError::Checkpoint {
+                    path: label.clone(),
+                    reason: e.to_string(),
+                })?;
+        gentrack_atomic::write_bytes(path, &bytes).map_err(|source| PolicyError::Io {
+            path: label,
+            source,
+        })
+    }
+
+    /// Continues from [`Ppo::save_optimizer`]'s file if its tag is `tag`; returns whether it did.
+    /// A file for another tag (an older save) is left unused: the caller starts fresh moments.
+    pub fn resume_optimizer(&mut self, path: &Path, tag: &str) -> Result<bool> {
+        let label = path.display().to_string();
+        let bytes = match std::fs::read(path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+            Err(source) => {
+                return Err(PolicyError::Io {
+                    path: label,
+                    source,
+                });
+            }
+        };
+        let bad = |reason: String| PolicyError::Checkpoint {
+            path: label.clone(),
+            reason,
+        };
+        let (_, meta) =
+            safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        if meta.get("tag").map(String::as_str) != Some(tag) {
+            return Ok(false);
+        }
+        let field = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| bad(format!("metadata `{k}` missing")))
+        };
+        let steps: usize = field("adam_steps")?
+            .parse()
+            .map_err(|e| bad(format!("adam_steps: {e}")))?;
+        let lr: f64 = field("learning_rate")?
+            .parse()
+            .map_err(|e| bad(format!("learning_rate: {e}")))?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, &self.device())?;
+        self.optimizer.load_state(&tensors, steps, &label)?;
+        self.learning_rate = lr;
+        Ok(true)
     }
 
     /// Collects one batch and updates the policy on it.
@@ -387,7 +446,7 @@ impl Ppo {
                 } else if kl < 0.5 * self.config.desired_kl && kl > 0.0 {
                     self.learning_rate = (self.learning_rate * 1.5).min(1e-2);
                 }
-                self.optimizer.set_learning_rate(self.learning_rate);
+                self.optimizer.learning_rate = self.learning_rate;
 
                 let mut grads = loss.backward()?;
                 let vars = self.policy.vars();

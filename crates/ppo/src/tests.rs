@@ -119,3 +119,73 @@ fn training_is_reproducible_from_its_seed() {
     assert_eq!(train(4, 3), train(4, 3));
     assert_ne!(train(4, 3), train(5, 3));
 }
+
+#[test]
+fn adam_matches_the_closed_form_and_its_state_round_trips() {
+    use candle_core::{Device, Var};
+    let dev = Device::Cpu;
+    let x = Var::from_slice(&[1.0f32, -2.0], 2, &dev).unwrap();
+    let mut adam = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+    // Loss sum(x^2 / 2): gradient x. Adam's first step moves each coordinate by lr against the
+    // gradient's sign, whatever its size.
+    let loss = x
+        .as_tensor()
+        .sqr()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .affine(0.5, 0.0)
+        .unwrap();
+    adam.step(&loss.backward().unwrap()).unwrap();
+    let got: Vec<f32> = x.as_tensor().to_vec1().unwrap();
+    assert!(
+        (got[0] - 0.9).abs() < 1e-5 && (got[1] + 1.9).abs() < 1e-5,
+        "{got:?}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("optim.safetensors");
+    let policy = ActorCritic::new(
+        NetConfig {
+            actor_obs: 2,
+            critic_obs: 2,
+            actions: 1,
+            hidden: vec![4],
+            init_std: 1.0,
+        },
+        &dev,
+        1,
+    )
+    .unwrap();
+    let mut ppo = Ppo::new(policy, PpoConfig::default(), 1).unwrap();
+    let mut env = Reach::new(4);
+    ppo.iterate(&mut env).unwrap();
+    ppo.save_optimizer(&path, "7").unwrap();
+    let (lr, steps) = (ppo.learning_rate, ppo.optimizer.steps());
+    assert_eq!(steps, 20, "5 epochs x 4 minibatches");
+    let fresh = |seed| {
+        let p = ActorCritic::new(ppo.policy.config.clone(), &dev, seed).unwrap();
+        Ppo::new(p, PpoConfig::default(), 1).unwrap()
+    };
+    let mut other = fresh(1);
+    assert!(
+        !other.resume_optimizer(&path, "8").unwrap(),
+        "another tag is not used"
+    );
+    assert_eq!(other.optimizer.steps(), 0);
+    assert!(other.resume_optimizer(&path, "7").unwrap());
+    assert_eq!((other.learning_rate, other.optimizer.steps()), (lr, steps));
+    let moments = |p: &Ppo| -> Vec<f32> {
+        p.optimizer
+            .state()
+            .iter()
+            .flat_map(|(_, t)| t.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+            .collect()
+    };
+    assert_eq!(moments(&other), moments(&ppo));
+    assert!(
+        !fresh(1)
+            .resume_optimizer(&dir.path().join("missing"), "7")
+            .unwrap()
+    );
+}

@@ -242,15 +242,53 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
         first.iterate().unwrap();
     }
     assert_eq!((first.iterations, first.env_steps), (2, 16));
+    let lr = first.ppo.learning_rate;
     drop(first);
-    let mut second =
-        Trainer::new_or_resume(&out, env(&model, 2, 2.0, 1), settings(32), provenance).unwrap();
+    let optim = dir.path().join("t.safetensors.optim.safetensors");
+    assert!(
+        optim.exists(),
+        "the optimiser state is saved beside the checkpoint"
+    );
+    let mut second = Trainer::new_or_resume(
+        &out,
+        env(&model, 2, 2.0, 1),
+        settings(32),
+        provenance.clone(),
+    )
+    .unwrap();
     assert_eq!((second.iterations, second.env_steps), (2, 16));
+    assert_eq!(
+        second.ppo.learning_rate, lr,
+        "the adapted learning rate carries over"
+    );
     while !second.done() {
         second.iterate().unwrap();
     }
     assert_eq!(second.iterations, 4);
-    let lines = std::fs::read_to_string(second.metrics_path()).unwrap();
+    // Optimiser state from another iteration is not used; the logged learning rate is.
+    let lr = second.ppo.learning_rate;
+    drop(second);
+    std::fs::copy(&optim, dir.path().join("stale")).unwrap();
+    let mut third = Trainer::new_or_resume(
+        &out,
+        env(&model, 2, 2.0, 1),
+        settings(40),
+        provenance.clone(),
+    )
+    .unwrap();
+    assert_eq!(third.ppo.learning_rate, lr);
+    third.iterate().unwrap();
+    std::fs::copy(dir.path().join("stale"), &optim).unwrap();
+    let resumed =
+        Trainer::new_or_resume(&out, env(&model, 2, 2.0, 1), settings(48), provenance).unwrap();
+    assert_eq!(resumed.iterations, 5);
+    assert_eq!(
+        resumed.ppo.learning_rate,
+        third.history.last().unwrap()["learning_rate"]
+            .as_f64()
+            .unwrap()
+    );
+    let lines = std::fs::read_to_string(resumed.metrics_path()).unwrap();
     let iterations: Vec<u64> = lines
         .lines()
         .map(|l| {
@@ -259,9 +297,9 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
                 .unwrap()
         })
         .collect();
-    assert_eq!(iterations, vec![1, 2, 3, 4]);
+    assert_eq!(iterations, vec![1, 2, 3, 4, 5]);
     let ck = gentrack_policy::Checkpoint::load(&out, &layout(), &gentrack_policy::candle_device())
         .unwrap();
-    assert_eq!(ck.provenance["iterations"], "4");
+    assert_eq!(ck.provenance["iterations"], "5");
     assert_eq!(ck.provenance["command"], "test");
 }

@@ -4,8 +4,11 @@
 //! `<out>` is the checkpoint (safetensors, written atomically every `save_every` iterations and at
 //! the end); `<out>.metrics.jsonl` holds one JSON object per iteration up to that checkpoint,
 //! rewritten atomically with it, so a killed run loses at most the iterations since its last save
-//! and its files always agree. Resuming loads the policy and the counters from `<out>` and goes on
-//! to the budget. (The optimiser's moments are not saved: a resumed run restarts Adam's averages.)
+//! and its files always agree. `<out>.optim.safetensors` holds Adam's moments and the adapted learning
+//! rate, tagged with the iteration they belong to. Resuming loads the policy and the counters from
+//! `<out>`, the optimiser from its file when the tags agree (else fresh moments at the last logged
+//! learning rate, never the initial 1e-3, whose first steps would undo the run), and goes on to the
+//! budget.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -61,10 +64,18 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
-fn metrics_path(out: &Path) -> PathBuf {
+fn sibling(out: &Path, suffix: &str) -> PathBuf {
     let mut p = out.as_os_str().to_owned();
-    p.push(".metrics.jsonl");
+    p.push(suffix);
     PathBuf::from(p)
+}
+
+fn metrics_path(out: &Path) -> PathBuf {
+    sibling(out, ".metrics.jsonl")
+}
+
+fn optimizer_path(out: &Path) -> PathBuf {
+    sibling(out, ".optim.safetensors")
 }
 
 impl Trainer {
@@ -108,7 +119,15 @@ impl Trainer {
         };
         // A resumed stretch draws a fresh, still reproducible, noise stream.
         let seed = settings.seed.wrapping_add(iterations as u64 * 0x9E37);
-        let ppo = Ppo::new(policy, settings.ppo.clone(), seed)?;
+        let mut ppo = Ppo::new(policy, settings.ppo.clone(), seed)?;
+        let resumed = iterations > 0
+            && ppo.resume_optimizer(&optimizer_path(out), &iterations.to_string())?;
+        if iterations > 0
+            && !resumed
+            && let Some(lr) = history.last().and_then(|r| r["learning_rate"].as_f64())
+        {
+            ppo.learning_rate = lr;
+        }
         Ok(Trainer {
             ppo,
             env,
@@ -161,6 +180,8 @@ impl Trainer {
             serde_json::to_string(&self.settings.ppo).expect("config serialises"),
         );
         gentrack_policy::save_policy(&self.ppo.policy, &layout(), &provenance, &self.out)?;
+        self.ppo
+            .save_optimizer(&optimizer_path(&self.out), &self.iterations.to_string())?;
         let lines: String = self
             .history
             .iter()
