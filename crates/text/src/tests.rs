@@ -1,0 +1,66 @@
+use super::*;
+
+fn encoder() -> SentenceEncoder {
+    SentenceEncoder::load().expect("all-MiniLM-L6-v2 (run deploy/setup.sh)")
+}
+
+#[test]
+fn paraphrases_score_far_above_unrelated_sentences() {
+    let enc = encoder();
+    let texts = [
+        "a person walks forward slowly",
+        "someone is slowly walking ahead",
+        "the stock market fell sharply today",
+        "a man raises his left hand and waves",
+        "a person waves with the left hand",
+    ];
+    let e = enc.encode(&texts).unwrap();
+    for v in &e {
+        assert_eq!(v.len(), DIM);
+        let norm: f32 = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-4, "unit length, got {norm}");
+    }
+    let walk = cosine(&e[0], &e[1]);
+    let wave = cosine(&e[3], &e[4]);
+    let unrelated = cosine(&e[0], &e[2]);
+    let across = cosine(&e[0], &e[4]);
+    assert!(walk > 0.7 && wave > 0.7, "paraphrases: {walk}, {wave}");
+    assert!(unrelated < 0.2, "walking vs the stock market: {unrelated}");
+    assert!(
+        walk > across + 0.2,
+        "walk paraphrase {walk} vs waving {across}"
+    );
+}
+
+#[test]
+fn a_batch_embeds_each_text_as_it_would_alone() {
+    let enc = encoder();
+    let long = "a person jumps forward, lands, turns around and walks back while waving";
+    let batch = enc.encode(&["kick", long]).unwrap();
+    let alone = enc.encode(&["kick"]).unwrap();
+    let diff: f32 = batch[0]
+        .iter()
+        .zip(&alone[0])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(diff < 1e-5, "padding changed the embedding by {diff}");
+}
+
+#[test]
+fn the_cache_encodes_each_text_once_and_is_keyed_by_model() {
+    let enc = encoder();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("emb.safetensors");
+    let mut cache = EmbeddingCache::open(&path, enc.model_hash()).unwrap();
+    let first = cache.embed(&enc, &["squat", "bow", "squat"]).unwrap();
+    assert_eq!(cache.len(), 2);
+    assert_eq!(first[0], first[2]);
+    let reopened = EmbeddingCache::open(&path, enc.model_hash()).unwrap();
+    assert_eq!(reopened.len(), 2);
+    assert_eq!(reopened.get("bow").unwrap(), &first[1]);
+    let other = EmbeddingCache::open(&path, "another-model").unwrap();
+    assert!(other.is_empty(), "another model's cache is not used");
+    std::fs::write(&path, b"not a safetensors file").unwrap();
+    let err = EmbeddingCache::open(&path, enc.model_hash()).unwrap_err();
+    assert!(err.to_string().contains("emb.safetensors"), "{err}");
+}
