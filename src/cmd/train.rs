@@ -75,7 +75,10 @@ pub(crate) fn training_setup(
         env: TrackingEnv::new(
             built,
             &model,
-            Pool::new(references),
+            Pool::weighted(
+                references,
+                pool_split.clips.iter().map(|c| c.weight).collect(),
+            ),
             gentrack_tracking::task::RANDOMIZATION,
             seed,
         )?,

@@ -105,7 +105,10 @@ impl Chart {
                     .build_cartesian_2d(x0..x1, y0..y1)
                     .map_err(|e| draw(e.to_string()))?;
                 let mut mesh = chart.configure_mesh();
-                mesh.x_labels(4).y_labels(5);
+                mesh.x_labels(4)
+                    .y_labels(5)
+                    .x_label_formatter(&tick)
+                    .y_label_formatter(&tick);
                 if with_text {
                     mesh.x_desc(&self.x_label).label_style(("sans-serif", 12));
                 }
@@ -122,6 +125,22 @@ impl Chart {
             source,
         })?;
         Ok(with_text)
+    }
+}
+
+/// A tick label that stays readable from 1e-5 (learning rates) to millions (environment steps).
+fn tick(v: &f64) -> String {
+    let a = v.abs();
+    if a == 0.0 {
+        "0".into()
+    } else if a >= 1e6 {
+        format!("{:.1}M", v / 1e6)
+    } else if a >= 1e4 {
+        format!("{:.0}k", v / 1e3)
+    } else if a >= 0.01 {
+        format!("{}", (v * 1e3).round() / 1e3)
+    } else {
+        format!("{v:.1e}")
     }
 }
 
@@ -148,6 +167,18 @@ fn image_png(w: u32, h: u32, rgb: &[u8]) -> Result<Vec<u8>, String> {
         writer.write_image_data(rgb).map_err(|e| e.to_string())?;
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tick_tests {
+    #[test]
+    fn ticks_read_at_every_scale() {
+        assert_eq!(super::tick(&2_500_000.0), "2.5M");
+        assert_eq!(super::tick(&150_000.0), "150k");
+        assert_eq!(super::tick(&0.0123), "0.012");
+        assert_eq!(super::tick(&1e-5), "1.0e-5");
+        assert_eq!(super::tick(&0.0), "0");
+    }
 }
 
 #[cfg(test)]

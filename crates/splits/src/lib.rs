@@ -62,6 +62,18 @@ pub struct ClipRef {
     pub recording: String,
     /// The library's content hash (SHA-256 hex) of the clip.
     pub hash: String,
+    /// Relative sampling weight in a training pool (default 1): a clip's episode starts are
+    /// drawn in proportion to its weight times its length. Unused by test splits.
+    #[serde(default = "unit_weight", skip_serializing_if = "is_unit_weight")]
+    pub weight: f64,
+}
+
+fn unit_weight() -> f64 {
+    1.0
+}
+
+fn is_unit_weight(w: &f64) -> bool {
+    *w == 1.0
 }
 
 /// A reference outside the library (a registry package member).
@@ -112,6 +124,14 @@ impl Split {
         }
         if split.clips.is_empty() && split.externals.is_empty() {
             return Err(field("clip".into(), "a split needs at least one entry"));
+        }
+        for (k, c) in split.clips.iter().enumerate() {
+            if !(c.weight.is_finite() && c.weight > 0.0) {
+                return Err(field(
+                    format!("clip[{k}].weight"),
+                    "must be a positive number",
+                ));
+            }
         }
         let mut seen = BTreeSet::new();
         let entries = (split.clips.iter().enumerate())

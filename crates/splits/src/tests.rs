@@ -112,3 +112,24 @@ fn bad_manifests_name_the_file_and_field() {
     let err = Split::load(&p).unwrap_err().to_string();
     assert!(err.contains("clip[1].id") && err.contains("twice"), "{err}");
 }
+
+#[test]
+fn clip_weights_default_to_one_and_must_be_positive() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = write(
+        dir.path(),
+        "p.toml",
+        &manifest("p", "train", &[("x/1", "x/r1")]),
+    );
+    assert_eq!(Split::load(&plain).unwrap().clips[0].weight, 1.0);
+    let weighted = manifest("w", "train", &[("x/1", "x/r1")]) + "weight = 2.5\n";
+    let path = write(dir.path(), "w.toml", &weighted);
+    assert_eq!(Split::load(&path).unwrap().clips[0].weight, 2.5);
+    let bad = manifest("b", "train", &[("x/1", "x/r1")]) + "weight = -1.0\n";
+    let path = write(dir.path(), "b.toml", &bad);
+    let err = Split::load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("b.toml") && err.contains("clip[0].weight"),
+        "{err}"
+    );
+}

@@ -103,10 +103,24 @@ pub struct Pool {
     /// (reference, first frame, frames) of every sampling bin.
     bins: Vec<(usize, usize, usize)>,
     failure: Vec<f64>,
+    /// Each reference's sampling weight.
+    weights: Vec<f64>,
 }
 
 impl Pool {
+    /// Every reference weighted alike: starts in proportion to length (and failures).
     pub fn new(references: Vec<Reference>) -> Pool {
+        let weights = vec![1.0; references.len()];
+        Pool::weighted(references, weights)
+    }
+
+    /// A bin's chance is its reference's weight times (uniformly, or by failure EMA) its own.
+    pub fn weighted(references: Vec<Reference>, weights: Vec<f64>) -> Pool {
+        assert_eq!(references.len(), weights.len(), "one weight per reference");
+        assert!(
+            weights.iter().all(|w| w.is_finite() && *w > 0.0),
+            "weights must be positive: {weights:?}"
+        );
         let mut bins = Vec::new();
         for (r, reference) in references.iter().enumerate() {
             let width = ((task::SAMPLING_BIN_S * reference.fps).round() as usize).max(1);
@@ -123,7 +137,21 @@ impl Pool {
             references,
             bins,
             failure,
+            weights,
         }
+    }
+
+    /// Draws a bin with probability proportional to `mass(bin)`, from `u` in [0, 1).
+    fn pick(&self, u: f64, total: f64, mass: impl Fn(usize) -> f64) -> usize {
+        let mut x = u * total;
+        for b in 0..self.bins.len() {
+            let m = mass(b);
+            if x < m {
+                return b;
+            }
+            x -= m;
+        }
+        self.bins.len() - 1
     }
 
     pub fn bins(&self) -> usize {
@@ -132,22 +160,15 @@ impl Pool {
 
     /// A start: (bin, reference, frame), from the failure-weighted mix of SPEC.md section 4.
     fn sample(&self, noise: &mut Noise) -> (usize, usize, usize) {
-        let n = self.bins.len();
-        let total: f64 = self.failure.iter().sum();
+        let weight = |b: usize| self.weights[self.bins[b].0];
+        let failed = |b: usize| weight(b) * self.failure[b];
+        let total: f64 = (0..self.bins.len()).map(failed).sum();
         let u = noise.unit();
         let bin = if total <= 0.0 || u < task::SAMPLING_UNIFORM {
-            ((noise.unit() * n as f64) as usize).min(n - 1)
+            let all: f64 = (0..self.bins.len()).map(weight).sum();
+            self.pick(noise.unit(), all, weight)
         } else {
-            let mut x = noise.unit() * total;
-            let mut pick = n - 1;
-            for (b, f) in self.failure.iter().enumerate() {
-                if x < *f {
-                    pick = b;
-                    break;
-                }
-                x -= f;
-            }
-            pick
+            self.pick(noise.unit(), total, failed)
         };
         let (r, start, width) = self.bins[bin];
         let frame = start + ((noise.unit() * width as f64) as usize).min(width - 1);

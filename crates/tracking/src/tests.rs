@@ -165,6 +165,23 @@ fn starts_favour_the_bins_that_fail() {
     );
 }
 
+#[test]
+fn starts_follow_the_references_weights() {
+    let model = model();
+    // Two references of the same length, one weighted three times the other.
+    let pool = Pool::weighted(
+        vec![standing(&model, 2.0), standing(&model, 2.0)],
+        vec![1.0, 3.0],
+    );
+    let mut noise = Noise::new(4);
+    let mut count = [0usize; 2];
+    for _ in 0..4000 {
+        count[pool.sample(&mut noise).1] += 1;
+    }
+    let share = count[1] as f64 / 4000.0;
+    assert!((share - 0.75).abs() < 0.03, "{count:?}");
+}
+
 /// The learning check of the tracker issue: on one easy reference (standing), the return rises and
 /// the episodes lengthen. It starts from a standard deviation of 0.3, not the recipe's 1.0: at 1.0
 /// the action-rate penalty (-0.1 x 29 x 2 sigma^2 per second) outweighs every tracking term at
