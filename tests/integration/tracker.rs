@@ -147,3 +147,41 @@ fn an_untrained_policy_is_a_baseline_that_falls() {
     assert_eq!(report["cases"].as_array().unwrap().len(), 5);
     assert_eq!(report["all"]["sr_percent"], 0.0, "{}", report["all"]);
 }
+/// The shipped T_0 and its committed evaluation: `gentrack eval tracker` reproduces the held-out
+/// row from a fresh clone. Success counts must match; the errors within 5 % (the rollout is
+/// deterministic on one machine, but candle picks its matrix kernels by CPU, and a falling robot
+/// amplifies the last bit).
+#[test]
+fn the_shipped_t0_reproduces_its_committed_table() {
+    let (_dir, library) = registry_library();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let ckpt = format!("{root}/assets/tracker/t0.safetensors");
+    let committed: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{root}/assets/tracker/t0.eval.json")).unwrap(),
+    )
+    .unwrap();
+    let report = json(
+        &[
+            "eval",
+            "tracker",
+            "--ckpt",
+            &ckpt,
+            "--split",
+            "registry-heldout",
+            "--json",
+        ],
+        Some(&library),
+    );
+    let split = "registry-heldout";
+    let (got, want) = (&report["splits"][split], &committed["splits"][split]);
+    for key in ["cases", "frames", "sr_percent"] {
+        assert_eq!(got[key], want[key], "{key}: {got} vs committed {want}");
+    }
+    for key in ["mpjpe_mm", "e_g_mm", "mpjve_mps", "root_vel_err_mps"] {
+        let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
+        assert!(
+            (g - w).abs() <= 0.05 * w.abs(),
+            "{key}: {g} vs committed {w}"
+        );
+    }
+}
