@@ -188,8 +188,8 @@ fn starts_follow_the_references_weights() {
 /// first, and a run this short learns to end its episodes sooner (return -3.0 -> -1.1, length
 /// 40 -> 17 steps, measured) before the deviation has shrunk. 64 robots, not fewer: with 16 the
 /// minibatch gradients are too noisy for 80 iterations to show a trend (lengths wander 42-62).
-/// Measured (first vs last quarter of 60 iterations, deterministic from the seeds): return 2.4 ->
-/// 3.0, length 47 -> 54 steps.
+/// Measured (first vs last quarter of 60 iterations, deterministic from the seeds, with candle's
+/// AdamW before gentrack-ppo's Adam replaced it): return 2.4 -> 3.0, length 47 -> 54 steps.
 #[test]
 fn ppo_learns_to_stand_longer() {
     let model = model();
