@@ -80,7 +80,8 @@ pub(crate) struct TreeModel {
     lower: [f64; NUM_JOINTS],
     upper: [f64; NUM_JOINTS],
     top_speed: [f64; NUM_JOINTS],
-    friction: f64,
+    /// What every robot runs with until given its own.
+    nominal: RobotPhysics,
     dt: f64,
     gravity: Vector3<f64>,
     settings: TreeSettings,
@@ -148,7 +149,7 @@ impl TreeModel {
             lower: std::array::from_fn(|j| model.joints[j].lower),
             upper: std::array::from_fn(|j| model.joints[j].upper),
             top_speed: JOINTS.map(|j| j.motor.velocity()),
-            friction: sim.friction,
+            nominal: RobotPhysics::nominal(sim),
             dt: sim.physics_dt,
             gravity: Vector3::new(0.0, 0.0, -gentrack_sim::GRAVITY),
             settings: settings.clone(),
@@ -173,10 +174,7 @@ impl TreeModel {
 
     pub fn nominal_physics(&self) -> TreePhysics {
         TreePhysics {
-            params: RobotPhysics {
-                friction: self.friction,
-                torso_com_offset: Vector3::zeros(),
-            },
+            params: self.nominal.clone(),
             tree: None,
         }
     }

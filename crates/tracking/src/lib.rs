@@ -440,7 +440,7 @@ impl TrackingEnv {
         let (bin, r, frame) = self.pool.sample(&mut self.noise);
         let reference = &self.pool.references[r];
         let mut state = RobotState::from_clip(&reference.clip, frame);
-        let mut u = |h: f64| (2.0 * self.noise.unit() - 1.0) * h;
+        let mut u = |h: f64| symmetric(&mut self.noise, h);
         state.root_pos.x += u(task::RESET_XY_M);
         state.root_pos.y += u(task::RESET_XY_M);
         state.root_pos.z += u(task::RESET_Z_M);
