@@ -6,7 +6,15 @@ use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
-use gentrack_policy::PolicyError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum OptimError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    /// Saved moments that do not fit the variables; `label` names their source (a file).
+    #[error("{label}: {reason}")]
+    State { label: String, reason: String },
+}
 
 const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
@@ -32,7 +40,7 @@ impl std::fmt::Debug for Adam {
 }
 
 impl Adam {
-    pub fn new(vars: Vec<(String, Var)>, learning_rate: f64) -> Result<Adam, PolicyError> {
+    pub fn new(vars: Vec<(String, Var)>, learning_rate: f64) -> Result<Adam, OptimError> {
         let zeros = |v: &Var| v.as_tensor().zeros_like();
         let m = vars
             .iter()
@@ -57,7 +65,7 @@ impl Adam {
     }
 
     /// One update from `grads`; variables without a gradient keep their values and moments.
-    pub fn step(&mut self, grads: &GradStore) -> Result<(), PolicyError> {
+    pub fn step(&mut self, grads: &GradStore) -> Result<(), OptimError> {
         self.step += 1;
         let t = self.step as i32;
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
@@ -93,9 +101,9 @@ impl Adam {
         tensors: &HashMap<String, Tensor>,
         steps: usize,
         label: &str,
-    ) -> Result<(), PolicyError> {
-        let bad = |reason: String| PolicyError::Checkpoint {
-            path: label.to_owned(),
+    ) -> Result<(), OptimError> {
+        let bad = |reason: String| OptimError::State {
+            label: label.to_owned(),
             reason,
         };
         let mut m = Vec::with_capacity(self.vars.len());
@@ -120,5 +128,85 @@ impl Adam {
         self.v = v;
         self.step = steps;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn quadratic(x: &Var) -> GradStore {
+        // loss = sum((x - 3)^2), gradient 2 (x - 3)
+        x.as_tensor()
+            .affine(1.0, -3.0)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+    }
+
+    #[test]
+    fn first_step_moves_each_coordinate_by_the_learning_rate() {
+        // Bias correction makes Adam's first step lr * g / |g| whatever the gradient's size.
+        let x = Var::from_slice(&[0.0f32, 10.0], 2, &Device::Cpu).unwrap();
+        let mut adam = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+        adam.step(&quadratic(&x)).unwrap();
+        let v = x.as_tensor().to_vec1::<f32>().unwrap();
+        assert!(
+            (v[0] - 0.1).abs() < 1e-6 && (v[1] - 9.9).abs() < 1e-6,
+            "{v:?}"
+        );
+        assert_eq!(adam.steps(), 1);
+    }
+
+    #[test]
+    fn a_restored_state_continues_exactly_where_it_stopped() {
+        let run = |split: Option<usize>| {
+            let x = Var::from_slice(&[0.0f32, 10.0], 2, &Device::Cpu).unwrap();
+            let mut adam = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+            for k in 0..6 {
+                if split == Some(k) {
+                    let saved: HashMap<_, _> = adam.state().into_iter().collect();
+                    let steps = adam.steps();
+                    adam = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+                    adam.load_state(&saved, steps, "memory").unwrap();
+                }
+                adam.step(&quadratic(&x)).unwrap();
+            }
+            x.as_tensor().to_vec1::<f32>().unwrap()
+        };
+        assert_eq!(run(None), run(Some(3)));
+        // Fresh moments at step 3 would take different steps.
+        let x = Var::from_slice(&[0.0f32, 10.0], 2, &Device::Cpu).unwrap();
+        let mut a = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+        for k in 0..6 {
+            if k == 3 {
+                a = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+            }
+            a.step(&quadratic(&x)).unwrap();
+        }
+        assert_ne!(x.as_tensor().to_vec1::<f32>().unwrap(), run(None));
+    }
+
+    #[test]
+    fn a_state_of_another_shape_is_refused_by_name() {
+        let x = Var::from_slice(&[0.0f32, 1.0], 2, &Device::Cpu).unwrap();
+        let mut adam = Adam::new(vec![("x".into(), x)], 0.1).unwrap();
+        let wrong = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
+        let saved: HashMap<_, _> = [("m.x".to_owned(), wrong.clone()), ("v.x".to_owned(), wrong)]
+            .into_iter()
+            .collect();
+        let err = adam
+            .load_state(&saved, 1, "opt.safetensors")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("opt.safetensors") && err.contains("m.x"),
+            "{err}"
+        );
     }
 }

@@ -15,6 +15,7 @@ use candle_nn::{Linear, VarBuilder, VarMap};
 use std::collections::BTreeMap;
 
 pub use checkpoint::{Checkpoint, Layout, save_policy};
+pub use gentrack_rng::Noise;
 pub use normalizer::Normalizer;
 
 #[derive(Debug, thiserror::Error)]
@@ -289,50 +290,6 @@ impl ActorCritic {
         let obs = self.actor_norm.normalize(raw_obs);
         let t = Tensor::from_vec(obs, (batch, n), &self.device)?;
         Ok(self.mean(&t)?.flatten_all()?.to_vec1()?)
-    }
-}
-
-/// Gaussian samples from a seeded generator, so that training is reproducible from its seed
-/// (candle's CPU sampler draws from a thread-local generator).
-#[derive(Debug, Clone)]
-pub struct Noise {
-    state: u64,
-    spare: Option<f64>,
-}
-
-impl Noise {
-    pub fn new(seed: u64) -> Noise {
-        Noise {
-            state: seed ^ 0x9E37_79B9_7F4A_7C15,
-            spare: None,
-        }
-    }
-
-    fn uniform(&mut self) -> f64 {
-        // splitmix64
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        ((z >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    /// One standard normal sample (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        if let Some(s) = self.spare.take() {
-            return s;
-        }
-        let (u, v) = (self.uniform(), self.uniform());
-        let r = (-2.0 * u.ln()).sqrt();
-        let a = std::f64::consts::TAU * v;
-        self.spare = Some(r * a.sin());
-        r * a.cos()
-    }
-
-    /// A uniform sample in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        self.uniform()
     }
 }
 

@@ -8,15 +8,13 @@
 //! the clipped value loss and the entropy bonus, with global gradient-norm clipping and a learning
 //! rate that adapts to keep the KL divergence near its target.
 
-mod adam;
-
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use gentrack_policy::{ActorCritic, Noise, PolicyError};
 
-pub use adam::Adam;
+pub use gentrack_optim::Adam;
 
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
@@ -146,9 +144,20 @@ impl std::fmt::Debug for Ppo {
     }
 }
 
+fn optim_error(e: gentrack_optim::OptimError) -> PolicyError {
+    match e {
+        gentrack_optim::OptimError::Candle(e) => PolicyError::Candle(e),
+        gentrack_optim::OptimError::State { label, reason } => PolicyError::Checkpoint {
+            path: label,
+            reason,
+        },
+    }
+}
+
 impl Ppo {
     pub fn new(policy: ActorCritic, config: PpoConfig, seed: u64) -> Result<Ppo> {
-        let optimizer = Adam::new(policy.named_vars(), config.learning_rate)?;
+        let optimizer =
+            Adam::new(policy.named_vars(), config.learning_rate).map_err(optim_error)?;
         Ok(Ppo {
             learning_rate: config.learning_rate,
             policy,
@@ -221,7 +230,9 @@ impl Ppo {
             .parse()
             .map_err(|e| bad(format!("learning_rate: {e}")))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &self.device())?;
-        self.optimizer.load_state(&tensors, steps, &label)?;
+        self.optimizer
+            .load_state(&tensors, steps, &label)
+            .map_err(optim_error)?;
         self.learning_rate = lr;
         Ok(true)
     }
@@ -465,7 +476,7 @@ impl Ppo {
                         }
                     }
                 }
-                self.optimizer.step(&grads)?;
+                self.optimizer.step(&grads).map_err(optim_error)?;
 
                 kl_sum += kl;
                 value_sum += value_loss.to_scalar::<f32>()? as f64;
