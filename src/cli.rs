@@ -35,6 +35,48 @@ pub enum Command {
     /// Training.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// The generator's text-motion corpus: hand-captioned registry windows and procedural motions.
+    #[command(subcommand)]
+    Corpus(CorpusCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum CorpusCommand {
+    /// Build the corpus from the library, the committed captions and a seed, and write the prompt suite.
+    Build(CorpusBuildArgs),
+    /// Statistics of a built corpus (clips, hours, actions, words).
+    Stats(CorpusStatsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CorpusBuildArgs {
+    /// Procedural motions to compose.
+    #[arg(long, default_value_t = 5000)]
+    pub procedural: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder (default data/corpus).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Where to write the held-out prompt suite (default: `<out>/suite.txt`).
+    #[arg(long)]
+    pub suite: Option<PathBuf>,
+    /// Composer threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CorpusStatsArgs {
+    /// Corpus folder (default data/corpus).
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Subcommand)]

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 mod bench_tracker;
+mod corpus;
 mod curves;
 mod eval;
 mod motions;
@@ -21,6 +22,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
+        Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
+        Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
     }
 }
 

@@ -1,0 +1,165 @@
+use std::sync::OnceLock;
+
+use gentrack_compose::Composer;
+use gentrack_library::Library;
+use gentrack_splits::SplitSet;
+
+use crate::{Corpus, CorpusConfig, Origin, RegistryCaptions, Role, held_out_composition};
+
+/// The registry library in a scratch folder, built once for this test binary.
+fn library() -> &'static (tempfile::TempDir, Library) {
+    static LIB: OnceLock<(tempfile::TempDir, Library)> = OnceLock::new();
+    LIB.get_or_init(|| {
+        let cache = gentrack_assets::AssetCache::locate().unwrap();
+        let assets =
+            gentrack_assets::Manifest::load(&gentrack_assets::manifest_path().unwrap()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut library = Library::open(dir.path()).unwrap();
+        let prepared =
+            gentrack_library::registry::prepare_registry(&cache, &assets, |_| {}).unwrap();
+        library.commit(prepared).unwrap();
+        (dir, library)
+    })
+}
+
+fn build(procedural: u64, threads: usize) -> Corpus {
+    let composer = Composer::new(gentrack_motion::g1_model().unwrap());
+    Corpus::build(
+        &library().1,
+        &RegistryCaptions::committed().unwrap(),
+        &SplitSet::committed().unwrap(),
+        &composer,
+        CorpusConfig {
+            seed: 9,
+            procedural,
+        },
+        threads,
+        &|_| {},
+    )
+    .unwrap()
+}
+
+#[test]
+fn every_registry_clip_is_captioned_and_every_window_lies_inside_its_clip() {
+    let caps = RegistryCaptions::committed().unwrap();
+    let lib = &library().1;
+    for entry in lib.entries() {
+        let c = caps
+            .clips
+            .iter()
+            .find(|c| c.id == entry.id.as_str())
+            .unwrap_or_else(|| panic!("{} has no captions", entry.id));
+        for w in &c.windows {
+            assert!(w.end_s <= entry.duration_s + 0.05, "{}: {w:?}", entry.id);
+            assert!(w.captions.len() >= 2, "{}: paraphrases", entry.id);
+        }
+    }
+    assert_eq!(caps.clips.len(), lib.len());
+}
+
+#[test]
+fn a_bad_window_is_refused_with_file_field_and_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("captions.toml");
+    std::fs::write(
+        &path,
+        "[[clip]]\nid = \"a/b\"\nnote = \"\"\n[[clip.window]]\nstart_s = 0.0\nend_s = 12.0\n\
+         written = \"hand\"\nactions = [\"walk\"]\ncaptions = [\"A person walks.\"]\n",
+    )
+    .unwrap();
+    let err = RegistryCaptions::load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("captions.toml") && err.contains("window[0].end_s"),
+        "{err}"
+    );
+    assert!(err.contains("exceeds 10 s"), "{err}");
+}
+
+#[test]
+fn the_corpus_is_a_function_of_its_seed_and_splits_hold_out_compositions() {
+    let a = build(60, 2);
+    let b = build(60, 1);
+    assert_eq!(a, b, "the thread count changed the corpus");
+    let registry = a
+        .items
+        .iter()
+        .filter(|i| matches!(i.origin, Origin::Registry { .. }))
+        .count();
+    assert!(registry >= 25, "{registry} registry windows");
+    // The tracker's held-out registry clips are test items here too.
+    let splits = SplitSet::committed().unwrap();
+    for split in splits.test_splits() {
+        for id in split.ids() {
+            for item in &a.items {
+                if let Origin::Registry { clip, .. } = &item.origin
+                    && clip == id
+                {
+                    assert_eq!(item.role, Role::Test, "{}", item.id);
+                }
+            }
+        }
+    }
+    let train_compositions: std::collections::HashSet<&str> = a
+        .items_of(Role::Train)
+        .filter(|i| matches!(i.origin, Origin::Procedural { .. }))
+        .map(|i| i.composition.as_str())
+        .collect();
+    let train_captions: std::collections::HashSet<&str> = a
+        .items_of(Role::Train)
+        .flat_map(|i| i.captions.iter().map(String::as_str))
+        .collect();
+    let mut held = 0;
+    for item in a.items_of(Role::Test) {
+        if held_out_composition(&item.composition) {
+            held += 1;
+            assert!(
+                !train_compositions.contains(item.composition.as_str()),
+                "{}",
+                item.id
+            );
+        }
+        assert!(
+            item.captions
+                .iter()
+                .all(|c| !train_captions.contains(c.as_str()))
+                || matches!(item.origin, Origin::Registry { .. }),
+            "{}",
+            item.id
+        );
+    }
+    assert!(held > 0, "no held-out composition in 60 motions");
+    for item in &a.items {
+        let m = a.motion(item);
+        assert_eq!(m.data.len(), item.frames);
+        assert_eq!(
+            m.data[0][0], 0.0,
+            "{}: frame 0 has no displacement",
+            item.id
+        );
+    }
+}
+
+#[test]
+fn a_saved_corpus_loads_back_and_a_damaged_one_is_refused() {
+    let c = build(12, 2);
+    let dir = tempfile::tempdir().unwrap();
+    c.save(dir.path()).unwrap();
+    let back = Corpus::load(dir.path()).unwrap();
+    assert_eq!(back, c);
+    let stats = back.stats();
+    assert_eq!(stats.motions, c.items.len());
+    assert!(
+        stats.hand_written_captions > 50 && stats.vocabulary > 100,
+        "{stats:?}"
+    );
+    let suite = back.suite(0);
+    assert!(!suite.is_empty() && suite.len() <= crate::SUITE_PROMPTS);
+    let test_captions: std::collections::HashSet<&str> = back
+        .items_of(Role::Test)
+        .flat_map(|i| i.captions.iter().map(String::as_str))
+        .collect();
+    assert!(suite.iter().all(|p| test_captions.contains(p.as_str())));
+    std::fs::write(dir.path().join("motions.safetensors"), b"nonsense").unwrap();
+    let err = Corpus::load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("motions.safetensors"), "{err}");
+}

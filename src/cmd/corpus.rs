@@ -1,0 +1,124 @@
+//! `gentrack corpus`: build the generator's corpus and its prompt suite, and report statistics.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use gentrack_compose::Composer;
+use gentrack_corpus::{Corpus, CorpusConfig, RegistryCaptions};
+use gentrack_splits::SplitSet;
+
+use crate::cli::{CorpusBuildArgs, CorpusStatsArgs};
+
+fn default_dir() -> anyhow::Result<PathBuf> {
+    Ok(gentrack_assets::project_root()?.join("data").join("corpus"))
+}
+
+pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
+    let library = super::motions::open(&args.library)?;
+    if library.is_empty() {
+        anyhow::bail!(
+            "library {} is empty: run `gentrack motions import --registry` first",
+            library.root().display()
+        );
+    }
+    let out = match args.out {
+        Some(p) => p,
+        None => default_dir()?,
+    };
+    let captions = RegistryCaptions::committed()?;
+    let splits = SplitSet::committed()?;
+    let composer = Composer::new(gentrack_motion::g1_model()?);
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(args.procedural).with_style(
+            ProgressStyle::with_template("composing {bar:30} {pos}/{len} {eta}")
+                .expect("valid template"),
+        )
+    };
+    let clock = std::time::Instant::now();
+    let config = CorpusConfig {
+        seed: args.seed,
+        procedural: args.procedural,
+    };
+    let corpus = Corpus::build(
+        &library,
+        &captions,
+        &splits,
+        &composer,
+        config,
+        threads,
+        &|done| bar.set_position(done),
+    )?;
+    bar.finish_and_clear();
+    let build_s = clock.elapsed().as_secs_f64();
+    corpus
+        .save(&out)
+        .with_context(|| format!("writing the corpus to {}", out.display()))?;
+    let suite = corpus.suite(args.seed);
+    let suite_path = args.suite.unwrap_or_else(|| out.join("suite.txt"));
+    let mut text = suite.join("\n");
+    text.push('\n');
+    gentrack_atomic::write_bytes(&suite_path, text.as_bytes())
+        .with_context(|| format!("writing {}", suite_path.display()))?;
+    let stats = corpus.stats();
+    if args.json {
+        let mut v = serde_json::to_value(&stats)?;
+        v["out"] = serde_json::json!(out.display().to_string());
+        v["suite"] = serde_json::json!(suite_path.display().to_string());
+        v["suite_prompts"] = serde_json::json!(suite.len());
+        v["build_s"] = serde_json::json!(build_s);
+        println!("{v}");
+    } else {
+        print_stats(&stats);
+        println!(
+            "wrote {} and {} prompts to {} in {build_s:.0} s",
+            out.display(),
+            suite.len(),
+            suite_path.display()
+        );
+    }
+    Ok(())
+}
+
+fn print_stats(s: &gentrack_corpus::CorpusStats) {
+    println!("| | |\n|---|---|");
+    println!(
+        "| motions (train / test) | {} ({} / {}) |",
+        s.motions, s.train_motions, s.test_motions
+    );
+    println!(
+        "| registry windows / procedural motions | {} / {} |",
+        s.registry_windows, s.procedural_motions
+    );
+    println!("| hours | {:.2} |", s.hours);
+    println!(
+        "| captions (hand-written) | {} ({}) |",
+        s.captions, s.hand_written_captions
+    );
+    println!(
+        "| distinct actions / compositions | {} / {} |",
+        s.distinct_actions, s.distinct_compositions
+    );
+    println!("| words (vocabulary) | {} ({}) |", s.words, s.vocabulary);
+}
+
+pub fn stats(args: CorpusStatsArgs) -> anyhow::Result<()> {
+    let dir = match args.corpus {
+        Some(p) => p,
+        None => default_dir()?,
+    };
+    let corpus = Corpus::load(&dir)?;
+    let stats = corpus.stats();
+    if args.json {
+        println!("{}", serde_json::to_string(&stats)?);
+    } else {
+        print_stats(&stats);
+    }
+    Ok(())
+}
