@@ -17,6 +17,8 @@
 //! control step before the clip's end lands between 30 FPS samples): one missing endpoint is
 //! tolerated, more is an error.
 
+pub mod reference;
+
 use gentrack_robot::constants::{NUM_BODIES, TRACKED_BODIES};
 use nalgebra::{Isometry3, Point3, Vector3};
 
