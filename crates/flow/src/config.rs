@@ -1,0 +1,184 @@
+//! The generator's sizes and training knobs, and what a forward pass costs.
+//!
+//! A clip of `T` frames becomes `N = ceil(T / patch)` tokens of `patch * 38` numbers; the
+//! transformer's cost per sample and pass is, in multiply-accumulates (matrix products only; norms,
+//! softmax and activations are a few per cent more):
+//!
+//! ```text
+//! embed   N * patch*38 * d                      head   N * d * patch*38 + d * 2d
+//! block   N * (4 d^2 + 2 ff d^2) + 2 N^2 d + d * 6d     (qkv + out, MLP, scores + mixing, adaLN)
+//! cond    256 * d + d^2 (time MLP; the text projection, text_dim * d, is paid once per sample call)
+//! ```
+//!
+//! ```
+//! let c = gentrack_flow::FlowConfig::default();
+//! assert_eq!((c.d_model, c.layers, c.patch, c.max_frames), (128, 4, 2, 300));
+//! // A 4-second motion (120 frames, 60 tokens) costs about 52 M MACs a pass.
+//! let macs = c.macs_per_forward(120);
+//! assert!((45_000_000..60_000_000).contains(&macs), "{macs}");
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+use gentrack_motion::rep38::FRAME_DIM;
+
+/// Width of the sinusoidal embedding of the flow time before its MLP.
+pub const TIME_FREQ_DIM: usize = 256;
+
+/// Width of the sentence embedding (all-MiniLM-L6-v2).
+pub const TEXT_DIM: usize = 384;
+
+/// How the flow time `s` of each training clip is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum TimeSampling {
+    /// `s ~ U(0, 1)`.
+    Uniform,
+    /// `s = sigmoid(mean + std * n)`, `n ~ N(0, 1)` (Esser et al. 2024, SD3): more weight on the
+    /// middle of the path, little on the ends.
+    LogitNormal { mean: f64, std: f64 },
+}
+
+/// The network's sizes and the training choices that travel with its weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FlowConfig {
+    /// Numbers per frame; 38 (`[dx, dy, z, r6, q29]`, SPEC.md section 3).
+    pub frame_dim: usize,
+    /// Width of the text condition; 384 (all-MiniLM-L6-v2).
+    pub text_dim: usize,
+    /// Token width; 128. At least `patch * frame_dim`: a token carries its frames' noise.
+    pub d_model: usize,
+    /// Transformer blocks; 4.
+    pub layers: usize,
+    /// Attention heads (must divide `d_model`); 4.
+    pub heads: usize,
+    /// MLP hidden width as a multiple of `d_model`; 4.
+    pub ff_mult: usize,
+    /// Frames per token; 2. Clips are zero-padded to a multiple of it.
+    pub patch: usize,
+    /// Longest clip in frames (positional table, training crops); 300 = 10 s at 30 FPS.
+    pub max_frames: usize,
+    /// Probability that a training clip's text is replaced by the learned null embedding, which
+    /// trains the unconditional branch of classifier-free guidance; 0.1.
+    pub cond_dropout: f64,
+    /// Flow-time distribution in training; uniform (see [`TimeSampling`]). Uniform because the
+    /// samplers (10 steps in FlowGRPO) visit `s` near 1 and near 0 as often as the middle, and the
+    /// first steps from pure noise decide the coarse motion: logit-normal would starve them.
+    pub time_sampling: TimeSampling,
+}
+
+impl Default for FlowConfig {
+    fn default() -> FlowConfig {
+        FlowConfig {
+            frame_dim: FRAME_DIM,
+            text_dim: TEXT_DIM,
+            d_model: 128,
+            layers: 4,
+            heads: 4,
+            ff_mult: 4,
+            patch: 2,
+            max_frames: 300,
+            cond_dropout: 0.1,
+            time_sampling: TimeSampling::Uniform,
+        }
+    }
+}
+
+impl FlowConfig {
+    /// Tokens for a clip of `frames` frames.
+    pub fn tokens(&self, frames: usize) -> usize {
+        frames.div_ceil(self.patch)
+    }
+
+    /// Frames after padding to whole tokens.
+    pub fn padded_frames(&self, frames: usize) -> usize {
+        self.tokens(frames) * self.patch
+    }
+
+    /// Numbers one token embeds.
+    pub fn token_dim(&self) -> usize {
+        self.patch * self.frame_dim
+    }
+
+    /// Why these sizes cannot build a network, if they cannot.
+    pub fn check(&self) -> Result<(), String> {
+        let positive = [
+            ("frame_dim", self.frame_dim),
+            ("text_dim", self.text_dim),
+            ("d_model", self.d_model),
+            ("layers", self.layers),
+            ("heads", self.heads),
+            ("ff_mult", self.ff_mult),
+            ("patch", self.patch),
+            ("max_frames", self.max_frames),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("`{name}` must be positive"));
+        }
+        if !self.d_model.is_multiple_of(self.heads) {
+            return Err(format!(
+                "`heads` ({}) must divide `d_model` ({})",
+                self.heads, self.d_model
+            ));
+        }
+        if self.d_model < self.token_dim() {
+            // Each token must carry its patch's noise through to the velocity (v = eps - x0): a
+            // narrower width cannot represent the identity on it, and the loss stalls.
+            return Err(format!(
+                "`d_model` ({}) must be at least `patch * frame_dim` ({})",
+                self.d_model,
+                self.token_dim()
+            ));
+        }
+        if !self.d_model.is_multiple_of(2) {
+            return Err("`d_model` must be even (sinusoidal positions)".into());
+        }
+        if !(0.0..1.0).contains(&self.cond_dropout) {
+            return Err(format!(
+                "`cond_dropout` must lie in [0, 1), got {}",
+                self.cond_dropout
+            ));
+        }
+        if let TimeSampling::LogitNormal { std, .. } = self.time_sampling
+            && (std.is_nan() || std <= 0.0)
+        {
+            return Err("`time_sampling.std` must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// Multiply-accumulates of one network pass over one clip of `frames` frames (see the module
+    /// docs), excluding the text projection, which a sample call computes once.
+    pub fn macs_per_forward(&self, frames: usize) -> u64 {
+        let n = self.tokens(frames) as u64;
+        let d = self.d_model as u64;
+        let ff = self.ff_mult as u64 * d;
+        let tok = self.token_dim() as u64;
+        let embed = n * tok * d;
+        let block = n * (4 * d * d + 2 * d * ff) + 2 * n * n * d + d * 6 * d;
+        let head = n * d * tok + d * 2 * d;
+        let cond = TIME_FREQ_DIM as u64 * d + d * d;
+        embed + self.layers as u64 * block + head + cond
+    }
+
+    /// [`FlowConfig::macs_per_forward`] divided by the frames: the bench's roofline unit.
+    pub fn macs_per_frame(&self, frames: usize) -> f64 {
+        self.macs_per_forward(frames) as f64 / frames.max(1) as f64
+    }
+
+    /// Multiply-accumulates of sampling one clip: `passes_per_step` network passes per step (1 for
+    /// Euler, 2 for Heun), doubled when guidance needs the unconditional branch, plus the text
+    /// projection once.
+    pub fn macs_per_sample(
+        &self,
+        frames: usize,
+        steps: usize,
+        passes_per_step: usize,
+        guided: bool,
+    ) -> u64 {
+        let branches = if guided { 2 } else { 1 };
+        let text = (self.text_dim * self.d_model) as u64;
+        (steps * passes_per_step * branches) as u64 * self.macs_per_forward(frames) + text
+    }
+}
