@@ -83,6 +83,41 @@ pub struct CorpusStatsArgs {
 pub enum TrainCommand {
     /// PPO on a frozen training pool (SPEC.md section 4); resumes from `--out` if it exists.
     Tracker(TrainTrackerArgs),
+    /// The TMR-G1 retrieval evaluator on the corpus's training split (SPEC.md section 6);
+    /// resumes from `--out` if it exists.
+    Tmr(TrainTmrArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainTmrArgs {
+    /// Corpus folder (default data/corpus, built by `gentrack corpus build`).
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
+    /// Total optimiser steps, counting earlier stretches.
+    #[arg(long)]
+    pub steps: usize,
+    /// Checkpoint to write (and resume from).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Pairs per contrastive batch.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Transformer width (a fresh run only).
+    #[arg(long, default_value_t = 128)]
+    pub d_model: usize,
+    /// Transformer layers (a fresh run only).
+    #[arg(long, default_value_t = 2)]
+    pub layers: usize,
+    /// Frames per token (a fresh run only).
+    #[arg(long, default_value_t = 4)]
+    pub patch: usize,
+    /// Steps between checkpoints and log records.
+    #[arg(long, default_value_t = 50)]
+    pub save_every: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

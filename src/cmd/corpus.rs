@@ -11,7 +11,7 @@ use gentrack_splits::SplitSet;
 
 use crate::cli::{CorpusBuildArgs, CorpusStatsArgs};
 
-fn default_dir() -> anyhow::Result<PathBuf> {
+pub(crate) fn default_dir() -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join("data").join("corpus"))
 }
 

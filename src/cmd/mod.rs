@@ -9,6 +9,7 @@ mod physics;
 mod robot;
 mod setup;
 mod train;
+mod train_tmr;
 
 use crate::cli::{Cli, Command};
 
@@ -22,6 +23,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
+        Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
     }

@@ -2,6 +2,7 @@
 //! (`deploy/setup.sh`), as the README's test command provides.
 
 mod cli;
+mod corpus;
 mod motions;
 mod physics;
 mod tracker;
