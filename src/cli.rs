@@ -35,6 +35,8 @@ pub enum Command {
     /// Training.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// Text to motion with the generator: npz, LAFAN1-G1 CSV or MCAP; deterministic for a seed.
+    Generate(GenerateArgs),
     /// The generator's text-motion corpus: hand-captioned registry windows and procedural motions.
     #[command(subcommand)]
     Corpus(CorpusCommand),
@@ -86,6 +88,110 @@ pub enum TrainCommand {
     /// The TMR-G1 retrieval evaluator on the corpus's training split (SPEC.md section 6);
     /// resumes from `--out` if it exists.
     Tmr(TrainTmrArgs),
+    /// The flow-matching generator on the corpus's training split (rectified flow, CFG dropout);
+    /// resumes from `--out` if it exists.
+    Generator(TrainGeneratorArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainGeneratorArgs {
+    /// Corpus folder (default data/corpus, built by `gentrack corpus build`).
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
+    /// Total optimiser steps, counting earlier stretches.
+    #[arg(long)]
+    pub steps: usize,
+    /// Checkpoint to write (and resume from).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Clips per batch.
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 2e-4)]
+    pub learning_rate: f64,
+    /// Transformer width (a fresh run only; at least 38 x frames per token).
+    #[arg(long, default_value_t = 128)]
+    pub d_model: usize,
+    /// Transformer layers (a fresh run only).
+    #[arg(long, default_value_t = 4)]
+    pub layers: usize,
+    /// Steps between checkpoints and log records.
+    #[arg(long, default_value_t = 50)]
+    pub save_every: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalGeneratorArgs {
+    /// Generator checkpoint (default: the shipped G_0).
+    #[arg(long)]
+    pub ckpt: Option<PathBuf>,
+    /// Prompts, one a line (default: the shipped suite, assets/generator/suite.txt).
+    #[arg(long)]
+    pub suite: Option<PathBuf>,
+    /// TMR-G1 checkpoint (default: the shipped one, assets/generator/tmr.safetensors).
+    #[arg(long)]
+    pub tmr: Option<PathBuf>,
+    /// Corpus folder (default data/corpus): ground truth, prompt lengths, the nearest-clip baseline.
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
+    /// Length of prompts that are not corpus captions (s).
+    #[arg(long, default_value_t = 4.0)]
+    pub seconds: f64,
+    /// ODE steps.
+    #[arg(long, default_value_t = 10)]
+    pub steps: usize,
+    #[arg(long, default_value = "euler")]
+    pub solver: String,
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Motions per row executed by the tracker (0: none), the first of the suite.
+    #[arg(long, default_value_t = 64)]
+    pub execute: usize,
+    /// Tracker that executes them (default: the shipped T_0).
+    #[arg(long)]
+    pub tracker: Option<PathBuf>,
+    /// rapier or mujoco.
+    #[arg(long, default_value = "rapier")]
+    pub engine: String,
+    /// Folder for report.json and report.md.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct GenerateArgs {
+    /// What the robot should do.
+    pub text: String,
+    /// Length of the motion (s, at most the generator's window).
+    #[arg(long, default_value_t = 4.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output files: `.npz` (mjlab layout), `.csv` (LAFAN1-G1) or `.mcap`; repeat for several.
+    #[arg(long, required = true)]
+    pub out: Vec<PathBuf>,
+    /// Generator checkpoint (default: the shipped G_0, assets/generator/g0.safetensors).
+    #[arg(long)]
+    pub ckpt: Option<PathBuf>,
+    /// ODE steps.
+    #[arg(long, default_value_t = 10)]
+    pub steps: usize,
+    /// euler or heun.
+    #[arg(long, default_value = "euler")]
+    pub solver: String,
+    /// Classifier-free guidance weight (1 = none).
+    #[arg(long, default_value_t = 1.0)]
+    pub guidance: f64,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -162,6 +268,10 @@ pub enum EvalCommand {
     /// A tracker on frozen splits: every reference from frame 0 to its end, termination off, no
     /// noise; fall-only SR, MPJPE, E_g, MPJVE, RootVelErr per split and pooled.
     Tracker(EvalTrackerArgs),
+    /// A generator on a prompt suite: TMR-G1 R-Precision, MM-Dist, FID, diversity; reference-only
+    /// physical diagnostics; executability under a frozen tracker (Succ, E_joint, E_key); beside
+    /// the ground-truth test motions and the nearest training clip by text.
+    Generator(EvalGeneratorArgs),
 }
 
 #[derive(Debug, Args)]
@@ -227,6 +337,32 @@ pub enum BenchCommand {
     /// Tracker training throughput on one core and on all: physics, task, inference and update
     /// apart, and peak memory.
     Tracker(BenchTrackerArgs),
+    /// Generator speed: a 4 s motion with 10 and 50 ODE steps, single and batched, per core
+    /// count, training steps per second, beside executing the same motion with the tracker.
+    Generator(BenchGeneratorArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchGeneratorArgs {
+    /// Generator checkpoint (default: the shipped G_0).
+    #[arg(long)]
+    pub ckpt: Option<PathBuf>,
+    /// Tracker that executes the motion for the side-by-side (default: the shipped T_0).
+    #[arg(long)]
+    pub tracker: Option<PathBuf>,
+    /// Core counts to measure (default: 1 and every core).
+    #[arg(long, value_delimiter = ',')]
+    pub cores: Vec<usize>,
+    /// Timed repeats of each measurement (the minimum and median are reported).
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    /// Write the report (JSON and Markdown) to this path stem.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, hide = true)]
+    pub worker: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,9 +1,12 @@
 //! One module per subcommand.
 
+mod bench_generator;
 mod bench_tracker;
 mod corpus;
 mod curves;
 mod eval;
+mod eval_generator;
+mod generator;
 mod motions;
 mod physics;
 mod robot;
@@ -21,9 +24,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim2sim(args) => physics::sim2sim(args),
         Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
         Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
+        Command::Bench(crate::cli::BenchCommand::Generator(args)) => bench_generator::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
+        Command::Eval(crate::cli::EvalCommand::Generator(args)) => eval_generator::run(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
+        Command::Train(crate::cli::TrainCommand::Generator(args)) => generator::train(args),
+        Command::Generate(args) => generator::generate(args),
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
     }

@@ -14,7 +14,7 @@ use serde_json::json;
 
 use crate::cli::TrainTrackerArgs;
 
-fn git_revision() -> String {
+pub(crate) fn git_revision() -> String {
     std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()

@@ -80,6 +80,8 @@ fn a_corpus_builds_from_its_seed_and_tmr_trains_and_resumes_on_it() {
     assert_eq!(log.lines().count(), 3, "{log}");
     assert!(dir.path().join("tmr.safetensors.curves.png").exists());
 
+    generator_trains_generates_and_is_evaluated(dir.path(), out_s, ck);
+
     let bad = gentrack(
         &[
             "train",
@@ -99,4 +101,145 @@ fn a_corpus_builds_from_its_seed_and_tmr_trains_and_resumes_on_it() {
         err.contains("/nonexistent") && err.contains("corpus build"),
         "{err}"
     );
+}
+
+/// A tiny generator on the tiny corpus: resumable training, deterministic generation in the three
+/// formats, and the evaluation table with every row and the tracker's execution.
+fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &str, tmr: &str) {
+    let g = dir.join("g.safetensors");
+    let gs = g.to_str().unwrap();
+    let train = |steps: &str| {
+        json(
+            &[
+                "train",
+                "generator",
+                "--corpus",
+                corpus,
+                "--steps",
+                steps,
+                "--out",
+                gs,
+                "--batch",
+                "4",
+                "--d-model",
+                "80",
+                "--layers",
+                "1",
+                "--save-every",
+                "1",
+                "--json",
+            ],
+            None,
+        )
+    };
+    assert_eq!(train("2")["steps"], 2);
+    assert_eq!(train("3")["steps"], 3);
+    assert!(dir.join("g.safetensors.curves.png").exists());
+
+    let generate = |stem: &str, seed: &str| {
+        let outs: Vec<String> = ["npz", "csv", "mcap"]
+            .iter()
+            .map(|e| dir.join(format!("{stem}.{e}")).display().to_string())
+            .collect();
+        let mut a = vec![
+            "generate",
+            "a person walks forward",
+            "--seconds",
+            "2",
+            "--seed",
+            seed,
+            "--ckpt",
+            gs,
+            "--json",
+        ];
+        for o in &outs {
+            a.push("--out");
+            a.push(o);
+        }
+        json(&a, None)
+    };
+    let first = generate("a", "7");
+    assert_eq!(first["frames"], 61);
+    generate("b", "7");
+    generate("c", "8");
+    let read = |name: &str| std::fs::read(dir.join(name)).unwrap();
+    assert_eq!(
+        read("a.csv"),
+        read("b.csv"),
+        "the same seed generated different motions"
+    );
+    assert_ne!(
+        read("a.csv"),
+        read("c.csv"),
+        "another seed generated the same motion"
+    );
+    assert!(read("a.mcap").len() > 1000 && read("a.npz").len() > 1000);
+    let csv = String::from_utf8(read("a.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 61);
+    assert_eq!(
+        csv.lines().next().unwrap().split(',').count(),
+        36,
+        "x y z, quaternion, 29 joints"
+    );
+
+    let too_long = gentrack(
+        &[
+            "generate",
+            "walk",
+            "--seconds",
+            "60",
+            "--ckpt",
+            gs,
+            "--out",
+            "x.npz",
+        ],
+        None,
+    );
+    assert!(!too_long.status.success());
+    assert!(String::from_utf8_lossy(&too_long.stderr).contains("--seconds 60"));
+
+    // A suite of 40 corpus prompts; the tracker executes two motions of each row.
+    let suite: Vec<String> =
+        std::fs::read_to_string(std::path::Path::new(corpus).join("suite.txt"))
+            .unwrap()
+            .lines()
+            .take(40)
+            .map(str::to_owned)
+            .collect();
+    let suite_path = dir.join("suite.txt");
+    std::fs::write(&suite_path, suite.join("\n")).unwrap();
+    let report_dir = dir.join("eval");
+    let report = json(
+        &[
+            "eval",
+            "generator",
+            "--ckpt",
+            gs,
+            "--tmr",
+            tmr,
+            "--corpus",
+            corpus,
+            "--suite",
+            suite_path.to_str().unwrap(),
+            "--execute",
+            "2",
+            "--out",
+            report_dir.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(
+        rows.len(),
+        3,
+        "ground truth, the generator, the nearest clip: {report}"
+    );
+    for r in rows {
+        assert_eq!(r["execution"]["cases"], 2, "{r}");
+        assert!(r["foot_skate_mps"].as_f64().unwrap().is_finite(), "{r}");
+    }
+    // A 3-step evaluator ranks nothing yet: the numbers only have to be there.
+    assert!(rows[1]["r_precision_top1"].as_f64().unwrap().is_finite());
+    assert!(report_dir.join("report.md").exists() && report_dir.join("report.json").exists());
 }

@@ -1,0 +1,300 @@
+//! `gentrack train generator` and `gentrack generate`: the flow-matching generator on the corpus,
+//! and text to motion with a trained checkpoint.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use gentrack_corpus::{Corpus, Role};
+use gentrack_flow::{
+    FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, SampleOptions, Solver,
+};
+use gentrack_motion::{Motion38, formats, rep38};
+use gentrack_plot::{Chart, Series};
+use gentrack_rng::Noise;
+
+use crate::cli::{GenerateArgs, TrainGeneratorArgs};
+
+/// The shipped G_0.
+pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
+    Ok(gentrack_assets::project_root()?.join("assets/generator/g0.safetensors"))
+}
+
+fn sidecar(out: &Path, suffix: &str) -> PathBuf {
+    let mut p = out.as_os_str().to_owned();
+    p.push(suffix);
+    PathBuf::from(p)
+}
+
+pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.batch >= 1, "--batch: must be positive");
+    anyhow::ensure!(args.save_every > 0, "--save-every: must be positive");
+    let dir = match &args.corpus {
+        Some(p) => p.clone(),
+        None => super::corpus::default_dir()?,
+    };
+    let corpus = Corpus::load(&dir)
+        .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
+    let train: Vec<&gentrack_corpus::Item> = corpus.items_of(Role::Train).collect();
+    anyhow::ensure!(!train.is_empty(), "{}: no training items", dir.display());
+    let texts: Vec<&str> = train
+        .iter()
+        .flat_map(|i| i.captions.iter().map(String::as_str))
+        .collect();
+    let embeddings = super::train_tmr::embed_captions(&dir, &texts)?;
+    let mut first = Vec::with_capacity(train.len() + 1);
+    let mut row = 0;
+    for item in &train {
+        first.push(row);
+        row += item.captions.len();
+    }
+    first.push(row);
+
+    let device = gentrack_policy::candle_device();
+    let mut trainer = if args.out.exists() {
+        FlowTrainer::resume(&args.out, &device)?
+    } else {
+        let config = FlowConfig {
+            d_model: args.d_model,
+            layers: args.layers,
+            ..FlowConfig::default()
+        };
+        let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
+        let stats = FrameStats::from_motions(&motions);
+        FlowTrainer::new(
+            Generator::new(config, stats, &device, args.seed)?,
+            args.learning_rate,
+            args.seed,
+        )?
+    };
+    let max_frames = trainer.generator().config().max_frames;
+    // Normalised once; a window longer than the model's is cut to its first `max_frames` frames.
+    let frames: Vec<Vec<Frame>> = train
+        .iter()
+        .map(|i| {
+            let mut m = corpus.motion(i);
+            m.data.truncate(max_frames);
+            trainer.generator().stats.normalize(&m)
+        })
+        .collect();
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let revision = super::train::git_revision();
+    let metrics_path = sidecar(&args.out, ".metrics.jsonl");
+    let mut history: Vec<(f64, f64)> = std::fs::read_to_string(&metrics_path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| Some((v["step"].as_f64()?, v["loss"].as_f64()?)))
+        .collect();
+    let start = trainer.steps();
+    let bar = if args.json {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(args.steps as u64).with_style(
+            ProgressStyle::with_template("generator {bar:30} {pos}/{len} loss {msg} {eta}")
+                .expect("valid template"),
+        )
+    };
+    bar.set_position(start as u64);
+    let clock = std::time::Instant::now();
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    let mut last_loss = f64::NAN;
+    for step in start..args.steps {
+        // A batch is a function of the seed and the step, so a resumed run draws what it would have.
+        let mut noise = Noise::fork(trainer.seed() ^ 0xB47C, step as u64);
+        let batch: Vec<FlowExample> = (0..args.batch)
+            .map(|_| {
+                let k = noise.below(train.len());
+                let caption = first[k] + noise.below(first[k + 1] - first[k]);
+                FlowExample {
+                    frames: frames[k].clone(),
+                    text: embeddings[caption].clone(),
+                }
+            })
+            .collect();
+        let loss = trainer.train_step(&batch)?;
+        anyhow::ensure!(loss.is_finite(), "step {step}: the loss is {loss}");
+        sum += f64::from(loss);
+        count += 1;
+        let done = step + 1;
+        if done % args.save_every == 0 || done == args.steps {
+            last_loss = sum / count as f64;
+            trainer.save(&args.out, &command, Some(&revision))?;
+            let record = serde_json::json!({
+                "step": done,
+                "loss": last_loss,
+                "clips_per_s": (count * args.batch) as f64 / clock.elapsed().as_secs_f64().max(1e-9),
+            });
+            let mut f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&metrics_path)
+                .with_context(|| metrics_path.display().to_string())?;
+            writeln!(f, "{record}")?;
+            history.push((done as f64, last_loss));
+            bar.set_message(format!("{last_loss:.3}"));
+        }
+        bar.set_position(done as u64);
+    }
+    bar.finish_and_clear();
+    if !args.out.exists() {
+        trainer.save(&args.out, &command, Some(&revision))?;
+    }
+    let curve = sidecar(&args.out, ".curves.png");
+    Chart {
+        title: format!("generator training: {}", args.out.display()),
+        x_label: "optimiser steps".into(),
+        columns: 1,
+        series: vec![Series {
+            title: "flow-matching loss (mean since the last record)".into(),
+            points: history,
+        }],
+    }
+    .write_png(&curve)?;
+    let report = serde_json::json!({
+        "out": args.out.display().to_string(),
+        "steps": trainer.steps(),
+        "train_items": train.len(),
+        "loss": last_loss,
+        "wall_s": clock.elapsed().as_secs_f64(),
+        "curves": curve.display().to_string(),
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "generator: {} steps, loss {last_loss:.4}, {} training items; wrote {} and {}",
+            trainer.steps(),
+            train.len(),
+            args.out.display(),
+            curve.display()
+        );
+    }
+    Ok(())
+}
+
+pub(crate) fn solver(name: &str) -> anyhow::Result<Solver> {
+    match name {
+        "euler" => Ok(Solver::Euler),
+        "heun" => Ok(Solver::Heun),
+        other => bail!("--solver {other}: expected euler or heun"),
+    }
+}
+
+/// Writes a generated motion in the format its extension names.
+pub(crate) fn write_motion(
+    motion: &Motion38,
+    path: &Path,
+    meta: &[(&str, String)],
+) -> anyhow::Result<()> {
+    let clip = rep38::decode(motion)?;
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match ext.as_str() {
+        "npz" => formats::write_mjlab_npz(&clip, path)?,
+        "csv" => formats::write_lafan1_csv(&clip, path)?,
+        "mcap" => {
+            let meta = meta
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), v.clone()))
+                .collect();
+            formats::write_mcap(&clip, path, "generated", &meta)?;
+        }
+        _ => bail!(
+            "--out {}: extension must be .npz, .csv or .mcap",
+            path.display()
+        ),
+    }
+    Ok(())
+}
+
+pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
+    let solver = solver(&args.solver)?;
+    anyhow::ensure!(args.steps >= 1, "--steps: must be positive");
+    anyhow::ensure!(!args.text.trim().is_empty(), "the text is empty");
+    for out in &args.out {
+        let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if !["npz", "csv", "mcap"].contains(&ext.to_ascii_lowercase().as_str()) {
+            bail!(
+                "--out {}: extension must be .npz, .csv or .mcap",
+                out.display()
+            );
+        }
+    }
+    let ckpt = match &args.ckpt {
+        Some(p) => p.clone(),
+        None => default_generator()?,
+    };
+    let device = gentrack_policy::candle_device();
+    let generator = Generator::load(&ckpt, &device)
+        .with_context(|| format!("loading the generator {}", ckpt.display()))?;
+    let max = generator.config().max_frames;
+    let frames = (args.seconds * gentrack_robot::constants::MOTION_FPS).round() as usize + 1;
+    if args.seconds.is_nan() || args.seconds <= 0.0 || frames > max {
+        bail!(
+            "--seconds {}: must be above 0 and at most {:.2} s (this generator's {max} frames)",
+            args.seconds,
+            (max - 1) as f64 / gentrack_robot::constants::MOTION_FPS
+        );
+    }
+    let encoder = gentrack_text::SentenceEncoder::load()?;
+    let text = encoder.encode(&[args.text.as_str()])?;
+    let clock = std::time::Instant::now();
+    let options = SampleOptions {
+        steps: args.steps,
+        solver,
+        guidance: args.guidance,
+        seed: args.seed,
+    };
+    let motion = generator
+        .sample(&text, &[frames], &options)?
+        .pop()
+        .expect("one motion per text");
+    let generate_ms = clock.elapsed().as_secs_f64() * 1e3;
+    let reasons = gentrack_motion::validity::check_motion38(
+        &motion,
+        gentrack_motion::g1()?,
+        &gentrack_motion::ValidityConfig::default(),
+    );
+    let meta = [
+        ("text", args.text.clone()),
+        ("seed", args.seed.to_string()),
+        ("generator", ckpt.display().to_string()),
+    ];
+    for out in &args.out {
+        write_motion(&motion, out, &meta)?;
+    }
+    let report = serde_json::json!({
+        "text": args.text,
+        "frames": motion.data.len(),
+        "seconds": (motion.data.len() - 1) as f64 / gentrack_robot::constants::MOTION_FPS,
+        "seed": args.seed,
+        "steps": args.steps,
+        "generate_ms": generate_ms,
+        "valid": reasons.is_empty(),
+        "reasons": reasons.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
+        "out": args.out.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        for out in &args.out {
+            eprintln!("wrote {}", out.display());
+        }
+        println!(
+            "{} frames in {generate_ms:.0} ms; {}",
+            motion.data.len(),
+            if reasons.is_empty() {
+                "structurally valid".to_owned()
+            } else {
+                format!("invalid: {}", report["reasons"])
+            }
+        );
+    }
+    Ok(())
+}
