@@ -243,3 +243,31 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     assert!(rows[1]["r_precision_top1"].as_f64().unwrap().is_finite());
     assert!(report_dir.join("report.md").exists() && report_dir.join("report.json").exists());
 }
+
+#[test]
+fn the_default_corpus_build_reproduces_the_committed_suite() {
+    let (dir, library) = registry_library();
+    let out = dir.path().join("corpus");
+    json(
+        &[
+            "corpus",
+            "build",
+            "--out",
+            out.to_str().unwrap(),
+            "--library",
+            library.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    let committed = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/generator/suite.txt"),
+    )
+    .unwrap();
+    let built = std::fs::read_to_string(out.join("suite.txt")).unwrap();
+    assert_eq!(committed.lines().count(), 1024);
+    assert!(
+        built == committed,
+        "assets/generator/suite.txt is not what `gentrack corpus build` makes"
+    );
+}
