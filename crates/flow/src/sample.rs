@@ -199,7 +199,10 @@ pub fn ode<F: VelocityField>(
                 )?)?;
                 (&x + (v + v2)?.affine(dt / 2.0, 0.0)?)?
             }
-        };
+        }
+        // Sampling needs no gradient: without this every step's graph stays alive through `x`
+        // (50 steps of a batch of 32 ran out of 24 GiB).
+        .detach();
     }
     Ok(x)
 }
@@ -322,7 +325,7 @@ pub fn sde<F: VelocityField>(
             padding.apply(&field.velocity(&x, &level(s, b, device)?, cond, padding.mask())?)?;
         let last = k + 1 == config.steps;
         let step = if last && config.deterministic_last {
-            let x_next = (&x + v.affine(dt, 0.0)?)?;
+            let x_next = (&x + v.affine(dt, 0.0)?)?.detach();
             SdeStep {
                 s,
                 dt,
@@ -338,8 +341,11 @@ pub fn sde<F: VelocityField>(
             let std = sigma * (-dt).sqrt();
             let mean = sde_mean(&x, &v, s, dt, sigma)?;
             let eps = padding.gaussian(streams, dim)?;
-            let x_next = (&mean + eps.affine(std, 0.0)?)?;
-            let log_prob = gaussian_log_prob(&x_next, &mean, std, padding)?;
+            // Recorded values are constants of the later update (FlowGRPO's old log-probability);
+            // the update recomputes what it differentiates with `step_log_prob`.
+            let mean = mean.detach();
+            let x_next = (&mean + eps.affine(std, 0.0)?)?.detach();
+            let log_prob = gaussian_log_prob(&x_next, &mean, std, padding)?.detach();
             SdeStep {
                 s,
                 dt,

@@ -214,6 +214,41 @@ fn randomised_generator(seed: u64) -> Generator {
 }
 
 #[test]
+fn samples_carry_no_autograd_graph() {
+    // A sample that kept its graph would hold every step's activations alive (50 steps of a batch
+    // of 32 once exhausted 24 GiB) and would leak gradients into a later update.
+    let g = randomised_generator(5);
+    let texts = [unit_text(1), unit_text(2)];
+    let padding = g.padding(&[9, 14]).unwrap();
+    let cond = g
+        .model
+        .prepare(&g.text_tensor(&texts).unwrap(), 2.0)
+        .unwrap();
+    let x1 = padding.gaussian(&mut sample::streams(1, 2), DIM).unwrap();
+    let first = &g.model.vars()[0].1;
+    for solver in [Solver::Euler, Solver::Heun] {
+        let x0 = sample::ode(&g.model, &cond, &x1, &padding, 3, solver).unwrap();
+        let grads = x0.sum_all().unwrap().backward().unwrap();
+        assert!(
+            grads.get(first.as_tensor()).is_none(),
+            "{solver:?} sample has a graph"
+        );
+    }
+    let out = g
+        .sample_sde(&texts, &[9, 14], &SdeConfig::default(), 1.0, 2)
+        .unwrap();
+    for step in &out.trajectory.steps {
+        for t in [&step.x_next, &step.mean, &step.log_prob] {
+            let grads = t.sum_all().unwrap().backward().unwrap();
+            assert!(
+                grads.get(first.as_tensor()).is_none(),
+                "a recorded SDE value has a graph"
+            );
+        }
+    }
+}
+
+#[test]
 fn sde_log_probs_are_the_density_of_the_sample_actually_drawn() {
     let g = randomised_generator(3);
     let texts = [unit_text(1), unit_text(2)];
