@@ -142,10 +142,9 @@ pub fn step_seed(seed: u64, step: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Where the optimiser moments of the generator at `path` live: `x.safetensors` ->
-/// `x.adam.safetensors`.
+/// Where the optimiser moments of the generator at `path` live ([`gentrack_optim::state_path`]).
 pub fn optimiser_path(path: &Path) -> PathBuf {
-    path.with_extension("adam.safetensors")
+    gentrack_optim::state_path(path)
 }
 
 /// The generator with its optimiser, step counter and seed.

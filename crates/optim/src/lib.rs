@@ -3,6 +3,7 @@
 //! from fresh moments and full-size first steps.
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
@@ -14,6 +15,15 @@ pub enum OptimError {
     /// Saved moments that do not fit the variables; `label` names their source (a file).
     #[error("{label}: {reason}")]
     State { label: String, reason: String },
+}
+
+/// Where the optimiser state of the checkpoint at `checkpoint` lives, for every trainer (tracker,
+/// generator, evaluator): `<checkpoint>.optim.safetensors` beside it, as its `.metrics.jsonl` and
+/// `.curves.png` are.
+pub fn state_path(checkpoint: &Path) -> PathBuf {
+    let mut p = checkpoint.as_os_str().to_owned();
+    p.push(".optim.safetensors");
+    PathBuf::from(p)
 }
 
 const BETA1: f64 = 0.9;

@@ -51,17 +51,9 @@ pub fn layout() -> BTreeMap<String, String> {
     ])
 }
 
-/// The optimiser sidecar of a model file: `tmr.safetensors` -> `tmr.optim.safetensors`.
+/// The optimiser sidecar of a model file ([`gentrack_optim::state_path`]).
 pub fn optimiser_path(path: &Path) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let name = match path.extension() {
-        Some(ext) => format!("{stem}.optim.{}", ext.to_string_lossy()),
-        None => format!("{stem}.optim"),
-    };
-    path.with_file_name(name)
+    gentrack_optim::state_path(path)
 }
 
 fn shown(path: &Path) -> String {

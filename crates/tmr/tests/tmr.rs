@@ -318,7 +318,9 @@ fn checkpoints_for_other_inputs_networks_or_saves_are_refused_by_field() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("a.optim.safetensors") && e.contains("steps") && e.contains("another save"),
+        e.contains("a.safetensors.optim.safetensors")
+            && e.contains("steps")
+            && e.contains("another save"),
         "{e}"
     );
 }

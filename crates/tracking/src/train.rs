@@ -75,7 +75,7 @@ fn metrics_path(out: &Path) -> PathBuf {
 }
 
 fn optimizer_path(out: &Path) -> PathBuf {
-    sibling(out, ".optim.safetensors")
+    gentrack_optim::state_path(out)
 }
 
 impl Trainer {
