@@ -99,6 +99,8 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     };
     bar.set_position(start as u64);
     let clock = std::time::Instant::now();
+    // Each record is the mean over the steps since the previous one, and their rate.
+    let mut interval = std::time::Instant::now();
     let (mut sum, mut count) = (0.0f64, 0usize);
     let mut last_loss = f64::NAN;
     for step in start..args.steps {
@@ -125,7 +127,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
             let record = serde_json::json!({
                 "step": done,
                 "loss": last_loss,
-                "clips_per_s": (count * args.batch) as f64 / clock.elapsed().as_secs_f64().max(1e-9),
+                "clips_per_s": (count * args.batch) as f64 / interval.elapsed().as_secs_f64().max(1e-9),
             });
             let mut f = std::fs::OpenOptions::new()
                 .create(true)
@@ -134,6 +136,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
                 .with_context(|| metrics_path.display().to_string())?;
             writeln!(f, "{record}")?;
             history.push((done as f64, last_loss));
+            (sum, count, interval) = (0.0, 0, std::time::Instant::now());
             bar.set_message(format!("{last_loss:.3}"));
         }
         bar.set_position(done as u64);

@@ -271,3 +271,63 @@ fn the_default_corpus_build_reproduces_the_committed_suite() {
         "assets/generator/suite.txt is not what `gentrack corpus build` makes"
     );
 }
+
+#[test]
+fn the_shipped_g0_reproduces_its_committed_table() {
+    // The corpus the table was made on: the default build (ground truth, lengths, the baseline).
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let c = corpus.to_str().unwrap();
+    json(
+        &[
+            "corpus",
+            "build",
+            "--out",
+            c,
+            "--library",
+            library.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    let report = json(
+        &[
+            "eval",
+            "generator",
+            "--corpus",
+            c,
+            "--execute",
+            "0",
+            "--json",
+        ],
+        None,
+    );
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let committed: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root.join("assets/generator/g0.eval/report.json")).unwrap(),
+    )
+    .unwrap();
+    for (now, then) in report["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(committed["rows"].as_array().unwrap())
+    {
+        assert_eq!(now["row"], then["row"]);
+        for key in [
+            "r_precision_top1",
+            "r_precision_top3",
+            "fid",
+            "mm_dist",
+            "jerk_mps3",
+            "valid_frac",
+        ] {
+            let (a, b) = (now[key].as_f64().unwrap(), then[key].as_f64().unwrap());
+            assert!(
+                (a - b).abs() <= 0.05 * b.abs() + 1e-3,
+                "{}: {key} {a} against the committed {b}",
+                now["row"]
+            );
+        }
+    }
+}
