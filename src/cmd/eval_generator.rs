@@ -108,7 +108,7 @@ pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
         .collect();
 
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-    let prompt_emb = super::train_tmr::embed_captions(&dir, &refs)?;
+    let prompt_emb = super::loss_log::embed_captions(&dir, &refs)?;
     let bar = |len: usize, what: &str| {
         if args.json {
             ProgressBar::hidden()
@@ -155,7 +155,7 @@ pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
         .enumerate()
         .flat_map(|(k, i)| std::iter::repeat_n(k, i.captions.len()))
         .collect();
-    let train_emb = super::train_tmr::embed_captions(&dir, &train_texts)?;
+    let train_emb = super::loss_log::embed_captions(&dir, &train_texts)?;
     let nearest: Vec<(usize, Motion38)> = prompt_emb
         .iter()
         .enumerate()

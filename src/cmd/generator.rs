@@ -1,31 +1,23 @@
 //! `gentrack train generator` and `gentrack generate`: the flow-matching generator on the corpus,
 //! and text to motion with a trained checkpoint.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use gentrack_corpus::{Corpus, Role};
 use gentrack_flow::{
     FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, SampleOptions, Solver,
 };
 use gentrack_motion::{Motion38, formats, rep38};
-use gentrack_plot::{Chart, Series};
 use gentrack_rng::Noise;
 
+use super::loss_log::{CaptionRows, LossLog, step_bar};
 use crate::cli::{GenerateArgs, TrainGeneratorArgs};
 
 /// The shipped G_0.
 pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join("assets/generator/g0.safetensors"))
-}
-
-fn sidecar(out: &Path, suffix: &str) -> PathBuf {
-    let mut p = out.as_os_str().to_owned();
-    p.push(suffix);
-    PathBuf::from(p)
 }
 
 pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
@@ -39,18 +31,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
     let train: Vec<&gentrack_corpus::Item> = corpus.items_of(Role::Train).collect();
     anyhow::ensure!(!train.is_empty(), "{}: no training items", dir.display());
-    let texts: Vec<&str> = train
-        .iter()
-        .flat_map(|i| i.captions.iter().map(String::as_str))
-        .collect();
-    let embeddings = super::train_tmr::embed_captions(&dir, &texts)?;
-    let mut first = Vec::with_capacity(train.len() + 1);
-    let mut row = 0;
-    for item in &train {
-        first.push(row);
-        row += item.captions.len();
-    }
-    first.push(row);
+    let captions = CaptionRows::embed(&dir, &train)?;
 
     let device = gentrack_policy::candle_device();
     let mut trainer = if args.out.exists() {
@@ -81,27 +62,10 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         .collect();
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let revision = super::train::git_revision();
-    let metrics_path = sidecar(&args.out, ".metrics.jsonl");
-    let mut history: Vec<(f64, f64)> = std::fs::read_to_string(&metrics_path)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| Some((v["step"].as_f64()?, v["loss"].as_f64()?)))
-        .collect();
     let start = trainer.steps();
-    let bar = if args.json {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(args.steps as u64).with_style(
-            ProgressStyle::with_template("generator {bar:30} {pos}/{len} loss {msg} {eta}")
-                .expect("valid template"),
-        )
-    };
-    bar.set_position(start as u64);
+    let mut log = LossLog::open(&args.out, args.batch, "clips_per_s");
+    let bar = step_bar("generator", args.steps, start, args.json);
     let clock = std::time::Instant::now();
-    // Each record is the mean over the steps since the previous one, and their rate.
-    let mut interval = std::time::Instant::now();
-    let (mut sum, mut count) = (0.0f64, 0usize);
     let mut last_loss = f64::NAN;
     for step in start..args.steps {
         // A batch is a function of the seed and the step, so a resumed run draws what it would have.
@@ -109,34 +73,17 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         let batch: Vec<FlowExample> = (0..args.batch)
             .map(|_| {
                 let k = noise.below(train.len());
-                let caption = first[k] + noise.below(first[k + 1] - first[k]);
                 FlowExample {
                     frames: frames[k].clone(),
-                    text: embeddings[caption].clone(),
+                    text: captions.pick(k, &mut noise).to_vec(),
                 }
             })
             .collect();
-        let loss = trainer.train_step(&batch)?;
-        anyhow::ensure!(loss.is_finite(), "step {step}: the loss is {loss}");
-        sum += f64::from(loss);
-        count += 1;
+        log.add(step, trainer.train_step(&batch)?)?;
         let done = step + 1;
         if done % args.save_every == 0 || done == args.steps {
-            last_loss = sum / count as f64;
             trainer.save(&args.out, &command, Some(&revision))?;
-            let record = serde_json::json!({
-                "step": done,
-                "loss": last_loss,
-                "clips_per_s": (count * args.batch) as f64 / interval.elapsed().as_secs_f64().max(1e-9),
-            });
-            let mut f = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&metrics_path)
-                .with_context(|| metrics_path.display().to_string())?;
-            writeln!(f, "{record}")?;
-            history.push((done as f64, last_loss));
-            (sum, count, interval) = (0.0, 0, std::time::Instant::now());
+            last_loss = log.record(done)?;
             bar.set_message(format!("{last_loss:.3}"));
         }
         bar.set_position(done as u64);
@@ -145,17 +92,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     if !args.out.exists() {
         trainer.save(&args.out, &command, Some(&revision))?;
     }
-    let curve = sidecar(&args.out, ".curves.png");
-    Chart {
-        title: format!("generator training: {}", args.out.display()),
-        x_label: "optimiser steps".into(),
-        columns: 1,
-        series: vec![Series {
-            title: "flow-matching loss (mean since the last record)".into(),
-            points: history,
-        }],
-    }
-    .write_png(&curve)?;
+    let curve = log.write_curve(&args.out, "generator training", "flow-matching loss")?;
     let report = serde_json::json!({
         "out": args.out.display().to_string(),
         "steps": trainer.steps(),

@@ -7,6 +7,7 @@ mod curves;
 mod eval;
 mod eval_generator;
 mod generator;
+mod loss_log;
 mod motions;
 mod physics;
 mod robot;

@@ -1,0 +1,152 @@
+//! What the corpus trainers (`train tmr`, `train generator`) share: every training item's caption
+//! embeddings, and the loss log beside a checkpoint (`.metrics.jsonl` records and a `.curves.png`).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use gentrack_corpus::Item;
+use gentrack_plot::{Chart, Series};
+use gentrack_rng::Noise;
+use gentrack_text::{EmbeddingCache, SentenceEncoder};
+
+/// Embeds `texts` once, through the corpus folder's cache.
+pub(crate) fn embed_captions(corpus_dir: &Path, texts: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
+    let encoder = SentenceEncoder::load()?;
+    let mut cache = EmbeddingCache::open(
+        &corpus_dir.join("embeddings.safetensors"),
+        encoder.model_hash(),
+    )?;
+    let out = cache.embed(&encoder, texts)?;
+    cache.save()?;
+    Ok(out)
+}
+
+/// The caption embeddings of a list of items: item `k` owns rows `first[k]..first[k + 1]`.
+pub(crate) struct CaptionRows {
+    embeddings: Vec<Vec<f32>>,
+    first: Vec<usize>,
+}
+
+impl CaptionRows {
+    pub fn embed(corpus_dir: &Path, items: &[&Item]) -> anyhow::Result<CaptionRows> {
+        let texts: Vec<&str> = items
+            .iter()
+            .flat_map(|i| i.captions.iter().map(String::as_str))
+            .collect();
+        let mut first = Vec::with_capacity(items.len() + 1);
+        let mut row = 0;
+        for item in items {
+            first.push(row);
+            row += item.captions.len();
+        }
+        first.push(row);
+        Ok(CaptionRows {
+            embeddings: embed_captions(corpus_dir, &texts)?,
+            first,
+        })
+    }
+
+    /// One of item `k`'s captions, drawn from `noise`.
+    pub fn pick(&self, k: usize, noise: &mut Noise) -> &[f32] {
+        let (a, b) = (self.first[k], self.first[k + 1]);
+        &self.embeddings[a + noise.below(b - a)]
+    }
+}
+
+fn sidecar(out: &Path, suffix: &str) -> PathBuf {
+    let mut p = out.as_os_str().to_owned();
+    p.push(suffix);
+    PathBuf::from(p)
+}
+
+/// The loss log of a run: each record is the mean loss over the steps since the previous record,
+/// with their rate; earlier stretches' records are kept, so a resumed run draws one curve.
+pub(crate) struct LossLog {
+    path: PathBuf,
+    history: Vec<(f64, f64)>,
+    sum: f64,
+    count: usize,
+    since: std::time::Instant,
+    /// Items a step trains on, and what the rate counts (`pairs_per_s`, `clips_per_s`).
+    batch: usize,
+    rate_key: &'static str,
+}
+
+impl LossLog {
+    pub fn open(out: &Path, batch: usize, rate_key: &'static str) -> LossLog {
+        let path = sidecar(out, ".metrics.jsonl");
+        let history = std::fs::read_to_string(&path)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| Some((v["step"].as_f64()?, v["loss"].as_f64()?)))
+            .collect();
+        LossLog {
+            path,
+            history,
+            sum: 0.0,
+            count: 0,
+            since: std::time::Instant::now(),
+            batch,
+            rate_key,
+        }
+    }
+
+    pub fn add(&mut self, step: usize, loss: f32) -> anyhow::Result<()> {
+        anyhow::ensure!(loss.is_finite(), "step {step}: the loss is {loss}");
+        self.sum += f64::from(loss);
+        self.count += 1;
+        Ok(())
+    }
+
+    /// Appends the record of the steps since the last one (ending at `step`); returns its loss.
+    pub fn record(&mut self, step: usize) -> anyhow::Result<f64> {
+        let loss = self.sum / self.count.max(1) as f64;
+        let rate = (self.count * self.batch) as f64 / self.since.elapsed().as_secs_f64().max(1e-9);
+        let mut record = serde_json::json!({"step": step, "loss": loss});
+        record[self.rate_key] = serde_json::json!(rate);
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)
+            .with_context(|| self.path.display().to_string())?;
+        writeln!(f, "{record}")?;
+        self.history.push((step as f64, loss));
+        (self.sum, self.count, self.since) = (0.0, 0, std::time::Instant::now());
+        Ok(loss)
+    }
+
+    /// Draws every record as `<out>.curves.png`.
+    pub fn write_curve(&self, out: &Path, title: &str, loss: &str) -> anyhow::Result<PathBuf> {
+        let curve = sidecar(out, ".curves.png");
+        Chart {
+            title: format!("{title}: {}", out.display()),
+            x_label: "optimiser steps".into(),
+            columns: 1,
+            series: vec![Series {
+                title: format!("{loss} (mean since the previous record)"),
+                points: self.history.clone(),
+            }],
+        }
+        .write_png(&curve)?;
+        Ok(curve)
+    }
+}
+
+/// A progress bar over a run's steps, hidden under `--json`.
+pub(crate) fn step_bar(what: &str, steps: usize, start: usize, hidden: bool) -> ProgressBar {
+    if hidden {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(steps as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{what} {{bar:30}} {{pos}}/{{len}} loss {{msg}} {{eta}}"
+        ))
+        .expect("valid template"),
+    );
+    bar.set_position(start as u64);
+    bar
+}
