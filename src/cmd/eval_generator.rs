@@ -9,7 +9,7 @@ use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 
-use gentrack_corpus::{Corpus, Item, Role};
+use gentrack_corpus::{Item, Role};
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::Case;
 use gentrack_flow::{Generator, SampleOptions};
@@ -75,13 +75,8 @@ pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
         Some(p) => p.clone(),
         None => asset("assets/generator/tmr.safetensors")?,
     };
-    let dir = match &args.corpus {
-        Some(p) => p.clone(),
-        None => super::corpus::default_dir()?,
-    };
     let prompts = read_suite(&suite_path)?;
-    let corpus = Corpus::load(&dir)
-        .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
+    let (dir, corpus) = super::loss_log::load_corpus(&args.corpus)?;
     let device = gentrack_policy::candle_device();
     let generator = Generator::load(&ckpt, &device)
         .with_context(|| format!("loading the generator {}", ckpt.display()))?;

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 
-use gentrack_corpus::{Corpus, Role};
+use gentrack_corpus::Role;
 use gentrack_flow::{
     FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, SampleOptions, Solver,
 };
@@ -23,12 +23,7 @@ pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
 pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.batch >= 1, "--batch: must be positive");
     anyhow::ensure!(args.save_every > 0, "--save-every: must be positive");
-    let dir = match &args.corpus {
-        Some(p) => p.clone(),
-        None => super::corpus::default_dir()?,
-    };
-    let corpus = Corpus::load(&dir)
-        .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
+    let (dir, corpus) = super::loss_log::load_corpus(&args.corpus)?;
     let train: Vec<&gentrack_corpus::Item> = corpus.items_of(Role::Train).collect();
     anyhow::ensure!(!train.is_empty(), "{}: no training items", dir.display());
     let captions = CaptionRows::embed(&dir, &train)?;
@@ -92,27 +87,17 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     if !args.out.exists() {
         trainer.save(&args.out, &command, Some(&revision))?;
     }
-    let curve = log.write_curve(&args.out, "generator training", "flow-matching loss")?;
-    let report = serde_json::json!({
-        "out": args.out.display().to_string(),
-        "steps": trainer.steps(),
-        "train_items": train.len(),
-        "loss": last_loss,
-        "wall_s": clock.elapsed().as_secs_f64(),
-        "curves": curve.display().to_string(),
-    });
-    if args.json {
-        println!("{report}");
-    } else {
-        println!(
-            "generator: {} steps, loss {last_loss:.4}, {} training items; wrote {} and {}",
-            trainer.steps(),
-            train.len(),
-            args.out.display(),
-            curve.display()
-        );
-    }
-    Ok(())
+    super::loss_log::finish(
+        &log,
+        &args.out,
+        "generator",
+        "flow-matching loss",
+        trainer.steps(),
+        train.len(),
+        last_loss,
+        clock.elapsed().as_secs_f64(),
+        args.json,
+    )
 }
 
 pub(crate) fn solver(name: &str) -> anyhow::Result<Solver> {

@@ -136,6 +136,53 @@ impl LossLog {
     }
 }
 
+/// Draws the curve and reports the run: one JSON object under `--json`, else a line.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn finish(
+    log: &LossLog,
+    out: &Path,
+    what: &str,
+    loss_name: &str,
+    steps: usize,
+    train_items: usize,
+    loss: f64,
+    wall_s: f64,
+    json: bool,
+) -> anyhow::Result<()> {
+    let curve = log.write_curve(out, &format!("{what} training"), loss_name)?;
+    if json {
+        let report = serde_json::json!({
+            "out": out.display().to_string(),
+            "steps": steps,
+            "train_items": train_items,
+            "loss": loss,
+            "wall_s": wall_s,
+            "curves": curve.display().to_string(),
+        });
+        println!("{report}");
+    } else {
+        println!(
+            "{what}: {steps} steps, loss {loss:.4}, {train_items} training items; wrote {} and {}",
+            out.display(),
+            curve.display()
+        );
+    }
+    Ok(())
+}
+
+/// The corpus a command names (default `data/corpus`), with the fix in the error when it is missing.
+pub(crate) fn load_corpus(
+    arg: &Option<PathBuf>,
+) -> anyhow::Result<(PathBuf, gentrack_corpus::Corpus)> {
+    let dir = match arg {
+        Some(p) => p.clone(),
+        None => super::corpus::default_dir()?,
+    };
+    let corpus = gentrack_corpus::Corpus::load(&dir)
+        .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
+    Ok((dir, corpus))
+}
+
 /// A progress bar over a run's steps, hidden under `--json`.
 pub(crate) fn step_bar(what: &str, steps: usize, start: usize, hidden: bool) -> ProgressBar {
     if hidden {

@@ -1,9 +1,7 @@
 //! `gentrack train tmr`: contrastive training of the TMR-G1 evaluator on the corpus's training
 //! split only, resumable, with a metrics file and a loss curve beside the checkpoint.
 
-use anyhow::Context;
-
-use gentrack_corpus::{Corpus, Role};
+use gentrack_corpus::Role;
 use gentrack_motion::Motion38;
 use gentrack_rng::Noise;
 use gentrack_tmr::{FrameStats, TmrConfig, TmrTrainer};
@@ -17,12 +15,7 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
         "--batch: a contrastive batch needs at least 2 pairs"
     );
     anyhow::ensure!(args.save_every > 0, "--save-every: must be positive");
-    let dir = match &args.corpus {
-        Some(p) => p.clone(),
-        None => super::corpus::default_dir()?,
-    };
-    let corpus = Corpus::load(&dir)
-        .with_context(|| format!("{}: build it with `gentrack corpus build`", dir.display()))?;
+    let (dir, corpus) = super::loss_log::load_corpus(&args.corpus)?;
     let train: Vec<&gentrack_corpus::Item> = corpus.items_of(Role::Train).collect();
     anyhow::ensure!(
         train.len() >= args.batch,
@@ -78,25 +71,15 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
     if trainer.steps() == start && !args.out.exists() {
         trainer.save(&args.out, &command)?;
     }
-    let curve = log.write_curve(&args.out, "TMR-G1 training", "InfoNCE loss")?;
-    let report = serde_json::json!({
-        "out": args.out.display().to_string(),
-        "steps": trainer.steps(),
-        "train_items": train.len(),
-        "loss": last_loss,
-        "wall_s": clock.elapsed().as_secs_f64(),
-        "curves": curve.display().to_string(),
-    });
-    if args.json {
-        println!("{report}");
-    } else {
-        println!(
-            "TMR-G1: {} steps, loss {last_loss:.3}, {} training items; wrote {} and {}",
-            trainer.steps(),
-            train.len(),
-            args.out.display(),
-            curve.display()
-        );
-    }
-    Ok(())
+    super::loss_log::finish(
+        &log,
+        &args.out,
+        "TMR-G1",
+        "InfoNCE loss",
+        trainer.steps(),
+        train.len(),
+        last_loss,
+        clock.elapsed().as_secs_f64(),
+        args.json,
+    )
 }
