@@ -63,6 +63,10 @@ pub struct CorpusBuildArgs {
     /// Where to write the held-out prompt suite (default: `<out>/suite.txt`).
     #[arg(long)]
     pub suite: Option<PathBuf>,
+    /// Where to write the tracker's Wild split manifest (default: `<out>/wild.toml`; the
+    /// committed one is `assets/splits/wild.toml`).
+    #[arg(long)]
+    pub wild: Option<PathBuf>,
     /// Composer threads (default: every core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -298,6 +302,10 @@ pub struct EvalTrackerArgs {
     pub out: Option<PathBuf>,
     #[command(flatten)]
     pub library: LibraryArg,
+    /// The generator's corpus, whose motions the Wild split names (default data/corpus, built by
+    /// `gentrack corpus build`); read only when a chosen split needs it.
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }

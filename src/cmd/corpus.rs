@@ -66,21 +66,38 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
     text.push('\n');
     gentrack_atomic::write_bytes(&suite_path, text.as_bytes())
         .with_context(|| format!("writing {}", suite_path.display()))?;
+    let wild_path = args.wild.unwrap_or_else(|| out.join("wild.toml"));
+    let wild = corpus.wild_split()?;
+    let header = format!(
+        "The Wild split (the paper's Wild-G1 analogue): {} motions of compositions the generator's corpus\n\
+         holds out, one per composition. Evaluation-only: the tracker never trains on the corpus.\n\
+         Made by `gentrack corpus build` (seed {}, {} procedural motions); the motions are the corpus's,\n\
+         so `gentrack eval tracker` needs that corpus built. Hashes: see crates/splits.",
+        wild.corpus.len(),
+        args.seed,
+        args.procedural
+    );
+    gentrack_atomic::write_bytes(&wild_path, wild.to_manifest(&header).as_bytes())
+        .with_context(|| format!("writing {}", wild_path.display()))?;
     let stats = corpus.stats();
     if args.json {
         let mut v = serde_json::to_value(&stats)?;
         v["out"] = serde_json::json!(out.display().to_string());
         v["suite"] = serde_json::json!(suite_path.display().to_string());
         v["suite_prompts"] = serde_json::json!(suite.len());
+        v["wild_split"] = serde_json::json!(wild_path.display().to_string());
+        v["wild_clips"] = serde_json::json!(wild.corpus.len());
         v["build_s"] = serde_json::json!(build_s);
         println!("{v}");
     } else {
         print_stats(&stats);
         println!(
-            "wrote {} and {} prompts to {} in {build_s:.0} s",
+            "wrote {}, {} prompts to {} and the Wild split ({} motions) to {} in {build_s:.0} s",
             out.display(),
             suite.len(),
-            suite_path.display()
+            suite_path.display(),
+            wild.corpus.len(),
+            wild_path.display()
         );
     }
     Ok(())

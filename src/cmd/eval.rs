@@ -38,7 +38,16 @@ pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
     if args.controller == "external" {
         policy = Some(gentrack_extpolicy::ExternalPolicy::load_dance()?);
     }
-    let cases = load_cases(&splits, &library, &mut policy, &kin).context(
+    let corpus = if splits.iter().any(|s| !s.corpus.is_empty()) {
+        Some(
+            super::loss_log::load_corpus(&args.corpus)
+                .context("the Wild split's motions are the generator corpus's")?
+                .1,
+        )
+    } else {
+        None
+    };
+    let cases = load_cases(&splits, &library, &mut policy, corpus.as_ref(), &kin).context(
         "loading the splits' references (the library needs `gentrack motions import --registry`)",
     )?;
     let mut pd = HoldReference::default();

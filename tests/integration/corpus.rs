@@ -245,7 +245,7 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
 }
 
 #[test]
-fn the_default_corpus_build_reproduces_the_committed_suite() {
+fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
     let (dir, library) = registry_library();
     let out = dir.path().join("corpus");
     json(
@@ -269,6 +269,71 @@ fn the_default_corpus_build_reproduces_the_committed_suite() {
     assert!(
         built == committed,
         "assets/generator/suite.txt is not what `gentrack corpus build` makes"
+    );
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let committed = std::fs::read_to_string(root.join("assets/splits/wild.toml")).unwrap();
+    let built = std::fs::read_to_string(out.join("wild.toml")).unwrap();
+    assert!(
+        built == committed,
+        "assets/splits/wild.toml is not what `gentrack corpus build` makes"
+    );
+    // The shipped T_0 runs the Wild split from that corpus; without a corpus it is refused.
+    let ckpt = root.join("assets/tracker/t0.safetensors");
+    let eval = |corpus: &std::path::Path| {
+        let (ckpt, corpus) = (ckpt.to_str().unwrap(), corpus.to_str().unwrap());
+        let args = ["eval", "tracker", "--ckpt", ckpt, "--split", "wild"];
+        gentrack(
+            &[&args[..], &["--corpus", corpus, "--json"]].concat(),
+            Some(&library),
+        )
+    };
+    let missing = eval(&dir.path().join("no-corpus"));
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(!missing.status.success());
+    assert!(
+        err.contains("no-corpus") && err.contains("corpus build"),
+        "{err}"
+    );
+    // A manifest whose hash no longer matches the corpus's motion is refused, naming the entry.
+    let first = committed.find("hash = \"").unwrap() + 8;
+    let tampered = format!(
+        "{}{}{}",
+        &committed[..first],
+        "0".repeat(64),
+        &committed[first + 64..]
+    );
+    let tampered_path = dir.path().join("tampered-wild.toml");
+    std::fs::write(&tampered_path, tampered).unwrap();
+    let refused = gentrack(
+        &[
+            "eval",
+            "tracker",
+            "--ckpt",
+            ckpt.to_str().unwrap(),
+            "--split",
+            tampered_path.to_str().unwrap(),
+            "--corpus",
+            out.to_str().unwrap(),
+        ],
+        Some(&library),
+    );
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("tampered-wild.toml") && err.contains("corpus[0].hash"),
+        "{err}"
+    );
+    let done = eval(&out);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+    assert_eq!(
+        report["splits"]["wild"]["cases"], 32,
+        "{}",
+        report["splits"]
     );
 }
 

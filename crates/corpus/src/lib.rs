@@ -61,6 +61,10 @@ pub const HELD_OUT_PHRASING_EVERY: u64 = 8;
 pub const CAPTIONS_PER_MOTION: usize = 3;
 /// Prompts in the evaluation suite (the paper's held-out suite size).
 pub const SUITE_PROMPTS: usize = 1024;
+/// Motions in the tracker's Wild split ([`Corpus::wild_split`]).
+pub const WILD_CLIPS: usize = 32;
+/// The Wild split's name in the tracker's split manifests.
+pub const WILD_SPLIT: &str = "wild";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -314,6 +318,49 @@ impl Corpus {
                 .map(|f| f.map(f64::from))
                 .collect(),
         }
+    }
+
+    pub fn get(&self, id: &str) -> Option<&Item> {
+        self.items.iter().find(|i| i.id == id)
+    }
+
+    /// An item's motion as a clip (in its canonical frame: starting at the origin, heading +x).
+    pub fn clip(&self, item: &Item) -> Result<gentrack_motion::Clip> {
+        rep38::decode(&self.motion(item)).map_err(|e| CorpusError::Field {
+            path: PathBuf::from("motions.safetensors"),
+            field: item.id.clone(),
+            reason: e.to_string(),
+        })
+    }
+
+    /// The tracker's Wild split, the paper's Wild-G1 analogue: [`WILD_CLIPS`] procedural motions of
+    /// held-out compositions (so of no training item's composition), the first by index of each
+    /// distinct composition. Evaluation-only: the tracker never trains on the corpus.
+    pub fn wild_split(&self) -> Result<gentrack_splits::Split> {
+        let mut seen = BTreeSet::new();
+        let mut entries = Vec::new();
+        for item in self.items_of(Role::Test) {
+            if entries.len() == WILD_CLIPS {
+                break;
+            }
+            let held = matches!(item.origin, Origin::Procedural { .. })
+                && held_out_composition(&item.composition);
+            if held && seen.insert(item.composition.as_str()) {
+                entries.push(gentrack_splits::CorpusRef {
+                    id: item.id.clone(),
+                    frames: item.frames,
+                    hash: gentrack_library::content_hash(&self.clip(item)?),
+                });
+            }
+        }
+        Ok(gentrack_splits::Split {
+            name: WILD_SPLIT.into(),
+            role: gentrack_splits::Role::Test,
+            clips: vec![],
+            externals: vec![],
+            corpus: entries,
+            path: PathBuf::new(),
+        })
     }
 
     pub fn items_of(&self, role: Role) -> impl Iterator<Item = &Item> {

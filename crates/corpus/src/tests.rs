@@ -128,6 +128,34 @@ fn the_corpus_is_a_function_of_its_seed_and_splits_hold_out_compositions() {
         );
     }
     assert!(held > 0, "no held-out composition in 60 motions");
+    // The Wild split: held-out compositions only, one motion each, hashed as decoded.
+    let wild = a.wild_split().unwrap();
+    assert!(!wild.corpus.is_empty() && wild.corpus.len() <= crate::WILD_CLIPS);
+    let mut compositions = std::collections::HashSet::new();
+    for entry in &wild.corpus {
+        let item = a.get(&entry.id).unwrap();
+        assert_eq!(item.role, Role::Test, "{}", item.id);
+        assert!(
+            matches!(item.origin, Origin::Procedural { .. }),
+            "{}",
+            item.id
+        );
+        assert!(!train_compositions.contains(item.composition.as_str()));
+        assert!(
+            compositions.insert(item.composition.as_str()),
+            "{}",
+            item.id
+        );
+        let clip = a.clip(item).unwrap();
+        assert_eq!((clip.frames(), entry.frames), (item.frames, item.frames));
+        assert_eq!(entry.hash, gentrack_library::content_hash(&clip));
+    }
+    let text = wild.to_manifest("a header");
+    assert!(text.starts_with("# a header\n"), "{text}");
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("wild.toml"), &text).unwrap();
+    let back = gentrack_splits::Split::load(&dir.path().join("wild.toml")).unwrap();
+    assert_eq!(back.corpus, wild.corpus);
     for item in &a.items {
         let m = a.motion(item);
         assert_eq!(m.data.len(), item.frames);

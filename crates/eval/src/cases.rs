@@ -1,5 +1,6 @@
 //! The references of splits, loaded and checked against their manifests' hashes.
 
+use gentrack_corpus::Corpus;
 use gentrack_extpolicy::{DANCE_MEMBER, ExternalPolicy, PACKAGE, sim2sim};
 use gentrack_library::Library;
 use gentrack_motion::Clip;
@@ -19,12 +20,14 @@ pub struct Case {
     pub clip: Clip,
 }
 
-/// Every entry of `splits`: library clips from `library` (their manifest hashes checked), and the
-/// external dance from `policy` (loaded on demand when a split names it).
+/// Every entry of `splits`: library clips from `library` (their manifest hashes checked), the
+/// external dance from `policy` (loaded on demand when a split names it), and corpus motions from
+/// `corpus` (needed only when a split names some: the Wild split).
 pub fn load_cases(
     splits: &[&Split],
     library: &Library,
     policy: &mut Option<ExternalPolicy>,
+    corpus: Option<&Corpus>,
     kin: &Kinematics,
 ) -> Result<Vec<Case>, EvalError> {
     let mut cases = Vec::new();
@@ -76,6 +79,49 @@ pub fn load_cases(
             cases.push(Case {
                 split: split.name.clone(),
                 id: e.id.clone(),
+                clip,
+            });
+        }
+        for (k, c) in split.corpus.iter().enumerate() {
+            let field = |field: &str, reason: String| gentrack_splits::SplitError::Field {
+                path: split.path.clone(),
+                field: format!("corpus[{k}].{field}"),
+                reason,
+            };
+            let Some(corpus) = corpus else {
+                return Err(field(
+                    "id",
+                    "a corpus motion, and no corpus is loaded (run `gentrack corpus build`)".into(),
+                )
+                .into());
+            };
+            let item = corpus.get(&c.id).ok_or_else(|| {
+                field(
+                    "id",
+                    format!(
+                        "`{}` is not in the corpus (built with other settings?)",
+                        c.id
+                    ),
+                )
+            })?;
+            let clip = corpus.clip(item).map_err(Box::new)?;
+            let hash = gentrack_library::content_hash(&clip);
+            if hash != c.hash || clip.frames() != c.frames {
+                return Err(field(
+                    "hash",
+                    format!(
+                        "the corpus's `{}` hashes to {hash} ({} frames), the manifest says {} ({} frames)",
+                        c.id,
+                        clip.frames(),
+                        c.hash,
+                        c.frames
+                    ),
+                )
+                .into());
+            }
+            cases.push(Case {
+                split: split.name.clone(),
+                id: c.id.clone(),
                 clip,
             });
         }

@@ -38,6 +38,8 @@ pub enum EvalError {
     Policy(#[from] gentrack_extpolicy::PolicyError),
     #[error(transparent)]
     Motion(#[from] gentrack_motion::MotionError),
+    #[error(transparent)]
+    Corpus(#[from] Box<gentrack_corpus::CorpusError>),
     #[error("case `{case}`: {source}")]
     Metrics {
         case: String,

@@ -4,7 +4,9 @@
 //!
 //! A manifest has a `name`, a `role` (`train` or `test`) and entries: `[[clip]]` for library clips
 //! (`id`, `recording`, `hash`) and `[[external]]` for references that live outside the library (the
-//! external policy's baked dance: `id`, `package`, `member`, `frames`, `hash`). The rules, checked by
+//! external policy's baked dance: `id`, `package`, `member`, `frames`, `hash`) and `[[corpus]]` for
+//! motions of the generator's corpus, which `gentrack corpus build` regenerates from its seed (`id`,
+//! `frames`, `hash`: the Wild split of held-out compositions). The rules, checked by
 //! [`SplitSet::check`]: names are unique, no clip or recording appears in a train split and a test
 //! split, and [`SplitSet::training_pool`] refuses anything that is, or overlaps, a test split: no test
 //! item enters training or checkpoint selection.
@@ -89,16 +91,28 @@ pub struct ExternalRef {
     pub hash: String,
 }
 
+/// A motion of the generator's corpus (`gentrack corpus build`), by item id.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CorpusRef {
+    pub id: String,
+    pub frames: usize,
+    /// Content hash of the decoded motion as a library clip would be hashed.
+    pub hash: String,
+}
+
 /// One manifest.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Split {
     pub name: String,
     pub role: Role,
-    #[serde(default, rename = "clip")]
+    #[serde(default, rename = "clip", skip_serializing_if = "Vec::is_empty")]
     pub clips: Vec<ClipRef>,
-    #[serde(default, rename = "external")]
+    #[serde(default, rename = "external", skip_serializing_if = "Vec::is_empty")]
     pub externals: Vec<ExternalRef>,
+    #[serde(default, rename = "corpus", skip_serializing_if = "Vec::is_empty")]
+    pub corpus: Vec<CorpusRef>,
     #[serde(skip)]
     pub path: PathBuf,
 }
@@ -122,8 +136,16 @@ impl Split {
         if split.name.trim().is_empty() {
             return Err(field("name".into(), "must not be empty"));
         }
-        if split.clips.is_empty() && split.externals.is_empty() {
+        if split.clips.is_empty() && split.externals.is_empty() && split.corpus.is_empty() {
             return Err(field("clip".into(), "a split needs at least one entry"));
+        }
+        // The tracker learns the corpus only through what the generator makes of it (the loop's
+        // generated pool), never from its motions directly: they are evaluation-only.
+        if split.role == Role::Train && !split.corpus.is_empty() {
+            return Err(field(
+                "corpus[0]".into(),
+                "corpus motions may only be in test splits (the tracker never trains on the generator's corpus)",
+            ));
         }
         for (k, c) in split.clips.iter().enumerate() {
             if !(c.weight.is_finite() && c.weight > 0.0) {
@@ -139,6 +161,10 @@ impl Split {
             .chain(
                 (split.externals.iter().enumerate())
                     .map(|(k, e)| (format!("external[{k}]"), &e.id, &e.hash)),
+            )
+            .chain(
+                (split.corpus.iter().enumerate())
+                    .map(|(k, c)| (format!("corpus[{k}]"), &c.id, &c.hash)),
             );
         for (at, id, hash) in entries {
             if !seen.insert(id.as_str()) {
@@ -154,12 +180,20 @@ impl Split {
         Ok(split)
     }
 
+    /// The manifest as committed: `header` as comment lines, then the TOML.
+    pub fn to_manifest(&self, header: &str) -> String {
+        let mut text: String = header.lines().map(|l| format!("# {l}\n")).collect();
+        text += &toml::to_string(self).expect("a split serialises");
+        text
+    }
+
     /// Every entry's id.
     pub fn ids(&self) -> impl Iterator<Item = &str> {
         self.clips
             .iter()
             .map(|c| c.id.as_str())
             .chain(self.externals.iter().map(|e| e.id.as_str()))
+            .chain(self.corpus.iter().map(|c| c.id.as_str()))
     }
 
     /// Checks every clip against `library`: present, same hash, same recording.

@@ -133,3 +133,36 @@ fn clip_weights_default_to_one_and_must_be_positive() {
         "{err}"
     );
 }
+
+#[test]
+fn corpus_entries_are_test_only_and_checked_like_the_others() {
+    let dir = tempfile::tempdir().unwrap();
+    let entry = |id: &str, hash: &str| {
+        format!("[[corpus]]\nid = \"{id}\"\nframes = 90\nhash = \"{hash}\"\n")
+    };
+    let wild = write(
+        dir.path(),
+        "wild.toml",
+        &("name = \"wild\"\nrole = \"test\"\n".to_string() + &entry("procedural/0/000001", H1)),
+    );
+    let split = Split::load(&wild).unwrap();
+    assert_eq!(split.corpus.len(), 1);
+    assert_eq!(split.ids().collect::<Vec<_>>(), ["procedural/0/000001"]);
+    let train = write(
+        dir.path(),
+        "train.toml",
+        &("name = \"t\"\nrole = \"train\"\n".to_string() + &entry("procedural/0/000001", H1)),
+    );
+    let err = Split::load(&train).unwrap_err().to_string();
+    assert!(
+        err.contains("train.toml") && err.contains("corpus[0]"),
+        "{err}"
+    );
+    let bad = write(
+        dir.path(),
+        "bad.toml",
+        &("name = \"b\"\nrole = \"test\"\n".to_string() + &entry("a", H1) + &entry("b", "12")),
+    );
+    let err = Split::load(&bad).unwrap_err().to_string();
+    assert!(err.contains("corpus[1].hash"), "{err}");
+}
