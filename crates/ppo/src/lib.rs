@@ -1,12 +1,22 @@
 //! Proximal policy optimisation as the BeyondMimic recipe runs it (rsl_rl's PPO, SPEC.md section 4),
 //! over any batch of environments ([`VecEnv`]).
 //!
-//! One iteration collects `steps_per_env` steps from every environment with the current policy
-//! (Gaussian actions from a seeded generator, observations normalised by running statistics that
-//! the same batch updates), computes GAE advantages (time-outs bootstrapped with the value, as
-//! rsl_rl does), then runs `epochs` passes of `minibatches` minibatches of the clipped surrogate,
-//! the clipped value loss and the entropy bonus, with global gradient-norm clipping and a learning
-//! rate that adapts to keep the KL divergence near its target.
+//! One iteration ([`Ppo::iterate`]) collects `steps_per_env` steps from every environment with the
+//! current policy (Gaussian actions from a seeded generator, observations normalised by running
+//! statistics that the same batch updates), computes GAE advantages (time-outs bootstrapped with
+//! the value, as rsl_rl does), then runs `epochs` passes of `minibatches` minibatches of the
+//! clipped surrogate, the clipped value loss and the entropy bonus, with global gradient-norm
+//! clipping and a learning rate that adapts to keep the KL divergence near its target.
+//!
+//! The iteration is two halves that a distributed actor/learner set can run apart:
+//! [`Ppo::collect_segment`] (an actor, with a frozen snapshot of the learner's policy and
+//! normalisers, keeping the raw observations) yields a [`Segment`]; the learner folds each
+//! segment's raw observations into its normalisers ([`Ppo::update_normalizers`]) and updates on
+//! several segments at once ([`Ppo::update_on`]), which may come from a policy one version older:
+//! each row's KL is taken against the standard deviation of the policy that collected it, and
+//! advantages are normalised over the merged batch. `iterate` is exactly
+//! `collect_segment(env, false, false)` followed by `update_on` that one segment: same random
+//! draws, same floats.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -83,22 +93,52 @@ pub trait VecEnv {
     }
 }
 
-/// One collected batch.
-#[derive(Debug, Clone)]
-struct Rollout {
-    actor_obs: Vec<f32>,
-    critic_obs: Vec<f32>,
-    actions: Vec<f32>,
-    log_probs: Vec<f32>,
-    values: Vec<f32>,
-    means: Vec<f32>,
-    advantages: Vec<f32>,
-    returns: Vec<f32>,
-    log_std: Vec<f32>,
+/// One collected rollout segment: `steps` steps of `robots` environments, as the policy that
+/// collected it saw them.
+///
+/// It is the unit a distributed actor hands its learner, so it carries everything the update
+/// needs without the collecting policy: observations already normalised by the collector's
+/// statistics (the ratio and the KL compare against what the collector computed from exactly these
+/// inputs), the collector's `log_std` (the learner's may have moved on by a version), and raw GAE
+/// advantages (they are normalised over the learner's merged batch, not per actor, as rsl_rl
+/// normalises over its whole batch). Per-row arrays are row-major with rows ordered
+/// `t * robots + e`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    /// Environments (one robot each) stepped side by side.
+    pub robots: usize,
+    /// Steps collected from every environment.
+    pub steps: usize,
+    /// Observations normalised as the collecting policy saw them, `actor_obs` wide per row.
+    pub actor_obs: Vec<f32>,
+    /// Critic observations normalised as the collecting policy saw them.
+    pub critic_obs: Vec<f32>,
+    /// Unnormalised actor observations, for [`Ppo::update_normalizers`]; empty unless collected
+    /// with `keep_raw` (the single-process path has already folded them in and needs no copy).
+    pub raw_actor_obs: Vec<f32>,
+    /// Unnormalised critic observations; empty unless collected with `keep_raw`.
+    pub raw_critic_obs: Vec<f32>,
+    /// Sampled actions, `actions` wide per row.
+    pub actions: Vec<f32>,
+    /// The collecting policy's action means.
+    pub means: Vec<f32>,
+    /// Log-densities of the actions under the collecting policy.
+    pub log_probs: Vec<f32>,
+    /// The collecting critic's values.
+    pub values: Vec<f32>,
+    /// Raw GAE advantages (not normalised: that is over the merged batch, in [`Ppo::update_on`]).
+    pub advantages: Vec<f32>,
+    /// Value targets: raw advantage plus value.
+    pub returns: Vec<f32>,
+    /// The collecting policy's log standard deviation, one per action dimension.
+    pub log_std: Vec<f32>,
+    /// What the collection measured (steps, episodes, rewards, seconds); the update's fields are
+    /// zero.
+    pub stats: IterationStats,
 }
 
 /// What an iteration measured.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct IterationStats {
     pub env_steps: usize,
     /// Mean reward per environment step.
@@ -237,20 +277,43 @@ impl Ppo {
         Ok(true)
     }
 
-    /// Collects one batch and updates the policy on it.
+    /// Collects one batch and updates the policy on it: [`Ppo::collect_segment`] with the running
+    /// normalisers following the batch, then [`Ppo::update_on`] that one segment. The two halves
+    /// draw from the generator in the same order and compute the same floats as one fused pass
+    /// would, so splitting them (for actors and a learner) changes nothing here.
     pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats> {
-        let clock = std::time::Instant::now();
-        let (rollout, mut stats) = self.collect(env)?;
-        stats.collect_s = clock.elapsed().as_secs_f64();
-        let clock = std::time::Instant::now();
-        self.update(&rollout, &mut stats)?;
-        stats.update_s = clock.elapsed().as_secs_f64();
-        Ok(stats)
+        let segment = self.collect_segment(env, false, false)?;
+        self.update_on(std::slice::from_ref(&segment))
     }
 
-    fn collect(&mut self, env: &mut dyn VecEnv) -> Result<(Rollout, IterationStats)> {
+    /// Collects `steps_per_env` steps from every environment of `env` with the current policy.
+    ///
+    /// With `frozen_normalizers` the running observation statistics are left as they are: an
+    /// actor's policy is a snapshot of the learner's, and the learner folds the actor's raw
+    /// observations in itself ([`Ppo::update_normalizers`]) so that every actor's statistics stay
+    /// the learner's rather than drifting apart. Without it they are updated before each step is
+    /// normalised, as the single-process path (rsl_rl) does. With `keep_raw` the unnormalised
+    /// observations are stored in the segment for that learner-side update.
+    pub fn collect_segment(
+        &mut self,
+        env: &mut dyn VecEnv,
+        frozen_normalizers: bool,
+        keep_raw: bool,
+    ) -> Result<Segment> {
+        let clock = std::time::Instant::now();
         let n = env.num_envs();
         let (da, dc, du) = (env.actor_obs_dim(), env.critic_obs_dim(), env.action_dim());
+        let net = &self.policy.config;
+        if (da, dc, du) != (net.actor_obs, net.critic_obs, net.actions) {
+            return Err(refused(
+                "Ppo::collect_segment",
+                format!(
+                    "the environment's widths (actor {da}, critic {dc}, actions {du}) are not the \
+                     policy's (actor {}, critic {}, actions {})",
+                    net.actor_obs, net.critic_obs, net.actions
+                ),
+            ));
+        }
         let steps = self.config.steps_per_env;
         if self.episode_return.len() != n {
             self.episode_return = vec![0.0; n];
@@ -259,16 +322,22 @@ impl Ppo {
         let device = self.device();
         let log_std: Vec<f32> = self.policy.log_std().to_vec1()?;
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-        let mut r = Rollout {
+        let raw_rows = if keep_raw { steps * n } else { 0 };
+        let mut r = Segment {
+            robots: n,
+            steps,
             actor_obs: Vec::with_capacity(steps * n * da),
             critic_obs: Vec::with_capacity(steps * n * dc),
+            raw_actor_obs: Vec::with_capacity(raw_rows * da),
+            raw_critic_obs: Vec::with_capacity(raw_rows * dc),
             actions: Vec::with_capacity(steps * n * du),
+            means: Vec::with_capacity(steps * n * du),
             log_probs: Vec::with_capacity(steps * n),
             values: Vec::with_capacity(steps * n),
-            means: Vec::with_capacity(steps * n * du),
             advantages: vec![0.0; steps * n],
             returns: vec![0.0; steps * n],
             log_std: log_std.clone(),
+            stats: IterationStats::default(),
         };
         let mut rewards = Vec::with_capacity(steps * n);
         let mut dones = Vec::with_capacity(steps * n);
@@ -283,8 +352,14 @@ impl Ppo {
             let clock = std::time::Instant::now();
             env.observe(&mut raw_a, &mut raw_c);
             simulate += clock.elapsed().as_secs_f64();
-            self.policy.actor_norm.update(&raw_a);
-            self.policy.critic_norm.update(&raw_c);
+            if !frozen_normalizers {
+                self.policy.actor_norm.update(&raw_a);
+                self.policy.critic_norm.update(&raw_c);
+            }
+            if keep_raw {
+                r.raw_actor_obs.extend_from_slice(&raw_a);
+                r.raw_critic_obs.extend_from_slice(&raw_c);
+            }
             let a_obs = self.policy.actor_norm.normalize(&raw_a);
             let c_obs = self.policy.critic_norm.normalize(&raw_c);
             let mean: Vec<f32> = self
@@ -362,14 +437,6 @@ impl Ppo {
                 r.returns[i] = gae + r.values[i];
             }
         }
-        // Advantages normalised over the whole batch, as rsl_rl does.
-        let m = r.advantages.iter().sum::<f32>() / r.advantages.len() as f32;
-        let s = (r.advantages.iter().map(|a| (a - m).powi(2)).sum::<f32>()
-            / r.advantages.len() as f32)
-            .sqrt();
-        r.advantages
-            .iter_mut()
-            .for_each(|a| *a = (*a - m) / (s + 1e-8));
 
         let total = (steps * n) as f64;
         stats.simulate_s = simulate;
@@ -381,16 +448,139 @@ impl Ppo {
             stats.mean_episode_return = Some(finished_return / stats.episodes as f64);
             stats.mean_episode_length = Some(finished_length as f64 / stats.episodes as f64);
         }
-        Ok((r, stats))
+        stats.collect_s = clock.elapsed().as_secs_f64();
+        r.stats = stats;
+        Ok(r)
     }
 
-    fn update(&mut self, r: &Rollout, stats: &mut IterationStats) -> Result<()> {
+    /// Folds a segment's raw observations into the running normalisers, one step (all of its
+    /// environments) at a time in the segment's time order: the very updates the single-process
+    /// path makes while collecting, so a learner that feeds every actor's segment here keeps the
+    /// statistics it would have had collecting those observations itself. The segment must have
+    /// been collected with `keep_raw`.
+    pub fn update_normalizers(&mut self, segment: &Segment) -> Result<()> {
+        const WHO: &str = "Ppo::update_normalizers";
+        let rows = segment.robots * segment.steps;
+        let (da, dc) = (self.policy.config.actor_obs, self.policy.config.critic_obs);
+        if rows > 0 && segment.raw_actor_obs.is_empty() && segment.raw_critic_obs.is_empty() {
+            return Err(refused(
+                WHO,
+                "the segment has no raw observations: collect it with `keep_raw`".to_owned(),
+            ));
+        }
+        check_len(WHO, "raw_actor_obs", segment.raw_actor_obs.len(), rows, da)?;
+        check_len(
+            WHO,
+            "raw_critic_obs",
+            segment.raw_critic_obs.len(),
+            rows,
+            dc,
+        )?;
+        let (wa, wc) = (segment.robots * da, segment.robots * dc);
+        for t in 0..segment.steps {
+            self.policy
+                .actor_norm
+                .update(&segment.raw_actor_obs[t * wa..(t + 1) * wa]);
+            self.policy
+                .critic_norm
+                .update(&segment.raw_critic_obs[t * wc..(t + 1) * wc]);
+        }
+        Ok(())
+    }
+
+    /// Runs the PPO update on `segments` merged into one batch (concatenated in the given order)
+    /// and returns the update's numbers with the merged collection's.
+    ///
+    /// Advantages are normalised over the merged batch, as rsl_rl normalises over its whole batch.
+    /// The segments may come from different policy versions (an actor a version behind), so the KL
+    /// that adapts the learning rate compares each row against the `log_std` of the policy that
+    /// collected it. The collection numbers are merged: steps and episodes summed, episode means
+    /// weighted by episodes, per-step means by steps, seconds summed (actor-seconds, not wall
+    /// time). Refuses an empty slice and segments whose widths are not the policy's.
+    pub fn update_on(&mut self, segments: &[Segment]) -> Result<IterationStats> {
+        let clock = std::time::Instant::now();
+        const WHO: &str = "Ppo::update_on";
+        if segments.is_empty() {
+            return Err(refused(WHO, "no segments to update on".to_owned()));
+        }
+        let net = &self.policy.config;
+        let (da, dc, du) = (net.actor_obs, net.critic_obs, net.actions);
+        for (i, s) in segments.iter().enumerate() {
+            let who = format!("{WHO}: segment {i}");
+            let rows = s.robots * s.steps;
+            check_len(&who, "actor_obs", s.actor_obs.len(), rows, da)?;
+            check_len(&who, "critic_obs", s.critic_obs.len(), rows, dc)?;
+            if !s.raw_actor_obs.is_empty() || !s.raw_critic_obs.is_empty() {
+                check_len(&who, "raw_actor_obs", s.raw_actor_obs.len(), rows, da)?;
+                check_len(&who, "raw_critic_obs", s.raw_critic_obs.len(), rows, dc)?;
+            }
+            check_len(&who, "actions", s.actions.len(), rows, du)?;
+            check_len(&who, "means", s.means.len(), rows, du)?;
+            check_len(&who, "log_std", s.log_std.len(), 1, du)?;
+            for (name, v) in [
+                ("log_probs", &s.log_probs),
+                ("values", &s.values),
+                ("advantages", &s.advantages),
+                ("returns", &s.returns),
+            ] {
+                check_len(&who, name, v.len(), rows, 1)?;
+            }
+        }
+        let mut stats = merge_stats(segments);
+        self.update(segments, &mut stats)?;
+        stats.update_s = clock.elapsed().as_secs_f64();
+        Ok(stats)
+    }
+
+    /// The PPO update proper on the (validated) segments as one batch.
+    fn update(&mut self, segments: &[Segment], stats: &mut IterationStats) -> Result<()> {
         let device = self.device();
-        let batch = r.values.len();
+        // Row `i` of the merged batch is row `rows[i].1` of segment `rows[i].0`: the segments are
+        // concatenated by index rather than copied.
+        let rows: Vec<(usize, usize)> = segments
+            .iter()
+            .enumerate()
+            .flat_map(|(s, seg)| (0..seg.values.len()).map(move |j| (s, j)))
+            .collect();
+        let batch = rows.len();
+        // Advantages normalised over the whole merged batch, as rsl_rl does.
+        let mut advantages: Vec<f32> = segments
+            .iter()
+            .flat_map(|s| s.advantages.iter().copied())
+            .collect();
+        let m = advantages.iter().sum::<f32>() / advantages.len() as f32;
+        let s = (advantages.iter().map(|a| (a - m).powi(2)).sum::<f32>() / advantages.len() as f32)
+            .sqrt();
+        advantages
+            .iter_mut()
+            .for_each(|a| *a = (*a - m) / (s + 1e-8));
+        let mut split: Vec<&[f32]> = Vec::with_capacity(segments.len());
+        let mut rest = advantages.as_slice();
+        for seg in segments {
+            let (head, tail) = rest.split_at(seg.values.len());
+            split.push(head);
+            rest = tail;
+        }
+        let field = |f: fn(&Segment) -> &Vec<f32>| -> Vec<&[f32]> {
+            segments.iter().map(|s| f(s).as_slice()).collect()
+        };
+        let actor_obs = field(|s| &s.actor_obs);
+        let critic_obs = field(|s| &s.critic_obs);
+        let actions_src = field(|s| &s.actions);
+        let log_probs = field(|s| &s.log_probs);
+        let returns = field(|s| &s.returns);
+        let values = field(|s| &s.values);
+        let means = field(|s| &s.means);
+        // Each segment's collecting standard deviations, the old Gaussian of its rows' KL.
+        let old_stds: Vec<Vec<f32>> = segments
+            .iter()
+            .map(|s| s.log_std.iter().map(|l| l.exp()).collect())
+            .collect();
+        let old_std_src: Vec<&[f32]> = old_stds.iter().map(Vec::as_slice).collect();
+
         let (da, dc) = (self.policy.config.actor_obs, self.policy.config.critic_obs);
         let du = self.policy.config.actions;
         let mb = (batch / self.config.minibatches.max(1)).max(1);
-        let old_std: Vec<f32> = r.log_std.iter().map(|l| l.exp()).collect();
         let mut order: Vec<usize> = (0..batch).collect();
         let (mut kl_sum, mut value_sum, mut surr_sum, mut count) = (0.0, 0.0, 0.0, 0usize);
         for _ in 0..self.config.epochs {
@@ -400,23 +590,32 @@ impl Ppo {
                 order.swap(i, j.min(i));
             }
             for chunk in order.chunks(mb) {
-                let pick = |src: &[f32], w: usize| -> Vec<f32> {
+                let pick = |src: &[&[f32]], w: usize| -> Vec<f32> {
                     chunk
                         .iter()
-                        .flat_map(|&i| src[i * w..(i + 1) * w].iter().copied())
+                        .flat_map(|&i| {
+                            let (s, j) = rows[i];
+                            src[s][j * w..(j + 1) * w].iter().copied()
+                        })
                         .collect()
                 };
                 let b = chunk.len();
                 let t = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), &device);
                 let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, &device);
-                let obs = t(pick(&r.actor_obs, da), da)?;
-                let cobs = t(pick(&r.critic_obs, dc), dc)?;
-                let actions = t(pick(&r.actions, du), du)?;
-                let old_lp = t1(pick(&r.log_probs, 1))?;
-                let adv = t1(pick(&r.advantages, 1))?;
-                let ret = t1(pick(&r.returns, 1))?;
-                let old_v = t1(pick(&r.values, 1))?;
-                let old_mean = pick(&r.means, du);
+                let obs = t(pick(&actor_obs, da), da)?;
+                let cobs = t(pick(&critic_obs, dc), dc)?;
+                let actions = t(pick(&actions_src, du), du)?;
+                let old_lp = t1(pick(&log_probs, 1))?;
+                let adv = t1(pick(&split, 1))?;
+                let ret = t1(pick(&returns, 1))?;
+                let old_v = t1(pick(&values, 1))?;
+                let old_mean = pick(&means, du);
+                // The old standard deviations expanded per row: rows of one minibatch may come
+                // from different policy versions.
+                let old_std: Vec<f32> = chunk
+                    .iter()
+                    .flat_map(|&i| old_std_src[rows[i].0].iter().copied())
+                    .collect();
 
                 let mean = self.policy.mean(&obs)?;
                 let lp = self.policy.log_prob(&mean, &actions)?;
@@ -446,7 +645,8 @@ impl Ppo {
                 let mut kl = 0.0f64;
                 for row in 0..b {
                     for k in 0..du {
-                        let (so, sn) = (old_std[k] as f64, (new_log_std[k] as f64).exp());
+                        let so = old_std[row * du + k] as f64;
+                        let sn = (new_log_std[k] as f64).exp();
                         let dm = (old_mean[row * du + k] - new_mean[row * du + k]) as f64;
                         kl += (sn / so).ln() + (so * so + dm * dm) / (2.0 * sn * sn) - 0.5;
                     }
@@ -494,6 +694,85 @@ impl Ppo {
         stats.mean_std = std.iter().map(|s| *s as f64).sum::<f64>() / std.len() as f64;
         Ok(())
     }
+}
+
+/// A refusal of bad input. [`PolicyError`] (the workspace's error, owned by the policy crate) has
+/// no variant for it; its labelled-reason variant carries the refusing call's name in place of
+/// a file's, which reads as `Ppo::update_on: segment 1: ...`.
+fn refused(who: &str, reason: String) -> PolicyError {
+    PolicyError::Checkpoint {
+        path: who.to_owned(),
+        reason,
+    }
+}
+
+/// Refuses `name` unless it holds `rows` rows of `width` values.
+fn check_len(who: &str, name: &str, len: usize, rows: usize, width: usize) -> Result<()> {
+    if len == rows * width {
+        return Ok(());
+    }
+    Err(refused(
+        who,
+        format!(
+            "`{name}` holds {len} values, not {rows} rows of {width} (the policy's width): \
+             collected for another network?"
+        ),
+    ))
+}
+
+/// The collection numbers of several segments as one batch's: steps and episodes summed, episode
+/// means weighted by episodes, per-step means (reward, terms) weighted by steps, seconds summed.
+/// The update's fields start at zero. One segment's are taken as they are, so that
+/// [`Ppo::iterate`] reports exactly what it did before collection and update were split (a mean
+/// multiplied back by its weight and divided again need not round to itself).
+fn merge_stats(segments: &[Segment]) -> IterationStats {
+    let collection = |s: &IterationStats| IterationStats {
+        env_steps: s.env_steps,
+        mean_step_reward: s.mean_step_reward,
+        episodes: s.episodes,
+        mean_episode_return: s.mean_episode_return,
+        mean_episode_length: s.mean_episode_length,
+        terms: s.terms.clone(),
+        collect_s: s.collect_s,
+        simulate_s: s.simulate_s,
+        physics_s: s.physics_s,
+        ..IterationStats::default()
+    };
+    if let [one] = segments {
+        return collection(&one.stats);
+    }
+    let mut out = IterationStats::default();
+    let (mut reward, mut ep_return, mut ep_length) = (0.0, 0.0, 0.0);
+    let mut terms: BTreeMap<String, f64> = BTreeMap::new();
+    for s in segments.iter().map(|s| &s.stats) {
+        let (steps, episodes) = (s.env_steps as f64, s.episodes as f64);
+        out.env_steps += s.env_steps;
+        out.episodes += s.episodes;
+        reward += s.mean_step_reward * steps;
+        for (k, v) in &s.terms {
+            *terms.entry(k.clone()).or_insert(0.0) += v * steps;
+        }
+        if s.episodes > 0 {
+            ep_return += s.mean_episode_return.unwrap_or(0.0) * episodes;
+            ep_length += s.mean_episode_length.unwrap_or(0.0) * episodes;
+        }
+        out.collect_s += s.collect_s;
+        out.simulate_s += s.simulate_s;
+        out.physics_s += s.physics_s;
+    }
+    let steps = out.env_steps as f64;
+    if out.env_steps > 0 {
+        out.mean_step_reward = reward / steps;
+        out.terms = terms.into_iter().map(|(k, v)| (k, v / steps)).collect();
+    } else {
+        out.terms = terms.into_keys().map(|k| (k, 0.0)).collect();
+    }
+    if out.episodes > 0 {
+        let episodes = out.episodes as f64;
+        out.mean_episode_return = Some(ep_return / episodes);
+        out.mean_episode_length = Some(ep_length / episodes);
+    }
+    out
 }
 
 #[cfg(test)]

@@ -189,3 +189,368 @@ fn adam_matches_the_closed_form_and_its_state_round_trips() {
             .unwrap()
     );
 }
+
+/// Replays recorded raw observations whatever the actions: a second collector that sees exactly
+/// what another one saw. Rewards are zero and episodes never end.
+struct Replay {
+    actor: Vec<Vec<f32>>,
+    critic: Vec<Vec<f32>>,
+    robots: usize,
+    t: usize,
+}
+
+impl Replay {
+    /// The observations of `segment` (collected with `keep_raw`), step by step.
+    fn of(segment: &Segment) -> Replay {
+        let (n, d) = (segment.robots, 2);
+        Replay {
+            actor: segment
+                .raw_actor_obs
+                .chunks(n * d)
+                .map(<[f32]>::to_vec)
+                .collect(),
+            critic: segment
+                .raw_critic_obs
+                .chunks(n * d)
+                .map(<[f32]>::to_vec)
+                .collect(),
+            robots: n,
+            t: 0,
+        }
+    }
+}
+
+impl VecEnv for Replay {
+    fn num_envs(&self) -> usize {
+        self.robots
+    }
+    fn actor_obs_dim(&self) -> usize {
+        2
+    }
+    fn critic_obs_dim(&self) -> usize {
+        2
+    }
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn observe(&mut self, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
+        // The bootstrap observation after the last step repeats the last recorded one.
+        let t = self.t.min(self.actor.len() - 1);
+        actor.clone_from(&self.actor[t]);
+        critic.clone_from(&self.critic[t]);
+    }
+    fn step(&mut self, _actions: &[f32]) -> StepResult {
+        self.t += 1;
+        StepResult {
+            reward: vec![0.0; self.robots],
+            terminated: vec![false; self.robots],
+            truncated: vec![false; self.robots],
+            terms: BTreeMap::new(),
+        }
+    }
+}
+
+/// A small Reach learner (or actor): network weights from `net_seed`, the generator from `seed`.
+fn reach_ppo(net_seed: u64, seed: u64, config: PpoConfig) -> Ppo {
+    let policy = ActorCritic::new(
+        NetConfig {
+            actor_obs: 2,
+            critic_obs: 2,
+            actions: 1,
+            hidden: vec![16, 16],
+            init_std: 1.0,
+        },
+        &Device::Cpu,
+        net_seed,
+    )
+    .unwrap();
+    Ppo::new(policy, config, seed).unwrap()
+}
+
+/// Every parameter, by name, as bits.
+fn params(ppo: &Ppo) -> Vec<(String, Vec<u32>)> {
+    ppo.policy
+        .named_vars()
+        .into_iter()
+        .map(|(name, var)| {
+            let values = var.as_tensor().flatten_all().unwrap().to_vec1::<f32>();
+            (name, values.unwrap().iter().map(|x| x.to_bits()).collect())
+        })
+        .collect()
+}
+
+fn normalizers(ppo: &Ppo) -> (gentrack_policy::Normalizer, gentrack_policy::Normalizer) {
+    (
+        ppo.policy.actor_norm.clone(),
+        ppo.policy.critic_norm.clone(),
+    )
+}
+
+/// Stats without the wall-clock seconds, which no two runs share.
+fn untimed(mut s: IterationStats) -> IterationStats {
+    (s.collect_s, s.simulate_s, s.physics_s, s.update_s) = (0.0, 0.0, 0.0, 0.0);
+    s
+}
+
+/// The update's numbers of `s`, as bits.
+fn update_numbers(s: &IterationStats) -> [u64; 6] {
+    [
+        s.kl,
+        s.learning_rate,
+        s.entropy,
+        s.value_loss,
+        s.surrogate_loss,
+        s.mean_std,
+    ]
+    .map(f64::to_bits)
+}
+
+/// `parts` written out as one segment: all rows in order, as one step of that many robots.
+fn concatenation(parts: &[&Segment]) -> Segment {
+    let cat = |f: fn(&Segment) -> &Vec<f32>| parts.iter().flat_map(|s| f(s).clone()).collect();
+    Segment {
+        robots: parts.iter().map(|s| s.robots * s.steps).sum(),
+        steps: 1,
+        actor_obs: cat(|s| &s.actor_obs),
+        critic_obs: cat(|s| &s.critic_obs),
+        raw_actor_obs: cat(|s| &s.raw_actor_obs),
+        raw_critic_obs: cat(|s| &s.raw_critic_obs),
+        actions: cat(|s| &s.actions),
+        means: cat(|s| &s.means),
+        log_probs: cat(|s| &s.log_probs),
+        values: cat(|s| &s.values),
+        advantages: cat(|s| &s.advantages),
+        returns: cat(|s| &s.returns),
+        log_std: parts[0].log_std.clone(),
+        stats: IterationStats::default(),
+    }
+}
+
+/// Two actors holding the learner's snapshot (same network seed), each with its own generator and
+/// its own batch of robots (8 and 12), collecting with frozen normalisers. The first is past
+/// Reach's 100-step time limit (its segment ends episodes), the second not yet.
+fn two_actor_segments() -> (Segment, Segment) {
+    let collect = |seed: u64, robots: usize, earlier: usize| {
+        let mut actor = reach_ppo(9, seed, PpoConfig::default());
+        let mut env = Reach::new(robots);
+        for _ in 0..earlier {
+            actor.collect_segment(&mut env, true, false).unwrap();
+        }
+        actor.collect_segment(&mut env, true, false).unwrap()
+    };
+    let (s1, s2) = (collect(1, 8, 4), collect(2, 12, 1));
+    assert_eq!(s1.log_std, s2.log_std, "one policy version");
+    (s1, s2)
+}
+
+#[test]
+fn iterate_is_collect_segment_then_update_on() {
+    let (mut fused, mut split) = (
+        reach_ppo(6, 6, PpoConfig::default()),
+        reach_ppo(6, 6, PpoConfig::default()),
+    );
+    let untrained = params(&fused);
+    let (mut env_fused, mut env_split) = (Reach::new(16), Reach::new(16));
+    for _ in 0..2 {
+        let a = fused.iterate(&mut env_fused).unwrap();
+        let segment = split.collect_segment(&mut env_split, false, false).unwrap();
+        assert!(segment.raw_actor_obs.is_empty() && segment.raw_critic_obs.is_empty());
+        assert_eq!((segment.robots, segment.steps), (16, 24));
+        assert_eq!(segment.stats.env_steps, 16 * 24);
+        let b = split.update_on(std::slice::from_ref(&segment)).unwrap();
+        assert_eq!(untimed(a), untimed(b));
+    }
+    assert_ne!(params(&fused), untrained, "the updates moved the policy");
+    assert_eq!(params(&fused), params(&split));
+    assert_eq!(normalizers(&fused), normalizers(&split));
+    assert_eq!(fused.learning_rate.to_bits(), split.learning_rate.to_bits());
+}
+
+#[test]
+fn frozen_normalizers_stay_and_the_learner_folds_raw_observations_in() {
+    let mut actor = reach_ppo(7, 7, PpoConfig::default());
+    let mut env = Reach::new(8);
+    // Statistics that are not the initial ones, so that "unchanged" means something.
+    actor.collect_segment(&mut env, false, false).unwrap();
+    let snapshot = normalizers(&actor);
+    let frozen = actor.collect_segment(&mut env, true, true).unwrap();
+    assert_eq!(
+        normalizers(&actor),
+        snapshot,
+        "frozen statistics did not move"
+    );
+    assert_eq!(frozen.raw_actor_obs.len(), 8 * 24 * 2);
+    assert_eq!(frozen.raw_critic_obs.len(), 8 * 24 * 2);
+    assert_eq!(
+        frozen.actor_obs,
+        snapshot.0.normalize(&frozen.raw_actor_obs)
+    );
+    assert_eq!(
+        frozen.critic_obs,
+        snapshot.1.normalize(&frozen.raw_critic_obs)
+    );
+
+    // The learner (the actor's statistics) folds in the frozen segment's raw observations, and
+    // ends where a collector that saw those same observations unfrozen ends.
+    let mut learner = reach_ppo(7, 7, PpoConfig::default());
+    learner.policy.actor_norm = snapshot.0.clone();
+    learner.policy.critic_norm = snapshot.1.clone();
+    learner.update_normalizers(&frozen).unwrap();
+    let mut unfrozen = reach_ppo(7, 8, PpoConfig::default());
+    unfrozen.policy.actor_norm = snapshot.0.clone();
+    unfrozen.policy.critic_norm = snapshot.1.clone();
+    let replayed = unfrozen
+        .collect_segment(&mut Replay::of(&frozen), false, true)
+        .unwrap();
+    assert_eq!(replayed.raw_actor_obs, frozen.raw_actor_obs);
+    assert_ne!(normalizers(&unfrozen), snapshot);
+    assert_eq!(normalizers(&learner), normalizers(&unfrozen));
+
+    // Raw observations kept by an unfrozen collection bring a second copy of the collector's
+    // starting statistics to where the collector's are.
+    let mut collector = reach_ppo(8, 8, PpoConfig::default());
+    let mut twin = reach_ppo(8, 8, PpoConfig::default());
+    for _ in 0..2 {
+        let segment = collector.collect_segment(&mut env, false, true).unwrap();
+        twin.update_normalizers(&segment).unwrap();
+        assert_eq!(normalizers(&twin), normalizers(&collector));
+    }
+
+    let bare = collector.collect_segment(&mut env, false, false).unwrap();
+    let before = normalizers(&twin);
+    let err = twin.update_normalizers(&bare).unwrap_err().to_string();
+    assert!(
+        err.contains("no raw observations") && err.contains("keep_raw"),
+        "{err}"
+    );
+    assert_eq!(normalizers(&twin), before);
+}
+
+#[test]
+fn update_on_merges_segments_as_their_concatenation_and_refuses_bad_input() {
+    let (s1, s2) = two_actor_segments();
+    let learner = || reach_ppo(9, 3, PpoConfig::default());
+    let (mut merged, mut whole, mut swapped) = (learner(), learner(), learner());
+    let m = merged.update_on(&[s1.clone(), s2.clone()]).unwrap();
+    let w = whole.update_on(&[concatenation(&[&s1, &s2])]).unwrap();
+    let x = swapped.update_on(&[s2.clone(), s1.clone()]).unwrap();
+    assert_eq!(params(&merged), params(&whole));
+    assert_eq!(update_numbers(&m), update_numbers(&w));
+    // Concatenated in the given order: the other order is another batch to shuffle.
+    assert_ne!(params(&merged), params(&swapped));
+    assert_ne!(update_numbers(&m), update_numbers(&x));
+
+    // The collection numbers, merged.
+    let (a, b) = (&s1.stats, &s2.stats);
+    assert_eq!(m.env_steps, (8 + 12) * 24);
+    assert_eq!(m.episodes, a.episodes + b.episodes);
+    let close = |x: f64, y: f64| (x - y).abs() < 1e-12 * (1.0 + y.abs());
+    let by_steps = (a.mean_step_reward * a.env_steps as f64
+        + b.mean_step_reward * b.env_steps as f64)
+        / m.env_steps as f64;
+    assert!(close(m.mean_step_reward, by_steps), "{m:?}");
+    assert!(
+        a.episodes + b.episodes > 0,
+        "the first segment crosses the time limit"
+    );
+    let by_episodes = |f: fn(&IterationStats) -> Option<f64>| {
+        (f(a).unwrap_or(0.0) * a.episodes as f64 + f(b).unwrap_or(0.0) * b.episodes as f64)
+            / m.episodes as f64
+    };
+    assert!(close(
+        m.mean_episode_return.unwrap(),
+        by_episodes(|s| s.mean_episode_return)
+    ));
+    assert!(close(
+        m.mean_episode_length.unwrap(),
+        by_episodes(|s| s.mean_episode_length)
+    ));
+    assert!(close(m.collect_s, a.collect_s + b.collect_s));
+
+    // Refusals leave the learner as it was.
+    let mut refuser = learner();
+    let untouched = params(&refuser);
+    let err = refuser.update_on(&[]).unwrap_err().to_string();
+    assert!(err.contains("no segments"), "{err}");
+    let mut wide = s2.clone();
+    wide.actor_obs = vec![0.0; 12 * 24 * 3];
+    let err = refuser
+        .update_on(&[s1.clone(), wide])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("segment 1") && err.contains("actor_obs"),
+        "{err}"
+    );
+    let mut two_actions = s1.clone();
+    two_actions.log_std.push(0.0);
+    let err = refuser.update_on(&[two_actions]).unwrap_err().to_string();
+    assert!(
+        err.contains("segment 0") && err.contains("log_std"),
+        "{err}"
+    );
+    assert_eq!(params(&refuser), untouched);
+    // The same check against another width of policy: a 3-wide learner refuses Reach's rows.
+    let wider = ActorCritic::new(
+        NetConfig {
+            actor_obs: 3,
+            critic_obs: 2,
+            actions: 1,
+            hidden: vec![4],
+            init_std: 1.0,
+        },
+        &Device::Cpu,
+        1,
+    )
+    .unwrap();
+    let mut wider = Ppo::new(wider, PpoConfig::default(), 1).unwrap();
+    let err = wider
+        .update_on(std::slice::from_ref(&s1))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("actor_obs"), "{err}");
+    let err = wider
+        .collect_segment(&mut Reach::new(2), false, false)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("widths"), "{err}");
+}
+
+#[test]
+fn each_row_is_compared_with_the_log_std_that_collected_it() {
+    let (s1, s2) = two_actor_segments();
+    // One epoch of one minibatch: the single KL is taken before any step, with the learner still
+    // the actors' policy, so only the standard deviations differ (the means agree to rounding).
+    let config = PpoConfig {
+        epochs: 1,
+        minibatches: 1,
+        ..PpoConfig::default()
+    };
+    let kl = |segments: &[Segment]| {
+        reach_ppo(9, 3, config.clone())
+            .update_on(segments)
+            .unwrap()
+            .kl
+    };
+    let older = |s: &Segment| Segment {
+        log_std: s.log_std.iter().map(|l| l + 0.5).collect(),
+        ..s.clone()
+    };
+    // KL(N(0, e^0.5) || N(0, 1)) per row (one action dimension): ln(1 / e^0.5) + e / 2 - 1/2.
+    let per_row = -0.5 + std::f64::consts::E / 2.0 - 0.5;
+    let (r1, r2) = ((8 * 24) as f64, (12 * 24) as f64);
+    let same = kl(&[s1.clone(), s2.clone()]);
+    assert!(same.abs() < 1e-9, "{same}");
+    let second_older = kl(&[s1.clone(), older(&s2)]);
+    assert!(
+        (second_older - per_row * r2 / (r1 + r2)).abs() < 1e-6,
+        "{second_older} vs {}",
+        per_row * r2 / (r1 + r2)
+    );
+    let first_older = kl(&[older(&s1), s2.clone()]);
+    assert!(
+        (first_older - per_row * r1 / (r1 + r2)).abs() < 1e-6,
+        "{first_older} vs {}",
+        per_row * r1 / (r1 + r2)
+    );
+}
