@@ -40,6 +40,45 @@ pub enum Command {
     /// The generator's text-motion corpus: hand-captioned registry windows and procedural motions.
     #[command(subcommand)]
     Corpus(CorpusCommand),
+    /// Start a service set (coordinator, tracker-learner, actors) from one config file.
+    Launch(LaunchArgs),
+    /// Attach to a running service set and show it.
+    Monitor(MonitorArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct LaunchArgs {
+    /// The set's config (see `deploy/tracker.toml`).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Rollout actors (default: the config's `actors.count`; 0 there means one per core).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Check the config and the binaries, clean stale shared memory, and stop.
+    #[arg(long)]
+    pub check: bool,
+    /// Print the run summary as one JSON object at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    /// The set's name (`set.name` in its config).
+    #[arg(long)]
+    pub set: String,
+    /// One plain log line a second instead of the terminal view.
+    #[arg(long)]
+    pub log: bool,
+    /// Detach after this many seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// This monitor's number (several may attach at once).
+    #[arg(long, default_value_t = 0)]
+    pub id: u32,
+    /// Print nothing while attached, then what was seen as one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -150,7 +189,8 @@ pub struct EvalGeneratorArgs {
     pub steps: usize,
     #[arg(long, default_value = "euler")]
     pub solver: String,
-    #[arg(long, default_value_t = 1.0)]
+    /// Classifier-free guidance weight (1 = none).
+    #[arg(long, default_value_t = gentrack_flow::DEFAULT_GUIDANCE)]
     pub guidance: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -192,7 +232,7 @@ pub struct GenerateArgs {
     #[arg(long, default_value = "euler")]
     pub solver: String,
     /// Classifier-free guidance weight (1 = none).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = gentrack_flow::DEFAULT_GUIDANCE)]
     pub guidance: f64,
     #[arg(long)]
     pub json: bool,

@@ -7,6 +7,7 @@ mod curves;
 mod eval;
 mod eval_generator;
 mod generator;
+mod launch;
 mod loss_log;
 mod motions;
 mod physics;
@@ -34,6 +35,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Generate(args) => generator::generate(args),
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
+        Command::Launch(args) => launch::launch(args),
+        Command::Monitor(args) => launch::monitor(args),
     }
 }
 

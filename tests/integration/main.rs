@@ -5,4 +5,5 @@ mod cli;
 mod corpus;
 mod motions;
 mod physics;
+mod services;
 mod tracker;

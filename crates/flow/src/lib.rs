@@ -38,6 +38,12 @@ mod stats;
 pub mod train;
 
 pub use config::{FlowConfig, TEXT_DIM, TIME_FREQ_DIM, TimeSampling};
+
+/// The classifier-free guidance weight `gentrack generate` and `gentrack eval generator` sample
+/// with: 2.5, MDM's default (Tevet et al. 2023), fixed before measuring. Measured afterwards on the
+/// suite (G_0, 10 Euler steps): w = 1 / 2.5 / 4 give R@1 0.084 / 0.160 / 0.185, FID 0.57 / 0.52 /
+/// 0.49, structurally valid 75 / 75 / 69 %; stronger guidance buys retrieval with validity.
+pub const DEFAULT_GUIDANCE: f64 = 2.5;
 pub use generator::{
     FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample, TEXT_ENCODER,
 };

@@ -1,0 +1,386 @@
+//! The rollout actor: a batch of simulated G1s that collects PPO segments with the tracker the
+//! learner last announced and streams them as transition batches, and runs the execution jobs
+//! assigned to it with the frozen tracker version each job names.
+//!
+//! Flow control: an actor keeps at most [`TRANSITION_WINDOW`] batches that the learner has not
+//! consumed yet (the learner's status says how many it consumed from each actor), so a slow or
+//! dead learner stalls actors instead of filling memory, and a batch is never dropped for space.
+//! New weights are loaded between segments: the robots' episodes go on under the new policy.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use gentrack_engines::{EngineKind, EngineSpec};
+use gentrack_eval::{Case, Tracker};
+use gentrack_motion::Clip;
+use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
+use gentrack_ppo::{Ppo, PpoConfig};
+use gentrack_proto::{
+    CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION, Role,
+};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::SimConfig;
+use gentrack_tracking::{Pool, Reference, TrackingEnv};
+use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use crate::{NodeError, SetConfig, heartbeat_every};
+
+/// The training environments of an actor: the pool's references on `robots` robots.
+pub fn training_env(
+    config: &SetConfig,
+    model: &Model,
+    seed: u64,
+) -> Result<TrackingEnv, NodeError> {
+    let splits = gentrack_splits::SplitSet::committed()?;
+    let pool = splits.training_pool(&config.tracker.pool)?.clone();
+    let library = gentrack_library::Library::open(&config.library_dir()?)?;
+    pool.verify(&library)?;
+    let kin = Kinematics::new(model);
+    let sim = SimConfig {
+        num_envs: config.actors.robots,
+        ..SimConfig::default()
+    };
+    let control_hz = 1.0 / sim.control_dt();
+    let references = pool
+        .clips
+        .iter()
+        .map(|c| {
+            Ok(Reference::new(
+                &c.id,
+                &library.load(&c.id)?,
+                control_hz,
+                &kin,
+            ))
+        })
+        .collect::<Result<Vec<_>, NodeError>>()?;
+    let kind: EngineKind = config.actors.engine.parse()?;
+    let mut spec = EngineSpec::new(kind, sim);
+    // One process per core: each actor steps its robots on one thread.
+    spec.rapier.threads = 1;
+    Ok(TrackingEnv::new(
+        spec.build(model)?,
+        model,
+        Pool::weighted(references, pool.clips.iter().map(|c| c.weight).collect()),
+        gentrack_tracking::task::RANDOMIZATION,
+        seed,
+    )?)
+}
+
+/// A job's reference back as a clip.
+pub fn job_clip(header: &JobHeader, payload: &[f32]) -> Result<Clip, NodeError> {
+    let frames = header.frames as usize;
+    if payload.len() != frames * JOB_FRAME || frames == 0 {
+        return Err(NodeError::Job(format!(
+            "job {}: {} numbers for {frames} frames of {JOB_FRAME}",
+            header.job,
+            payload.len()
+        )));
+    }
+    let mut clip = Clip {
+        fps: header.fps,
+        root_pos: Vec::with_capacity(frames),
+        root_rot: Vec::with_capacity(frames),
+        joints: Vec::with_capacity(frames),
+        scene: Vec::new(),
+    };
+    for row in payload.chunks(JOB_FRAME) {
+        let f = |i: usize| f64::from(row[i]);
+        clip.root_pos.push(Vector3::new(f(0), f(1), f(2)));
+        clip.root_rot
+            .push(UnitQuaternion::from_quaternion(Quaternion::new(
+                f(3),
+                f(4),
+                f(5),
+                f(6),
+            )));
+        clip.joints.push(std::array::from_fn(|j| f(7 + j)));
+    }
+    Ok(clip)
+}
+
+/// A clip as a job's payload rows.
+pub fn clip_payload(clip: &Clip) -> Vec<f32> {
+    let mut out = Vec::with_capacity(clip.frames() * JOB_FRAME);
+    for t in 0..clip.frames() {
+        let (p, q) = (clip.root_pos[t], clip.root_rot[t].quaternion());
+        out.extend([p.x, p.y, p.z, q.w, q.i, q.j, q.k].map(|v| v as f32));
+        out.extend(clip.joints[t].iter().map(|&v| v as f32));
+    }
+    out
+}
+
+/// Loads a tracker checkpoint after checking the bytes against their announcement.
+pub fn load_verified(announcement: &gentrack_proto::Checkpoint) -> Result<ActorCritic, NodeError> {
+    checkpoint::verified_bytes(announcement)?;
+    let ck = PolicyCheckpoint::load(
+        Path::new(announcement.path.as_str()),
+        &gentrack_tracking::layout(),
+        &gentrack_policy::candle_device(),
+    )?;
+    Ok(ck.policy)
+}
+
+/// What an actor did, for its caller and its log.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct ActorSummary {
+    pub batches: u64,
+    pub env_steps: u64,
+    pub jobs: u32,
+    pub policy_versions_loaded: u32,
+    pub refused_checkpoints: u32,
+}
+
+/// One rollout actor.
+pub struct Actor {
+    pub id: u32,
+    config: SetConfig,
+    ports: Ports,
+    ppo: Option<Ppo>,
+    env: TrackingEnv,
+    model: Model,
+    store: CheckpointStore,
+    version: Option<u64>,
+    /// Frozen judges by version, loaded once each.
+    frozen: HashMap<u64, Tracker>,
+    pub summary: ActorSummary,
+    started: Instant,
+}
+
+impl std::fmt::Debug for Actor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Actor")
+            .field("id", &self.id)
+            .field("version", &self.version)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Actor {
+    /// `incarnation` counts restarts: a restarted actor draws fresh, still reproducible, noise.
+    pub fn new(config: &SetConfig, id: u32, incarnation: u32) -> Result<Actor, NodeError> {
+        let model = Model::load_g1()?;
+        let seed = config.tracker.seed ^ (u64::from(id) << 32) ^ (u64::from(incarnation) << 48);
+        let env = training_env(config, &model, seed)?;
+        Ok(Actor {
+            id,
+            config: config.clone(),
+            ports: Ports::new(&config.set_name(), Role::Actor, id)?,
+            ppo: None,
+            env,
+            model,
+            store: CheckpointStore::new(&config.checkpoint_dir())?,
+            version: None,
+            frozen: HashMap::new(),
+            summary: ActorSummary::default(),
+            started: Instant::now(),
+        })
+    }
+
+    fn load_policy(&mut self, announcement: &gentrack_proto::Checkpoint) -> Result<(), NodeError> {
+        let policy = load_verified(announcement)?;
+        let seed =
+            self.config.tracker.seed ^ 0xAC70 ^ (u64::from(self.id) << 20) ^ announcement.version;
+        match &mut self.ppo {
+            Some(ppo) => ppo.policy = policy,
+            None => self.ppo = Some(Ppo::new(policy, PpoConfig::default(), seed)?),
+        }
+        self.version = Some(announcement.version);
+        self.summary.policy_versions_loaded += 1;
+        Ok(())
+    }
+
+    fn run_job(&mut self, header: &JobHeader, payload: &[f32]) -> ExecResult {
+        let mut result = ExecResult {
+            protocol: PROTOCOL_VERSION,
+            actor: self.id,
+            job: header.job,
+            tracker_version: header.tracker_version,
+            round: header.round,
+            status: 1,
+            frames: header.frames,
+            first_fall_frame: u32::MAX,
+            case: header.case,
+            ..Default::default()
+        };
+        let outcome = (|| -> Result<gentrack_eval::CaseResult, NodeError> {
+            let clip = job_clip(header, payload)?;
+            let v = header.tracker_version;
+            if !self.frozen.contains_key(&v) {
+                // A frozen judge is a sealed file of the run: its sidecar digest vouches for it.
+                let sealed = self.store.sealed(CheckpointKind::Tracker, v)?;
+                let policy = load_verified(&sealed)?;
+                self.frozen.insert(
+                    v,
+                    Tracker::new(policy, &format!("tracker v{v}"), &self.model),
+                );
+            }
+            let tracker = self.frozen.get_mut(&v).expect("inserted above");
+            let kind: EngineKind = self.config.actors.engine.parse()?;
+            let mut engine = EngineSpec::new(kind, SimConfig::default()).build(&self.model)?;
+            let kin = Kinematics::new(&self.model);
+            let case = Case {
+                split: "job".into(),
+                id: header.case.as_str().to_owned(),
+                clip,
+            };
+            Ok(gentrack_eval::rollout(
+                engine.as_mut(),
+                &self.model,
+                &kin,
+                tracker,
+                &case,
+            )?)
+        })();
+        match outcome {
+            Ok(r) => {
+                let m = &r.metrics;
+                result.status = 0;
+                result.frames = m.frames as u32;
+                result.first_fall_frame = m.first_fall_frame.map_or(u32::MAX, |f| f as u32);
+                result.completion = r.completion;
+                result.mpjpe_mm = m.mpjpe_mm();
+                result.e_g_mm = m.e_g_mm();
+                result.mpjve_mps = m.mpjve_mps();
+                result.root_vel_err_mps = m.root_vel_err_mps();
+                result.joint_error_rad = r.joint_error_rad;
+            }
+            Err(e) => eprintln!(
+                "actor {}: job {} ({}): {e}",
+                self.id,
+                header.job,
+                header.case.as_str()
+            ),
+        }
+        result
+    }
+
+    /// Runs until `stop` is set or the coordinator announces shutdown.
+    pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<ActorSummary, NodeError> {
+        let ports = &self.ports;
+        let layout = gentrack_proto::TransitionLayout {
+            robots: self.config.actors.robots,
+            steps: PpoConfig::default().steps_per_env,
+            actor_obs: gentrack_tracking::ACTOR_OBS,
+            critic_obs: gentrack_tracking::CRITIC_OBS,
+            actions: gentrack_robot::constants::NUM_JOINTS,
+        };
+        let transitions = ports.transition_publisher(layout.len())?;
+        let checkpoints = ports.checkpoint_subscriber()?;
+        let events = ports.event_subscriber()?;
+        let learner = ports.learner_subscriber()?;
+        let jobs = ports.job_subscriber()?;
+        let results = ports.result_publisher()?;
+        let heartbeats = ports.heartbeat_publisher()?;
+        // Flow control against the learner instance now running (a restarted learner has consumed
+        // nothing of what was sent to the one before).
+        let (mut consumed, mut instance, mut baseline) = (0u64, 0u64, 0u64);
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let (mut busy, mut window_start, mut steps_at_beat) =
+            (Duration::ZERO, Instant::now(), 0u64);
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if gentrack_transport::drain(&events)?
+                .iter()
+                .any(|e| e.kind == EventKind::Shutdown as u32)
+            {
+                break;
+            }
+            let newest = gentrack_transport::drain(&checkpoints)?
+                .into_iter()
+                .filter(|c| c.kind == CheckpointKind::Tracker as u32)
+                .max_by_key(|c| c.version);
+            if let Some(c) = newest
+                && self.version.is_none_or(|v| c.version > v)
+                && let Err(e) = self.load_policy(&c)
+            {
+                self.summary.refused_checkpoints += 1;
+                eprintln!("actor {}: tracker v{}: {e}", self.id, c.version);
+            }
+            if let Some(status) = gentrack_transport::latest(&learner)? {
+                if status.instance != instance {
+                    instance = status.instance;
+                    baseline = self.summary.batches;
+                }
+                consumed = status.consumed[self.id as usize];
+            }
+            let clock = Instant::now();
+            let mut worked = false;
+            while let Some(job) = jobs
+                .receive()
+                .map_err(|e| NodeError::Job(format!("{e:?}")))?
+            {
+                let header = *job.user_header();
+                if header.actor != self.id {
+                    continue;
+                }
+                let result = self.run_job(&header, job.payload());
+                results
+                    .send_copy(result)
+                    .map_err(|e| NodeError::Job(format!("sending a result: {e:?}")))?;
+                self.summary.jobs += 1;
+                worked = true;
+            }
+            let in_flight = self.summary.batches.saturating_sub(consumed.max(baseline));
+            if let (Some(ppo), Some(version)) = (&mut self.ppo, self.version)
+                && instance != 0
+                && (in_flight as usize) < TRANSITION_WINDOW
+            {
+                let seg = ppo.collect_segment(&mut self.env, true, true)?;
+                if segment::check(&seg)? != layout {
+                    return Err(NodeError::Job(format!(
+                        "a segment of layout {:?}, the set's is {layout:?}",
+                        segment::layout(&seg)
+                    )));
+                }
+                let sample = transitions
+                    .loan_slice_uninit(layout.len())
+                    .map_err(|e| NodeError::Job(format!("loaning a transition batch: {e:?}")))?;
+                let mut sample = sample.write_from_fn(|_| 0.0);
+                segment::write(&seg, sample.payload_mut())?;
+                self.summary.batches += 1;
+                *sample.user_header_mut() =
+                    segment::header(&seg, self.id, version, self.summary.batches);
+                sample
+                    .send()
+                    .map_err(|e| NodeError::Job(format!("sending a transition batch: {e:?}")))?;
+                self.summary.env_steps += seg.stats.env_steps as u64;
+                worked = true;
+            }
+            if worked {
+                busy += clock.elapsed();
+            } else {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if last_beat.elapsed() >= heartbeat_every() {
+                let window = window_start.elapsed().as_secs_f64().max(1e-9);
+                heartbeats
+                    .send_copy(Heartbeat {
+                        protocol: PROTOCOL_VERSION,
+                        role: Role::Actor as u32,
+                        id: self.id,
+                        pid: std::process::id(),
+                        uptime_ms: self.started.elapsed().as_millis() as u64,
+                        policy_version: self.version.unwrap_or(0),
+                        env_steps: self.summary.env_steps,
+                        steps_per_s: (self.summary.env_steps - steps_at_beat) as f64 / window,
+                        batches: self.summary.batches,
+                        queue_depth: in_flight as u32,
+                        jobs_done: self.summary.jobs,
+                        busy: busy.as_secs_f64() / window,
+                    })
+                    .map_err(|e| NodeError::Job(format!("heartbeat: {e:?}")))?;
+                last_beat = Instant::now();
+                window_start = Instant::now();
+                busy = Duration::ZERO;
+                steps_at_beat = self.summary.env_steps;
+            }
+        }
+        Ok(self.summary.clone())
+    }
+}

@@ -1,0 +1,306 @@
+//! The set's one config file (TOML), read by every process of the set: unknown keys, impossible
+//! values and missing files are refused before anything starts, naming the key.
+//!
+//! ```toml
+//! [set]
+//! name = "tracker"            # shared-memory prefix of every service (gentrack/<name>/...)
+//! run_dir = "runs/tracker"    # checkpoints, metrics, evaluations, one log per process
+//!
+//! [actors]
+//! count = 0                   # rollout actors; 0 = one per core
+//! robots = 16                 # simulated G1s per actor
+//! engine = "rapier"           # or "mujoco" (a build with --features mujoco)
+//! pin = false                 # pin actor k to core k mod cores
+//!
+//! [tracker]
+//! pool = "base"               # training split (assets/splits)
+//! budget_env_steps = 200000   # the run stops once the learner has trained on this many
+//! batch_env_steps = 3072      # transitions per PPO update
+//! max_policy_lag = 1          # batches from an older policy are dropped, and counted
+//! seed = 0
+//! init = "assets/tracker/t0.safetensors"   # optional: start from a checkpoint
+//! init_std = 0.3
+//! on_learner_exit = "resume"  # or "stop": what the coordinator does when the learner dies
+//!
+//! [evaluation]
+//! every_versions = 10         # a frozen evaluation each this many tracker versions (0: only at the end)
+//! split = "registry-heldout"
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {reason}")]
+    Parse { path: PathBuf, reason: String },
+    #[error("{path}: `{key}`: {reason}")]
+    Key {
+        path: PathBuf,
+        key: String,
+        reason: String,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetSection {
+    pub name: String,
+    pub run_dir: PathBuf,
+    /// The clip library (default: `GENTRACK_LIBRARY`, else `data/library`).
+    #[serde(default)]
+    pub library: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorSection {
+    #[serde(default)]
+    pub count: usize,
+    #[serde(default = "default_robots")]
+    pub robots: usize,
+    #[serde(default = "default_engine")]
+    pub engine: String,
+    #[serde(default)]
+    pub pin: bool,
+    /// Restarts of one actor the coordinator allows before it stops the set.
+    #[serde(default = "default_restarts")]
+    pub max_restarts: usize,
+}
+
+fn default_robots() -> usize {
+    16
+}
+fn default_engine() -> String {
+    "rapier".into()
+}
+fn default_restarts() -> usize {
+    3
+}
+
+/// What the coordinator does when the tracker-learner dies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnLearnerExit {
+    /// Start it again: it resumes from the last sealed checkpoint.
+    Resume,
+    /// Stop the whole set cleanly.
+    Stop,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerSection {
+    #[serde(default = "default_pool")]
+    pub pool: String,
+    pub budget_env_steps: usize,
+    #[serde(default = "default_batch")]
+    pub batch_env_steps: usize,
+    #[serde(default = "default_lag")]
+    pub max_policy_lag: u64,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default)]
+    pub init: Option<PathBuf>,
+    #[serde(default = "default_init_std")]
+    pub init_std: f64,
+    #[serde(default = "default_on_exit")]
+    pub on_learner_exit: OnLearnerExit,
+}
+
+fn default_pool() -> String {
+    "base".into()
+}
+fn default_batch() -> usize {
+    3072
+}
+fn default_lag() -> u64 {
+    1
+}
+fn default_init_std() -> f64 {
+    0.3
+}
+fn default_on_exit() -> OnLearnerExit {
+    OnLearnerExit::Resume
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationSection {
+    #[serde(default = "default_every")]
+    pub every_versions: u64,
+    #[serde(default = "default_split")]
+    pub split: String,
+}
+
+fn default_every() -> u64 {
+    10
+}
+fn default_split() -> String {
+    "registry-heldout".into()
+}
+
+impl Default for EvaluationSection {
+    fn default() -> Self {
+        EvaluationSection {
+            every_versions: default_every(),
+            split: default_split(),
+        }
+    }
+}
+
+/// A whole config, checked.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetConfig {
+    pub set: SetSection,
+    pub actors: ActorSection,
+    pub tracker: TrackerSection,
+    #[serde(default)]
+    pub evaluation: EvaluationSection,
+    /// The file it was read from; relative paths in it are relative to the working directory.
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+impl SetConfig {
+    /// Reads and checks `path`.
+    pub fn load(path: &Path) -> Result<SetConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut config: SetConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            // toml names the unknown or mistyped key and its line.
+            reason: e.to_string(),
+        })?;
+        config.path = path.to_owned();
+        config.check()?;
+        Ok(config)
+    }
+
+    fn key(&self, key: &str, reason: impl Into<String>) -> ConfigError {
+        ConfigError::Key {
+            path: self.path.clone(),
+            key: key.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Refuses impossible values and missing files, naming the key.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        gentrack_proto::SetName::new(&self.set.name)
+            .map_err(|e| self.key("set.name", e.to_string()))?;
+        if self.set.run_dir.as_os_str().is_empty() {
+            return Err(self.key("set.run_dir", "must not be empty"));
+        }
+        if let Some(lib) = &self.set.library
+            && !lib.is_dir()
+        {
+            return Err(self.key("set.library", format!("{} is not a folder", lib.display())));
+        }
+        if self.actors.count > gentrack_proto::MAX_ACTORS {
+            return Err(self.key(
+                "actors.count",
+                format!("at most {} actors", gentrack_proto::MAX_ACTORS),
+            ));
+        }
+        if self.actors.robots == 0 || self.actors.robots > 4096 {
+            return Err(self.key("actors.robots", "must be 1-4096"));
+        }
+        if !["rapier", "mujoco"].contains(&self.actors.engine.as_str()) {
+            return Err(self.key(
+                "actors.engine",
+                format!("`{}`: rapier or mujoco", self.actors.engine),
+            ));
+        }
+        let t = &self.tracker;
+        if t.budget_env_steps == 0 {
+            return Err(self.key("tracker.budget_env_steps", "must be positive"));
+        }
+        if t.batch_env_steps == 0 {
+            return Err(self.key("tracker.batch_env_steps", "must be positive"));
+        }
+        let segment = self.actors.robots * gentrack_ppo::PpoConfig::default().steps_per_env;
+        if t.batch_env_steps < segment {
+            return Err(self.key(
+                "tracker.batch_env_steps",
+                format!(
+                    "{} is less than one actor's batch ({} robots x {} steps = {segment})",
+                    t.batch_env_steps,
+                    self.actors.robots,
+                    gentrack_ppo::PpoConfig::default().steps_per_env
+                ),
+            ));
+        }
+        if !(t.init_std.is_finite() && t.init_std > 0.0) {
+            return Err(self.key("tracker.init_std", "must be a positive number"));
+        }
+        if let Some(init) = &t.init
+            && !init.is_file()
+        {
+            return Err(self.key("tracker.init", format!("{} does not exist", init.display())));
+        }
+        let splits = gentrack_splits::SplitSet::committed()
+            .map_err(|e| self.key("tracker.pool", e.to_string()))?;
+        splits
+            .training_pool(&t.pool)
+            .map_err(|e| self.key("tracker.pool", e.to_string()))?;
+        let eval = splits
+            .get(&self.evaluation.split)
+            .map_err(|e| self.key("evaluation.split", e.to_string()))?;
+        if eval.role != gentrack_splits::Role::Test {
+            return Err(self.key(
+                "evaluation.split",
+                format!(
+                    "`{}` is a training split: frozen validation uses held-out clips only",
+                    eval.name
+                ),
+            ));
+        }
+        if eval.clips.is_empty() {
+            return Err(self.key(
+                "evaluation.split",
+                format!(
+                    "`{}` names no library clips (jobs carry library clips)",
+                    eval.name
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Actors to run: the configured count, or one per core.
+    pub fn actor_count(&self) -> usize {
+        if self.actors.count > 0 {
+            self.actors.count
+        } else {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        }
+    }
+
+    pub fn set_name(&self) -> gentrack_proto::SetName {
+        gentrack_proto::SetName::new(&self.set.name).expect("checked at load")
+    }
+
+    pub fn checkpoint_dir(&self) -> PathBuf {
+        self.set.run_dir.join("checkpoints")
+    }
+
+    /// The clip library: the config's, else the library's default (`GENTRACK_LIBRARY`, else
+    /// `data/library`).
+    pub fn library_dir(&self) -> Result<PathBuf, ConfigError> {
+        match &self.set.library {
+            Some(lib) => Ok(lib.clone()),
+            None => gentrack_library::Library::default_root()
+                .map_err(|e| self.key("set.library", e.to_string())),
+        }
+    }
+}

@@ -1,0 +1,484 @@
+//! The coordinator: owns the schedule (tracker training until the budget, a frozen evaluation
+//! every `every_versions` tracker versions and at the end), the checkpoint versions (which tracker
+//! is the frozen judge of an evaluation), the explicit assignment of execution jobs to actors, and
+//! the supervision of the set's processes through a [`Supervisor`].
+//!
+//! A dead actor (its process exited without being asked, or iceoryx2 lists its node as dead) has
+//! its stale shared-memory resources removed, is restarted (up to `max_restarts`), and its
+//! unfinished jobs go to the other actors. A dead learner is restarted to resume from its last
+//! sealed checkpoint, or stops the set, as configured.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use gentrack_proto::{
+    Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, Label,
+    LearnerStatus, MAX_LABEL, PROTOCOL_VERSION, Phase, Role,
+};
+use gentrack_transport::{Ports, liveness};
+use serde_json::json;
+
+use crate::config::OnLearnerExit;
+use crate::{NodeError, SetConfig, heartbeat_every, io};
+
+/// How a supervised process ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// It stopped by itself with success (after a shutdown).
+    Clean,
+    /// It died or failed.
+    Failed,
+}
+
+/// Starts and watches the set's processes: real processes ([`crate::coordinator::Processes`]
+/// in the binary), or threads in a test.
+pub trait Supervisor {
+    /// Starts a process; `incarnation` counts its restarts.
+    fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError>;
+    /// The processes that ended since the last call.
+    fn exited(&mut self) -> Vec<(Role, u32, Exit)>;
+    /// Waits up to `grace` for every process to end (they were sent a shutdown), then kills the
+    /// rest.
+    fn stop_all(&mut self, grace: Duration);
+}
+
+/// What a run did: the coordinator's record, written to `<run_dir>/summary.json`.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RunSummary {
+    pub actors: usize,
+    pub tracker_versions: u64,
+    pub env_steps: u64,
+    pub dropped_stale_batches: u64,
+    pub lost_batches: u64,
+    pub actor_restarts: BTreeMap<u32, u32>,
+    pub learner_restarts: u32,
+    pub jobs_reassigned: u32,
+    pub dead_nodes_cleaned: usize,
+    /// Environment steps each actor reported collecting, and the learner received from it.
+    pub collected_steps: BTreeMap<u32, u64>,
+    pub received_steps: BTreeMap<u32, u64>,
+    pub evaluations: Vec<serde_json::Value>,
+    pub wall_s: f64,
+    pub stopped_by: String,
+}
+
+/// An evaluation case as jobs carry it: id, reference payload, frames, fps.
+#[derive(Debug, Clone)]
+struct JobCase {
+    id: String,
+    payload: Vec<f32>,
+    frames: usize,
+    fps: f64,
+}
+
+struct PendingEvaluation {
+    version: u64,
+    round: u32,
+    cases: BTreeMap<u64, JobCase>,
+    assigned: HashMap<u64, u32>,
+    results: BTreeMap<u64, ExecResult>,
+    reassigned: u32,
+}
+
+/// The coordinator of one set.
+pub struct Coordinator {
+    config: SetConfig,
+    ports: Ports,
+    actors: usize,
+    started: Instant,
+    pub summary: RunSummary,
+}
+
+impl std::fmt::Debug for Coordinator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Coordinator")
+            .field("actors", &self.actors)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Coordinator {
+    /// Cleans what dead processes of an earlier run of this set left in shared memory, then
+    /// opens the coordinator's node.
+    pub fn new(config: &SetConfig, actors: usize) -> Result<Coordinator, NodeError> {
+        if actors == 0 || actors > gentrack_proto::MAX_ACTORS {
+            return Err(NodeError::Supervision(format!(
+                "{actors} actors: 1-{} are possible",
+                gentrack_proto::MAX_ACTORS
+            )));
+        }
+        let cleaned = liveness::clean_dead(&config.set_name())?.len();
+        std::fs::create_dir_all(&config.set.run_dir).map_err(io(&config.set.run_dir))?;
+        Ok(Coordinator {
+            config: config.clone(),
+            ports: Ports::new(&config.set_name(), Role::Coordinator, 0)?,
+            actors,
+            started: Instant::now(),
+            summary: RunSummary {
+                actors,
+                dead_nodes_cleaned: cleaned,
+                ..Default::default()
+            },
+        })
+    }
+
+    fn evaluation_cases(&self) -> Result<Vec<JobCase>, NodeError> {
+        let splits = gentrack_splits::SplitSet::committed()?;
+        let split = splits.get(&self.config.evaluation.split)?;
+        let library = gentrack_library::Library::open(&self.config.library_dir()?)?;
+        split.verify(&library)?;
+        split
+            .clips
+            .iter()
+            .map(|c| {
+                let clip = library.load(&c.id)?;
+                Ok(JobCase {
+                    id: c.id.clone(),
+                    payload: crate::actor::clip_payload(&clip),
+                    frames: clip.frames(),
+                    fps: clip.fps,
+                })
+            })
+            .collect()
+    }
+
+    fn write_summary(&mut self) -> Result<(), NodeError> {
+        self.summary.wall_s = self.started.elapsed().as_secs_f64();
+        let path = self.config.set.run_dir.join("summary.json");
+        let text = serde_json::to_string_pretty(&self.summary).expect("summary serialises");
+        gentrack_atomic::write_bytes(&path, text.as_bytes()).map_err(io(&path))
+    }
+
+    /// Runs the set to its budget (or until `stop`), supervising through `sup`.
+    pub fn run(
+        &mut self,
+        sup: &mut dyn Supervisor,
+        stop: &Arc<AtomicBool>,
+    ) -> Result<RunSummary, NodeError> {
+        let events = self.ports.event_publisher()?;
+        let heartbeats = self.ports.heartbeat_subscriber()?;
+        let beat_pub = self.ports.heartbeat_publisher()?;
+        let learner = self.ports.learner_subscriber()?;
+        let results = self.ports.result_subscriber()?;
+        let evaluations = self.ports.evaluation_publisher()?;
+        let cases = self.evaluation_cases()?;
+        let max_len = cases.iter().map(|c| c.payload.len()).max().unwrap_or(1);
+        let jobs = self.ports.job_publisher(max_len)?;
+        let send_err =
+            |e: &dyn std::fmt::Debug| NodeError::Job(format!("coordinator publish: {e:?}"));
+
+        sup.start(Role::TrackerLearner, 0, 0)?;
+        for id in 0..self.actors as u32 {
+            sup.start(Role::Actor, id, 0)?;
+        }
+        let mut incarnation: HashMap<(Role, u32), u32> = HashMap::new();
+        let mut live: Vec<bool> = vec![true; self.actors];
+        let mut status = LearnerStatus::default();
+        let mut sequence = 0u64;
+        let mut job_id = 0u64;
+        let mut round = 0u32;
+        let every = self.config.evaluation.every_versions;
+        let mut next_eval = if every > 0 { every } else { u64::MAX };
+        let mut pending: Option<PendingEvaluation> = None;
+        let mut final_done = false;
+        let mut last_evaluated: Option<u64> = None;
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let mut last_clean = Instant::now();
+        let budget = self.config.tracker.budget_env_steps as u64;
+        let publish_job = |pe: &PendingEvaluation, job: u64, actor: u32| -> Result<(), NodeError> {
+            let JobCase {
+                id: case,
+                payload,
+                frames,
+                fps,
+            } = &pe.cases[&job];
+            let sample = jobs
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| NodeError::Job(format!("loaning a job: {e:?}")))?;
+            let mut sample = sample.write_from_slice(payload);
+            *sample.user_header_mut() = JobHeader {
+                protocol: PROTOCOL_VERSION,
+                actor,
+                job,
+                tracker_version: pe.version,
+                round: pe.round,
+                frames: *frames as u32,
+                fps: *fps,
+                case: Label::<MAX_LABEL>::new("case id", case)?,
+            };
+            debug_assert_eq!(payload.len(), frames * JOB_FRAME);
+            sample
+                .send()
+                .map_err(|e| NodeError::Job(format!("sending a job: {e:?}")))?;
+            Ok(())
+        };
+        let stopped_by = loop {
+            if stop.load(Ordering::Relaxed) {
+                break "signal".to_owned();
+            }
+            // Supervision: who ended, and is that expected?
+            let mut dead_actors = Vec::new();
+            for (role, id, exit) in sup.exited() {
+                match role {
+                    Role::Actor => dead_actors.push((id, exit)),
+                    Role::TrackerLearner => {
+                        eprintln!("coordinator: the tracker-learner ended ({exit:?})");
+                        self.summary.dead_nodes_cleaned +=
+                            liveness::clean_dead(&self.ports.set)?.len();
+                        match self.config.tracker.on_learner_exit {
+                            OnLearnerExit::Resume
+                                if self.summary.learner_restarts
+                                    < self.config.actors.max_restarts as u32 =>
+                            {
+                                self.summary.learner_restarts += 1;
+                                sup.start(Role::TrackerLearner, 0, self.summary.learner_restarts)?;
+                            }
+                            _ => {
+                                self.summary.stopped_by = "learner exit".into();
+                            }
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            if self.summary.stopped_by == "learner exit" {
+                break "learner exit".to_owned();
+            }
+            if last_clean.elapsed() >= Duration::from_secs(1) {
+                // Nodes whose process died without the supervisor noticing (another host's).
+                for n in liveness::clean_dead(&self.ports.set)? {
+                    self.summary.dead_nodes_cleaned += 1;
+                    if n.role == Role::Actor && live.get(n.id as usize) == Some(&true) {
+                        dead_actors.push((n.id, Exit::Failed));
+                    }
+                }
+                last_clean = Instant::now();
+            }
+            for (id, exit) in dead_actors {
+                let Some(slot) = live.get_mut(id as usize) else {
+                    continue;
+                };
+                if !*slot {
+                    continue;
+                }
+                eprintln!("coordinator: actor {id} ended ({exit:?}); cleaning and restarting it");
+                self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
+                let n = incarnation.entry((Role::Actor, id)).or_insert(0);
+                *n += 1;
+                *self.summary.actor_restarts.entry(id).or_insert(0) += 1;
+                if *n as usize > self.config.actors.max_restarts {
+                    *slot = false;
+                    eprintln!(
+                        "coordinator: actor {id} exceeded {} restarts; leaving it down",
+                        self.config.actors.max_restarts
+                    );
+                } else {
+                    sup.start(Role::Actor, id, *n)?;
+                }
+                // Its unfinished jobs go to the next live actor.
+                if let Some(pe) = &mut pending {
+                    let orphans: Vec<u64> = pe
+                        .assigned
+                        .iter()
+                        .filter(|(job, a)| **a == id && !pe.results.contains_key(*job))
+                        .map(|(job, _)| *job)
+                        .collect();
+                    for job in orphans {
+                        let to = (0..self.actors as u32)
+                            .map(|k| (id + 1 + k) % self.actors as u32)
+                            .find(|a| live[*a as usize])
+                            .unwrap_or(id);
+                        pe.assigned.insert(job, to);
+                        pe.reassigned += 1;
+                        self.summary.jobs_reassigned += 1;
+                        publish_job(pe, job, to)?;
+                    }
+                }
+            }
+            if !live.iter().any(|l| *l) {
+                break "every actor down".to_owned();
+            }
+
+            if let Some(s) = gentrack_transport::latest(&learner)? {
+                status = s;
+            }
+            for b in gentrack_transport::drain(&heartbeats)? {
+                if b.role == Role::Actor as u32 {
+                    self.summary.collected_steps.insert(b.id, b.env_steps);
+                }
+            }
+            // The schedule: evaluate sealed versions as the learner passes them, and at the end.
+            let trained_out = status.env_steps >= budget;
+            if pending.is_none() {
+                let version = if status.policy_version >= next_eval {
+                    let v = next_eval;
+                    next_eval = next_eval.saturating_add(every);
+                    Some(v)
+                } else if trained_out && !final_done {
+                    final_done = true;
+                    // The final version, unless the schedule just evaluated it.
+                    (last_evaluated != Some(status.policy_version)).then_some(status.policy_version)
+                } else {
+                    None
+                };
+                if let Some(version) = version {
+                    last_evaluated = Some(version);
+                    round += 1;
+                    let mut pe = PendingEvaluation {
+                        version,
+                        round,
+                        cases: BTreeMap::new(),
+                        assigned: HashMap::new(),
+                        results: BTreeMap::new(),
+                        reassigned: 0,
+                    };
+                    let alive: Vec<u32> = (0..self.actors as u32)
+                        .filter(|a| live[*a as usize])
+                        .collect();
+                    for (k, c) in cases.iter().enumerate() {
+                        job_id += 1;
+                        pe.cases.insert(job_id, c.clone());
+                        pe.assigned.insert(job_id, alive[k % alive.len()]);
+                    }
+                    for (job, actor) in pe.assigned.clone() {
+                        publish_job(&pe, job, actor)?;
+                    }
+                    sequence += 1;
+                    events
+                        .send_copy(Event {
+                            protocol: PROTOCOL_VERSION,
+                            kind: EventKind::Judge as u32,
+                            round,
+                            phase: Phase::Evaluation as u32,
+                            value: version,
+                            sequence,
+                        })
+                        .map_err(|e| send_err(&e))?;
+                    pending = Some(pe);
+                }
+            }
+            for r in gentrack_transport::drain(&results)? {
+                if let Some(pe) = &mut pending
+                    && pe.cases.contains_key(&r.job)
+                {
+                    pe.results.insert(r.job, r);
+                }
+            }
+            if let Some(pe) = &pending
+                && pe.results.len() == pe.cases.len()
+            {
+                let pe = pending.take().expect("checked");
+                let done = pe.results.values().filter(|r| r.status == 0).count();
+                let frames: u64 = pe.results.values().map(|r| u64::from(r.frames)).sum();
+                let weighted = |f: &dyn Fn(&ExecResult) -> f64| {
+                    pe.results
+                        .values()
+                        .map(|r| f(r) * f64::from(r.frames))
+                        .sum::<f64>()
+                        / frames.max(1) as f64
+                };
+                let succeeded = pe
+                    .results
+                    .values()
+                    .filter(|r| r.status == 0 && r.first_fall_frame == u32::MAX)
+                    .count();
+                let eval = Evaluation {
+                    protocol: PROTOCOL_VERSION,
+                    round: pe.round,
+                    tracker_version: pe.version,
+                    cases: pe.cases.len() as u32,
+                    succeeded: succeeded as u32,
+                    frames,
+                    sr_percent: 100.0 * succeeded as f64 / pe.cases.len().max(1) as f64,
+                    mpjpe_mm: weighted(&|r| r.mpjpe_mm),
+                    e_g_mm: weighted(&|r| r.e_g_mm),
+                    completion: pe.results.values().map(|r| r.completion).sum::<f64>()
+                        / pe.cases.len().max(1) as f64,
+                    reassigned: pe.reassigned,
+                };
+                evaluations.send_copy(eval).map_err(|e| send_err(&e))?;
+                self.summary.evaluations.push(json!({
+                    "round": eval.round,
+                    "tracker_version": eval.tracker_version,
+                    "split": self.config.evaluation.split,
+                    "cases": eval.cases,
+                    "cases_run": done,
+                    "succeeded": eval.succeeded,
+                    "sr_percent": eval.sr_percent,
+                    "mpjpe_mm": eval.mpjpe_mm,
+                    "e_g_mm": eval.e_g_mm,
+                    "completion": eval.completion,
+                    "frames": eval.frames,
+                    "jobs_reassigned": eval.reassigned,
+                    "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
+                }));
+                self.write_summary()?;
+            }
+            if trained_out && final_done && pending.is_none() {
+                break "budget".to_owned();
+            }
+            if last_beat.elapsed() >= heartbeat_every() {
+                sequence += 1;
+                let phase = if pending.is_some() {
+                    Phase::Evaluation
+                } else {
+                    Phase::TrackerTraining
+                };
+                events
+                    .send_copy(Event {
+                        protocol: PROTOCOL_VERSION,
+                        kind: EventKind::Phase as u32,
+                        round,
+                        phase: phase as u32,
+                        value: status.policy_version,
+                        sequence,
+                    })
+                    .map_err(|e| send_err(&e))?;
+                beat_pub
+                    .send_copy(Heartbeat {
+                        protocol: PROTOCOL_VERSION,
+                        role: Role::Coordinator as u32,
+                        id: 0,
+                        pid: std::process::id(),
+                        uptime_ms: self.started.elapsed().as_millis() as u64,
+                        policy_version: status.policy_version,
+                        env_steps: status.env_steps,
+                        ..Default::default()
+                    })
+                    .map_err(|e| send_err(&e))?;
+                last_beat = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        // Shutdown: tell everyone, give them time to finish their step, then make sure.
+        for _ in 0..3 {
+            sequence += 1;
+            events
+                .send_copy(Event {
+                    protocol: PROTOCOL_VERSION,
+                    kind: EventKind::Shutdown as u32,
+                    round,
+                    phase: Phase::Done as u32,
+                    value: status.policy_version,
+                    sequence,
+                })
+                .map_err(|e| send_err(&e))?;
+        }
+        sup.stop_all(Duration::from_secs(20));
+        self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
+        self.summary.tracker_versions = status.policy_version;
+        self.summary.env_steps = status.env_steps;
+        self.summary.dropped_stale_batches = status.dropped_stale;
+        self.summary.lost_batches = status.lost_batches;
+        for a in 0..self.actors {
+            self.summary
+                .received_steps
+                .insert(a as u32, status.received_steps[a]);
+        }
+        self.summary.stopped_by = stopped_by;
+        self.write_summary()?;
+        Ok(self.summary.clone())
+    }
+}

@@ -1,0 +1,340 @@
+//! The tracker-learner: PPO (`gentrack-ppo`, the tracker issue's recipe) on the segments actors
+//! stream, one update per `batch_env_steps` transitions, each update published as a new tracker
+//! version (a sealed checkpoint file plus an announcement).
+//!
+//! Off-policy lag is bounded: a batch collected by a policy more than `max_policy_lag` versions
+//! older than the learner's is dropped and counted (`dropped_stale`), never used; a gap in an
+//! actor's batch sequence is counted as lost. Both travel in every [`LearnerStatus`].
+//!
+//! Restarting resumes from the newest sealed checkpoint in the run's checkpoint folder, with the
+//! optimiser's state saved beside it and the metrics up to it: nothing half-written is ever read.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
+use gentrack_ppo::{Ppo, PpoConfig, Segment};
+use gentrack_proto::{
+    CheckpointKind, EventKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
+};
+use gentrack_transport::{CheckpointStore, Ports, segment};
+use serde_json::{Value, json};
+
+use crate::{NodeError, SetConfig, heartbeat_every, io};
+
+/// Versions kept on disk besides evaluation versions (multiples of `every_versions`).
+const KEEP_RECENT: u64 = 3;
+
+/// The tracker-learner's state.
+pub struct TrackerLearner {
+    config: SetConfig,
+    ports: Ports,
+    store: CheckpointStore,
+    pub ppo: Ppo,
+    pub status: LearnerStatus,
+    announcement: gentrack_proto::Checkpoint,
+    last_sequence: [u64; MAX_ACTORS],
+    history: Vec<Value>,
+    started: Instant,
+}
+
+impl std::fmt::Debug for TrackerLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrackerLearner")
+            .field("version", &self.status.policy_version)
+            .finish_non_exhaustive()
+    }
+}
+
+fn metrics_path(config: &SetConfig) -> PathBuf {
+    config.set.run_dir.join("tracker.metrics.jsonl")
+}
+
+impl TrackerLearner {
+    /// Starts from the newest sealed checkpoint of the run, else from `tracker.init`, else from
+    /// fresh networks (SPEC.md section 4 with `init_std`) for the seed; version 0 is sealed and
+    /// announced before any actor collects.
+    pub fn new(config: &SetConfig) -> Result<TrackerLearner, NodeError> {
+        let store = CheckpointStore::new(&config.checkpoint_dir())?;
+        let device = gentrack_policy::candle_device();
+        let layout = gentrack_tracking::layout();
+        let mut status = LearnerStatus {
+            instance: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(1, |d| d.as_nanos() as u64)
+                .max(1),
+            ..Default::default()
+        };
+        let resumed = store.latest(CheckpointKind::Tracker)?;
+        let mut history = Vec::new();
+        let policy = match &resumed {
+            Some(latest) => {
+                let policy = crate::actor::load_verified(latest)?;
+                status.policy_version = latest.version;
+                if let Ok(text) = std::fs::read_to_string(metrics_path(config)) {
+                    history = text
+                        .lines()
+                        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+                        .filter(|v| {
+                            v["policy_version"]
+                                .as_u64()
+                                .is_some_and(|p| p <= latest.version)
+                        })
+                        .collect();
+                }
+                if let Some(last) = history.last() {
+                    status.iteration = last["iteration"].as_u64().unwrap_or(0);
+                    status.env_steps = last["total_env_steps"].as_u64().unwrap_or(0);
+                }
+                policy
+            }
+            None => match &config.tracker.init {
+                Some(init) => PolicyCheckpoint::load(init, &layout, &device)?.policy,
+                None => {
+                    let mut net = gentrack_tracking::train::spec_net();
+                    net.init_std = config.tracker.init_std;
+                    ActorCritic::new(net, &device, config.tracker.seed)?
+                }
+            },
+        };
+        let seed = config.tracker.seed.wrapping_add(status.iteration * 0x9E37);
+        let mut ppo = Ppo::new(policy, PpoConfig::default(), seed)?;
+        if resumed.is_some() {
+            let tag = status.policy_version.to_string();
+            let optim = gentrack_optim::state_path(
+                &store.path(CheckpointKind::Tracker, status.policy_version),
+            );
+            if !ppo.resume_optimizer(&optim, &tag)?
+                && let Some(lr) = history.last().and_then(|r| r["learning_rate"].as_f64())
+            {
+                ppo.learning_rate = lr;
+            }
+        }
+        let ports = Ports::new(&config.set_name(), Role::TrackerLearner, 0)?;
+        let mut learner = TrackerLearner {
+            config: config.clone(),
+            ports,
+            store,
+            ppo,
+            status,
+            announcement: Default::default(),
+            last_sequence: [0; MAX_ACTORS],
+            history,
+            started: Instant::now(),
+        };
+        learner.announcement = match resumed {
+            Some(latest) => latest,
+            None => learner.publish_version()?,
+        };
+        Ok(learner)
+    }
+
+    /// Writes the current policy as version `status.policy_version`, atomically, with its
+    /// optimiser state, then seals it.
+    fn publish_version(&mut self) -> Result<gentrack_proto::Checkpoint, NodeError> {
+        let v = self.status.policy_version;
+        let path = self.store.path(CheckpointKind::Tracker, v);
+        let mut provenance = BTreeMap::new();
+        provenance.insert("iterations".to_owned(), self.status.iteration.to_string());
+        provenance.insert("env_steps".to_owned(), self.status.env_steps.to_string());
+        provenance.insert("policy_version".to_owned(), v.to_string());
+        provenance.insert("seed".to_owned(), self.config.tracker.seed.to_string());
+        provenance.insert("pool".to_owned(), self.config.tracker.pool.clone());
+        provenance.insert("config".to_owned(), self.config.path.display().to_string());
+        provenance.insert(
+            "command".to_owned(),
+            "gentrack launch (tracker-learner)".to_owned(),
+        );
+        gentrack_policy::save_policy(
+            &self.ppo.policy,
+            &gentrack_tracking::layout(),
+            &provenance,
+            &path,
+        )?;
+        self.ppo
+            .save_optimizer(&gentrack_optim::state_path(&path), &v.to_string())?;
+        // Metrics before the seal: a resume keeps the records up to the sealed version, so a
+        // death between the two redoes this version and the file stays one record per version.
+        self.write_metrics()?;
+        let sealed = self.store.seal(CheckpointKind::Tracker, v)?;
+        self.prune(v);
+        Ok(sealed)
+    }
+
+    /// Drops checkpoint files no one can need: older than the last few and not an evaluation's.
+    fn prune(&self, newest: u64) {
+        let every = self.config.evaluation.every_versions;
+        if newest < KEEP_RECENT {
+            return;
+        }
+        let old = newest - KEEP_RECENT;
+        if old == 0 || (every > 0 && old.is_multiple_of(every)) {
+            return;
+        }
+        let path = self.store.path(CheckpointKind::Tracker, old);
+        for p in [
+            gentrack_optim::state_path(&path),
+            PathBuf::from(format!("{}.sha256", path.display())),
+            path,
+        ] {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+
+    fn write_metrics(&self) -> Result<(), NodeError> {
+        let path = metrics_path(&self.config);
+        let lines: String = self
+            .history
+            .iter()
+            .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
+            .collect();
+        gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))
+    }
+
+    /// One PPO update on `pending`; publishes the new version.
+    fn update(&mut self, pending: &[Segment]) -> Result<(), NodeError> {
+        for seg in pending {
+            self.ppo.update_normalizers(seg)?;
+        }
+        let stats = self.ppo.update_on(pending)?;
+        self.status.iteration += 1;
+        self.status.policy_version += 1;
+        self.status.env_steps += stats.env_steps as u64;
+        if let Some(r) = stats.mean_episode_return {
+            self.status.mean_episode_return = r;
+        }
+        if let Some(l) = stats.mean_episode_length {
+            self.status.mean_episode_length = l;
+        }
+        self.status.mean_step_reward = stats.mean_step_reward;
+        self.status.kl = stats.kl;
+        self.status.learning_rate = stats.learning_rate;
+        self.status.update_s = stats.update_s;
+        let mut record = serde_json::to_value(&stats).expect("stats serialise");
+        record["iteration"] = json!(self.status.iteration);
+        record["policy_version"] = json!(self.status.policy_version);
+        record["total_env_steps"] = json!(self.status.env_steps);
+        record["dropped_stale_batches"] = json!(self.status.dropped_stale);
+        record["lost_batches"] = json!(self.status.lost_batches);
+        record["segments"] = json!(pending.len());
+        record["wall_s"] = json!(self.started.elapsed().as_secs_f64());
+        self.history.push(record);
+        self.announcement = self.publish_version()?;
+        Ok(())
+    }
+
+    /// Consumes batches until `stop` or a shutdown event; returns the final status.
+    pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<LearnerStatus, NodeError> {
+        let transitions = self.ports.transition_subscriber()?;
+        let events = self.ports.event_subscriber()?;
+        let status_pub = self.ports.learner_publisher()?;
+        let checkpoints = self.ports.checkpoint_publisher()?;
+        let heartbeats = self.ports.heartbeat_publisher()?;
+        let mut pending: Vec<Segment> = Vec::new();
+        let mut pending_steps = 0usize;
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let mut rate_clock = (Instant::now(), self.status.env_steps);
+        let (mut batches, mut busy) = (0u64, std::time::Duration::ZERO);
+        let send_err = |e: &dyn std::fmt::Debug| NodeError::Job(format!("learner publish: {e:?}"));
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if gentrack_transport::drain(&events)?
+                .iter()
+                .any(|e| e.kind == EventKind::Shutdown as u32)
+            {
+                break;
+            }
+            let clock = Instant::now();
+            let mut got = false;
+            while let Some(sample) = transitions
+                .receive()
+                .map_err(|e| NodeError::Job(format!("receiving transitions: {e:?}")))?
+            {
+                got = true;
+                batches += 1;
+                let h = *sample.user_header();
+                let a = h.actor as usize;
+                if a >= MAX_ACTORS {
+                    self.status.lost_batches += 1;
+                    continue;
+                }
+                if h.sequence > self.last_sequence[a] + 1 && self.last_sequence[a] > 0 {
+                    self.status.lost_batches += h.sequence - self.last_sequence[a] - 1;
+                }
+                self.last_sequence[a] = self.last_sequence[a].max(h.sequence);
+                self.status.consumed[a] = self.last_sequence[a];
+                self.status.actors = self.status.actors.max(h.actor + 1);
+                let rows = (h.robots * h.steps) as u64;
+                self.status.received_steps[a] += rows;
+                if h.policy_version + self.config.tracker.max_policy_lag
+                    < self.status.policy_version
+                {
+                    self.status.dropped_stale += 1;
+                    continue;
+                }
+                if self.status.env_steps >= self.config.tracker.budget_env_steps as u64 {
+                    continue;
+                }
+                let seg = segment::read(&h, sample.payload())?;
+                pending_steps += seg.stats.env_steps;
+                pending.push(seg);
+                if pending_steps >= self.config.tracker.batch_env_steps {
+                    break;
+                }
+            }
+            if pending_steps >= self.config.tracker.batch_env_steps {
+                let batch = std::mem::take(&mut pending);
+                pending_steps = 0;
+                self.update(&batch)?;
+                checkpoints
+                    .send_copy(self.announcement)
+                    .map_err(|e| send_err(&e))?;
+                status_pub
+                    .send_copy(self.status)
+                    .map_err(|e| send_err(&e))?;
+            }
+            if got {
+                busy += clock.elapsed();
+            } else {
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            if last_beat.elapsed() >= heartbeat_every() {
+                let (t0, s0) = rate_clock;
+                let window = t0.elapsed().as_secs_f64().max(1e-9);
+                self.status.steps_per_s = (self.status.env_steps - s0) as f64 / window;
+                status_pub
+                    .send_copy(self.status)
+                    .map_err(|e| send_err(&e))?;
+                // Re-announced so actors that start or restart later catch up.
+                checkpoints
+                    .send_copy(self.announcement)
+                    .map_err(|e| send_err(&e))?;
+                heartbeats
+                    .send_copy(Heartbeat {
+                        protocol: PROTOCOL_VERSION,
+                        role: Role::TrackerLearner as u32,
+                        id: 0,
+                        pid: std::process::id(),
+                        uptime_ms: self.started.elapsed().as_millis() as u64,
+                        policy_version: self.status.policy_version,
+                        env_steps: self.status.env_steps,
+                        steps_per_s: self.status.steps_per_s,
+                        batches,
+                        queue_depth: pending.len() as u32,
+                        jobs_done: 0,
+                        busy: busy.as_secs_f64() / window,
+                    })
+                    .map_err(|e| send_err(&e))?;
+                last_beat = Instant::now();
+                rate_clock = (Instant::now(), self.status.env_steps);
+                busy = std::time::Duration::ZERO;
+            }
+        }
+        Ok(self.status)
+    }
+}

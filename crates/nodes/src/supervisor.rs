@@ -1,0 +1,245 @@
+//! The [`Supervisor`]s: [`Processes`] starts the set's binaries (one log file each, optionally
+//! pinned to a core) and is what `gentrack launch` uses; [`Threads`] runs the same library code
+//! as threads of one process, for tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use gentrack_proto::Role;
+
+use crate::coordinator::{Exit, Supervisor};
+use crate::{NodeError, SetConfig, io};
+
+/// The binary of a supervised role.
+pub fn binary_name(role: Role) -> &'static str {
+    match role {
+        Role::Actor => "gentrack-actor",
+        Role::TrackerLearner => "gentrack-tracker-learner",
+        Role::Coordinator => "gentrack-coordinator",
+        Role::GeneratorLearner => "gentrack-generator-learner",
+        Role::Monitor => "gentrack-monitor",
+    }
+}
+
+/// Finds a service binary beside `exe` (a test executable in `deps/` looks one folder up).
+pub fn find_binary(exe: &Path, role: Role) -> Result<PathBuf, NodeError> {
+    let name = binary_name(role);
+    let dir = exe.parent().unwrap_or(Path::new("."));
+    for d in [Some(dir), dir.parent()].into_iter().flatten() {
+        let candidate = d.join(name);
+        if candidate.is_file() {
+            return Ok(candidate);
+        }
+    }
+    Err(NodeError::Supervision(format!(
+        "{name} is not beside {}: build the set with `cargo build --workspace --bins`",
+        exe.display()
+    )))
+}
+
+/// Real processes.
+#[derive(Debug)]
+pub struct Processes {
+    pub config_path: PathBuf,
+    pub log_dir: PathBuf,
+    pub pin: bool,
+    exe: PathBuf,
+    children: Vec<(Role, u32, Child)>,
+}
+
+impl Processes {
+    pub fn new(config: &SetConfig) -> Result<Processes, NodeError> {
+        let log_dir = config.set.run_dir.join("logs");
+        std::fs::create_dir_all(&log_dir).map_err(io(&log_dir))?;
+        let exe = std::env::current_exe().map_err(io(Path::new("<current exe>")))?;
+        for role in [Role::Actor, Role::TrackerLearner] {
+            find_binary(&exe, role)?;
+        }
+        Ok(Processes {
+            config_path: config.path.clone(),
+            log_dir,
+            pin: config.actors.pin,
+            exe,
+            children: Vec::new(),
+        })
+    }
+
+    /// The pids of the running children, by role and id.
+    pub fn pids(&self) -> Vec<(Role, u32, u32)> {
+        self.children
+            .iter()
+            .map(|(r, i, c)| (*r, *i, c.id()))
+            .collect()
+    }
+}
+
+impl Supervisor for Processes {
+    fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError> {
+        let bin = find_binary(&self.exe, role)?;
+        let log = self.log_dir.join(format!("{}-{id}.log", role.name()));
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log)
+            .map_err(io(&log))?;
+        let err = file.try_clone().map_err(io(&log))?;
+        let mut cmd = Command::new(&bin);
+        cmd.arg("--config")
+            .arg(&self.config_path)
+            .args([
+                "--id",
+                &id.to_string(),
+                "--incarnation",
+                &incarnation.to_string(),
+            ])
+            .stdin(Stdio::null())
+            .stdout(file)
+            .stderr(err);
+        if self.pin && role == Role::Actor {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            cmd.args(["--pin-core", &(id as usize % cores).to_string()]);
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| NodeError::Supervision(format!("starting {}: {e}", bin.display())))?;
+        self.children.push((role, id, child));
+        Ok(())
+    }
+
+    fn exited(&mut self) -> Vec<(Role, u32, Exit)> {
+        let mut out = Vec::new();
+        self.children
+            .retain_mut(|(role, id, child)| match child.try_wait() {
+                Ok(Some(status)) => {
+                    out.push((
+                        *role,
+                        *id,
+                        if status.success() {
+                            Exit::Clean
+                        } else {
+                            Exit::Failed
+                        },
+                    ));
+                    false
+                }
+                Ok(None) => true,
+                Err(_) => {
+                    out.push((*role, *id, Exit::Failed));
+                    false
+                }
+            });
+        out
+    }
+
+    fn stop_all(&mut self, grace: Duration) {
+        let start = Instant::now();
+        while start.elapsed() < grace && !self.children.is_empty() {
+            self.exited();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        for (role, id, child) in &mut self.children {
+            eprintln!(
+                "coordinator: {} {id} did not stop within {grace:?}; killing it",
+                role.name()
+            );
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        self.children.clear();
+    }
+}
+
+type Handle = JoinHandle<Result<(), String>>;
+
+/// The set's nodes as threads of this process (tests).
+#[derive(Debug)]
+pub struct Threads {
+    config: SetConfig,
+    running: Vec<(Role, u32, Arc<AtomicBool>, Handle)>,
+    /// Starts, by role and id, in order.
+    pub starts: Vec<(Role, u32, u32)>,
+}
+
+impl Threads {
+    pub fn new(config: &SetConfig) -> Threads {
+        Threads {
+            config: config.clone(),
+            running: Vec::new(),
+            starts: Vec::new(),
+        }
+    }
+
+    /// Stops a node abruptly, as if its process died (it ends with a failure).
+    pub fn kill(&mut self, role: Role, id: u32) {
+        for (r, i, flag, _) in &self.running {
+            if *r == role && *i == id {
+                flag.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+impl Supervisor for Threads {
+    fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError> {
+        let config = self.config.clone();
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        let handle = std::thread::spawn(move || -> Result<(), String> {
+            let result = match role {
+                Role::Actor => crate::actor::Actor::new(&config, id, incarnation)
+                    .and_then(|mut a| a.run(&f).map(|_| ())),
+                Role::TrackerLearner => crate::learner::TrackerLearner::new(&config)
+                    .and_then(|mut l| l.run(&f).map(|_| ())),
+                other => Err(NodeError::Supervision(format!(
+                    "cannot run a {} as a thread",
+                    other.name()
+                ))),
+            };
+            match result {
+                Err(e) => Err(e.to_string()),
+                Ok(()) if f.load(Ordering::Relaxed) => Err("killed".into()),
+                Ok(()) => Ok(()),
+            }
+        });
+        self.running.push((role, id, flag, handle));
+        self.starts.push((role, id, incarnation));
+        Ok(())
+    }
+
+    fn exited(&mut self) -> Vec<(Role, u32, Exit)> {
+        let mut out = Vec::new();
+        let mut keep = Vec::new();
+        for (role, id, flag, handle) in self.running.drain(..) {
+            if handle.is_finished() {
+                let exit = match handle.join() {
+                    Ok(Ok(())) => Exit::Clean,
+                    Ok(Err(e)) => {
+                        eprintln!("{} {id}: {e}", role.name());
+                        Exit::Failed
+                    }
+                    Err(_) => Exit::Failed,
+                };
+                out.push((role, id, exit));
+            } else {
+                keep.push((role, id, flag, handle));
+            }
+        }
+        self.running = keep;
+        out
+    }
+
+    fn stop_all(&mut self, grace: Duration) {
+        let start = Instant::now();
+        while start.elapsed() < grace && self.running.iter().any(|r| !r.3.is_finished()) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        for (_, _, flag, handle) in self.running.drain(..) {
+            flag.store(true, Ordering::Relaxed);
+            let _ = handle.join();
+        }
+    }
+}

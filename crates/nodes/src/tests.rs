@@ -1,0 +1,190 @@
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+use gentrack_proto::Role;
+
+use super::*;
+use crate::coordinator::{Coordinator, Exit, Supervisor};
+use crate::supervisor::Threads;
+
+/// The registry library, imported once for this test binary.
+fn library() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = gentrack_assets::AssetCache::locate().unwrap();
+        let assets =
+            gentrack_assets::Manifest::load(&gentrack_assets::manifest_path().unwrap()).unwrap();
+        let mut library = gentrack_library::Library::open(dir.path()).unwrap();
+        let prepared =
+            gentrack_library::registry::prepare_registry(&cache, &assets, |_| {}).unwrap();
+        library.commit(prepared).unwrap();
+        dir
+    })
+    .path()
+}
+
+fn write_config(dir: &Path, set: &str, extra_tracker: &str) -> PathBuf {
+    let path = dir.join("set.toml");
+    let text = format!(
+        r#"
+[set]
+name = "{set}"
+run_dir = "{run}"
+library = "{lib}"
+
+[actors]
+count = 2
+robots = 2
+
+[tracker]
+budget_env_steps = 480
+batch_env_steps = 96
+{extra_tracker}
+
+[evaluation]
+every_versions = 2
+"#,
+        run = dir.join("run").display(),
+        lib = library().display(),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_config_is_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = write_config(dir.path(), "cfg", "");
+    SetConfig::load(&good).unwrap();
+    let text = std::fs::read_to_string(&good).unwrap();
+    let cases = [
+        (text.replace("robots = 2", "robots = 2\nrobts = 3"), "robts"),
+        (text.replace("robots = 2", "robots = 0"), "actors.robots"),
+        (
+            text.replace("batch_env_steps = 96", "batch_env_steps = 10"),
+            "tracker.batch_env_steps",
+        ),
+        (
+            text.replace(
+                "budget_env_steps = 480",
+                "budget_env_steps = 480\ninit = \"/no/such.safetensors\"",
+            ),
+            "tracker.init",
+        ),
+        (
+            text.replace("name = \"cfg\"", "name = \"Bad Name\""),
+            "set.name",
+        ),
+        (
+            text.replace("every_versions = 2", "every_versions = 2\nsplit = \"base\""),
+            "evaluation.split",
+        ),
+        (
+            text.replace("[tracker]", "[tracker]\npool = \"registry-heldout\""),
+            "tracker.pool",
+        ),
+        (text.replace("count = 2", "count = 65"), "actors.count"),
+    ];
+    for (k, (bad, key)) in cases.iter().enumerate() {
+        let path = dir.path().join(format!("bad{k}.toml"));
+        std::fs::write(&path, bad).unwrap();
+        let err = SetConfig::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("bad{k}.toml")) && err.contains(key),
+            "{key}: {err}"
+        );
+    }
+}
+
+/// Kills actor 1 once, as a dying process would, after the set has run a while.
+struct KillOnce {
+    inner: Threads,
+    polls: usize,
+    killed: bool,
+}
+
+impl Supervisor for KillOnce {
+    fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError> {
+        self.inner.start(role, id, incarnation)
+    }
+    fn exited(&mut self) -> Vec<(Role, u32, Exit)> {
+        self.polls += 1;
+        if !self.killed && self.polls == 300 {
+            self.inner.kill(Role::Actor, 1);
+            self.killed = true;
+        }
+        self.inner.exited()
+    }
+    fn stop_all(&mut self, grace: Duration) {
+        self.inner.stop_all(grace)
+    }
+}
+
+#[test]
+fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = format!("inproc-{}", std::process::id());
+    let config = SetConfig::load(&write_config(dir.path(), &set, "")).unwrap();
+    let mut sup = KillOnce {
+        inner: Threads::new(&config),
+        polls: 0,
+        killed: false,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut coordinator = Coordinator::new(&config, 2).unwrap();
+    let summary = coordinator.run(&mut sup, &stop).unwrap();
+    assert_eq!(summary.stopped_by, "budget", "{summary:?}");
+    assert!(summary.env_steps >= 480, "{summary:?}");
+    assert_eq!(
+        summary.tracker_versions,
+        summary.env_steps / 96,
+        "{summary:?}"
+    );
+    assert_eq!(summary.actor_restarts.get(&1), Some(&1), "{summary:?}");
+    // Actor 1 started twice, everything else once.
+    let starts = &sup.inner.starts;
+    assert!(starts.contains(&(Role::Actor, 1, 1)), "{starts:?}");
+    assert_eq!(
+        starts
+            .iter()
+            .filter(|s| s.0 == Role::TrackerLearner)
+            .count(),
+        1
+    );
+    // Evaluations at versions 2 and 4, and the final version, each over the 5 held-out clips.
+    let versions: Vec<u64> = summary
+        .evaluations
+        .iter()
+        .map(|e| e["tracker_version"].as_u64().unwrap())
+        .collect();
+    assert!(versions.starts_with(&[2, 4]), "{versions:?}");
+    assert_eq!(*versions.last().unwrap(), summary.tracker_versions);
+    for e in &summary.evaluations {
+        assert_eq!(e["cases"], 5, "{e}");
+        assert_eq!(e["cases_run"], 5, "{e}");
+    }
+    // What the learner received is what the actors collected, minus what died with actor 1.
+    let received: u64 = summary.received_steps.values().sum();
+    assert!(received >= summary.env_steps, "{summary:?}");
+    // The run folder: sealed checkpoints, the metrics up to them, and the summary.
+    let store = gentrack_transport::CheckpointStore::new(&config.checkpoint_dir()).unwrap();
+    let latest = store
+        .latest(gentrack_proto::CheckpointKind::Tracker)
+        .unwrap()
+        .unwrap();
+    assert_eq!(latest.version, summary.tracker_versions);
+    let metrics =
+        std::fs::read_to_string(config.set.run_dir.join("tracker.metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count() as u64, summary.tracker_versions);
+    assert!(config.set.run_dir.join("summary.json").is_file());
+    // Once the coordinator closes, no node of the set is left.
+    drop(coordinator);
+    assert!(
+        gentrack_transport::liveness::nodes(&config.set_name())
+            .unwrap()
+            .is_empty()
+    );
+}

@@ -1,0 +1,506 @@
+//! The wire contract of the service set: every iceoryx2 service name, message type and header
+//! that actors, learners, the coordinator and the monitor exchange, and the protocol version.
+//!
+//! Every payload is `#[repr(C)]` and [`ZeroCopySend`]: it lives in shared memory and is read in
+//! place, so a process built from another revision must never open a service whose layout it
+//! does not share. Two checks stand guard: iceoryx2 refuses a service whose payload type name,
+//! size or alignment differ, and every service carries the attribute
+//! `gentrack.protocol = PROTOCOL_VERSION`, so a stale process whose types kept their sizes but
+//! changed their meaning is refused too ([`ProtoError::Protocol`]). Bump [`PROTOCOL_VERSION`] with
+//! any change to this crate's types or to the transition layout.
+//!
+//! Who publishes what (`proto/README.md` draws it):
+//!
+//! | service | payload | publishers | subscribers |
+//! |---|---|---|---|
+//! | `transitions` | `[f32]` + [`BatchHeader`] | actors | tracker-learner |
+//! | `jobs` | `[f32]` + [`JobHeader`] (a reference) | coordinator, generator-learner | actors (each takes its own) |
+//! | `results` | [`ExecResult`] | actors | coordinator, generator-learner |
+//! | `checkpoints` | [`Checkpoint`] | tracker-learner, generator-learner | actors, coordinator, monitor |
+//! | `events` | [`Event`] | coordinator | everyone |
+//! | `heartbeats` | [`Heartbeat`] | every node | coordinator, monitor |
+//! | `learner` | [`LearnerStatus`] | tracker-learner | actors (credits), coordinator, monitor |
+//! | `evaluations` | [`Evaluation`] | coordinator | monitor |
+//!
+//! Names are `gentrack/<set>/<service>`: a [`SetName`] keeps two sets (two runs, two tests) on
+//! one machine apart.
+//!
+//! ```
+//! use gentrack_proto::{SetName, Service, TransitionLayout};
+//! let set = SetName::new("run-1").unwrap();
+//! assert_eq!(set.service(Service::Transitions), "gentrack/run-1/transitions");
+//! // A segment of 8 robots x 24 steps with the tracker's widths.
+//! let layout = TransitionLayout { robots: 8, steps: 24, actor_obs: 361, critic_obs: 487, actions: 29 };
+//! assert_eq!(layout.len(), 8 * 24 * (2 * (361 + 487) + 2 * 29 + 4) + 29);
+//! ```
+
+use iceoryx2::prelude::*;
+
+/// The version of this contract; every service carries it as an attribute.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// The attribute key that carries [`PROTOCOL_VERSION`].
+pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
+/// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
+pub const MAX_ACTORS: usize = 64;
+/// Longest path a [`Checkpoint`] announcement carries, in bytes.
+pub const MAX_PATH: usize = 256;
+/// Longest id (a clip id, a node label) a message carries, in bytes.
+pub const MAX_LABEL: usize = 64;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ProtoError {
+    #[error("set name `{0}`: use 1-32 characters of a-z, 0-9 and -")]
+    SetName(String),
+    #[error(
+        "service `{service}` speaks another protocol than this build ({PROTOCOL_VERSION}): a process of another revision is running; stop the set (and `gentrack launch --clean`) first"
+    )]
+    Protocol { service: String },
+    #[error("service `{service}`: {reason}")]
+    Service { service: String, reason: String },
+    #[error("{what} `{text}` is longer than {max} bytes")]
+    TooLong {
+        what: &'static str,
+        text: String,
+        max: usize,
+    },
+}
+
+/// The name of one service set; the prefix of all its services.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct SetName(String);
+
+impl SetName {
+    pub fn new(name: &str) -> Result<SetName, ProtoError> {
+        let ok = !name.is_empty()
+            && name.len() <= 32
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
+        if ok {
+            Ok(SetName(name.to_owned()))
+        } else {
+            Err(ProtoError::SetName(name.to_owned()))
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// `gentrack/<set>/<service>`.
+    pub fn service(&self, service: Service) -> String {
+        format!("gentrack/{}/{}", self.0, service.name())
+    }
+
+    /// The iceoryx2 node name of a process of this set: `gentrack/<set>/<role>-<id>`; the
+    /// coordinator reads the role and id back from a dead node's name ([`SetName::parse_node`]).
+    pub fn node(&self, role: Role, id: u32) -> String {
+        format!("gentrack/{}/{}-{id}", self.0, role.name())
+    }
+
+    /// The role and id of one of this set's node names.
+    pub fn parse_node(&self, node: &str) -> Option<(Role, u32)> {
+        let rest = node.strip_prefix(&format!("gentrack/{}/", self.0))?;
+        let (role, id) = rest.rsplit_once('-')?;
+        Some((Role::from_name(role)?, id.parse().ok()?))
+    }
+}
+
+/// The services of a set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Service {
+    Transitions,
+    Jobs,
+    Results,
+    Checkpoints,
+    Events,
+    Heartbeats,
+    Learner,
+    Evaluations,
+}
+
+impl Service {
+    pub const ALL: [Service; 8] = [
+        Service::Transitions,
+        Service::Jobs,
+        Service::Results,
+        Service::Checkpoints,
+        Service::Events,
+        Service::Heartbeats,
+        Service::Learner,
+        Service::Evaluations,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Service::Transitions => "transitions",
+            Service::Jobs => "jobs",
+            Service::Results => "results",
+            Service::Checkpoints => "checkpoints",
+            Service::Events => "events",
+            Service::Heartbeats => "heartbeats",
+            Service::Learner => "learner",
+            Service::Evaluations => "evaluations",
+        }
+    }
+}
+
+/// What a process of the set is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Role {
+    Coordinator = 1,
+    Actor = 2,
+    TrackerLearner = 3,
+    GeneratorLearner = 4,
+    Monitor = 5,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Coordinator => "coordinator",
+            Role::Actor => "actor",
+            Role::TrackerLearner => "tracker-learner",
+            Role::GeneratorLearner => "generator-learner",
+            Role::Monitor => "monitor",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Role> {
+        [
+            Role::Coordinator,
+            Role::Actor,
+            Role::TrackerLearner,
+            Role::GeneratorLearner,
+            Role::Monitor,
+        ]
+        .into_iter()
+        .find(|r| r.name() == name)
+    }
+
+    pub fn from_code(code: u32) -> Option<Role> {
+        [
+            Role::Coordinator,
+            Role::Actor,
+            Role::TrackerLearner,
+            Role::GeneratorLearner,
+            Role::Monitor,
+        ]
+        .into_iter()
+        .find(|r| *r as u32 == code)
+    }
+}
+
+/// A fixed-capacity UTF-8 string for shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Label<const N: usize> {
+    len: u32,
+    bytes: [u8; N],
+}
+
+impl<const N: usize> Default for Label<N> {
+    fn default() -> Self {
+        Label {
+            len: 0,
+            bytes: [0; N],
+        }
+    }
+}
+
+impl<const N: usize> Label<N> {
+    pub fn new(what: &'static str, text: &str) -> Result<Self, ProtoError> {
+        if text.len() > N {
+            return Err(ProtoError::TooLong {
+                what,
+                text: text.to_owned(),
+                max: N,
+            });
+        }
+        let mut bytes = [0; N];
+        bytes[..text.len()].copy_from_slice(text.as_bytes());
+        Ok(Label {
+            len: text.len() as u32,
+            bytes,
+        })
+    }
+
+    /// The text; a label damaged in transit reads as far as it is valid UTF-8.
+    pub fn as_str(&self) -> &str {
+        let bytes = &self.bytes[..(self.len as usize).min(N)];
+        match std::str::from_utf8(bytes) {
+            Ok(s) => s,
+            Err(e) => std::str::from_utf8(&bytes[..e.valid_up_to()]).unwrap_or(""),
+        }
+    }
+}
+
+/// The widths and counts of a transition batch, and where each array sits in its flat `[f32]`
+/// payload. Arrays in order, rows `t * robots + e`: `actor_obs`, `critic_obs` (normalised as the
+/// actor's policy saw them), `raw_actor_obs`, `raw_critic_obs` (for the learner's running
+/// normalisers), `actions`, `means`, `log_probs`, `values`, `advantages` (raw GAE), `returns`,
+/// then the policy's `log_std` (one per action).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TransitionLayout {
+    pub robots: usize,
+    pub steps: usize,
+    pub actor_obs: usize,
+    pub critic_obs: usize,
+    pub actions: usize,
+}
+
+impl TransitionLayout {
+    pub fn rows(&self) -> usize {
+        self.robots * self.steps
+    }
+
+    /// Numbers per row, then `log_std`.
+    pub fn len(&self) -> usize {
+        self.rows() * (2 * (self.actor_obs + self.critic_obs) + 2 * self.actions + 4) + self.actions
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The widths of the arrays, in payload order.
+    pub fn widths(&self) -> [usize; 10] {
+        let (a, c, u) = (self.actor_obs, self.critic_obs, self.actions);
+        [a, c, a, c, u, u, 1, 1, 1, 1]
+    }
+
+    pub fn of(header: &BatchHeader) -> TransitionLayout {
+        TransitionLayout {
+            robots: header.robots as usize,
+            steps: header.steps as usize,
+            actor_obs: header.actor_obs as usize,
+            critic_obs: header.critic_obs as usize,
+            actions: header.actions as usize,
+        }
+    }
+}
+
+/// The user header of a transition batch (payload: [`TransitionLayout`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct BatchHeader {
+    pub protocol: u32,
+    pub actor: u32,
+    /// The tracker version whose policy collected it.
+    pub policy_version: u64,
+    /// The actor's count of batches sent, from 1: a gap is a lost batch.
+    pub sequence: u64,
+    pub robots: u32,
+    pub steps: u32,
+    pub actor_obs: u32,
+    pub critic_obs: u32,
+    pub actions: u32,
+    pub episodes: u32,
+    pub return_sum: f64,
+    pub length_sum: f64,
+    pub reward_sum: f64,
+    /// Seconds the actor spent collecting it, and of that in its physics engine.
+    pub collect_s: f64,
+    pub physics_s: f64,
+}
+
+/// The user header of an execution job: run a reference (the payload: `frames` rows of
+/// `[root x y z, root quaternion w x y z, 29 joints]` at `fps`) with a frozen tracker version.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct JobHeader {
+    pub protocol: u32,
+    /// The actor that must run it: publish-subscribe delivers to every actor, so jobs are
+    /// assigned explicitly and the others skip them.
+    pub actor: u32,
+    pub job: u64,
+    pub tracker_version: u64,
+    /// The round (or evaluation) it belongs to.
+    pub round: u32,
+    pub frames: u32,
+    pub fps: f64,
+    pub case: Label<MAX_LABEL>,
+}
+
+/// Numbers per frame of a job's reference.
+pub const JOB_FRAME: usize = 3 + 4 + 29;
+
+/// An execution's outcome: the paper's per-case metrics, from the actor that ran it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ExecResult {
+    pub protocol: u32,
+    pub actor: u32,
+    pub job: u64,
+    pub tracker_version: u64,
+    pub round: u32,
+    /// 0 ran, 1 the reference could not be run (see the actor's log).
+    pub status: u32,
+    pub frames: u32,
+    /// The first frame at which the robot fell (`u32::MAX`: it never fell).
+    pub first_fall_frame: u32,
+    pub completion: f64,
+    pub mpjpe_mm: f64,
+    pub e_g_mm: f64,
+    pub mpjve_mps: f64,
+    pub root_vel_err_mps: f64,
+    pub joint_error_rad: f64,
+    pub case: Label<MAX_LABEL>,
+}
+
+/// Which network a checkpoint holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CheckpointKind {
+    Tracker = 1,
+    Generator = 2,
+}
+
+/// A checkpoint was written (atomically: write, fsync, rename) and may be loaded: its path,
+/// version and SHA-256, which a loader checks before it trusts the file.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Checkpoint {
+    pub protocol: u32,
+    /// [`CheckpointKind`] as a number.
+    pub kind: u32,
+    pub version: u64,
+    pub bytes: u64,
+    pub sha256: [u8; 32],
+    pub path: Label<MAX_PATH>,
+}
+
+/// What the coordinator tells everyone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum EventKind {
+    /// A phase of a round began (`phase`: [`Phase`] as a number).
+    Phase = 1,
+    /// Everyone stops now, cleanly.
+    Shutdown = 2,
+    /// The judge (frozen tracker version `value`) for the round.
+    Judge = 3,
+}
+
+/// The phases of a round (SPEC.md section 8; for now training and frozen evaluation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Phase {
+    TrackerTraining = 1,
+    Evaluation = 2,
+    Sampling = 3,
+    Execution = 4,
+    GeneratorUpdate = 5,
+    Done = 6,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+pub struct Event {
+    pub protocol: u32,
+    pub kind: u32,
+    pub round: u32,
+    pub phase: u32,
+    pub value: u64,
+    /// Its number in the coordinator's sequence.
+    pub sequence: u64,
+}
+
+/// A node's state, twice a second.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Heartbeat {
+    pub protocol: u32,
+    /// [`Role`] as a number.
+    pub role: u32,
+    pub id: u32,
+    pub pid: u32,
+    /// Milliseconds since the node started.
+    pub uptime_ms: u64,
+    /// The tracker version the node runs (actors) or has published (learner).
+    pub policy_version: u64,
+    /// Environment steps collected (actors) or trained on (learner).
+    pub env_steps: u64,
+    pub steps_per_s: f64,
+    /// Batches sent (actors) or received (learner).
+    pub batches: u64,
+    /// Messages waiting for this node (its subscriber queues).
+    pub queue_depth: u32,
+    pub jobs_done: u32,
+    /// Share of the last second spent working, not waiting (0-1).
+    pub busy: f64,
+}
+
+/// The tracker-learner after each update: its progress, and per actor how many batches it has
+/// consumed (an actor keeps at most a window of batches unconsumed: the set's flow control).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LearnerStatus {
+    pub protocol: u32,
+    pub actors: u32,
+    /// Which start of the learner this is (its start time): consumption counts restart with it.
+    pub instance: u64,
+    pub iteration: u64,
+    pub policy_version: u64,
+    pub env_steps: u64,
+    /// Batches dropped because their policy was older than the lag bound, and missing from an
+    /// actor's sequence.
+    pub dropped_stale: u64,
+    pub lost_batches: u64,
+    pub mean_episode_return: f64,
+    pub mean_episode_length: f64,
+    pub mean_step_reward: f64,
+    pub kl: f64,
+    pub learning_rate: f64,
+    pub steps_per_s: f64,
+    pub update_s: f64,
+    pub consumed: [u64; MAX_ACTORS],
+    /// Environment steps received from each actor, to compare with what it collected.
+    pub received_steps: [u64; MAX_ACTORS],
+}
+
+impl Default for LearnerStatus {
+    fn default() -> Self {
+        LearnerStatus {
+            protocol: PROTOCOL_VERSION,
+            actors: 0,
+            instance: 0,
+            iteration: 0,
+            policy_version: 0,
+            env_steps: 0,
+            dropped_stale: 0,
+            lost_batches: 0,
+            mean_episode_return: 0.0,
+            mean_episode_length: 0.0,
+            mean_step_reward: 0.0,
+            kl: 0.0,
+            learning_rate: 0.0,
+            steps_per_s: 0.0,
+            update_s: 0.0,
+            consumed: [0; MAX_ACTORS],
+            received_steps: [0; MAX_ACTORS],
+        }
+    }
+}
+
+/// A frozen evaluation the coordinator finished: a tracker version over its validation split.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Evaluation {
+    pub protocol: u32,
+    pub round: u32,
+    pub tracker_version: u64,
+    pub cases: u32,
+    pub succeeded: u32,
+    pub frames: u64,
+    pub sr_percent: f64,
+    pub mpjpe_mm: f64,
+    pub e_g_mm: f64,
+    pub completion: f64,
+    /// Jobs reassigned because their actor died.
+    pub reassigned: u32,
+}
+
+#[cfg(test)]
+mod tests;

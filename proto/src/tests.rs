@@ -1,0 +1,68 @@
+use super::*;
+
+#[test]
+fn set_names_are_checked_and_node_names_read_back() {
+    for bad in ["", "Run", "a/b", "a b", &"x".repeat(33)] {
+        assert!(SetName::new(bad).is_err(), "{bad:?}");
+    }
+    let set = SetName::new("t-1").unwrap();
+    let node = set.node(Role::TrackerLearner, 0);
+    assert_eq!(node, "gentrack/t-1/tracker-learner-0");
+    assert_eq!(set.parse_node(&node), Some((Role::TrackerLearner, 0)));
+    assert_eq!(
+        set.parse_node(&set.node(Role::Actor, 12)),
+        Some((Role::Actor, 12))
+    );
+    // Another set's node, or a name of no role, is not ours.
+    let other = SetName::new("t-2").unwrap();
+    assert_eq!(other.parse_node(&node), None);
+    assert_eq!(set.parse_node("gentrack/t-1/painter-3"), None);
+    let names: std::collections::HashSet<_> =
+        Service::ALL.iter().map(|s| set.service(*s)).collect();
+    assert_eq!(names.len(), Service::ALL.len());
+    for role in [
+        Role::Coordinator,
+        Role::Actor,
+        Role::TrackerLearner,
+        Role::GeneratorLearner,
+        Role::Monitor,
+    ] {
+        assert_eq!(Role::from_code(role as u32), Some(role));
+    }
+}
+
+#[test]
+fn labels_hold_their_text_and_refuse_longer() {
+    let l = Label::<8>::new("case", "walk").unwrap();
+    assert_eq!(l.as_str(), "walk");
+    let err = Label::<8>::new("case", "walk-forward")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("case") && err.contains("walk-forward") && err.contains('8'),
+        "{err}"
+    );
+    assert_eq!(Label::<8>::default().as_str(), "");
+}
+
+#[test]
+fn the_transition_layout_counts_every_array() {
+    let l = TransitionLayout {
+        robots: 3,
+        steps: 2,
+        actor_obs: 5,
+        critic_obs: 7,
+        actions: 2,
+    };
+    let per_row: usize = l.widths().iter().sum();
+    assert_eq!(l.len(), l.rows() * per_row + l.actions);
+    let header = BatchHeader {
+        robots: 3,
+        steps: 2,
+        actor_obs: 5,
+        critic_obs: 7,
+        actions: 2,
+        ..Default::default()
+    };
+    assert_eq!(TransitionLayout::of(&header), l);
+}

@@ -1,0 +1,187 @@
+//! The service set as real processes: `gentrack launch` with two actors trains a tracker from a
+//! config; a monitor attaches and detaches; an actor killed with SIGKILL mid-run is cleaned up,
+//! restarted and its jobs reassigned; the tracker-learner killed the same way resumes from its
+//! last sealed checkpoint; and the run leaves no node in shared memory.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::cli::{gentrack, registry_library};
+
+fn config(dir: &Path, library: &Path, set: &str) -> std::path::PathBuf {
+    let path = dir.join("set.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"[set]
+name = "{set}"
+run_dir = "{run}"
+library = "{lib}"
+
+[actors]
+count = 2
+robots = 2
+
+[tracker]
+budget_env_steps = 1920
+batch_env_steps = 96
+on_learner_exit = "resume"
+
+[evaluation]
+every_versions = 5
+"#,
+            run = dir.join("run").display(),
+            lib = library.display()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn monitor(set: &str, seconds: f64) -> serde_json::Value {
+    let out = gentrack(
+        &[
+            "monitor",
+            "--set",
+            set,
+            "--seconds",
+            &seconds.to_string(),
+            "--json",
+        ],
+        None,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn kill9(pid: u64) {
+    let status = Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -9 {pid}");
+}
+
+#[test]
+fn launch_trains_with_two_actors_and_survives_killed_processes() {
+    let (dir, library) = registry_library();
+    let set = format!("it-{}", std::process::id());
+    let path = config(dir.path(), &library, &set);
+    let run = dir.path().join("run");
+    let mut set_process = Command::new(env!("CARGO_BIN_EXE_gentrack"))
+        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // A watchdog: the set must finish; a hung set fails the test instead of hanging CI.
+    let started = Instant::now();
+    let deadline = Duration::from_secs(900);
+    let metrics = run.join("tracker.metrics.jsonl");
+    let versions = || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count());
+    while versions() < 3 {
+        assert!(
+            started.elapsed() < deadline,
+            "no tracker version 3 in {deadline:?}"
+        );
+        assert!(
+            set_process.try_wait().unwrap().is_none(),
+            "the set ended early"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // The monitor attaches to the running set, sees every node, and detaches.
+    let view = monitor(&set, 2.0);
+    let nodes = view["nodes"].as_object().unwrap();
+    for name in ["coordinator-0", "tracker-learner-0", "actor-0", "actor-1"] {
+        assert!(nodes.contains_key(name), "{name} missing from {view}");
+    }
+    assert!(
+        view["learner"]["policy_version"].as_u64().unwrap() >= 3,
+        "{view}"
+    );
+    // SIGKILL actor 1 mid-rollout, then the learner.
+    kill9(nodes["actor-1"]["pid"].as_u64().unwrap());
+    let before = versions();
+    while versions() < before + 2 {
+        assert!(
+            started.elapsed() < deadline,
+            "training stopped after the actor kill"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    kill9(nodes["tracker-learner-0"]["pid"].as_u64().unwrap());
+    let out = set_process.wait_with_output().unwrap();
+    assert!(
+        started.elapsed() < deadline,
+        "the set took longer than {deadline:?}"
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["stopped_by"], "budget", "{summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 1920, "{summary}");
+    assert_eq!(summary["actor_restarts"]["1"], 1, "{summary}");
+    assert_eq!(summary["learner_restarts"], 1, "{summary}");
+    assert!(
+        summary["dead_nodes_cleaned"].as_u64().unwrap() >= 2,
+        "{summary}"
+    );
+    // Evaluations: at versions 5, 10, 15, 20 (the last is the final one), all five cases each.
+    let evals = summary["evaluations"].as_array().unwrap();
+    assert!(evals.len() >= 3, "{summary}");
+    for e in evals {
+        assert_eq!(e["cases_run"], 5, "{e}");
+    }
+    // Every actor loaded checkpoints as they were announced (their last log line is their summary).
+    for id in 0..2 {
+        let log = std::fs::read_to_string(run.join(format!("logs/actor-{id}.log"))).unwrap();
+        let last: serde_json::Value = log
+            .lines()
+            .rev()
+            .find_map(|l| serde_json::from_str(l).ok())
+            .unwrap_or_else(|| panic!("actor {id} wrote no summary: {log}"));
+        assert!(
+            last["policy_versions_loaded"].as_u64().unwrap() >= 2,
+            "actor {id}: {last}"
+        );
+        assert_eq!(last["refused_checkpoints"], 0, "actor {id}: {last}");
+    }
+    // The learner's metrics are one record per version, in order, across its restart.
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&metrics)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    for (k, r) in lines.iter().enumerate() {
+        assert_eq!(r["policy_version"], k as u64 + 1, "{r}");
+    }
+    // Nothing of the set is left in shared memory.
+    let set_name = gentrack_proto::SetName::new(&set).unwrap();
+    assert!(
+        gentrack_transport::liveness::nodes(&set_name)
+            .unwrap()
+            .is_empty()
+    );
+}
+
+#[test]
+fn launch_refuses_a_bad_config_before_starting_anything() {
+    let (dir, library) = registry_library();
+    let path = config(dir.path(), &library, "refused");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, text.replace("robots = 2", "robots = 2\nrobts = 2")).unwrap();
+    let out = gentrack(&["launch", "--config", path.to_str().unwrap()], None);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("set.toml") && err.contains("robts"), "{err}");
+    assert!(!dir.path().join("run").exists());
+}
