@@ -388,6 +388,32 @@ pub enum BenchCommand {
     /// Generator speed: a 4 s motion with 10 and 50 ODE steps, single and batched, per core
     /// count, training steps per second, beside executing the same motion with the tracker.
     Generator(BenchGeneratorArgs),
+    /// The service set: distributed training steps per second against physics only on the same
+    /// cores, from one actor to all; weight-broadcast latency; iceoryx2 against a Unix socket.
+    Services(BenchServicesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchServicesArgs {
+    /// Actor counts to measure (default 1 and every core).
+    #[arg(long, value_delimiter = ',')]
+    pub actors: Vec<usize>,
+    /// Simulated G1s per actor.
+    #[arg(long, default_value_t = 8)]
+    pub robots: usize,
+    /// PPO updates each distributed run trains for (after its first).
+    #[arg(long, default_value_t = 12)]
+    pub updates: usize,
+    /// Seconds of each physics-only and transport measurement.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Write `<out>.md`, `<out>.json` and `<out>.png`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 mod bench_generator;
+mod bench_services;
 mod bench_tracker;
 mod corpus;
 mod curves;
@@ -27,6 +28,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(crate::cli::BenchCommand::Physics(args)) => physics::bench(args),
         Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
         Command::Bench(crate::cli::BenchCommand::Generator(args)) => bench_generator::run(args),
+        Command::Bench(crate::cli::BenchCommand::Services(args)) => bench_services::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Eval(crate::cli::EvalCommand::Generator(args)) => eval_generator::run(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),

@@ -185,3 +185,53 @@ fn launch_refuses_a_bad_config_before_starting_anything() {
     assert!(err.contains("set.toml") && err.contains("robts"), "{err}");
     assert!(!dir.path().join("run").exists());
 }
+
+#[test]
+fn bench_services_reports_its_ratios() {
+    let (dir, library) = registry_library();
+    let out = dir.path().join("services");
+    let report = crate::cli::json(
+        &[
+            "bench",
+            "services",
+            "--actors",
+            "1",
+            "--robots",
+            "2",
+            "--updates",
+            "2",
+            "--seconds",
+            "0.3",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+        Some(&library),
+    );
+    let row = &report["scaling"][0];
+    assert_eq!(row["actors"], 1, "{report}");
+    for key in [
+        "physics_only_steps_per_s",
+        "single_process_steps_per_s",
+        "distributed_steps_per_s",
+    ] {
+        assert!(row[key].as_f64().unwrap() > 0.0, "{key}: {report}");
+    }
+    assert!(row["ratio"].as_f64().unwrap().is_finite(), "{report}");
+    assert!(
+        report["weight_broadcast_ms"].as_f64().unwrap() > 0.0,
+        "{report}"
+    );
+    let t = &report["transport"];
+    assert!(
+        t["iceoryx2_batches_per_s"].as_f64().unwrap() > 0.0,
+        "{report}"
+    );
+    assert!(
+        t["unix_socket_batches_per_s"].as_f64().unwrap() > 0.0,
+        "{report}"
+    );
+    for ext in ["md", "json", "png"] {
+        assert!(out.with_extension(ext).is_file(), "{ext}");
+    }
+}

@@ -29,11 +29,22 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
 
-/// The training environments of an actor: the pool's references on `robots` robots.
+/// The training environments of an actor: the pool's references on `robots` robots, stepped on
+/// one thread (one process per core).
 pub fn training_env(
     config: &SetConfig,
     model: &Model,
     seed: u64,
+) -> Result<TrackingEnv, NodeError> {
+    training_env_on(config, model, seed, 1)
+}
+
+/// [`training_env`] on `threads` physics threads.
+pub fn training_env_on(
+    config: &SetConfig,
+    model: &Model,
+    seed: u64,
+    threads: usize,
 ) -> Result<TrackingEnv, NodeError> {
     let splits = gentrack_splits::SplitSet::committed()?;
     let pool = splits.training_pool(&config.tracker.pool)?.clone();
@@ -59,8 +70,7 @@ pub fn training_env(
         .collect::<Result<Vec<_>, NodeError>>()?;
     let kind: EngineKind = config.actors.engine.parse()?;
     let mut spec = EngineSpec::new(kind, sim);
-    // One process per core: each actor steps its robots on one thread.
-    spec.rapier.threads = 1;
+    spec.rapier.threads = threads.max(1);
     Ok(TrackingEnv::new(
         spec.build(model)?,
         model,
@@ -68,6 +78,17 @@ pub fn training_env(
         gentrack_tracking::task::RANDOMIZATION,
         seed,
     )?)
+}
+
+/// The layout of the transition batches an actor of `config` sends.
+pub fn layout(config: &SetConfig) -> gentrack_proto::TransitionLayout {
+    gentrack_proto::TransitionLayout {
+        robots: config.actors.robots,
+        steps: PpoConfig::default().steps_per_env,
+        actor_obs: gentrack_tracking::ACTOR_OBS,
+        critic_obs: gentrack_tracking::CRITIC_OBS,
+        actions: gentrack_robot::constants::NUM_JOINTS,
+    }
 }
 
 /// A job's reference back as a clip.
@@ -261,13 +282,7 @@ impl Actor {
     /// Runs until `stop` is set or the coordinator announces shutdown.
     pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<ActorSummary, NodeError> {
         let ports = &self.ports;
-        let layout = gentrack_proto::TransitionLayout {
-            robots: self.config.actors.robots,
-            steps: PpoConfig::default().steps_per_env,
-            actor_obs: gentrack_tracking::ACTOR_OBS,
-            critic_obs: gentrack_tracking::CRITIC_OBS,
-            actions: gentrack_robot::constants::NUM_JOINTS,
-        };
+        let layout = layout(&self.config);
         let transitions = ports.transition_publisher(layout.len())?;
         let checkpoints = ports.checkpoint_subscriber()?;
         let events = ports.event_subscriber()?;

@@ -14,6 +14,7 @@
 //! Who talks to whom is in `proto/README.md`.
 
 pub mod actor;
+pub mod bench;
 pub mod config;
 pub mod coordinator;
 pub mod learner;
