@@ -43,7 +43,7 @@ pub enum Command {
     /// Start a service set (coordinator, tracker-learner, actors) from one config file.
     Launch(LaunchArgs),
     /// Attach to a running service set and show it.
-    Monitor(MonitorArgs),
+    Monitor(gentrack_nodes::monitor::MonitorArgs),
 }
 
 #[derive(Debug, Args)]
@@ -58,25 +58,6 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub check: bool,
     /// Print the run summary as one JSON object at the end.
-    #[arg(long)]
-    pub json: bool,
-}
-
-#[derive(Debug, Args)]
-pub struct MonitorArgs {
-    /// The set's name (`set.name` in its config).
-    #[arg(long)]
-    pub set: String,
-    /// One plain log line a second instead of the terminal view.
-    #[arg(long)]
-    pub log: bool,
-    /// Detach after this many seconds.
-    #[arg(long)]
-    pub seconds: Option<f64>,
-    /// This monitor's number (several may attach at once).
-    #[arg(long, default_value_t = 0)]
-    pub id: u32,
-    /// Print nothing while attached, then what was seen as one JSON object.
     #[arg(long)]
     pub json: bool,
 }

@@ -157,6 +157,14 @@ pub enum Role {
 }
 
 impl Role {
+    pub const ALL: [Role; 5] = [
+        Role::Coordinator,
+        Role::Actor,
+        Role::TrackerLearner,
+        Role::GeneratorLearner,
+        Role::Monitor,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             Role::Coordinator => "coordinator",
@@ -168,27 +176,11 @@ impl Role {
     }
 
     pub fn from_name(name: &str) -> Option<Role> {
-        [
-            Role::Coordinator,
-            Role::Actor,
-            Role::TrackerLearner,
-            Role::GeneratorLearner,
-            Role::Monitor,
-        ]
-        .into_iter()
-        .find(|r| r.name() == name)
+        Role::ALL.into_iter().find(|r| r.name() == name)
     }
 
     pub fn from_code(code: u32) -> Option<Role> {
-        [
-            Role::Coordinator,
-            Role::Actor,
-            Role::TrackerLearner,
-            Role::GeneratorLearner,
-            Role::Monitor,
-        ]
-        .into_iter()
-        .find(|r| *r as u32 == code)
+        Role::ALL.into_iter().find(|r| *r as u32 == code)
     }
 }
 

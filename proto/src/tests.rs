@@ -20,15 +20,11 @@ fn set_names_are_checked_and_node_names_read_back() {
     let names: std::collections::HashSet<_> =
         Service::ALL.iter().map(|s| set.service(*s)).collect();
     assert_eq!(names.len(), Service::ALL.len());
-    for role in [
-        Role::Coordinator,
-        Role::Actor,
-        Role::TrackerLearner,
-        Role::GeneratorLearner,
-        Role::Monitor,
-    ] {
+    for role in Role::ALL {
         assert_eq!(Role::from_code(role as u32), Some(role));
+        assert_eq!(Role::from_name(role.name()), Some(role));
     }
+    assert_eq!(Role::from_code(0), None);
 }
 
 #[test]

@@ -11,7 +11,7 @@ use gentrack_nodes::SetConfig;
 use gentrack_nodes::supervisor::find_binary;
 use gentrack_proto::Role;
 
-use crate::cli::{LaunchArgs, MonitorArgs};
+use crate::cli::LaunchArgs;
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     let config = SetConfig::load(&args.config)?;
@@ -49,12 +49,6 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     Err(err).with_context(|| format!("starting {}", coordinator.display()))
 }
 
-pub fn monitor(args: MonitorArgs) -> anyhow::Result<()> {
-    Ok(gentrack_nodes::monitor::attach(
-        &args.set,
-        args.id,
-        args.seconds,
-        args.log,
-        args.json,
-    )?)
+pub fn monitor(args: gentrack_nodes::monitor::MonitorArgs) -> anyhow::Result<()> {
+    Ok(gentrack_nodes::monitor::attach(&args)?)
 }

@@ -3,12 +3,11 @@
 use std::collections::BTreeMap;
 
 use anyhow::Context;
-use gentrack_engines::{EngineKind, EngineSpec};
-use gentrack_robot::{Kinematics, Model};
-use gentrack_sim::SimConfig;
+use gentrack_engines::EngineKind;
+use gentrack_robot::Model;
 use gentrack_splits::SplitSet;
+use gentrack_tracking::TrackingEnv;
 use gentrack_tracking::train::{TrainSettings, Trainer, spec_net};
-use gentrack_tracking::{Pool, Reference, TrackingEnv};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -48,42 +47,22 @@ pub(crate) fn training_setup(
         "the training pool does not match the library (run `gentrack motions import --registry`)",
     )?;
     let model = Model::load_g1()?;
-    let kin = Kinematics::new(&model);
-    let sim = SimConfig {
-        num_envs: robots,
-        ..SimConfig::default()
-    };
-    let control_hz = 1.0 / sim.control_dt();
-    let references = pool_split
-        .clips
-        .iter()
-        .map(|c| {
-            Ok(Reference::new(
-                &c.id,
-                &library.load(&c.id)?,
-                control_hz,
-                &kin,
-            ))
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
     let kind: EngineKind = engine.parse()?;
-    let mut spec = EngineSpec::new(kind, sim);
-    spec.rapier.threads =
+    let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let built = spec.build(&model)?;
+    let (env, engine) = gentrack_nodes::actor::pool_env(
+        &pool_split,
+        &library,
+        robots,
+        kind,
+        threads,
+        &model,
+        seed,
+    )?;
     Ok(TrainingSetup {
-        env: TrackingEnv::new(
-            built,
-            &model,
-            Pool::weighted(
-                references,
-                pool_split.clips.iter().map(|c| c.weight).collect(),
-            ),
-            gentrack_tracking::task::RANDOMIZATION,
-            seed,
-        )?,
+        env,
         pool: pool_split,
-        engine: spec.describe(),
+        engine,
     })
 }
 

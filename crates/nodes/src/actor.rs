@@ -47,12 +47,37 @@ pub fn training_env_on(
     threads: usize,
 ) -> Result<TrackingEnv, NodeError> {
     let splits = gentrack_splits::SplitSet::committed()?;
-    let pool = splits.training_pool(&config.tracker.pool)?.clone();
+    let pool = splits.training_pool(&config.tracker.pool)?;
     let library = gentrack_library::Library::open(&config.library_dir()?)?;
-    pool.verify(&library)?;
+    let kind: EngineKind = config.actors.engine.parse()?;
+    Ok(pool_env(
+        pool,
+        &library,
+        config.actors.robots,
+        kind,
+        threads,
+        model,
+        seed,
+    )?
+    .0)
+}
+
+/// The tracking environments of a training pool (checked against the library) on `robots` robots
+/// of an engine with `threads` physics threads, and the engine's description: what
+/// `gentrack train tracker` and every actor train on.
+pub fn pool_env(
+    pool: &gentrack_splits::Split,
+    library: &gentrack_library::Library,
+    robots: usize,
+    kind: EngineKind,
+    threads: usize,
+    model: &Model,
+    seed: u64,
+) -> Result<(TrackingEnv, String), NodeError> {
+    pool.verify(library)?;
     let kin = Kinematics::new(model);
     let sim = SimConfig {
-        num_envs: config.actors.robots,
+        num_envs: robots,
         ..SimConfig::default()
     };
     let control_hz = 1.0 / sim.control_dt();
@@ -68,16 +93,16 @@ pub fn training_env_on(
             ))
         })
         .collect::<Result<Vec<_>, NodeError>>()?;
-    let kind: EngineKind = config.actors.engine.parse()?;
     let mut spec = EngineSpec::new(kind, sim);
     spec.rapier.threads = threads.max(1);
-    Ok(TrackingEnv::new(
+    let env = TrackingEnv::new(
         spec.build(model)?,
         model,
         Pool::weighted(references, pool.clips.iter().map(|c| c.weight).collect()),
         gentrack_tracking::task::RANDOMIZATION,
         seed,
-    )?)
+    )?;
+    Ok((env, spec.describe()))
 }
 
 /// The layout of the transition batches an actor of `config` sends.

@@ -284,27 +284,40 @@ pub fn watch(
     Ok(view)
 }
 
-/// The monitor command of both `gentrack monitor` and `gentrack-monitor`: attach to `set`, show
-/// it as asked (`json`: quiet, then one JSON object; `log`: lines; else the terminal view),
-/// detach on Ctrl-C, after `seconds`, or at the set's shutdown.
-pub fn attach(
-    set: &str,
-    id: u32,
-    seconds: Option<f64>,
-    log: bool,
-    json: bool,
-) -> Result<(), NodeError> {
-    let set = SetName::new(set)?;
+/// The monitor's flags, shared by `gentrack monitor` and `gentrack-monitor`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MonitorArgs {
+    /// The set's name (`set.name` in its config).
+    #[arg(long)]
+    pub set: String,
+    /// One plain log line a second instead of the terminal view.
+    #[arg(long)]
+    pub log: bool,
+    /// Detach after this many seconds.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// This monitor's number (several may attach at once).
+    #[arg(long, default_value_t = 0)]
+    pub id: u32,
+    /// Print nothing while attached, then what was seen as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The monitor command: attach to the set, show it as asked, detach on Ctrl-C, after
+/// `--seconds`, or at the set's shutdown.
+pub fn attach(args: &MonitorArgs) -> Result<(), NodeError> {
+    let set = SetName::new(&args.set)?;
     let stop = crate::stop_on_signal()?;
-    let display = match (json, log) {
+    let display = match (args.json, args.log) {
         (true, _) => Display::Quiet,
         (false, true) => Display::Log,
         (false, false) => Display::Terminal,
     };
-    let duration = seconds.map(Duration::from_secs_f64);
+    let duration = args.seconds.map(Duration::from_secs_f64);
     let mut stdout = std::io::stdout();
-    let view = watch(&set, id, duration, display, &stop, &mut stdout)?;
-    if json {
+    let view = watch(&set, args.id, duration, display, &stop, &mut stdout)?;
+    if args.json {
         println!(
             "{}",
             serde_json::to_string(&view).expect("a view serialises")

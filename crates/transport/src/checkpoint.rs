@@ -45,6 +45,23 @@ fn kind_name(kind: CheckpointKind) -> &'static str {
     }
 }
 
+fn announcement(
+    kind: CheckpointKind,
+    version: u64,
+    path: &Path,
+    bytes: usize,
+    sha256: [u8; 32],
+) -> Result<Checkpoint, CheckpointError> {
+    Ok(Checkpoint {
+        protocol: PROTOCOL_VERSION,
+        kind: kind as u32,
+        version,
+        bytes: bytes as u64,
+        sha256,
+        path: Label::<MAX_PATH>::new("checkpoint path", &path.to_string_lossy())?,
+    })
+}
+
 /// A run's checkpoint folder.
 #[derive(Debug, Clone)]
 pub struct CheckpointStore {
@@ -80,14 +97,7 @@ impl CheckpointStore {
         let side = Self::sidecar(&path);
         gentrack_atomic::write_bytes(&side, format!("{}\n", hex(&digest)).as_bytes())
             .map_err(io(&side))?;
-        Ok(Checkpoint {
-            protocol: PROTOCOL_VERSION,
-            kind: kind as u32,
-            version,
-            bytes: bytes.len() as u64,
-            sha256: digest,
-            path: Label::<MAX_PATH>::new("checkpoint path", &path.to_string_lossy())?,
-        })
+        announcement(kind, version, &path, bytes.len(), digest)
     }
 
     /// The announcement of a sealed version, from its sidecar (how an actor finds a frozen judge
@@ -112,14 +122,7 @@ impl CheckpointStore {
                 ),
             });
         }
-        Ok(Checkpoint {
-            protocol: PROTOCOL_VERSION,
-            kind: kind as u32,
-            version,
-            bytes: bytes.len() as u64,
-            sha256: digest,
-            path: Label::<MAX_PATH>::new("checkpoint path", &path.to_string_lossy())?,
-        })
+        announcement(kind, version, &path, bytes.len(), digest)
     }
 
     /// The newest sealed checkpoint of a kind whose file still matches its sidecar: where a

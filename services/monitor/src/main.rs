@@ -6,7 +6,7 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     let args = cli::Args::parse();
-    match gentrack_nodes::monitor::attach(&args.set, args.id, args.seconds, args.log, args.json) {
+    match gentrack_nodes::monitor::attach(&args.monitor) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("gentrack-monitor: {e}");
