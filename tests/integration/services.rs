@@ -24,7 +24,7 @@ count = 2
 robots = 2
 
 [tracker]
-budget_env_steps = 1920
+budget_env_steps = 2880
 batch_env_steps = 96
 on_learner_exit = "resume"
 
@@ -128,14 +128,14 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
     );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["stopped_by"], "budget", "{summary}");
-    assert!(summary["env_steps"].as_u64().unwrap() >= 1920, "{summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 2880, "{summary}");
     assert_eq!(summary["actor_restarts"]["1"], 1, "{summary}");
     assert_eq!(summary["learner_restarts"], 1, "{summary}");
     assert!(
         summary["dead_nodes_cleaned"].as_u64().unwrap() >= 2,
         "{summary}"
     );
-    // Evaluations: at versions 5, 10, 15, 20 (the last is the final one), all five cases each.
+    // Evaluations: every 5 versions up to 30 (the last is the final one), all five cases each.
     let evals = summary["evaluations"].as_array().unwrap();
     assert!(evals.len() >= 3, "{summary}");
     for e in evals {

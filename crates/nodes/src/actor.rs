@@ -192,6 +192,7 @@ pub struct Actor {
     version: Option<u64>,
     /// Frozen judges by version, loaded once each.
     frozen: HashMap<u64, Tracker>,
+    done_jobs: HashMap<u64, ExecResult>,
     pub summary: ActorSummary,
     started: Instant,
 }
@@ -221,6 +222,7 @@ impl Actor {
             store: CheckpointStore::new(&config.checkpoint_dir())?,
             version: None,
             frozen: HashMap::new(),
+            done_jobs: HashMap::new(),
             summary: ActorSummary::default(),
             started: Instant::now(),
         })
@@ -359,11 +361,19 @@ impl Actor {
                 if header.actor != self.id {
                     continue;
                 }
-                let result = self.run_job(&header, job.payload());
+                // A job published again (its result was not seen yet) is answered from the record.
+                let result = match self.done_jobs.get(&header.job) {
+                    Some(r) => *r,
+                    None => {
+                        let r = self.run_job(&header, job.payload());
+                        self.done_jobs.insert(header.job, r);
+                        self.summary.jobs += 1;
+                        r
+                    }
+                };
                 results
                     .send_copy(result)
                     .map_err(|e| NodeError::Job(format!("sending a result: {e:?}")))?;
-                self.summary.jobs += 1;
                 worked = true;
             }
             let in_flight = self.summary.batches.saturating_sub(consumed.max(baseline));

@@ -80,7 +80,13 @@ struct PendingEvaluation {
     assigned: HashMap<u64, u32>,
     results: BTreeMap<u64, ExecResult>,
     reassigned: u32,
+    /// When the unfinished jobs were last published.
+    sent: Instant,
 }
+
+/// Unfinished jobs are published again after this long: a job sent to an actor in the moment it
+/// restarted reaches no subscriber, and actors answer a job they already ran from their record.
+const JOB_RESEND: Duration = Duration::from_secs(5);
 
 /// The coordinator of one set.
 pub struct Coordinator {
@@ -333,6 +339,7 @@ impl Coordinator {
                         assigned: HashMap::new(),
                         results: BTreeMap::new(),
                         reassigned: 0,
+                        sent: Instant::now(),
                     };
                     let alive: Vec<u32> = (0..self.actors as u32)
                         .filter(|a| live[*a as usize])
@@ -358,6 +365,20 @@ impl Coordinator {
                         .map_err(|e| send_err(&e))?;
                     pending = Some(pe);
                 }
+            }
+            if let Some(pe) = &mut pending
+                && pe.sent.elapsed() >= JOB_RESEND
+            {
+                let unfinished: Vec<(u64, u32)> = pe
+                    .assigned
+                    .iter()
+                    .filter(|(job, _)| !pe.results.contains_key(*job))
+                    .map(|(j, a)| (*j, *a))
+                    .collect();
+                for (job, actor) in unfinished {
+                    publish_job(pe, job, actor)?;
+                }
+                pe.sent = Instant::now();
             }
             for r in gentrack_transport::drain(&results)? {
                 if let Some(pe) = &mut pending
