@@ -19,7 +19,7 @@ use gentrack_motion::Clip;
 use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
 use gentrack_ppo::{Ppo, PpoConfig};
 use gentrack_proto::{
-    CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION, Role,
+    CheckpointKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION, Role,
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
@@ -327,10 +327,7 @@ impl Actor {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if gentrack_transport::drain(&events)?
-                .iter()
-                .any(|e| e.kind == EventKind::Shutdown as u32)
-            {
+            if gentrack_transport::shutdown_requested(&events)? {
                 break;
             }
             let newest = gentrack_transport::drain(&checkpoints)?

@@ -18,7 +18,7 @@ use std::time::Instant;
 use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
 use gentrack_ppo::{Ppo, PpoConfig, Segment};
 use gentrack_proto::{
-    CheckpointKind, EventKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
+    CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
 };
 use gentrack_transport::{CheckpointStore, Ports, segment};
 use serde_json::{Value, json};
@@ -243,10 +243,7 @@ impl TrackerLearner {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if gentrack_transport::drain(&events)?
-                .iter()
-                .any(|e| e.kind == EventKind::Shutdown as u32)
-            {
+            if gentrack_transport::shutdown_requested(&events)? {
                 break;
             }
             let clock = Instant::now();

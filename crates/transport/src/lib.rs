@@ -268,6 +268,13 @@ pub fn latest<T: Debug + ZeroCopySend + Copy>(sub: &Sub<T>) -> Result<Option<T>,
     Ok(last)
 }
 
+/// Whether the coordinator has announced shutdown since the last call (drains the events).
+pub fn shutdown_requested(events: &Sub<Event>) -> Result<bool, TransportError> {
+    Ok(drain(events)?
+        .iter()
+        .any(|e| e.kind == gentrack_proto::EventKind::Shutdown as u32))
+}
+
 /// Every message waiting on a subscriber, oldest first.
 pub fn drain<T: Debug + ZeroCopySend + Copy>(sub: &Sub<T>) -> Result<Vec<T>, TransportError> {
     let mut all = Vec::new();
