@@ -42,6 +42,8 @@ pub enum Command {
     Corpus(CorpusCommand),
     /// Start a service set (coordinator, tracker-learner, actors) from one config file.
     Launch(LaunchArgs),
+    /// Join a running set from another host: a spoke bridge to its hub, and actors here.
+    Join(JoinArgs),
     /// Attach to a running service set and show it.
     Monitor(gentrack_nodes::monitor::MonitorArgs),
 }
@@ -58,6 +60,28 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub check: bool,
     /// Print the run summary as one JSON object at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct JoinArgs {
+    /// The set's config, as on the hub but with this host's paths (`run_dir`, `library`).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// The hub bridge's endpoint: the hub's `bridge.listen` with its address (`tcp/<host>:<port>`).
+    #[arg(long)]
+    pub hub: String,
+    /// The id of this host's first actor: past the hub's actors and other hosts' ids.
+    #[arg(long)]
+    pub first_id: u32,
+    /// Actors to run here (default: one per core).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// The set's name at the hub, if this host's config names it differently.
+    #[arg(long)]
+    pub link_set: Option<String>,
+    /// Print the join's summary as one JSON object at the end.
     #[arg(long)]
     pub json: bool,
 }

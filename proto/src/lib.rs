@@ -9,6 +9,10 @@
 //! changed their meaning is refused too ([`ProtoError::Protocol`]). Bump [`PROTOCOL_VERSION`] with
 //! any change to this crate's types or to the transition layout.
 //!
+//! Every payload is also plain data ([`bytemuck::Pod`], which the compiler checks: no padding,
+//! every bit pattern valid), so the bridge between hosts (`gentrack-bridge`) sends its bytes as
+//! they are; the `pad` fields exist for that check and are always zero.
+//!
 //! Who publishes what (`proto/README.md` draws it):
 //!
 //! | service | payload | publishers | subscribers |
@@ -37,15 +41,13 @@
 use iceoryx2::prelude::*;
 
 /// The version of this contract; every service carries it as an attribute.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 /// The attribute key that carries [`PROTOCOL_VERSION`].
 pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
 /// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
 pub const MAX_ACTORS: usize = 64;
-/// Longest path a [`Checkpoint`] announcement carries, in bytes.
-pub const MAX_PATH: usize = 256;
-/// Longest id (a clip id, a node label) a message carries, in bytes.
-pub const MAX_LABEL: usize = 64;
+/// Longest text (a checkpoint path, a case id) a message carries, in bytes.
+pub const MAX_LABEL: usize = 256;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ProtoError {
@@ -57,6 +59,8 @@ pub enum ProtoError {
     Protocol { service: String },
     #[error("service `{service}`: {reason}")]
     Service { service: String, reason: String },
+    #[error("bridge endpoint `{0}`: use tcp/<host>:<port>")]
+    Endpoint(String),
     #[error("{what} `{text}` is longer than {max} bytes")]
     TooLong {
         what: &'static str,
@@ -103,6 +107,20 @@ impl SetName {
         let rest = node.strip_prefix(&format!("gentrack/{}/", self.0))?;
         let (role, id) = rest.rsplit_once('-')?;
         Some((Role::from_name(role)?, id.parse().ok()?))
+    }
+}
+
+/// Checks an endpoint of the link between hosts (`tcp/<host>:<port>`, the one link the bridge
+/// carries).
+pub fn check_endpoint(endpoint: &str) -> Result<(), ProtoError> {
+    let ok = endpoint
+        .strip_prefix("tcp/")
+        .and_then(|rest| rest.rsplit_once(':'))
+        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(ProtoError::Endpoint(endpoint.to_owned()))
     }
 }
 
@@ -154,15 +172,18 @@ pub enum Role {
     TrackerLearner = 3,
     GeneratorLearner = 4,
     Monitor = 5,
+    /// Forwards a set's services to and from other hosts over zenoh.
+    Bridge = 6,
 }
 
 impl Role {
-    pub const ALL: [Role; 5] = [
+    pub const ALL: [Role; 6] = [
         Role::Coordinator,
         Role::Actor,
         Role::TrackerLearner,
         Role::GeneratorLearner,
         Role::Monitor,
+        Role::Bridge,
     ];
 
     pub fn name(self) -> &'static str {
@@ -172,6 +193,7 @@ impl Role {
             Role::TrackerLearner => "tracker-learner",
             Role::GeneratorLearner => "generator-learner",
             Role::Monitor => "monitor",
+            Role::Bridge => "bridge",
         }
     }
 
@@ -184,33 +206,34 @@ impl Role {
     }
 }
 
-/// A fixed-capacity UTF-8 string for shared memory.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+/// A fixed-capacity UTF-8 string for shared memory (one capacity for every text: a generic one
+/// could not be checked for padding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
-pub struct Label<const N: usize> {
+pub struct Label {
     len: u32,
-    bytes: [u8; N],
+    bytes: [u8; MAX_LABEL],
 }
 
-impl<const N: usize> Default for Label<N> {
+impl Default for Label {
     fn default() -> Self {
         Label {
             len: 0,
-            bytes: [0; N],
+            bytes: [0; MAX_LABEL],
         }
     }
 }
 
-impl<const N: usize> Label<N> {
+impl Label {
     pub fn new(what: &'static str, text: &str) -> Result<Self, ProtoError> {
-        if text.len() > N {
+        if text.len() > MAX_LABEL {
             return Err(ProtoError::TooLong {
                 what,
                 text: text.to_owned(),
-                max: N,
+                max: MAX_LABEL,
             });
         }
-        let mut bytes = [0; N];
+        let mut bytes = [0; MAX_LABEL];
         bytes[..text.len()].copy_from_slice(text.as_bytes());
         Ok(Label {
             len: text.len() as u32,
@@ -220,7 +243,7 @@ impl<const N: usize> Label<N> {
 
     /// The text; a label damaged in transit reads as far as it is valid UTF-8.
     pub fn as_str(&self) -> &str {
-        let bytes = &self.bytes[..(self.len as usize).min(N)];
+        let bytes = &self.bytes[..(self.len as usize).min(MAX_LABEL)];
         match std::str::from_utf8(bytes) {
             Ok(s) => s,
             Err(e) => std::str::from_utf8(&bytes[..e.valid_up_to()]).unwrap_or(""),
@@ -274,7 +297,9 @@ impl TransitionLayout {
 }
 
 /// The user header of a transition batch (payload: [`TransitionLayout`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct BatchHeader {
     pub protocol: u32,
@@ -299,7 +324,9 @@ pub struct BatchHeader {
 
 /// The user header of an execution job: run a reference (the payload: `frames` rows of
 /// `[root x y z, root quaternion w x y z, 29 joints]` at `fps`) with a frozen tracker version.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct JobHeader {
     pub protocol: u32,
@@ -312,14 +339,17 @@ pub struct JobHeader {
     pub round: u32,
     pub frames: u32,
     pub fps: f64,
-    pub case: Label<MAX_LABEL>,
+    pub pad: u32,
+    pub case: Label,
 }
 
 /// Numbers per frame of a job's reference.
 pub const JOB_FRAME: usize = 3 + 4 + 29;
 
 /// An execution's outcome: the paper's per-case metrics, from the actor that ran it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct ExecResult {
     pub protocol: u32,
@@ -337,8 +367,17 @@ pub struct ExecResult {
     pub e_g_mm: f64,
     pub mpjve_mps: f64,
     pub root_vel_err_mps: f64,
+    /// Mean absolute joint error over the 29 joints and all frames (rad, diagnostic).
     pub joint_error_rad: f64,
-    pub case: Label<MAX_LABEL>,
+    /// The execution score's terms (SPEC.md section 5; `gentrack-execscore` defines them):
+    /// completion is `completion` above, then e_j, e_t, e_d and the score itself.
+    pub max_joint_error_rad: f64,
+    pub root_traj_error_m: f64,
+    pub root_disp_error_m: f64,
+    pub s_exec: f64,
+    /// 1 when the execution fell (the fall-only rule), else 0.
+    pub fell: u32,
+    pub case: Label,
 }
 
 /// Which network a checkpoint holds.
@@ -351,7 +390,9 @@ pub enum CheckpointKind {
 
 /// A checkpoint was written (atomically: write, fsync, rename) and may be loaded: its path,
 /// version and SHA-256, which a loader checks before it trusts the file.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct Checkpoint {
     pub protocol: u32,
@@ -360,7 +401,8 @@ pub struct Checkpoint {
     pub version: u64,
     pub bytes: u64,
     pub sha256: [u8; 32],
-    pub path: Label<MAX_PATH>,
+    pub pad: u32,
+    pub path: Label,
 }
 
 /// What the coordinator tells everyone.
@@ -387,7 +429,9 @@ pub enum Phase {
     Done = 6,
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct Event {
     pub protocol: u32,
@@ -400,7 +444,9 @@ pub struct Event {
 }
 
 /// A node's state, twice a second.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct Heartbeat {
     pub protocol: u32,
@@ -426,7 +472,7 @@ pub struct Heartbeat {
 
 /// The tracker-learner after each update: its progress, and per actor how many batches it has
 /// consumed (an actor keeps at most a window of batches unconsumed: the set's flow control).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 pub struct LearnerStatus {
     pub protocol: u32,
@@ -477,7 +523,9 @@ impl Default for LearnerStatus {
 }
 
 /// A frozen evaluation the coordinator finished: a tracker version over its validation split.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 pub struct Evaluation {
     pub protocol: u32,
@@ -492,6 +540,7 @@ pub struct Evaluation {
     pub completion: f64,
     /// Jobs reassigned because their actor died.
     pub reassigned: u32,
+    pub pad: u32,
 }
 
 #[cfg(test)]

@@ -29,16 +29,19 @@ fn set_names_are_checked_and_node_names_read_back() {
 
 #[test]
 fn labels_hold_their_text_and_refuse_longer() {
-    let l = Label::<8>::new("case", "walk").unwrap();
+    let l = Label::new("case", "walk").unwrap();
     assert_eq!(l.as_str(), "walk");
-    let err = Label::<8>::new("case", "walk-forward")
-        .unwrap_err()
-        .to_string();
+    let long = "w".repeat(MAX_LABEL + 1);
+    let err = Label::new("case", &long).unwrap_err().to_string();
     assert!(
-        err.contains("case") && err.contains("walk-forward") && err.contains('8'),
+        err.contains("case") && err.contains(&long) && err.contains(&MAX_LABEL.to_string()),
         "{err}"
     );
-    assert_eq!(Label::<8>::default().as_str(), "");
+    assert_eq!(
+        Label::new("case", &long[1..]).unwrap().as_str().len(),
+        MAX_LABEL
+    );
+    assert_eq!(Label::default().as_str(), "");
 }
 
 #[test]
@@ -61,4 +64,24 @@ fn the_transition_layout_counts_every_array() {
         ..Default::default()
     };
     assert_eq!(TransitionLayout::of(&header), l);
+}
+
+#[test]
+fn link_endpoints_are_checked() {
+    for ok in ["tcp/10.0.0.1:7447", "tcp/hub.local:1", "tcp/[::1]:7447"] {
+        assert!(check_endpoint(ok).is_ok(), "{ok}");
+    }
+    for bad in [
+        "10.0.0.1:7447",
+        "udp/10.0.0.1:7447",
+        "tcp/:7447",
+        "tcp/host",
+        "tcp/host:99999",
+    ] {
+        let err = check_endpoint(bad).unwrap_err().to_string();
+        assert!(
+            err.contains(bad) && err.contains("tcp/<host>:<port>"),
+            "{err}"
+        );
+    }
 }

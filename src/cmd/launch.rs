@@ -1,4 +1,5 @@
-//! `gentrack launch` and `gentrack monitor`: the service set from one config file.
+//! `gentrack launch`, `gentrack join` and `gentrack monitor`: the service set from one config
+//! file, on one host or several.
 //!
 //! `launch` checks the config and that the set's binaries are built, removes what dead processes
 //! of an earlier run left in shared memory, then becomes the coordinator process (exec), so
@@ -26,6 +27,9 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     for role in [Role::Actor, Role::TrackerLearner] {
         find_binary(&exe, role)?;
     }
+    if config.bridge.is_some() {
+        find_binary(&exe, Role::Bridge)?;
+    }
     let cleaned = gentrack_transport::liveness::clean_dead(&config.set_name())?;
     if args.check {
         let v = serde_json::json!({
@@ -47,6 +51,38 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     }
     let err = cmd.exec();
     Err(err).with_context(|| format!("starting {}", coordinator.display()))
+}
+
+/// This host's actors and a spoke bridge, for a set whose hub runs elsewhere.
+pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
+    let config = SetConfig::load(&args.config)?;
+    let spec = gentrack_nodes::join::JoinSpec {
+        hub: args.hub,
+        first_id: args.first_id,
+        actors: args.actors.unwrap_or_else(|| config.actor_count()),
+        link_set: args.link_set,
+    };
+    let link_set = spec.check(&config)?;
+    let exe = std::env::current_exe().context("locating this binary")?;
+    find_binary(&exe, Role::Bridge)?;
+    let stop = gentrack_nodes::stop_on_signal()?;
+    let mut processes = gentrack_nodes::supervisor::Processes::new(&config)?;
+    processes
+        .extra_args
+        .insert(Role::Bridge, spec.bridge_args(&link_set));
+    let summary = gentrack_nodes::join::run(&config, &spec, &mut processes, &stop)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        eprintln!(
+            "joined set `{}` with actors {:?} ({}); logs in {}",
+            link_set.as_str(),
+            summary.actors,
+            summary.stopped_by,
+            config.set.run_dir.join("logs").display()
+        );
+    }
+    Ok(())
 }
 
 pub fn monitor(args: gentrack_nodes::monitor::MonitorArgs) -> anyhow::Result<()> {

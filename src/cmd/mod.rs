@@ -38,6 +38,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
         Command::Launch(args) => launch::launch(args),
+        Command::Join(args) => launch::join(args),
         Command::Monitor(args) => launch::monitor(args),
     }
 }

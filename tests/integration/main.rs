@@ -3,6 +3,7 @@
 
 mod cli;
 mod corpus;
+mod hosts;
 mod motions;
 mod physics;
 mod services;

@@ -25,6 +25,9 @@
 //! [evaluation]
 //! every_versions = 10         # a frozen evaluation each this many tracker versions (0: only at the end)
 //! split = "registry-heldout"
+//!
+//! [bridge]                    # optional: actors on other hosts join (`gentrack join`)
+//! listen = "tcp/0.0.0.0:7447" # the hub bridge's zenoh endpoint
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -155,6 +158,14 @@ impl Default for EvaluationSection {
     }
 }
 
+/// Actors on other hosts: the coordinator starts a hub bridge listening here (see
+/// `gentrack-bridge`), and `gentrack join` on another host connects to it.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeSection {
+    pub listen: String,
+}
+
 /// A whole config, checked.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
@@ -164,6 +175,8 @@ pub struct SetConfig {
     pub tracker: TrackerSection,
     #[serde(default)]
     pub evaluation: EvaluationSection,
+    #[serde(default)]
+    pub bridge: Option<BridgeSection>,
     /// The file it was read from; relative paths in it are relative to the working directory.
     #[serde(skip)]
     pub path: PathBuf,
@@ -273,6 +286,10 @@ impl SetConfig {
                     eval.name
                 ),
             ));
+        }
+        if let Some(bridge) = &self.bridge {
+            gentrack_proto::check_endpoint(&bridge.listen)
+                .map_err(|e| self.key("bridge.listen", e.to_string()))?;
         }
         Ok(())
     }

@@ -7,6 +7,11 @@
 //! its stale shared-memory resources removed, is restarted (up to `max_restarts`), and its
 //! unfinished jobs go to the other actors. A dead learner is restarted to resume from its last
 //! sealed checkpoint, or stops the set, as configured.
+//!
+//! With a `[bridge]` section the coordinator also starts the hub bridge, and actors on other
+//! hosts (`gentrack join`, ids after the local ones) take part: they train and are assigned jobs
+//! while their heartbeats arrive, and an actor silent for [`REMOTE_SILENCE`] counts as dead (its
+//! jobs are reassigned; its own host restarts it).
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -15,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use gentrack_proto::{
     Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, Label,
-    LearnerStatus, MAX_LABEL, PROTOCOL_VERSION, Phase, Role,
+    LearnerStatus, PROTOCOL_VERSION, Phase, Role,
 };
 use gentrack_transport::{Ports, liveness};
 use serde_json::json;
@@ -54,6 +59,9 @@ pub struct RunSummary {
     pub lost_batches: u64,
     pub actor_restarts: BTreeMap<u32, u32>,
     pub learner_restarts: u32,
+    pub bridge_restarts: u32,
+    /// Actors that joined from other hosts, by id.
+    pub remote_actors: std::collections::BTreeSet<u32>,
     pub jobs_reassigned: u32,
     pub dead_nodes_cleaned: usize,
     /// Environment steps each actor reported collecting, and the learner received from it.
@@ -87,6 +95,47 @@ struct PendingEvaluation {
 /// Unfinished jobs are published again after this long: a job sent to an actor in the moment it
 /// restarted reaches no subscriber, and actors answer a job they already ran from their record.
 const JOB_RESEND: Duration = Duration::from_secs(5);
+/// A remote actor whose heartbeats (4 Hz) stop for this long is taken for dead.
+pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
+
+/// The actors jobs may go to: the live local ones, then the remote ones heard from lately.
+fn assignable(live: &[bool], remote: &BTreeMap<u32, (Instant, bool)>) -> Vec<u32> {
+    let local = (0..live.len() as u32).filter(|a| live[*a as usize]);
+    local
+        .chain(remote.iter().filter(|(_, (_, a))| *a).map(|(id, _)| *id))
+        .collect()
+}
+
+/// Gives the unfinished jobs of actor `from` to the next of `alive` (round the ring of ids);
+/// returns how many moved.
+fn reassign(
+    pe: &mut PendingEvaluation,
+    from: u32,
+    alive: &[u32],
+    publish: &dyn Fn(&PendingEvaluation, u64, u32) -> Result<(), NodeError>,
+) -> Result<u32, NodeError> {
+    let orphans: Vec<u64> = pe
+        .assigned
+        .iter()
+        .filter(|(job, a)| **a == from && !pe.results.contains_key(*job))
+        .map(|(job, _)| *job)
+        .collect();
+    let others: Vec<u32> = alive.iter().copied().filter(|a| *a != from).collect();
+    let mut moved = 0;
+    for job in orphans {
+        let to = others
+            .iter()
+            .copied()
+            .find(|a| *a > from)
+            .or_else(|| others.first().copied())
+            .unwrap_or(from);
+        pe.assigned.insert(job, to);
+        pe.reassigned += 1;
+        moved += 1;
+        publish(pe, job, to)?;
+    }
+    Ok(moved)
+}
 
 /// The coordinator of one set.
 pub struct Coordinator {
@@ -179,6 +228,11 @@ impl Coordinator {
         for id in 0..self.actors as u32 {
             sup.start(Role::Actor, id, 0)?;
         }
+        if self.config.bridge.is_some() {
+            sup.start(Role::Bridge, 0, 0)?;
+        }
+        // Remote actors by id: when each was last heard, and whether it counts as alive.
+        let mut remote: BTreeMap<u32, (Instant, bool)> = BTreeMap::new();
         let mut incarnation: HashMap<(Role, u32), u32> = HashMap::new();
         let mut live: Vec<bool> = vec![true; self.actors];
         let mut status = LearnerStatus::default();
@@ -212,7 +266,8 @@ impl Coordinator {
                 round: pe.round,
                 frames: *frames as u32,
                 fps: *fps,
-                case: Label::<MAX_LABEL>::new("case id", case)?,
+                case: Label::new("case id", case)?,
+                ..Default::default()
             };
             debug_assert_eq!(payload.len(), frames * JOB_FRAME);
             sample
@@ -246,6 +301,13 @@ impl Coordinator {
                             }
                         }
                     }
+                    Role::Bridge => {
+                        eprintln!("coordinator: the hub bridge ended ({exit:?})");
+                        if self.summary.bridge_restarts < self.config.actors.max_restarts as u32 {
+                            self.summary.bridge_restarts += 1;
+                            sup.start(Role::Bridge, 0, self.summary.bridge_restarts)?;
+                        }
+                    }
                     _ => {}
                 }
             }
@@ -261,6 +323,19 @@ impl Coordinator {
                     }
                 }
                 last_clean = Instant::now();
+            }
+            for (id, (seen, alive)) in remote.iter_mut() {
+                if *alive && seen.elapsed() > REMOTE_SILENCE {
+                    *alive = false;
+                    eprintln!(
+                        "coordinator: remote actor {id} silent for {REMOTE_SILENCE:?}; its jobs go to others"
+                    );
+                    if let Some(pe) = &mut pending {
+                        let alive_now = assignable(&live, &BTreeMap::new());
+                        self.summary.jobs_reassigned +=
+                            reassign(pe, *id, &alive_now, &publish_job)?;
+                    }
+                }
             }
             for (id, exit) in dead_actors {
                 let Some(slot) = live.get_mut(id as usize) else {
@@ -285,22 +360,8 @@ impl Coordinator {
                 }
                 // Its unfinished jobs go to the next live actor.
                 if let Some(pe) = &mut pending {
-                    let orphans: Vec<u64> = pe
-                        .assigned
-                        .iter()
-                        .filter(|(job, a)| **a == id && !pe.results.contains_key(*job))
-                        .map(|(job, _)| *job)
-                        .collect();
-                    for job in orphans {
-                        let to = (0..self.actors as u32)
-                            .map(|k| (id + 1 + k) % self.actors as u32)
-                            .find(|a| live[*a as usize])
-                            .unwrap_or(id);
-                        pe.assigned.insert(job, to);
-                        pe.reassigned += 1;
-                        self.summary.jobs_reassigned += 1;
-                        publish_job(pe, job, to)?;
-                    }
+                    let alive_now = assignable(&live, &remote);
+                    self.summary.jobs_reassigned += reassign(pe, id, &alive_now, &publish_job)?;
                 }
             }
             if !live.iter().any(|l| *l) {
@@ -313,6 +374,13 @@ impl Coordinator {
             for b in gentrack_transport::drain(&heartbeats)? {
                 if b.role == Role::Actor as u32 {
                     self.summary.collected_steps.insert(b.id, b.env_steps);
+                    if b.id as usize >= self.actors && (b.id as usize) < gentrack_proto::MAX_ACTORS
+                    {
+                        if self.summary.remote_actors.insert(b.id) {
+                            eprintln!("coordinator: remote actor {} joined", b.id);
+                        }
+                        remote.insert(b.id, (Instant::now(), true));
+                    }
                 }
             }
             // The schedule: evaluate sealed versions as the learner passes them, and at the end.
@@ -341,9 +409,7 @@ impl Coordinator {
                         reassigned: 0,
                         sent: Instant::now(),
                     };
-                    let alive: Vec<u32> = (0..self.actors as u32)
-                        .filter(|a| live[*a as usize])
-                        .collect();
+                    let alive = assignable(&live, &remote);
                     for (k, c) in cases.iter().enumerate() {
                         job_id += 1;
                         pe.cases.insert(job_id, c.clone());
@@ -418,6 +484,7 @@ impl Coordinator {
                     completion: pe.results.values().map(|r| r.completion).sum::<f64>()
                         / pe.cases.len().max(1) as f64,
                     reassigned: pe.reassigned,
+                    ..Default::default()
                 };
                 evaluations.send_copy(eval).map_err(|e| send_err(&e))?;
                 self.summary.evaluations.push(json!({
@@ -493,7 +560,11 @@ impl Coordinator {
         self.summary.env_steps = status.env_steps;
         self.summary.dropped_stale_batches = status.dropped_stale;
         self.summary.lost_batches = status.lost_batches;
-        for a in 0..self.actors {
+        for a in 0..self
+            .actors
+            .max(status.actors as usize)
+            .min(gentrack_proto::MAX_ACTORS)
+        {
             self.summary
                 .received_steps
                 .insert(a as u32, status.received_steps[a]);

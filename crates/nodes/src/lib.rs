@@ -8,6 +8,7 @@
 //! - [`coordinator`]: the schedule (tracker training, periodic frozen evaluation), the judge's
 //!   version, explicit job assignment, and supervision of the other processes (a dead actor is
 //!   cleaned up, restarted and its jobs reassigned);
+//! - [`join`]: actors on another host joining the set through a spoke bridge;
 //! - [`monitor`]: attaches to a running set, shows it, detaches without a trace;
 //! - [`config`]: the one config file every process reads.
 //!
@@ -17,6 +18,7 @@ pub mod actor;
 pub mod bench;
 pub mod config;
 pub mod coordinator;
+pub mod join;
 pub mod learner;
 pub mod monitor;
 pub mod supervisor;

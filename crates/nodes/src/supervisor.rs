@@ -22,6 +22,7 @@ pub fn binary_name(role: Role) -> &'static str {
         Role::Coordinator => "gentrack-coordinator",
         Role::GeneratorLearner => "gentrack-generator-learner",
         Role::Monitor => "gentrack-monitor",
+        Role::Bridge => "gentrack-bridge",
     }
 }
 
@@ -47,6 +48,8 @@ pub struct Processes {
     pub config_path: PathBuf,
     pub log_dir: PathBuf,
     pub pin: bool,
+    /// Arguments a role's processes get after `--config`, `--id` and `--incarnation`.
+    pub extra_args: std::collections::HashMap<Role, Vec<String>>,
     exe: PathBuf,
     children: Vec<(Role, u32, Child)>,
 }
@@ -59,10 +62,14 @@ impl Processes {
         for role in [Role::Actor, Role::TrackerLearner] {
             find_binary(&exe, role)?;
         }
+        if config.bridge.is_some() {
+            find_binary(&exe, Role::Bridge)?;
+        }
         Ok(Processes {
             config_path: config.path.clone(),
             log_dir,
             pin: config.actors.pin,
+            extra_args: Default::default(),
             exe,
             children: Vec::new(),
         })
@@ -96,6 +103,7 @@ impl Supervisor for Processes {
                 "--incarnation",
                 &incarnation.to_string(),
             ])
+            .args(self.extra_args.get(&role).into_iter().flatten())
             .stdin(Stdio::null())
             .stdout(file)
             .stderr(err);

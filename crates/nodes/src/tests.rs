@@ -87,6 +87,14 @@ fn a_config_is_refused_naming_the_key() {
             "tracker.pool",
         ),
         (text.replace("count = 2", "count = 65"), "actors.count"),
+        (
+            format!("{text}\n[bridge]\nlisten = \"udp/0.0.0.0:7447\"\n"),
+            "bridge.listen",
+        ),
+        (
+            format!("{text}\n[bridge]\nlisten = \"tcp/0.0.0.0:7447\"\nport = 1\n"),
+            "port",
+        ),
     ];
     for (k, (bad, key)) in cases.iter().enumerate() {
         let path = dir.path().join(format!("bad{k}.toml"));

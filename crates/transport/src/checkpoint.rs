@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use gentrack_proto::{Checkpoint, CheckpointKind, Label, MAX_PATH, PROTOCOL_VERSION};
+use gentrack_proto::{Checkpoint, CheckpointKind, Label, PROTOCOL_VERSION};
 use sha2::{Digest, Sha256};
 
 #[derive(Debug, thiserror::Error)]
@@ -58,7 +58,8 @@ fn announcement(
         version,
         bytes: bytes as u64,
         sha256,
-        path: Label::<MAX_PATH>::new("checkpoint path", &path.to_string_lossy())?,
+        pad: 0,
+        path: Label::new("checkpoint path", &path.to_string_lossy())?,
     })
 }
 
@@ -123,6 +124,13 @@ impl CheckpointStore {
             });
         }
         announcement(kind, version, &path, bytes.len(), digest)
+    }
+
+    /// Removes a version's file and its seal (a missing one is no error: it is gone either way).
+    pub fn remove(&self, kind: CheckpointKind, version: u64) {
+        let path = self.path(kind, version);
+        let _ = std::fs::remove_file(Self::sidecar(&path));
+        let _ = std::fs::remove_file(path);
     }
 
     /// The newest sealed checkpoint of a kind whose file still matches its sidecar: where a

@@ -130,6 +130,6 @@ fn this_process_nodes_are_listed_alive_under_their_roles() {
         ]
     );
     assert!(liveness::clean_dead(&set).unwrap().is_empty());
-    let label = Label::<8>::new("x", "ok").unwrap();
+    let label = Label::new("x", "ok").unwrap();
     assert_eq!(label.as_str(), "ok");
 }
