@@ -130,9 +130,6 @@ struct Link {
 
 impl Link {
     fn open(spec: &BridgeSpec) -> Result<Link, BridgeError> {
-        for e in &spec.endpoints {
-            gentrack_proto::check_endpoint(e)?;
-        }
         let mut config = zenoh::Config::default();
         let endpoints = serde_json::to_string(&spec.endpoints).expect("strings serialise");
         let set = |c: &mut zenoh::Config, key: &str, value: &str| {
@@ -305,6 +302,9 @@ impl std::fmt::Debug for Bridge {
 
 impl Bridge {
     pub fn new(spec: &BridgeSpec) -> Result<Bridge, BridgeError> {
+        for e in &spec.endpoints {
+            gentrack_proto::check_endpoint(e)?;
+        }
         let store = CheckpointStore::new(&spec.checkpoint_dir)?;
         Ok(Bridge {
             ports: Ports::new(&spec.set, Role::Bridge, spec.id)?,
