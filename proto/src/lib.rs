@@ -343,7 +343,7 @@ pub struct JobHeader {
     pub case: Label,
 }
 
-/// Numbers per frame of a job's reference.
+/// Numbers per frame of a job's reference (the generated pool's rows too: `gentrack-genpool`).
 pub const JOB_FRAME: usize = 3 + 4 + 29;
 
 /// An execution's outcome: the paper's per-case metrics, from the actor that ran it.

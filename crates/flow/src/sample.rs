@@ -127,7 +127,7 @@ impl Padding {
     }
 
     /// Valid elements per clip, as `[B]`, for `dim` numbers a frame.
-    fn counts(&self, dim: usize) -> Result<Tensor> {
+    pub fn counts(&self, dim: usize) -> Result<Tensor> {
         let c: Vec<f32> = self.lengths.iter().map(|&l| (l * dim) as f32).collect();
         Ok(Tensor::from_vec(c, self.batch(), self.mask.device())?)
     }

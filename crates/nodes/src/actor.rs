@@ -1,6 +1,7 @@
 //! The rollout actor: a batch of simulated G1s that collects PPO segments with the tracker the
 //! learner last announced and streams them as transition batches, and runs the execution jobs
-//! assigned to it with the frozen tracker version each job names.
+//! assigned to it with the frozen tracker version each job names, returning the per-case metrics
+//! and the execution score's terms (`gentrack-execscore`).
 //!
 //! Flow control: an actor keeps at most [`TRANSITION_WINDOW`] batches that the learner has not
 //! consumed yet (the learner's status says how many it consumed from each actor), so a slow or
@@ -15,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, Tracker};
+use gentrack_execscore::ExecScore;
 use gentrack_motion::Clip;
 use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
 use gentrack_ppo::{Ppo, PpoConfig};
@@ -25,7 +27,6 @@ use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_tracking::{Pool, Reference, TrackingEnv};
 use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
 
@@ -116,6 +117,9 @@ pub fn layout(config: &SetConfig) -> gentrack_proto::TransitionLayout {
     }
 }
 
+// A job carries a reference in the generated pool's row layout.
+const _: () = assert!(gentrack_genpool::FRAME == JOB_FRAME);
+
 /// A job's reference back as a clip.
 pub fn job_clip(header: &JobHeader, payload: &[f32]) -> Result<Clip, NodeError> {
     let frames = header.frames as usize;
@@ -126,37 +130,12 @@ pub fn job_clip(header: &JobHeader, payload: &[f32]) -> Result<Clip, NodeError> 
             payload.len()
         )));
     }
-    let mut clip = Clip {
-        fps: header.fps,
-        root_pos: Vec::with_capacity(frames),
-        root_rot: Vec::with_capacity(frames),
-        joints: Vec::with_capacity(frames),
-        scene: Vec::new(),
-    };
-    for row in payload.chunks(JOB_FRAME) {
-        let f = |i: usize| f64::from(row[i]);
-        clip.root_pos.push(Vector3::new(f(0), f(1), f(2)));
-        clip.root_rot
-            .push(UnitQuaternion::from_quaternion(Quaternion::new(
-                f(3),
-                f(4),
-                f(5),
-                f(6),
-            )));
-        clip.joints.push(std::array::from_fn(|j| f(7 + j)));
-    }
-    Ok(clip)
+    Ok(gentrack_genpool::clip_of(payload, header.fps))
 }
 
 /// A clip as a job's payload rows.
 pub fn clip_payload(clip: &Clip) -> Vec<f32> {
-    let mut out = Vec::with_capacity(clip.frames() * JOB_FRAME);
-    for t in 0..clip.frames() {
-        let (p, q) = (clip.root_pos[t], clip.root_rot[t].quaternion());
-        out.extend([p.x, p.y, p.z, q.w, q.i, q.j, q.k].map(|v| v as f32));
-        out.extend(clip.joints[t].iter().map(|&v| v as f32));
-    }
-    out
+    gentrack_genpool::rows(clip)
 }
 
 /// Loads a tracker checkpoint after checking the bytes against their announcement.
@@ -254,7 +233,7 @@ impl Actor {
             case: header.case,
             ..Default::default()
         };
-        let outcome = (|| -> Result<gentrack_eval::CaseResult, NodeError> {
+        let outcome = (|| -> Result<(gentrack_eval::CaseResult, ExecScore), NodeError> {
             let clip = job_clip(header, payload)?;
             let v = header.tracker_version;
             if !self.frozen.contains_key(&v) {
@@ -275,16 +254,13 @@ impl Actor {
                 id: header.case.as_str().to_owned(),
                 clip,
             };
-            Ok(gentrack_eval::rollout(
-                engine.as_mut(),
-                &self.model,
-                &kin,
-                tracker,
-                &case,
-            )?)
+            let r = gentrack_eval::rollout(engine.as_mut(), &self.model, &kin, tracker, &case)?;
+            let score = ExecScore::new(&r.reference, &r.execution, r.metrics.first_fall_frame)
+                .map_err(|e| NodeError::Job(format!("job {}: {e}", header.job)))?;
+            Ok((r, score))
         })();
         match outcome {
-            Ok(r) => {
+            Ok((r, score)) => {
                 let m = &r.metrics;
                 result.status = 0;
                 result.frames = m.frames as u32;
@@ -295,6 +271,11 @@ impl Actor {
                 result.mpjve_mps = m.mpjve_mps();
                 result.root_vel_err_mps = m.root_vel_err_mps();
                 result.joint_error_rad = r.joint_error_rad;
+                result.max_joint_error_rad = score.max_joint_error_rad;
+                result.root_traj_error_m = score.root_traj_error_m;
+                result.root_disp_error_m = score.root_disp_error_m;
+                result.s_exec = score.s_exec;
+                result.fell = u32::from(score.fell);
             }
             Err(e) => eprintln!(
                 "actor {}: job {} ({}): {e}",

@@ -498,6 +498,7 @@ impl Coordinator {
                     "mpjpe_mm": eval.mpjpe_mm,
                     "e_g_mm": eval.e_g_mm,
                     "completion": eval.completion,
+                    "s_exec_mean": pe.results.values().filter(|r| r.status == 0).map(|r| r.s_exec).sum::<f64>() / done.max(1) as f64,
                     "frames": eval.frames,
                     "jobs_reassigned": eval.reassigned,
                     "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),

@@ -173,6 +173,10 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
     for e in &summary.evaluations {
         assert_eq!(e["cases"], 5, "{e}");
         assert_eq!(e["cases_run"], 5, "{e}");
+        // Every result carried its execution score: a barely trained tracker scores far from 0
+        // (each term is bounded, so the mean is at most 1 + 2 + 2 + 1 + 2).
+        let s = e["s_exec_mean"].as_f64().unwrap();
+        assert!(s > 0.0 && s <= 8.0, "{e}");
     }
     // What the learner received is what the actors collected, minus what died with actor 1.
     let received: u64 = summary.received_steps.values().sum();

@@ -325,6 +325,8 @@ fn symmetric(noise: &mut Noise, h: f64) -> f64 {
 /// One robot's episode.
 #[derive(Debug, Clone)]
 struct Slot {
+    /// Whether `reference` indexes the generated pool (else the base pool).
+    generated: bool,
     reference: usize,
     frame: usize,
     bin: usize,
@@ -335,6 +337,8 @@ struct Slot {
 pub struct TrackingEnv {
     engine: Box<dyn Engine>,
     pub pool: Pool,
+    /// The loop's generated references, which the upper half of the robots track.
+    generated: Option<Pool>,
     kin: Kinematics,
     model: Model,
     slots: Vec<Slot>,
@@ -389,6 +393,7 @@ impl TrackingEnv {
         let mut env = TrackingEnv {
             engine,
             pool,
+            generated: None,
             kin: Kinematics::new(model),
             model: model.clone(),
             slots: Vec::with_capacity(n),
@@ -405,6 +410,46 @@ impl TrackingEnv {
             env.slots.push(slot);
         }
         Ok(env)
+    }
+
+    /// Gives the upper half of the robots (`e >= n - n / 2`) the references of `generated` (the
+    /// loop's pool of generated motions), keeping the rest on the base pool, so that every
+    /// segment holds equal numbers of base and generated transitions, whatever the pools' sizes;
+    /// `None` returns every robot to the base pool. Robots whose pool changed start a fresh
+    /// episode from it now (the old indices are meaningless in a new pool).
+    pub fn set_generated(&mut self, generated: Option<Pool>) {
+        if let Some(g) = &generated {
+            assert!(
+                !g.references.is_empty(),
+                "a generated pool needs a reference"
+            );
+        }
+        self.generated = generated;
+        for e in 0..self.slots.len() {
+            if self.slots[e].generated || self.tracks_generated(e) {
+                let fresh = self.start(e);
+                self.slots[e] = fresh;
+            }
+        }
+    }
+
+    /// The generated pool, if the loop has given one.
+    pub fn generated(&self) -> Option<&Pool> {
+        self.generated.as_ref()
+    }
+
+    /// Whether robot `e` draws its references from the generated pool.
+    pub fn tracks_generated(&self, e: usize) -> bool {
+        let n = self.engine.num_envs();
+        self.generated.is_some() && e >= n - n / 2
+    }
+
+    fn reference_of(&self, slot: &Slot) -> &Reference {
+        let pool = match (&self.generated, slot.generated) {
+            (Some(g), true) => g,
+            _ => &self.pool,
+        };
+        &pool.references[slot.reference]
     }
 
     /// The calibration offsets robot `e` runs with.
@@ -437,8 +482,13 @@ impl TrackingEnv {
 
     /// Reference-state initialisation with noise at a sampled start; returns the new episode.
     fn start(&mut self, e: usize) -> Slot {
-        let (bin, r, frame) = self.pool.sample(&mut self.noise);
-        let reference = &self.pool.references[r];
+        let generated = self.tracks_generated(e);
+        let pool = match (&self.generated, generated) {
+            (Some(g), true) => g,
+            _ => &self.pool,
+        };
+        let (bin, r, frame) = pool.sample(&mut self.noise);
+        let reference = &pool.references[r];
         let mut state = RobotState::from_clip(&reference.clip, frame);
         let mut u = |h: f64| symmetric(&mut self.noise, h);
         state.root_pos.x += u(task::RESET_XY_M);
@@ -460,6 +510,7 @@ impl TrackingEnv {
         }
         self.engine.reset(e, &state);
         Slot {
+            generated,
             reference: r,
             frame,
             bin,
@@ -475,7 +526,7 @@ impl TrackingEnv {
             *q -= offset;
         }
         observe(
-            &self.pool.references[slot.reference],
+            self.reference_of(slot),
             slot.frame,
             &slot.last_action,
             &robot,
@@ -488,7 +539,7 @@ impl TrackingEnv {
     /// Rewards (per term) and termination of robot `e` after its step into `slot.frame`.
     fn judge(&self, e: usize, action: &[f32], terms: &mut BTreeMap<String, f64>) -> (f64, bool) {
         let slot = &self.slots[e];
-        let reference = &self.pool.references[slot.reference];
+        let reference = self.reference_of(slot);
         let f = slot.frame.min(reference.frames() - 1);
         let robot = self.engine.robot_state(e);
         let bodies = self.engine.body_states(e);
@@ -617,14 +668,17 @@ impl VecEnv for TrackingEnv {
             let action = &actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS];
             let (reward, fell) = self.judge(e, action, &mut out.terms);
             out.reward[e] = reward as f32;
+            let end = self.slots[e].frame + 1 >= self.reference_of(&self.slots[e]).frames();
             let slot = &mut self.slots[e];
             slot.last_action = std::array::from_fn(|j| action[j].clamp(-ACTION_CLIP, ACTION_CLIP));
-            let end = slot.frame + 1 >= self.pool.references[slot.reference].frames();
             out.terminated[e] = fell;
             out.truncated[e] = end && !fell;
             if fell || end {
                 let bin = slot.bin;
-                self.pool.record(bin, fell);
+                match (&mut self.generated, slot.generated) {
+                    (Some(g), true) => g.record(bin, fell),
+                    _ => self.pool.record(bin, fell),
+                }
                 let fresh = self.start(e);
                 self.slots[e] = fresh;
             }

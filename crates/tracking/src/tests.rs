@@ -320,3 +320,48 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
     assert_eq!(ck.provenance["iterations"], "5");
     assert_eq!(ck.provenance["command"], "test");
 }
+
+#[test]
+fn a_generated_pool_takes_the_upper_half_of_the_robots() {
+    let model = model();
+    let mut e = env(&model, 5, 0.5, 2);
+    // A second reference (a different id, a shorter clip) stands for the generated pool.
+    let short = standing(&model, 0.3);
+    let generated = Pool::new(vec![Reference {
+        id: "generated-0".into(),
+        ..short
+    }]);
+    e.set_generated(Some(generated));
+    // 5 robots: 3 on the base pool, 2 on the generated one, at once and after many resets.
+    let sources = |e: &TrackingEnv| -> Vec<(bool, String)> {
+        e.slots
+            .iter()
+            .map(|s| (s.generated, e.reference_of(s).id.clone()))
+            .collect()
+    };
+    let want: Vec<(bool, String)> = (0..5)
+        .map(|k| {
+            let g = k >= 3;
+            (g, if g { "generated-0" } else { "stand" }.to_owned())
+        })
+        .collect();
+    assert_eq!(sources(&e), want);
+    assert_eq!((0..5).filter(|&k| e.tracks_generated(k)).count(), 2);
+    let zero = vec![0.0f32; 5 * NUM_JOINTS];
+    let mut ends = 0;
+    for _ in 0..60 {
+        let out = e.step(&zero);
+        ends += out
+            .truncated
+            .iter()
+            .chain(&out.terminated)
+            .filter(|x| **x)
+            .count();
+    }
+    assert!(ends >= 5, "episodes must have restarted ({ends})");
+    assert_eq!(sources(&e), want);
+    // Back to the base pool only: every robot starts on it again.
+    e.set_generated(None);
+    assert!(sources(&e).iter().all(|(g, id)| !g && id == "stand"));
+    assert!(e.generated().is_none());
+}

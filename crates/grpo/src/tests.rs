@@ -1,0 +1,187 @@
+use super::*;
+use candle_core::Device;
+use gentrack_flow::{FlowConfig, FrameStats, Generator, SdeConfig, TEXT_DIM};
+
+#[test]
+fn advantages_are_normalised_within_each_group_and_clipped() {
+    // Group 0: rewards 1, 2, 3 (mean 2, population std sqrt(2/3)); group 1 all equal; group 2 one
+    // outlier among 30 (z = sqrt(29) > 5); candidate 5 rejected.
+    let mut rewards = vec![
+        Some(1.0),
+        Some(2.0),
+        Some(3.0),
+        Some(-4.0),
+        Some(-4.0),
+        None,
+    ];
+    let mut groups = vec![0, 0, 0, 1, 1, 1];
+    rewards.push(Some(1.0));
+    groups.push(2);
+    for _ in 0..29 {
+        rewards.push(Some(0.0));
+        groups.push(2);
+    }
+    let a = group_advantages(&rewards, &groups, 5.0);
+    let z = 1.0 / ((2.0f64 / 3.0).sqrt() + 1e-4);
+    assert!(
+        (a.values[0] + z).abs() < 1e-12 && a.values[1] == 0.0,
+        "{a:?}"
+    );
+    assert!((a.values[2] - z).abs() < 1e-12);
+    assert_eq!(&a.values[3..6], &[0.0, 0.0, 0.0]);
+    assert_eq!(a.values[6], 5.0, "clipped");
+    assert!(a.values[7] < 0.0 && a.values[7] > -0.2);
+    assert_eq!((a.groups, a.zero_variance_groups), (3, 1));
+    assert_eq!(a.accepted, rewards.len() - 1);
+    assert!(!a.scored[5] && a.scored[4]);
+    // A group with a single survivor has nothing to compare against.
+    let lone = group_advantages(&[Some(1.0), None], &[0, 0], 5.0);
+    assert_eq!(
+        (lone.values.clone(), lone.zero_variance_groups),
+        (vec![0.0, 0.0], 1)
+    );
+}
+
+#[test]
+fn rehearsal_comes_every_few_iterations() {
+    let c = GrpoConfig::default();
+    let when: Vec<usize> = (0..7).filter(|&i| c.rehearse_now(i)).collect();
+    assert_eq!(when, [2, 4, 6]);
+    let off = GrpoConfig {
+        rehearse_every: 0,
+        ..c
+    };
+    assert!((0..10).all(|i| !off.rehearse_now(i)));
+}
+
+fn tiny() -> FlowConfig {
+    FlowConfig {
+        d_model: 80,
+        layers: 2,
+        heads: 2,
+        ff_mult: 2,
+        patch: 2,
+        max_frames: 32,
+        ..FlowConfig::default()
+    }
+}
+
+/// A generator with small non-zero weights (a fresh one's zero-initialised head gives a zero
+/// velocity), and an independent copy of it as the frozen reference.
+fn generator_and_reference() -> (Generator, FlowModel) {
+    let g = Generator::new(tiny(), FrameStats::identity(), &Device::Cpu, 3).unwrap();
+    for (n, (_, var)) in g.model.vars().iter().enumerate() {
+        let v: Vec<f32> = (0..var.elem_count())
+            .map(|i| 0.15 * ((i * 7919 + n * 104_729) as f32 * 0.618).sin())
+            .collect();
+        var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
+            .unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.safetensors");
+    g.save(&path).unwrap();
+    let reference = Generator::load(&path, &Device::Cpu).unwrap().model;
+    (g, reference)
+}
+
+fn text() -> Vec<f32> {
+    (0..TEXT_DIM).map(|i| (i as f32 * 0.37).cos()).collect()
+}
+
+fn weights(model: &FlowModel) -> Vec<f32> {
+    model
+        .vars()
+        .iter()
+        .flat_map(|(_, v)| {
+            v.as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        })
+        .collect()
+}
+
+/// Mean over stochastic steps of each candidate's per-element log-probability under `model`.
+fn log_probs(sample: &SdeSample, model: &FlowModel) -> Vec<f64> {
+    let counts: Vec<f32> = sample.padding.counts(38).unwrap().to_vec1().unwrap();
+    let steps: Vec<usize> = (0..sample.trajectory.steps.len())
+        .filter(|&k| sample.trajectory.steps[k].stochastic)
+        .collect();
+    let mut out = vec![0.0; counts.len()];
+    for &k in &steps {
+        let lp: Vec<f32> = sample.recompute(model, k).unwrap().1.to_vec1().unwrap();
+        for (o, (l, c)) in out.iter_mut().zip(lp.iter().zip(&counts)) {
+            *o += f64::from(l / c) / steps.len() as f64;
+        }
+    }
+    out
+}
+
+#[test]
+fn an_update_moves_probability_toward_the_better_candidate_and_away_from_g0() {
+    let (g, reference) = generator_and_reference();
+    let sample = g
+        .sample_sde(&vec![text(); 4], &[16; 4], &SdeConfig::default(), 1.0, 11)
+        .unwrap();
+    let before = log_probs(&sample, &g.model);
+    let a = group_advantages(&[Some(1.0), Some(-1.0), Some(0.0), None], &[0; 4], 5.0);
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let mut grpo = FlowGrpo::new(GrpoConfig::default(), reference);
+    let stats = grpo.update(&mut trainer, &sample, &a).unwrap();
+    assert_eq!((stats.replays, grpo.iterations, trainer.steps()), (4, 1, 4));
+    // The recorded log-probabilities were the sampling model's: the first replay starts at
+    // ratio 1, the later ones have moved.
+    assert!(stats.ratio_movement > 0.0 && stats.kl > 0.0, "{stats:?}");
+    assert!((0.0..=1.0).contains(&stats.clip_fraction));
+    let after = log_probs(&sample, &trainer.generator().model);
+    let delta: Vec<f64> = before.iter().zip(&after).map(|(b, a)| a - b).collect();
+    assert!(
+        delta[0] > delta[1],
+        "the better candidate must gain against the worse: {delta:?}"
+    );
+}
+
+#[test]
+fn without_a_reward_signal_or_an_anchor_nothing_moves() {
+    let (g, reference) = generator_and_reference();
+    let sample = g
+        .sample_sde(&vec![text(); 3], &[12; 3], &SdeConfig::default(), 1.0, 5)
+        .unwrap();
+    // Equal rewards: every advantage is zero; with the KL off the gradient is zero.
+    let a = group_advantages(&[Some(-2.0), Some(-2.0), Some(-2.0)], &[0; 3], 5.0);
+    assert_eq!(a.zero_variance_groups, 1);
+    let before = weights(&g.model);
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let config = GrpoConfig {
+        kl_weight: 0.0,
+        ..GrpoConfig::default()
+    };
+    let mut grpo = FlowGrpo::new(config, reference);
+    grpo.update(&mut trainer, &sample, &a).unwrap();
+    assert_eq!(weights(&trainer.generator().model), before);
+    // The wrong number of advantages is refused.
+    let short = group_advantages(&[Some(1.0)], &[0], 5.0);
+    assert!(grpo.update(&mut trainer, &sample, &short).is_err());
+}
+
+#[test]
+fn rehearsal_lowers_the_flow_matching_loss_on_its_pairs() {
+    let (g, reference) = generator_and_reference();
+    let batch: Vec<FlowExample> = (0..4)
+        .map(|b| FlowExample {
+            frames: (0..12)
+                .map(|t| std::array::from_fn(|k| ((t * 3 + k + b) as f32 * 0.2).sin()))
+                .collect(),
+            text: text(),
+        })
+        .collect();
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let mut grpo = FlowGrpo::new(GrpoConfig::default(), reference);
+    let first = grpo.rehearse(&mut trainer, &batch, 1).unwrap();
+    for _ in 0..20 {
+        grpo.rehearse(&mut trainer, &batch, 1).unwrap();
+    }
+    let last = grpo.rehearse(&mut trainer, &batch, 1).unwrap();
+    assert!(last < first, "{first} -> {last}");
+}
