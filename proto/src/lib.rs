@@ -380,12 +380,41 @@ pub struct ExecResult {
     pub case: Label,
 }
 
-/// Which network a checkpoint holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What a sealed, announced file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
 pub enum CheckpointKind {
+    /// A tracker policy (version: the learner's update count).
     Tracker = 1,
+    /// A generator (version: the round whose update made it).
     Generator = 2,
+    /// The loop's cumulative generated pool (version: the round that last grew it).
+    Pool = 3,
+    /// A round's structurally valid candidates, to be executed (version: the round).
+    Candidates = 4,
+}
+
+impl CheckpointKind {
+    pub const ALL: [CheckpointKind; 4] = [
+        CheckpointKind::Tracker,
+        CheckpointKind::Generator,
+        CheckpointKind::Pool,
+        CheckpointKind::Candidates,
+    ];
+
+    /// The file-name stem: `<name>-vNNNNNN.safetensors`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CheckpointKind::Tracker => "tracker",
+            CheckpointKind::Generator => "generator",
+            CheckpointKind::Pool => "pool",
+            CheckpointKind::Candidates => "candidates",
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<CheckpointKind> {
+        CheckpointKind::ALL.into_iter().find(|k| *k as u32 == code)
+    }
 }
 
 /// A checkpoint was written (atomically: write, fsync, rename) and may be loaded: its path,

@@ -25,6 +25,12 @@ fn set_names_are_checked_and_node_names_read_back() {
         assert_eq!(Role::from_name(role.name()), Some(role));
     }
     assert_eq!(Role::from_code(0), None);
+    for kind in CheckpointKind::ALL {
+        assert_eq!(CheckpointKind::from_code(kind as u32), Some(kind));
+    }
+    let names: std::collections::HashSet<_> =
+        CheckpointKind::ALL.iter().map(|k| k.name()).collect();
+    assert_eq!(names.len(), CheckpointKind::ALL.len());
 }
 
 #[test]

@@ -10,18 +10,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use gentrack_corpus::Item;
 use gentrack_plot::{Chart, Series};
 use gentrack_rng::Noise;
-use gentrack_text::{EmbeddingCache, SentenceEncoder};
 
 /// Embeds `texts` once, through the corpus folder's cache.
 pub(crate) fn embed_captions(corpus_dir: &Path, texts: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
-    let encoder = SentenceEncoder::load()?;
-    let mut cache = EmbeddingCache::open(
-        &corpus_dir.join("embeddings.safetensors"),
-        encoder.model_hash(),
-    )?;
-    let out = cache.embed(&encoder, texts)?;
-    cache.save()?;
-    Ok(out)
+    Ok(gentrack_text::embed_cached(
+        &corpus_dir.join(gentrack_corpus::EMBEDDINGS),
+        texts,
+    )?)
 }
 
 /// The caption embeddings of a list of items: item `k` owns rows `first[k]..first[k + 1]`.

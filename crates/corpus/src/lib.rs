@@ -107,6 +107,9 @@ pub struct Item {
     pub frames: usize,
 }
 
+/// The caption-embedding cache in a corpus folder (`gentrack_text::embed_cached`).
+pub const EMBEDDINGS: &str = "embeddings.safetensors";
+
 /// How a corpus is built.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CorpusConfig {

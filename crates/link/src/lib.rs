@@ -272,9 +272,7 @@ fn publish<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy>(
 }
 
 fn kind_of(code: u32) -> Option<CheckpointKind> {
-    [CheckpointKind::Tracker, CheckpointKind::Generator]
-        .into_iter()
-        .find(|k| *k as u32 == code)
+    CheckpointKind::from_code(code)
 }
 
 /// One bridge process's work.

@@ -21,7 +21,8 @@ use gentrack_motion::Clip;
 use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
 use gentrack_ppo::{Ppo, PpoConfig};
 use gentrack_proto::{
-    CheckpointKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION, Role,
+    CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION,
+    Phase, Role,
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
@@ -169,6 +170,8 @@ pub struct Actor {
     model: Model,
     store: CheckpointStore,
     version: Option<u64>,
+    /// The generated pool's version the upper half of the robots track (the loop's).
+    pool_version: Option<u64>,
     /// Frozen judges by version, loaded once each.
     frozen: HashMap<u64, Tracker>,
     done_jobs: HashMap<u64, ExecResult>,
@@ -200,6 +203,7 @@ impl Actor {
             model,
             store: CheckpointStore::new(&config.checkpoint_dir())?,
             version: None,
+            pool_version: None,
             frozen: HashMap::new(),
             done_jobs: HashMap::new(),
             summary: ActorSummary::default(),
@@ -217,6 +221,26 @@ impl Actor {
         }
         self.version = Some(announcement.version);
         self.summary.policy_versions_loaded += 1;
+        Ok(())
+    }
+
+    /// Gives the generated pool of an announcement to the upper half of the robots.
+    fn load_pool(&mut self, announcement: &gentrack_proto::Checkpoint) -> Result<(), NodeError> {
+        let bytes = checkpoint::verified_bytes(announcement)?;
+        let pool = gentrack_genpool::GeneratedPool::from_bytes(&bytes)
+            .map_err(|e| NodeError::Job(format!("{}: {e}", announcement.path.as_str())))?;
+        if !pool.is_empty() {
+            let kin = Kinematics::new(&self.model);
+            let control_hz = 1.0 / SimConfig::default().control_dt();
+            let references = pool
+                .entries
+                .iter()
+                .zip(&pool.motions)
+                .map(|(e, m)| Reference::new(&e.id, m, control_hz, &kin))
+                .collect();
+            self.env.set_generated(Some(Pool::new(references)));
+        }
+        self.pool_version = Some(announcement.version);
         Ok(())
     }
 
@@ -304,23 +328,41 @@ impl Actor {
         let mut last_beat = Instant::now() - heartbeat_every();
         let (mut busy, mut window_start, mut steps_at_beat) =
             (Duration::ZERO, Instant::now(), 0u64);
-        loop {
+        // The coordinator's phase: training segments are collected only in TrackerTraining.
+        let mut phase: Option<u32> = None;
+        'run: loop {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if gentrack_transport::shutdown_requested(&events)? {
-                break;
+            for e in gentrack_transport::drain(&events)? {
+                if e.kind == EventKind::Shutdown as u32 {
+                    break 'run;
+                }
+                if e.kind == EventKind::Phase as u32 {
+                    phase = Some(e.phase);
+                }
             }
-            let newest = gentrack_transport::drain(&checkpoints)?
-                .into_iter()
-                .filter(|c| c.kind == CheckpointKind::Tracker as u32)
-                .max_by_key(|c| c.version);
-            if let Some(c) = newest
+            let announced = gentrack_transport::drain(&checkpoints)?;
+            let newest = |kind: CheckpointKind| {
+                announced
+                    .iter()
+                    .filter(|c| c.kind == kind as u32)
+                    .max_by_key(|c| c.version)
+                    .copied()
+            };
+            if let Some(c) = newest(CheckpointKind::Tracker)
                 && self.version.is_none_or(|v| c.version > v)
                 && let Err(e) = self.load_policy(&c)
             {
                 self.summary.refused_checkpoints += 1;
                 eprintln!("actor {}: tracker v{}: {e}", self.id, c.version);
+            }
+            if let Some(c) = newest(CheckpointKind::Pool)
+                && self.pool_version.is_none_or(|v| c.version > v)
+                && let Err(e) = self.load_pool(&c)
+            {
+                self.summary.refused_checkpoints += 1;
+                eprintln!("actor {}: generated pool v{}: {e}", self.id, c.version);
             }
             if let Some(status) = gentrack_transport::latest(&learner)? {
                 if status.instance != instance {
@@ -357,6 +399,7 @@ impl Actor {
             let in_flight = self.summary.batches.saturating_sub(consumed.max(baseline));
             if let (Some(ppo), Some(version)) = (&mut self.ppo, self.version)
                 && instance != 0
+                && phase == Some(Phase::TrackerTraining as u32)
                 && (in_flight as usize) < TRANSITION_WINDOW
             {
                 let seg = ppo.collect_segment(&mut self.env, true, true)?;

@@ -158,6 +158,97 @@ impl Default for EvaluationSection {
     }
 }
 
+/// Which networks the loop updates (the update-direction ablation; SPEC.md section 8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Updates {
+    None,
+    Tracker,
+    Generator,
+    Both,
+}
+
+impl Updates {
+    pub fn tracker(self) -> bool {
+        matches!(self, Updates::Tracker | Updates::Both)
+    }
+    pub fn generator(self) -> bool {
+        matches!(self, Updates::Generator | Updates::Both)
+    }
+}
+
+/// The generator's reward (the feedback ablation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Reward {
+    /// `-S_exec` (SPEC.md section 5): GenTrack.
+    Exec,
+    /// 1 for an execution that did not fall, else 0.
+    Success,
+    /// No execution reward: every advantage is zero, only the anchors act.
+    None,
+}
+
+/// The co-training loop (SPEC.md section 8): with this section the set runs rounds of sampling,
+/// frozen execution, generator update and tracker update instead of tracker training alone.
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopSection {
+    pub rounds: u32,
+    /// Training prompts a round samples (`K` candidates each).
+    pub prompts_per_round: usize,
+    pub candidates: usize,
+    /// Length of every candidate (s).
+    #[serde(default = "default_seconds")]
+    pub seconds: f64,
+    /// Classifier-free guidance of the SDE sampler.
+    #[serde(default = "default_guidance")]
+    pub guidance: f64,
+    /// G_0: where the generator starts, and the KL anchor.
+    pub generator: PathBuf,
+    /// The corpus: training prompts and the rehearsal pairs.
+    pub corpus: PathBuf,
+    /// Tracker environment steps trained per round (when the tracker updates).
+    pub tracker_env_steps_per_round: usize,
+    /// Held-out prompts executed at every round boundary (frozen validation of the generator).
+    #[serde(default = "default_validation")]
+    pub validation_prompts: usize,
+    #[serde(default = "default_rehearsal_batch")]
+    pub rehearsal_batch: usize,
+    #[serde(default = "default_generator_lr")]
+    pub learning_rate: f64,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_updates")]
+    pub updates: Updates,
+    #[serde(default = "default_reward")]
+    pub reward: Reward,
+    #[serde(default)]
+    pub grpo: gentrack_grpo::GrpoConfig,
+}
+
+fn default_seconds() -> f64 {
+    4.0
+}
+fn default_guidance() -> f64 {
+    gentrack_flow::DEFAULT_GUIDANCE
+}
+fn default_validation() -> usize {
+    8
+}
+fn default_rehearsal_batch() -> usize {
+    16
+}
+fn default_generator_lr() -> f64 {
+    1e-5
+}
+fn default_updates() -> Updates {
+    Updates::Both
+}
+fn default_reward() -> Reward {
+    Reward::Exec
+}
+
 /// Actors on other hosts: the coordinator starts a hub bridge listening here (see
 /// `gentrack-bridge`), and `gentrack join` on another host connects to it.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
@@ -177,6 +268,8 @@ pub struct SetConfig {
     pub evaluation: EvaluationSection,
     #[serde(default)]
     pub bridge: Option<BridgeSection>,
+    #[serde(default, rename = "loop")]
+    pub cotrain: Option<LoopSection>,
     /// The file it was read from; relative paths in it are relative to the working directory.
     #[serde(skip)]
     pub path: PathBuf,
@@ -287,11 +380,103 @@ impl SetConfig {
                 ),
             ));
         }
+        if let Some(l) = &self.cotrain {
+            self.check_loop(l)?;
+        }
         if let Some(bridge) = &self.bridge {
             gentrack_proto::check_endpoint(&bridge.listen)
                 .map_err(|e| self.key("bridge.listen", e.to_string()))?;
         }
         Ok(())
+    }
+
+    fn check_loop(&self, l: &LoopSection) -> Result<(), ConfigError> {
+        let positive = [
+            ("loop.rounds", l.rounds as usize),
+            ("loop.prompts_per_round", l.prompts_per_round),
+            ("loop.candidates", l.candidates),
+            ("loop.rehearsal_batch", l.rehearsal_batch),
+        ];
+        for (key, v) in positive {
+            if v == 0 {
+                return Err(self.key(key, "must be positive"));
+            }
+        }
+        if l.candidates < 2 {
+            return Err(self.key(
+                "loop.candidates",
+                "a group needs at least 2 candidates to compare",
+            ));
+        }
+        let frames = (l.seconds * gentrack_flow::FPS).round();
+        if !(l.seconds.is_finite() && frames >= 8.0) {
+            return Err(self.key("loop.seconds", "must be at least 8 frames long"));
+        }
+        if !(l.guidance.is_finite() && l.guidance >= 1.0) {
+            return Err(self.key("loop.guidance", "must be at least 1 (1: no guidance)"));
+        }
+        if !(l.learning_rate.is_finite() && l.learning_rate > 0.0) {
+            return Err(self.key("loop.learning_rate", "must be a positive number"));
+        }
+        if l.updates.tracker() && l.tracker_env_steps_per_round < self.tracker.batch_env_steps {
+            return Err(self.key(
+                "loop.tracker_env_steps_per_round",
+                format!(
+                    "{} is less than one update ({} = tracker.batch_env_steps)",
+                    l.tracker_env_steps_per_round, self.tracker.batch_env_steps
+                ),
+            ));
+        }
+        let trained = if l.updates.tracker() {
+            l.rounds as usize * l.tracker_env_steps_per_round
+        } else {
+            self.tracker.batch_env_steps
+        };
+        if l.updates.tracker() && self.tracker.budget_env_steps != trained {
+            return Err(self.key(
+                "tracker.budget_env_steps",
+                format!(
+                    "{} where the loop trains {} rounds x {} = {trained} (budgets are matched: set it to {trained})",
+                    self.tracker.budget_env_steps, l.rounds, l.tracker_env_steps_per_round
+                ),
+            ));
+        }
+        if !l.generator.is_file() {
+            return Err(self.key(
+                "loop.generator",
+                format!("{} does not exist", l.generator.display()),
+            ));
+        }
+        if !l.corpus.join("index.json").is_file() {
+            return Err(self.key(
+                "loop.corpus",
+                format!(
+                    "{} holds no corpus (build it with `gentrack corpus build`)",
+                    l.corpus.display()
+                ),
+            ));
+        }
+        let g = &l.grpo;
+        if g.replays == 0 {
+            return Err(self.key("loop.grpo.replays", "must be positive"));
+        }
+        if !(g.clip_range > 0.0 && g.clip_range < 1.0) {
+            return Err(self.key("loop.grpo.clip_range", "must be in (0, 1)"));
+        }
+        if !(g.kl_weight >= 0.0 && g.rehearsal_weight >= 0.0 && g.advantage_clip > 0.0) {
+            return Err(self.key(
+                "loop.grpo",
+                "kl_weight and rehearsal_weight must be >= 0, advantage_clip > 0",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Frames of every loop candidate.
+    pub fn loop_frames(&self) -> Option<usize> {
+        self.cotrain
+            .as_ref()
+            .map(|l| (l.seconds * gentrack_flow::FPS).round() as usize)
     }
 
     /// Actors to run: the configured count, or one per core.

@@ -19,8 +19,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use gentrack_proto::{
-    Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, Label,
-    LearnerStatus, PROTOCOL_VERSION, Phase, Role,
+    CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader,
+    Label, LearnerStatus, PROTOCOL_VERSION, Phase, Role,
 };
 use gentrack_transport::{Ports, liveness};
 use serde_json::json;
@@ -68,6 +68,9 @@ pub struct RunSummary {
     pub collected_steps: BTreeMap<u32, u64>,
     pub received_steps: BTreeMap<u32, u64>,
     pub evaluations: Vec<serde_json::Value>,
+    /// The loop's rounds (also `rounds.jsonl`).
+    pub rounds: Vec<serde_json::Value>,
+    pub generator_restarts: u32,
     pub wall_s: f64,
     pub stopped_by: String,
 }
@@ -81,7 +84,17 @@ struct JobCase {
     fps: f64,
 }
 
+/// What a set of jobs is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Purpose {
+    /// Frozen evaluation of a tracker version over the held-out split.
+    Evaluation,
+    /// A loop round's candidates (and validation samples), executed by the round's judge.
+    Candidates,
+}
+
 struct PendingEvaluation {
+    purpose: Purpose,
     version: u64,
     round: u32,
     cases: BTreeMap<u64, JobCase>,
@@ -97,6 +110,91 @@ struct PendingEvaluation {
 const JOB_RESEND: Duration = Duration::from_secs(5);
 /// A remote actor whose heartbeats (4 Hz) stop for this long is taken for dead.
 pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
+
+/// Where a loop round is (SPEC.md section 8).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Step {
+    /// The generator-learner samples; waiting for its sealed candidates.
+    Sampling,
+    /// The judge executes the candidates.
+    Execution,
+    /// The generator-learner updates; waiting for its sealed pool.
+    GeneratorUpdate,
+    /// Actors train the tracker (half base, half generated references) up to `target` steps.
+    TrackerTraining { target: u64 },
+    /// Frozen validation of the exported tracker.
+    Validation,
+}
+
+impl Step {
+    fn phase(self) -> Phase {
+        match self {
+            Step::Sampling => Phase::Sampling,
+            Step::Execution => Phase::Execution,
+            Step::GeneratorUpdate => Phase::GeneratorUpdate,
+            Step::TrackerTraining { .. } => Phase::TrackerTraining,
+            Step::Validation => Phase::Evaluation,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Step::Sampling => "sampling",
+            Step::Execution => "execution",
+            Step::GeneratorUpdate => "generator_update",
+            Step::TrackerTraining { .. } => "tracker_update",
+            Step::Validation => "validation",
+        }
+    }
+}
+
+/// A loop round in progress.
+struct RoundState {
+    round: u32,
+    step: Step,
+    /// The frozen judge of this round (the tracker exported at the end of the last).
+    judge: u64,
+    /// The tracker this round exports.
+    export: u64,
+    step_started: Instant,
+    record: serde_json::Value,
+}
+
+impl RoundState {
+    fn new(round: u32, judge: u64) -> RoundState {
+        RoundState {
+            round,
+            step: Step::Sampling,
+            judge,
+            export: judge,
+            step_started: Instant::now(),
+            record: json!({ "round": round, "judge_tracker_version": judge, "phase_s": {} }),
+        }
+    }
+
+    /// Ends the current step: its wall time goes to the record.
+    fn finish_step(&mut self) {
+        self.record["phase_s"][self.step.name()] = json!(self.step_started.elapsed().as_secs_f64());
+    }
+
+    /// Ends the current step and begins `next`.
+    fn advance(&mut self, next: Step) {
+        self.finish_step();
+        eprintln!(
+            "coordinator: round {} {} -> {}",
+            self.round,
+            self.step.name(),
+            next.name()
+        );
+        self.step = next;
+        self.step_started = Instant::now();
+    }
+}
+
+/// The rounds a run finished, one JSON line each (`rounds.jsonl`).
+fn rounds_path(config: &SetConfig) -> std::path::PathBuf {
+    config.set.run_dir.join("rounds.jsonl")
+}
 
 /// The actors jobs may go to: the live local ones, then the remote ones heard from lately.
 fn assignable(live: &[bool], remote: &BTreeMap<u32, (Instant, bool)>) -> Vec<u32> {
@@ -218,8 +316,36 @@ impl Coordinator {
         let learner = self.ports.learner_subscriber()?;
         let results = self.ports.result_subscriber()?;
         let evaluations = self.ports.evaluation_publisher()?;
+        let checkpoints = self.ports.checkpoint_subscriber()?;
         let cases = self.evaluation_cases()?;
-        let max_len = cases.iter().map(|c| c.payload.len()).max().unwrap_or(1);
+        let loop_frames = self.config.loop_frames().unwrap_or(0) * JOB_FRAME;
+        let max_len = cases
+            .iter()
+            .map(|c| c.payload.len())
+            .max()
+            .unwrap_or(1)
+            .max(loop_frames);
+        let cotrain = self.config.cotrain.clone();
+        // A resumed loop continues after the last round it recorded.
+        let done_rounds: Vec<serde_json::Value> =
+            std::fs::read_to_string(rounds_path(&self.config))
+                .map(|t| {
+                    t.lines()
+                        .filter_map(|l| serde_json::from_str(l).ok())
+                        .collect()
+                })
+                .unwrap_or_default();
+        self.summary.rounds = done_rounds.clone();
+        let mut rs: Option<RoundState> = None;
+        let mut next_round: Option<(u32, Option<u64>)> = cotrain.as_ref().map(|_| {
+            let last = done_rounds.last();
+            (
+                last.and_then(|r| r["round"].as_u64())
+                    .map_or(1, |r| r as u32 + 1),
+                last.and_then(|r| r["export_tracker_version"].as_u64()),
+            )
+        });
+        let mut announced: HashMap<u32, gentrack_proto::Checkpoint> = HashMap::new();
         let jobs = self.ports.job_publisher(max_len)?;
         let send_err =
             |e: &dyn std::fmt::Debug| NodeError::Job(format!("coordinator publish: {e:?}"));
@@ -230,6 +356,9 @@ impl Coordinator {
         }
         if self.config.bridge.is_some() {
             sup.start(Role::Bridge, 0, 0)?;
+        }
+        if cotrain.is_some() {
+            sup.start(Role::GeneratorLearner, 0, 0)?;
         }
         // Remote actors by id: when each was last heard, and whether it counts as alive.
         let mut remote: BTreeMap<u32, (Instant, bool)> = BTreeMap::new();
@@ -301,6 +430,20 @@ impl Coordinator {
                             }
                         }
                     }
+                    Role::GeneratorLearner if exit == Exit::Failed => {
+                        eprintln!(
+                            "coordinator: the generator-learner failed; it resumes from its last round"
+                        );
+                        if self.summary.generator_restarts >= self.config.actors.max_restarts as u32
+                        {
+                            self.summary.stopped_by = "generator-learner exit".into();
+                        } else {
+                            self.summary.generator_restarts += 1;
+                            self.summary.dead_nodes_cleaned +=
+                                liveness::clean_dead(&self.ports.set)?.len();
+                            sup.start(Role::GeneratorLearner, 0, self.summary.generator_restarts)?;
+                        }
+                    }
                     Role::Bridge => {
                         eprintln!("coordinator: the hub bridge ended ({exit:?})");
                         if self.summary.bridge_restarts < self.config.actors.max_restarts as u32 {
@@ -313,6 +456,9 @@ impl Coordinator {
             }
             if self.summary.stopped_by == "learner exit" {
                 break "learner exit".to_owned();
+            }
+            if self.summary.stopped_by == "generator-learner exit" {
+                break "generator-learner exit".to_owned();
             }
             if last_clean.elapsed() >= Duration::from_secs(1) {
                 // Nodes whose process died without the supervisor noticing (another host's).
@@ -383,9 +529,132 @@ impl Coordinator {
                     }
                 }
             }
-            // The schedule: evaluate sealed versions as the learner passes them, and at the end.
+            for c in gentrack_transport::drain(&checkpoints)? {
+                let newer = announced.get(&c.kind).is_none_or(|a| c.version > a.version);
+                if newer {
+                    announced.insert(c.kind, c);
+                }
+            }
+            // The loop's schedule: one round after another, each through its steps.
+            if let Some(lp) = &cotrain {
+                if rs.is_none()
+                    && let Some((round, export)) = next_round
+                    && status.instance != 0
+                {
+                    if round > lp.rounds {
+                        break "rounds".to_owned();
+                    }
+                    // Round 1 is judged by the tracker the learner started from (T_0).
+                    let judge = export.unwrap_or(status.policy_version);
+                    rs = Some(RoundState::new(round, judge));
+                    next_round = None;
+                    eprintln!("coordinator: round {round} begins, judged by tracker v{judge}");
+                }
+                let mut start: Option<(Purpose, u64, Vec<JobCase>)> = None;
+                if let Some(r) = &mut rs {
+                    match r.step {
+                        Step::Sampling => {
+                            if let Some(c) = announced.get(&(CheckpointKind::Candidates as u32))
+                                && c.version == u64::from(r.round)
+                                && pending.is_none()
+                            {
+                                let bytes = gentrack_transport::checkpoint::verified_bytes(c)?;
+                                let pool = gentrack_genpool::GeneratedPool::from_bytes(&bytes)
+                                    .map_err(|e| {
+                                        NodeError::Job(format!("{}: {e}", c.path.as_str()))
+                                    })?;
+                                let jobs: Vec<JobCase> = pool
+                                    .entries
+                                    .iter()
+                                    .zip(&pool.motions)
+                                    .map(|(e, m)| JobCase {
+                                        id: e.id.clone(),
+                                        payload: gentrack_genpool::rows(m),
+                                        frames: m.frames(),
+                                        fps: m.fps,
+                                    })
+                                    .collect();
+                                r.record["candidates_executed"] = json!(jobs.len());
+                                start = Some((Purpose::Candidates, r.judge, jobs));
+                                r.advance(Step::Execution);
+                            }
+                        }
+                        Step::Execution => {}
+                        Step::GeneratorUpdate => {
+                            if announced
+                                .get(&(CheckpointKind::Pool as u32))
+                                .is_some_and(|c| c.version == u64::from(r.round))
+                            {
+                                // Cumulative targets: what a phase change lets actors collect
+                                // past one round's target comes off the next round's.
+                                let next = if lp.updates.tracker() {
+                                    Step::TrackerTraining {
+                                        target: u64::from(r.round)
+                                            * lp.tracker_env_steps_per_round as u64,
+                                    }
+                                } else {
+                                    Step::Validation
+                                };
+                                if next == Step::Validation {
+                                    start = Some((Purpose::Evaluation, r.export, cases.clone()));
+                                }
+                                r.advance(next);
+                            }
+                        }
+                        Step::TrackerTraining { target } => {
+                            if status.env_steps >= target {
+                                r.export = status.policy_version;
+                                r.record["tracker_env_steps"] = json!(status.env_steps);
+                                start = Some((Purpose::Evaluation, r.export, cases.clone()));
+                                r.advance(Step::Validation);
+                            }
+                        }
+                        Step::Validation => {}
+                    }
+                }
+                if let Some((purpose, version, jobs)) = start {
+                    let round_no = rs.as_ref().map_or(round, |r| r.round);
+                    let mut pe = PendingEvaluation {
+                        purpose,
+                        version,
+                        round: round_no,
+                        cases: BTreeMap::new(),
+                        assigned: HashMap::new(),
+                        results: BTreeMap::new(),
+                        reassigned: 0,
+                        sent: Instant::now(),
+                    };
+                    let alive = assignable(&live, &remote);
+                    for (k, c) in jobs.into_iter().enumerate() {
+                        job_id += 1;
+                        pe.cases.insert(job_id, c);
+                        pe.assigned.insert(job_id, alive[k % alive.len()]);
+                    }
+                    for (job, actor) in pe.assigned.clone() {
+                        publish_job(&pe, job, actor)?;
+                    }
+                    sequence += 1;
+                    events
+                        .send_copy(Event {
+                            protocol: PROTOCOL_VERSION,
+                            kind: EventKind::Judge as u32,
+                            round: round_no,
+                            phase: if purpose == Purpose::Evaluation {
+                                Phase::Evaluation
+                            } else {
+                                Phase::Execution
+                            } as u32,
+                            value: version,
+                            sequence,
+                        })
+                        .map_err(|e| send_err(&e))?;
+                    pending = Some(pe);
+                }
+            }
+            // The tracker-only schedule: evaluate sealed versions as the learner passes them, and
+            // at the end.
             let trained_out = status.env_steps >= budget;
-            if pending.is_none() {
+            if cotrain.is_none() && pending.is_none() {
                 let version = if status.policy_version >= next_eval {
                     let v = next_eval;
                     next_eval = next_eval.saturating_add(every);
@@ -401,6 +670,7 @@ impl Coordinator {
                     last_evaluated = Some(version);
                     round += 1;
                     let mut pe = PendingEvaluation {
+                        purpose: Purpose::Evaluation,
                         version,
                         round,
                         cases: BTreeMap::new(),
@@ -455,6 +725,18 @@ impl Coordinator {
             }
             if let Some(pe) = &pending
                 && pe.results.len() == pe.cases.len()
+                && pe.purpose == Purpose::Candidates
+            {
+                let pe = pending.take().expect("checked");
+                let run: Vec<&ExecResult> = pe.results.values().filter(|r| r.status == 0).collect();
+                if let Some(r) = &mut rs {
+                    r.record["candidates_run"] = json!(run.len());
+                    r.record["jobs_reassigned"] = json!(pe.reassigned);
+                    r.advance(Step::GeneratorUpdate);
+                }
+            }
+            if let Some(pe) = &pending
+                && pe.results.len() == pe.cases.len()
             {
                 let pe = pending.take().expect("checked");
                 let done = pe.results.values().filter(|r| r.status == 0).count();
@@ -503,25 +785,49 @@ impl Coordinator {
                     "jobs_reassigned": eval.reassigned,
                     "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
                 }));
+                if let Some(mut r) = rs.take() {
+                    r.finish_step();
+                    r.record["export_tracker_version"] = json!(r.export);
+                    r.record["tracker_evaluation"] =
+                        self.summary.evaluations.last().cloned().unwrap_or_default();
+                    r.record["wall_s"] = json!(
+                        r.record["phase_s"]
+                            .as_object()
+                            .map_or(0.0, |m| m.values().filter_map(|v| v.as_f64()).sum::<f64>())
+                    );
+                    self.summary.rounds.push(r.record.clone());
+                    let path = rounds_path(&self.config);
+                    let lines: String = self
+                        .summary
+                        .rounds
+                        .iter()
+                        .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
+                        .collect();
+                    gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))?;
+                    next_round = Some((r.round + 1, Some(r.export)));
+                }
                 self.write_summary()?;
             }
-            if trained_out && final_done && pending.is_none() {
+            if cotrain.is_none() && trained_out && final_done && pending.is_none() {
                 break "budget".to_owned();
             }
             if last_beat.elapsed() >= heartbeat_every() {
                 sequence += 1;
-                let phase = if pending.is_some() {
-                    Phase::Evaluation
-                } else {
-                    Phase::TrackerTraining
+                // Tracker-only sets train through their evaluations; a loop round is in one
+                // phase at a time (actors collect only in TrackerTraining). The Sampling phase
+                // names the round's judge.
+                let (phase, phase_round, value) = match (&cotrain, &rs) {
+                    (None, _) => (Phase::TrackerTraining, round, status.policy_version),
+                    (Some(_), Some(r)) => (r.step.phase(), r.round, r.judge),
+                    (Some(_), None) => (Phase::Done, 0, status.policy_version),
                 };
                 events
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
                         kind: EventKind::Phase as u32,
-                        round,
+                        round: phase_round,
                         phase: phase as u32,
-                        value: status.policy_version,
+                        value,
                         sequence,
                     })
                     .map_err(|e| send_err(&e))?;

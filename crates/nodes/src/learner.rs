@@ -38,6 +38,8 @@ pub struct TrackerLearner {
     announcement: gentrack_proto::Checkpoint,
     last_sequence: [u64; MAX_ACTORS],
     history: Vec<Value>,
+    /// Versions the coordinator made judges (frozen evaluations, round exports): never pruned.
+    judges: std::collections::HashSet<u64>,
     started: Instant,
 }
 
@@ -123,6 +125,7 @@ impl TrackerLearner {
             announcement: Default::default(),
             last_sequence: [0; MAX_ACTORS],
             history,
+            judges: Default::default(),
             started: Instant::now(),
         };
         learner.announcement = match resumed {
@@ -171,7 +174,7 @@ impl TrackerLearner {
             return;
         }
         let old = newest - KEEP_RECENT;
-        if old == 0 || (every > 0 && old.is_multiple_of(every)) {
+        if old == 0 || (every > 0 && old.is_multiple_of(every)) || self.judges.contains(&old) {
             return;
         }
         let path = self.store.path(CheckpointKind::Tracker, old);
@@ -243,7 +246,14 @@ impl TrackerLearner {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
-            if gentrack_transport::shutdown_requested(&events)? {
+            let mut shutdown = false;
+            for e in gentrack_transport::drain(&events)? {
+                shutdown |= e.kind == gentrack_proto::EventKind::Shutdown as u32;
+                if e.kind == gentrack_proto::EventKind::Judge as u32 {
+                    self.judges.insert(e.value);
+                }
+            }
+            if shutdown {
                 break;
             }
             let clock = Instant::now();

@@ -5,6 +5,8 @@
 //!   execution jobs with a named frozen tracker;
 //! - [`learner`]: the tracker-learner, PPO on the streamed segments with a bounded, measured
 //!   policy lag, publishing sealed checkpoints;
+//! - [`generator_learner`]: the loop's generator branch: candidates, FlowGRPO, the generated
+//!   pool;
 //! - [`coordinator`]: the schedule (tracker training, periodic frozen evaluation), the judge's
 //!   version, explicit job assignment, and supervision of the other processes (a dead actor is
 //!   cleaned up, restarted and its jobs reassigned);
@@ -18,6 +20,7 @@ pub mod actor;
 pub mod bench;
 pub mod config;
 pub mod coordinator;
+pub mod generator_learner;
 pub mod join;
 pub mod learner;
 pub mod monitor;

@@ -65,6 +65,9 @@ impl Processes {
         if config.bridge.is_some() {
             find_binary(&exe, Role::Bridge)?;
         }
+        if config.cotrain.is_some() {
+            find_binary(&exe, Role::GeneratorLearner)?;
+        }
         Ok(Processes {
             config_path: config.path.clone(),
             log_dir,
@@ -202,6 +205,8 @@ impl Supervisor for Threads {
                     .and_then(|mut a| a.run(&f).map(|_| ())),
                 Role::TrackerLearner => crate::learner::TrackerLearner::new(&config)
                     .and_then(|mut l| l.run(&f).map(|_| ())),
+                Role::GeneratorLearner => crate::generator_learner::GeneratorLearner::new(&config)
+                    .and_then(|mut g| g.run(&f)),
                 other => Err(NodeError::Supervision(format!(
                     "cannot run a {} as a thread",
                     other.name()

@@ -26,6 +26,16 @@ fn damaged(path: &Path, reason: impl std::fmt::Display) -> TextError {
     }
 }
 
+/// Embeds `texts` with the registry encoder through the cache file at `path` (created if
+/// missing, saved after): what every corpus consumer calls, so a corpus is encoded once.
+pub fn embed_cached(path: &Path, texts: &[&str]) -> Result<Vec<Embedding>> {
+    let encoder = SentenceEncoder::load()?;
+    let mut cache = EmbeddingCache::open(path, encoder.model_hash())?;
+    let out = cache.embed(&encoder, texts)?;
+    cache.save()?;
+    Ok(out)
+}
+
 impl EmbeddingCache {
     /// The cache at `path` for the model whose weights hash to `model_sha256`; empty when the
     /// file does not exist or belongs to another model.

@@ -38,13 +38,6 @@ pub fn hex(digest: &[u8; 32]) -> String {
     digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-fn kind_name(kind: CheckpointKind) -> &'static str {
-    match kind {
-        CheckpointKind::Tracker => "tracker",
-        CheckpointKind::Generator => "generator",
-    }
-}
-
 fn announcement(
     kind: CheckpointKind,
     version: u64,
@@ -80,7 +73,7 @@ impl CheckpointStore {
     /// Where version `version` of a kind lives.
     pub fn path(&self, kind: CheckpointKind, version: u64) -> PathBuf {
         self.dir
-            .join(format!("{}-v{version:06}.safetensors", kind_name(kind)))
+            .join(format!("{}-v{version:06}.safetensors", kind.name()))
     }
 
     fn sidecar(path: &Path) -> PathBuf {
@@ -136,7 +129,7 @@ impl CheckpointStore {
     /// The newest sealed checkpoint of a kind whose file still matches its sidecar: where a
     /// restarted learner resumes.
     pub fn latest(&self, kind: CheckpointKind) -> Result<Option<Checkpoint>, CheckpointError> {
-        let prefix = format!("{}-v", kind_name(kind));
+        let prefix = format!("{}-v", kind.name());
         let mut versions: Vec<u64> = std::fs::read_dir(&self.dir)
             .map_err(io(&self.dir))?
             .filter_map(|e| e.ok())

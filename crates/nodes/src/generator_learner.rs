@@ -1,0 +1,587 @@
+//! The generator-learner: the generator branch of the loop (SPEC.md sections 7 and 8).
+//!
+//! Each round, on the coordinator's `Sampling` phase (which names the frozen judge), it samples
+//! `K` candidates for each of `P` training prompts with the FlowGRPO SDE (keeping every step:
+//! samples, means, stds, log-probabilities; the seed is a function of the run's seed and the
+//! round, so a restarted learner draws the same candidates), drops only the structurally invalid
+//! ones (`gentrack_motion::validity`, reasons counted), adds one deterministic ODE sample for each
+//! of a few held-out prompts (frozen validation of the generator), and seals the survivors as the
+//! round's candidates file. The coordinator turns them into execution jobs for the judge; their
+//! results (S_exec and its terms) come back on the `results` service. On the `GeneratorUpdate`
+//! phase it turns the rewards into group advantages and runs the FlowGRPO update (4 replays, KL
+//! to G_0) and, every `rehearse_every` rounds, the rehearsal update on the corpus's pairs; then
+//! it seals the generator of the round and the grown generated pool (every valid training
+//! candidate of every round so far) and announces both. One line per round goes to
+//! `generator.metrics.jsonl`.
+//!
+//! Resuming: the newest sealed generator in the run says which round was finished last; the
+//! generator resumes from it with its optimiser moments, the pool from the same round's file.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use gentrack_flow::{FlowExample, FlowTrainer, Frame, Generator, SampleOptions, SdeConfig};
+use gentrack_genpool::{GeneratedPool, PoolEntry};
+use gentrack_grpo::{FlowGrpo, group_advantages};
+use gentrack_motion::validity::{ValidityConfig, check_motion38};
+use gentrack_motion::{Clip, rep38};
+use gentrack_proto::{
+    CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Phase, Role,
+};
+use gentrack_rng::Noise;
+use gentrack_robot::{Kinematics, Model};
+use gentrack_transport::{CheckpointStore, Ports};
+use serde_json::{Value, json};
+
+use crate::config::{LoopSection, Reward};
+use crate::{NodeError, SetConfig, heartbeat_every, io};
+
+/// The prefix of the held-out validation candidates' ids.
+pub const VALIDATION: &str = "val";
+
+fn flow(e: gentrack_flow::FlowError) -> NodeError {
+    NodeError::Job(format!("generator: {e}"))
+}
+
+fn grpo(e: gentrack_grpo::GrpoError) -> NodeError {
+    NodeError::Job(format!("FlowGRPO: {e}"))
+}
+
+/// A round's sampled candidates, kept until its update.
+struct RoundWork {
+    round: u32,
+    judge: u64,
+    sample: gentrack_flow::SdeSample,
+    /// Per SDE row: its id and whether it passed the structural check.
+    ids: Vec<String>,
+    valid: Vec<bool>,
+    prompts: Vec<usize>,
+    clips: Vec<Option<Clip>>,
+    rejected: BTreeMap<String, usize>,
+    validation: Vec<String>,
+    results: HashMap<String, ExecResult>,
+    sampling_s: f64,
+}
+
+/// The generator-learner process's state.
+pub struct GeneratorLearner {
+    config: SetConfig,
+    lp: LoopSection,
+    ports: Ports,
+    store: CheckpointStore,
+    trainer: FlowTrainer,
+    grpo: FlowGrpo,
+    kin: Kinematics,
+    validity: ValidityConfig,
+    /// Training prompts (every caption of every training item) and their embeddings.
+    prompts: Vec<String>,
+    prompt_text: Vec<Vec<f32>>,
+    validation: Vec<String>,
+    validation_text: Vec<Vec<f32>>,
+    /// Rehearsal pairs: normalised frames and the item's caption rows in `prompt_text`.
+    rehearsal: Vec<(Vec<Frame>, Vec<usize>)>,
+    pool: GeneratedPool,
+    /// The newest sealed file of each kind this learner writes, as announced.
+    announced: BTreeMap<u32, gentrack_proto::Checkpoint>,
+    /// The last round whose update finished.
+    pub round_done: u32,
+    history: Vec<Value>,
+    started: Instant,
+}
+
+impl std::fmt::Debug for GeneratorLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GeneratorLearner")
+            .field("round_done", &self.round_done)
+            .finish_non_exhaustive()
+    }
+}
+
+fn metrics_path(config: &SetConfig) -> PathBuf {
+    config.set.run_dir.join("generator.metrics.jsonl")
+}
+
+impl GeneratorLearner {
+    pub fn new(config: &SetConfig) -> Result<GeneratorLearner, NodeError> {
+        let lp = config
+            .cotrain
+            .clone()
+            .ok_or_else(|| NodeError::Supervision("the config has no [loop] section".into()))?;
+        let store = CheckpointStore::new(&config.checkpoint_dir())?;
+        let device = gentrack_policy::candle_device();
+        let reference = Generator::load(&lp.generator, &device).map_err(flow)?;
+        let resumed = store.latest(CheckpointKind::Generator)?;
+        let (trainer, round_done) = match &resumed {
+            Some(c) => (
+                FlowTrainer::resume(std::path::Path::new(c.path.as_str()), &device)
+                    .map_err(flow)?,
+                c.version as u32,
+            ),
+            None => (
+                FlowTrainer::new(
+                    Generator::load(&lp.generator, &device).map_err(flow)?,
+                    lp.learning_rate,
+                    lp.seed,
+                )
+                .map_err(flow)?,
+                0,
+            ),
+        };
+        let pool = match store.latest(CheckpointKind::Pool)? {
+            Some(p) if p.version as u32 == round_done => {
+                GeneratedPool::from_bytes(&gentrack_transport::checkpoint::verified_bytes(&p)?)
+                    .map_err(|e| NodeError::Job(format!("{}: {e}", p.path.as_str())))?
+            }
+            _ => GeneratedPool::default(),
+        };
+        let corpus = gentrack_corpus::Corpus::load(&lp.corpus)
+            .map_err(|e| NodeError::Job(format!("{}: {e}", lp.corpus.display())))?;
+        let train: Vec<&gentrack_corpus::Item> =
+            corpus.items_of(gentrack_corpus::Role::Train).collect();
+        if train.is_empty() {
+            return Err(NodeError::Job(format!(
+                "{}: the corpus has no training items",
+                lp.corpus.display()
+            )));
+        }
+        let mut prompts = Vec::new();
+        let mut rehearsal = Vec::new();
+        let max_frames = trainer.generator().config().max_frames;
+        for item in &train {
+            let rows: Vec<usize> = (prompts.len()..prompts.len() + item.captions.len()).collect();
+            prompts.extend(item.captions.iter().cloned());
+            let mut m = corpus.motion(item);
+            m.data.truncate(max_frames);
+            rehearsal.push((trainer.generator().stats.normalize(&m), rows));
+        }
+        let validation: Vec<String> = corpus
+            .suite(lp.seed)
+            .into_iter()
+            .take(lp.validation_prompts)
+            .collect();
+        let cache = lp.corpus.join(gentrack_corpus::EMBEDDINGS);
+        let all: Vec<&str> = prompts
+            .iter()
+            .chain(&validation)
+            .map(String::as_str)
+            .collect();
+        let mut text = gentrack_text::embed_cached(&cache, &all)
+            .map_err(|e| NodeError::Job(format!("embedding prompts: {e}")))?;
+        let validation_text = text.split_off(prompts.len());
+        let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference.model);
+        grpo.iterations = round_done as usize;
+        let history = std::fs::read_to_string(metrics_path(config))
+            .map(|t| {
+                t.lines()
+                    .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+                    .filter(|v| {
+                        v["round"]
+                            .as_u64()
+                            .is_some_and(|r| r <= u64::from(round_done))
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let model = Model::load_g1()?;
+        let mut announced = BTreeMap::new();
+        for kind in [CheckpointKind::Pool, CheckpointKind::Generator] {
+            if let Some(c) = store.latest(kind)?
+                && c.version as u32 == round_done
+            {
+                announced.insert(kind as u32, c);
+            }
+        }
+        Ok(GeneratorLearner {
+            config: config.clone(),
+            lp,
+            ports: Ports::new(&config.set_name(), Role::GeneratorLearner, 0)?,
+            store,
+            trainer,
+            grpo,
+            kin: Kinematics::new(&model),
+            validity: ValidityConfig::default(),
+            prompts,
+            prompt_text: text,
+            validation,
+            validation_text,
+            rehearsal,
+            pool,
+            announced,
+            round_done,
+            history,
+            started: Instant::now(),
+        })
+    }
+
+    /// The `P` prompt rows of round `round`: distinct, drawn from the run's seed and the round.
+    fn round_prompts(&self, round: u32) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.prompts.len()).collect();
+        Noise::fork(self.lp.seed ^ 0x9A4D, u64::from(round)).shuffle(&mut order);
+        order.truncate(self.lp.prompts_per_round.min(order.len()));
+        order
+    }
+
+    fn decode(&self, motion: &gentrack_motion::Motion38) -> Result<Clip, Vec<String>> {
+        let reasons = check_motion38(motion, &self.kin, &self.validity);
+        if !reasons.is_empty() {
+            return Err(reasons
+                .iter()
+                .map(|r| {
+                    format!("{r:?}")
+                        .split([' ', '{', '('])
+                        .next()
+                        .unwrap_or("invalid")
+                        .to_owned()
+                })
+                .collect());
+        }
+        rep38::decode(motion).map_err(|e| vec![format!("decode: {e}")])
+    }
+
+    /// Samples round `round`'s candidates and seals them (`candidates-v<round>`).
+    fn sample(&mut self, round: u32, judge: u64) -> Result<RoundWork, NodeError> {
+        let clock = Instant::now();
+        let frames = self.config.loop_frames().expect("a loop config");
+        let chosen = self.round_prompts(round);
+        let k = self.lp.candidates;
+        let rows: Vec<usize> = chosen
+            .iter()
+            .flat_map(|&p| std::iter::repeat_n(p, k))
+            .collect();
+        let texts: Vec<&[f32]> = rows
+            .iter()
+            .map(|&p| self.prompt_text[p].as_slice())
+            .collect();
+        let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x5DE, round as usize);
+        let g = self.trainer.generator();
+        let sample = g
+            .sample_sde(
+                &texts,
+                &vec![frames; rows.len()],
+                &SdeConfig::default(),
+                self.lp.guidance,
+                seed,
+            )
+            .map_err(flow)?;
+        let mut candidates = GeneratedPool::default();
+        let (mut ids, mut valid, mut clips) = (Vec::new(), Vec::new(), Vec::new());
+        let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+        for (b, motion) in sample.motions.iter().enumerate() {
+            let (p, c) = (b / k, b % k);
+            let id = format!("r{round}-p{p}-k{c}");
+            match self.decode(motion) {
+                Ok(clip) => {
+                    candidates
+                        .push(
+                            PoolEntry {
+                                id: id.clone(),
+                                prompt: self.prompts[rows[b]].clone(),
+                                round,
+                                candidate: c as u32,
+                                fps: clip.fps,
+                                frames: clip.frames(),
+                                s_exec: None,
+                            },
+                            clip.clone(),
+                        )
+                        .map_err(NodeError::Job)?;
+                    valid.push(true);
+                    clips.push(Some(clip));
+                }
+                Err(reasons) => {
+                    for r in reasons {
+                        *rejected.entry(r).or_insert(0) += 1;
+                    }
+                    valid.push(false);
+                    clips.push(None);
+                }
+            }
+            ids.push(id);
+        }
+        // Frozen validation: one deterministic sample per held-out prompt, the same seed each
+        // round, so rounds differ only by the generator.
+        let mut validation = Vec::new();
+        if !self.validation.is_empty() {
+            let texts: Vec<&[f32]> = self.validation_text.iter().map(Vec::as_slice).collect();
+            let options = SampleOptions {
+                guidance: self.lp.guidance,
+                seed: self.lp.seed ^ 0x7A1,
+                ..SampleOptions::default()
+            };
+            let motions = g
+                .sample(&texts, &vec![frames; texts.len()], &options)
+                .map_err(flow)?;
+            for (j, m) in motions.iter().enumerate() {
+                let id = format!("{VALIDATION}-r{round}-{j}");
+                if let Ok(clip) = self.decode(m) {
+                    candidates
+                        .push(
+                            PoolEntry {
+                                id: id.clone(),
+                                prompt: self.validation[j].clone(),
+                                round,
+                                candidate: 0,
+                                fps: clip.fps,
+                                frames: clip.frames(),
+                                s_exec: None,
+                            },
+                            clip,
+                        )
+                        .map_err(NodeError::Job)?;
+                    validation.push(id);
+                }
+            }
+        }
+        let path = self
+            .store
+            .path(CheckpointKind::Candidates, u64::from(round));
+        candidates
+            .save(&path)
+            .map_err(|e| NodeError::Job(e.to_string()))?;
+        Ok(RoundWork {
+            round,
+            judge,
+            sample,
+            ids,
+            valid,
+            prompts: rows,
+            clips,
+            rejected,
+            validation,
+            results: HashMap::new(),
+            sampling_s: clock.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn reward(&self, r: &ExecResult) -> f64 {
+        match self.lp.reward {
+            Reward::Exec => -r.s_exec,
+            Reward::Success => f64::from(u8::from(r.fell == 0)),
+            Reward::None => 0.0,
+        }
+    }
+
+    /// The round's update: FlowGRPO, the rehearsal when due, the sealed generator and pool.
+    fn update(&mut self, work: RoundWork) -> Result<(), NodeError> {
+        let clock = Instant::now();
+        let rewards: Vec<Option<f64>> = (0..work.ids.len())
+            .map(|b| {
+                let r = work.results.get(&work.ids[b])?;
+                (work.valid[b] && r.status == 0).then(|| self.reward(r))
+            })
+            .collect();
+        let groups: Vec<usize> = (0..work.ids.len())
+            .map(|b| b / self.lp.candidates)
+            .collect();
+        let adv = group_advantages(&rewards, &groups, self.lp.grpo.advantage_clip);
+        let mut record = json!({
+            "round": work.round,
+            "judge_tracker_version": work.judge,
+            "candidates": work.ids.len(),
+            "accepted": work.valid.iter().filter(|v| **v).count(),
+            "rejected": work.valid.iter().filter(|v| !**v).count(),
+            "rejected_reasons": work.rejected,
+            "scored": adv.accepted,
+            "reward_mean": adv.reward_mean,
+            "reward_var": adv.reward_var,
+            "zero_variance_group_share": adv.zero_variance_groups as f64 / adv.groups.max(1) as f64,
+            "sampling_s": work.sampling_s,
+        });
+        let scored: Vec<&ExecResult> = work
+            .ids
+            .iter()
+            .zip(&work.valid)
+            .filter(|(_, v)| **v)
+            .filter_map(|(id, _)| work.results.get(id))
+            .filter(|r| r.status == 0)
+            .collect();
+        let n = scored.len().max(1) as f64;
+        record["s_exec_mean"] = json!(scored.iter().map(|r| r.s_exec).sum::<f64>() / n);
+        record["succ_percent"] =
+            json!(100.0 * scored.iter().filter(|r| r.fell == 0).count() as f64 / n);
+        let val: Vec<&ExecResult> = work
+            .validation
+            .iter()
+            .filter_map(|id| work.results.get(id))
+            .filter(|r| r.status == 0)
+            .collect();
+        if !val.is_empty() {
+            let n = val.len() as f64;
+            record["validation"] = json!({
+                "prompts": self.validation.len(),
+                "valid": work.validation.len(),
+                "succ_percent": 100.0 * val.iter().filter(|r| r.fell == 0).count() as f64 / n,
+                "s_exec_mean": val.iter().map(|r| r.s_exec).sum::<f64>() / n,
+                "e_joint_rad": val.iter().map(|r| r.joint_error_rad).sum::<f64>() / n,
+                "e_g_mm": val.iter().map(|r| r.e_g_mm).sum::<f64>() / n,
+            });
+        }
+        if self.lp.updates.generator() {
+            let stats = self
+                .grpo
+                .update(&mut self.trainer, &work.sample, &adv)
+                .map_err(grpo)?;
+            record["grpo"] = serde_json::to_value(&stats).expect("stats serialise");
+            if self.lp.grpo.rehearse_now(work.round as usize) {
+                let mut noise = Noise::fork(self.lp.seed ^ 0x4E4, u64::from(work.round));
+                let batch: Vec<FlowExample> = (0..self.lp.rehearsal_batch)
+                    .map(|_| {
+                        let (frames, rows) = &self.rehearsal[noise.below(self.rehearsal.len())];
+                        FlowExample {
+                            frames: frames.clone(),
+                            text: self.prompt_text[rows[noise.below(rows.len())]].clone(),
+                        }
+                    })
+                    .collect();
+                let seed =
+                    gentrack_flow::train::step_seed(self.lp.seed ^ 0x4E5, work.round as usize);
+                let loss = self
+                    .grpo
+                    .rehearse(&mut self.trainer, &batch, seed)
+                    .map_err(grpo)?;
+                record["rehearsal_loss"] = json!(loss);
+            }
+        }
+        record["update_s"] = json!(clock.elapsed().as_secs_f64());
+        // Every structurally valid training candidate joins the pool, whatever its score.
+        for (b, clip) in work.clips.into_iter().enumerate() {
+            let Some(clip) = clip else { continue };
+            let (p, c) = (b / self.lp.candidates, b % self.lp.candidates);
+            self.pool
+                .push(
+                    PoolEntry {
+                        id: work.ids[b].clone(),
+                        prompt: self.prompts[work.prompts[b]].clone(),
+                        round: work.round,
+                        candidate: c as u32,
+                        fps: clip.fps,
+                        frames: clip.frames(),
+                        s_exec: work
+                            .results
+                            .get(&work.ids[b])
+                            .filter(|r| r.status == 0)
+                            .map(|r| r.s_exec),
+                    },
+                    clip,
+                )
+                .map_err(|e| NodeError::Job(format!("prompt {p}: {e}")))?;
+        }
+        record["pool_size"] = json!(self.pool.len());
+        let v = u64::from(work.round);
+        // The metrics first, then the pool, then the generator (whose seal marks the round done).
+        self.history.push(record);
+        let path = metrics_path(&self.config);
+        let lines: String = self
+            .history
+            .iter()
+            .map(|r| serde_json::to_string(r).expect("a record serialises") + "\n")
+            .collect();
+        gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))?;
+        self.pool
+            .save(&self.store.path(CheckpointKind::Pool, v))
+            .map_err(|e| NodeError::Job(e.to_string()))?;
+        let sealed = self.store.seal(CheckpointKind::Pool, v)?;
+        self.announced.insert(CheckpointKind::Pool as u32, sealed);
+        let command = format!("gentrack launch --config {}", self.config.path.display());
+        self.trainer
+            .save(
+                &self.store.path(CheckpointKind::Generator, v),
+                &command,
+                None,
+            )
+            .map_err(flow)?;
+        let sealed = self.store.seal(CheckpointKind::Generator, v)?;
+        self.announced
+            .insert(CheckpointKind::Generator as u32, sealed);
+        self.round_done = work.round;
+        Ok(())
+    }
+
+    /// Runs until `stop` is set or the coordinator announces shutdown.
+    pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<(), NodeError> {
+        let events = self.ports.event_subscriber()?;
+        let results = self.ports.result_subscriber()?;
+        let checkpoints = self.ports.checkpoint_publisher()?;
+        let heartbeats = self.ports.heartbeat_publisher()?;
+        let mut work: Option<RoundWork> = None;
+        let mut update_due: Option<u32> = None;
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let mut busy = Duration::ZERO;
+        let send = |e: &dyn std::fmt::Debug| NodeError::Job(format!("generator-learner: {e:?}"));
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            for e in gentrack_transport::drain(&events)? {
+                if e.kind == EventKind::Shutdown as u32 {
+                    return Ok(());
+                }
+                if e.kind != EventKind::Phase as u32 || e.round <= self.round_done {
+                    continue;
+                }
+                if e.phase == Phase::Sampling as u32
+                    && work.as_ref().is_none_or(|w| w.round != e.round)
+                {
+                    let clock = Instant::now();
+                    let w = self.sample(e.round, e.value)?;
+                    let sealed = self
+                        .store
+                        .seal(CheckpointKind::Candidates, u64::from(e.round))?;
+                    self.announced
+                        .insert(CheckpointKind::Candidates as u32, sealed);
+                    busy += clock.elapsed();
+                    work = Some(w);
+                }
+                if e.phase == Phase::GeneratorUpdate as u32 {
+                    update_due = Some(e.round);
+                }
+            }
+            for r in gentrack_transport::drain(&results)? {
+                if let Some(w) = &mut work
+                    && r.round == w.round
+                {
+                    w.results.insert(r.case.as_str().to_owned(), r);
+                }
+            }
+            if let (Some(round), Some(w)) = (update_due, &work)
+                && w.round == round
+            {
+                let expected = w.valid.iter().filter(|v| **v).count() + w.validation.len();
+                // The coordinator moves on once every job is back; the last results may still
+                // be in this queue.
+                if w.results.len() >= expected {
+                    let clock = Instant::now();
+                    let w = work.take().expect("checked");
+                    self.update(w)?;
+                    busy += clock.elapsed();
+                    update_due = None;
+                }
+            }
+            if last_beat.elapsed() >= heartbeat_every() {
+                // Re-announced, so a coordinator or actor that (re)starts later catches up.
+                for c in self.announced.values() {
+                    checkpoints.send_copy(*c).map_err(|e| send(&e))?;
+                }
+                let window = last_beat.elapsed().as_secs_f64().max(1e-9);
+                heartbeats
+                    .send_copy(Heartbeat {
+                        protocol: PROTOCOL_VERSION,
+                        role: Role::GeneratorLearner as u32,
+                        id: 0,
+                        pid: std::process::id(),
+                        uptime_ms: self.started.elapsed().as_millis() as u64,
+                        policy_version: u64::from(self.round_done),
+                        busy: (busy.as_secs_f64() / window).min(1.0),
+                        ..Default::default()
+                    })
+                    .map_err(|e| send(&e))?;
+                busy = Duration::ZERO;
+                last_beat = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
