@@ -42,6 +42,8 @@ pub enum Command {
     Corpus(CorpusCommand),
     /// Start a service set (coordinator, tracker-learner, actors) from one config file.
     Launch(LaunchArgs),
+    /// The loop runs' tables and per-round curves (Markdown, CSV, PNG).
+    Report(ReportArgs),
     /// Join a running set from another host: a spoke bridge to its hub, and actors here.
     Join(JoinArgs),
     /// Attach to a running service set and show it.
@@ -60,6 +62,18 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub check: bool,
     /// Print the run summary as one JSON object at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Run folders of loop sets (`run_dir` of their configs).
+    pub runs: Vec<PathBuf>,
+    /// Where the report goes (default: `<first run>/report`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object (the rows and the runs' variants) instead of the Markdown.
     #[arg(long)]
     pub json: bool,
 }

@@ -30,12 +30,17 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     if config.bridge.is_some() {
         find_binary(&exe, Role::Bridge)?;
     }
+    if config.cotrain.is_some() {
+        find_binary(&exe, Role::GeneratorLearner)?;
+    }
     let cleaned = gentrack_transport::liveness::clean_dead(&config.set_name())?;
     if args.check {
         let v = serde_json::json!({
             "config": config.path.display().to_string(),
             "set": config.set.name,
             "actors": actors,
+            "run_dir": config.set.run_dir.display().to_string(),
+            "loop": config.cotrain.is_some(),
             "dead_nodes_cleaned": cleaned.len(),
             "coordinator": coordinator.display().to_string(),
         });

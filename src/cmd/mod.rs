@@ -12,6 +12,7 @@ mod launch;
 mod loss_log;
 mod motions;
 mod physics;
+mod report;
 mod robot;
 mod setup;
 mod train;
@@ -39,6 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
         Command::Launch(args) => launch::launch(args),
         Command::Join(args) => launch::join(args),
+        Command::Report(args) => report::run(args),
         Command::Monitor(args) => launch::monitor(args),
     }
 }

@@ -3,6 +3,7 @@
 
 mod cli;
 mod corpus;
+mod cotrain;
 mod hosts;
 mod motions;
 mod physics;

@@ -157,6 +157,8 @@ pub struct ActorSummary {
     pub env_steps: u64,
     pub jobs: u32,
     pub policy_versions_loaded: u32,
+    /// Generated pools (the loop's) given to the upper half of the robots.
+    pub pools_loaded: u32,
     pub refused_checkpoints: u32,
 }
 
@@ -241,6 +243,7 @@ impl Actor {
             self.env.set_generated(Some(Pool::new(references)));
         }
         self.pool_version = Some(announcement.version);
+        self.summary.pools_loaded += 1;
         Ok(())
     }
 

@@ -292,6 +292,21 @@ impl SetConfig {
         Ok(config)
     }
 
+    /// Reads a config a run folder keeps (`config.toml`) without checking its files, which may
+    /// have moved since the run: for reading a finished run's settings, never for starting one.
+    pub fn read_recorded(path: &Path) -> Result<SetConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut config: SetConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })?;
+        config.path = path.to_owned();
+        Ok(config)
+    }
+
     fn key(&self, key: &str, reason: impl Into<String>) -> ConfigError {
         ConfigError::Key {
             path: self.path.clone(),

@@ -346,6 +346,11 @@ impl Coordinator {
             )
         });
         let mut announced: HashMap<u32, gentrack_proto::Checkpoint> = HashMap::new();
+        let mut baseline: Option<u64> = None;
+        // The run folder keeps the config it ran with (the report reads it).
+        let copy = self.config.set.run_dir.join("config.toml");
+        let text = toml::to_string(&self.config).map_err(|e| NodeError::Job(format!("{e}")))?;
+        gentrack_atomic::write_bytes(&copy, text.as_bytes()).map_err(io(&copy))?;
         let jobs = self.ports.job_publisher(max_len)?;
         let send_err =
             |e: &dyn std::fmt::Debug| NodeError::Job(format!("coordinator publish: {e:?}"));
@@ -544,13 +549,23 @@ impl Coordinator {
                     if round > lp.rounds {
                         break "rounds".to_owned();
                     }
-                    // Round 1 is judged by the tracker the learner started from (T_0).
+                    // Round 1 is judged by the tracker the learner started from (T_0), which a
+                    // round 0 first evaluates: the baseline of every later round.
                     let judge = export.unwrap_or(status.policy_version);
-                    rs = Some(RoundState::new(round, judge));
+                    let mut r = RoundState::new(if export.is_none() { 0 } else { round }, judge);
+                    if export.is_none() {
+                        r.step = Step::Validation;
+                        baseline = Some(judge);
+                        eprintln!("coordinator: round 0 evaluates the starting tracker v{judge}");
+                    } else {
+                        eprintln!("coordinator: round {round} begins, judged by tracker v{judge}");
+                    }
+                    rs = Some(r);
                     next_round = None;
-                    eprintln!("coordinator: round {round} begins, judged by tracker v{judge}");
                 }
-                let mut start: Option<(Purpose, u64, Vec<JobCase>)> = None;
+                let mut start: Option<(Purpose, u64, Vec<JobCase>)> = baseline
+                    .take()
+                    .map(|v| (Purpose::Evaluation, v, cases.clone()));
                 if let Some(r) = &mut rs {
                     match r.step {
                         Step::Sampling => {

@@ -253,15 +253,18 @@ pub fn watch(
             if e.kind == EventKind::Shutdown as u32 {
                 view.shutdown_seen = true;
             } else if e.kind == EventKind::Phase as u32 {
-                view.phase = match e.phase {
-                    p if p == Phase::TrackerTraining as u32 => {
-                        format!("tracker training (round {})", e.round)
-                    }
-                    p if p == Phase::Evaluation as u32 => {
-                        format!("frozen evaluation (round {})", e.round)
-                    }
-                    p => format!("phase {p} (round {})", e.round),
-                };
+                let name = [
+                    (Phase::TrackerTraining, "tracker training"),
+                    (Phase::Evaluation, "frozen evaluation"),
+                    (Phase::Sampling, "sampling candidates"),
+                    (Phase::Execution, "executing candidates"),
+                    (Phase::GeneratorUpdate, "generator update"),
+                    (Phase::Done, "between rounds"),
+                ]
+                .iter()
+                .find(|(p, _)| *p as u32 == e.phase)
+                .map_or_else(|| format!("phase {}", e.phase), |(_, n)| (*n).to_owned());
+                view.phase = format!("{name} (round {})", e.round);
             }
         }
         view.attached_s = started.elapsed().as_secs_f64();

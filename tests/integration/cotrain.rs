@@ -1,0 +1,170 @@
+//! The loop end to end as real processes: `gentrack launch` with a `[loop]` config runs round 0
+//! (the starting tracker's frozen evaluation) and two rounds of sampling, judged execution,
+//! FlowGRPO, pool growth and tracker training on a corpus built here, then `gentrack report`
+//! assembles its tables; a config whose budgets do not match is refused naming the key.
+
+use std::path::{Path, PathBuf};
+
+use crate::cli::{json, registry_library};
+
+fn loop_config(dir: &Path, library: &Path, corpus: &Path, set: &str, budget: usize) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let path = dir.join(format!("{set}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"[set]
+name = "{set}"
+run_dir = "{run}"
+library = "{lib}"
+
+[actors]
+count = 1
+robots = 2
+
+[tracker]
+budget_env_steps = {budget}
+batch_env_steps = 96
+init = "{t0}"
+
+[loop]
+rounds = 2
+prompts_per_round = 2
+candidates = 3
+seconds = 1.0
+generator = "{g0}"
+corpus = "{corpus}"
+tracker_env_steps_per_round = 192
+validation_prompts = 2
+rehearsal_batch = 4
+"#,
+            run = dir.join("run").display(),
+            lib = library.display(),
+            t0 = root.join("assets/tracker/t0.safetensors").display(),
+            g0 = root.join("assets/generator/g0.safetensors").display(),
+            corpus = corpus.display(),
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn records(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn two_loop_rounds_run_on_the_service_set_and_report() {
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
+    json(
+        &[
+            "corpus",
+            "build",
+            "--procedural",
+            "40",
+            "--out",
+            c,
+            "--library",
+            lib,
+            "--json",
+        ],
+        None,
+    );
+    // Budgets are matched: 2 rounds x 192 steps, nothing else.
+    let bad = loop_config(dir.path(), &library, &corpus, "loop-bad", 500);
+    let out = crate::cli::gentrack(&["launch", "--config", bad.to_str().unwrap()], None);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("tracker.budget_env_steps") && err.contains("384"),
+        "{err}"
+    );
+
+    let set = format!("loop-{}", std::process::id());
+    let path = loop_config(dir.path(), &library, &corpus, &set, 384);
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let run = dir.path().join("run");
+    let rounds = records(&run.join("rounds.jsonl"));
+    assert_eq!(rounds.len(), 3, "round 0 and two rounds: {rounds:?}");
+    for (r, rec) in rounds.iter().enumerate() {
+        assert_eq!(rec["round"], r as u64, "{rec}");
+        assert_eq!(rec["tracker_evaluation"]["cases_run"], 5, "{rec}");
+        if r > 0 {
+            // The trainee of the round before is this round's judge.
+            assert_eq!(
+                rec["judge_tracker_version"],
+                rounds[r - 1]["export_tracker_version"],
+                "{rounds:?}"
+            );
+            assert!(
+                rec["export_tracker_version"].as_u64() > rec["judge_tracker_version"].as_u64(),
+                "the tracker trained in round {r}: {rec}"
+            );
+            for phase in [
+                "sampling",
+                "execution",
+                "generator_update",
+                "tracker_update",
+            ] {
+                assert!(
+                    rec["phase_s"][phase].as_f64().unwrap() > 0.0,
+                    "{phase}: {rec}"
+                );
+            }
+        }
+    }
+    // The generator branch: every candidate accounted for, FlowGRPO and rehearsal logged, the
+    // pool growing by each round's accepted candidates.
+    let generator = records(&run.join("generator.metrics.jsonl"));
+    assert_eq!(generator.len(), 2);
+    let mut pool = 0;
+    for g in &generator {
+        let accepted = g["accepted"].as_u64().unwrap();
+        assert_eq!(accepted + g["rejected"].as_u64().unwrap(), 6, "{g}");
+        assert_eq!(g["grpo"]["replays"], 4, "{g}");
+        pool += accepted;
+        assert_eq!(g["pool_size"], pool, "{g}");
+        assert!(g["validation"]["prompts"] == 2, "{g}");
+    }
+    assert!(
+        generator[1]["rehearsal_loss"].as_f64().unwrap() > 0.0,
+        "rehearsal every 2 rounds"
+    );
+    let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
+    use gentrack_proto::CheckpointKind::{Candidates, Generator, Pool};
+    for kind in [Generator, Pool, Candidates] {
+        assert!(store.sealed(kind, 2).is_ok(), "{kind:?} v2 sealed");
+    }
+    let last = store.sealed(Pool, 2).unwrap();
+    let bytes = gentrack_transport::checkpoint::verified_bytes(&last).unwrap();
+    let grown = gentrack_genpool::GeneratedPool::from_bytes(&bytes).unwrap();
+    assert_eq!(grown.len() as u64, pool);
+    // The actor trained on the generated pool once it existed.
+    let log = std::fs::read_to_string(run.join("logs/actor-0.log")).unwrap();
+    let actor: serde_json::Value = log
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap();
+    if pool > 0 {
+        assert!(actor["pools_loaded"].as_u64().unwrap() >= 1, "{actor}");
+    }
+    assert!(actor["jobs"].as_u64().unwrap() >= 15, "{actor}");
+    // The report: a row per round, with the files beside it.
+    let report = json(&["report", run.to_str().unwrap(), "--json"], None);
+    assert_eq!(report["rows"].as_array().unwrap().len(), 3, "{report}");
+    assert_eq!(report["runs"][0]["generator_samples"], 12, "{report}");
+    for key in ["report_md", "rounds_csv", "curves_png"] {
+        assert!(Path::new(report[key].as_str().unwrap()).is_file(), "{key}");
+    }
+}
