@@ -44,6 +44,8 @@ pub enum Command {
     Launch(LaunchArgs),
     /// The loop runs' tables and per-round curves (Markdown, CSV, PNG).
     Report(ReportArgs),
+    /// Run one loop config (one row of a table: deploy/experiments) to its end, then its report.
+    Experiment(ExperimentArgs),
     /// Join a running set from another host: a spoke bridge to its hub, and actors here.
     Join(JoinArgs),
     /// Attach to a running service set and show it.
@@ -62,6 +64,18 @@ pub struct LaunchArgs {
     #[arg(long)]
     pub check: bool,
     /// Print the run summary as one JSON object at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// A loop config (`deploy/loop.toml`, `deploy/experiments/*.toml`).
+    pub config: PathBuf,
+    /// Rollout actors (default: the config's `actors.count`; 0 there means one per core).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Print one JSON object: the run's summary and its report.
     #[arg(long)]
     pub json: bool,
 }
@@ -410,6 +424,25 @@ pub enum BenchCommand {
     /// The service set: distributed training steps per second against physics only on the same
     /// cores, from one actor to all; weight-broadcast latency; iceoryx2 against a Unix socket.
     Services(BenchServicesArgs),
+    /// The loop: wall time per round by phase, candidates generated and jobs executed per
+    /// second, actors' busy share; against the targets (actors busy >= 90 %, generation and
+    /// generator update under a fifth of a round).
+    Loop(BenchLoopArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchLoopArgs {
+    /// The loop config to run (its budgets; it runs in the bench's own set and folder).
+    #[arg(long, default_value = "deploy/loop.toml")]
+    pub config: PathBuf,
+    /// Rollout actors (default: the config's).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Where the run and the report go (`<out>.md`, `<out>.json`, `<out>-run/`).
+    #[arg(long, default_value = "bench/loop")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -58,6 +58,76 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     Err(err).with_context(|| format!("starting {}", coordinator.display()))
 }
 
+/// Runs a loop set from `config_path` to its end with the coordinator as a child (forwarding
+/// SIGINT/SIGTERM to it, which stops the set cleanly); returns the coordinator's summary.
+pub(crate) fn run_loop_set(
+    config_path: &std::path::Path,
+    actors: Option<usize>,
+) -> anyhow::Result<(SetConfig, serde_json::Value)> {
+    let config = SetConfig::load(config_path)?;
+    anyhow::ensure!(
+        config.cotrain.is_some(),
+        "{}: not a loop config (no [loop] section; see deploy/loop.toml and deploy/experiments)",
+        config_path.display()
+    );
+    let actors = actors.unwrap_or_else(|| config.actor_count());
+    let exe = std::env::current_exe().context("locating this binary")?;
+    let coordinator = find_binary(&exe, Role::Coordinator)?;
+    for role in [Role::Actor, Role::TrackerLearner, Role::GeneratorLearner] {
+        find_binary(&exe, role)?;
+    }
+    gentrack_transport::liveness::clean_dead(&config.set_name())?;
+    let stop = gentrack_nodes::stop_on_signal()?;
+    let mut child = std::process::Command::new(&coordinator)
+        .arg("--config")
+        .arg(config_path)
+        .args(["--actors", &actors.to_string(), "--json"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .with_context(|| format!("starting {}", coordinator.display()))?;
+    let mut forwarded = false;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) && !forwarded {
+            let _ = std::process::Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+            forwarded = true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let mut text = String::new();
+    if let Some(mut out) = child.stdout.take() {
+        use std::io::Read;
+        out.read_to_string(&mut text)?;
+    }
+    anyhow::ensure!(
+        status.success(),
+        "the set failed ({status}); see {}",
+        config.set.run_dir.join("logs").display()
+    );
+    let summary = serde_json::from_str(text.trim()).context("the coordinator's summary")?;
+    Ok((config, summary))
+}
+
+/// One row of the paper's tables: a loop config run to its end through the service set, then
+/// its report.
+pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
+    let (config, summary) = run_loop_set(&args.config, args.actors)?;
+    let (report, md) = super::report::build(std::slice::from_ref(&config.set.run_dir), None)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({ "summary": summary, "report": report })
+        );
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
+
 /// This host's actors and a spoke bridge, for a set whose hub runs elsewhere.
 pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
     let config = SetConfig::load(&args.config)?;

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 mod bench_generator;
+mod bench_loop;
 mod bench_services;
 mod bench_tracker;
 mod corpus;
@@ -30,6 +31,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(crate::cli::BenchCommand::Tracker(args)) => bench_tracker::run(args),
         Command::Bench(crate::cli::BenchCommand::Generator(args)) => bench_generator::run(args),
         Command::Bench(crate::cli::BenchCommand::Services(args)) => bench_services::run(args),
+        Command::Bench(crate::cli::BenchCommand::Loop(args)) => bench_loop::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Eval(crate::cli::EvalCommand::Generator(args)) => eval_generator::run(args),
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
@@ -41,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Launch(args) => launch::launch(args),
         Command::Join(args) => launch::join(args),
         Command::Report(args) => report::run(args),
+        Command::Experiment(args) => launch::experiment(args),
         Command::Monitor(args) => launch::monitor(args),
     }
 }

@@ -210,16 +210,30 @@ fn markdown(runs: &[Run], rows: &[Value], variants: &[Value]) -> String {
 }
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(!args.runs.is_empty(), "name at least one run folder");
-    let runs: Vec<Run> = args
-        .runs
+    let (report, md) = build(&args.runs, args.out.clone())?;
+    if args.json {
+        println!("{report}");
+    } else {
+        print!("{md}");
+        eprintln!(
+            "report: {} ({} and {} beside it)",
+            report["report_md"].as_str().unwrap_or(""),
+            report["rounds_csv"].as_str().unwrap_or(""),
+            report["curves_png"].as_str().unwrap_or("")
+        );
+    }
+    Ok(())
+}
+
+/// Writes the report of `dirs` into `out` (default `<first run>/report`); returns its JSON
+/// object and its Markdown.
+pub fn build(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<(Value, String)> {
+    anyhow::ensure!(!dirs.is_empty(), "name at least one run folder");
+    let runs: Vec<Run> = dirs
         .iter()
         .map(|d| load(d))
         .collect::<anyhow::Result<_>>()?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| args.runs[0].join("report"));
+    let out = out.unwrap_or_else(|| dirs[0].join("report"));
     std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
     let mut rows = Vec::new();
     for run in &runs {
@@ -295,16 +309,5 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
         "runs": variants,
         "rows": rows,
     });
-    if args.json {
-        println!("{report}");
-    } else {
-        print!("{md}");
-        eprintln!(
-            "report: {} ({} and {} beside it)",
-            md_path.display(),
-            csv_path.display(),
-            png.display()
-        );
-    }
-    Ok(())
+    Ok((report, md))
 }

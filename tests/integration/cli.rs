@@ -30,6 +30,15 @@ pub fn json(args: &[&str], library: Option<&Path>) -> serde_json::Value {
 }
 
 /// A scratch library holding every registry clip, and the folder that keeps it alive.
+/// The summary a set's process printed last in its log (its last JSON line).
+pub fn last_json_line(log: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("{} holds no summary: {text}", log.display()))
+}
+
 pub fn registry_library() -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let library = dir.path().join("library");

@@ -150,12 +150,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     let grown = gentrack_genpool::GeneratedPool::from_bytes(&bytes).unwrap();
     assert_eq!(grown.len() as u64, pool);
     // The actor trained on the generated pool once it existed.
-    let log = std::fs::read_to_string(run.join("logs/actor-0.log")).unwrap();
-    let actor: serde_json::Value = log
-        .lines()
-        .rev()
-        .find_map(|l| serde_json::from_str(l).ok())
-        .unwrap();
+    let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
     if pool > 0 {
         assert!(actor["pools_loaded"].as_u64().unwrap() >= 1, "{actor}");
     }
@@ -167,4 +162,29 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     for key in ["report_md", "rounds_csv", "curves_png"] {
         assert!(Path::new(report[key].as_str().unwrap()).is_file(), "{key}");
     }
+    // The loop's benchmark runs the same config in a set and folder of its own.
+    let out = dir.path().join("bench/loop");
+    let bench = json(
+        &[
+            "bench",
+            "loop",
+            "--config",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    assert_eq!(bench["rounds"].as_array().unwrap().len(), 2, "{bench}");
+    for key in [
+        "candidates_per_s",
+        "jobs_per_s",
+        "actor_busy_share",
+        "generator_share",
+    ] {
+        let v = bench[key].as_f64().unwrap();
+        assert!(v.is_finite() && v > 0.0, "{key}: {bench}");
+    }
+    assert!(dir.path().join("bench/loop.md").is_file());
 }

@@ -176,12 +176,7 @@ fn actors_on_another_host_join_through_zenoh() {
         copies.iter().any(|n| n.ends_with(".safetensors.sha256")),
         "{copies:?}"
     );
-    let log = std::fs::read_to_string(spoke_run.join("logs/actor-1.log")).unwrap();
-    let last: serde_json::Value = log
-        .lines()
-        .rev()
-        .find_map(|l| serde_json::from_str(l).ok())
-        .unwrap_or_else(|| panic!("the remote actor wrote no summary: {log}"));
+    let last = crate::cli::last_json_line(&spoke_run.join("logs/actor-1.log"));
     assert!(
         last["policy_versions_loaded"].as_u64().unwrap() >= 2,
         "{last}"

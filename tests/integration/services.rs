@@ -143,12 +143,7 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
     }
     // Every actor loaded checkpoints as they were announced (their last log line is their summary).
     for id in 0..2 {
-        let log = std::fs::read_to_string(run.join(format!("logs/actor-{id}.log"))).unwrap();
-        let last: serde_json::Value = log
-            .lines()
-            .rev()
-            .find_map(|l| serde_json::from_str(l).ok())
-            .unwrap_or_else(|| panic!("actor {id} wrote no summary: {log}"));
+        let last = crate::cli::last_json_line(&run.join(format!("logs/actor-{id}.log")));
         assert!(
             last["policy_versions_loaded"].as_u64().unwrap() >= 2,
             "actor {id}: {last}"

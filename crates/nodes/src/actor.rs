@@ -150,6 +150,13 @@ pub fn load_verified(announcement: &gentrack_proto::Checkpoint) -> Result<ActorC
     Ok(ck.policy)
 }
 
+/// Whether loading failed only because the file is gone (pruned after a newer version).
+fn pruned(e: &NodeError) -> bool {
+    matches!(e, NodeError::Checkpoint(c) if matches!(&**c,
+        gentrack_transport::CheckpointError::Io { source, .. }
+            if source.kind() == std::io::ErrorKind::NotFound))
+}
+
 /// What an actor did, for its caller and its log.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ActorSummary {
@@ -159,7 +166,11 @@ pub struct ActorSummary {
     pub policy_versions_loaded: u32,
     /// Generated pools (the loop's) given to the upper half of the robots.
     pub pools_loaded: u32,
+    /// Announcements whose file failed its check (digest, size, format).
     pub refused_checkpoints: u32,
+    /// Announcements whose file was already pruned when this actor came to it (a newer version
+    /// replaced it; the learner re-announces the newest).
+    pub missed_checkpoints: u32,
 }
 
 /// One rollout actor.
@@ -357,8 +368,12 @@ impl Actor {
                 && self.version.is_none_or(|v| c.version > v)
                 && let Err(e) = self.load_policy(&c)
             {
-                self.summary.refused_checkpoints += 1;
-                eprintln!("actor {}: tracker v{}: {e}", self.id, c.version);
+                if pruned(&e) {
+                    self.summary.missed_checkpoints += 1;
+                } else {
+                    self.summary.refused_checkpoints += 1;
+                    eprintln!("actor {}: tracker v{}: {e}", self.id, c.version);
+                }
             }
             if let Some(c) = newest(CheckpointKind::Pool)
                 && self.pool_version.is_none_or(|v| c.version > v)

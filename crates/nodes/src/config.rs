@@ -29,6 +29,10 @@
 //! [bridge]                    # optional: actors on other hosts join (`gentrack join`)
 //! listen = "tcp/0.0.0.0:7447" # the hub bridge's zenoh endpoint
 //! ```
+//!
+//! An experiment config may start with `extends = "loop.toml"`: that config, with this one's keys
+//! over it, except the budgets every row of a table shares ([`MATCHED_BUDGETS`]), which it must
+//! keep.
 
 use std::path::{Path, PathBuf};
 
@@ -257,6 +261,85 @@ pub struct BridgeSection {
     pub listen: String,
 }
 
+/// The keys an experiment config may not change from the config it `extends`: the budgets every
+/// row of a table shares (generator samples, candidate length, tracker transitions, robots).
+pub const MATCHED_BUDGETS: [&str; 8] = [
+    "loop.rounds",
+    "loop.prompts_per_round",
+    "loop.candidates",
+    "loop.seconds",
+    "loop.tracker_env_steps_per_round",
+    "tracker.budget_env_steps",
+    "tracker.batch_env_steps",
+    "actors.robots",
+];
+
+fn lookup<'a>(table: &'a toml::Table, key: &str) -> Option<&'a toml::Value> {
+    let mut parts = key.split('.');
+    let mut v = table.get(parts.next()?)?;
+    for p in parts {
+        v = v.as_table()?.get(p)?;
+    }
+    Some(v)
+}
+
+fn overlay(base: &mut toml::Table, top: toml::Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => overlay(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// A config file as one table: with `extends = "<file>"` (relative to this file's folder), the
+/// named config under this one's keys, which may not change [`MATCHED_BUDGETS`].
+fn merged(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        path: path.to_owned(),
+        // toml names the unknown or mistyped key and its line.
+        reason: e.to_string(),
+    })?;
+    let key_error = |key: &str, reason: String| ConfigError::Key {
+        path: path.to_owned(),
+        key: key.into(),
+        reason,
+    };
+    let Some(base) = table.remove("extends") else {
+        return Ok(table);
+    };
+    let base = base
+        .as_str()
+        .ok_or_else(|| key_error("extends", "must be a file name".into()))?;
+    if depth >= 4 {
+        return Err(key_error("extends", "more than 4 configs deep".into()));
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+    let mut under = merged(&base_path, depth + 1)?;
+    for key in MATCHED_BUDGETS {
+        if let Some(v) = lookup(&table, key)
+            && lookup(&under, key) != Some(v)
+        {
+            return Err(key_error(
+                key,
+                format!(
+                    "{v} where {} has {}: an experiment keeps the budgets of the config it extends",
+                    base_path.display(),
+                    lookup(&under, key).map_or("nothing".into(), |b| b.to_string())
+                ),
+            ));
+        }
+    }
+    overlay(&mut under, table);
+    Ok(under)
+}
+
 /// A whole config, checked.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
@@ -278,16 +361,7 @@ pub struct SetConfig {
 impl SetConfig {
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<SetConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let mut config: SetConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: path.to_owned(),
-            // toml names the unknown or mistyped key and its line.
-            reason: e.to_string(),
-        })?;
-        config.path = path.to_owned();
+        let config = Self::read(path)?;
         config.check()?;
         Ok(config)
     }
@@ -295,14 +369,19 @@ impl SetConfig {
     /// Reads a config a run folder keeps (`config.toml`) without checking its files, which may
     /// have moved since the run: for reading a finished run's settings, never for starting one.
     pub fn read_recorded(path: &Path) -> Result<SetConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let mut config: SetConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?;
+        Self::read(path)
+    }
+
+    /// Parses `path`, with the config it `extends` under it.
+    fn read(path: &Path) -> Result<SetConfig, ConfigError> {
+        let table = merged(path, 0)?;
+        let mut config: SetConfig =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    path: path.to_owned(),
+                    reason: e.to_string(),
+                })?;
         config.path = path.to_owned();
         Ok(config)
     }

@@ -158,6 +158,10 @@ struct RoundState {
     export: u64,
     step_started: Instant,
     record: serde_json::Value,
+    /// Actors' reported busy shares over the round (heartbeats: the share of each second spent
+    /// collecting or executing, not waiting).
+    busy_sum: f64,
+    busy_n: u64,
 }
 
 impl RoundState {
@@ -169,12 +173,15 @@ impl RoundState {
             export: judge,
             step_started: Instant::now(),
             record: json!({ "round": round, "judge_tracker_version": judge, "phase_s": {} }),
+            busy_sum: 0.0,
+            busy_n: 0,
         }
     }
 
     /// Ends the current step: its wall time goes to the record.
     fn finish_step(&mut self) {
         self.record["phase_s"][self.step.name()] = json!(self.step_started.elapsed().as_secs_f64());
+        self.record["actor_busy"] = json!(self.busy_sum / self.busy_n.max(1) as f64);
     }
 
     /// Ends the current step and begins `next`.
@@ -525,6 +532,10 @@ impl Coordinator {
             for b in gentrack_transport::drain(&heartbeats)? {
                 if b.role == Role::Actor as u32 {
                     self.summary.collected_steps.insert(b.id, b.env_steps);
+                    if let Some(r) = &mut rs {
+                        r.busy_sum += b.busy;
+                        r.busy_n += 1;
+                    }
                     if b.id as usize >= self.actors && (b.id as usize) < gentrack_proto::MAX_ACTORS
                     {
                         if self.summary.remote_actors.insert(b.id) {
@@ -540,6 +551,8 @@ impl Coordinator {
                     announced.insert(c.kind, c);
                 }
             }
+            // Jobs to open now: what for, the tracker version that runs them, the round, the cases.
+            let mut start: Option<(Purpose, u64, u32, Vec<JobCase>)> = None;
             // The loop's schedule: one round after another, each through its steps.
             if let Some(lp) = &cotrain {
                 if rs.is_none()
@@ -563,9 +576,9 @@ impl Coordinator {
                     rs = Some(r);
                     next_round = None;
                 }
-                let mut start: Option<(Purpose, u64, Vec<JobCase>)> = baseline
-                    .take()
-                    .map(|v| (Purpose::Evaluation, v, cases.clone()));
+                if let Some(v) = baseline.take() {
+                    start = Some((Purpose::Evaluation, v, 0, cases.clone()));
+                }
                 if let Some(r) = &mut rs {
                     match r.step {
                         Step::Sampling => {
@@ -590,7 +603,7 @@ impl Coordinator {
                                     })
                                     .collect();
                                 r.record["candidates_executed"] = json!(jobs.len());
-                                start = Some((Purpose::Candidates, r.judge, jobs));
+                                start = Some((Purpose::Candidates, r.judge, r.round, jobs));
                                 r.advance(Step::Execution);
                             }
                         }
@@ -611,7 +624,12 @@ impl Coordinator {
                                     Step::Validation
                                 };
                                 if next == Step::Validation {
-                                    start = Some((Purpose::Evaluation, r.export, cases.clone()));
+                                    start = Some((
+                                        Purpose::Evaluation,
+                                        r.export,
+                                        r.round,
+                                        cases.clone(),
+                                    ));
                                 }
                                 r.advance(next);
                             }
@@ -620,50 +638,13 @@ impl Coordinator {
                             if status.env_steps >= target {
                                 r.export = status.policy_version;
                                 r.record["tracker_env_steps"] = json!(status.env_steps);
-                                start = Some((Purpose::Evaluation, r.export, cases.clone()));
+                                start =
+                                    Some((Purpose::Evaluation, r.export, r.round, cases.clone()));
                                 r.advance(Step::Validation);
                             }
                         }
                         Step::Validation => {}
                     }
-                }
-                if let Some((purpose, version, jobs)) = start {
-                    let round_no = rs.as_ref().map_or(round, |r| r.round);
-                    let mut pe = PendingEvaluation {
-                        purpose,
-                        version,
-                        round: round_no,
-                        cases: BTreeMap::new(),
-                        assigned: HashMap::new(),
-                        results: BTreeMap::new(),
-                        reassigned: 0,
-                        sent: Instant::now(),
-                    };
-                    let alive = assignable(&live, &remote);
-                    for (k, c) in jobs.into_iter().enumerate() {
-                        job_id += 1;
-                        pe.cases.insert(job_id, c);
-                        pe.assigned.insert(job_id, alive[k % alive.len()]);
-                    }
-                    for (job, actor) in pe.assigned.clone() {
-                        publish_job(&pe, job, actor)?;
-                    }
-                    sequence += 1;
-                    events
-                        .send_copy(Event {
-                            protocol: PROTOCOL_VERSION,
-                            kind: EventKind::Judge as u32,
-                            round: round_no,
-                            phase: if purpose == Purpose::Evaluation {
-                                Phase::Evaluation
-                            } else {
-                                Phase::Execution
-                            } as u32,
-                            value: version,
-                            sequence,
-                        })
-                        .map_err(|e| send_err(&e))?;
-                    pending = Some(pe);
                 }
             }
             // The tracker-only schedule: evaluate sealed versions as the learner passes them, and
@@ -684,38 +665,45 @@ impl Coordinator {
                 if let Some(version) = version {
                     last_evaluated = Some(version);
                     round += 1;
-                    let mut pe = PendingEvaluation {
-                        purpose: Purpose::Evaluation,
-                        version,
-                        round,
-                        cases: BTreeMap::new(),
-                        assigned: HashMap::new(),
-                        results: BTreeMap::new(),
-                        reassigned: 0,
-                        sent: Instant::now(),
-                    };
-                    let alive = assignable(&live, &remote);
-                    for (k, c) in cases.iter().enumerate() {
-                        job_id += 1;
-                        pe.cases.insert(job_id, c.clone());
-                        pe.assigned.insert(job_id, alive[k % alive.len()]);
-                    }
-                    for (job, actor) in pe.assigned.clone() {
-                        publish_job(&pe, job, actor)?;
-                    }
-                    sequence += 1;
-                    events
-                        .send_copy(Event {
-                            protocol: PROTOCOL_VERSION,
-                            kind: EventKind::Judge as u32,
-                            round,
-                            phase: Phase::Evaluation as u32,
-                            value: version,
-                            sequence,
-                        })
-                        .map_err(|e| send_err(&e))?;
-                    pending = Some(pe);
+                    start = Some((Purpose::Evaluation, version, round, cases.clone()));
                 }
+            }
+            if let Some((purpose, version, round_no, jobs)) = start {
+                let mut pe = PendingEvaluation {
+                    purpose,
+                    version,
+                    round: round_no,
+                    cases: BTreeMap::new(),
+                    assigned: HashMap::new(),
+                    results: BTreeMap::new(),
+                    reassigned: 0,
+                    sent: Instant::now(),
+                };
+                let alive = assignable(&live, &remote);
+                for (k, c) in jobs.into_iter().enumerate() {
+                    job_id += 1;
+                    pe.cases.insert(job_id, c);
+                    pe.assigned.insert(job_id, alive[k % alive.len()]);
+                }
+                for (job, actor) in pe.assigned.clone() {
+                    publish_job(&pe, job, actor)?;
+                }
+                sequence += 1;
+                let phase = match purpose {
+                    Purpose::Evaluation => Phase::Evaluation,
+                    Purpose::Candidates => Phase::Execution,
+                };
+                events
+                    .send_copy(Event {
+                        protocol: PROTOCOL_VERSION,
+                        kind: EventKind::Judge as u32,
+                        round: round_no,
+                        phase: phase as u32,
+                        value: version,
+                        sequence,
+                    })
+                    .map_err(|e| send_err(&e))?;
+                pending = Some(pe);
             }
             if let Some(pe) = &mut pending
                 && pe.sent.elapsed() >= JOB_RESEND

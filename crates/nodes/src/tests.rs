@@ -200,3 +200,97 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
             .is_empty()
     );
 }
+
+fn deploy() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy")
+}
+
+#[test]
+fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
+    let base = SetConfig::read_recorded(&deploy().join("loop.toml")).unwrap();
+    let budgets = |c: &SetConfig| {
+        let l = c.cotrain.as_ref().expect("a loop config");
+        (
+            (
+                l.rounds,
+                l.prompts_per_round,
+                l.candidates,
+                l.seconds.to_bits(),
+            ),
+            l.tracker_env_steps_per_round,
+            (c.tracker.budget_env_steps, c.tracker.batch_env_steps),
+            c.actors.robots,
+        )
+    };
+    let mut names = std::collections::HashSet::new();
+    let mut runs = std::collections::HashSet::new();
+    let mut variants = std::collections::HashSet::new();
+    let files: Vec<PathBuf> = std::fs::read_dir(deploy().join("experiments"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    assert!(files.len() >= 9, "{files:?}");
+    for f in &files {
+        let c = SetConfig::read_recorded(f).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(budgets(&c), budgets(&base), "{}", f.display());
+        assert!(
+            names.insert(c.set.name.clone()),
+            "{}: set name reused",
+            f.display()
+        );
+        assert!(
+            runs.insert(c.set.run_dir.clone()),
+            "{}: run_dir reused",
+            f.display()
+        );
+        let l = c.cotrain.as_ref().unwrap();
+        let variant = serde_json::to_string(&(l.updates, l.reward, &l.grpo)).unwrap();
+        assert!(
+            variants.insert(variant),
+            "{}: the same variant twice",
+            f.display()
+        );
+    }
+}
+
+#[test]
+fn an_experiment_that_changes_a_budget_or_names_an_unknown_key_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = deploy().join("loop.toml");
+    for (extra, key) in [
+        ("[loop]\nrounds = 4\n", "loop.rounds"),
+        (
+            "[tracker]\nbudget_env_steps = 1\n",
+            "tracker.budget_env_steps",
+        ),
+        ("[actors]\nrobots = 9\n", "actors.robots"),
+        ("[loop]\nroundz = 4\n", "roundz"),
+    ] {
+        let path = dir.path().join("x.toml");
+        std::fs::write(&path, format!("extends = \"{}\"\n{extra}", base.display())).unwrap();
+        let err = SetConfig::read_recorded(&path).unwrap_err().to_string();
+        assert!(err.contains(key), "{key}: {err}");
+        if key != "roundz" {
+            assert!(
+                err.contains("x.toml") && err.contains("keeps the budgets"),
+                "{err}"
+            );
+        }
+    }
+    // The same value as the base is no change.
+    let path = dir.path().join("same.toml");
+    std::fs::write(
+        &path,
+        format!("extends = \"{}\"\n[loop]\nrounds = 3\n", base.display()),
+    )
+    .unwrap();
+    assert_eq!(
+        SetConfig::read_recorded(&path)
+            .unwrap()
+            .cotrain
+            .unwrap()
+            .rounds,
+        3
+    );
+}

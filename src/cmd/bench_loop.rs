@@ -1,0 +1,142 @@
+//! `gentrack bench loop`: where a round's time goes. Runs a loop config to its end in a set and
+//! folder of its own (a config that `extends` the named one, so the budgets are the same), then
+//! reads the coordinator's round records: wall time per phase, candidates sampled per second of
+//! sampling, execution jobs per second of execution, and the actors' busy share (from their
+//! heartbeats). Two targets are checked and reported as ratios: actors busy at least 90 % of a
+//! round, and sampling plus the generator update under a fifth of it.
+
+use anyhow::Context;
+use serde_json::{Value, json};
+
+use crate::cli::BenchLoopArgs;
+
+const PHASES: [&str; 5] = [
+    "sampling",
+    "execution",
+    "generator_update",
+    "tracker_update",
+    "validation",
+];
+
+pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
+    let base = std::fs::canonicalize(&args.config)
+        .with_context(|| format!("{}", args.config.display()))?;
+    let run_dir = std::path::PathBuf::from(format!("{}-run", args.out.display()));
+    if let Some(parent) = args.out.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    // A finished run would resume to nothing: the bench always measures a fresh one.
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir)
+            .with_context(|| format!("clearing {}", run_dir.display()))?;
+    }
+    let derived = std::path::PathBuf::from(format!("{}.toml", args.out.display()));
+    let text = format!(
+        "# Written by `gentrack bench loop`: {} in the bench's own set and folder.\nextends = \"{}\"\n\n[set]\nname = \"bench-loop-{}\"\nrun_dir = \"{}\"\n",
+        args.config.display(),
+        base.display(),
+        std::process::id(),
+        run_dir.display()
+    );
+    gentrack_atomic::write_bytes(&derived, text.as_bytes())?;
+    let clock = std::time::Instant::now();
+    let (config, summary) = super::launch::run_loop_set(&derived, args.actors)?;
+    let wall_s = clock.elapsed().as_secs_f64();
+    let rounds: Vec<Value> = summary["rounds"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|r| r["round"].as_u64() > Some(0))
+        .collect();
+    anyhow::ensure!(!rounds.is_empty(), "the run recorded no rounds: {summary}");
+    let lp = config.cotrain.as_ref().expect("a loop config");
+    let mut rows = Vec::new();
+    for r in &rounds {
+        let p = &r["phase_s"];
+        let t = |k: &str| p[k].as_f64().unwrap_or(0.0);
+        let total: f64 = PHASES.iter().map(|k| t(k)).sum();
+        let sampled = (lp.prompts_per_round * lp.candidates + lp.validation_prompts) as f64;
+        let jobs = r["candidates_executed"].as_f64().unwrap_or(0.0);
+        let mut row = json!({
+            "round": r["round"],
+            "round_s": total,
+            "candidates_per_s": sampled / t("sampling").max(1e-9),
+            "jobs_per_s": jobs / t("execution").max(1e-9),
+            "actor_busy_share": r["actor_busy"],
+            "generator_share": (t("sampling") + t("generator_update")) / total.max(1e-9),
+        });
+        for k in PHASES {
+            row[format!("{k}_s")] = json!(t(k));
+        }
+        rows.push(row);
+    }
+    let mean = |k: &str| rows.iter().filter_map(|r| r[k].as_f64()).sum::<f64>() / rows.len() as f64;
+    let busy = mean("actor_busy_share");
+    let generator = mean("generator_share");
+    let report = json!({
+        "config": args.config.display().to_string(),
+        "actors": summary["actors"],
+        "rounds": rows,
+        "wall_s": wall_s,
+        "mean_round_s": mean("round_s"),
+        "candidates_per_s": mean("candidates_per_s"),
+        "jobs_per_s": mean("jobs_per_s"),
+        "actor_busy_share": busy,
+        "actor_busy_target": 0.9,
+        "actor_busy_ratio_to_target": busy / 0.9,
+        "generator_share": generator,
+        "generator_share_target": 0.2,
+        "generator_share_ratio_to_target": generator / 0.2,
+        "run_dir": run_dir.display().to_string(),
+    });
+    let mut md = format!(
+        "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\n| round | sampling (s) | execution (s) | generator update (s) | tracker update (s) | validation (s) | round (s) | candidates/s | jobs/s | actors busy | generator share |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        args.config.display(),
+        summary["actors"],
+        rows.len(),
+        lp.prompts_per_round,
+        lp.candidates,
+        lp.seconds,
+        lp.tracker_env_steps_per_round,
+        wall_s
+    );
+    for r in &rows {
+        let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        md += &format!(
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.0} % |\n",
+            r["round"],
+            f("sampling_s"),
+            f("execution_s"),
+            f("generator_update_s"),
+            f("tracker_update_s"),
+            f("validation_s"),
+            f("round_s"),
+            f("candidates_per_s"),
+            f("jobs_per_s"),
+            100.0 * f("actor_busy_share"),
+            100.0 * f("generator_share"),
+        );
+    }
+    md += &format!(
+        "\nTargets: actors busy {:.0} % of a round against 90 % (ratio {:.2}); sampling and generator update {:.0} % of a round against at most 20 % (ratio {:.2}, lower is better).\n",
+        100.0 * busy,
+        busy / 0.9,
+        100.0 * generator,
+        generator / 0.2
+    );
+    gentrack_atomic::write_bytes(
+        std::path::Path::new(&format!("{}.md", args.out.display())),
+        md.as_bytes(),
+    )?;
+    gentrack_atomic::write_bytes(
+        std::path::Path::new(&format!("{}.json", args.out.display())),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    if args.json {
+        println!("{report}");
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
