@@ -1,5 +1,6 @@
 //! `gentrack bench loop`: where a round's time goes. Runs a loop config to its end in a set and
-//! folder of its own (a config that `extends` the named one, so the budgets are the same), then
+//! folder of its own (`<out>-run/`, with `<out>-run.toml`: a config that `extends` the named one,
+//! so the budgets are the same), then
 //! reads the coordinator's round records: wall time per phase, candidates sampled per second of
 //! sampling, execution jobs per second of execution, and the actors' busy share (from their
 //! heartbeats). Two targets are checked and reported as ratios: actors busy at least 90 % of a
@@ -30,7 +31,8 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         std::fs::remove_dir_all(&run_dir)
             .with_context(|| format!("clearing {}", run_dir.display()))?;
     }
-    let derived = std::path::PathBuf::from(format!("{}.toml", args.out.display()));
+    // Beside the run folder, not the report: it names this machine's absolute paths.
+    let derived = std::path::PathBuf::from(format!("{}-run.toml", args.out.display()));
     let text = format!(
         "# Written by `gentrack bench loop`: {} in the bench's own set and folder.\nextends = \"{}\"\n\n[set]\nname = \"bench-loop-{}\"\nrun_dir = \"{}\"\n",
         args.config.display(),
