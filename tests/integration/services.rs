@@ -95,8 +95,10 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
         );
         std::thread::sleep(Duration::from_millis(200));
     }
-    // The monitor attaches to the running set, sees every node, and detaches.
-    let view = monitor(&set, 2.0);
+    // The monitor attaches to the running set, sees every node, and detaches. It hears a node
+    // by its heartbeats, which the learner sends between updates: on a loaded 2-core machine (the
+    // loop test runs beside this one) an update with its sealed checkpoint can take seconds.
+    let view = monitor(&set, 6.0);
     let nodes = view["nodes"].as_object().unwrap();
     for name in ["coordinator-0", "tracker-learner-0", "actor-0", "actor-1"] {
         assert!(nodes.contains_key(name), "{name} missing from {view}");

@@ -799,14 +799,7 @@ impl Coordinator {
                             .map_or(0.0, |m| m.values().filter_map(|v| v.as_f64()).sum::<f64>())
                     );
                     self.summary.rounds.push(r.record.clone());
-                    let path = rounds_path(&self.config);
-                    let lines: String = self
-                        .summary
-                        .rounds
-                        .iter()
-                        .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
-                        .collect();
-                    gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))?;
+                    crate::write_jsonl(&rounds_path(&self.config), &self.summary.rounds)?;
                     next_round = Some((r.round + 1, Some(r.export)));
                 }
                 self.write_summary()?;

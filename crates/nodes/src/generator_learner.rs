@@ -37,7 +37,7 @@ use gentrack_transport::{CheckpointStore, Ports};
 use serde_json::{Value, json};
 
 use crate::config::{LoopSection, Reward};
-use crate::{NodeError, SetConfig, heartbeat_every, io};
+use crate::{NodeError, SetConfig, heartbeat_every};
 
 /// The prefix of the held-out validation candidates' ids.
 pub const VALIDATION: &str = "val";
@@ -473,13 +473,7 @@ impl GeneratorLearner {
         let v = u64::from(work.round);
         // The metrics first, then the pool, then the generator (whose seal marks the round done).
         self.history.push(record);
-        let path = metrics_path(&self.config);
-        let lines: String = self
-            .history
-            .iter()
-            .map(|r| serde_json::to_string(r).expect("a record serialises") + "\n")
-            .collect();
-        gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))?;
+        crate::write_jsonl(&metrics_path(&self.config), &self.history)?;
         self.pool
             .save(&self.store.path(CheckpointKind::Pool, v))
             .map_err(|e| NodeError::Job(e.to_string()))?;

@@ -23,7 +23,7 @@ use gentrack_proto::{
 use gentrack_transport::{CheckpointStore, Ports, segment};
 use serde_json::{Value, json};
 
-use crate::{NodeError, SetConfig, heartbeat_every, io};
+use crate::{NodeError, SetConfig, heartbeat_every};
 
 /// Versions kept on disk besides evaluation versions (multiples of `every_versions`).
 const KEEP_RECENT: u64 = 3;
@@ -188,13 +188,7 @@ impl TrackerLearner {
     }
 
     fn write_metrics(&self) -> Result<(), NodeError> {
-        let path = metrics_path(&self.config);
-        let lines: String = self
-            .history
-            .iter()
-            .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
-            .collect();
-        gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(io(&path))
+        crate::write_jsonl(&metrics_path(&self.config), &self.history)
     }
 
     /// One PPO update on `pending`; publishes the new version.

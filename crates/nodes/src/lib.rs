@@ -103,6 +103,19 @@ pub fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>,
     Ok(stop)
 }
 
+/// Writes `records` as JSON lines, atomically (a whole file each time: a reader or a resumed
+/// process never sees half a record).
+pub(crate) fn write_jsonl(
+    path: &std::path::Path,
+    records: &[serde_json::Value],
+) -> Result<(), NodeError> {
+    let lines: String = records
+        .iter()
+        .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
+        .collect();
+    gentrack_atomic::write_bytes(path, lines.as_bytes()).map_err(io(path))
+}
+
 pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> NodeError + '_ {
     move |source| NodeError::Io {
         path: path.to_owned(),
