@@ -271,10 +271,6 @@ fn publish<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + Copy>(
     Ok(())
 }
 
-fn kind_of(code: u32) -> Option<CheckpointKind> {
-    CheckpointKind::from_code(code)
-}
-
 /// One bridge process's work.
 pub struct Bridge {
     spec: BridgeSpec,
@@ -468,7 +464,11 @@ impl Bridge {
             .strip_prefix(&format!("{}/", self.link.files_key()))
             .ok_or_else(bad)?;
         let (kind, version) = rest.split_once('/').ok_or_else(bad)?;
-        let kind = kind.parse().ok().and_then(kind_of).ok_or_else(bad)?;
+        let kind = kind
+            .parse()
+            .ok()
+            .and_then(CheckpointKind::from_code)
+            .ok_or_else(bad)?;
         let version: u64 = version.parse().map_err(|_| bad())?;
         let sealed = self.store.sealed(kind, version)?;
         let bytes = checkpoint::verified_bytes(&sealed)?;
@@ -486,7 +486,7 @@ impl Bridge {
         if let Some(c) = self.copies.get(&(kind, version)) {
             return Ok(*c);
         }
-        let k = kind_of(kind).ok_or_else(|| BridgeError::Zenoh {
+        let k = CheckpointKind::from_code(kind).ok_or_else(|| BridgeError::Zenoh {
             what: "checkpoint announcement".into(),
             reason: format!("unknown kind {kind}"),
         })?;
@@ -556,7 +556,9 @@ impl Bridge {
 
     /// Removes the spoke's copies of a kind beyond the newest [`KEEP_COPIES`], judges excepted.
     fn prune(&mut self, kind: u32) {
-        let Some(k) = kind_of(kind) else { return };
+        let Some(k) = CheckpointKind::from_code(kind) else {
+            return;
+        };
         let mut versions: Vec<u64> = self
             .copies
             .keys()
