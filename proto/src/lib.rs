@@ -41,7 +41,7 @@
 use iceoryx2::prelude::*;
 
 /// The version of this contract; every service carries it as an attribute.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 /// The attribute key that carries [`PROTOCOL_VERSION`].
 pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
 /// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
@@ -339,7 +339,9 @@ pub struct JobHeader {
     pub round: u32,
     pub frames: u32,
     pub fps: f64,
-    pub pad: u32,
+    /// The [`CheckpointKind`] code of the tracker file that runs it: `Tracker` (a version of the
+    /// run's learner) or `Judge` (a frozen tracker from outside the run).
+    pub tracker_kind: u32,
     pub case: Label,
 }
 
@@ -392,14 +394,18 @@ pub enum CheckpointKind {
     Pool = 3,
     /// A round's structurally valid candidates, to be executed (version: the round).
     Candidates = 4,
+    /// A frozen tracker from outside the run (a strong judge), imported by the coordinator
+    /// (version 0).
+    Judge = 5,
 }
 
 impl CheckpointKind {
-    pub const ALL: [CheckpointKind; 4] = [
+    pub const ALL: [CheckpointKind; 5] = [
         CheckpointKind::Tracker,
         CheckpointKind::Generator,
         CheckpointKind::Pool,
         CheckpointKind::Candidates,
+        CheckpointKind::Judge,
     ];
 
     /// The file-name stem: `<name>-vNNNNNN.safetensors`.
@@ -409,6 +415,7 @@ impl CheckpointKind {
             CheckpointKind::Generator => "generator",
             CheckpointKind::Pool => "pool",
             CheckpointKind::Candidates => "candidates",
+            CheckpointKind::Judge => "judge",
         }
     }
 

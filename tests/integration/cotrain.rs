@@ -1,13 +1,23 @@
 //! The loop end to end as real processes: `gentrack launch` with a `[loop]` config runs round 0
 //! (the starting tracker's frozen evaluation) and two rounds of sampling, judged execution,
 //! FlowGRPO, pool growth and tracker training on a corpus built here, then `gentrack report`
-//! assembles its tables; a config whose budgets do not match is refused naming the key.
+//! assembles its tables; a config whose budgets do not match is refused naming the key. The
+//! controls' mechanisms (current-trainee judge, Diffusion-DPO, a frozen imported judge,
+//! tracker-filtered SFT, reference-only continuation) run as one-round loops.
 
 use std::path::{Path, PathBuf};
 
 use crate::cli::{json, registry_library};
 
-fn loop_config(dir: &Path, library: &Path, corpus: &Path, set: &str, budget: usize) -> PathBuf {
+/// A loop config in `dir` whose run folder is `dir/<set>`; `extra` lines join its `[loop]`.
+fn loop_config(
+    dir: &Path,
+    library: &Path,
+    corpus: &Path,
+    set: &str,
+    (rounds, budget): (u32, usize),
+    extra: &str,
+) -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let path = dir.join(format!("{set}.toml"));
     std::fs::write(
@@ -28,7 +38,7 @@ batch_env_steps = 96
 init = "{t0}"
 
 [loop]
-rounds = 2
+rounds = {rounds}
 prompts_per_round = 2
 candidates = 3
 seconds = 1.0
@@ -37,8 +47,9 @@ corpus = "{corpus}"
 tracker_env_steps_per_round = 192
 validation_prompts = 2
 rehearsal_batch = 4
+{extra}
 "#,
-            run = dir.join("run").display(),
+            run = dir.join(set).display(),
             lib = library.display(),
             t0 = root.join("assets/tracker/t0.safetensors").display(),
             g0 = root.join("assets/generator/g0.safetensors").display(),
@@ -77,7 +88,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
         None,
     );
     // Budgets are matched: 2 rounds x 192 steps, nothing else.
-    let bad = loop_config(dir.path(), &library, &corpus, "loop-bad", 500);
+    let bad = loop_config(dir.path(), &library, &corpus, "loop-bad", (2, 500), "");
     let out = crate::cli::gentrack(&["launch", "--config", bad.to_str().unwrap()], None);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -87,13 +98,13 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     );
 
     let set = format!("loop-{}", std::process::id());
-    let path = loop_config(dir.path(), &library, &corpus, &set, 384);
+    let path = loop_config(dir.path(), &library, &corpus, &set, (2, 384), "");
     let summary = json(
         &["launch", "--config", path.to_str().unwrap(), "--json"],
         None,
     );
     assert_eq!(summary["stopped_by"], "rounds", "{summary}");
-    let run = dir.path().join("run");
+    let run = dir.path().join(&set);
     let rounds = records(&run.join("rounds.jsonl"));
     assert_eq!(rounds.len(), 3, "round 0 and two rounds: {rounds:?}");
     for (r, rec) in rounds.iter().enumerate() {
@@ -187,4 +198,115 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
         assert!(v.is_finite() && v > 0.0, "{key}: {bench}");
     }
     assert!(dir.path().join("bench/loop.md").is_file());
+}
+
+#[test]
+fn the_controls_run_as_loops_from_their_settings() {
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
+    json(
+        &[
+            "corpus",
+            "build",
+            "--procedural",
+            "40",
+            "--out",
+            c,
+            "--library",
+            lib,
+            "--json",
+        ],
+        None,
+    );
+    let pid = std::process::id();
+    let launch = |set: &str, budget: usize, extra: &str| {
+        let path = loop_config(dir.path(), &library, &corpus, set, (1, budget), extra);
+        let summary = json(
+            &["launch", "--config", path.to_str().unwrap(), "--json"],
+            None,
+        );
+        assert_eq!(summary["stopped_by"], "rounds", "{set}: {summary}");
+        let run = dir.path().join(set);
+        (
+            records(&run.join("rounds.jsonl")),
+            records(&run.join("generator.metrics.jsonl")),
+            run,
+        )
+    };
+    // The current trainee judges: the round trains first, its export scores the candidates;
+    // Diffusion-DPO updates the generator.
+    let a = format!("ctl-{pid}-a");
+    let (rounds, generator, run) = launch(&a, 192, "judge = \"current\"\nobjective = \"dpo\"");
+    let r1 = &rounds[1];
+    assert_eq!(
+        r1["judge_tracker_version"], r1["export_tracker_version"],
+        "{r1}"
+    );
+    assert!(r1["judge_tracker_version"].as_u64() > rounds[0]["export_tracker_version"].as_u64());
+    assert_eq!(generator[0]["objective"], "dpo", "{}", generator[0]);
+    assert_eq!(
+        generator[0]["judge_tracker_version"],
+        r1["judge_tracker_version"]
+    );
+    let dpo = &generator[0]["dpo"];
+    assert!(
+        dpo["replays"] == 4 || dpo["skipped"].is_string(),
+        "{}",
+        generator[0]
+    );
+    let strong = run.join("final/tracker.safetensors");
+    assert!(strong.is_file() && run.join("final/generator.safetensors").is_file());
+    let fin: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("final/final.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        fin["tracker"]["version"], r1["export_tracker_version"],
+        "{fin}"
+    );
+
+    // One way: run a's final tracker, imported and frozen, judges; tracker-filtered SFT; the
+    // run's own tracker never trains.
+    let b = format!("ctl-{pid}-b");
+    let (rounds, generator, run) = launch(
+        &b,
+        384,
+        &format!(
+            "updates = \"generator\"\nobjective = \"filtered-sft\"\njudge = \"frozen\"\njudge_tracker = \"{}\"",
+            strong.display()
+        ),
+    );
+    assert_eq!(rounds[1]["judge_kind"], "judge", "{}", rounds[1]);
+    assert_eq!(
+        rounds[1]["export_tracker_version"], rounds[0]["export_tracker_version"],
+        "the tracker must not train"
+    );
+    let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
+    let judge = store
+        .sealed(gentrack_proto::CheckpointKind::Judge, 0)
+        .unwrap();
+    assert_eq!(
+        gentrack_transport::checkpoint::verified_bytes(&judge).unwrap(),
+        std::fs::read(&strong).unwrap()
+    );
+    assert_eq!(generator[0]["objective"], "filtered-sft");
+    assert!(generator[0]["sft"].is_object(), "{}", generator[0]);
+    assert!(
+        rounds[1]["candidates_run"].as_u64().unwrap() > 0,
+        "{}",
+        rounds[1]
+    );
+
+    // Reference-only continuation: the tracker trains, the generated pool never reaches it.
+    let c = format!("ctl-{pid}-c");
+    let (rounds, _, run) = launch(
+        &c,
+        192,
+        "updates = \"tracker\"\ntracker_references = \"base\"",
+    );
+    assert!(
+        rounds[1]["export_tracker_version"].as_u64() > rounds[0]["export_tracker_version"].as_u64()
+    );
+    let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
+    assert_eq!(actor["pools_loaded"], 0, "{actor}");
 }

@@ -16,6 +16,10 @@
 //! - [`FlowGrpo::rehearse`]: the supervised flow-matching update on original text-motion pairs
 //!   (weight 1.0, every 2 GRPO iterations; the caller's schedule, [`GrpoConfig::rehearse_now`]).
 //!
+//! The objective controls share the updater (its reference, its schedule, its replay count):
+//! [`FlowGrpo::sft`] (reward-weighted and tracker-filtered SFT) and [`FlowGrpo::dpo`]
+//! (Diffusion-DPO on each group's best and worst candidate).
+//!
 //! As in the public FlowGRPO code, log-probabilities and the KL enter per element (the mean over
 //! a clip's valid numbers, not their sum), which keeps the ratio near 1 for any clip length; the
 //! clip range `eps` is that code's 1e-4, which SPEC.md leaves open.
@@ -53,6 +57,8 @@ pub struct GrpoConfig {
     pub rehearse_every: usize,
     /// Weight of the rehearsal's flow-matching loss.
     pub rehearsal_weight: f64,
+    /// `beta` of the Diffusion-DPO control ([`FlowGrpo::dpo`]).
+    pub dpo_beta: f64,
 }
 
 impl Default for GrpoConfig {
@@ -64,6 +70,7 @@ impl Default for GrpoConfig {
             kl_weight: 0.02,
             rehearse_every: 2,
             rehearsal_weight: 1.0,
+            dpo_beta: DPO_BETA,
         }
     }
 }
@@ -295,6 +302,9 @@ impl FlowGrpo {
         Ok(f64::from(loss.total.to_scalar::<f32>()?))
     }
 }
+
+mod objectives;
+pub use objectives::{DPO_BETA, DpoStats, SftStats};
 
 #[cfg(test)]
 mod tests;

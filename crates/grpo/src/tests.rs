@@ -185,3 +185,81 @@ fn rehearsal_lowers_the_flow_matching_loss_on_its_pairs() {
     let last = grpo.rehearse(&mut trainer, &batch, 1).unwrap();
     assert!(last < first, "{first} -> {last}");
 }
+
+fn clip(offset: usize, frames: usize) -> FlowExample {
+    FlowExample {
+        frames: (0..frames)
+            .map(|t| std::array::from_fn(|k| ((t * 5 + k * 3 + offset) as f32 * 0.21).sin()))
+            .collect(),
+        text: text(),
+    }
+}
+
+/// Each clip's flow-matching error under `model`, at fixed draws.
+fn errors(model: &FlowModel, batch: &[FlowExample]) -> Vec<f32> {
+    gentrack_flow::flow_matching_loss(model, batch, 99)
+        .unwrap()
+        .per_clip
+        .to_vec1()
+        .unwrap()
+}
+
+#[test]
+fn weighted_sft_fits_the_heavily_weighted_clip_first() {
+    let (g, reference) = generator_and_reference();
+    let batch = [clip(0, 12), clip(40, 12)];
+    let before = errors(&g.model, &batch);
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let mut grpo = FlowGrpo::new(GrpoConfig::default(), reference);
+    for i in 0..10 {
+        let s = grpo.sft(&mut trainer, &batch, &[1.0, 1e-3], i).unwrap();
+        assert_eq!((s.replays, s.examples), (4, 2));
+    }
+    assert_eq!((grpo.iterations, trainer.steps()), (10, 40));
+    let after = errors(&trainer.generator().model, &batch);
+    let gain: Vec<f32> = before.iter().zip(&after).map(|(b, a)| b - a).collect();
+    assert!(
+        gain[0] > 0.0 && gain[0] > gain[1],
+        "the weighted clip must gain the most: {before:?} -> {after:?}"
+    );
+    // Weights must be positive and one per example.
+    assert!(grpo.sft(&mut trainer, &batch, &[1.0, 0.0], 0).is_err());
+    assert!(grpo.sft(&mut trainer, &batch, &[1.0], 0).is_err());
+    assert!(grpo.sft(&mut trainer, &[], &[], 0).is_err());
+}
+
+#[test]
+fn dpo_prefers_the_winner_relative_to_the_reference() {
+    let (g, reference) = generator_and_reference();
+    let pairs = vec![(clip(0, 12), clip(40, 12)), (clip(7, 12), clip(90, 12))];
+    let (w, l): (Vec<FlowExample>, Vec<FlowExample>) = pairs.iter().cloned().unzip();
+    // The implicit reward gap (e_w - e_w^ref) - (e_l - e_l^ref) starts at 0 (model = reference).
+    let (rw, rl) = (errors(&reference, &w), errors(&reference, &l));
+    let gap = |m: &FlowModel| -> Vec<f32> {
+        let (ew, el) = (errors(m, &w), errors(m, &l));
+        (0..ew.len())
+            .map(|i| (ew[i] - rw[i]) - (el[i] - rl[i]))
+            .collect()
+    };
+    assert!(gap(&g.model).iter().all(|x| x.abs() < 1e-6));
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let mut grpo = FlowGrpo::new(GrpoConfig::default(), reference);
+    let first = grpo.dpo(&mut trainer, &pairs, 1).unwrap();
+    assert_eq!((first.replays, first.pairs), (4, 2));
+    let mut last = first.clone();
+    for i in 0..10 {
+        last = grpo.dpo(&mut trainer, &pairs, 2 + i).unwrap();
+    }
+    assert!(last.loss < first.loss, "{first:?} -> {last:?}");
+    let after = gap(&trainer.generator().model);
+    assert!(
+        after.iter().all(|x| *x < 0.0),
+        "the winners' error must fall against the losers', relative to G_0: {after:?}"
+    );
+    // A pair shares its draws, so its two clips must be equally long.
+    assert!(
+        grpo.dpo(&mut trainer, &[(clip(0, 12), clip(1, 10))], 0)
+            .is_err()
+    );
+    assert!(grpo.dpo(&mut trainer, &[], 0).is_err());
+}

@@ -648,12 +648,14 @@ impl Bridge {
                     continue;
                 };
                 // The judge must be on this host before an actor is asked to run it.
-                let judge = (CheckpointKind::Tracker as u32, header.tracker_version);
+                let judge = (header.tracker_kind, header.tracker_version);
                 self.judges.insert(judge);
                 if let Err(e) = self.copy_of(judge.0, judge.1, None) {
                     eprintln!(
-                        "bridge: job {} needs tracker v{}: {e}",
-                        header.job, header.tracker_version
+                        "bridge: job {} needs {} v{}: {e}",
+                        header.job,
+                        CheckpointKind::from_code(header.tracker_kind).map_or("?", |k| k.name()),
+                        header.tracker_version
                     );
                 }
                 if jobs.is_none() {

@@ -159,6 +159,7 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
         actor: 5,
         job: 9,
         tracker_version: 3,
+        tracker_kind: CheckpointKind::Tracker as u32,
         frames: 1,
         fps: 50.0,
         ..Default::default()

@@ -185,8 +185,8 @@ pub struct Actor {
     version: Option<u64>,
     /// The generated pool's version the upper half of the robots track (the loop's).
     pool_version: Option<u64>,
-    /// Frozen judges by version, loaded once each.
-    frozen: HashMap<u64, Tracker>,
+    /// Frozen judges by (kind code, version), loaded once each.
+    frozen: HashMap<(u32, u64), Tracker>,
     done_jobs: HashMap<u64, ExecResult>,
     pub summary: ActorSummary,
     started: Instant,
@@ -274,16 +274,25 @@ impl Actor {
         let outcome = (|| -> Result<(gentrack_eval::CaseResult, ExecScore), NodeError> {
             let clip = job_clip(header, payload)?;
             let v = header.tracker_version;
-            if !self.frozen.contains_key(&v) {
+            let kind = CheckpointKind::from_code(header.tracker_kind)
+                .filter(|k| matches!(k, CheckpointKind::Tracker | CheckpointKind::Judge))
+                .ok_or_else(|| {
+                    NodeError::Job(format!(
+                        "job {}: tracker kind {} is no tracker",
+                        header.job, header.tracker_kind
+                    ))
+                })?;
+            let key = (kind as u32, v);
+            if !self.frozen.contains_key(&key) {
                 // A frozen judge is a sealed file of the run: its sidecar digest vouches for it.
-                let sealed = self.store.sealed(CheckpointKind::Tracker, v)?;
+                let sealed = self.store.sealed(kind, v)?;
                 let policy = load_verified(&sealed)?;
                 self.frozen.insert(
-                    v,
-                    Tracker::new(policy, &format!("tracker v{v}"), &self.model),
+                    key,
+                    Tracker::new(policy, &format!("{} v{v}", kind.name()), &self.model),
                 );
             }
-            let tracker = self.frozen.get_mut(&v).expect("inserted above");
+            let tracker = self.frozen.get_mut(&key).expect("inserted above");
             let kind: EngineKind = self.config.actors.engine.parse()?;
             let mut engine = EngineSpec::new(kind, SimConfig::default()).build(&self.model)?;
             let kin = Kinematics::new(&self.model);
@@ -375,7 +384,12 @@ impl Actor {
                     eprintln!("actor {}: tracker v{}: {e}", self.id, c.version);
                 }
             }
+            // Reference-only continuation trains on the base pool alone.
+            let mixed = self.config.cotrain.as_ref().is_some_and(|l| {
+                l.tracker_references == crate::config::TrackerReferences::BaseAndGenerated
+            });
             if let Some(c) = newest(CheckpointKind::Pool)
+                && mixed
                 && self.pool_version.is_none_or(|v| c.version > v)
                 && let Err(e) = self.load_pool(&c)
             {

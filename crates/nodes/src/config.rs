@@ -193,6 +193,59 @@ pub enum Reward {
     None,
 }
 
+/// Which tracker executes a round's candidates (the judge ablations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Judge {
+    /// The tracker exported by the previous round, frozen for the round (GenTrack; SPEC.md
+    /// section 8): round 1's is T_0.
+    Lagged,
+    /// The current trainee: the round trains the tracker first, then its fresh export judges the
+    /// same round's candidates.
+    Current,
+    /// One frozen tracker from outside the run for every round (`judge_tracker`): FlowGRPO
+    /// against a frozen strong tracker.
+    Frozen,
+}
+
+/// What the generator learns from the judged candidates (the objective ablation). Every
+/// objective gets the same samples, the same optimiser steps a round (`grpo.replays`) and the
+/// same rehearsal anchor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// FlowGRPO (SPEC.md section 7): GenTrack.
+    FlowGrpo,
+    /// Reward-weighted SFT: flow matching on the positive-advantage candidates, weighted by
+    /// their advantage.
+    RwSft,
+    /// Diffusion-DPO on each group's best and worst candidate, against G_0.
+    Dpo,
+    /// Tracker-filtered SFT: flow matching on the candidates the judge executed without a fall.
+    FilteredSft,
+}
+
+impl Objective {
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::FlowGrpo => "flow-grpo",
+            Objective::RwSft => "rw-sft",
+            Objective::Dpo => "dpo",
+            Objective::FilteredSft => "filtered-sft",
+        }
+    }
+}
+
+/// Which references the tracker trains on in the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrackerReferences {
+    /// Equal base and generated transitions (SPEC.md section 8).
+    BaseAndGenerated,
+    /// The base pool alone: reference-only continuation.
+    Base,
+}
+
 /// The co-training loop (SPEC.md section 8): with this section the set runs rounds of sampling,
 /// frozen execution, generator update and tracker update instead of tracker training alone.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
@@ -227,6 +280,15 @@ pub struct LoopSection {
     pub updates: Updates,
     #[serde(default = "default_reward")]
     pub reward: Reward,
+    #[serde(default = "default_judge")]
+    pub judge: Judge,
+    /// The frozen judge's file (a tracker checkpoint) with `judge = "frozen"`.
+    #[serde(default)]
+    pub judge_tracker: Option<PathBuf>,
+    #[serde(default = "default_objective")]
+    pub objective: Objective,
+    #[serde(default = "default_tracker_references")]
+    pub tracker_references: TrackerReferences,
     #[serde(default)]
     pub grpo: gentrack_grpo::GrpoConfig,
 }
@@ -251,6 +313,15 @@ fn default_updates() -> Updates {
 }
 fn default_reward() -> Reward {
     Reward::Exec
+}
+fn default_judge() -> Judge {
+    Judge::Lagged
+}
+fn default_objective() -> Objective {
+    Objective::FlowGrpo
+}
+fn default_tracker_references() -> TrackerReferences {
+    TrackerReferences::BaseAndGenerated
 }
 
 /// Actors on other hosts: the coordinator starts a hub bridge listening here (see
@@ -535,10 +606,43 @@ impl SetConfig {
                 ),
             ));
         }
+        match (l.judge, &l.judge_tracker) {
+            (Judge::Frozen, None) => {
+                return Err(self.key(
+                    "loop.judge_tracker",
+                    "judge = \"frozen\" needs the frozen tracker's file",
+                ));
+            }
+            (Judge::Frozen, Some(p)) if !p.is_file() => {
+                return Err(self.key(
+                    "loop.judge_tracker",
+                    format!(
+                        "{} does not exist (a run's final tracker is <run_dir>/final/tracker.safetensors)",
+                        p.display()
+                    ),
+                ));
+            }
+            (Judge::Lagged | Judge::Current, Some(_)) => {
+                return Err(self.key(
+                    "loop.judge_tracker",
+                    "only a judge = \"frozen\" loop takes a judge file",
+                ));
+            }
+            _ => {}
+        }
+        if l.judge == Judge::Current && !l.updates.tracker() {
+            return Err(self.key(
+                "loop.judge",
+                "\"current\" judges by the trainee, but this loop does not train the tracker",
+            ));
+        }
         if !l.generator.is_file() {
             return Err(self.key(
                 "loop.generator",
-                format!("{} does not exist", l.generator.display()),
+                format!(
+                    "{} does not exist (a run's final generator is <run_dir>/final/generator.safetensors)",
+                    l.generator.display()
+                ),
             ));
         }
         if !l.corpus.join("index.json").is_file() {
@@ -551,6 +655,9 @@ impl SetConfig {
             ));
         }
         let g = &l.grpo;
+        if !(g.dpo_beta.is_finite() && g.dpo_beta > 0.0) {
+            return Err(self.key("loop.grpo.dpo_beta", "must be a positive number"));
+        }
         if g.replays == 0 {
             return Err(self.key("loop.grpo.replays", "must be positive"));
         }

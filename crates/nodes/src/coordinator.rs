@@ -25,7 +25,7 @@ use gentrack_proto::{
 use gentrack_transport::{Ports, liveness};
 use serde_json::json;
 
-use crate::config::OnLearnerExit;
+use crate::config::{Judge, LoopSection, OnLearnerExit};
 use crate::{NodeError, SetConfig, heartbeat_every, io};
 
 /// How a supervised process ended.
@@ -95,6 +95,9 @@ enum Purpose {
 
 struct PendingEvaluation {
     purpose: Purpose,
+    /// The tracker file that runs the jobs: a learner version (`Tracker`) or the imported
+    /// frozen judge (`Judge`).
+    kind: CheckpointKind,
     version: u64,
     round: u32,
     cases: BTreeMap<u64, JobCase>,
@@ -104,6 +107,9 @@ struct PendingEvaluation {
     /// When the unfinished jobs were last published.
     sent: Instant,
 }
+
+/// Jobs to open: what for, the tracker file that runs them (kind, version), the round, the cases.
+type Opening = (Purpose, (CheckpointKind, u64), u32, Vec<JobCase>);
 
 /// Unfinished jobs are published again after this long: a job sent to an actor in the moment it
 /// restarted reaches no subscriber, and actors answer a job they already ran from their record.
@@ -152,8 +158,10 @@ impl Step {
 struct RoundState {
     round: u32,
     step: Step,
-    /// The frozen judge of this round (the tracker exported at the end of the last).
+    /// The frozen judge of this round (the tracker exported at the end of the last, the one
+    /// this round trained with a current judge, or the imported frozen one) and its kind.
     judge: u64,
+    judge_kind: CheckpointKind,
     /// The tracker this round exports.
     export: u64,
     step_started: Instant,
@@ -165,12 +173,13 @@ struct RoundState {
 }
 
 impl RoundState {
-    fn new(round: u32, judge: u64) -> RoundState {
+    fn new(round: u32, judge: u64, export: u64) -> RoundState {
         RoundState {
             round,
             step: Step::Sampling,
             judge,
-            export: judge,
+            judge_kind: CheckpointKind::Tracker,
+            export,
             step_started: Instant::now(),
             record: json!({ "round": round, "judge_tracker_version": judge, "phase_s": {} }),
             busy_sum: 0.0,
@@ -195,6 +204,21 @@ impl RoundState {
         );
         self.step = next;
         self.step_started = Instant::now();
+    }
+}
+
+/// The version under which a `judge = "frozen"` loop imports its judge (`CheckpointKind::Judge`).
+pub const FROZEN_JUDGE: u64 = 0;
+
+/// Where a finished loop leaves its last tracker and generator (and `final.json`), for the
+/// controls that start from them (final-G replay, a frozen strong judge).
+pub const FINAL_DIR: &str = "final";
+
+/// Round `round`'s tracker training: cumulative targets, so what a phase change lets actors
+/// collect past one round's target comes off the next round's.
+fn tracker_target(lp: &LoopSection, round: u32) -> Step {
+    Step::TrackerTraining {
+        target: u64::from(round) * lp.tracker_env_steps_per_round as u64,
     }
 }
 
@@ -311,6 +335,59 @@ impl Coordinator {
         gentrack_atomic::write_bytes(&path, text.as_bytes()).map_err(io(&path))
     }
 
+    /// A `judge = "frozen"` loop's judge, copied into the run's store and sealed once (a resumed
+    /// run keeps the copy it judged with, and refuses a changed file).
+    fn import_judge(&self, path: &std::path::Path) -> Result<(), NodeError> {
+        let store = gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
+        let bytes = std::fs::read(path).map_err(io(path))?;
+        if let Ok(sealed) = store.sealed(CheckpointKind::Judge, FROZEN_JUDGE) {
+            if sealed.sha256 == gentrack_transport::checkpoint::sha256(&bytes) {
+                return Ok(());
+            }
+            return Err(NodeError::Job(format!(
+                "loop.judge_tracker {}: differs from the judge this run already used ({})",
+                path.display(),
+                sealed.path.as_str()
+            )));
+        }
+        let to = store.path(CheckpointKind::Judge, FROZEN_JUDGE);
+        gentrack_atomic::write_bytes(&to, &bytes).map_err(io(&to))?;
+        store.seal(CheckpointKind::Judge, FROZEN_JUDGE)?;
+        eprintln!("coordinator: the frozen judge is {}", path.display());
+        Ok(())
+    }
+
+    /// Copies the loop's last exported tracker and last generator to `<run_dir>/final/`, with
+    /// `final.json` naming their versions and digests.
+    fn export_final(&self, tracker: u64, rounds: u32) -> Result<(), NodeError> {
+        let store = gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
+        let dir = self.config.set.run_dir.join(FINAL_DIR);
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        let mut record = json!({ "config": self.config.path, "seed": self.config.cotrain.as_ref().map(|l| l.seed) });
+        for (kind, version, name) in [
+            (CheckpointKind::Tracker, tracker, "tracker"),
+            (CheckpointKind::Generator, u64::from(rounds), "generator"),
+        ] {
+            let sealed = store.sealed(kind, version)?;
+            let bytes = gentrack_transport::checkpoint::verified_bytes(&sealed)?;
+            let to = dir.join(format!("{name}.safetensors"));
+            gentrack_atomic::write_bytes(&to, &bytes).map_err(io(&to))?;
+            record[name] = json!({
+                "version": version,
+                "from": sealed.path.as_str(),
+                "sha256": gentrack_transport::checkpoint::hex(&sealed.sha256),
+            });
+        }
+        let to = dir.join("final.json");
+        let text = serde_json::to_string_pretty(&record).expect("serialises");
+        gentrack_atomic::write_bytes(&to, text.as_bytes()).map_err(io(&to))?;
+        eprintln!(
+            "coordinator: final tracker and generator in {}",
+            dir.display()
+        );
+        Ok(())
+    }
+
     /// Runs the set to its budget (or until `stop`), supervising through `sup`.
     pub fn run(
         &mut self,
@@ -333,6 +410,9 @@ impl Coordinator {
             .unwrap_or(1)
             .max(loop_frames);
         let cotrain = self.config.cotrain.clone();
+        if let Some(path) = cotrain.as_ref().and_then(|l| l.judge_tracker.as_ref()) {
+            self.import_judge(path)?;
+        }
         // A resumed loop continues after the last round it recorded.
         let done_rounds: Vec<serde_json::Value> =
             std::fs::read_to_string(rounds_path(&self.config))
@@ -404,11 +484,11 @@ impl Coordinator {
                 actor,
                 job,
                 tracker_version: pe.version,
+                tracker_kind: pe.kind as u32,
                 round: pe.round,
                 frames: *frames as u32,
                 fps: *fps,
                 case: Label::new("case id", case)?,
-                ..Default::default()
             };
             debug_assert_eq!(payload.len(), frames * JOB_FRAME);
             sample
@@ -552,7 +632,7 @@ impl Coordinator {
                 }
             }
             // Jobs to open now: what for, the tracker version that runs them, the round, the cases.
-            let mut start: Option<(Purpose, u64, u32, Vec<JobCase>)> = None;
+            let mut start: Option<Opening> = None;
             // The loop's schedule: one round after another, each through its steps.
             if let Some(lp) = &cotrain {
                 if rs.is_none()
@@ -560,24 +640,49 @@ impl Coordinator {
                     && status.instance != 0
                 {
                     if round > lp.rounds {
+                        if let Some(v) = export {
+                            self.export_final(v, lp.rounds)?;
+                        }
                         break "rounds".to_owned();
                     }
                     // Round 1 is judged by the tracker the learner started from (T_0), which a
                     // round 0 first evaluates: the baseline of every later round.
-                    let judge = export.unwrap_or(status.policy_version);
-                    let mut r = RoundState::new(if export.is_none() { 0 } else { round }, judge);
+                    let trainee = export.unwrap_or(status.policy_version);
+                    let mut r =
+                        RoundState::new(if export.is_none() { 0 } else { round }, trainee, trainee);
                     if export.is_none() {
                         r.step = Step::Validation;
-                        baseline = Some(judge);
-                        eprintln!("coordinator: round 0 evaluates the starting tracker v{judge}");
+                        baseline = Some(trainee);
+                        eprintln!("coordinator: round 0 evaluates the starting tracker v{trainee}");
                     } else {
-                        eprintln!("coordinator: round {round} begins, judged by tracker v{judge}");
+                        match lp.judge {
+                            Judge::Lagged => {}
+                            // The round trains first; its export is the judge (see below).
+                            Judge::Current => r.step = tracker_target(lp, round),
+                            Judge::Frozen => {
+                                r.judge_kind = CheckpointKind::Judge;
+                                r.judge = FROZEN_JUDGE;
+                            }
+                        }
+                        r.record["judge_tracker_version"] = json!(r.judge);
+                        r.record["judge_kind"] = json!(r.judge_kind.name());
+                        eprintln!(
+                            "coordinator: round {round} begins ({:?} judge {} v{})",
+                            lp.judge,
+                            r.judge_kind.name(),
+                            r.judge
+                        );
                     }
                     rs = Some(r);
                     next_round = None;
                 }
                 if let Some(v) = baseline.take() {
-                    start = Some((Purpose::Evaluation, v, 0, cases.clone()));
+                    start = Some((
+                        Purpose::Evaluation,
+                        (CheckpointKind::Tracker, v),
+                        0,
+                        cases.clone(),
+                    ));
                 }
                 if let Some(r) = &mut rs {
                     match r.step {
@@ -603,7 +708,12 @@ impl Coordinator {
                                     })
                                     .collect();
                                 r.record["candidates_executed"] = json!(jobs.len());
-                                start = Some((Purpose::Candidates, r.judge, r.round, jobs));
+                                start = Some((
+                                    Purpose::Candidates,
+                                    (r.judge_kind, r.judge),
+                                    r.round,
+                                    jobs,
+                                ));
                                 r.advance(Step::Execution);
                             }
                         }
@@ -613,20 +723,16 @@ impl Coordinator {
                                 .get(&(CheckpointKind::Pool as u32))
                                 .is_some_and(|c| c.version == u64::from(r.round))
                             {
-                                // Cumulative targets: what a phase change lets actors collect
-                                // past one round's target comes off the next round's.
-                                let next = if lp.updates.tracker() {
-                                    Step::TrackerTraining {
-                                        target: u64::from(r.round)
-                                            * lp.tracker_env_steps_per_round as u64,
-                                    }
+                                // A current-judge round trained before it sampled.
+                                let next = if lp.updates.tracker() && lp.judge != Judge::Current {
+                                    tracker_target(lp, r.round)
                                 } else {
                                     Step::Validation
                                 };
                                 if next == Step::Validation {
                                     start = Some((
                                         Purpose::Evaluation,
-                                        r.export,
+                                        (CheckpointKind::Tracker, r.export),
                                         r.round,
                                         cases.clone(),
                                     ));
@@ -638,9 +744,20 @@ impl Coordinator {
                             if status.env_steps >= target {
                                 r.export = status.policy_version;
                                 r.record["tracker_env_steps"] = json!(status.env_steps);
-                                start =
-                                    Some((Purpose::Evaluation, r.export, r.round, cases.clone()));
-                                r.advance(Step::Validation);
+                                if lp.judge == Judge::Current {
+                                    // The trainee just exported judges this round's candidates.
+                                    r.judge = r.export;
+                                    r.record["judge_tracker_version"] = json!(r.judge);
+                                    r.advance(Step::Sampling);
+                                } else {
+                                    start = Some((
+                                        Purpose::Evaluation,
+                                        (CheckpointKind::Tracker, r.export),
+                                        r.round,
+                                        cases.clone(),
+                                    ));
+                                    r.advance(Step::Validation);
+                                }
                             }
                         }
                         Step::Validation => {}
@@ -665,12 +782,18 @@ impl Coordinator {
                 if let Some(version) = version {
                     last_evaluated = Some(version);
                     round += 1;
-                    start = Some((Purpose::Evaluation, version, round, cases.clone()));
+                    start = Some((
+                        Purpose::Evaluation,
+                        (CheckpointKind::Tracker, version),
+                        round,
+                        cases.clone(),
+                    ));
                 }
             }
-            if let Some((purpose, version, round_no, jobs)) = start {
+            if let Some((purpose, (kind, version), round_no, jobs)) = start {
                 let mut pe = PendingEvaluation {
                     purpose,
+                    kind,
                     version,
                     round: round_no,
                     cases: BTreeMap::new(),

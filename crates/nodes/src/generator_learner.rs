@@ -14,6 +14,11 @@
 //! candidate of every round so far) and announces both. One line per round goes to
 //! `generator.metrics.jsonl`.
 //!
+//! The objective ablation swaps FlowGRPO for reward-weighted SFT (the positive-advantage
+//! candidates), tracker-filtered SFT (the candidates the judge executed without a fall) or
+//! Diffusion-DPO (each group's best and worst), with the same samples, optimiser steps and
+//! rehearsal (`[loop] objective`).
+//!
 //! Resuming: the newest sealed generator in the run says which round was finished last; the
 //! generator resumes from it with its optimiser moments, the pool from the same round's file.
 
@@ -36,7 +41,7 @@ use gentrack_robot::{Kinematics, Model};
 use gentrack_transport::{CheckpointStore, Ports};
 use serde_json::{Value, json};
 
-use crate::config::{LoopSection, Reward};
+use crate::config::{LoopSection, Objective, Reward};
 use crate::{NodeError, SetConfig, heartbeat_every};
 
 /// The prefix of the held-out validation candidates' ids.
@@ -48,6 +53,25 @@ fn flow(e: gentrack_flow::FlowError) -> NodeError {
 
 fn grpo(e: gentrack_grpo::GrpoError) -> NodeError {
     NodeError::Job(format!("FlowGRPO: {e}"))
+}
+
+/// Diffusion-DPO's pairs: in each group, the candidate with the highest reward and the one with
+/// the lowest, where they differ.
+fn best_and_worst(rewards: &[Option<f64>], groups: &[usize]) -> Vec<(usize, usize)> {
+    let mut by_group: BTreeMap<usize, Vec<(usize, f64)>> = BTreeMap::new();
+    for (b, (r, g)) in rewards.iter().zip(groups).enumerate() {
+        if let Some(r) = r {
+            by_group.entry(*g).or_default().push((b, *r));
+        }
+    }
+    by_group
+        .values()
+        .filter_map(|members| {
+            let best = members.iter().max_by(|a, b| a.1.total_cmp(&b.1))?;
+            let worst = members.iter().min_by(|a, b| a.1.total_cmp(&b.1))?;
+            (best.1 > worst.1).then_some((best.0, worst.0))
+        })
+        .collect()
 }
 
 /// A round's sampled candidates, kept until its update.
@@ -420,11 +444,69 @@ impl GeneratorLearner {
             });
         }
         if self.lp.updates.generator() {
-            let stats = self
-                .grpo
-                .update(&mut self.trainer, &work.sample, &adv)
-                .map_err(grpo)?;
-            record["grpo"] = serde_json::to_value(&stats).expect("stats serialise");
+            record["objective"] = json!(self.lp.objective.name());
+            let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x0B5, work.round as usize);
+            let example = |b: usize| FlowExample {
+                frames: self
+                    .trainer
+                    .generator()
+                    .stats
+                    .normalize(&work.sample.motions[b]),
+                text: self.prompt_text[work.prompts[b]].clone(),
+            };
+            let succeeded = |b: usize| {
+                work.valid[b]
+                    && work
+                        .results
+                        .get(&work.ids[b])
+                        .is_some_and(|r| r.status == 0 && r.fell == 0)
+            };
+            match self.lp.objective {
+                Objective::FlowGrpo => {
+                    let stats = self
+                        .grpo
+                        .update(&mut self.trainer, &work.sample, &adv)
+                        .map_err(grpo)?;
+                    record["grpo"] = serde_json::to_value(&stats).expect("stats serialise");
+                }
+                Objective::RwSft | Objective::FilteredSft => {
+                    let chosen: Vec<(usize, f64)> = (0..work.ids.len())
+                        .filter_map(|b| match self.lp.objective {
+                            Objective::RwSft => (adv.values[b] > 0.0).then(|| (b, adv.values[b])),
+                            _ => succeeded(b).then_some((b, 1.0)),
+                        })
+                        .collect();
+                    if chosen.is_empty() {
+                        record["sft"] =
+                            json!({ "examples": 0, "skipped": "no candidate qualified" });
+                    } else {
+                        let examples: Vec<FlowExample> =
+                            chosen.iter().map(|(b, _)| example(*b)).collect();
+                        let weights: Vec<f64> = chosen.iter().map(|(_, w)| *w).collect();
+                        let stats = self
+                            .grpo
+                            .sft(&mut self.trainer, &examples, &weights, seed)
+                            .map_err(grpo)?;
+                        record["sft"] = serde_json::to_value(&stats).expect("stats serialise");
+                    }
+                }
+                Objective::Dpo => {
+                    let pairs: Vec<(FlowExample, FlowExample)> = best_and_worst(&rewards, &groups)
+                        .into_iter()
+                        .map(|(w, l)| (example(w), example(l)))
+                        .collect();
+                    if pairs.is_empty() {
+                        record["dpo"] =
+                            json!({ "pairs": 0, "skipped": "no group had two rewards apart" });
+                    } else {
+                        let stats = self
+                            .grpo
+                            .dpo(&mut self.trainer, &pairs, seed)
+                            .map_err(grpo)?;
+                        record["dpo"] = serde_json::to_value(&stats).expect("stats serialise");
+                    }
+                }
+            }
             if self.lp.grpo.rehearse_now(work.round as usize) {
                 let mut noise = Noise::fork(self.lp.seed ^ 0x4E4, u64::from(work.round));
                 let batch: Vec<FlowExample> = (0..self.lp.rehearsal_batch)

@@ -230,7 +230,7 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
-    assert!(files.len() >= 9, "{files:?}");
+    assert!(files.len() >= 16, "{files:?}");
     for f in &files {
         let c = SetConfig::read_recorded(f).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(budgets(&c), budgets(&base), "{}", f.display());
@@ -245,7 +245,11 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
             f.display()
         );
         let l = c.cotrain.as_ref().unwrap();
-        let variant = serde_json::to_string(&(l.updates, l.reward, &l.grpo)).unwrap();
+        let variant = serde_json::to_string(&(
+            (l.updates, l.reward, l.judge, &l.judge_tracker),
+            (l.objective, l.tracker_references, &l.generator, &l.grpo),
+        ))
+        .unwrap();
         assert!(
             variants.insert(variant),
             "{}: the same variant twice",
@@ -293,4 +297,50 @@ fn an_experiment_that_changes_a_budget_or_names_an_unknown_key_is_refused() {
             .rounds,
         3
     );
+}
+
+#[test]
+fn a_loop_judge_is_checked_against_the_loop_it_judges() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = deploy().join("loop.toml");
+    for (extra, key, reason) in [
+        (
+            "judge = \"frozen\"\n",
+            "loop.judge_tracker",
+            "needs the frozen tracker",
+        ),
+        (
+            "judge = \"frozen\"\njudge_tracker = \"/no/such.safetensors\"\n",
+            "loop.judge_tracker",
+            "does not exist",
+        ),
+        (
+            "judge_tracker = \"/no/such.safetensors\"\n",
+            "loop.judge_tracker",
+            "only a judge = \"frozen\"",
+        ),
+        (
+            "judge = \"current\"\nupdates = \"generator\"\n",
+            "loop.judge",
+            "does not train the tracker",
+        ),
+        ("objective = \"ppo\"\n", "objective", "unknown variant"),
+    ] {
+        let path = dir.path().join("judge.toml");
+        std::fs::write(
+            &path,
+            // The test runs in the crate's folder: T_0's path made absolute.
+            format!(
+                "extends = \"{}\"\n[tracker]\ninit = \"{}\"\n[loop]\n{extra}",
+                base.display(),
+                deploy().join("../assets/tracker/t0.safetensors").display()
+            ),
+        )
+        .unwrap();
+        let err = SetConfig::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(key) && err.contains(reason) && err.contains("judge.toml"),
+            "{extra}: {err}"
+        );
+    }
 }

@@ -1,0 +1,154 @@
+//! The objective controls of the loop's generator branch (the paper's objective ablation): the
+//! same judged candidates, the same number of optimiser steps (`replays`) and the same rehearsal
+//! schedule as FlowGRPO, a different loss.
+//!
+//! - Supervised fine-tuning on judged candidates ([`FlowGrpo::sft`]): the flow-matching loss of
+//!   each candidate, weighted. Reward-weighted SFT passes the positive advantages as weights;
+//!   tracker-filtered SFT passes 1 for every candidate the judge executed without a fall.
+//! - Diffusion-DPO ([`FlowGrpo::dpo`]; Wallace et al. 2024, in the flow-matching form): for a
+//!   preferred candidate `w` and a rejected `l` of the same prompt, drawn at the same time and
+//!   noise, `softplus(beta ((e_w - e_w^ref) - (e_l - e_l^ref)))` with `e` a clip's mean squared
+//!   velocity error under the trained model and `e^ref` under the frozen G_0. The errors are per
+//!   element (a clip's mean, as the rest of this crate), so `beta` is larger than the image
+//!   papers' per-pixel-sum value: at [`DPO_BETA`] an error gap of 1e-3 (a few updates' worth
+//!   here) is a logit of 1.
+
+use candle_core::Tensor;
+use gentrack_flow::{FlowExample, FlowTrainer, flow_matching_loss, train::step_seed};
+
+use crate::{FlowGrpo, GrpoError, Result};
+
+/// Default `beta` of the Diffusion-DPO control (see the module docs for its scale).
+pub const DPO_BETA: f64 = 1000.0;
+
+/// What one [`FlowGrpo::sft`] did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct SftStats {
+    pub replays: usize,
+    pub examples: usize,
+    /// Weighted flow-matching loss, mean over the replays (before each step).
+    pub loss: f64,
+}
+
+/// What one [`FlowGrpo::dpo`] did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct DpoStats {
+    pub replays: usize,
+    pub pairs: usize,
+    /// The DPO loss, mean over the replays (before each step).
+    pub loss: f64,
+    /// Share of pairs whose implicit reward already prefers the winner (`e_w - e_w^ref <
+    /// e_l - e_l^ref`), mean over the replays.
+    pub accuracy: f64,
+}
+
+fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+    // log(1 + e^x) = max(x, 0) + log(1 + e^-|x|): no overflow for large |x|.
+    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+}
+
+impl FlowGrpo {
+    /// `replays` optimiser steps of the flow-matching loss of `examples`, example `i` weighted
+    /// by `weights[i]` (> 0), the weights normalised to sum to 1; each step draws its own times
+    /// and noise from `seed`. Counts as one iteration of the rehearsal schedule.
+    pub fn sft(
+        &mut self,
+        trainer: &mut FlowTrainer,
+        examples: &[FlowExample],
+        weights: &[f64],
+        seed: u64,
+    ) -> Result<SftStats> {
+        if examples.is_empty() || examples.len() != weights.len() {
+            return Err(GrpoError::Input(format!(
+                "{} examples and {} weights (both must be the same, non-zero number)",
+                examples.len(),
+                weights.len()
+            )));
+        }
+        if let Some(w) = weights.iter().find(|w| !(w.is_finite() && **w > 0.0)) {
+            return Err(GrpoError::Input(format!(
+                "an SFT weight of {w}: weights are positive"
+            )));
+        }
+        let total: f64 = weights.iter().sum();
+        let w: Vec<f32> = weights.iter().map(|w| (w / total) as f32).collect();
+        let device = trainer.generator().model.device().clone();
+        let w = Tensor::from_vec(w, examples.len(), &device)?;
+        let mut stats = SftStats {
+            examples: examples.len(),
+            ..SftStats::default()
+        };
+        for replay in 0..self.config.replays {
+            let loss = flow_matching_loss(
+                &trainer.generator().model,
+                examples,
+                step_seed(seed, replay),
+            )?;
+            let loss = (loss.per_clip * &w)?.sum_all()?;
+            let grads = loss.backward()?;
+            trainer.optimiser().step(&grads)?;
+            stats.loss += f64::from(loss.to_scalar::<f32>()?) / self.config.replays as f64;
+            stats.replays += 1;
+        }
+        self.iterations += 1;
+        Ok(stats)
+    }
+
+    /// `replays` optimiser steps of the Diffusion-DPO loss over `pairs` (preferred, rejected;
+    /// the same prompt, the same length) against the frozen reference. Counts as one iteration
+    /// of the rehearsal schedule.
+    pub fn dpo(
+        &mut self,
+        trainer: &mut FlowTrainer,
+        pairs: &[(FlowExample, FlowExample)],
+        seed: u64,
+    ) -> Result<DpoStats> {
+        if pairs.is_empty() {
+            return Err(GrpoError::Input("no preference pairs".into()));
+        }
+        if let Some(i) = pairs
+            .iter()
+            .position(|(w, l)| w.frames.len() != l.frames.len())
+        {
+            return Err(GrpoError::Input(format!(
+                "pair {i}: {} and {} frames (a pair shares its time and noise draws, so its length)",
+                pairs[i].0.frames.len(),
+                pairs[i].1.frames.len()
+            )));
+        }
+        let (winners, losers): (Vec<FlowExample>, Vec<FlowExample>) = pairs.iter().cloned().unzip();
+        let beta = self.config.dpo_beta;
+        let n = pairs.len() as f64;
+        let mut stats = DpoStats {
+            pairs: pairs.len(),
+            ..DpoStats::default()
+        };
+        for replay in 0..self.config.replays {
+            // One seed for both halves: example i of each list draws the same time, noise and
+            // condition dropout (`flow_matching_loss` forks its draws by position).
+            let s = step_seed(seed, replay);
+            let model = &trainer.generator().model;
+            let e_w = flow_matching_loss(model, &winners, s)?.per_clip;
+            let e_l = flow_matching_loss(model, &losers, s)?.per_clip;
+            let r_w = flow_matching_loss(&self.reference, &winners, s)?
+                .per_clip
+                .detach();
+            let r_l = flow_matching_loss(&self.reference, &losers, s)?
+                .per_clip
+                .detach();
+            let gap = ((e_w - r_w)? - (e_l - r_l)?)?;
+            let loss = softplus(&gap.affine(beta, 0.0)?)?
+                .sum_all()?
+                .affine(1.0 / n, 0.0)?;
+            let grads = loss.backward()?;
+            trainer.optimiser().step(&grads)?;
+            let gaps: Vec<f32> = gap.to_vec1()?;
+            let right = gaps.iter().filter(|g| **g < 0.0).count() as f64;
+            stats.accuracy += right / n / self.config.replays as f64;
+            stats.loss += f64::from(loss.to_scalar::<f32>()?) / self.config.replays as f64;
+            stats.replays += 1;
+        }
+        self.iterations += 1;
+        Ok(stats)
+    }
+}
