@@ -32,6 +32,6 @@ while kill -0 "$set_pid" 2>/dev/null; do wait "$set_pid" || status=$?; done
 kill "$monitor_pid" 2>/dev/null || true
 wait "$monitor_pid" 2>/dev/null || true
 if [ "$status" -eq 0 ] && [ "$is_loop" = "True" ]; then
-  "$gentrack" report "$run_dir" >&2
+  "$gentrack" report --evaluate "$run_dir" >&2
 fi
 exit "$status"

@@ -87,6 +87,10 @@ pub struct ReportArgs {
     /// Where the report goes (default: `<first run>/report`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// First run the final evaluation of every finished run and of the baselines (T_0, G_0,
+    /// the external policy) that the paper tables need; results are cached and reused.
+    #[arg(long)]
+    pub evaluate: bool,
     /// Print one JSON object (the rows and the runs' variants) instead of the Markdown.
     #[arg(long)]
     pub json: bool,
@@ -208,6 +212,9 @@ pub struct EvalGeneratorArgs {
     /// Prompts, one a line (default: the shipped suite, assets/generator/suite.txt).
     #[arg(long)]
     pub suite: Option<PathBuf>,
+    /// Only the suite's first N prompts (default: all).
+    #[arg(long)]
+    pub prompts: Option<usize>,
     /// TMR-G1 checkpoint (default: the shipped one, assets/generator/tmr.safetensors).
     #[arg(long)]
     pub tmr: Option<PathBuf>,

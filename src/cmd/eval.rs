@@ -13,6 +13,38 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::cli::EvalTrackerArgs;
 
 pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
+    let report = tracker_report(&args)?;
+    if args.json {
+        super::print_json(&serde_json::to_value(&report)?);
+        return Ok(());
+    }
+    print!("{}", report.markdown());
+    if !report.skipped.is_empty() {
+        println!(
+            "\nskipped {} case(s) this controller cannot run: {}",
+            report.skipped.len(),
+            report.skipped.join(", ")
+        );
+    }
+    println!("\nper case (diagnostics apart from the table: completion, mean joint error):");
+    for c in &report.cases {
+        println!(
+            "  {:<18} {:<48} {:>5} frames  {}  MPJPE {:>6.1} mm  E_g {:>7.1} mm  completion {:>5.1} %  joints {:.3} rad",
+            c.split,
+            c.id,
+            c.metrics.frames,
+            if c.metrics.fell { "FELL" } else { "ok  " },
+            c.metrics.mpjpe_mm(),
+            c.metrics.e_g_mm(),
+            100.0 * c.completion,
+            c.joint_error_rad
+        );
+    }
+    Ok(())
+}
+
+/// The evaluation `gentrack eval tracker` prints: run, and written to `args.out` when given.
+pub fn tracker_report(args: &EvalTrackerArgs) -> anyhow::Result<gentrack_eval::Report> {
     let set = SplitSet::committed()?;
     let loaded: Vec<Split>;
     let splits: Vec<&Split> = if args.split.is_empty() {
@@ -101,41 +133,14 @@ pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
     })?;
     bar.finish_and_clear();
 
-    let json = serde_json::to_value(&report)?;
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         report.write_recordings(out)?;
         gentrack_atomic::write_bytes(&out.join("report.md"), report.markdown().as_bytes())?;
         gentrack_atomic::write_bytes(
             &out.join("report.json"),
-            serde_json::to_string_pretty(&json)?.as_bytes(),
+            serde_json::to_string_pretty(&serde_json::to_value(&report)?)?.as_bytes(),
         )?;
     }
-    if args.json {
-        super::print_json(&json);
-        return Ok(());
-    }
-    print!("{}", report.markdown());
-    if !report.skipped.is_empty() {
-        println!(
-            "\nskipped {} case(s) this controller cannot run: {}",
-            report.skipped.len(),
-            report.skipped.join(", ")
-        );
-    }
-    println!("\nper case (diagnostics apart from the table: completion, mean joint error):");
-    for c in &report.cases {
-        println!(
-            "  {:<18} {:<48} {:>5} frames  {}  MPJPE {:>6.1} mm  E_g {:>7.1} mm  completion {:>5.1} %  joints {:.3} rad",
-            c.split,
-            c.id,
-            c.metrics.frames,
-            if c.metrics.fell { "FELL" } else { "ok  " },
-            c.metrics.mpjpe_mm(),
-            c.metrics.e_g_mm(),
-            100.0 * c.completion,
-            c.joint_error_rad
-        );
-    }
-    Ok(())
+    Ok(report)
 }

@@ -62,6 +62,18 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
 }
 
 pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
+    let (report, md) = evaluate(&args)?;
+    if args.json {
+        println!("{report}");
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
+
+/// The evaluation `gentrack eval generator` prints (JSON and Markdown), written to `args.out`
+/// when given.
+pub fn evaluate(args: &EvalGeneratorArgs) -> anyhow::Result<(Value, String)> {
     let solver = super::generator::solver(&args.solver)?;
     let ckpt = match &args.ckpt {
         Some(p) => p.clone(),
@@ -75,7 +87,11 @@ pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
         Some(p) => p.clone(),
         None => asset("assets/generator/tmr.safetensors")?,
     };
-    let prompts = read_suite(&suite_path)?;
+    let mut prompts = read_suite(&suite_path)?;
+    if let Some(n) = args.prompts {
+        anyhow::ensure!(n > 0, "--prompts: at least 1");
+        prompts.truncate(n);
+    }
     let (dir, corpus) = super::loss_log::load_corpus(&args.corpus)?;
     let device = gentrack_policy::candle_device();
     let generator = Generator::load(&ckpt, &device)
@@ -326,12 +342,7 @@ pub fn run(args: EvalGeneratorArgs) -> anyhow::Result<()> {
         )?;
         gentrack_atomic::write_bytes(&out.join("report.md"), md.as_bytes())?;
     }
-    if args.json {
-        println!("{report}");
-    } else {
-        print!("{md}");
-    }
-    Ok(())
+    Ok((report, md))
 }
 
 fn cell(v: &Value, digits: usize) -> String {

@@ -116,7 +116,7 @@ pub(crate) fn run_loop_set(
 /// its report.
 pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
     let (config, summary) = run_loop_set(&args.config, args.actors)?;
-    let (report, md) = super::report::build(std::slice::from_ref(&config.set.run_dir), None)?;
+    let (report, md) = super::report::build(std::slice::from_ref(&config.set.run_dir), None, true)?;
     if args.json {
         println!(
             "{}",

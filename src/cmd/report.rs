@@ -210,7 +210,7 @@ fn markdown(runs: &[Run], rows: &[Value], variants: &[Value]) -> String {
 }
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
-    let (report, md) = build(&args.runs, args.out.clone())?;
+    let (report, md) = build(&args.runs, args.out.clone(), args.evaluate)?;
     if args.json {
         println!("{report}");
     } else {
@@ -227,7 +227,11 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
 
 /// Writes the report of `dirs` into `out` (default `<first run>/report`); returns its JSON
 /// object and its Markdown.
-pub fn build(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<(Value, String)> {
+pub fn build(
+    dirs: &[PathBuf],
+    out: Option<PathBuf>,
+    evaluate: bool,
+) -> anyhow::Result<(Value, String)> {
     anyhow::ensure!(!dirs.is_empty(), "name at least one run folder");
     let runs: Vec<Run> = dirs
         .iter()
@@ -248,7 +252,12 @@ pub fn build(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<(Value, S
         }
     }
     let variants: Vec<Value> = runs.iter().map(variant).collect();
-    let md = markdown(&runs, &rows, &variants);
+    let finals = final_results(&runs, &out, evaluate)?;
+    let mut md = markdown(&runs, &rows, &variants);
+    if evaluate {
+        md = md.replacen("`gentrack report", "`gentrack report --evaluate", 1);
+    }
+    md += &tables(&runs, &finals);
     let md_path = out.join("report.md");
     gentrack_atomic::write_bytes(&md_path, md.as_bytes())?;
     let mut csv = String::from("run,round");
@@ -308,6 +317,303 @@ pub fn build(dirs: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<(Value, S
         "curves_png": png.display().to_string(),
         "runs": variants,
         "rows": rows,
+        "final": finals,
     });
     Ok((report, md))
+}
+
+/// The final evaluations of the runs (`<run>/final/evaluation.json`) and the baselines
+/// (`<out>/baselines`): measured first with `evaluate`, else read where they exist.
+fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Value> {
+    use super::final_eval::{Protocol, Sources, baselines, evaluate_run};
+    let first = &runs[0];
+    let lp = first.config.cotrain.as_ref().expect("checked at load");
+    let t0 =
+        first.config.tracker.init.clone().context(
+            "the runs' tracker.init (T_0) is the fixed executor; the first run has none",
+        )?;
+    let g0 = start_generator(runs);
+    let read = |path: &Path| -> Value {
+        std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .map_or(Value::Null, |v| v["result"].clone())
+    };
+    // Shared by every run folder beside the first (runs/experiments/*), so each experiment's
+    // report reuses them; a dot-name keeps `runs/experiments/*` globs to the runs.
+    let base_dir = first
+        .dir
+        .parent()
+        .map_or_else(|| out.join(".baselines"), |p| p.join(".baselines"));
+    let mut result = json!({ "runs": {} });
+    if evaluate {
+        let protocol = Protocol::new(&t0, lp.guidance)?;
+        let sources = Sources {
+            library: first.config.set.library.clone(),
+            corpus: lp.corpus.clone(),
+        };
+        result["protocol"] = serde_json::to_value(&protocol)?;
+        result["baselines"] = baselines(&t0, &g0, &sources, &protocol, &base_dir)?;
+        for r in runs {
+            let v = match evaluate_run(&r.dir, &sources, &protocol) {
+                Ok(v) => v,
+                Err(e) => {
+                    eprintln!("report: {}: {e:#}", r.name);
+                    Value::Null
+                }
+            };
+            result["runs"][r.name.as_str()] = v;
+        }
+        gentrack_atomic::write_bytes(
+            &base_dir.join("protocol.json"),
+            serde_json::to_string_pretty(&protocol)?.as_bytes(),
+        )?;
+    } else {
+        result["protocol"] = std::fs::read_to_string(base_dir.join("protocol.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(Value::Null);
+        result["baselines"] = json!({
+            "t0": read(&base_dir.join("t0.json")),
+            "g0": read(&base_dir.join("g0.json")),
+            "external": read(&base_dir.join("external.json")),
+        });
+        for r in runs {
+            result["runs"][r.name.as_str()] = read(&r.dir.join("final/evaluation.json"));
+        }
+    }
+    Ok(result)
+}
+
+/// G_0: the generator most runs start from (final-G replay starts from another).
+fn start_generator(runs: &[Run]) -> PathBuf {
+    let mut starts: BTreeMap<&Path, usize> = BTreeMap::new();
+    for r in runs {
+        *starts
+            .entry(
+                &r.config
+                    .cotrain
+                    .as_ref()
+                    .expect("checked at load")
+                    .generator,
+            )
+            .or_insert(0) += 1;
+    }
+    starts
+        .into_iter()
+        .max_by_key(|(_, n)| *n)
+        .map(|(p, _)| p.to_path_buf())
+        .unwrap_or_default()
+}
+
+/// Which ablation panel a run belongs to (the paper's three), or none for a tracker control.
+fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
+    use gentrack_nodes::config::{Judge, Objective, Reward, TrackerReferences};
+    let l = run.config.cotrain.as_ref().expect("checked at load");
+    if l.grpo.kl_weight == 0.0 || l.grpo.rehearse_every == 0 {
+        Some("retention")
+    } else if l.reward != Reward::Exec
+        || l.judge != Judge::Lagged
+        || l.objective != Objective::FlowGrpo
+    {
+        Some("feedback and objective")
+    } else if l.tracker_references == TrackerReferences::Base || l.generator != g0 {
+        None
+    } else {
+        Some("update directions")
+    }
+}
+
+fn is_gentrack(run: &Run, g0: &Path) -> bool {
+    let l = run.config.cotrain.as_ref().expect("checked at load");
+    panel(run, g0) == Some("update directions")
+        && l.updates == gentrack_nodes::config::Updates::Both
+}
+
+/// What a run changes from GenTrack, in words.
+fn label(run: &Run) -> String {
+    let l = run.config.cotrain.as_ref().expect("checked at load");
+    let named = |v: Value| v.as_str().unwrap_or("").to_owned();
+    let mut parts = vec![format!(
+        "updates {}",
+        named(serde_json::to_value(l.updates).unwrap_or_default())
+    )];
+    if l.reward != gentrack_nodes::config::Reward::Exec {
+        parts.push(format!(
+            "reward {}",
+            named(serde_json::to_value(l.reward).unwrap_or_default())
+        ));
+    }
+    if l.judge != gentrack_nodes::config::Judge::Lagged {
+        parts.push(format!(
+            "judge {}",
+            named(serde_json::to_value(l.judge).unwrap_or_default())
+        ));
+    }
+    if l.objective != gentrack_nodes::config::Objective::FlowGrpo {
+        parts.push(l.objective.name().to_owned());
+    }
+    if l.tracker_references == gentrack_nodes::config::TrackerReferences::Base {
+        parts.push("base references only".into());
+    }
+    if l.grpo.kl_weight == 0.0 {
+        parts.push("no KL".into());
+    }
+    if l.grpo.rehearse_every == 0 {
+        parts.push("no rehearsal".into());
+    }
+    format!("{} ({})", run.name, parts.join(", "))
+}
+
+fn pct(v: &Value) -> String {
+    v.as_f64().map_or("-".into(), |x| format!("{x:.1}"))
+}
+
+/// The paper's tables from the final evaluations: tracker, generator, three ablation panels.
+fn tables(runs: &[Run], finals: &Value) -> String {
+    let protocol = &finals["protocol"];
+    let mut s = String::from("\n## Final evaluation (the paper's tables)\n\n");
+    if protocol.is_null() {
+        s += "Not measured yet: `gentrack report --evaluate <runs...>` runs the final evaluation \
+              of every finished run and of the baselines (cached; later reports reuse it).\n";
+        return s;
+    }
+    s += &format!(
+        "Protocol (every row): trackers on every test split, rapier; generators on the first {} \
+         prompts of assets/generator/suite.txt (ODE, 10 Euler steps, guidance {}), {} of them \
+         executed by one fixed frozen executor, {} (sha256 {}), seed {}. Budgets and seeds of \
+         each run: the Runs table above. One seed per run: no spread is shown.\n\n",
+        protocol["prompts"],
+        protocol["guidance"],
+        protocol["execute"],
+        protocol["executor"].as_str().unwrap_or(""),
+        &protocol["executor_sha256"].as_str().unwrap_or("")
+            [..12.min(protocol["executor_sha256"].as_str().unwrap_or("").len())],
+        protocol["seed"],
+    );
+    let b = &finals["baselines"];
+    let splits: Vec<String> = b["t0"]["splits"]
+        .as_object()
+        .map(|m| m.keys().cloned().collect())
+        .unwrap_or_default();
+    // Tracker table.
+    s += "### Tracker\n\n| tracker |";
+    for sp in &splits {
+        s += &format!(" SR {sp} (%) |");
+    }
+    s += " MPJPE (mm) | E_g (mm) | MPJVE (m/s) | RootVelErr (m/s) |\n|---|";
+    for _ in &splits {
+        s += "---|";
+    }
+    s += "---|---|---|---|\n";
+    let tracker_line = |name: &str, t: &Value| -> String {
+        let mut line = format!("| {name} |");
+        for sp in &splits {
+            let c = &t["splits"][sp.as_str()];
+            line += &format!(
+                " {} |",
+                if c["cases"].as_u64() == Some(0) || c.is_null() {
+                    "-".into()
+                } else {
+                    pct(&c["sr_percent"])
+                }
+            );
+        }
+        let a = &t["all"];
+        line + &format!(
+            " {} | {} | {} | {} |\n",
+            num(&a["mpjpe_mm"], 1),
+            num(&a["e_g_mm"], 1),
+            num(&a["mpjve_mps"], 3),
+            num(&a["root_vel_err_mps"], 3)
+        )
+    };
+    if !b["external"].is_null() {
+        s += &tracker_line(
+            "external policy (holosoma dance; its own clip only)",
+            &b["external"],
+        );
+    }
+    s += &tracker_line("T_0", &b["t0"]);
+    let g0 = start_generator(runs);
+    for r in runs {
+        let f = &finals["runs"][r.name.as_str()];
+        if f.is_null() {
+            continue;
+        }
+        let l = r.config.cotrain.as_ref().expect("checked");
+        if l.updates.tracker() {
+            s += &tracker_line(&label(r), &f["tracker"]);
+        }
+    }
+    // Generator table.
+    s += "\n### Generator\n\n| generator | Succ (%) | E_joint (rad) | E_key (m) | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity |\n|---|---|---|---|---|---|---|---|---|---|\n";
+    let generator_line = |name: &str, g: &Value| -> String {
+        format!(
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            pct(&g["succ_percent"]),
+            num(&g["e_joint_rad"], 3),
+            num(&g["e_key_m"], 3),
+            num(&g["r_precision_top1"], 3),
+            num(&g["r_precision_top2"], 3),
+            num(&g["r_precision_top3"], 3),
+            num(&g["mm_dist"], 3),
+            num(&g["fid"], 4),
+            num(&g["diversity"], 3),
+        )
+    };
+    s += &generator_line("G_0", &b["g0"]);
+    for r in runs {
+        let f = &finals["runs"][r.name.as_str()];
+        if !f.is_null()
+            && r.config
+                .cotrain
+                .as_ref()
+                .expect("checked")
+                .updates
+                .generator()
+        {
+            s += &generator_line(&label(r), &f["generator"]);
+        }
+    }
+    // Ablation panels: the GenTrack row in each, for reference.
+    for name in ["update directions", "feedback and objective", "retention"] {
+        let members: Vec<&Run> = runs
+            .iter()
+            .filter(|r| panel(r, &g0) == Some(name) || is_gentrack(r, &g0))
+            .filter(|r| !finals["runs"][r.name.as_str()].is_null())
+            .collect();
+        if members.len() < 2 {
+            continue;
+        }
+        s += &format!("\n### Ablation: {name}\n\n| run |");
+        for sp in &splits {
+            s += &format!(" SR {sp} (%) |");
+        }
+        s += " Succ (%) | R@1 | E_joint (rad) | E_key (m) | FID |\n|---|";
+        for _ in &splits {
+            s += "---|";
+        }
+        s += "---|---|---|---|---|\n";
+        for r in members {
+            let f = &finals["runs"][r.name.as_str()];
+            s += &format!("| {} |", label(r));
+            for sp in &splits {
+                s += &format!(
+                    " {} |",
+                    pct(&f["tracker"]["splits"][sp.as_str()]["sr_percent"])
+                );
+            }
+            let g = &f["generator"];
+            s += &format!(
+                " {} | {} | {} | {} | {} |\n",
+                pct(&g["succ_percent"]),
+                num(&g["r_precision_top1"], 3),
+                num(&g["e_joint_rad"], 3),
+                num(&g["e_key_m"], 3),
+                num(&g["fid"], 4)
+            );
+        }
+    }
+    s
 }
