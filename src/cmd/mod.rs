@@ -8,6 +8,7 @@ mod corpus;
 mod curves;
 mod eval;
 mod eval_generator;
+mod figures;
 mod final_eval;
 mod generator;
 mod launch;

@@ -368,6 +368,32 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
             &base_dir.join("protocol.json"),
             serde_json::to_string_pretty(&protocol)?.as_bytes(),
         )?;
+        // The pictures show the GenTrack run (or the first run measured) against the baselines.
+        let shown = runs
+            .iter()
+            .filter(|r| !result["runs"][r.name.as_str()].is_null())
+            .max_by_key(|r| is_gentrack(r, &g0));
+        if let Some(r) = shown {
+            eprintln!("report: drawing the figures of {}", r.name);
+            let fin = r.dir.join(gentrack_nodes::coordinator::FINAL_DIR);
+            let mut figures = super::figures::draw(
+                &super::figures::Inputs {
+                    executor: t0.clone(),
+                    tracker: fin.join("tracker.safetensors"),
+                    g0: g0.clone(),
+                    aligned: fin.join("generator.safetensors"),
+                    guidance: lp.guidance,
+                    sources: sources.clone(),
+                },
+                out,
+            )?;
+            figures["run"] = json!(r.name);
+            gentrack_atomic::write_bytes(
+                &out.join("figures.json"),
+                serde_json::to_string_pretty(&figures)?.as_bytes(),
+            )?;
+            result["figures"] = figures;
+        }
     } else {
         result["protocol"] = std::fs::read_to_string(base_dir.join("protocol.json"))
             .ok()
@@ -381,6 +407,10 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
         for r in runs {
             result["runs"][r.name.as_str()] = read(&r.dir.join("final/evaluation.json"));
         }
+        result["figures"] = std::fs::read_to_string(out.join("figures.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(Value::Null);
     }
     Ok(result)
 }
@@ -614,6 +644,38 @@ fn tables(runs: &[Run], finals: &Value) -> String {
                 num(&g["fid"], 4)
             );
         }
+    }
+    let f = &finals["figures"];
+    if !f.is_null() {
+        s += &format!(
+            "\n### Figures ({})\n\nQualitative: \"{}\" (seed 0) from G_0 and from the run's final generator, \
+             both executed by the fixed executor; the held-out reference {} under T_0 and under \
+             the run's final tracker; five uniformly spaced phases, reference (blue) beside \
+             execution (red).\n\n![qualitative](qualitative.png)\n\n",
+            f["run"].as_str().unwrap_or(""),
+            f["prompt"].as_str().unwrap_or(""),
+            f["heldout_clip"].as_str().unwrap_or(""),
+        );
+        let g = &f["gap"];
+        s += &format!(
+            "Reference-execution gap: the final generator's {} references executed by the fixed \
+             executor, {} paired windows of {} s; in the shared PCA a window's execution lies {:.2} \
+             reference spreads from its reference.\n\n| statistic | reference | execution |\n|---|---|---|\n",
+            g["pairs"],
+            g["windows"],
+            gentrack_gap::WINDOW_S,
+            g["relative_pca_gap"].as_f64().unwrap_or(f64::NAN)
+        );
+        for st in g["statistics"].as_array().cloned().unwrap_or_default() {
+            s += &format!(
+                "| {} ({}) | {} | {} |\n",
+                st["name"].as_str().unwrap_or(""),
+                st["unit"].as_str().unwrap_or(""),
+                num(&st["reference_mean"], 3),
+                num(&st["execution_mean"], 3)
+            );
+        }
+        s += "\n![gap](gap.png)\n";
     }
     s
 }

@@ -310,3 +310,204 @@ fn the_controls_run_as_loops_from_their_settings() {
     let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
     assert_eq!(actor["pools_loaded"], 0, "{actor}");
 }
+
+/// The paper's tables and figures of a finished loop: `report --evaluate` measures the final
+/// tracker and generator and the baselines by one protocol, and draws the qualitative and gap
+/// figures (about 3 minutes: run with `--ignored`). The corpus holds the Wild split's
+/// procedural motions (up to 000278), which the tracker table evaluates.
+#[test]
+#[ignore]
+fn a_finished_loop_is_evaluated_into_tables_and_figures() {
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
+    json(
+        &[
+            "corpus",
+            "build",
+            "--procedural",
+            "300",
+            "--out",
+            c,
+            "--library",
+            lib,
+            "--json",
+        ],
+        None,
+    );
+    let set = format!("eval-{}", std::process::id());
+    let path = loop_config(dir.path(), &library, &corpus, &set, (1, 192), "");
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let run = dir.path().join(&set);
+    let report = json(
+        &["report", "--evaluate", run.to_str().unwrap(), "--json"],
+        None,
+    );
+    let f = &report["final"];
+    let t = &f["runs"][set.as_str()]["tracker"];
+    assert!(t["all"]["cases"].as_u64().unwrap() > 0, "{f}");
+    for split in ["registry-heldout", "wild"] {
+        assert!(t["splits"][split]["sr_percent"].is_number(), "{split}: {t}");
+    }
+    let g = &f["runs"][set.as_str()]["generator"];
+    for key in [
+        "succ_percent",
+        "e_joint_rad",
+        "r_precision_top1",
+        "fid",
+        "diversity",
+    ] {
+        assert!(g[key].is_number(), "{key}: {g}");
+    }
+    assert!(f["baselines"]["t0"]["all"]["mpjpe_mm"].is_number(), "{f}");
+    assert!(f["baselines"]["g0"]["fid"].is_number(), "{f}");
+    assert_eq!(f["protocol"]["executor_sha256"].as_str().unwrap().len(), 64);
+    let figures = &f["figures"];
+    for key in ["qualitative_png", "gap_png"] {
+        let png = std::fs::read(figures[key].as_str().unwrap()).unwrap();
+        assert_eq!(&png[..4], b"\x89PNG", "{key}");
+    }
+    assert!(figures["gap"]["windows"].as_u64().unwrap() > 0, "{figures}");
+    let md = std::fs::read_to_string(report["report_md"].as_str().unwrap()).unwrap();
+    for heading in [
+        "### Tracker",
+        "### Generator",
+        "### Figures",
+        "![gap](gap.png)",
+    ] {
+        assert!(md.contains(heading), "{heading}");
+    }
+    // A second report reuses the cached evaluations.
+    let again = json(
+        &["report", "--evaluate", run.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(again["final"]["runs"], f["runs"]);
+}
+
+/// A loop stopped in the middle of a round (in its tracker phase) resumes at its last round
+/// boundary: the interrupted round's files are removed and the round runs again. The generator branch then matches an
+/// uninterrupted run with the same seed (the motions of both rounds' candidates, round 1's
+/// generator: its judge T_0 and the physics are deterministic; round 2's judge was trained by
+/// actors whose batches interleave by timing, so later files may differ).
+#[test]
+fn a_stopped_loop_resumes_at_its_round_boundary() {
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
+    json(
+        &[
+            "corpus",
+            "build",
+            "--procedural",
+            "40",
+            "--out",
+            c,
+            "--library",
+            lib,
+            "--json",
+        ],
+        None,
+    );
+    let pid = std::process::id();
+    let whole = format!("res-{pid}-a");
+    let path = loop_config(dir.path(), &library, &corpus, &whole, (2, 384), "");
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+
+    let stopped = format!("res-{pid}-b");
+    let path = loop_config(dir.path(), &library, &corpus, &stopped, (2, 384), "");
+    let run = dir.path().join(&stopped);
+    let sealed = run.join("checkpoints/generator-v000002.safetensors.sha256");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
+        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Stop it once round 2's generator is sealed: its tracker phase is under way, so the
+    // round has left a generator, a pool and tracker versions that the resume must drop.
+    let clock = std::time::Instant::now();
+    while !sealed.is_file() {
+        assert!(
+            clock.elapsed().as_secs() < 300,
+            "round 2 never updated its generator"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "the set ended early");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    child.wait().unwrap();
+    let before = records(&run.join("rounds.jsonl"));
+    assert_eq!(before.len(), 2, "rounds 0 and 1 were finished: {before:?}");
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let log = std::fs::read_to_string(run.join("logs/generator-learner-0.log")).unwrap();
+    assert!(
+        log.contains("resuming at the round boundary") && log.contains("generator versions [2]"),
+        "{log}"
+    );
+    let rounds = records(&run.join("rounds.jsonl"));
+    assert_eq!(rounds.len(), 3, "{rounds:?}");
+    assert_eq!(
+        rounds[..2],
+        before[..],
+        "the finished rounds are kept as they were"
+    );
+    assert_eq!(
+        rounds[2]["judge_tracker_version"], rounds[1]["export_tracker_version"],
+        "round 2 is judged by round 1's export again"
+    );
+    let generator = records(&run.join("generator.metrics.jsonl"));
+    assert_eq!(
+        generator
+            .iter()
+            .map(|g| g["round"].clone())
+            .collect::<Vec<_>>(),
+        [1, 2],
+        "one record a round"
+    );
+    let ckpt = |set: &str, file: &str| dir.path().join(set).join("checkpoints").join(file);
+    // Contents, not bytes: safetensors writes its metadata map in any order.
+    for round in [1, 2] {
+        let file = format!("candidates-v{round:06}.safetensors");
+        let (a, b) = (
+            gentrack_genpool::GeneratedPool::load(&ckpt(&whole, &file)).unwrap(),
+            gentrack_genpool::GeneratedPool::load(&ckpt(&stopped, &file)).unwrap(),
+        );
+        assert_eq!(a.entries, b.entries, "{file}");
+        let rows = |p: &gentrack_genpool::GeneratedPool| -> Vec<Vec<f32>> {
+            p.motions.iter().map(gentrack_genpool::rows).collect()
+        };
+        assert_eq!(
+            rows(&a),
+            rows(&b),
+            "{file}: the resumed run must sample the same motions"
+        );
+    }
+    let weights = |set: &str| -> Vec<Vec<f32>> {
+        let g = gentrack_flow::Generator::load(
+            &ckpt(set, "generator-v000001.safetensors"),
+            &gentrack_policy::candle_device(),
+        )
+        .unwrap();
+        g.model
+            .vars()
+            .iter()
+            .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+            .collect()
+    };
+    assert_eq!(weights(&whole), weights(&stopped), "round 1's generator");
+}

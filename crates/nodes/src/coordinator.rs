@@ -222,6 +222,51 @@ fn tracker_target(lp: &LoopSection, round: u32) -> Step {
     }
 }
 
+/// The last round boundary of a loop run: the round `rounds.jsonl` recorded last and the
+/// tracker it exported (round 0's: the starting tracker). A set started again resumes here:
+/// the coordinator runs the next round, the learners roll back to it ([`roll_back`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RoundBoundary {
+    pub round: u32,
+    pub tracker_version: u64,
+}
+
+impl RoundBoundary {
+    /// `None` before round 0 is recorded (or for a tracker-only set).
+    pub fn read(config: &SetConfig) -> Option<RoundBoundary> {
+        config.cotrain.as_ref()?;
+        let text = std::fs::read_to_string(rounds_path(config)).ok()?;
+        let last: serde_json::Value = text
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .next_back()?;
+        Some(RoundBoundary {
+            round: last["round"].as_u64()? as u32,
+            tracker_version: last["export_tracker_version"].as_u64()?,
+        })
+    }
+}
+
+/// Removes the files of `kind` after version `keep` (every one with `None`), with their seals
+/// and optimiser states: what a round that did not finish left behind. Returns the versions
+/// removed.
+pub fn roll_back(
+    store: &gentrack_transport::CheckpointStore,
+    kind: CheckpointKind,
+    keep: Option<u64>,
+) -> Result<Vec<u64>, NodeError> {
+    let after: Vec<u64> = store
+        .versions(kind)?
+        .into_iter()
+        .filter(|v| keep.is_none_or(|k| *v > k))
+        .collect();
+    for v in &after {
+        let _ = std::fs::remove_file(gentrack_optim::state_path(&store.path(kind, *v)));
+        store.remove(kind, *v);
+    }
+    Ok(after)
+}
+
 /// The rounds a run finished, one JSON line each (`rounds.jsonl`).
 fn rounds_path(config: &SetConfig) -> std::path::PathBuf {
     config.set.run_dir.join("rounds.jsonl")
@@ -667,8 +712,8 @@ impl Coordinator {
                         r.record["judge_tracker_version"] = json!(r.judge);
                         r.record["judge_kind"] = json!(r.judge_kind.name());
                         eprintln!(
-                            "coordinator: round {round} begins ({:?} judge {} v{})",
-                            lp.judge,
+                            "coordinator: round {round} begins ({} judge: {} v{})",
+                            format!("{:?}", lp.judge).to_lowercase(),
                             r.judge_kind.name(),
                             r.judge
                         );

@@ -129,12 +129,32 @@ fn metrics_path(config: &SetConfig) -> PathBuf {
 }
 
 impl GeneratorLearner {
-    pub fn new(config: &SetConfig) -> Result<GeneratorLearner, NodeError> {
+    /// The first incarnation of a set (started, or started again) resumes at the last round
+    /// boundary: what a round that did not finish sealed (its candidates, generator, pool) is
+    /// removed, so the round is sampled again from the same generator and seed.
+    pub fn new(config: &SetConfig, incarnation: u32) -> Result<GeneratorLearner, NodeError> {
         let lp = config
             .cotrain
             .clone()
             .ok_or_else(|| NodeError::Supervision("the config has no [loop] section".into()))?;
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
+        if incarnation == 0 {
+            let boundary = crate::coordinator::RoundBoundary::read(config);
+            let keep = Some(u64::from(boundary.map_or(0, |b| b.round)));
+            for kind in [
+                CheckpointKind::Candidates,
+                CheckpointKind::Generator,
+                CheckpointKind::Pool,
+            ] {
+                let dropped = crate::coordinator::roll_back(&store, kind, keep)?;
+                if !dropped.is_empty() {
+                    eprintln!(
+                        "generator-learner: resuming at the round boundary {boundary:?}: removed {} versions {dropped:?}",
+                        kind.name()
+                    );
+                }
+            }
+        }
         let device = gentrack_policy::candle_device();
         let reference = Generator::load(&lp.generator, &device).map_err(flow)?;
         let resumed = store.latest(CheckpointKind::Generator)?;

@@ -59,8 +59,22 @@ impl TrackerLearner {
     /// Starts from the newest sealed checkpoint of the run, else from `tracker.init`, else from
     /// fresh networks (SPEC.md section 4 with `init_std`) for the seed; version 0 is sealed and
     /// announced before any actor collects.
-    pub fn new(config: &SetConfig) -> Result<TrackerLearner, NodeError> {
+    ///
+    /// A loop set's first incarnation (the set started, or started again) resumes at the last
+    /// round boundary: the versions after the last round's export are what an interrupted round
+    /// trained, and are removed. A restarted learner within a run resumes from its newest.
+    pub fn new(config: &SetConfig, incarnation: u32) -> Result<TrackerLearner, NodeError> {
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
+        if config.cotrain.is_some() && incarnation == 0 {
+            let boundary = crate::coordinator::RoundBoundary::read(config);
+            let keep = boundary.map(|b| b.tracker_version);
+            let dropped = crate::coordinator::roll_back(&store, CheckpointKind::Tracker, keep)?;
+            if !dropped.is_empty() {
+                eprintln!(
+                    "tracker-learner: resuming at the round boundary {boundary:?}: removed tracker versions {dropped:?}"
+                );
+            }
+        }
         let device = gentrack_policy::candle_device();
         let layout = gentrack_tracking::layout();
         let mut status = LearnerStatus {

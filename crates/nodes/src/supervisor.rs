@@ -203,10 +203,12 @@ impl Supervisor for Threads {
             let result = match role {
                 Role::Actor => crate::actor::Actor::new(&config, id, incarnation)
                     .and_then(|mut a| a.run(&f).map(|_| ())),
-                Role::TrackerLearner => crate::learner::TrackerLearner::new(&config)
+                Role::TrackerLearner => crate::learner::TrackerLearner::new(&config, incarnation)
                     .and_then(|mut l| l.run(&f).map(|_| ())),
-                Role::GeneratorLearner => crate::generator_learner::GeneratorLearner::new(&config)
-                    .and_then(|mut g| g.run(&f)),
+                Role::GeneratorLearner => {
+                    crate::generator_learner::GeneratorLearner::new(&config, incarnation)
+                        .and_then(|mut g| g.run(&f))
+                }
                 other => Err(NodeError::Supervision(format!(
                     "cannot run a {} as a thread",
                     other.name()

@@ -1,5 +1,6 @@
 //! PNG line charts: a grid of panels, one series each, over a shared x axis (learning curves
-//! against environment steps).
+//! against environment steps); and [`Figure`]s of several layers a panel (curves to compare,
+//! point clouds, line segments for pictures of poses).
 //!
 //! Text needs a TrueType font; plotters is built without system font discovery (it would need
 //! fontconfig at build time), so the first of [`FONT_CANDIDATES`] that exists is registered at run
@@ -9,6 +10,9 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::prelude::*;
+
+mod figure;
+pub use figure::{Figure, Layer, Mark, Panel};
 
 /// Where the DejaVu Sans font of Debian's fonts-dejavu-core (and most Linux systems) lives.
 pub const FONT_CANDIDATES: [&str; 3] = [

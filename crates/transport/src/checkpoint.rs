@@ -126,9 +126,8 @@ impl CheckpointStore {
         let _ = std::fs::remove_file(path);
     }
 
-    /// The newest sealed checkpoint of a kind whose file still matches its sidecar: where a
-    /// restarted learner resumes.
-    pub fn latest(&self, kind: CheckpointKind) -> Result<Option<Checkpoint>, CheckpointError> {
+    /// The versions of a kind with a file here (sealed or not), oldest first.
+    pub fn versions(&self, kind: CheckpointKind) -> Result<Vec<u64>, CheckpointError> {
         let prefix = format!("{}-v", kind.name());
         let mut versions: Vec<u64> = std::fs::read_dir(&self.dir)
             .map_err(io(&self.dir))?
@@ -142,7 +141,13 @@ impl CheckpointStore {
             })
             .collect();
         versions.sort_unstable();
-        for version in versions.into_iter().rev() {
+        Ok(versions)
+    }
+
+    /// The newest sealed checkpoint of a kind whose file still matches its sidecar: where a
+    /// restarted learner resumes.
+    pub fn latest(&self, kind: CheckpointKind) -> Result<Option<Checkpoint>, CheckpointError> {
+        for version in self.versions(kind)?.into_iter().rev() {
             if let Ok(sealed) = self.sealed(kind, version) {
                 return Ok(Some(sealed));
             }

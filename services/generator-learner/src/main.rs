@@ -18,7 +18,8 @@ fn run() -> anyhow::Result<()> {
         args.config.display()
     );
     let stop = gentrack_nodes::stop_on_signal()?;
-    let mut learner = gentrack_nodes::generator_learner::GeneratorLearner::new(&config)?;
+    let mut learner =
+        gentrack_nodes::generator_learner::GeneratorLearner::new(&config, args.incarnation)?;
     learner.run(&stop)?;
     println!(
         "{}",

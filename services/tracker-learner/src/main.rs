@@ -13,7 +13,7 @@ fn run() -> anyhow::Result<()> {
     );
     let config = gentrack_nodes::SetConfig::load(&args.config)?;
     let stop = gentrack_nodes::stop_on_signal()?;
-    let mut learner = gentrack_nodes::learner::TrackerLearner::new(&config)?;
+    let mut learner = gentrack_nodes::learner::TrackerLearner::new(&config, args.incarnation)?;
     let status = learner.run(&stop)?;
     println!(
         "{}",

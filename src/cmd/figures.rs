@@ -1,0 +1,336 @@
+//! The report's pictures, rendered by the project: the qualitative figure (G1 poses at five
+//! uniformly spaced phases, reference beside execution) and the reference-execution gap
+//! diagnostic (`gentrack_gap`: shared PCA of paired windows, densities of five statistics).
+//!
+//! Qualitative figure, four rows: the same held-out prompt and seed from G_0 and from the
+//! aligned (final) generator, both executed by the fixed frozen executor; one held-out registry
+//! reference under T_0 and under the run's final tracker. A pose is the robot's links (parent to
+//! child body origins, forward kinematics) seen from its side at that frame: the reference in
+//! blue on the left, the execution in red on the right, each about its own pelvis so posture is
+//! compared, not drift (the gap diagnostic and the tracker table measure drift).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use gentrack_engines::{EngineKind, EngineSpec};
+use gentrack_eval::{Case, CaseResult, Tracker};
+use gentrack_flow::{Generator, SampleOptions};
+use gentrack_motion::{Clip, rep38};
+use gentrack_plot::{Figure, Layer, Mark, Panel};
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::SimConfig;
+use nalgebra::{Isometry3, Translation3};
+use serde_json::{Value, json};
+
+use super::final_eval::Sources;
+
+/// Phases a row shows.
+pub const PHASES: usize = 5;
+/// Generated references the gap diagnostic executes (the suite's first).
+pub const GAP_PROMPTS: usize = 16;
+/// Length of every generated reference of the figures (s).
+const SECONDS: f64 = 4.0;
+
+const REFERENCE_COLOR: (u8, u8, u8) = (40, 90, 200);
+const EXECUTION_COLOR: (u8, u8, u8) = (210, 50, 40);
+
+/// What the pictures compare.
+#[derive(Debug, Clone)]
+pub struct Inputs {
+    /// The fixed frozen executor of generated motions (T_0).
+    pub executor: PathBuf,
+    /// The run's final tracker.
+    pub tracker: PathBuf,
+    pub g0: PathBuf,
+    /// The run's final generator.
+    pub aligned: PathBuf,
+    pub guidance: f64,
+    pub sources: Sources,
+}
+
+struct World {
+    model: Model,
+    kin: Kinematics,
+    engine: Box<dyn gentrack_sim::Engine>,
+}
+
+impl World {
+    fn new() -> anyhow::Result<World> {
+        let model = Model::load_g1()?;
+        let engine = EngineSpec::new(EngineKind::Rapier, SimConfig::default()).build(&model)?;
+        Ok(World {
+            kin: Kinematics::new(&model),
+            model,
+            engine,
+        })
+    }
+
+    fn run(&mut self, tracker: &mut Tracker, id: &str, clip: Clip) -> anyhow::Result<CaseResult> {
+        let case = Case {
+            split: "figure".into(),
+            id: id.into(),
+            clip,
+        };
+        Ok(gentrack_eval::rollout(
+            self.engine.as_mut(),
+            &self.model,
+            &self.kin,
+            tracker,
+            &case,
+        )?)
+    }
+}
+
+/// The suite's first `n` prompts and their embeddings.
+fn prompts(sources: &Sources, n: usize) -> anyhow::Result<(Vec<String>, Vec<Vec<f32>>)> {
+    let suite = gentrack_assets::project_root()?.join("assets/generator/suite.txt");
+    let mut prompts = super::eval_generator::read_suite(&suite)?;
+    prompts.truncate(n);
+    let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+    let emb = super::loss_log::embed_captions(&sources.corpus, &refs)?;
+    Ok((prompts, emb))
+}
+
+/// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded.
+fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> anyhow::Result<Vec<Clip>> {
+    let g = Generator::load(path, &gentrack_policy::candle_device())
+        .with_context(|| format!("loading {}", path.display()))?;
+    let frames = (SECONDS * gentrack_flow::FPS).round() as usize;
+    let options = SampleOptions {
+        guidance,
+        seed: 0,
+        ..SampleOptions::default()
+    };
+    g.sample(texts, &vec![frames; texts.len()], &options)?
+        .iter()
+        .map(|m| Ok(rep38::decode(m)?))
+        .collect()
+}
+
+/// The robot's links at frame `t` of `clip`, seen from the side (the pelvis heading's
+/// left-to-right axis, and height), about the pelvis, shifted by `dx`.
+fn pose(clip: &Clip, t: usize, model: &Model, kin: &Kinematics, dx: f64) -> Vec<(f64, f64)> {
+    let t = t.min(clip.frames() - 1);
+    let root = Isometry3::from_parts(Translation3::from(clip.root_pos[t]), clip.root_rot[t]);
+    let bodies = kin.body_positions(&root, &clip.joints[t]);
+    let forward = clip.root_rot[t] * nalgebra::Vector3::x();
+    let heading = nalgebra::Vector2::new(forward.x, forward.y)
+        .try_normalize(1e-9)
+        .unwrap_or_else(nalgebra::Vector2::x);
+    let side = |p: &nalgebra::Point3<f64>| {
+        let d = nalgebra::Vector2::new(p.x - clip.root_pos[t].x, p.y - clip.root_pos[t].y);
+        (d.dot(&heading) + dx, p.z)
+    };
+    model
+        .joints
+        .iter()
+        .flat_map(|j| [side(&bodies[j.parent]), side(&bodies[j.child])])
+        .collect()
+}
+
+/// One row of the qualitative figure: `PHASES` panels of the pair.
+fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
+    let n = r.reference.frames();
+    let fell = r
+        .metrics
+        .first_fall_frame
+        .map(|f| format!(", fell {:.1} s", f as f64 / r.execution.fps));
+    (0..PHASES)
+        .map(|k| {
+            let t = k * (n - 1) / (PHASES - 1);
+            Panel {
+                title: format!(
+                    "{name} {:.2}{}",
+                    k as f64 / (PHASES - 1) as f64,
+                    if k == 0 {
+                        fell.clone().unwrap_or_default()
+                    } else {
+                        String::new()
+                    }
+                ),
+                x_label: "m (side view)".into(),
+                equal_aspect: true,
+                layers: vec![
+                    Layer {
+                        label: if k == 0 {
+                            "reference".into()
+                        } else {
+                            String::new()
+                        },
+                        color: REFERENCE_COLOR,
+                        mark: Mark::Segments,
+                        points: pose(&r.reference, t, &world.model, &world.kin, -0.45),
+                    },
+                    Layer {
+                        label: if k == 0 {
+                            "execution".into()
+                        } else {
+                            String::new()
+                        },
+                        color: EXECUTION_COLOR,
+                        mark: Mark::Segments,
+                        points: pose(&r.execution, t, &world.model, &world.kin, 0.45),
+                    },
+                ],
+            }
+        })
+        .collect()
+}
+
+/// `text` cut to `n` characters.
+fn short(text: &str, n: usize) -> String {
+    if text.chars().count() <= n {
+        text.to_owned()
+    } else {
+        text.chars().take(n).collect::<String>() + "..."
+    }
+}
+
+fn case_json(name: &str, r: &CaseResult) -> Value {
+    json!({
+        "row": name,
+        "fell": r.metrics.fell,
+        "first_fall_frame": r.metrics.first_fall_frame,
+        "frames": r.metrics.frames,
+        "mpjpe_mm": r.metrics.mpjpe_mm(),
+        "completion": r.completion,
+    })
+}
+
+/// Draws `qualitative.png` and `gap.png` into `out`; returns what they show.
+pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
+    let mut world = World::new()?;
+    let mut executor = Tracker::load(&inputs.executor, &world.model)?;
+    let mut trained = Tracker::load(&inputs.tracker, &world.model)?;
+    let (texts, emb) = prompts(&inputs.sources, GAP_PROMPTS)?;
+    // Qualitative: prompt 0 from both generators, one held-out reference under both trackers.
+    let first = std::slice::from_ref(&emb[0]);
+    let g0 = generate(&inputs.g0, first, inputs.guidance)?.remove(0);
+    let aligned_all = generate(&inputs.aligned, &emb, inputs.guidance)?;
+    let splits = gentrack_splits::SplitSet::committed()?;
+    let heldout = splits.get("registry-heldout")?;
+    let library = super::motions::open(&crate::cli::LibraryArg {
+        library: inputs.sources.library.clone(),
+    })?;
+    let clip_id = heldout
+        .clips
+        .first()
+        .context("registry-heldout is empty")?
+        .id
+        .clone();
+    let heldout_clip = library.load(&clip_id)?;
+    let rows = [
+        ("G_0 / T_0", world.run(&mut executor, "g0", g0)?),
+        (
+            "aligned G / T_0",
+            world.run(&mut executor, "aligned", aligned_all[0].clone())?,
+        ),
+        (
+            "held-out / T_0",
+            world.run(&mut executor, &clip_id, heldout_clip.clone())?,
+        ),
+        (
+            "held-out / trained",
+            world.run(&mut trained, &clip_id, heldout_clip)?,
+        ),
+    ];
+    let figure = Figure {
+        title: format!(
+            "\"{}\" (seed 0); held-out {clip_id}; phase 0-1, reference blue, execution red",
+            short(&texts[0], 70)
+        ),
+        columns: PHASES,
+        panel_size: (260, 260),
+        panels: rows.iter().flat_map(|(n, r)| row(n, r, &world)).collect(),
+    };
+    let qualitative = out.join("qualitative.png");
+    figure.write_png(&qualitative)?;
+    // The gap: the aligned generator's references and the fixed executor's executions.
+    let mut pairs = Vec::new();
+    for (k, clip) in aligned_all.into_iter().enumerate() {
+        let r = world.run(&mut executor, &format!("prompt {k}"), clip)?;
+        pairs.push(gentrack_gap::Pair {
+            executed_frames: r.metrics.first_fall_frame.unwrap_or(r.reference.frames()),
+            reference: r.reference,
+            execution: r.execution,
+        });
+    }
+    let report = gentrack_gap::gap(&pairs, &world.model)?;
+    let mut panels = vec![Panel {
+        title: format!(
+            "shared PCA of {} paired {} s windows ({:.0} % + {:.0} %)",
+            report.windows,
+            gentrack_gap::WINDOW_S,
+            100.0 * report.explained_variance[0],
+            100.0 * report.explained_variance[1]
+        ),
+        x_label: "PC 1".into(),
+        equal_aspect: false,
+        layers: vec![
+            Layer {
+                label: "reference".into(),
+                color: REFERENCE_COLOR,
+                mark: Mark::Dots,
+                points: report.reference_pca.iter().map(|p| (p[0], p[1])).collect(),
+            },
+            Layer {
+                label: "execution".into(),
+                color: EXECUTION_COLOR,
+                mark: Mark::Dots,
+                points: report.execution_pca.iter().map(|p| (p[0], p[1])).collect(),
+            },
+        ],
+    }];
+    for s in &report.statistics {
+        panels.push(Panel {
+            title: format!(
+                "{} ({}): ref {:.3}, exec {:.3}",
+                s.name, s.unit, s.reference_mean, s.execution_mean
+            ),
+            x_label: s.unit.clone(),
+            equal_aspect: false,
+            layers: vec![
+                Layer {
+                    label: "reference".into(),
+                    color: REFERENCE_COLOR,
+                    mark: Mark::Line,
+                    points: s.reference_density.clone(),
+                },
+                Layer {
+                    label: "execution".into(),
+                    color: EXECUTION_COLOR,
+                    mark: Mark::Line,
+                    points: s.execution_density.clone(),
+                },
+            ],
+        });
+    }
+    let gap_png = out.join("gap.png");
+    Figure {
+        title: format!(
+            "Reference-execution gap: the aligned generator's {} references, executed by the fixed executor",
+            pairs.len()
+        ),
+        columns: 3,
+        panel_size: (380, 280),
+        panels,
+    }
+    .write_png(&gap_png)?;
+    Ok(json!({
+        "qualitative_png": qualitative.display().to_string(),
+        "gap_png": gap_png.display().to_string(),
+        "prompt": texts[0],
+        "heldout_clip": clip_id,
+        "qualitative_rows": rows.iter().map(|(n, r)| case_json(n, r)).collect::<Vec<_>>(),
+        "gap": {
+            "pairs": report.pairs,
+            "windows": report.windows,
+            "explained_variance": report.explained_variance,
+            "relative_pca_gap": report.relative_pca_gap,
+            "statistics": report.statistics.iter().map(|s| json!({
+                "name": s.name, "unit": s.unit,
+                "reference_mean": s.reference_mean, "execution_mean": s.execution_mean,
+            })).collect::<Vec<_>>(),
+        },
+    }))
+}
