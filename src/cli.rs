@@ -75,6 +75,10 @@ pub struct ExperimentArgs {
     /// Rollout actors (default: the config's `actors.count`; 0 there means one per core).
     #[arg(long)]
     pub actors: Option<usize>,
+    /// Run the row with this seed (loop and tracker) instead of the config's, in its own set
+    /// and folder (`<run_dir>-s<N>`, whose `experiment.toml` extends the config).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Print one JSON object: the run's summary and its report.
     #[arg(long)]
     pub json: bool,

@@ -11,13 +11,7 @@ use serde_json::{Value, json};
 
 use crate::cli::BenchLoopArgs;
 
-const PHASES: [&str; 5] = [
-    "sampling",
-    "execution",
-    "generator_update",
-    "tracker_update",
-    "validation",
-];
+use gentrack_nodes::coordinator::ROUND_PHASES as PHASES;
 
 pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let base = std::fs::canonicalize(&args.config)

@@ -6,6 +6,7 @@
 //! SIGINT and SIGTERM reach it directly and it stops the whole set cleanly.
 
 use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use gentrack_nodes::SetConfig;
@@ -115,7 +116,11 @@ pub(crate) fn run_loop_set(
 /// One row of the paper's tables: a loop config run to its end through the service set, then
 /// its report.
 pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
-    let (config, summary) = run_loop_set(&args.config, args.actors)?;
+    let path = match args.seed {
+        None => args.config.clone(),
+        Some(seed) => seeded(&args.config, seed)?,
+    };
+    let (config, summary) = run_loop_set(&path, args.actors)?;
     let (report, md) = super::report::build(std::slice::from_ref(&config.set.run_dir), None, true)?;
     if args.json {
         println!(
@@ -126,6 +131,30 @@ pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
         print!("{md}");
     }
     Ok(())
+}
+
+/// A config that `extends` `config` with another seed (the loop's and the tracker's), in a
+/// set and run folder of its own; written into that folder, which it returns the path in.
+fn seeded(config: &Path, seed: u64) -> anyhow::Result<PathBuf> {
+    let base = SetConfig::read_recorded(config)?;
+    anyhow::ensure!(
+        base.cotrain.is_some(),
+        "{}: --seed is for loop configs",
+        config.display()
+    );
+    let abs = std::fs::canonicalize(config).with_context(|| config.display().to_string())?;
+    let run_dir = PathBuf::from(format!("{}-s{seed}", base.set.run_dir.display()));
+    std::fs::create_dir_all(&run_dir).with_context(|| run_dir.display().to_string())?;
+    let path = run_dir.join("experiment.toml");
+    let text = format!(
+        "# Written by `gentrack experiment --seed {seed}`: {} with seed {seed}.\nextends = \"{}\"\n\n[set]\nname = \"{}-s{seed}\"\nrun_dir = \"{}\"\n\n[tracker]\nseed = {seed}\n\n[loop]\nseed = {seed}\n",
+        config.display(),
+        abs.display(),
+        base.set.name,
+        run_dir.display()
+    );
+    gentrack_atomic::write_bytes(&path, text.as_bytes())?;
+    Ok(path)
 }
 
 /// This host's actors and a spoke bridge, for a set whose hub runs elsewhere.

@@ -462,7 +462,15 @@ fn is_gentrack(run: &Run, g0: &Path) -> bool {
 
 /// What a run changes from GenTrack, in words.
 fn label(run: &Run) -> String {
-    let l = run.config.cotrain.as_ref().expect("checked at load");
+    format!(
+        "{} ({})",
+        run.name,
+        describe(run.config.cotrain.as_ref().expect("checked at load"))
+    )
+}
+
+/// A loop's variant in words: every setting a row of the tables differs by, not its seeds.
+fn describe(l: &gentrack_nodes::config::LoopSection) -> String {
     let named = |v: Value| v.as_str().unwrap_or("").to_owned();
     let mut parts = vec![format!(
         "updates {}",
@@ -492,7 +500,92 @@ fn label(run: &Run) -> String {
     if l.grpo.rehearse_every == 0 {
         parts.push("no rehearsal".into());
     }
-    format!("{} ({})", run.name, parts.join(", "))
+    parts.join(", ")
+}
+
+/// `mean ± sd` (population) of the numbers `read` finds, or `-`.
+fn spread(values: &[&Value], read: impl Fn(&Value) -> &Value, digits: usize) -> String {
+    let xs: Vec<f64> = values.iter().filter_map(|v| read(v).as_f64()).collect();
+    if xs.is_empty() {
+        return "-".into();
+    }
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    format!("{mean:.digits$} ± {sd:.digits$}")
+}
+
+/// Rows that differ only in their seeds, side by side: mean and spread of the main numbers.
+fn seed_table(runs: &[Run], finals: &Value, splits: &[String]) -> String {
+    let mut groups: BTreeMap<String, Vec<&Run>> = BTreeMap::new();
+    for r in runs
+        .iter()
+        .filter(|r| !finals["runs"][r.name.as_str()].is_null())
+    {
+        let l = r.config.cotrain.as_ref().expect("checked at load");
+        let key = format!(
+            "{} [{}{}]",
+            describe(l),
+            l.generator.display(),
+            l.judge_tracker
+                .as_ref()
+                .map_or(String::new(), |j| format!(", judge {}", j.display()))
+        );
+        groups.entry(key).or_default().push(r);
+    }
+    let groups: Vec<(String, Vec<&Run>)> =
+        groups.into_iter().filter(|(_, g)| g.len() > 1).collect();
+    if groups.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\n### Seeds\n\nRows that differ only in their seeds (`gentrack experiment --seed N`): mean ± \
+         standard deviation over them.\n\n| variant | runs (loop seeds) |",
+    );
+    for sp in splits {
+        s += &format!(" SR {sp} (%) |");
+    }
+    s += " MPJPE (mm) | Succ (%) | E_joint (rad) | R@1 | FID |\n|---|---|";
+    for _ in splits {
+        s += "---|";
+    }
+    s += "---|---|---|---|---|\n";
+    for (key, members) in groups {
+        let f: Vec<&Value> = members
+            .iter()
+            .map(|r| &finals["runs"][r.name.as_str()])
+            .collect();
+        let names: Vec<String> = members
+            .iter()
+            .map(|r| {
+                format!(
+                    "{} ({})",
+                    r.name,
+                    r.config.cotrain.as_ref().expect("checked").seed
+                )
+            })
+            .collect();
+        s += &format!("| {key} | {} |", names.join(", "));
+        for sp in splits {
+            s += &format!(
+                " {} |",
+                spread(
+                    &f,
+                    |v| &v["tracker"]["splits"][sp.as_str()]["sr_percent"],
+                    1
+                )
+            );
+        }
+        s += &format!(
+            " {} | {} | {} | {} | {} |\n",
+            spread(&f, |v| &v["tracker"]["all"]["mpjpe_mm"], 1),
+            spread(&f, |v| &v["generator"]["succ_percent"], 1),
+            spread(&f, |v| &v["generator"]["e_joint_rad"], 3),
+            spread(&f, |v| &v["generator"]["r_precision_top1"], 3),
+            spread(&f, |v| &v["generator"]["fid"], 4),
+        );
+    }
+    s
 }
 
 fn pct(v: &Value) -> String {
@@ -512,7 +605,8 @@ fn tables(runs: &[Run], finals: &Value) -> String {
         "Protocol (every row): trackers on every test split, rapier; generators on the first {} \
          prompts of assets/generator/suite.txt (ODE, 10 Euler steps, guidance {}), {} of them \
          executed by one fixed frozen executor, {} (sha256 {}), seed {}. Budgets and seeds of \
-         each run: the Runs table above. One seed per run: no spread is shown.\n\n",
+         each run: the Runs table above; rows run with several seeds have their spread in the \
+         Seeds table.\n\n",
         protocol["prompts"],
         protocol["guidance"],
         protocol["execute"],
@@ -645,6 +739,7 @@ fn tables(runs: &[Run], finals: &Value) -> String {
             );
         }
     }
+    s += &seed_table(runs, finals, &splits);
     let f = &finals["figures"];
     if !f.is_null() {
         s += &format!(

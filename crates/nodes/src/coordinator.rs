@@ -143,7 +143,8 @@ impl Step {
         }
     }
 
-    fn name(self) -> &'static str {
+    /// The key of the step's wall time in a round's record (`phase_s`), one of [`ROUND_PHASES`].
+    const fn name(self) -> &'static str {
         match self {
             Step::Sampling => "sampling",
             Step::Execution => "execution",
@@ -153,6 +154,15 @@ impl Step {
         }
     }
 }
+
+/// The steps of a round in their (lagged-judge) order, as `rounds.jsonl`'s `phase_s` names them.
+pub const ROUND_PHASES: [&str; 5] = [
+    Step::Sampling.name(),
+    Step::Execution.name(),
+    Step::GeneratorUpdate.name(),
+    Step::TrackerTraining { target: 0 }.name(),
+    Step::Validation.name(),
+];
 
 /// A loop round in progress.
 struct RoundState {

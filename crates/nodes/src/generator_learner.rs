@@ -83,7 +83,8 @@ struct RoundWork {
     ids: Vec<String>,
     valid: Vec<bool>,
     prompts: Vec<usize>,
-    clips: Vec<Option<Clip>>,
+    /// Per SDE row: its pool entry and motion, for a structurally valid one.
+    clips: Vec<Option<(PoolEntry, Clip)>>,
     rejected: BTreeMap<String, usize>,
     validation: Vec<String>,
     results: HashMap<String, ExecResult>,
@@ -318,22 +319,20 @@ impl GeneratorLearner {
             let id = format!("r{round}-p{p}-k{c}");
             match self.decode(motion) {
                 Ok(clip) => {
+                    let entry = PoolEntry {
+                        id: id.clone(),
+                        prompt: self.prompts[rows[b]].clone(),
+                        round,
+                        candidate: c as u32,
+                        fps: clip.fps,
+                        frames: clip.frames(),
+                        s_exec: None,
+                    };
                     candidates
-                        .push(
-                            PoolEntry {
-                                id: id.clone(),
-                                prompt: self.prompts[rows[b]].clone(),
-                                round,
-                                candidate: c as u32,
-                                fps: clip.fps,
-                                frames: clip.frames(),
-                                s_exec: None,
-                            },
-                            clip.clone(),
-                        )
+                        .push(entry.clone(), clip.clone())
                         .map_err(NodeError::Job)?;
                     valid.push(true);
-                    clips.push(Some(clip));
+                    clips.push(Some((entry, clip)));
                 }
                 Err(reasons) => {
                     for r in reasons {
@@ -549,27 +548,18 @@ impl GeneratorLearner {
         }
         record["update_s"] = json!(clock.elapsed().as_secs_f64());
         // Every structurally valid training candidate joins the pool, whatever its score.
-        for (b, clip) in work.clips.into_iter().enumerate() {
-            let Some(clip) = clip else { continue };
-            let (p, c) = (b / self.lp.candidates, b % self.lp.candidates);
+        for (b, kept) in work.clips.into_iter().enumerate() {
+            let Some((mut entry, clip)) = kept else {
+                continue;
+            };
+            entry.s_exec = work
+                .results
+                .get(&work.ids[b])
+                .filter(|r| r.status == 0)
+                .map(|r| r.s_exec);
             self.pool
-                .push(
-                    PoolEntry {
-                        id: work.ids[b].clone(),
-                        prompt: self.prompts[work.prompts[b]].clone(),
-                        round: work.round,
-                        candidate: c as u32,
-                        fps: clip.fps,
-                        frames: clip.frames(),
-                        s_exec: work
-                            .results
-                            .get(&work.ids[b])
-                            .filter(|r| r.status == 0)
-                            .map(|r| r.s_exec),
-                    },
-                    clip,
-                )
-                .map_err(|e| NodeError::Job(format!("prompt {p}: {e}")))?;
+                .push(entry, clip)
+                .map_err(|e| NodeError::Job(format!("prompt {}: {e}", b / self.lp.candidates)))?;
         }
         record["pool_size"] = json!(self.pool.len());
         let v = u64::from(work.round);
