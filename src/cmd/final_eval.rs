@@ -191,6 +191,45 @@ pub fn evaluate_run(run: &Path, sources: &Sources, protocol: &Protocol) -> anyho
     )
 }
 
+/// Each round's generator (`generator-v<R>` of the run's store) on the protocol's prompts,
+/// without execution (the per-round semantic curves: R@k, MM-Dist, FID, diversity), keyed by
+/// round; cached in `<run>/final/rounds.json`.
+pub fn evaluate_rounds(
+    run: &Path,
+    sources: &Sources,
+    protocol: &Protocol,
+) -> anyhow::Result<Value> {
+    let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints"))?;
+    let rounds = store.versions(gentrack_proto::CheckpointKind::Generator)?;
+    let files: Vec<PathBuf> = rounds
+        .iter()
+        .map(|v| store.path(gentrack_proto::CheckpointKind::Generator, *v))
+        .collect();
+    let digests = files
+        .iter()
+        .map(|f| digest(f))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let semantic = Protocol {
+        execute: 0,
+        ..protocol.clone()
+    };
+    let dir = run.join(gentrack_nodes::coordinator::FINAL_DIR);
+    cached(
+        &dir.join("rounds.json"),
+        &json!({ "protocol": semantic, "generators": digests }),
+        &format!("every round's generator of {}", run.display()),
+        || {
+            let mut out = json!({});
+            for (v, file) in rounds.iter().zip(&files) {
+                let row =
+                    generator_row(file, sources, &semantic, &dir.join(format!("rounds/v{v}")))?;
+                out[v.to_string()] = row;
+            }
+            Ok(out)
+        },
+    )
+}
+
 /// The baselines every table starts from, measured by the same protocol and cached in `out`:
 /// T_0 and the external policy (tracker table), G_0 (generator table).
 pub fn baselines(

@@ -89,7 +89,7 @@ fn num(v: &Value, digits: usize) -> String {
 /// The columns of the per-round table: header, unit-named key, and how to read it.
 type Column = (&'static str, &'static str, fn(&Value, &Value) -> Value);
 
-const COLUMNS: [Column; 16] = [
+const COLUMNS: [Column; 18] = [
     ("judge", "judge_tracker_version", |r, _| {
         r["judge_tracker_version"].clone()
     }),
@@ -123,6 +123,10 @@ const COLUMNS: [Column; 16] = [
     ("MPJPE (mm)", "tracker_mpjpe_mm", |r, _| {
         r["tracker_evaluation"]["mpjpe_mm"].clone()
     }),
+    ("R@1", "r_precision_top1", |_, g| {
+        g["tmr"]["r_precision_top1"].clone()
+    }),
+    ("FID", "fid", |_, g| g["tmr"]["fid"].clone()),
     ("round (s)", "round_wall_s", |r, _| r["wall_s"].clone()),
 ];
 
@@ -183,7 +187,7 @@ fn markdown(runs: &[Run], rows: &[Value], variants: &[Value]) -> String {
     s += "\n## Per round\n\nRound 0 is the starting tracker's frozen evaluation; a round's candidates \
           are sampled before its update (round 1's are G_0's). S_exec and Succ are over the \
           round's executed training candidates, val Succ over its held-out validation samples, \
-          SR and MPJPE the exported tracker's on the evaluation split.\n\n| run | round |";
+          SR and MPJPE the exported tracker's on the evaluation split, R@1 and FID the round's generator's on the held-out prompts (with `--evaluate`; round 0: G_0).\n\n| run | round |";
     for (h, _, _) in COLUMNS {
         s += &format!(" {h} |");
     }
@@ -239,11 +243,18 @@ pub fn build(
         .collect::<anyhow::Result<_>>()?;
     let out = out.unwrap_or_else(|| dirs[0].join("report"));
     std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+    let finals = final_results(&runs, &out, evaluate)?;
     let mut rows = Vec::new();
     for run in &runs {
         for r in &run.rounds {
             let round = r["round"].as_u64().unwrap_or(0);
-            let g = run.generator.get(&round).cloned().unwrap_or(Value::Null);
+            let mut g = run.generator.get(&round).cloned().unwrap_or(json!({}));
+            // The round's generator on the held-out prompts (round 0: G_0), when measured.
+            g["tmr"] = if round == 0 {
+                finals["baselines"]["g0"].clone()
+            } else {
+                finals["rounds"][run.name.as_str()][round.to_string()].clone()
+            };
             let mut row = json!({ "run": run.name, "round": round });
             for (_, key, read) in COLUMNS {
                 row[key] = read(r, &g);
@@ -252,7 +263,6 @@ pub fn build(
         }
     }
     let variants: Vec<Value> = runs.iter().map(variant).collect();
-    let finals = final_results(&runs, &out, evaluate)?;
     let mut md = markdown(&runs, &rows, &variants);
     if evaluate {
         md = md.replacen("`gentrack report", "`gentrack report --evaluate", 1);
@@ -288,6 +298,8 @@ pub fn build(
         ),
         ("tracker SR (%)", "tracker_sr_percent", 1.0),
         ("tracker MPJPE (mm)", "tracker_mpjpe_mm", 1.0),
+        ("R@1 on held-out prompts", "r_precision_top1", 1.0),
+        ("FID on held-out prompts", "fid", 1.0),
     ];
     let mut series = Vec::new();
     for run in &runs {
@@ -325,7 +337,7 @@ pub fn build(
 /// The final evaluations of the runs (`<run>/final/evaluation.json`) and the baselines
 /// (`<out>/baselines`): measured first with `evaluate`, else read where they exist.
 fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Value> {
-    use super::final_eval::{Protocol, Sources, baselines, evaluate_run};
+    use super::final_eval::{Protocol, Sources, baselines, evaluate_rounds, evaluate_run};
     let first = &runs[0];
     let lp = first.config.cotrain.as_ref().expect("checked at load");
     let t0 =
@@ -345,7 +357,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
         .dir
         .parent()
         .map_or_else(|| out.join(".baselines"), |p| p.join(".baselines"));
-    let mut result = json!({ "runs": {} });
+    let mut result = json!({ "runs": {}, "rounds": {} });
     if evaluate {
         let protocol = Protocol::new(&t0, lp.guidance)?;
         let sources = Sources {
@@ -363,6 +375,11 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
                 }
             };
             result["runs"][r.name.as_str()] = v;
+            result["rounds"][r.name.as_str()] = evaluate_rounds(&r.dir, &sources, &protocol)
+                .unwrap_or_else(|e| {
+                    eprintln!("report: {}: the rounds' generators: {e:#}", r.name);
+                    Value::Null
+                });
         }
         gentrack_atomic::write_bytes(
             &base_dir.join("protocol.json"),
@@ -406,6 +423,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
         });
         for r in runs {
             result["runs"][r.name.as_str()] = read(&r.dir.join("final/evaluation.json"));
+            result["rounds"][r.name.as_str()] = read(&r.dir.join("final/rounds.json"));
         }
         result["figures"] = std::fs::read_to_string(out.join("figures.json"))
             .ok()
