@@ -386,10 +386,12 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
             serde_json::to_string_pretty(&protocol)?.as_bytes(),
         )?;
         // The pictures show the GenTrack run (or the first run measured) against the baselines.
+        let measured = |r: &&Run| !result["runs"][r.name.as_str()].is_null();
         let shown = runs
             .iter()
-            .filter(|r| !result["runs"][r.name.as_str()].is_null())
-            .max_by_key(|r| is_gentrack(r, &g0));
+            .filter(measured)
+            .find(|r| is_gentrack(r, &g0))
+            .or_else(|| runs.iter().find(measured));
         if let Some(r) = shown {
             eprintln!("report: drawing the figures of {}", r.name);
             let fin = r.dir.join(gentrack_nodes::coordinator::FINAL_DIR);
