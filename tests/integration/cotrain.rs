@@ -60,6 +60,29 @@ rehearsal_batch = 4
     path
 }
 
+/// The registry library and a corpus of `procedural` composed motions built from it, in a
+/// temporary folder.
+fn library_and_corpus(procedural: u32) -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let (dir, library) = registry_library();
+    let corpus = dir.path().join("corpus");
+    let n = procedural.to_string();
+    json(
+        &[
+            "corpus",
+            "build",
+            "--procedural",
+            &n,
+            "--out",
+            corpus.to_str().unwrap(),
+            "--library",
+            library.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    (dir, library, corpus)
+}
+
 fn records(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -70,23 +93,7 @@ fn records(path: &Path) -> Vec<serde_json::Value> {
 
 #[test]
 fn two_loop_rounds_run_on_the_service_set_and_report() {
-    let (dir, library) = registry_library();
-    let corpus = dir.path().join("corpus");
-    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
-    json(
-        &[
-            "corpus",
-            "build",
-            "--procedural",
-            "40",
-            "--out",
-            c,
-            "--library",
-            lib,
-            "--json",
-        ],
-        None,
-    );
+    let (dir, library, corpus) = library_and_corpus(40);
     // Budgets are matched: 2 rounds x 192 steps, nothing else.
     let bad = loop_config(dir.path(), &library, &corpus, "loop-bad", (2, 500), "");
     let out = crate::cli::gentrack(&["launch", "--config", bad.to_str().unwrap()], None);
@@ -202,23 +209,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
 
 #[test]
 fn the_controls_run_as_loops_from_their_settings() {
-    let (dir, library) = registry_library();
-    let corpus = dir.path().join("corpus");
-    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
-    json(
-        &[
-            "corpus",
-            "build",
-            "--procedural",
-            "40",
-            "--out",
-            c,
-            "--library",
-            lib,
-            "--json",
-        ],
-        None,
-    );
+    let (dir, library, corpus) = library_and_corpus(40);
     let pid = std::process::id();
     let launch = |set: &str, budget: usize, extra: &str| {
         let path = loop_config(dir.path(), &library, &corpus, set, (1, budget), extra);
@@ -318,23 +309,7 @@ fn the_controls_run_as_loops_from_their_settings() {
 #[test]
 #[ignore]
 fn a_finished_loop_is_evaluated_into_tables_and_figures() {
-    let (dir, library) = registry_library();
-    let corpus = dir.path().join("corpus");
-    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
-    json(
-        &[
-            "corpus",
-            "build",
-            "--procedural",
-            "300",
-            "--out",
-            c,
-            "--library",
-            lib,
-            "--json",
-        ],
-        None,
-    );
+    let (dir, library, corpus) = library_and_corpus(300);
     let set = format!("eval-{}", std::process::id());
     let path = loop_config(dir.path(), &library, &corpus, &set, (1, 192), "");
     let summary = json(
@@ -396,23 +371,7 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
 /// actors whose batches interleave by timing, so later files may differ).
 #[test]
 fn a_stopped_loop_resumes_at_its_round_boundary() {
-    let (dir, library) = registry_library();
-    let corpus = dir.path().join("corpus");
-    let (c, lib) = (corpus.to_str().unwrap(), library.to_str().unwrap());
-    json(
-        &[
-            "corpus",
-            "build",
-            "--procedural",
-            "40",
-            "--out",
-            c,
-            "--library",
-            lib,
-            "--json",
-        ],
-        None,
-    );
+    let (dir, library, corpus) = library_and_corpus(40);
     let pid = std::process::id();
     let whole = format!("res-{pid}-a");
     let path = loop_config(dir.path(), &library, &corpus, &whole, (2, 384), "");
