@@ -345,7 +345,8 @@ pub fn evaluate(args: &EvalGeneratorArgs) -> anyhow::Result<(Value, String)> {
     Ok((report, md))
 }
 
-fn cell(v: &Value, digits: usize) -> String {
+/// A table cell: the number with `digits` decimals, or `-`.
+pub(crate) fn cell(v: &Value, digits: usize) -> String {
     v.as_f64().map_or("-".into(), |x| format!("{x:.digits$}"))
 }
 

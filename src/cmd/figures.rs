@@ -128,6 +128,31 @@ fn pose(clip: &Clip, t: usize, model: &Model, kin: &Kinematics, dx: f64) -> Vec<
         .collect()
 }
 
+/// A reference's layer and its execution's, in the figures' two colours (`labelled`: in the
+/// legend).
+fn reference_and_execution(
+    mark: Mark,
+    labelled: bool,
+    reference: Vec<(f64, f64)>,
+    execution: Vec<(f64, f64)>,
+) -> Vec<Layer> {
+    let label = |name: &str| if labelled { name.into() } else { String::new() };
+    vec![
+        Layer {
+            label: label("reference"),
+            color: REFERENCE_COLOR,
+            mark,
+            points: reference,
+        },
+        Layer {
+            label: label("execution"),
+            color: EXECUTION_COLOR,
+            mark,
+            points: execution,
+        },
+    ]
+}
+
 /// One row of the qualitative figure: `PHASES` panels of the pair.
 fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
     let n = r.reference.frames();
@@ -150,28 +175,12 @@ fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
                 ),
                 x_label: "m (side view)".into(),
                 equal_aspect: true,
-                layers: vec![
-                    Layer {
-                        label: if k == 0 {
-                            "reference".into()
-                        } else {
-                            String::new()
-                        },
-                        color: REFERENCE_COLOR,
-                        mark: Mark::Segments,
-                        points: pose(&r.reference, t, &world.model, &world.kin, -0.45),
-                    },
-                    Layer {
-                        label: if k == 0 {
-                            "execution".into()
-                        } else {
-                            String::new()
-                        },
-                        color: EXECUTION_COLOR,
-                        mark: Mark::Segments,
-                        points: pose(&r.execution, t, &world.model, &world.kin, 0.45),
-                    },
-                ],
+                layers: reference_and_execution(
+                    Mark::Segments,
+                    k == 0,
+                    pose(&r.reference, t, &world.model, &world.kin, -0.45),
+                    pose(&r.execution, t, &world.model, &world.kin, 0.45),
+                ),
             }
         })
         .collect()
@@ -266,20 +275,12 @@ pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
         ),
         x_label: "PC 1".into(),
         equal_aspect: false,
-        layers: vec![
-            Layer {
-                label: "reference".into(),
-                color: REFERENCE_COLOR,
-                mark: Mark::Dots,
-                points: report.reference_pca.iter().map(|p| (p[0], p[1])).collect(),
-            },
-            Layer {
-                label: "execution".into(),
-                color: EXECUTION_COLOR,
-                mark: Mark::Dots,
-                points: report.execution_pca.iter().map(|p| (p[0], p[1])).collect(),
-            },
-        ],
+        layers: reference_and_execution(
+            Mark::Dots,
+            true,
+            report.reference_pca.iter().map(|p| (p[0], p[1])).collect(),
+            report.execution_pca.iter().map(|p| (p[0], p[1])).collect(),
+        ),
     }];
     for s in &report.statistics {
         panels.push(Panel {
@@ -289,20 +290,12 @@ pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
             ),
             x_label: s.unit.clone(),
             equal_aspect: false,
-            layers: vec![
-                Layer {
-                    label: "reference".into(),
-                    color: REFERENCE_COLOR,
-                    mark: Mark::Line,
-                    points: s.reference_density.clone(),
-                },
-                Layer {
-                    label: "execution".into(),
-                    color: EXECUTION_COLOR,
-                    mark: Mark::Line,
-                    points: s.execution_density.clone(),
-                },
-            ],
+            layers: reference_and_execution(
+                Mark::Line,
+                true,
+                s.reference_density.clone(),
+                s.execution_density.clone(),
+            ),
         });
     }
     let gap_png = out.join("gap.png");

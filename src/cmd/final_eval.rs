@@ -37,15 +37,11 @@ pub struct Protocol {
 
 impl Protocol {
     pub fn new(executor: &Path, guidance: f64) -> anyhow::Result<Protocol> {
-        let bytes =
-            std::fs::read(executor).with_context(|| format!("reading {}", executor.display()))?;
         Ok(Protocol {
             prompts: PROMPTS,
             execute: EXECUTE,
             executor: executor.to_owned(),
-            executor_sha256: gentrack_transport::checkpoint::hex(
-                &gentrack_transport::checkpoint::sha256(&bytes),
-            ),
+            executor_sha256: digest(executor)?,
             engine: "rapier".into(),
             guidance,
             seed: 0,

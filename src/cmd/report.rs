@@ -609,7 +609,7 @@ fn seed_table(runs: &[Run], finals: &Value, splits: &[String]) -> String {
 }
 
 fn pct(v: &Value) -> String {
-    v.as_f64().map_or("-".into(), |x| format!("{x:.1}"))
+    super::eval_generator::cell(v, 1)
 }
 
 /// The paper's tables from the final evaluations: tracker, generator, three ablation panels.
