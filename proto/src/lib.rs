@@ -41,7 +41,7 @@
 use iceoryx2::prelude::*;
 
 /// The version of this contract; every service carries it as an attribute.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 /// The attribute key that carries [`PROTOCOL_VERSION`].
 pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
 /// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
@@ -397,15 +397,20 @@ pub enum CheckpointKind {
     /// A frozen tracker from outside the run (a strong judge), imported by the coordinator
     /// (version 0).
     Judge = 5,
+    /// A round's execution results, sealed by the coordinator once every candidate is back
+    /// (version: the round): what the generator's update reads, and what a restarted
+    /// generator-learner reads again.
+    Scores = 6,
 }
 
 impl CheckpointKind {
-    pub const ALL: [CheckpointKind; 5] = [
+    pub const ALL: [CheckpointKind; 6] = [
         CheckpointKind::Tracker,
         CheckpointKind::Generator,
         CheckpointKind::Pool,
         CheckpointKind::Candidates,
         CheckpointKind::Judge,
+        CheckpointKind::Scores,
     ];
 
     /// The file-name stem: `<name>-vNNNNNN.safetensors`.
@@ -416,6 +421,7 @@ impl CheckpointKind {
             CheckpointKind::Pool => "pool",
             CheckpointKind::Candidates => "candidates",
             CheckpointKind::Judge => "judge",
+            CheckpointKind::Scores => "scores",
         }
     }
 
@@ -504,6 +510,9 @@ pub struct Heartbeat {
     pub jobs_done: u32,
     /// Share of the last second spent working, not waiting (0-1).
     pub busy: f64,
+    /// Seconds spent working since the node started: differences of it give a share over any
+    /// span that does not depend on how many heartbeats fell into it.
+    pub busy_s: f64,
 }
 
 /// The tracker-learner after each update: its progress, and per actor how many batches it has

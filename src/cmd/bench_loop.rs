@@ -1,17 +1,19 @@
 //! `gentrack bench loop`: where a round's time goes. Runs a loop config to its end in a set and
 //! folder of its own (`<out>-run/`, with `<out>-run.toml`: a config that `extends` the named one,
 //! so the budgets are the same), then
-//! reads the coordinator's round records: wall time per phase, candidates sampled per second of
-//! sampling, execution jobs per second of execution, and the actors' busy share (from their
-//! heartbeats). Two targets are checked and reported as ratios: actors busy at least 90 % of a
-//! round, and sampling plus the generator update under a fifth of it.
+//! reads the coordinator's round records (wall time per phase, the actors' working share from
+//! their heartbeats' busy seconds) and the generator-learner's (its own sampling and update
+//! times): candidates sampled per second of sampling, execution jobs per second of execution.
+//! Two targets are checked and reported as ratios: actors busy at least 90 % of a round, and the
+//! generator's sampling and update under a fifth of it, both as the time the round waited on
+//! the generator (what the schedule exposes) and as the generator's own compute time.
 
 use anyhow::Context;
 use serde_json::{Value, json};
 
 use crate::cli::BenchLoopArgs;
 
-use gentrack_nodes::coordinator::ROUND_PHASES as PHASES;
+use gentrack_nodes::coordinator::{GENERATOR_PHASES, ROUND_PHASES as PHASES};
 
 pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let base = std::fs::canonicalize(&args.config)
@@ -47,20 +49,40 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         .collect();
     anyhow::ensure!(!rounds.is_empty(), "the run recorded no rounds: {summary}");
     let lp = config.cotrain.as_ref().expect("a loop config");
+    let generator: Vec<Value> =
+        std::fs::read_to_string(config.set.run_dir.join("generator.metrics.jsonl"))
+            .with_context(|| format!("{}: generator metrics", config.set.run_dir.display()))?
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
     let mut rows = Vec::new();
     for r in &rounds {
         let p = &r["phase_s"];
         let t = |k: &str| p[k].as_f64().unwrap_or(0.0);
-        let total: f64 = PHASES.iter().map(|k| t(k)).sum();
+        let total = r["wall_s"]
+            .as_f64()
+            .unwrap_or_else(|| PHASES.iter().map(|k| t(k)).sum());
+        let g = generator
+            .iter()
+            .find(|g| g["round"] == r["round"])
+            .with_context(|| format!("no generator record of round {}", r["round"]))?;
+        let (g_sampling, g_update) = (
+            g["sampling_s"].as_f64().unwrap_or(0.0),
+            g["update_s"].as_f64().unwrap_or(0.0),
+        );
         let sampled = (lp.prompts_per_round * lp.candidates + lp.validation_prompts) as f64;
         let jobs = r["candidates_executed"].as_f64().unwrap_or(0.0);
+        let waited: f64 = GENERATOR_PHASES.iter().map(|k| t(k)).sum();
         let mut row = json!({
             "round": r["round"],
             "round_s": total,
-            "candidates_per_s": sampled / t("sampling").max(1e-9),
+            "generator_sampling_s": g_sampling,
+            "generator_update_compute_s": g_update,
+            "candidates_per_s": sampled / g_sampling.max(1e-9),
             "jobs_per_s": jobs / t("execution").max(1e-9),
             "actor_busy_share": r["actor_busy"],
-            "generator_share": (t("sampling") + t("generator_update")) / total.max(1e-9),
+            "generator_wait_share": waited / total.max(1e-9),
+            "generator_compute_share": (g_sampling + g_update) / total.max(1e-9),
         });
         for k in PHASES {
             row[format!("{k}_s")] = json!(t(k));
@@ -69,7 +91,8 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     }
     let mean = |k: &str| rows.iter().filter_map(|r| r[k].as_f64()).sum::<f64>() / rows.len() as f64;
     let busy = mean("actor_busy_share");
-    let generator = mean("generator_share");
+    let waited = mean("generator_wait_share");
+    let compute = mean("generator_compute_share");
     let report = json!({
         "config": args.config.display().to_string(),
         "actors": summary["actors"],
@@ -81,13 +104,15 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         "actor_busy_share": busy,
         "actor_busy_target": 0.9,
         "actor_busy_ratio_to_target": busy / 0.9,
-        "generator_share": generator,
+        "generator_wait_share": waited,
+        "generator_compute_share": compute,
         "generator_share_target": 0.2,
-        "generator_share_ratio_to_target": generator / 0.2,
+        "generator_wait_ratio_to_target": waited / 0.2,
+        "generator_compute_ratio_to_target": compute / 0.2,
         "run_dir": run_dir.display().to_string(),
     });
     let mut md = format!(
-        "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\n| round | sampling (s) | execution (s) | generator update (s) | tracker update (s) | validation (s) | round (s) | candidates/s | jobs/s | actors busy | generator share |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\nThe round's steps (s): the waits on the generator-learner (sampling, pooling, generator update) and the actors' work (execution, tracker update, validation); then the generator-learner's own times, which overlap the tracker update.\n\n| round | sampling wait | execution | pooling | tracker update | validation | generator wait | round (s) | G sampling (s) | G update (s) | candidates/s | jobs/s | actors busy | round waits on G | G compute / round |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         args.config.display(),
         summary["actors"],
         rows.len(),
@@ -100,26 +125,32 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     for r in &rows {
         let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
         md += &format!(
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.0} % |\n",
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.0} % | {:.0} % |\n",
             r["round"],
             f("sampling_s"),
             f("execution_s"),
-            f("generator_update_s"),
+            f("pooling_s"),
             f("tracker_update_s"),
             f("validation_s"),
+            f("generator_update_s"),
             f("round_s"),
+            f("generator_sampling_s"),
+            f("generator_update_compute_s"),
             f("candidates_per_s"),
             f("jobs_per_s"),
             100.0 * f("actor_busy_share"),
-            100.0 * f("generator_share"),
+            100.0 * f("generator_wait_share"),
+            100.0 * f("generator_compute_share"),
         );
     }
     md += &format!(
-        "\nTargets: actors busy {:.0} % of a round against 90 % (ratio {:.2}); sampling and generator update {:.0} % of a round against at most 20 % (ratio {:.2}, lower is better).\n",
+        "\nTargets: actors busy {:.0} % of a round against at least 90 % (ratio {:.2}); the round waits on the generator {:.0} % of its time (ratio {:.2} to the 20 % target, lower is better), and the generator's sampling and update take {:.0} % of a round's wall time in compute (ratio {:.2}).\n",
         100.0 * busy,
         busy / 0.9,
-        100.0 * generator,
-        generator / 0.2
+        100.0 * waited,
+        waited / 0.2,
+        100.0 * compute,
+        compute / 0.2
     );
     gentrack_atomic::write_bytes(
         std::path::Path::new(&format!("{}.md", args.out.display())),

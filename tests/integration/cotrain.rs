@@ -128,17 +128,19 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
                 rec["export_tracker_version"].as_u64() > rec["judge_tracker_version"].as_u64(),
                 "the tracker trained in round {r}: {rec}"
             );
-            for phase in [
-                "sampling",
-                "execution",
-                "generator_update",
-                "tracker_update",
-            ] {
+            // Every step of the round is timed; the waits on the generator may be short (it
+            // samples ahead and updates while the tracker trains), the actors' work is not.
+            for phase in gentrack_nodes::coordinator::ROUND_PHASES {
+                let t = rec["phase_s"][phase].as_f64();
+                assert!(t.is_some_and(|t| t >= 0.0), "{phase}: {rec}");
+            }
+            for phase in ["execution", "tracker_update", "validation"] {
                 assert!(
                     rec["phase_s"][phase].as_f64().unwrap() > 0.0,
                     "{phase}: {rec}"
                 );
             }
+            assert!(rec["actor_busy"].as_f64().unwrap() > 0.0, "{rec}");
         }
     }
     // The generator branch: every candidate accounted for, FlowGRPO and rehearsal logged, the
@@ -159,8 +161,8 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
         "rehearsal every 2 rounds"
     );
     let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
-    use gentrack_proto::CheckpointKind::{Candidates, Generator, Pool};
-    for kind in [Generator, Pool, Candidates] {
+    use gentrack_proto::CheckpointKind::{Candidates, Generator, Pool, Scores};
+    for kind in [Generator, Pool, Candidates, Scores] {
         assert!(store.sealed(kind, 2).is_ok(), "{kind:?} v2 sealed");
     }
     let last = store.sealed(Pool, 2).unwrap();
@@ -199,7 +201,8 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
         "candidates_per_s",
         "jobs_per_s",
         "actor_busy_share",
-        "generator_share",
+        "generator_wait_share",
+        "generator_compute_share",
     ] {
         let v = bench[key].as_f64().unwrap();
         assert!(v.is_finite() && v > 0.0, "{key}: {bench}");
@@ -384,20 +387,21 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
     let stopped = format!("res-{pid}-b");
     let path = loop_config(dir.path(), &library, &corpus, &stopped, (2, 384), "");
     let run = dir.path().join(&stopped);
-    let sealed = run.join("checkpoints/generator-v000002.safetensors.sha256");
+    let sealed = run.join("checkpoints/pool-v000002.safetensors.sha256");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
         .args(["launch", "--config", path.to_str().unwrap(), "--json"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    // Stop it once round 2's generator is sealed: its tracker phase is under way, so the
-    // round has left a generator, a pool and tracker versions that the resume must drop.
+    // Stop it once round 2's pool is sealed: its tracker phase and its generator update are
+    // under way, so the round has left candidates, scores, a pool and tracker versions (and
+    // perhaps its generator) that the resume must drop.
     let clock = std::time::Instant::now();
     while !sealed.is_file() {
         assert!(
             clock.elapsed().as_secs() < 300,
-            "round 2 never updated its generator"
+            "round 2 never grew its pool"
         );
         assert!(child.try_wait().unwrap().is_none(), "the set ended early");
         std::thread::sleep(std::time::Duration::from_millis(50));
@@ -415,7 +419,9 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
     assert_eq!(summary["stopped_by"], "rounds", "{summary}");
     let log = std::fs::read_to_string(run.join("logs/generator-learner-0.log")).unwrap();
     assert!(
-        log.contains("resuming at the round boundary") && log.contains("generator versions [2]"),
+        log.contains("resuming at the round boundary")
+            && log.contains("pool versions [2]")
+            && log.contains("scores versions [2]"),
         "{log}"
     );
     let rounds = records(&run.join("rounds.jsonl"));
@@ -438,27 +444,57 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
         [1, 2],
         "one record a round"
     );
-    let ckpt = |set: &str, file: &str| dir.path().join(set).join("checkpoints").join(file);
-    // Contents, not bytes: safetensors writes its metadata map in any order.
-    for round in [1, 2] {
-        let file = format!("candidates-v{round:06}.safetensors");
-        let (a, b) = (
-            gentrack_genpool::GeneratedPool::load(&ckpt(&whole, &file)).unwrap(),
-            gentrack_genpool::GeneratedPool::load(&ckpt(&stopped, &file)).unwrap(),
+
+    // The generator-learner killed in the middle of round 1's update, inside the running set:
+    // restarted, it samples the round again, checks it against the sealed candidates and
+    // updates from the sealed scores.
+    let killed = format!("res-{pid}-c");
+    let path = loop_config(dir.path(), &library, &corpus, &killed, (2, 384), "");
+    let run = dir.path().join(&killed);
+    let ckpts = run.join("checkpoints");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
+        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let clock = std::time::Instant::now();
+    while !ckpts.join("pool-v000001.safetensors.sha256").is_file() {
+        assert!(
+            clock.elapsed().as_secs() < 300,
+            "round 1 never grew its pool"
         );
-        assert_eq!(a.entries, b.entries, "{file}");
-        let rows = |p: &gentrack_genpool::GeneratedPool| -> Vec<Vec<f32>> {
-            p.motions.iter().map(gentrack_genpool::rows).collect()
-        };
-        assert_eq!(
-            rows(&a),
-            rows(&b),
-            "{file}: the resumed run must sample the same motions"
-        );
+        assert!(child.try_wait().unwrap().is_none(), "the set ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let weights = |set: &str| -> Vec<Vec<f32>> {
+    let mid_update = !ckpts.join("generator-v000001.safetensors.sha256").is_file();
+    let status = std::process::Command::new("pkill")
+        .args([
+            "-9",
+            "-f",
+            &format!("gentrack-generator-learner --config {}", path.display()),
+        ])
+        .status()
+        .unwrap();
+    assert!(status.success(), "no generator-learner to kill");
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    assert_eq!(summary["generator_restarts"], 1, "{summary}");
+    let generator = records(&run.join("generator.metrics.jsonl"));
+    assert_eq!(
+        generator
+            .iter()
+            .map(|g| g["round"].clone())
+            .collect::<Vec<_>>(),
+        [1, 2],
+        "one record a round"
+    );
+    let ckpt = |set: &str, file: &str| dir.path().join(set).join("checkpoints").join(file);
+    let weights = |set: &str, round: u32| -> Vec<Vec<f32>> {
         let g = gentrack_flow::Generator::load(
-            &ckpt(set, "generator-v000001.safetensors"),
+            &ckpt(set, &format!("generator-v{round:06}.safetensors")),
             &gentrack_policy::candle_device(),
         )
         .unwrap();
@@ -468,5 +504,38 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
             .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
             .collect()
     };
-    assert_eq!(weights(&whole), weights(&stopped), "round 1's generator");
+    assert!(mid_update, "the kill came after round 1's update");
+    assert_eq!(
+        weights(&whole, 1),
+        weights(&killed, 1),
+        "round 1's generator, updated again after the kill"
+    );
+    // Contents, not bytes: safetensors writes its metadata map in any order.
+    let rows = |p: &gentrack_genpool::GeneratedPool| -> Vec<Vec<f32>> {
+        p.motions.iter().map(gentrack_genpool::rows).collect()
+    };
+    // Round 1's pool too (its scores are T_0's, the same in every run; round 2's judge is a
+    // trained tracker, whose asynchronous training is not repeated exactly).
+    let files = [
+        "candidates-v000001.safetensors",
+        "candidates-v000002.safetensors",
+        "pool-v000001.safetensors",
+    ];
+    for file in files {
+        let a = gentrack_genpool::GeneratedPool::load(&ckpt(&whole, file)).unwrap();
+        for other in [&stopped, &killed] {
+            let b = gentrack_genpool::GeneratedPool::load(&ckpt(other, file)).unwrap();
+            assert_eq!(a.entries, b.entries, "{other}: {file}");
+            assert_eq!(
+                rows(&a),
+                rows(&b),
+                "{other}: {file}: the resumed run must sample the same motions"
+            );
+        }
+    }
+    assert_eq!(
+        weights(&whole, 1),
+        weights(&stopped, 1),
+        "round 1's generator"
+    );
 }

@@ -119,6 +119,23 @@ impl GeneratedPool {
     /// Writes the pool to `path` atomically, and its manifest as JSON beside it
     /// (`<path>.json`, for people).
     pub fn save(&self, path: &Path) -> Result<(), PoolError> {
+        let out = self.to_bytes().map_err(|reason| PoolError::Format {
+            path: path.to_owned(),
+            reason,
+        })?;
+        let io = |source| PoolError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        gentrack_atomic::write_bytes(path, &out).map_err(io)?;
+        let mut side = path.as_os_str().to_owned();
+        side.push(".json");
+        let text = serde_json::to_string_pretty(&self.entries).expect("entries serialise");
+        gentrack_atomic::write_bytes(Path::new(&side), text.as_bytes()).map_err(io)
+    }
+
+    /// The file [`GeneratedPool::save`] writes, as bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
         let data: Vec<(String, Vec<f32>, usize)> = self
             .motions
             .iter()
@@ -146,19 +163,7 @@ impl GeneratedPool {
             ("format".to_owned(), FORMAT.to_owned()),
             ("manifest".to_owned(), manifest),
         ]);
-        let out = safetensors::serialize(views, Some(meta)).map_err(|e| PoolError::Format {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?;
-        let io = |source| PoolError::Io {
-            path: path.to_owned(),
-            source,
-        };
-        gentrack_atomic::write_bytes(path, &out).map_err(io)?;
-        let mut side = path.as_os_str().to_owned();
-        side.push(".json");
-        let text = serde_json::to_string_pretty(&self.entries).expect("entries serialise");
-        gentrack_atomic::write_bytes(Path::new(&side), text.as_bytes()).map_err(io)
+        safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
     }
 
     /// Reads a pool written by [`GeneratedPool::save`].

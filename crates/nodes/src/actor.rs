@@ -351,6 +351,7 @@ impl Actor {
         let mut last_beat = Instant::now() - heartbeat_every();
         let (mut busy, mut window_start, mut steps_at_beat) =
             (Duration::ZERO, Instant::now(), 0u64);
+        let mut busy_total = Duration::ZERO;
         // The coordinator's phase: training segments are collected only in TrackerTraining.
         let mut phase: Option<u32> = None;
         'run: loop {
@@ -457,6 +458,7 @@ impl Actor {
             }
             if worked {
                 busy += clock.elapsed();
+                busy_total += clock.elapsed();
             } else {
                 std::thread::sleep(Duration::from_millis(2));
             }
@@ -476,6 +478,7 @@ impl Actor {
                         queue_depth: in_flight as u32,
                         jobs_done: self.summary.jobs,
                         busy: busy.as_secs_f64() / window,
+                        busy_s: busy_total.as_secs_f64(),
                     })
                     .map_err(|e| NodeError::Job(format!("heartbeat: {e:?}")))?;
                 last_beat = Instant::now();

@@ -118,18 +118,27 @@ const JOB_RESEND: Duration = Duration::from_secs(5);
 pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
 
 /// Where a loop round is (SPEC.md section 8).
+///
+/// The generator-learner's work overlaps the actors': it samples the next round's candidates as
+/// soon as its update is done, and it updates while the actors train the tracker, so a round
+/// waits on the generator only where nothing else can run. The order of the results is the
+/// sequential one: the candidates of round `r` come from the generator of round `r - 1`, its
+/// rewards from the judge, and the tracker of round `r` trains on the pool that holds them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Step {
-    /// The generator-learner samples; waiting for its sealed candidates.
+    /// Waiting for the round's sealed candidates (sampled while the round before ran).
     Sampling,
     /// The judge executes the candidates.
     Execution,
-    /// The generator-learner updates; waiting for its sealed pool.
-    GeneratorUpdate,
+    /// The scores are sealed; waiting for the generator-learner's grown pool (its update
+    /// starts from the same scores and runs on from here).
+    Pooling,
     /// Actors train the tracker (half base, half generated references) up to `target` steps.
     TrackerTraining { target: u64 },
     /// Frozen validation of the exported tracker.
     Validation,
+    /// Waiting for the round's sealed generator: the part of its update nothing else hid.
+    GeneratorUpdate,
 }
 
 impl Step {
@@ -137,7 +146,7 @@ impl Step {
         match self {
             Step::Sampling => Phase::Sampling,
             Step::Execution => Phase::Execution,
-            Step::GeneratorUpdate => Phase::GeneratorUpdate,
+            Step::Pooling | Step::GeneratorUpdate => Phase::GeneratorUpdate,
             Step::TrackerTraining { .. } => Phase::TrackerTraining,
             Step::Validation => Phase::Evaluation,
         }
@@ -148,21 +157,43 @@ impl Step {
         match self {
             Step::Sampling => "sampling",
             Step::Execution => "execution",
-            Step::GeneratorUpdate => "generator_update",
+            Step::Pooling => "pooling",
             Step::TrackerTraining { .. } => "tracker_update",
             Step::Validation => "validation",
+            Step::GeneratorUpdate => "generator_update",
         }
     }
 }
 
 /// The steps of a round in their (lagged-judge) order, as `rounds.jsonl`'s `phase_s` names them.
-pub const ROUND_PHASES: [&str; 5] = [
+/// `sampling`, `pooling` and `generator_update` are the times the round waited on the
+/// generator-learner; its own sampling and update times are in `generator.metrics.jsonl`.
+pub const ROUND_PHASES: [&str; 6] = [
     Step::Sampling.name(),
     Step::Execution.name(),
-    Step::GeneratorUpdate.name(),
+    Step::Pooling.name(),
     Step::TrackerTraining { target: 0 }.name(),
     Step::Validation.name(),
+    Step::GeneratorUpdate.name(),
 ];
+
+/// The round's phases that wait on the generator-learner.
+pub const GENERATOR_PHASES: [&str; 3] = [
+    Step::Sampling.name(),
+    Step::Pooling.name(),
+    Step::GeneratorUpdate.name(),
+];
+
+/// One actor's working seconds over a round, from its heartbeats' `busy_s` (a restarted actor,
+/// a new pid, starts a new count).
+#[derive(Debug, Clone, Copy)]
+struct BusySpan {
+    pid: u32,
+    first: f64,
+    last: f64,
+    /// Seconds of the actor's earlier processes in this round.
+    earlier: f64,
+}
 
 /// A loop round in progress.
 struct RoundState {
@@ -174,12 +205,11 @@ struct RoundState {
     judge_kind: CheckpointKind,
     /// The tracker this round exports.
     export: u64,
+    started: Instant,
     step_started: Instant,
     record: serde_json::Value,
-    /// Actors' reported busy shares over the round (heartbeats: the share of each second spent
-    /// collecting or executing, not waiting).
-    busy_sum: f64,
-    busy_n: u64,
+    /// Per actor id: its working seconds in the round.
+    busy: BTreeMap<u32, BusySpan>,
 }
 
 impl RoundState {
@@ -190,17 +220,48 @@ impl RoundState {
             judge,
             judge_kind: CheckpointKind::Tracker,
             export,
+            started: Instant::now(),
             step_started: Instant::now(),
             record: json!({ "round": round, "judge_tracker_version": judge, "phase_s": {} }),
-            busy_sum: 0.0,
-            busy_n: 0,
+            busy: BTreeMap::new(),
         }
+    }
+
+    fn heard(&mut self, actor: &Heartbeat) {
+        let span = self.busy.entry(actor.id).or_insert(BusySpan {
+            pid: actor.pid,
+            first: actor.busy_s,
+            last: actor.busy_s,
+            earlier: 0.0,
+        });
+        if span.pid != actor.pid {
+            span.earlier += span.last - span.first;
+            *span = BusySpan {
+                pid: actor.pid,
+                first: actor.busy_s,
+                last: actor.busy_s,
+                earlier: span.earlier,
+            };
+        }
+        span.last = actor.busy_s;
+    }
+
+    /// The actors' working share of the round so far: their working seconds over actors times
+    /// the round's wall time.
+    fn actor_busy(&self) -> f64 {
+        let worked: f64 = self
+            .busy
+            .values()
+            .map(|s| s.earlier + s.last - s.first)
+            .sum();
+        let span = self.started.elapsed().as_secs_f64() * self.busy.len().max(1) as f64;
+        (worked / span.max(1e-9)).min(1.0)
     }
 
     /// Ends the current step: its wall time goes to the record.
     fn finish_step(&mut self) {
         self.record["phase_s"][self.step.name()] = json!(self.step_started.elapsed().as_secs_f64());
-        self.record["actor_busy"] = json!(self.busy_sum / self.busy_n.max(1) as f64);
+        self.record["actor_busy"] = json!(self.actor_busy());
     }
 
     /// Ends the current step and begins `next`.
@@ -443,6 +504,17 @@ impl Coordinator {
         Ok(())
     }
 
+    /// Records a finished round (`rounds.jsonl`, the boundary a resumed run starts after) and
+    /// returns the next round and the tracker this one exported.
+    fn close_round(&mut self, mut r: RoundState) -> Result<(u32, Option<u64>), NodeError> {
+        r.finish_step();
+        r.record["export_tracker_version"] = json!(r.export);
+        r.record["wall_s"] = json!(r.started.elapsed().as_secs_f64());
+        self.summary.rounds.push(r.record.clone());
+        crate::write_jsonl(&rounds_path(&self.config), &self.summary.rounds)?;
+        Ok((r.round + 1, Some(r.export)))
+    }
+
     /// Runs the set to its budget (or until `stop`), supervising through `sup`.
     pub fn run(
         &mut self,
@@ -668,8 +740,7 @@ impl Coordinator {
                 if b.role == Role::Actor as u32 {
                     self.summary.collected_steps.insert(b.id, b.env_steps);
                     if let Some(r) = &mut rs {
-                        r.busy_sum += b.busy;
-                        r.busy_n += 1;
+                        r.heard(&b);
                     }
                     if b.id as usize >= self.actors && (b.id as usize) < gentrack_proto::MAX_ACTORS
                     {
@@ -773,7 +844,7 @@ impl Coordinator {
                             }
                         }
                         Step::Execution => {}
-                        Step::GeneratorUpdate => {
+                        Step::Pooling => {
                             if announced
                                 .get(&(CheckpointKind::Pool as u32))
                                 .is_some_and(|c| c.version == u64::from(r.round))
@@ -816,6 +887,16 @@ impl Coordinator {
                             }
                         }
                         Step::Validation => {}
+                        Step::GeneratorUpdate => {
+                            if announced
+                                .get(&(CheckpointKind::Generator as u32))
+                                .is_some_and(|c| c.version >= u64::from(r.round))
+                            {
+                                let r = rs.take().expect("in a round");
+                                next_round = Some(self.close_round(r)?);
+                                self.write_summary()?;
+                            }
+                        }
                     }
                 }
             }
@@ -913,7 +994,15 @@ impl Coordinator {
                 if let Some(r) = &mut rs {
                     r.record["candidates_run"] = json!(run.len());
                     r.record["jobs_reassigned"] = json!(pe.reassigned);
-                    r.advance(Step::GeneratorUpdate);
+                    // Sealed before the generator-learner is told: a restarted one reads them
+                    // again.
+                    let store =
+                        gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
+                    let version = u64::from(r.round);
+                    let results: Vec<ExecResult> = pe.results.values().copied().collect();
+                    crate::scores::save(&store.path(CheckpointKind::Scores, version), &results)?;
+                    store.seal(CheckpointKind::Scores, version)?;
+                    r.advance(Step::Pooling);
                 }
             }
             if let Some(pe) = &pending
@@ -967,18 +1056,15 @@ impl Coordinator {
                     "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
                 }));
                 if let Some(mut r) = rs.take() {
-                    r.finish_step();
-                    r.record["export_tracker_version"] = json!(r.export);
                     r.record["tracker_evaluation"] =
                         self.summary.evaluations.last().cloned().unwrap_or_default();
-                    r.record["wall_s"] = json!(
-                        r.record["phase_s"]
-                            .as_object()
-                            .map_or(0.0, |m| m.values().filter_map(|v| v.as_f64()).sum::<f64>())
-                    );
-                    self.summary.rounds.push(r.record.clone());
-                    crate::write_jsonl(&rounds_path(&self.config), &self.summary.rounds)?;
-                    next_round = Some((r.round + 1, Some(r.export)));
+                    // Round 0 has no generator; a later round ends with its sealed generator.
+                    if r.round == 0 {
+                        next_round = Some(self.close_round(r)?);
+                    } else {
+                        r.advance(Step::GeneratorUpdate);
+                        rs = Some(r);
+                    }
                 }
                 self.write_summary()?;
             }

@@ -1,18 +1,18 @@
 //! The generator-learner: the generator branch of the loop (SPEC.md sections 7 and 8).
 //!
-//! Each round, on the coordinator's `Sampling` phase (which names the frozen judge), it samples
-//! `K` candidates for each of `P` training prompts with the FlowGRPO SDE (keeping every step:
-//! samples, means, stds, log-probabilities; the seed is a function of the run's seed and the
-//! round, so a restarted learner draws the same candidates), drops only the structurally invalid
-//! ones (`gentrack_motion::validity`, reasons counted), adds one deterministic ODE sample for each
-//! of a few held-out prompts (frozen validation of the generator), and seals the survivors as the
-//! round's candidates file. The coordinator turns them into execution jobs for the judge; their
-//! results (S_exec and its terms) come back on the `results` service. On the `GeneratorUpdate`
-//! phase it turns the rewards into group advantages and runs the FlowGRPO update (4 replays, KL
-//! to G_0) and, every `rehearse_every` rounds, the rehearsal update on the corpus's pairs; then
-//! it seals the generator of the round and the grown generated pool (every valid training
-//! candidate of every round so far) and announces both. One line per round goes to
-//! `generator.metrics.jsonl`.
+//! As soon as the round before is updated (at the start: as soon as it runs), it samples round
+//! `r`'s candidates: `K` for each of `P` training prompts with the FlowGRPO SDE (keeping every
+//! step: samples, means, stds, log-probabilities; the seed is a function of the run's seed and
+//! the round, so a restarted learner draws the same candidates), drops only the structurally
+//! invalid ones (`gentrack_motion::validity`, reasons counted), adds one deterministic ODE sample
+//! for each of a few held-out prompts (frozen validation of the generator), and seals the
+//! survivors as the round's candidates file. The coordinator turns them into execution jobs for
+//! the judge and seals their results (S_exec and its terms) as the round's scores file. From the
+//! scores, the learner first seals the grown generated pool (every valid training candidate of
+//! every round so far), which lets the tracker train while it updates: group advantages, the
+//! FlowGRPO update (4 replays, KL to G_0) and, every `rehearse_every` rounds, the rehearsal
+//! update on the corpus's pairs; then it seals the generator of the round and samples the next.
+//! One line per round goes to `generator.metrics.jsonl`.
 //!
 //! The objective ablation swaps FlowGRPO for reward-weighted SFT (the positive-advantage
 //! candidates), tracker-filtered SFT (the candidates the judge executed without a fall) or
@@ -21,6 +21,8 @@
 //!
 //! Resuming: the newest sealed generator in the run says which round was finished last; the
 //! generator resumes from it with its optimiser moments, the pool from the same round's file.
+//! A learner restarted inside a round samples the round again (the same candidates: it checks
+//! them against the sealed file) and updates from the sealed scores.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
@@ -33,9 +35,7 @@ use gentrack_genpool::{GeneratedPool, PoolEntry};
 use gentrack_grpo::{FlowGrpo, group_advantages};
 use gentrack_motion::validity::{ValidityConfig, check_motion38};
 use gentrack_motion::{Clip, rep38};
-use gentrack_proto::{
-    CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Phase, Role,
-};
+use gentrack_proto::{CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Role};
 use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
 use gentrack_transport::{CheckpointStore, Ports};
@@ -77,7 +77,6 @@ fn best_and_worst(rewards: &[Option<f64>], groups: &[usize]) -> Vec<(usize, usiz
 /// A round's sampled candidates, kept until its update.
 struct RoundWork {
     round: u32,
-    judge: u64,
     sample: gentrack_flow::SdeSample,
     /// Per SDE row: its id and whether it passed the structural check.
     ids: Vec<String>,
@@ -144,6 +143,7 @@ impl GeneratorLearner {
             let keep = Some(u64::from(boundary.map_or(0, |b| b.round)));
             for kind in [
                 CheckpointKind::Candidates,
+                CheckpointKind::Scores,
                 CheckpointKind::Generator,
                 CheckpointKind::Pool,
             ] {
@@ -175,12 +175,14 @@ impl GeneratorLearner {
                 0,
             ),
         };
-        let pool = match store.latest(CheckpointKind::Pool)? {
-            Some(p) if p.version as u32 == round_done => {
-                GeneratedPool::from_bytes(&gentrack_transport::checkpoint::verified_bytes(&p)?)
-                    .map_err(|e| NodeError::Job(format!("{}: {e}", p.path.as_str())))?
-            }
-            _ => GeneratedPool::default(),
+        // The pool of the last finished round: a round's pool is sealed before its generator,
+        // so a newer one may be there too, and is grown again from the same scores.
+        let pool = if round_done == 0 {
+            GeneratedPool::default()
+        } else {
+            let p = store.sealed(CheckpointKind::Pool, u64::from(round_done))?;
+            GeneratedPool::from_bytes(&gentrack_transport::checkpoint::verified_bytes(&p)?)
+                .map_err(|e| NodeError::Job(format!("{}: {e}", p.path.as_str())))?
         };
         let corpus = gentrack_corpus::Corpus::load(&lp.corpus)
             .map_err(|e| NodeError::Job(format!("{}: {e}", lp.corpus.display())))?;
@@ -286,8 +288,9 @@ impl GeneratorLearner {
         rep38::decode(motion).map_err(|e| vec![format!("decode: {e}")])
     }
 
-    /// Samples round `round`'s candidates and seals them (`candidates-v<round>`).
-    fn sample(&mut self, round: u32, judge: u64) -> Result<RoundWork, NodeError> {
+    /// Samples round `round`'s candidates and writes them (`candidates-v<round>`); a file that
+    /// an earlier process of this run sealed must be what this one drew.
+    fn sample(&mut self, round: u32) -> Result<RoundWork, NodeError> {
         let clock = Instant::now();
         let frames = self.config.loop_frames().expect("a loop config");
         let chosen = self.round_prompts(round);
@@ -381,12 +384,32 @@ impl GeneratorLearner {
         let path = self
             .store
             .path(CheckpointKind::Candidates, u64::from(round));
-        candidates
-            .save(&path)
-            .map_err(|e| NodeError::Job(e.to_string()))?;
+        let sealed = self
+            .store
+            .sealed(CheckpointKind::Candidates, u64::from(round))
+            .ok();
+        match sealed {
+            // What the file holds (f32 rows) against what was drawn, read back the same way.
+            Some(before) => {
+                let read = |bytes: &[u8]| {
+                    GeneratedPool::from_bytes(bytes)
+                        .map_err(|e| NodeError::Job(format!("{}: {e}", path.display())))
+                };
+                let drawn = candidates.to_bytes().map_err(NodeError::Job)?;
+                let sealed = gentrack_transport::checkpoint::verified_bytes(&before)?;
+                if read(&drawn)? != read(&sealed)? {
+                    return Err(NodeError::Job(format!(
+                        "{}: round {round} sampled again differs from the sealed candidates (the generator did not repeat itself); remove the round's files to sample it afresh",
+                        path.display()
+                    )));
+                }
+            }
+            None => candidates
+                .save(&path)
+                .map_err(|e| NodeError::Job(e.to_string()))?,
+        }
         Ok(RoundWork {
             round,
-            judge,
             sample,
             ids,
             valid,
@@ -407,9 +430,51 @@ impl GeneratorLearner {
         }
     }
 
-    /// The round's update: FlowGRPO, the rehearsal when due, the sealed generator and pool.
-    fn update(&mut self, work: RoundWork) -> Result<(), NodeError> {
+    /// Reads the round's sealed scores, once the coordinator has written them.
+    fn scores(&self, round: u32) -> Result<Option<HashMap<String, ExecResult>>, NodeError> {
+        let Ok(sealed) = self.store.sealed(CheckpointKind::Scores, u64::from(round)) else {
+            return Ok(None);
+        };
+        let bytes = gentrack_transport::checkpoint::verified_bytes(&sealed)?;
+        let results =
+            crate::scores::from_bytes(&bytes, std::path::Path::new(sealed.path.as_str()))?;
+        Ok(Some(
+            results
+                .into_iter()
+                .map(|r| (r.case.as_str().to_owned(), r))
+                .collect(),
+        ))
+    }
+
+    /// Every structurally valid training candidate of the round joins the pool, whatever its
+    /// score; the grown pool is sealed as the round's (the tracker trains on it while the
+    /// generator updates).
+    fn grow_pool(&mut self, work: &mut RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
+        for (b, kept) in std::mem::take(&mut work.clips).into_iter().enumerate() {
+            let Some((mut entry, clip)) = kept else {
+                continue;
+            };
+            entry.s_exec = work
+                .results
+                .get(&work.ids[b])
+                .filter(|r| r.status == 0)
+                .map(|r| r.s_exec);
+            self.pool
+                .push(entry, clip)
+                .map_err(|e| NodeError::Job(format!("prompt {}: {e}", b / self.lp.candidates)))?;
+        }
+        let v = u64::from(work.round);
+        self.pool
+            .save(&self.store.path(CheckpointKind::Pool, v))
+            .map_err(|e| NodeError::Job(e.to_string()))?;
+        Ok(self.store.seal(CheckpointKind::Pool, v)?)
+    }
+
+    /// The round's update: FlowGRPO (or the objective's control), the rehearsal when due, the
+    /// metrics, the sealed generator.
+    fn update(&mut self, work: RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
         let clock = Instant::now();
+        let judge = work.results.values().next().map(|r| r.tracker_version);
         let rewards: Vec<Option<f64>> = (0..work.ids.len())
             .map(|b| {
                 let r = work.results.get(&work.ids[b])?;
@@ -422,7 +487,7 @@ impl GeneratorLearner {
         let adv = group_advantages(&rewards, &groups, self.lp.grpo.advantage_clip);
         let mut record = json!({
             "round": work.round,
-            "judge_tracker_version": work.judge,
+            "judge_tracker_version": judge,
             "candidates": work.ids.len(),
             "accepted": work.valid.iter().filter(|v| **v).count(),
             "rejected": work.valid.iter().filter(|v| !**v).count(),
@@ -547,30 +612,11 @@ impl GeneratorLearner {
             }
         }
         record["update_s"] = json!(clock.elapsed().as_secs_f64());
-        // Every structurally valid training candidate joins the pool, whatever its score.
-        for (b, kept) in work.clips.into_iter().enumerate() {
-            let Some((mut entry, clip)) = kept else {
-                continue;
-            };
-            entry.s_exec = work
-                .results
-                .get(&work.ids[b])
-                .filter(|r| r.status == 0)
-                .map(|r| r.s_exec);
-            self.pool
-                .push(entry, clip)
-                .map_err(|e| NodeError::Job(format!("prompt {}: {e}", b / self.lp.candidates)))?;
-        }
         record["pool_size"] = json!(self.pool.len());
         let v = u64::from(work.round);
-        // The metrics first, then the pool, then the generator (whose seal marks the round done).
+        // The metrics first, then the generator (whose seal marks the round done).
         self.history.push(record);
         crate::write_jsonl(&metrics_path(&self.config), &self.history)?;
-        self.pool
-            .save(&self.store.path(CheckpointKind::Pool, v))
-            .map_err(|e| NodeError::Job(e.to_string()))?;
-        let sealed = self.store.seal(CheckpointKind::Pool, v)?;
-        self.announced.insert(CheckpointKind::Pool as u32, sealed);
         let command = format!("gentrack launch --config {}", self.config.path.display());
         self.trainer
             .save(
@@ -580,23 +626,28 @@ impl GeneratorLearner {
             )
             .map_err(flow)?;
         let sealed = self.store.seal(CheckpointKind::Generator, v)?;
-        self.announced
-            .insert(CheckpointKind::Generator as u32, sealed);
         self.round_done = work.round;
-        Ok(())
+        Ok(sealed)
     }
 
     /// Runs until `stop` is set or the coordinator announces shutdown.
     pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<(), NodeError> {
         let events = self.ports.event_subscriber()?;
-        let results = self.ports.result_subscriber()?;
         let checkpoints = self.ports.checkpoint_publisher()?;
         let heartbeats = self.ports.heartbeat_publisher()?;
-        let mut work: Option<RoundWork> = None;
-        let mut update_due: Option<u32> = None;
-        let mut last_beat = Instant::now() - heartbeat_every();
-        let mut busy = Duration::ZERO;
         let send = |e: &dyn std::fmt::Debug| NodeError::Job(format!("generator-learner: {e:?}"));
+        // Sealed files are announced at once (the coordinator waits on them) and again with
+        // every heartbeat, so a node that (re)starts later catches up.
+        let announce = |announced: &mut BTreeMap<u32, gentrack_proto::Checkpoint>,
+                        c: gentrack_proto::Checkpoint|
+         -> Result<(), NodeError> {
+            announced.insert(c.kind, c);
+            checkpoints.send_copy(c).map_err(|e| send(&e))?;
+            Ok(())
+        };
+        let mut work: Option<RoundWork> = None;
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let (mut busy, mut busy_total) = (Duration::ZERO, Duration::ZERO);
         loop {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
@@ -605,49 +656,35 @@ impl GeneratorLearner {
                 if e.kind == EventKind::Shutdown as u32 {
                     return Ok(());
                 }
-                if e.kind != EventKind::Phase as u32 || e.round <= self.round_done {
-                    continue;
-                }
-                if e.phase == Phase::Sampling as u32
-                    && work.as_ref().is_none_or(|w| w.round != e.round)
-                {
-                    let clock = Instant::now();
-                    let w = self.sample(e.round, e.value)?;
-                    let sealed = self
-                        .store
-                        .seal(CheckpointKind::Candidates, u64::from(e.round))?;
-                    self.announced
-                        .insert(CheckpointKind::Candidates as u32, sealed);
-                    busy += clock.elapsed();
-                    work = Some(w);
-                }
-                if e.phase == Phase::GeneratorUpdate as u32 {
-                    update_due = Some(e.round);
-                }
             }
-            for r in gentrack_transport::drain(&results)? {
-                if let Some(w) = &mut work
-                    && r.round == w.round
-                {
-                    w.results.insert(r.case.as_str().to_owned(), r);
-                }
+            let clock = Instant::now();
+            // The next round is sampled as soon as the generator that draws it exists.
+            if work.is_none() && self.round_done < self.lp.rounds {
+                let w = self.sample(self.round_done + 1)?;
+                let sealed = self
+                    .store
+                    .seal(CheckpointKind::Candidates, u64::from(w.round))?;
+                announce(&mut self.announced, sealed)?;
+                work = Some(w);
             }
-            if let (Some(round), Some(w)) = (update_due, &work)
-                && w.round == round
-            {
-                let expected = w.valid.iter().filter(|v| **v).count() + w.validation.len();
-                // The coordinator moves on once every job is back; the last results may still
-                // be in this queue.
-                if w.results.len() >= expected {
-                    let clock = Instant::now();
-                    let w = work.take().expect("checked");
-                    self.update(w)?;
-                    busy += clock.elapsed();
-                    update_due = None;
-                }
+            let due = match &work {
+                Some(w) if last_beat.elapsed() >= heartbeat_every() => self.scores(w.round)?,
+                _ => None,
+            };
+            if let Some(results) = due {
+                let mut w = work.take().expect("checked");
+                w.results = results;
+                let pool = self.grow_pool(&mut w)?;
+                announce(&mut self.announced, pool)?;
+                let generator = self.update(w)?;
+                announce(&mut self.announced, generator)?;
+            }
+            let worked = clock.elapsed();
+            if worked >= Duration::from_millis(1) {
+                busy += worked;
+                busy_total += worked;
             }
             if last_beat.elapsed() >= heartbeat_every() {
-                // Re-announced, so a coordinator or actor that (re)starts later catches up.
                 for c in self.announced.values() {
                     checkpoints.send_copy(*c).map_err(|e| send(&e))?;
                 }
@@ -661,6 +698,7 @@ impl GeneratorLearner {
                         uptime_ms: self.started.elapsed().as_millis() as u64,
                         policy_version: u64::from(self.round_done),
                         busy: (busy.as_secs_f64() / window).min(1.0),
+                        busy_s: busy_total.as_secs_f64(),
                         ..Default::default()
                     })
                     .map_err(|e| send(&e))?;

@@ -249,6 +249,7 @@ impl TrackerLearner {
         let mut last_beat = Instant::now() - heartbeat_every();
         let mut rate_clock = (Instant::now(), self.status.env_steps);
         let (mut batches, mut busy) = (0u64, std::time::Duration::ZERO);
+        let mut busy_total = std::time::Duration::ZERO;
         let send_err = |e: &dyn std::fmt::Debug| NodeError::Job(format!("learner publish: {e:?}"));
         loop {
             if stop.load(Ordering::Relaxed) {
@@ -315,6 +316,7 @@ impl TrackerLearner {
             }
             if got {
                 busy += clock.elapsed();
+                busy_total += clock.elapsed();
             } else {
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
@@ -343,6 +345,7 @@ impl TrackerLearner {
                         queue_depth: pending.len() as u32,
                         jobs_done: 0,
                         busy: busy.as_secs_f64() / window,
+                        busy_s: busy_total.as_secs_f64(),
                     })
                     .map_err(|e| send_err(&e))?;
                 last_beat = Instant::now();

@@ -11,6 +11,7 @@
 //!   version, explicit job assignment, and supervision of the other processes (a dead actor is
 //!   cleaned up, restarted and its jobs reassigned);
 //! - [`join`]: actors on another host joining the set through a spoke bridge;
+//! - [`scores`]: a round's execution results as a sealed file (the generator's rewards);
 //! - [`monitor`]: attaches to a running set, shows it, detaches without a trace;
 //! - [`config`]: the one config file every process reads.
 //!
@@ -24,6 +25,7 @@ pub mod generator_learner;
 pub mod join;
 pub mod learner;
 pub mod monitor;
+pub mod scores;
 pub mod supervisor;
 
 use std::time::Duration;
