@@ -452,6 +452,10 @@ pub struct BenchLoopArgs {
     /// Where the run and the report go (`<out>.md`, `<out>.json`, `<out>-run/`).
     #[arg(long, default_value = "bench/loop")]
     pub out: PathBuf,
+    /// The tracker's environment steps a round (default: the config's); the tracker's budget
+    /// follows (rounds x steps). How much tracker work a round gives the generator's to hide in.
+    #[arg(long)]
+    pub tracker_steps_per_round: Option<usize>,
     #[arg(long)]
     pub json: bool,
 }

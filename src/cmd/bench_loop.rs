@@ -29,13 +29,33 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     }
     // Beside the run folder, not the report: it names this machine's absolute paths.
     let derived = std::path::PathBuf::from(format!("{}-run.toml", args.out.display()));
-    let text = format!(
-        "# Written by `gentrack bench loop`: {} in the bench's own set and folder.\nextends = \"{}\"\n\n[set]\nname = \"bench-loop-{}\"\nrun_dir = \"{}\"\n",
-        args.config.display(),
-        base.display(),
-        std::process::id(),
-        run_dir.display()
-    );
+    let set_name = format!("bench-loop-{}", std::process::id());
+    let text = match args.tracker_steps_per_round {
+        None => format!(
+            "# Written by `gentrack bench loop`: {} in the bench's own set and folder.\nextends = \"{}\"\n\n[set]\nname = \"{set_name}\"\nrun_dir = \"{}\"\n",
+            args.config.display(),
+            base.display(),
+            run_dir.display()
+        ),
+        // Another tracker budget is another experiment, which `extends` refuses: the whole
+        // config, written out with the new budget.
+        Some(steps) => {
+            let mut config = gentrack_nodes::SetConfig::load(&base)?;
+            let lp = config
+                .cotrain
+                .as_mut()
+                .with_context(|| format!("{}: not a loop config", args.config.display()))?;
+            lp.tracker_env_steps_per_round = steps;
+            config.tracker.budget_env_steps = lp.rounds as usize * steps;
+            config.set.name = set_name;
+            config.set.run_dir = run_dir.clone();
+            format!(
+                "# Written by `gentrack bench loop --tracker-steps-per-round {steps}`: {} with that tracker budget, in the bench's own set and folder.\n{}",
+                args.config.display(),
+                config.to_toml()?
+            )
+        }
+    };
     gentrack_atomic::write_bytes(&derived, text.as_bytes())?;
     let clock = std::time::Instant::now();
     let (config, summary) = super::launch::run_loop_set(&derived, args.actors)?;
@@ -81,6 +101,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
             "candidates_per_s": sampled / g_sampling.max(1e-9),
             "jobs_per_s": jobs / t("execution").max(1e-9),
             "actor_busy_share": r["actor_busy"],
+            "actor_busy_tracker_update_share": r["actor_busy_phase"]["tracker_update"],
             "generator_wait_share": waited / total.max(1e-9),
             "generator_compute_share": (g_sampling + g_update) / total.max(1e-9),
         });
@@ -91,6 +112,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     }
     let mean = |k: &str| rows.iter().filter_map(|r| r[k].as_f64()).sum::<f64>() / rows.len() as f64;
     let busy = mean("actor_busy_share");
+    let busy_training = mean("actor_busy_tracker_update_share");
     let waited = mean("generator_wait_share");
     let compute = mean("generator_compute_share");
     let report = json!({
@@ -104,6 +126,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         "actor_busy_share": busy,
         "actor_busy_target": 0.9,
         "actor_busy_ratio_to_target": busy / 0.9,
+        "actor_busy_tracker_update_share": busy_training,
         "generator_wait_share": waited,
         "generator_compute_share": compute,
         "generator_share_target": 0.2,
@@ -112,7 +135,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         "run_dir": run_dir.display().to_string(),
     });
     let mut md = format!(
-        "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\nThe round's steps (s): the waits on the generator-learner (sampling, pooling, generator update) and the actors' work (execution, tracker update, validation); then the generator-learner's own times, which overlap the tracker update.\n\n| round | sampling wait | execution | pooling | tracker update | validation | generator wait | round (s) | G sampling (s) | G update (s) | candidates/s | jobs/s | actors busy | round waits on G | G compute / round |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\nThe round's steps (s): the waits on the generator-learner (sampling, pooling, generator update) and the actors' work (execution, tracker update, validation); then the generator-learner's own times, which overlap the tracker update.\n\n| round | sampling wait | execution | pooling | tracker update | validation | generator wait | round (s) | G sampling (s) | G update (s) | candidates/s | jobs/s | actors busy | actors busy in tracker update | round waits on G | G compute / round |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         args.config.display(),
         summary["actors"],
         rows.len(),
@@ -125,7 +148,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     for r in &rows {
         let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
         md += &format!(
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.0} % | {:.0} % |\n",
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} % | {:.0} % | {:.0} % | {:.0} % |\n",
             r["round"],
             f("sampling_s"),
             f("execution_s"),
@@ -139,14 +162,16 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
             f("candidates_per_s"),
             f("jobs_per_s"),
             100.0 * f("actor_busy_share"),
+            100.0 * f("actor_busy_tracker_update_share"),
             100.0 * f("generator_wait_share"),
             100.0 * f("generator_compute_share"),
         );
     }
     md += &format!(
-        "\nTargets: actors busy {:.0} % of a round against at least 90 % (ratio {:.2}); the round waits on the generator {:.0} % of its time (ratio {:.2} to the 20 % target, lower is better), and the generator's sampling and update take {:.0} % of a round's wall time in compute (ratio {:.2}).\n",
+        "\nTargets: actors busy {:.0} % of a round against at least 90 % (ratio {:.2}; {:.0} % within the tracker update, where they wait only on the tracker-learner's flow control); the round waits on the generator {:.0} % of its time (ratio {:.2} to the 20 % target, lower is better), and the generator's sampling and update take {:.0} % of a round's wall time in compute (ratio {:.2}).\n",
         100.0 * busy,
         busy / 0.9,
+        100.0 * busy_training,
         100.0 * waited,
         waited / 0.2,
         100.0 * compute,

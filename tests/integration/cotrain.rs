@@ -141,6 +141,8 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
                 );
             }
             assert!(rec["actor_busy"].as_f64().unwrap() > 0.0, "{rec}");
+            let training = rec["actor_busy_phase"]["tracker_update"].as_f64().unwrap();
+            assert!(training > 0.0 && training <= 1.0, "{rec}");
         }
     }
     // The generator branch: every candidate accounted for, FlowGRPO and rehearsal logged, the
@@ -201,6 +203,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
         "candidates_per_s",
         "jobs_per_s",
         "actor_busy_share",
+        "actor_busy_tracker_update_share",
         "generator_wait_share",
         "generator_compute_share",
     ] {

@@ -430,6 +430,15 @@ pub struct SetConfig {
 }
 
 impl SetConfig {
+    /// The config as a file says it (every section, `extends` resolved): what a run folder
+    /// keeps, and what a derived config that may not extend its base writes out.
+    pub fn to_toml(&self) -> Result<String, ConfigError> {
+        toml::to_string(self).map_err(|e| ConfigError::Parse {
+            path: self.path.clone(),
+            reason: format!("does not serialise: {e}"),
+        })
+    }
+
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<SetConfig, ConfigError> {
         let config = Self::read(path)?;

@@ -210,6 +210,8 @@ struct RoundState {
     record: serde_json::Value,
     /// Per actor id: its working seconds in the round.
     busy: BTreeMap<u32, BusySpan>,
+    /// The actors' working seconds when the current step began.
+    worked_at_step: f64,
 }
 
 impl RoundState {
@@ -222,8 +224,14 @@ impl RoundState {
             export,
             started: Instant::now(),
             step_started: Instant::now(),
-            record: json!({ "round": round, "judge_tracker_version": judge, "phase_s": {} }),
+            record: json!({
+                "round": round,
+                "judge_tracker_version": judge,
+                "phase_s": {},
+                "actor_busy_phase": {},
+            }),
             busy: BTreeMap::new(),
+            worked_at_step: 0.0,
         }
     }
 
@@ -246,22 +254,29 @@ impl RoundState {
         span.last = actor.busy_s;
     }
 
-    /// The actors' working share of the round so far: their working seconds over actors times
-    /// the round's wall time.
-    fn actor_busy(&self) -> f64 {
-        let worked: f64 = self
-            .busy
+    /// The actors' working seconds in the round so far, all actors together.
+    fn worked(&self) -> f64 {
+        self.busy
             .values()
             .map(|s| s.earlier + s.last - s.first)
-            .sum();
-        let span = self.started.elapsed().as_secs_f64() * self.busy.len().max(1) as f64;
-        (worked / span.max(1e-9)).min(1.0)
+            .sum()
     }
 
-    /// Ends the current step: its wall time goes to the record.
+    /// `worked` seconds as a share of `seconds` of every actor's time.
+    fn share(&self, worked: f64, seconds: f64) -> f64 {
+        (worked / (seconds * self.busy.len().max(1) as f64).max(1e-9)).min(1.0)
+    }
+
+    /// Ends the current step: its wall time, and the actors' working share of the step and of
+    /// the round so far, go to the record.
     fn finish_step(&mut self) {
-        self.record["phase_s"][self.step.name()] = json!(self.step_started.elapsed().as_secs_f64());
-        self.record["actor_busy"] = json!(self.actor_busy());
+        let step_s = self.step_started.elapsed().as_secs_f64();
+        let worked = self.worked();
+        self.record["phase_s"][self.step.name()] = json!(step_s);
+        self.record["actor_busy_phase"][self.step.name()] =
+            json!(self.share(worked - self.worked_at_step, step_s));
+        self.record["actor_busy"] = json!(self.share(worked, self.started.elapsed().as_secs_f64()));
+        self.worked_at_step = worked;
     }
 
     /// Ends the current step and begins `next`.
@@ -563,7 +578,7 @@ impl Coordinator {
         let mut baseline: Option<u64> = None;
         // The run folder keeps the config it ran with (the report reads it).
         let copy = self.config.set.run_dir.join("config.toml");
-        let text = toml::to_string(&self.config).map_err(|e| NodeError::Job(format!("{e}")))?;
+        let text = self.config.to_toml()?;
         gentrack_atomic::write_bytes(&copy, text.as_bytes()).map_err(io(&copy))?;
         let jobs = self.ports.job_publisher(max_len)?;
         let send_err =

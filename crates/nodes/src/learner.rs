@@ -303,6 +303,14 @@ impl TrackerLearner {
                     break;
                 }
             }
+            // What was consumed is said at once, before an update: an actor whose window is
+            // full collects its next batch while this one trains (the lag `max_policy_lag`
+            // admits), instead of waiting for the update and the next heartbeat.
+            if got {
+                status_pub
+                    .send_copy(self.status)
+                    .map_err(|e| send_err(&e))?;
+            }
             if pending_steps >= self.config.tracker.batch_env_steps {
                 let batch = std::mem::take(&mut pending);
                 pending_steps = 0;
