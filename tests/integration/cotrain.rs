@@ -370,11 +370,31 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
     assert_eq!(again["final"]["runs"], f["runs"]);
 }
 
+/// Starts `gentrack launch` on `config` (its JSON summary on a pipe) and returns once `file`
+/// exists, the set still running.
+fn launch_until(config: &Path, file: &Path, never: &str) -> std::process::Child {
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
+        .args(["launch", "--config", config.to_str().unwrap(), "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let clock = std::time::Instant::now();
+    while !file.is_file() {
+        assert!(clock.elapsed().as_secs() < 300, "{never}");
+        assert!(child.try_wait().unwrap().is_none(), "the set ended early");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child
+}
+
 /// A loop stopped in the middle of a round (in its tracker phase) resumes at its last round
-/// boundary: the interrupted round's files are removed and the round runs again. The generator branch then matches an
-/// uninterrupted run with the same seed (the motions of both rounds' candidates, round 1's
-/// generator: its judge T_0 and the physics are deterministic; round 2's judge was trained by
-/// actors whose batches interleave by timing, so later files may differ).
+/// boundary: the interrupted round's files are removed and the round runs again; a
+/// generator-learner killed in the middle of its update inside a running set repeats the round.
+/// The generator branch then matches an uninterrupted run with the same seed (the motions of
+/// both rounds' candidates, round 1's pool and generator: their judge T_0 and the physics are
+/// deterministic; round 2's judge was trained by actors whose batches interleave by timing, so
+/// later files may differ).
 #[test]
 fn a_stopped_loop_resumes_at_its_round_boundary() {
     let (dir, library, corpus) = library_and_corpus(40);
@@ -391,28 +411,14 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
     let path = loop_config(dir.path(), &library, &corpus, &stopped, (2, 384), "");
     let run = dir.path().join(&stopped);
     let sealed = run.join("checkpoints/pool-v000002.safetensors.sha256");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
-        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
     // Stop it once round 2's pool is sealed: its tracker phase and its generator update are
     // under way, so the round has left candidates, scores, a pool and tracker versions (and
     // perhaps its generator) that the resume must drop.
-    let clock = std::time::Instant::now();
-    while !sealed.is_file() {
-        assert!(
-            clock.elapsed().as_secs() < 300,
-            "round 2 never grew its pool"
-        );
-        assert!(child.try_wait().unwrap().is_none(), "the set ended early");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
+    let child = launch_until(&path, &sealed, "round 2 never grew its pool");
     let _ = std::process::Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status();
-    child.wait().unwrap();
+    child.wait_with_output().unwrap();
     let before = records(&run.join("rounds.jsonl"));
     assert_eq!(before.len(), 2, "rounds 0 and 1 were finished: {before:?}");
     let summary = json(
@@ -455,21 +461,11 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
     let path = loop_config(dir.path(), &library, &corpus, &killed, (2, 384), "");
     let run = dir.path().join(&killed);
     let ckpts = run.join("checkpoints");
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_gentrack"))
-        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let clock = std::time::Instant::now();
-    while !ckpts.join("pool-v000001.safetensors.sha256").is_file() {
-        assert!(
-            clock.elapsed().as_secs() < 300,
-            "round 1 never grew its pool"
-        );
-        assert!(child.try_wait().unwrap().is_none(), "the set ended early");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    let child = launch_until(
+        &path,
+        &ckpts.join("pool-v000001.safetensors.sha256"),
+        "round 1 never grew its pool",
+    );
     let mid_update = !ckpts.join("generator-v000001.safetensors.sha256").is_file();
     let status = std::process::Command::new("pkill")
         .args([

@@ -244,12 +244,8 @@ impl RoundState {
         });
         if span.pid != actor.pid {
             span.earlier += span.last - span.first;
-            *span = BusySpan {
-                pid: actor.pid,
-                first: actor.busy_s,
-                last: actor.busy_s,
-                earlier: span.earlier,
-            };
+            span.pid = actor.pid;
+            span.first = actor.busy_s;
         }
         span.last = actor.busy_s;
     }
@@ -1009,8 +1005,8 @@ impl Coordinator {
                 if let Some(r) = &mut rs {
                     r.record["candidates_run"] = json!(run.len());
                     r.record["jobs_reassigned"] = json!(pe.reassigned);
-                    // Sealed before the generator-learner is told: a restarted one reads them
-                    // again.
+                    // The generator-learner reads the round's rewards from this file, and so
+                    // does one restarted in the middle of its update.
                     let store =
                         gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
                     let version = u64::from(r.round);
