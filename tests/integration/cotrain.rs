@@ -370,6 +370,14 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
     assert_eq!(again["final"]["runs"], f["runs"]);
 }
 
+/// The rounds `generator.metrics.jsonl` of a run folder has a record of.
+fn generator_rounds(run: &Path) -> Vec<serde_json::Value> {
+    records(&run.join("generator.metrics.jsonl"))
+        .iter()
+        .map(|g| g["round"].clone())
+        .collect()
+}
+
 /// Starts `gentrack launch` on `config` (its JSON summary on a pipe) and returns once `file`
 /// exists, the set still running.
 fn launch_until(config: &Path, file: &Path, never: &str) -> std::process::Child {
@@ -444,15 +452,7 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
         rounds[2]["judge_tracker_version"], rounds[1]["export_tracker_version"],
         "round 2 is judged by round 1's export again"
     );
-    let generator = records(&run.join("generator.metrics.jsonl"));
-    assert_eq!(
-        generator
-            .iter()
-            .map(|g| g["round"].clone())
-            .collect::<Vec<_>>(),
-        [1, 2],
-        "one record a round"
-    );
+    assert_eq!(generator_rounds(&run), [1, 2], "one record a round");
 
     // The generator-learner killed in the middle of round 1's update, inside the running set:
     // restarted, it samples the round again, checks it against the sealed candidates and
@@ -481,15 +481,7 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(summary["stopped_by"], "rounds", "{summary}");
     assert_eq!(summary["generator_restarts"], 1, "{summary}");
-    let generator = records(&run.join("generator.metrics.jsonl"));
-    assert_eq!(
-        generator
-            .iter()
-            .map(|g| g["round"].clone())
-            .collect::<Vec<_>>(),
-        [1, 2],
-        "one record a round"
-    );
+    assert_eq!(generator_rounds(&run), [1, 2], "one record a round");
     let ckpt = |set: &str, file: &str| dir.path().join(set).join("checkpoints").join(file);
     let weights = |set: &str, round: u32| -> Vec<Vec<f32>> {
         let g = gentrack_flow::Generator::load(
