@@ -15,6 +15,11 @@ use crate::cli::BenchLoopArgs;
 
 use gentrack_nodes::coordinator::{GENERATOR_PHASES, ROUND_PHASES as PHASES};
 
+/// The targets (section 7): actors busy at least this share of a round, and the
+/// generator's sampling and update at most this share of it.
+const ACTOR_BUSY_TARGET: f64 = 0.9;
+const GENERATOR_SHARE_TARGET: f64 = 0.2;
+
 pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let base = std::fs::canonicalize(&args.config)
         .with_context(|| format!("{}", args.config.display()))?;
@@ -69,12 +74,8 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         .collect();
     anyhow::ensure!(!rounds.is_empty(), "the run recorded no rounds: {summary}");
     let lp = config.cotrain.as_ref().expect("a loop config");
-    let generator: Vec<Value> =
-        std::fs::read_to_string(config.set.run_dir.join("generator.metrics.jsonl"))
-            .with_context(|| format!("{}: generator metrics", config.set.run_dir.display()))?
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect();
+    let generator =
+        super::report::lines(&gentrack_nodes::generator_learner::metrics_path(&config))?;
     let mut rows = Vec::new();
     for r in &rounds {
         let p = &r["phase_s"];
@@ -124,14 +125,14 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         "candidates_per_s": mean("candidates_per_s"),
         "jobs_per_s": mean("jobs_per_s"),
         "actor_busy_share": busy,
-        "actor_busy_target": 0.9,
-        "actor_busy_ratio_to_target": busy / 0.9,
+        "actor_busy_target": ACTOR_BUSY_TARGET,
+        "actor_busy_ratio_to_target": busy / ACTOR_BUSY_TARGET,
         "actor_busy_tracker_update_share": busy_training,
         "generator_wait_share": waited,
         "generator_compute_share": compute,
-        "generator_share_target": 0.2,
-        "generator_wait_ratio_to_target": waited / 0.2,
-        "generator_compute_ratio_to_target": compute / 0.2,
+        "generator_share_target": GENERATOR_SHARE_TARGET,
+        "generator_wait_ratio_to_target": waited / GENERATOR_SHARE_TARGET,
+        "generator_compute_ratio_to_target": compute / GENERATOR_SHARE_TARGET,
         "run_dir": run_dir.display().to_string(),
     });
     let mut md = format!(
@@ -168,14 +169,16 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         );
     }
     md += &format!(
-        "\nTargets: actors busy {:.0} % of a round against at least 90 % (ratio {:.2}; {:.0} % within the tracker update, where they wait only on the tracker-learner's flow control); the round waits on the generator {:.0} % of its time (ratio {:.2} to the 20 % target, lower is better), and the generator's sampling and update take {:.0} % of a round's wall time in compute (ratio {:.2}).\n",
+        "\nTargets: actors busy {:.0} % of a round against at least {:.0} % (ratio {:.2}; {:.0} % within the tracker update, where they wait only on the tracker-learner's flow control); the round waits on the generator {:.0} % of its time (ratio {:.2} to the {:.0} % target, lower is better), and the generator's sampling and update take {:.0} % of a round's wall time in compute (ratio {:.2}).\n",
         100.0 * busy,
-        busy / 0.9,
+        100.0 * ACTOR_BUSY_TARGET,
+        busy / ACTOR_BUSY_TARGET,
         100.0 * busy_training,
         100.0 * waited,
-        waited / 0.2,
+        waited / GENERATOR_SHARE_TARGET,
+        100.0 * GENERATOR_SHARE_TARGET,
         100.0 * compute,
-        compute / 0.2
+        compute / GENERATOR_SHARE_TARGET
     );
     gentrack_atomic::write_bytes(
         std::path::Path::new(&format!("{}.md", args.out.display())),

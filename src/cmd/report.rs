@@ -27,7 +27,7 @@ struct Run {
     generator: BTreeMap<u64, Value>,
 }
 
-fn lines(path: &Path) -> anyhow::Result<Vec<Value>> {
+pub(crate) fn lines(path: &Path) -> anyhow::Result<Vec<Value>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
     text.lines()
         .enumerate()

@@ -349,9 +349,9 @@ impl Actor {
         // nothing of what was sent to the one before).
         let (mut consumed, mut instance, mut baseline) = (0u64, 0u64, 0u64);
         let mut last_beat = Instant::now() - heartbeat_every();
-        let (mut busy, mut window_start, mut steps_at_beat) =
-            (Duration::ZERO, Instant::now(), 0u64);
-        let mut busy_total = Duration::ZERO;
+        let (mut window_start, mut steps_at_beat) = (Instant::now(), 0u64);
+        // Working time since the start, and at the last heartbeat (the window's share).
+        let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
         // The coordinator's phase: training segments are collected only in TrackerTraining.
         let mut phase: Option<u32> = None;
         'run: loop {
@@ -457,7 +457,6 @@ impl Actor {
                 worked = true;
             }
             if worked {
-                busy += clock.elapsed();
                 busy_total += clock.elapsed();
             } else {
                 std::thread::sleep(Duration::from_millis(2));
@@ -477,13 +476,13 @@ impl Actor {
                         batches: self.summary.batches,
                         queue_depth: in_flight as u32,
                         jobs_done: self.summary.jobs,
-                        busy: busy.as_secs_f64() / window,
+                        busy: (busy_total - busy_at_beat).as_secs_f64() / window,
                         busy_s: busy_total.as_secs_f64(),
                     })
                     .map_err(|e| NodeError::Job(format!("heartbeat: {e:?}")))?;
                 last_beat = Instant::now();
                 window_start = Instant::now();
-                busy = Duration::ZERO;
+                busy_at_beat = busy_total;
                 steps_at_beat = self.summary.env_steps;
             }
         }

@@ -124,7 +124,8 @@ impl std::fmt::Debug for GeneratorLearner {
     }
 }
 
-fn metrics_path(config: &SetConfig) -> PathBuf {
+/// The generator-learner's one-line-a-round record of a run.
+pub fn metrics_path(config: &SetConfig) -> PathBuf {
     config.set.run_dir.join("generator.metrics.jsonl")
 }
 
@@ -647,7 +648,8 @@ impl GeneratorLearner {
         };
         let mut work: Option<RoundWork> = None;
         let mut last_beat = Instant::now() - heartbeat_every();
-        let (mut busy, mut busy_total) = (Duration::ZERO, Duration::ZERO);
+        // Working time since the start, and at the last heartbeat (the window's share).
+        let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
         loop {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
@@ -658,6 +660,7 @@ impl GeneratorLearner {
                 }
             }
             let clock = Instant::now();
+            let mut worked = false;
             // The next round is sampled as soon as the generator that draws it exists.
             if work.is_none() && self.round_done < self.lp.rounds {
                 let w = self.sample(self.round_done + 1)?;
@@ -666,6 +669,7 @@ impl GeneratorLearner {
                     .seal(CheckpointKind::Candidates, u64::from(w.round))?;
                 announce(&mut self.announced, sealed)?;
                 work = Some(w);
+                worked = true;
             }
             let due = match &work {
                 Some(w) if last_beat.elapsed() >= heartbeat_every() => self.scores(w.round)?,
@@ -678,11 +682,10 @@ impl GeneratorLearner {
                 announce(&mut self.announced, pool)?;
                 let generator = self.update(w)?;
                 announce(&mut self.announced, generator)?;
+                worked = true;
             }
-            let worked = clock.elapsed();
-            if worked >= Duration::from_millis(1) {
-                busy += worked;
-                busy_total += worked;
+            if worked {
+                busy_total += clock.elapsed();
             }
             if last_beat.elapsed() >= heartbeat_every() {
                 for c in self.announced.values() {
@@ -697,12 +700,12 @@ impl GeneratorLearner {
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,
                         policy_version: u64::from(self.round_done),
-                        busy: (busy.as_secs_f64() / window).min(1.0),
+                        busy: ((busy_total - busy_at_beat).as_secs_f64() / window).min(1.0),
                         busy_s: busy_total.as_secs_f64(),
                         ..Default::default()
                     })
                     .map_err(|e| send(&e))?;
-                busy = Duration::ZERO;
+                busy_at_beat = busy_total;
                 last_beat = Instant::now();
             }
             std::thread::sleep(Duration::from_millis(5));

@@ -248,8 +248,10 @@ impl TrackerLearner {
         let mut pending_steps = 0usize;
         let mut last_beat = Instant::now() - heartbeat_every();
         let mut rate_clock = (Instant::now(), self.status.env_steps);
-        let (mut batches, mut busy) = (0u64, std::time::Duration::ZERO);
-        let mut busy_total = std::time::Duration::ZERO;
+        let mut batches = 0u64;
+        // Working time since the start, and at the last heartbeat (the window's share).
+        let (mut busy_total, mut busy_at_beat) =
+            (std::time::Duration::ZERO, std::time::Duration::ZERO);
         let send_err = |e: &dyn std::fmt::Debug| NodeError::Job(format!("learner publish: {e:?}"));
         loop {
             if stop.load(Ordering::Relaxed) {
@@ -323,7 +325,6 @@ impl TrackerLearner {
                     .map_err(|e| send_err(&e))?;
             }
             if got {
-                busy += clock.elapsed();
                 busy_total += clock.elapsed();
             } else {
                 std::thread::sleep(std::time::Duration::from_millis(1));
@@ -352,13 +353,13 @@ impl TrackerLearner {
                         batches,
                         queue_depth: pending.len() as u32,
                         jobs_done: 0,
-                        busy: busy.as_secs_f64() / window,
+                        busy: (busy_total - busy_at_beat).as_secs_f64() / window,
                         busy_s: busy_total.as_secs_f64(),
                     })
                     .map_err(|e| send_err(&e))?;
                 last_beat = Instant::now();
                 rate_clock = (Instant::now(), self.status.env_steps);
-                busy = std::time::Duration::ZERO;
+                busy_at_beat = busy_total;
             }
         }
         Ok(self.status)
