@@ -20,7 +20,7 @@ use gentrack_metrics::reference::{ReferenceConfig, reference_quality};
 use gentrack_motion::Clip;
 use gentrack_robot::constants::{FOOT_BODIES, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
-use nalgebra::{DMatrix, Isometry3, Translation3};
+use nalgebra::{Isometry3, Translation3};
 
 /// Length of a window (s).
 pub const WINDOW_S: f64 = 1.0;
@@ -40,6 +40,8 @@ pub enum GapError {
     Pair { pair: usize, reason: String },
     #[error("no window: every pair's executed span is shorter than {WINDOW_S} s")]
     NoWindow,
+    #[error("the PCA of the windows: {0}")]
+    Pca(#[from] gentrack_covariance::CovarianceError),
 }
 
 /// A reference and its execution, frame for frame at one rate.
@@ -143,36 +145,10 @@ fn pca_vector(clip: &Clip) -> Vec<f64> {
 
 /// Projections of `rows` onto their top two principal axes, and each axis's share of the
 /// variance.
-pub fn pca2(rows: &[Vec<f64>]) -> (Vec<[f64; 2]>, [f64; 2]) {
-    let (n, d) = (rows.len(), rows.first().map_or(0, Vec::len));
-    if n == 0 || d == 0 {
-        return (Vec::new(), [0.0; 2]);
-    }
-    let x = DMatrix::from_fn(n, d, |i, j| rows[i][j]);
-    let mean = x.row_mean();
-    let centred = DMatrix::from_fn(n, d, |i, j| x[(i, j)] - mean[j]);
-    let cov = centred.transpose() * &centred / (n.max(2) - 1) as f64;
-    let eig = nalgebra::SymmetricEigen::new(cov);
-    let mut order: Vec<usize> = (0..d).collect();
-    order.sort_by(|a, b| eig.eigenvalues[*b].total_cmp(&eig.eigenvalues[*a]));
-    let total: f64 = eig.eigenvalues.iter().map(|v| v.max(0.0)).sum();
-    let axis = |k: usize| {
-        order
-            .get(k)
-            .map(|&c| eig.eigenvectors.column(c).into_owned())
-    };
-    let (a, b) = (axis(0), axis(1));
-    let project = |i: usize, ax: &Option<nalgebra::DVector<f64>>| {
-        ax.as_ref()
-            .map_or(0.0, |ax| centred.row(i).transpose().dot(ax))
-    };
-    let points = (0..n).map(|i| [project(i, &a), project(i, &b)]).collect();
-    let share = |k: usize| {
-        order.get(k).map_or(0.0, |&c| {
-            eig.eigenvalues[c].max(0.0) / total.max(f64::MIN_POSITIVE)
-        })
-    };
-    (points, [share(0), share(1)])
+pub fn pca2(rows: &[Vec<f64>]) -> Result<(Vec<[f64; 2]>, [f64; 2]), GapError> {
+    let p = gentrack_covariance::principal_axes(rows, 2)?;
+    let points = p.points.iter().map(|q| [q[0], q[1]]).collect();
+    Ok((points, [p.shares[0], p.shares[1]]))
 }
 
 /// A normalised histogram of `values` over `[lo, hi]`: `(bin centre, density)`, integrating to
@@ -229,7 +205,7 @@ pub fn gap(pairs: &[Pair], model: &Model) -> Result<GapReport, GapError> {
         return Err(GapError::NoWindow);
     }
     let all: Vec<Vec<f64>> = ref_rows.into_iter().chain(exec_rows).collect();
-    let (points, explained_variance) = pca2(&all);
+    let (points, explained_variance) = pca2(&all)?;
     let (reference_pca, execution_pca) = (points[..windows].to_vec(), points[windows..].to_vec());
     let dist = |a: &[f64; 2], b: &[f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
     let centre = [

@@ -44,12 +44,12 @@ fn pca_finds_the_line_the_windows_lie_on() {
             vec![s, 2.0 * s, -s + 1e-4 * (f64::from(i) * 1.7).sin()]
         })
         .collect();
-    let (points, share) = pca2(&rows);
+    let (points, share) = pca2(&rows).unwrap();
     assert!(share[0] > 0.999 && share[1] < 1e-3, "{share:?}");
     // Along the line, distances are kept: |row_i - row_j| = |p_i - p_j| on the first axis.
     let d_rows = (rows[30][0] - rows[10][0]) * 6f64.sqrt();
     assert!(((points[30][0] - points[10][0]).abs() - d_rows).abs() < 1e-3);
-    assert_eq!(pca2(&[]).0.len(), 0);
+    assert_eq!(pca2(&[]).unwrap().0.len(), 0);
 }
 
 #[test]

@@ -11,10 +11,10 @@
 //! - FID: the Frechet distance between Gaussians fitted to two sets of latents after each latent is
 //!   scaled to unit length: `|mu1 - mu2|^2 + tr(S1 + S2 - 2 (S1^1/2 S2 S1^1/2)^1/2)`, the matrix square
 //!   roots by symmetric eigendecomposition (negative round-off eigenvalues clamped to 0). Covariances
-//!   are unbiased (`n - 1`), as numpy's `cov` in the usual FID code.
+//!   are unbiased (`n - 1`), as numpy's `cov` in the usual FID code (`gentrack-covariance`).
 
+use gentrack_covariance::{Moments, frechet_distance};
 use gentrack_policy::Noise;
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::Serialize;
 
 use crate::loss::cosine;
@@ -188,53 +188,17 @@ pub fn diversity(latents: &[Vec<f32>], pairs: usize, seed: u64) -> Result<f64> {
     Ok(sum / pairs as f64)
 }
 
-/// A Gaussian: mean and covariance.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Gaussian {
-    pub mean: DVector<f64>,
-    pub cov: DMatrix<f64>,
-}
-
-impl Gaussian {
-    /// Sample mean and unbiased covariance of at least two samples.
-    pub fn fit(samples: &[Vec<f32>]) -> Result<Gaussian> {
-        check_widths("FID", samples)?;
-        if samples.len() < 2 {
-            return Err(TmrError::Metric {
-                metric: "FID",
-                reason: format!("{} samples: a covariance needs 2", samples.len()),
-            });
-        }
-        let d = samples[0].len();
-        let n = samples.len();
-        let x = DMatrix::from_fn(n, d, |i, j| samples[i][j] as f64);
-        let mean = DVector::from_fn(d, |j, _| x.column(j).mean());
-        let centred = DMatrix::from_fn(n, d, |i, j| x[(i, j)] - mean[j]);
-        let cov = centred.transpose() * &centred / (n - 1) as f64;
-        Ok(Gaussian { mean, cov })
-    }
-}
-
-/// A symmetric positive semi-definite matrix's square root (eigenvalues clamped at 0).
-fn sqrt_psd(m: &DMatrix<f64>) -> DMatrix<f64> {
-    let sym = (m + m.transpose()) * 0.5;
-    let eig = SymmetricEigen::new(sym);
-    let root = eig.eigenvalues.map(|l| l.max(0.0).sqrt());
-    &eig.eigenvectors * DMatrix::from_diagonal(&root) * eig.eigenvectors.transpose()
-}
-
-/// The Frechet distance between two Gaussians.
-pub fn frechet_distance(a: &Gaussian, b: &Gaussian) -> f64 {
-    let s1h = sqrt_psd(&a.cov);
-    let middle = &s1h * &b.cov * &s1h;
-    let sym = (&middle + middle.transpose()) * 0.5;
-    let tr_sqrt: f64 = SymmetricEigen::new(sym)
-        .eigenvalues
+/// The latents' moments (check_widths has named a bad latent by then; what is left is too few).
+fn moments(samples: &[Vec<f32>]) -> Result<Moments> {
+    check_widths("FID", samples)?;
+    let rows: Vec<Vec<f64>> = samples
         .iter()
-        .map(|l| l.max(0.0).sqrt())
-        .sum();
-    let dm = (&a.mean - &b.mean).norm_squared();
-    (dm + a.cov.trace() + b.cov.trace() - 2.0 * tr_sqrt).max(0.0)
+        .map(|v| v.iter().map(|x| f64::from(*x)).collect())
+        .collect();
+    Moments::of_rows(&rows).map_err(|e| TmrError::Metric {
+        metric: "FID",
+        reason: e.to_string(),
+    })
 }
 
 fn unit(v: &[f32]) -> Vec<f32> {
@@ -257,10 +221,10 @@ pub fn fid(a: &[Vec<f32>], b: &[Vec<f32>]) -> Result<f64> {
         });
     }
     let norm = |s: &[Vec<f32>]| s.iter().map(|v| unit(v)).collect::<Vec<_>>();
-    Ok(frechet_distance(
-        &Gaussian::fit(&norm(a))?,
-        &Gaussian::fit(&norm(b))?,
-    ))
+    frechet_distance(&moments(&norm(a))?, &moments(&norm(b))?).map_err(|e| TmrError::Metric {
+        metric: "FID",
+        reason: e.to_string(),
+    })
 }
 
 /// All four metrics of generated motions: R-Precision, MM-Dist and Diversity from the generated
@@ -315,46 +279,6 @@ mod tests {
     }
 
     #[test]
-    fn frechet_distance_of_diagonal_gaussians_is_the_closed_form() {
-        // |mu1 - mu2|^2 + sum (sqrt(a) - sqrt(b))^2 for commuting (diagonal) covariances.
-        let a = Gaussian {
-            mean: DVector::from_vec(vec![1.0, 2.0, 0.0]),
-            cov: DMatrix::from_diagonal(&DVector::from_vec(vec![4.0, 1.0, 0.25])),
-        };
-        let b = Gaussian {
-            mean: DVector::from_vec(vec![0.0, 2.0, 3.0]),
-            cov: DMatrix::from_diagonal(&DVector::from_vec(vec![1.0, 9.0, 0.25])),
-        };
-        let want = (1.0 + 9.0) + (2.0f64 - 1.0).powi(2) + (1.0f64 - 3.0).powi(2);
-        assert!((frechet_distance(&a, &b) - want).abs() < 1e-10);
-        assert!(frechet_distance(&a, &a).abs() < 1e-10);
-    }
-
-    #[test]
-    fn frechet_distance_of_non_commuting_covariances_is_the_closed_form() {
-        // For 2x2 PSD M: tr sqrt(M) = sqrt(tr M + 2 sqrt(det M)); here M = S1^1/2 S2 S1^1/2, with
-        // tr M = tr(S1 S2) and det M = det S1 det S2.
-        let s1: DMatrix<f64> = DMatrix::from_row_slice(2, 2, &[2.0, 0.5, 0.5, 1.0]);
-        let s2: DMatrix<f64> = DMatrix::from_row_slice(2, 2, &[1.0, -0.3, -0.3, 3.0]);
-        assert!((&s1 * &s2 - &s2 * &s1).norm() > 0.1, "they do not commute");
-        let tr_sqrt =
-            ((&s1 * &s2).trace() + 2.0 * (s1.determinant() * s2.determinant()).sqrt()).sqrt();
-        let (m1, m2) = (vec![0.5, -1.0], vec![0.0, 1.0]);
-        let want = 0.25 + 4.0 + s1.trace() + s2.trace() - 2.0 * tr_sqrt;
-        let got = frechet_distance(
-            &Gaussian {
-                mean: DVector::from_vec(m1),
-                cov: s1,
-            },
-            &Gaussian {
-                mean: DVector::from_vec(m2),
-                cov: s2,
-            },
-        );
-        assert!((got - want).abs() < 1e-10, "{got} vs {want}");
-    }
-
-    #[test]
     fn fitted_gaussians_recover_their_parameters() {
         // x = mu + L z: covariance L L^T.
         let l = [[1.0, 0.0], [0.6, 0.8]];
@@ -368,14 +292,24 @@ mod tests {
                     .collect()
             })
             .collect();
-        let g = Gaussian::fit(&x).unwrap();
-        let truth = Gaussian {
-            mean: DVector::from_vec(mu.to_vec()),
-            cov: DMatrix::from_row_slice(2, 2, &[1.0, 0.6, 0.6, 1.0]),
+        let g = moments(&x).unwrap();
+        let truth = Moments {
+            mean: mu.to_vec(),
+            cov: gentrack_covariance::faer::Mat::from_fn(2, 2, |i, j| {
+                [[1.0, 0.6], [0.6, 1.0]][i][j]
+            }),
         };
-        assert!((&g.mean - &truth.mean).amax() < 0.03, "{}", g.mean);
-        assert!((&g.cov - &truth.cov).amax() < 0.04, "{}", g.cov);
-        assert!(frechet_distance(&g, &truth) < 0.01);
+        for i in 0..2 {
+            assert!((g.mean[i] - truth.mean[i]).abs() < 0.03, "{:?}", g.mean);
+            for j in 0..2 {
+                assert!(
+                    (g.cov[(i, j)] - truth.cov[(i, j)]).abs() < 0.04,
+                    "{:?}",
+                    g.cov
+                );
+            }
+        }
+        assert!(frechet_distance(&g, &truth).unwrap() < 0.01);
     }
 
     #[test]
