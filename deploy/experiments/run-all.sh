@@ -5,13 +5,24 @@
 # each seed (seed 0: the config's own folder; seed N: runs/experiments/<row>-sN), and the report
 # shows their spread. A row whose final evaluation exists is not run again (RERUN=1 runs every
 # row afresh; delete its folder to redo one). About 5 minutes a row and seed on 2 cores.
+# ROWS="gentrack no-update ..." runs only those rows (in that order), REPORT=DIR writes the
+# report elsewhere, and GENTRACK=PATH uses a gentrack binary (with its service binaries beside
+# it) instead of building one, so a long run is not disturbed by rebuilds of the checkout.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-cargo build --workspace --bins --quiet
-gentrack="${CARGO_TARGET_DIR:-target}/debug/gentrack"
-rows=(gentrack no-update tracker-only generator-only reference-only final-g-replay
+if [ -n "${GENTRACK:-}" ]; then
+  gentrack="$GENTRACK"
+else
+  cargo build --workspace --bins --quiet
+  gentrack="${CARGO_TARGET_DIR:-target}/debug/gentrack"
+fi
+all_rows="gentrack no-update tracker-only generator-only reference-only final-g-replay
   no-exec-reward success-reward current-judge rw-sft dpo filtered-sft strong-judge
-  no-kl no-rehearsal no-anchors)
+  no-kl no-rehearsal no-anchors"
+read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"
+for row in "${rows[@]}"; do
+  [ -f "deploy/experiments/$row.toml" ] || { echo "run-all: ROWS names $row, but deploy/experiments/$row.toml does not exist" >&2; exit 2; }
+done
 dirs=()
 for seed in ${SEEDS:-0}; do
   for row in "${rows[@]}"; do
@@ -28,4 +39,4 @@ for seed in ${SEEDS:-0}; do
     "$gentrack" experiment "deploy/experiments/$row.toml" "${seed_args[@]+"${seed_args[@]}"}" >/dev/null
   done
 done
-"$gentrack" report --evaluate --out runs/experiments-report "${dirs[@]}"
+"$gentrack" report --evaluate --out "${REPORT:-runs/experiments-report}" "${dirs[@]}"
