@@ -16,7 +16,7 @@ else
   cargo build --workspace --bins --quiet
   gentrack="${CARGO_TARGET_DIR:-target}/debug/gentrack"
 fi
-all_rows="gentrack no-update tracker-only generator-only reference-only final-g-replay
+all_rows="gentrack no-update tracker-only generator-only reference-only frozen-g0-replay final-g-replay
   no-exec-reward success-reward current-judge rw-sft dpo filtered-sft strong-judge
   no-kl no-rehearsal no-anchors"
 read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"

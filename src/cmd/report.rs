@@ -458,7 +458,7 @@ fn start_generator(runs: &[Run]) -> PathBuf {
 
 /// Which ablation panel a run belongs to (the paper's three), or none for a tracker control.
 fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
-    use gentrack_nodes::config::{Judge, Objective, Reward, TrackerReferences};
+    use gentrack_nodes::config::{Judge, Objective, PoolSource, Reward, TrackerReferences};
     let l = run.config.cotrain.as_ref().expect("checked at load");
     if l.grpo.kl_weight == 0.0 || l.grpo.rehearse_every == 0 {
         Some("retention")
@@ -467,7 +467,10 @@ fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
         || l.objective != Objective::FlowGrpo
     {
         Some("feedback and objective")
-    } else if l.tracker_references == TrackerReferences::Base || l.generator != g0 {
+    } else if l.tracker_references == TrackerReferences::Base
+        || l.generated_pool == PoolSource::Bank
+        || l.generator != g0
+    {
         None
     } else {
         Some("update directions")
@@ -513,6 +516,9 @@ fn describe(l: &gentrack_nodes::config::LoopSection) -> String {
     }
     if l.tracker_references == gentrack_nodes::config::TrackerReferences::Base {
         parts.push("base references only".into());
+    }
+    if l.generated_pool == gentrack_nodes::config::PoolSource::Bank {
+        parts.push("replay bank".into());
     }
     if l.grpo.kl_weight == 0.0 {
         parts.push("no KL".into());

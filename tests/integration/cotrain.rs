@@ -3,7 +3,8 @@
 //! FlowGRPO, pool growth and tracker training on a corpus built here, then `gentrack report`
 //! assembles its tables; a config whose budgets do not match is refused naming the key. The
 //! controls' mechanisms (current-trainee judge, Diffusion-DPO, a frozen imported judge,
-//! tracker-filtered SFT, reference-only continuation) run as one-round loops.
+//! tracker-filtered SFT, reference-only continuation) run as one-round loops, and the static
+//! replay bank as a two-round one.
 
 use std::path::{Path, PathBuf};
 
@@ -306,6 +307,88 @@ fn the_controls_run_as_loops_from_their_settings() {
     );
     let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
     assert_eq!(actor["pools_loaded"], 0, "{actor}");
+
+    // Static replay from the frozen G_0: round 1's pool is already the bank of both rounds'
+    // candidates (the very motions each round then samples and executes), and round 2 adds none.
+    let d = format!("ctl-{pid}-d");
+    let path = loop_config(
+        dir.path(),
+        &library,
+        &corpus,
+        &d,
+        (2, 384),
+        "updates = \"tracker\"\ngenerated_pool = \"bank\"",
+    );
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let ckpt = |file: &str| dir.path().join(&d).join("checkpoints").join(file);
+    let load = |file: &str| gentrack_genpool::GeneratedPool::load(&ckpt(file)).unwrap();
+    let (bank, again) = (
+        load("pool-v000001.safetensors"),
+        load("pool-v000002.safetensors"),
+    );
+    let mut sampled = Vec::new();
+    for file in [
+        "candidates-v000001.safetensors",
+        "candidates-v000002.safetensors",
+    ] {
+        let c = load(file);
+        for (e, m) in c.entries.iter().zip(&c.motions) {
+            if !e
+                .id
+                .starts_with(gentrack_nodes::generator_learner::VALIDATION)
+            {
+                sampled.push((e.id.clone(), gentrack_genpool::rows(m)));
+            }
+        }
+    }
+    assert!(
+        sampled.iter().any(|(id, _)| id.starts_with("r2-")),
+        "{sampled:?}"
+    );
+    let banked: Vec<(String, Vec<f32>)> = bank
+        .entries
+        .iter()
+        .zip(&bank.motions)
+        .map(|(e, m)| (e.id.clone(), gentrack_genpool::rows(m)))
+        .collect();
+    assert_eq!(
+        banked, sampled,
+        "the bank is every round's valid candidates"
+    );
+    let ids = |p: &gentrack_genpool::GeneratedPool| -> Vec<String> {
+        p.entries.iter().map(|e| e.id.clone()).collect()
+    };
+    assert_eq!(ids(&again), ids(&bank), "round 2 adds nothing to a bank");
+    // Round 2's executions score the bank's entries of round 2.
+    assert!(
+        again
+            .entries
+            .iter()
+            .filter(|e| e.id.starts_with("r2-"))
+            .any(|e| e.s_exec.is_some()),
+        "{:?}",
+        again.entries
+    );
+    // The bank needs a frozen generator.
+    let bad = loop_config(
+        dir.path(),
+        &library,
+        &corpus,
+        &format!("ctl-{pid}-e"),
+        (2, 384),
+        "generated_pool = \"bank\"",
+    );
+    let err = gentrack_nodes::SetConfig::load(&bad)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("loop.generated_pool") && err.contains("frozen generator"),
+        "{err}"
+    );
 }
 
 /// The paper's tables and figures of a finished loop: `report --evaluate` measures the final

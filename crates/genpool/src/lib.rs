@@ -116,6 +116,11 @@ impl GeneratedPool {
         Ok(())
     }
 
+    /// The entry with id `id`, to record what became known of it later (its score).
+    pub fn entry_mut(&mut self, id: &str) -> Option<&mut PoolEntry> {
+        self.entries.iter_mut().find(|e| e.id == id)
+    }
+
     /// Writes the pool to `path` atomically, and its manifest as JSON beside it
     /// (`<path>.json`, for people).
     pub fn save(&self, path: &Path) -> Result<(), PoolError> {

@@ -246,6 +246,19 @@ pub enum TrackerReferences {
     Base,
 }
 
+/// How the generated pool the tracker trains on is made (the replay controls).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoolSource {
+    /// Online: each round's valid candidates join the pool after that round's execution
+    /// (SPEC.md section 8), so the tracker meets them as the loop makes them.
+    Online,
+    /// A fixed replay bank: the frozen generator's valid candidates of every round (each
+    /// round's prompts and seed, so the very motions the online pool would gather), all in the
+    /// pool from round 1's tracker update on: the paper's static replay from a frozen generator.
+    Bank,
+}
+
 /// The co-training loop (SPEC.md section 8): with this section the set runs rounds of sampling,
 /// frozen execution, generator update and tracker update instead of tracker training alone.
 #[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
@@ -289,6 +302,8 @@ pub struct LoopSection {
     pub objective: Objective,
     #[serde(default = "default_tracker_references")]
     pub tracker_references: TrackerReferences,
+    #[serde(default = "default_generated_pool")]
+    pub generated_pool: PoolSource,
     #[serde(default)]
     pub grpo: gentrack_grpo::GrpoConfig,
 }
@@ -322,6 +337,9 @@ fn default_objective() -> Objective {
 }
 fn default_tracker_references() -> TrackerReferences {
     TrackerReferences::BaseAndGenerated
+}
+fn default_generated_pool() -> PoolSource {
+    PoolSource::Online
 }
 
 /// Actors on other hosts: the coordinator starts a hub bridge listening here (see
@@ -638,6 +656,12 @@ impl SetConfig {
                 ));
             }
             _ => {}
+        }
+        if l.generated_pool == PoolSource::Bank && l.updates.generator() {
+            return Err(self.key(
+                "loop.generated_pool",
+                "a replay bank is sampled once from a frozen generator, but this loop updates the generator (set updates = \"tracker\")",
+            ));
         }
         if l.judge == Judge::Current && !l.updates.tracker() {
             return Err(self.key(

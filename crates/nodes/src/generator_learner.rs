@@ -12,6 +12,8 @@
 //! every round so far), which lets the tracker train while it updates: group advantages, the
 //! FlowGRPO update (4 replays, KL to G_0) and, every `rehearse_every` rounds, the rehearsal
 //! update on the corpus's pairs; then it seals the generator of the round and samples the next.
+//! The static replay controls (`generated_pool = "bank"`, a frozen generator) put every round's
+//! candidates into the pool at round 1 instead, so the tracker replays one fixed bank.
 //! One line per round goes to `generator.metrics.jsonl`.
 //!
 //! The objective ablation swaps FlowGRPO for reward-weighted SFT (the positive-advantage
@@ -289,9 +291,9 @@ impl GeneratorLearner {
         rep38::decode(motion).map_err(|e| vec![format!("decode: {e}")])
     }
 
-    /// Samples round `round`'s candidates and writes them (`candidates-v<round>`); a file that
-    /// an earlier process of this run sealed must be what this one drew.
-    fn sample(&mut self, round: u32) -> Result<RoundWork, NodeError> {
+    /// Draws round `round`'s training candidates with the SDE (the seed and prompts are the
+    /// round's, so the same generator draws the same candidates) and checks each one.
+    fn draw(&self, round: u32) -> Result<RoundWork, NodeError> {
         let clock = Instant::now();
         let frames = self.config.loop_frames().expect("a loop config");
         let chosen = self.round_prompts(round);
@@ -305,8 +307,9 @@ impl GeneratorLearner {
             .map(|&p| self.prompt_text[p].as_slice())
             .collect();
         let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x5DE, round as usize);
-        let g = self.trainer.generator();
-        let sample = g
+        let sample = self
+            .trainer
+            .generator()
             .sample_sde(
                 &texts,
                 &vec![frames; rows.len()],
@@ -315,7 +318,6 @@ impl GeneratorLearner {
                 seed,
             )
             .map_err(flow)?;
-        let mut candidates = GeneratedPool::default();
         let (mut ids, mut valid, mut clips) = (Vec::new(), Vec::new(), Vec::new());
         let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
         for (b, motion) in sample.motions.iter().enumerate() {
@@ -332,9 +334,6 @@ impl GeneratorLearner {
                         frames: clip.frames(),
                         s_exec: None,
                     };
-                    candidates
-                        .push(entry.clone(), clip.clone())
-                        .map_err(NodeError::Job)?;
                     valid.push(true);
                     clips.push(Some((entry, clip)));
                 }
@@ -348,9 +347,36 @@ impl GeneratorLearner {
             }
             ids.push(id);
         }
+        Ok(RoundWork {
+            round,
+            sample,
+            ids,
+            valid,
+            prompts: rows,
+            clips,
+            rejected,
+            validation: Vec::new(),
+            results: HashMap::new(),
+            sampling_s: clock.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Samples round `round`'s candidates and writes them (`candidates-v<round>`) with the
+    /// frozen validation samples; a file that an earlier process of this run sealed must be what
+    /// this one drew.
+    fn sample(&mut self, round: u32) -> Result<RoundWork, NodeError> {
+        let clock = Instant::now();
+        let mut work = self.draw(round)?;
+        let frames = self.config.loop_frames().expect("a loop config");
+        let g = self.trainer.generator();
+        let mut candidates = GeneratedPool::default();
+        for (entry, clip) in work.clips.iter().flatten() {
+            candidates
+                .push(entry.clone(), clip.clone())
+                .map_err(NodeError::Job)?;
+        }
         // Frozen validation: one deterministic sample per held-out prompt, the same seed each
         // round, so rounds differ only by the generator.
-        let mut validation = Vec::new();
         if !self.validation.is_empty() {
             let texts: Vec<&[f32]> = self.validation_text.iter().map(Vec::as_slice).collect();
             let options = SampleOptions {
@@ -378,7 +404,7 @@ impl GeneratorLearner {
                             clip,
                         )
                         .map_err(NodeError::Job)?;
-                    validation.push(id);
+                    work.validation.push(id);
                 }
             }
         }
@@ -409,18 +435,8 @@ impl GeneratorLearner {
                 .save(&path)
                 .map_err(|e| NodeError::Job(e.to_string()))?,
         }
-        Ok(RoundWork {
-            round,
-            sample,
-            ids,
-            valid,
-            prompts: rows,
-            clips,
-            rejected,
-            validation,
-            results: HashMap::new(),
-            sampling_s: clock.elapsed().as_secs_f64(),
-        })
+        work.sampling_s = clock.elapsed().as_secs_f64();
+        Ok(work)
     }
 
     fn reward(&self, r: &ExecResult) -> f64 {
@@ -449,20 +465,36 @@ impl GeneratorLearner {
 
     /// Every structurally valid training candidate of the round joins the pool, whatever its
     /// score; the grown pool is sealed as the round's (the tracker trains on it while the
-    /// generator updates).
+    /// generator updates). A replay bank (`generated_pool = "bank"`) is filled at round 1 with
+    /// every round's candidates of the frozen generator; a later round's candidates are the
+    /// bank's already, and only their scores are recorded.
     fn grow_pool(&mut self, work: &mut RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
-        for (b, kept) in std::mem::take(&mut work.clips).into_iter().enumerate() {
-            let Some((mut entry, clip)) = kept else {
-                continue;
-            };
-            entry.s_exec = work
-                .results
-                .get(&work.ids[b])
-                .filter(|r| r.status == 0)
-                .map(|r| r.s_exec);
-            self.pool
-                .push(entry, clip)
-                .map_err(|e| NodeError::Job(format!("prompt {}: {e}", b / self.lp.candidates)))?;
+        let mut rounds = vec![std::mem::take(&mut work.clips)];
+        let bank = self.lp.generated_pool == crate::config::PoolSource::Bank;
+        if bank && work.round == 1 {
+            for r in 2..=self.lp.rounds {
+                rounds.push(self.draw(r)?.clips);
+            }
+        }
+        for clips in rounds {
+            for (b, kept) in clips.into_iter().enumerate() {
+                let Some((mut entry, clip)) = kept else {
+                    continue;
+                };
+                let s_exec = work
+                    .results
+                    .get(&entry.id)
+                    .filter(|r| r.status == 0)
+                    .map(|r| r.s_exec);
+                if let Some(banked) = self.pool.entry_mut(&entry.id).filter(|_| bank) {
+                    banked.s_exec = s_exec;
+                    continue;
+                }
+                entry.s_exec = s_exec;
+                self.pool.push(entry, clip).map_err(|e| {
+                    NodeError::Job(format!("prompt {}: {e}", b / self.lp.candidates))
+                })?;
+            }
         }
         let v = u64::from(work.round);
         self.pool

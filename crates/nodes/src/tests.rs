@@ -230,7 +230,7 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
-    assert!(files.len() >= 16, "{files:?}");
+    assert!(files.len() >= 17, "{files:?}");
     for f in &files {
         let c = SetConfig::read_recorded(f).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(budgets(&c), budgets(&base), "{}", f.display());
@@ -247,7 +247,13 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
         let l = c.cotrain.as_ref().unwrap();
         let variant = serde_json::to_string(&(
             (l.updates, l.reward, l.judge, &l.judge_tracker),
-            (l.objective, l.tracker_references, &l.generator, &l.grpo),
+            (
+                l.objective,
+                l.tracker_references,
+                l.generated_pool,
+                &l.generator,
+                &l.grpo,
+            ),
         ))
         .unwrap();
         assert!(
