@@ -37,19 +37,29 @@ fn a_window_reports_its_height_clearance_and_peak_speed() {
 }
 
 #[test]
-fn pca_finds_the_line_the_windows_lie_on() {
-    let rows: Vec<Vec<f64>> = (0..40)
+fn the_windows_pca_is_the_plane_they_lie_in_and_refuses_a_broken_window() {
+    // Windows on a tilted ellipse in 3-D: two axes carry all the variance, the first (the
+    // ellipse's long one, radius 3) nine times the second's (radius 1).
+    let rows: Vec<Vec<f64>> = (0..60)
         .map(|i| {
-            let s = f64::from(i) * 0.1;
-            vec![s, 2.0 * s, -s + 1e-4 * (f64::from(i) * 1.7).sin()]
+            let t = f64::from(i) * std::f64::consts::TAU / 60.0;
+            let (u, v) = (3.0 * t.cos(), t.sin());
+            vec![u, v / 2f64.sqrt(), v / 2f64.sqrt()]
         })
         .collect();
     let (points, share) = pca2(&rows).unwrap();
-    assert!(share[0] > 0.999 && share[1] < 1e-3, "{share:?}");
-    // Along the line, distances are kept: |row_i - row_j| = |p_i - p_j| on the first axis.
-    let d_rows = (rows[30][0] - rows[10][0]) * 6f64.sqrt();
-    assert!(((points[30][0] - points[10][0]).abs() - d_rows).abs() < 1e-3);
+    assert!(
+        (share[0] - 0.9).abs() < 1e-9 && (share[1] - 0.1).abs() < 1e-9,
+        "{share:?}"
+    );
+    // The projections keep every window's distance from the centre.
+    for (row, p) in rows.iter().zip(&points) {
+        let r = row.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!((p[0].hypot(p[1]) - r).abs() < 1e-9);
+    }
     assert_eq!(pca2(&[]).unwrap().0.len(), 0);
+    let broken = vec![vec![0.0, 1.0, 2.0], vec![0.0, f64::NAN, 2.0]];
+    assert!(matches!(pca2(&broken), Err(GapError::Pca(_))));
 }
 
 #[test]
