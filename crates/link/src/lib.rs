@@ -470,8 +470,7 @@ impl Bridge {
             .and_then(CheckpointKind::from_code)
             .ok_or_else(bad)?;
         let version: u64 = version.parse().map_err(|_| bad())?;
-        let sealed = self.store.sealed(kind, version)?;
-        let bytes = checkpoint::verified_bytes(&sealed)?;
+        let (sealed, bytes) = self.store.sealed_bytes(kind, version)?;
         Ok(wire::encode(&sealed, &bytes))
     }
 

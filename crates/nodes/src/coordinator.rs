@@ -495,8 +495,7 @@ impl Coordinator {
             (CheckpointKind::Tracker, tracker, "tracker"),
             (CheckpointKind::Generator, u64::from(rounds), "generator"),
         ] {
-            let sealed = store.sealed(kind, version)?;
-            let bytes = gentrack_transport::checkpoint::verified_bytes(&sealed)?;
+            let (sealed, bytes) = store.sealed_bytes(kind, version)?;
             let to = dir.join(format!("{name}.safetensors"));
             gentrack_atomic::write_bytes(&to, &bytes).map_err(io(&to))?;
             record[name] = json!({

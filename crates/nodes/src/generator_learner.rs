@@ -183,8 +183,8 @@ impl GeneratorLearner {
         let pool = if round_done == 0 {
             GeneratedPool::default()
         } else {
-            let p = store.sealed(CheckpointKind::Pool, u64::from(round_done))?;
-            GeneratedPool::from_bytes(&gentrack_transport::checkpoint::verified_bytes(&p)?)
+            let (p, bytes) = store.sealed_bytes(CheckpointKind::Pool, u64::from(round_done))?;
+            GeneratedPool::from_bytes(&bytes)
                 .map_err(|e| NodeError::Job(format!("{}: {e}", p.path.as_str())))?
         };
         let corpus = gentrack_corpus::Corpus::load(&lp.corpus)
@@ -413,17 +413,16 @@ impl GeneratorLearner {
             .path(CheckpointKind::Candidates, u64::from(round));
         let sealed = self
             .store
-            .sealed(CheckpointKind::Candidates, u64::from(round))
+            .sealed_bytes(CheckpointKind::Candidates, u64::from(round))
             .ok();
         match sealed {
             // What the file holds (f32 rows) against what was drawn, read back the same way.
-            Some(before) => {
+            Some((_, sealed)) => {
                 let read = |bytes: &[u8]| {
                     GeneratedPool::from_bytes(bytes)
                         .map_err(|e| NodeError::Job(format!("{}: {e}", path.display())))
                 };
                 let drawn = candidates.to_bytes().map_err(NodeError::Job)?;
-                let sealed = gentrack_transport::checkpoint::verified_bytes(&before)?;
                 if read(&drawn)? != read(&sealed)? {
                     return Err(NodeError::Job(format!(
                         "{}: round {round} sampled again differs from the sealed candidates (the generator did not repeat itself); remove the round's files to sample it afresh",
@@ -449,10 +448,12 @@ impl GeneratorLearner {
 
     /// Reads the round's sealed scores, once the coordinator has written them.
     fn scores(&self, round: u32) -> Result<Option<HashMap<String, ExecResult>>, NodeError> {
-        let Ok(sealed) = self.store.sealed(CheckpointKind::Scores, u64::from(round)) else {
+        let Ok((sealed, bytes)) = self
+            .store
+            .sealed_bytes(CheckpointKind::Scores, u64::from(round))
+        else {
             return Ok(None);
         };
-        let bytes = gentrack_transport::checkpoint::verified_bytes(&sealed)?;
         let results =
             crate::scores::from_bytes(&bytes, std::path::Path::new(sealed.path.as_str()))?;
         Ok(Some(

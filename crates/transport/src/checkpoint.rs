@@ -101,6 +101,17 @@ impl CheckpointStore {
         kind: CheckpointKind,
         version: u64,
     ) -> Result<Checkpoint, CheckpointError> {
+        Ok(self.sealed_bytes(kind, version)?.0)
+    }
+
+    /// A sealed version's announcement and its bytes, read once and checked against the seal:
+    /// what a reader of the file wants instead of [`sealed`](Self::sealed) and then
+    /// [`verified_bytes`], which read it twice.
+    pub fn sealed_bytes(
+        &self,
+        kind: CheckpointKind,
+        version: u64,
+    ) -> Result<(Checkpoint, Vec<u8>), CheckpointError> {
         let path = self.path(kind, version);
         let side = Self::sidecar(&path);
         let recorded = std::fs::read_to_string(&side).map_err(io(&side))?;
@@ -116,7 +127,10 @@ impl CheckpointStore {
                 ),
             });
         }
-        announcement(kind, version, &path, bytes.len(), digest)
+        Ok((
+            announcement(kind, version, &path, bytes.len(), digest)?,
+            bytes,
+        ))
     }
 
     /// Removes a version's file and its seal (a missing one is no error: it is gone either way).

@@ -65,6 +65,9 @@ fn checkpoints_are_sealed_verified_and_a_damaged_one_is_refused() {
     let a1 = store.seal(CheckpointKind::Tracker, 1).unwrap();
     let a2 = store.seal(CheckpointKind::Tracker, 2).unwrap();
     assert_eq!(checkpoint::verified_bytes(&a2).unwrap(), vec![2u8; 100]);
+    // Read once: the same announcement as the seal's, and the bytes it vouches for.
+    let (again, bytes) = store.sealed_bytes(CheckpointKind::Tracker, 2).unwrap();
+    assert_eq!((again, bytes), (a2, vec![2u8; 100]));
     assert_eq!(
         store
             .latest(CheckpointKind::Tracker)
@@ -92,6 +95,11 @@ fn checkpoints_are_sealed_verified_and_a_damaged_one_is_refused() {
         err.contains("tracker-v000002") && err.contains("SHA-256") && err.contains("refusing"),
         "{err}"
     );
+    let err = store
+        .sealed_bytes(CheckpointKind::Tracker, 2)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("its seal says"), "{err}");
     assert_eq!(
         store
             .latest(CheckpointKind::Tracker)
