@@ -55,9 +55,14 @@ impl Moments {
         if rows.len() < 2 {
             return Err(CovarianceError::TooFewRows { rows: rows.len() });
         }
-        let (centred, mean) = centre(&x);
-        let cov = centred.transpose() * &centred * (1.0 / (rows.len() - 1) as f64);
-        Ok(Moments { mean, cov })
+        Ok(Moments::of_matrix(&x).1)
+    }
+
+    /// The centred rows of `x` (at least two) and their moments.
+    fn of_matrix(x: &Mat<f64>) -> (Mat<f64>, Moments) {
+        let (centred, mean) = centre(x);
+        let cov = centred.transpose() * &centred * (1.0 / (x.nrows() - 1) as f64);
+        (centred, Moments { mean, cov })
     }
 
     pub fn dim(&self) -> usize {
@@ -194,21 +199,16 @@ pub fn principal_axes<R: AsRef<[f64]>>(rows: &[R], k: usize) -> Result<Projectio
             shares: vec![0.0; k],
         });
     }
-    let (centred, _) = centre(&x);
-    let spec = Spectrum::of(&Moments::of_rows(rows)?.cov)?;
+    let (centred, moments) = Moments::of_matrix(&x);
+    let spec = Spectrum::of(&moments.cov)?;
     let total: f64 = spec.values.iter().map(|v| v.max(0.0)).sum();
     let axes = k.min(spec.values.len());
+    let projected = &centred * &spec.vectors;
     let points = (0..rows.len())
         .map(|i| {
-            let mut p: Vec<f64> = (0..axes)
-                .map(|c| {
-                    (0..x.ncols())
-                        .map(|j| centred[(i, j)] * spec.vectors[(j, c)])
-                        .sum()
-                })
-                .collect();
-            p.resize(k, 0.0);
-            p
+            (0..k)
+                .map(|c| if c < axes { projected[(i, c)] } else { 0.0 })
+                .collect()
         })
         .collect();
     let mut shares: Vec<f64> = spec.values[..axes]

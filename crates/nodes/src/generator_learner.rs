@@ -365,8 +365,8 @@ impl GeneratorLearner {
     /// frozen validation samples; a file that an earlier process of this run sealed must be what
     /// this one drew.
     fn sample(&mut self, round: u32) -> Result<RoundWork, NodeError> {
-        let clock = Instant::now();
         let mut work = self.draw(round)?;
+        let clock = Instant::now();
         let frames = self.config.loop_frames().expect("a loop config");
         let g = self.trainer.generator();
         let mut candidates = GeneratedPool::default();
@@ -434,7 +434,8 @@ impl GeneratorLearner {
                 .save(&path)
                 .map_err(|e| NodeError::Job(e.to_string()))?,
         }
-        work.sampling_s = clock.elapsed().as_secs_f64();
+        // The draw's time and the validation samples' and the file's.
+        work.sampling_s += clock.elapsed().as_secs_f64();
         Ok(work)
     }
 

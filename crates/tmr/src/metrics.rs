@@ -195,10 +195,14 @@ fn moments(samples: &[Vec<f32>]) -> Result<Moments> {
         .iter()
         .map(|v| v.iter().map(|x| f64::from(*x)).collect())
         .collect();
-    Moments::of_rows(&rows).map_err(|e| TmrError::Metric {
+    Moments::of_rows(&rows).map_err(fid_error)
+}
+
+fn fid_error(e: gentrack_covariance::CovarianceError) -> TmrError {
+    TmrError::Metric {
         metric: "FID",
         reason: e.to_string(),
-    })
+    }
 }
 
 fn unit(v: &[f32]) -> Vec<f32> {
@@ -221,10 +225,7 @@ pub fn fid(a: &[Vec<f32>], b: &[Vec<f32>]) -> Result<f64> {
         });
     }
     let norm = |s: &[Vec<f32>]| s.iter().map(|v| unit(v)).collect::<Vec<_>>();
-    frechet_distance(&moments(&norm(a))?, &moments(&norm(b))?).map_err(|e| TmrError::Metric {
-        metric: "FID",
-        reason: e.to_string(),
-    })
+    frechet_distance(&moments(&norm(a))?, &moments(&norm(b))?).map_err(fid_error)
 }
 
 /// All four metrics of generated motions: R-Precision, MM-Dist and Diversity from the generated
