@@ -19,14 +19,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use gentrack_proto::{
-    CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader,
-    Label, LearnerStatus, PROTOCOL_VERSION, Phase, Role,
+    CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, LearnerStatus,
+    PROTOCOL_VERSION, Phase, Role,
 };
 use gentrack_transport::{Ports, liveness};
 use serde_json::json;
 
-use crate::config::{Judge, LoopSection, OnLearnerExit};
+use crate::config::OnLearnerExit;
+use crate::jobs::{Jobs, PendingJobs};
+use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState};
 use crate::{NodeError, SetConfig, heartbeat_every, io};
+
+pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES};
 
 /// How a supervised process ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,234 +79,14 @@ pub struct RunSummary {
     pub stopped_by: String,
 }
 
-/// An evaluation case as jobs carry it: id, reference payload, frames, fps.
-#[derive(Debug, Clone)]
-struct JobCase {
-    id: String,
-    payload: Vec<f32>,
-    frames: usize,
-    fps: f64,
-}
-
-/// What a set of jobs is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Purpose {
-    /// Frozen evaluation of a tracker version over the held-out split.
-    Evaluation,
-    /// A loop round's candidates (and validation samples), executed by the round's judge.
-    Candidates,
-}
-
-struct PendingEvaluation {
-    purpose: Purpose,
-    /// The tracker file that runs the jobs: a learner version (`Tracker`) or the imported
-    /// frozen judge (`Judge`).
-    kind: CheckpointKind,
-    version: u64,
-    round: u32,
-    cases: BTreeMap<u64, JobCase>,
-    assigned: HashMap<u64, u32>,
-    results: BTreeMap<u64, ExecResult>,
-    reassigned: u32,
-    /// When the unfinished jobs were last published.
-    sent: Instant,
-}
-
-/// Jobs to open: what for, the tracker file that runs them (kind, version), the round, the cases.
-type Opening = (Purpose, (CheckpointKind, u64), u32, Vec<JobCase>);
-
-/// Unfinished jobs are published again after this long: a job sent to an actor in the moment it
-/// restarted reaches no subscriber, and actors answer a job they already ran from their record.
+/// Unfinished jobs are published again after this long (`Jobs::resend` says why).
 const JOB_RESEND: Duration = Duration::from_secs(5);
 /// A remote actor whose heartbeats (4 Hz) stop for this long is taken for dead.
 pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
 
-/// Where a loop round is (SPEC.md section 8).
-///
-/// The generator-learner's work overlaps the actors': it samples the next round's candidates as
-/// soon as its update is done, and it updates while the actors train the tracker, so a round
-/// waits on the generator only where nothing else can run. The order of the results is the
-/// sequential one: the candidates of round `r` come from the generator of round `r - 1`, its
-/// rewards from the judge, and the tracker of round `r` trains on the pool that holds them.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Step {
-    /// Waiting for the round's sealed candidates (sampled while the round before ran).
-    Sampling,
-    /// The judge executes the candidates.
-    Execution,
-    /// The scores are sealed; waiting for the generator-learner's grown pool (its update
-    /// starts from the same scores and runs on from here).
-    Pooling,
-    /// Actors train the tracker (half base, half generated references) up to `target` steps.
-    TrackerTraining { target: u64 },
-    /// Frozen validation of the exported tracker.
-    Validation,
-    /// Waiting for the round's sealed generator: the part of its update nothing else hid.
-    GeneratorUpdate,
-}
-
-impl Step {
-    fn phase(self) -> Phase {
-        match self {
-            Step::Sampling => Phase::Sampling,
-            Step::Execution => Phase::Execution,
-            Step::Pooling | Step::GeneratorUpdate => Phase::GeneratorUpdate,
-            Step::TrackerTraining { .. } => Phase::TrackerTraining,
-            Step::Validation => Phase::Evaluation,
-        }
-    }
-
-    /// The key of the step's wall time in a round's record (`phase_s`), one of [`ROUND_PHASES`].
-    const fn name(self) -> &'static str {
-        match self {
-            Step::Sampling => "sampling",
-            Step::Execution => "execution",
-            Step::Pooling => "pooling",
-            Step::TrackerTraining { .. } => "tracker_update",
-            Step::Validation => "validation",
-            Step::GeneratorUpdate => "generator_update",
-        }
-    }
-}
-
-/// The steps of a round in their (lagged-judge) order, as `rounds.jsonl`'s `phase_s` names them.
-/// `sampling`, `pooling` and `generator_update` are the times the round waited on the
-/// generator-learner; its own sampling and update times are in `generator.metrics.jsonl`.
-pub const ROUND_PHASES: [&str; 6] = [
-    Step::Sampling.name(),
-    Step::Execution.name(),
-    Step::Pooling.name(),
-    Step::TrackerTraining { target: 0 }.name(),
-    Step::Validation.name(),
-    Step::GeneratorUpdate.name(),
-];
-
-/// The round's phases that wait on the generator-learner.
-pub const GENERATOR_PHASES: [&str; 3] = [
-    Step::Sampling.name(),
-    Step::Pooling.name(),
-    Step::GeneratorUpdate.name(),
-];
-
-/// One actor's working seconds over a round, from its heartbeats' `busy_s` (a restarted actor,
-/// a new pid, starts a new count).
-#[derive(Debug, Clone, Copy)]
-struct BusySpan {
-    pid: u32,
-    first: f64,
-    last: f64,
-    /// Seconds of the actor's earlier processes in this round.
-    earlier: f64,
-}
-
-/// A loop round in progress.
-struct RoundState {
-    round: u32,
-    step: Step,
-    /// The frozen judge of this round (the tracker exported at the end of the last, the one
-    /// this round trained with a current judge, or the imported frozen one) and its kind.
-    judge: u64,
-    judge_kind: CheckpointKind,
-    /// The tracker this round exports.
-    export: u64,
-    started: Instant,
-    step_started: Instant,
-    record: serde_json::Value,
-    /// Per actor id: its working seconds in the round.
-    busy: BTreeMap<u32, BusySpan>,
-    /// The actors' working seconds when the current step began.
-    worked_at_step: f64,
-}
-
-impl RoundState {
-    fn new(round: u32, judge: u64, export: u64) -> RoundState {
-        RoundState {
-            round,
-            step: Step::Sampling,
-            judge,
-            judge_kind: CheckpointKind::Tracker,
-            export,
-            started: Instant::now(),
-            step_started: Instant::now(),
-            record: json!({
-                "round": round,
-                "judge_tracker_version": judge,
-                "phase_s": {},
-                "actor_busy_phase": {},
-            }),
-            busy: BTreeMap::new(),
-            worked_at_step: 0.0,
-        }
-    }
-
-    fn heard(&mut self, actor: &Heartbeat) {
-        let span = self.busy.entry(actor.id).or_insert(BusySpan {
-            pid: actor.pid,
-            first: actor.busy_s,
-            last: actor.busy_s,
-            earlier: 0.0,
-        });
-        if span.pid != actor.pid {
-            span.earlier += span.last - span.first;
-            span.pid = actor.pid;
-            span.first = actor.busy_s;
-        }
-        span.last = actor.busy_s;
-    }
-
-    /// The actors' working seconds in the round so far, all actors together.
-    fn worked(&self) -> f64 {
-        self.busy
-            .values()
-            .map(|s| s.earlier + s.last - s.first)
-            .sum()
-    }
-
-    /// `worked` seconds as a share of `seconds` of every actor's time.
-    fn share(&self, worked: f64, seconds: f64) -> f64 {
-        (worked / (seconds * self.busy.len().max(1) as f64).max(1e-9)).min(1.0)
-    }
-
-    /// Ends the current step: its wall time, and the actors' working share of the step and of
-    /// the round so far, go to the record.
-    fn finish_step(&mut self) {
-        let step_s = self.step_started.elapsed().as_secs_f64();
-        let worked = self.worked();
-        self.record["phase_s"][self.step.name()] = json!(step_s);
-        self.record["actor_busy_phase"][self.step.name()] =
-            json!(self.share(worked - self.worked_at_step, step_s));
-        self.record["actor_busy"] = json!(self.share(worked, self.started.elapsed().as_secs_f64()));
-        self.worked_at_step = worked;
-    }
-
-    /// Ends the current step and begins `next`.
-    fn advance(&mut self, next: Step) {
-        self.finish_step();
-        eprintln!(
-            "coordinator: round {} {} -> {}",
-            self.round,
-            self.step.name(),
-            next.name()
-        );
-        self.step = next;
-        self.step_started = Instant::now();
-    }
-}
-
-/// The version under which a `judge = "frozen"` loop imports its judge (`CheckpointKind::Judge`).
-pub const FROZEN_JUDGE: u64 = 0;
-
 /// Where a finished loop leaves its last tracker and generator (and `final.json`), for the
 /// controls that start from them (final-G replay, a frozen strong judge).
 pub const FINAL_DIR: &str = "final";
-
-/// Round `round`'s tracker training: cumulative targets, so what a phase change lets actors
-/// collect past one round's target comes off the next round's.
-fn tracker_target(lp: &LoopSection, round: u32) -> Step {
-    Step::TrackerTraining {
-        target: u64::from(round) * lp.tracker_env_steps_per_round as u64,
-    }
-}
 
 /// The last round boundary of a loop run: the round `rounds.jsonl` recorded last and the
 /// tracker it exported (round 0's: the starting tracker). A set started again resumes here:
@@ -362,35 +146,98 @@ fn assignable(live: &[bool], remote: &BTreeMap<u32, (Instant, bool)>) -> Vec<u32
         .collect()
 }
 
-/// Gives the unfinished jobs of actor `from` to the next of `alive` (round the ring of ids);
-/// returns how many moved.
-fn reassign(
-    pe: &mut PendingEvaluation,
-    from: u32,
-    alive: &[u32],
-    publish: &dyn Fn(&PendingEvaluation, u64, u32) -> Result<(), NodeError>,
-) -> Result<u32, NodeError> {
-    let orphans: Vec<u64> = pe
-        .assigned
-        .iter()
-        .filter(|(job, a)| **a == from && !pe.results.contains_key(*job))
-        .map(|(job, _)| *job)
-        .collect();
-    let others: Vec<u32> = alive.iter().copied().filter(|a| *a != from).collect();
-    let mut moved = 0;
-    for job in orphans {
-        let to = others
-            .iter()
-            .copied()
-            .find(|a| *a > from)
-            .or_else(|| others.first().copied())
-            .unwrap_or(from);
-        pe.assigned.insert(job, to);
-        pe.reassigned += 1;
-        moved += 1;
-        publish(pe, job, to)?;
+/// A tracker-only set's evaluations: every `every` tracker versions as the learner passes them,
+/// and the final version once the budget is trained out.
+#[derive(Debug)]
+struct EvaluationSchedule {
+    every: u64,
+    next: u64,
+    last: Option<u64>,
+    /// The evaluations opened so far (each is a "round" of the set's events).
+    round: u32,
+    final_done: bool,
+}
+
+impl EvaluationSchedule {
+    fn new(every: u64) -> EvaluationSchedule {
+        EvaluationSchedule {
+            every,
+            next: if every > 0 { every } else { u64::MAX },
+            last: None,
+            round: 0,
+            final_done: false,
+        }
     }
-    Ok(moved)
+
+    /// The evaluation due now, as (round, tracker version), with the learner at `version`.
+    fn due(&mut self, version: u64, trained_out: bool) -> Option<(u32, u64)> {
+        let due = if version >= self.next {
+            let v = self.next;
+            self.next = self.next.saturating_add(self.every);
+            Some(v)
+        } else if trained_out && !self.final_done {
+            self.final_done = true;
+            // The final version, unless the schedule just evaluated it.
+            (self.last != Some(version)).then_some(version)
+        } else {
+            None
+        };
+        let version = due?;
+        self.last = Some(version);
+        self.round += 1;
+        Some((self.round, version))
+    }
+}
+
+/// A finished set of jobs as an evaluation: the message for the monitor, and the record of
+/// `summary.json` (`split` names the cases). Errors and distances are weighted by frames; a case
+/// succeeds when it ran and never fell (the fall-only rule).
+fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, serde_json::Value) {
+    let ran: Vec<&ExecResult> = pe.results.values().filter(|r| r.status == 0).collect();
+    let frames: u64 = pe.results.values().map(|r| u64::from(r.frames)).sum();
+    let weighted = |f: &dyn Fn(&ExecResult) -> f64| {
+        pe.results
+            .values()
+            .map(|r| f(r) * f64::from(r.frames))
+            .sum::<f64>()
+            / frames.max(1) as f64
+    };
+    let cases = pe.cases.len().max(1) as f64;
+    let succeeded = ran
+        .iter()
+        .filter(|r| r.first_fall_frame == u32::MAX)
+        .count();
+    let eval = Evaluation {
+        protocol: PROTOCOL_VERSION,
+        round: pe.round,
+        tracker_version: pe.version,
+        cases: pe.cases.len() as u32,
+        succeeded: succeeded as u32,
+        frames,
+        sr_percent: 100.0 * succeeded as f64 / cases,
+        mpjpe_mm: weighted(&|r| r.mpjpe_mm),
+        e_g_mm: weighted(&|r| r.e_g_mm),
+        completion: pe.results.values().map(|r| r.completion).sum::<f64>() / cases,
+        reassigned: pe.reassigned,
+        ..Default::default()
+    };
+    let record = json!({
+        "round": eval.round,
+        "tracker_version": eval.tracker_version,
+        "split": split,
+        "cases": eval.cases,
+        "cases_run": ran.len(),
+        "succeeded": eval.succeeded,
+        "sr_percent": eval.sr_percent,
+        "mpjpe_mm": eval.mpjpe_mm,
+        "e_g_mm": eval.e_g_mm,
+        "completion": eval.completion,
+        "s_exec_mean": ran.iter().map(|r| r.s_exec).sum::<f64>() / ran.len().max(1) as f64,
+        "frames": eval.frames,
+        "jobs_reassigned": eval.reassigned,
+        "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
+    });
+    (eval, record)
 }
 
 /// The coordinator of one set.
@@ -516,13 +363,13 @@ impl Coordinator {
 
     /// Records a finished round (`rounds.jsonl`, the boundary a resumed run starts after) and
     /// returns the next round and the tracker this one exported.
-    fn close_round(&mut self, mut r: RoundState) -> Result<(u32, Option<u64>), NodeError> {
-        r.finish_step();
-        r.record["export_tracker_version"] = json!(r.export);
-        r.record["wall_s"] = json!(r.started.elapsed().as_secs_f64());
-        self.summary.rounds.push(r.record.clone());
+    fn close_round(&mut self, r: RoundState) -> Result<(u32, Option<u64>), NodeError> {
+        let round = r.round;
+        let (record, export) = r.close();
+        self.summary.rounds.push(record);
         crate::write_jsonl(&rounds_path(&self.config), &self.summary.rounds)?;
-        Ok((r.round + 1, Some(r.export)))
+        self.write_summary()?;
+        Ok((round + 1, Some(export)))
     }
 
     /// Runs the set to its budget (or until `stop`), supervising through `sup`.
@@ -570,12 +417,11 @@ impl Coordinator {
             )
         });
         let mut announced: HashMap<u32, gentrack_proto::Checkpoint> = HashMap::new();
-        let mut baseline: Option<u64> = None;
         // The run folder keeps the config it ran with (the report reads it).
         let copy = self.config.set.run_dir.join("config.toml");
         let text = self.config.to_toml()?;
         gentrack_atomic::write_bytes(&copy, text.as_bytes()).map_err(io(&copy))?;
-        let jobs = self.ports.job_publisher(max_len)?;
+        let mut jobs = Jobs::new(self.ports.job_publisher(max_len)?);
         let send_err =
             |e: &dyn std::fmt::Debug| NodeError::Job(format!("coordinator publish: {e:?}"));
 
@@ -595,44 +441,10 @@ impl Coordinator {
         let mut live: Vec<bool> = vec![true; self.actors];
         let mut status = LearnerStatus::default();
         let mut sequence = 0u64;
-        let mut job_id = 0u64;
-        let mut round = 0u32;
-        let every = self.config.evaluation.every_versions;
-        let mut next_eval = if every > 0 { every } else { u64::MAX };
-        let mut pending: Option<PendingEvaluation> = None;
-        let mut final_done = false;
-        let mut last_evaluated: Option<u64> = None;
+        let mut schedule = EvaluationSchedule::new(self.config.evaluation.every_versions);
         let mut last_beat = Instant::now() - heartbeat_every();
         let mut last_clean = Instant::now();
         let budget = self.config.tracker.budget_env_steps as u64;
-        let publish_job = |pe: &PendingEvaluation, job: u64, actor: u32| -> Result<(), NodeError> {
-            let JobCase {
-                id: case,
-                payload,
-                frames,
-                fps,
-            } = &pe.cases[&job];
-            let sample = jobs
-                .loan_slice_uninit(payload.len())
-                .map_err(|e| NodeError::Job(format!("loaning a job: {e:?}")))?;
-            let mut sample = sample.write_from_slice(payload);
-            *sample.user_header_mut() = JobHeader {
-                protocol: PROTOCOL_VERSION,
-                actor,
-                job,
-                tracker_version: pe.version,
-                tracker_kind: pe.kind as u32,
-                round: pe.round,
-                frames: *frames as u32,
-                fps: *fps,
-                case: Label::new("case id", case)?,
-            };
-            debug_assert_eq!(payload.len(), frames * JOB_FRAME);
-            sample
-                .send()
-                .map_err(|e| NodeError::Job(format!("sending a job: {e:?}")))?;
-            Ok(())
-        };
         let stopped_by = loop {
             if stop.load(Ordering::Relaxed) {
                 break "signal".to_owned();
@@ -705,11 +517,8 @@ impl Coordinator {
                     eprintln!(
                         "coordinator: remote actor {id} silent for {REMOTE_SILENCE:?}; its jobs go to others"
                     );
-                    if let Some(pe) = &mut pending {
-                        let alive_now = assignable(&live, &BTreeMap::new());
-                        self.summary.jobs_reassigned +=
-                            reassign(pe, *id, &alive_now, &publish_job)?;
-                    }
+                    let alive_now = assignable(&live, &BTreeMap::new());
+                    self.summary.jobs_reassigned += jobs.reassign(*id, &alive_now)?;
                 }
             }
             for (id, exit) in dead_actors {
@@ -734,10 +543,8 @@ impl Coordinator {
                     sup.start(Role::Actor, id, *n)?;
                 }
                 // Its unfinished jobs go to the next live actor.
-                if let Some(pe) = &mut pending {
-                    let alive_now = assignable(&live, &remote);
-                    self.summary.jobs_reassigned += reassign(pe, id, &alive_now, &publish_job)?;
-                }
+                let alive_now = assignable(&live, &remote);
+                self.summary.jobs_reassigned += jobs.reassign(id, &alive_now)?;
             }
             if !live.iter().any(|l| *l) {
                 break "every actor down".to_owned();
@@ -781,131 +588,24 @@ impl Coordinator {
                         }
                         break "rounds".to_owned();
                     }
-                    // Round 1 is judged by the tracker the learner started from (T_0), which a
-                    // round 0 first evaluates: the baseline of every later round.
-                    let trainee = export.unwrap_or(status.policy_version);
-                    let mut r =
-                        RoundState::new(if export.is_none() { 0 } else { round }, trainee, trainee);
-                    if export.is_none() {
-                        r.step = Step::Validation;
-                        baseline = Some(trainee);
-                        eprintln!("coordinator: round 0 evaluates the starting tracker v{trainee}");
-                    } else {
-                        match lp.judge {
-                            Judge::Lagged => {}
-                            // The round trains first; its export is the judge (see below).
-                            Judge::Current => r.step = tracker_target(lp, round),
-                            Judge::Frozen => {
-                                r.judge_kind = CheckpointKind::Judge;
-                                r.judge = FROZEN_JUDGE;
-                            }
-                        }
-                        r.record["judge_tracker_version"] = json!(r.judge);
-                        r.record["judge_kind"] = json!(r.judge_kind.name());
-                        eprintln!(
-                            "coordinator: round {round} begins ({} judge: {} v{})",
-                            format!("{:?}", lp.judge).to_lowercase(),
-                            r.judge_kind.name(),
-                            r.judge
-                        );
-                    }
+                    let trainee = status.policy_version;
+                    let (r, opening) = RoundState::begin(lp, round, export, trainee, &cases);
+                    start = opening;
                     rs = Some(r);
                     next_round = None;
                 }
-                if let Some(v) = baseline.take() {
-                    start = Some((
-                        Purpose::Evaluation,
-                        (CheckpointKind::Tracker, v),
-                        0,
-                        cases.clone(),
-                    ));
-                }
                 if let Some(r) = &mut rs {
-                    match r.step {
-                        Step::Sampling => {
-                            if let Some(c) = announced.get(&(CheckpointKind::Candidates as u32))
-                                && c.version == u64::from(r.round)
-                                && pending.is_none()
-                            {
-                                let bytes = gentrack_transport::checkpoint::verified_bytes(c)?;
-                                let pool = gentrack_genpool::GeneratedPool::from_bytes(&bytes)
-                                    .map_err(|e| {
-                                        NodeError::Job(format!("{}: {e}", c.path.as_str()))
-                                    })?;
-                                let jobs: Vec<JobCase> = pool
-                                    .entries
-                                    .iter()
-                                    .zip(&pool.motions)
-                                    .map(|(e, m)| JobCase {
-                                        id: e.id.clone(),
-                                        payload: gentrack_genpool::rows(m),
-                                        frames: m.frames(),
-                                        fps: m.fps,
-                                    })
-                                    .collect();
-                                r.record["candidates_executed"] = json!(jobs.len());
-                                start = Some((
-                                    Purpose::Candidates,
-                                    (r.judge_kind, r.judge),
-                                    r.round,
-                                    jobs,
-                                ));
-                                r.advance(Step::Execution);
-                            }
-                        }
-                        Step::Execution => {}
-                        Step::Pooling => {
-                            if announced
-                                .get(&(CheckpointKind::Pool as u32))
-                                .is_some_and(|c| c.version == u64::from(r.round))
-                            {
-                                // A current-judge round trained before it sampled.
-                                let next = if lp.updates.tracker() && lp.judge != Judge::Current {
-                                    tracker_target(lp, r.round)
-                                } else {
-                                    Step::Validation
-                                };
-                                if next == Step::Validation {
-                                    start = Some((
-                                        Purpose::Evaluation,
-                                        (CheckpointKind::Tracker, r.export),
-                                        r.round,
-                                        cases.clone(),
-                                    ));
-                                }
-                                r.advance(next);
-                            }
-                        }
-                        Step::TrackerTraining { target } => {
-                            if status.env_steps >= target {
-                                r.export = status.policy_version;
-                                r.record["tracker_env_steps"] = json!(status.env_steps);
-                                if lp.judge == Judge::Current {
-                                    // The trainee just exported judges this round's candidates.
-                                    r.judge = r.export;
-                                    r.record["judge_tracker_version"] = json!(r.judge);
-                                    r.advance(Step::Sampling);
-                                } else {
-                                    start = Some((
-                                        Purpose::Evaluation,
-                                        (CheckpointKind::Tracker, r.export),
-                                        r.round,
-                                        cases.clone(),
-                                    ));
-                                    r.advance(Step::Validation);
-                                }
-                            }
-                        }
-                        Step::Validation => {}
-                        Step::GeneratorUpdate => {
-                            if announced
-                                .get(&(CheckpointKind::Generator as u32))
-                                .is_some_and(|c| c.version >= u64::from(r.round))
-                            {
-                                let r = rs.take().expect("in a round");
-                                next_round = Some(self.close_round(r)?);
-                                self.write_summary()?;
-                            }
+                    let now = Announced {
+                        files: &announced,
+                        status: &status,
+                        jobs_free: jobs.is_free(),
+                    };
+                    match r.poll(lp, &now, &cases)? {
+                        Next::Wait => {}
+                        Next::Open(o) => start = Some(o),
+                        Next::Close => {
+                            let r = rs.take().expect("in a round");
+                            next_round = Some(self.close_round(r)?);
                         }
                     }
                 }
@@ -913,172 +613,67 @@ impl Coordinator {
             // The tracker-only schedule: evaluate sealed versions as the learner passes them, and
             // at the end.
             let trained_out = status.env_steps >= budget;
-            if cotrain.is_none() && pending.is_none() {
-                let version = if status.policy_version >= next_eval {
-                    let v = next_eval;
-                    next_eval = next_eval.saturating_add(every);
-                    Some(v)
-                } else if trained_out && !final_done {
-                    final_done = true;
-                    // The final version, unless the schedule just evaluated it.
-                    (last_evaluated != Some(status.policy_version)).then_some(status.policy_version)
-                } else {
-                    None
-                };
-                if let Some(version) = version {
-                    last_evaluated = Some(version);
-                    round += 1;
-                    start = Some((
-                        Purpose::Evaluation,
-                        (CheckpointKind::Tracker, version),
-                        round,
-                        cases.clone(),
-                    ));
-                }
+            if cotrain.is_none()
+                && jobs.is_free()
+                && let Some((round, version)) = schedule.due(status.policy_version, trained_out)
+            {
+                start = Some(Opening::evaluation(version, round, &cases));
             }
-            if let Some((purpose, (kind, version), round_no, jobs)) = start {
-                let mut pe = PendingEvaluation {
-                    purpose,
-                    kind,
-                    version,
-                    round: round_no,
-                    cases: BTreeMap::new(),
-                    assigned: HashMap::new(),
-                    results: BTreeMap::new(),
-                    reassigned: 0,
-                    sent: Instant::now(),
-                };
-                let alive = assignable(&live, &remote);
-                for (k, c) in jobs.into_iter().enumerate() {
-                    job_id += 1;
-                    pe.cases.insert(job_id, c);
-                    pe.assigned.insert(job_id, alive[k % alive.len()]);
-                }
-                for (job, actor) in pe.assigned.clone() {
-                    publish_job(&pe, job, actor)?;
-                }
-                sequence += 1;
-                let phase = match purpose {
+            if let Some(opening) = start {
+                let phase = match opening.purpose {
                     Purpose::Evaluation => Phase::Evaluation,
                     Purpose::Candidates => Phase::Execution,
                 };
+                let judged = (opening.round, opening.version);
+                jobs.open(opening, &assignable(&live, &remote))?;
+                sequence += 1;
                 events
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
                         kind: EventKind::Judge as u32,
-                        round: round_no,
+                        round: judged.0,
                         phase: phase as u32,
-                        value: version,
+                        value: judged.1,
                         sequence,
                     })
                     .map_err(|e| send_err(&e))?;
-                pending = Some(pe);
             }
-            if let Some(pe) = &mut pending
-                && pe.sent.elapsed() >= JOB_RESEND
-            {
-                let unfinished: Vec<(u64, u32)> = pe
-                    .assigned
-                    .iter()
-                    .filter(|(job, _)| !pe.results.contains_key(*job))
-                    .map(|(j, a)| (*j, *a))
-                    .collect();
-                for (job, actor) in unfinished {
-                    publish_job(pe, job, actor)?;
-                }
-                pe.sent = Instant::now();
-            }
-            for r in gentrack_transport::drain(&results)? {
-                if let Some(pe) = &mut pending
-                    && pe.cases.contains_key(&r.job)
-                {
-                    pe.results.insert(r.job, r);
-                }
-            }
-            if let Some(pe) = &pending
-                && pe.results.len() == pe.cases.len()
-                && pe.purpose == Purpose::Candidates
-            {
-                let pe = pending.take().expect("checked");
-                let run: Vec<&ExecResult> = pe.results.values().filter(|r| r.status == 0).collect();
-                if let Some(r) = &mut rs {
-                    r.record["candidates_run"] = json!(run.len());
-                    r.record["jobs_reassigned"] = json!(pe.reassigned);
-                    // The generator-learner reads the round's rewards from this file, and so
-                    // does one restarted in the middle of its update.
-                    let store =
-                        gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
-                    let version = u64::from(r.round);
-                    let results: Vec<ExecResult> = pe.results.values().copied().collect();
-                    crate::scores::save(&store.path(CheckpointKind::Scores, version), &results)?;
-                    store.seal(CheckpointKind::Scores, version)?;
-                    r.advance(Step::Pooling);
-                }
-            }
-            if let Some(pe) = &pending
-                && pe.results.len() == pe.cases.len()
-            {
-                let pe = pending.take().expect("checked");
-                let done = pe.results.values().filter(|r| r.status == 0).count();
-                let frames: u64 = pe.results.values().map(|r| u64::from(r.frames)).sum();
-                let weighted = |f: &dyn Fn(&ExecResult) -> f64| {
-                    pe.results
-                        .values()
-                        .map(|r| f(r) * f64::from(r.frames))
-                        .sum::<f64>()
-                        / frames.max(1) as f64
-                };
-                let succeeded = pe
-                    .results
-                    .values()
-                    .filter(|r| r.status == 0 && r.first_fall_frame == u32::MAX)
-                    .count();
-                let eval = Evaluation {
-                    protocol: PROTOCOL_VERSION,
-                    round: pe.round,
-                    tracker_version: pe.version,
-                    cases: pe.cases.len() as u32,
-                    succeeded: succeeded as u32,
-                    frames,
-                    sr_percent: 100.0 * succeeded as f64 / pe.cases.len().max(1) as f64,
-                    mpjpe_mm: weighted(&|r| r.mpjpe_mm),
-                    e_g_mm: weighted(&|r| r.e_g_mm),
-                    completion: pe.results.values().map(|r| r.completion).sum::<f64>()
-                        / pe.cases.len().max(1) as f64,
-                    reassigned: pe.reassigned,
-                    ..Default::default()
-                };
-                evaluations.send_copy(eval).map_err(|e| send_err(&e))?;
-                self.summary.evaluations.push(json!({
-                    "round": eval.round,
-                    "tracker_version": eval.tracker_version,
-                    "split": self.config.evaluation.split,
-                    "cases": eval.cases,
-                    "cases_run": done,
-                    "succeeded": eval.succeeded,
-                    "sr_percent": eval.sr_percent,
-                    "mpjpe_mm": eval.mpjpe_mm,
-                    "e_g_mm": eval.e_g_mm,
-                    "completion": eval.completion,
-                    "s_exec_mean": pe.results.values().filter(|r| r.status == 0).map(|r| r.s_exec).sum::<f64>() / done.max(1) as f64,
-                    "frames": eval.frames,
-                    "jobs_reassigned": eval.reassigned,
-                    "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
-                }));
-                if let Some(mut r) = rs.take() {
-                    r.record["tracker_evaluation"] =
-                        self.summary.evaluations.last().cloned().unwrap_or_default();
-                    // Round 0 has no generator; a later round ends with its sealed generator.
-                    if r.round == 0 {
-                        next_round = Some(self.close_round(r)?);
-                    } else {
-                        r.advance(Step::GeneratorUpdate);
-                        rs = Some(r);
+            jobs.resend(JOB_RESEND)?;
+            jobs.record(gentrack_transport::drain(&results)?);
+            if let Some(pe) = jobs.take_finished() {
+                match pe.purpose {
+                    Purpose::Candidates => {
+                        if let Some(r) = &mut rs {
+                            // The generator-learner reads the round's rewards from this file,
+                            // and so does one restarted in the middle of its update.
+                            let store = gentrack_transport::CheckpointStore::new(
+                                &self.config.checkpoint_dir(),
+                            )?;
+                            let version = u64::from(r.round);
+                            let results: Vec<ExecResult> = pe.results.values().copied().collect();
+                            let path = store.path(CheckpointKind::Scores, version);
+                            crate::scores::save(&path, &results)?;
+                            store.seal(CheckpointKind::Scores, version)?;
+                            let run = results.iter().filter(|r| r.status == 0).count();
+                            r.executed(run, pe.reassigned);
+                        }
+                    }
+                    Purpose::Evaluation => {
+                        let (eval, record) = evaluation_of(&pe, &self.config.evaluation.split);
+                        evaluations.send_copy(eval).map_err(|e| send_err(&e))?;
+                        self.summary.evaluations.push(record.clone());
+                        if let Some(r) = &mut rs
+                            && let Next::Close = r.validated(record)
+                        {
+                            let r = rs.take().expect("in a round");
+                            next_round = Some(self.close_round(r)?);
+                        } else {
+                            self.write_summary()?;
+                        }
                     }
                 }
-                self.write_summary()?;
             }
-            if cotrain.is_none() && trained_out && final_done && pending.is_none() {
+            if cotrain.is_none() && trained_out && schedule.final_done && jobs.is_free() {
                 break "budget".to_owned();
             }
             if last_beat.elapsed() >= heartbeat_every() {
@@ -1087,7 +682,11 @@ impl Coordinator {
                 // phase at a time (actors collect only in TrackerTraining). The Sampling phase
                 // names the round's judge.
                 let (phase, phase_round, value) = match (&cotrain, &rs) {
-                    (None, _) => (Phase::TrackerTraining, round, status.policy_version),
+                    (None, _) => (
+                        Phase::TrackerTraining,
+                        schedule.round,
+                        status.policy_version,
+                    ),
                     (Some(_), Some(r)) => (r.step.phase(), r.round, r.judge),
                     (Some(_), None) => (Phase::Done, 0, status.policy_version),
                 };
@@ -1124,7 +723,7 @@ impl Coordinator {
                 .send_copy(Event {
                     protocol: PROTOCOL_VERSION,
                     kind: EventKind::Shutdown as u32,
-                    round,
+                    round: schedule.round,
                     phase: Phase::Done as u32,
                     value: status.policy_version,
                     sequence,
@@ -1149,5 +748,119 @@ impl Coordinator {
         self.summary.stopped_by = stopped_by;
         self.write_summary()?;
         Ok(self.summary.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tracker_only_set_evaluates_every_few_versions_and_the_last_once() {
+        let mut s = EvaluationSchedule::new(3);
+        assert_eq!(s.due(2, false), None);
+        assert_eq!(s.due(3, false), Some((1, 3)));
+        assert_eq!(s.due(4, false), None);
+        // A learner that passed two marks at once is evaluated at each, in order.
+        assert_eq!(s.due(7, false), Some((2, 6)));
+        assert_eq!(s.due(7, false), None);
+        assert!(!s.final_done);
+        assert_eq!(s.due(8, true), Some((3, 8)));
+        assert!(s.final_done);
+        assert_eq!(s.due(8, true), None);
+
+        // The last version was evaluated on schedule already: no second evaluation of it.
+        let mut s = EvaluationSchedule::new(4);
+        assert_eq!(s.due(4, false), Some((1, 4)));
+        assert_eq!(s.due(4, true), None);
+        assert!(s.final_done);
+
+        // `every = 0`: only the final version.
+        let mut s = EvaluationSchedule::new(0);
+        assert_eq!(s.due(1_000, false), None);
+        assert_eq!(s.due(1_000, true), Some((1, 1_000)));
+    }
+
+    fn result(
+        job: u64,
+        frames: u32,
+        fell_at: Option<u32>,
+        mpjpe_mm: f64,
+        s_exec: f64,
+    ) -> ExecResult {
+        ExecResult {
+            job,
+            actor: (job % 2) as u32,
+            frames,
+            first_fall_frame: fell_at.unwrap_or(u32::MAX),
+            completion: fell_at.map_or(1.0, |f| f64::from(f) / f64::from(frames)),
+            mpjpe_mm,
+            e_g_mm: 2.0 * mpjpe_mm,
+            s_exec,
+            fell: u32::from(fell_at.is_some()),
+            case: gentrack_proto::Label::new("case id", &format!("case-{job}")).unwrap(),
+            ..Default::default()
+        }
+    }
+
+    /// Jobs that go nowhere: the evaluation's numbers come from the answers alone.
+    struct Unheard;
+
+    impl crate::jobs::JobSink for Unheard {
+        fn send(&self, _: gentrack_proto::JobHeader, _: &[f32]) -> Result<(), NodeError> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn an_evaluation_weights_errors_by_frames_and_counts_only_runs_that_never_fell() {
+        let failed = ExecResult {
+            status: 1,
+            completion: 0.0,
+            ..result(4, 0, None, 0.0, 0.0)
+        };
+        let answers = [
+            result(1, 100, None, 10.0, 0.5),
+            result(2, 300, Some(150), 30.0, 2.5),
+            result(3, 100, None, 50.0, 1.0),
+            failed,
+        ];
+        let cases = answers
+            .iter()
+            .map(|r| JobCase {
+                id: r.case.as_str().to_owned(),
+                payload: vec![0.0; r.frames as usize * JOB_FRAME],
+                frames: r.frames as usize,
+                fps: 30.0,
+            })
+            .collect();
+        let mut jobs = Jobs::new(Unheard);
+        let opening = Opening {
+            cases,
+            ..Opening::evaluation(9, 2, &[])
+        };
+        jobs.open(opening, &[0, 1, 2]).unwrap();
+        // Job 3 was actor 2's.
+        assert_eq!(jobs.reassign(2, &[0, 1]).unwrap(), 1);
+        jobs.record(answers);
+        let pe = jobs.take_finished().expect("every job answered");
+        let (eval, record) = evaluation_of(&pe, "test-held");
+        assert_eq!((eval.round, eval.tracker_version, eval.cases), (2, 9, 4));
+        // Cases 1 and 3 never fell; the one that could not run is no success.
+        assert_eq!(eval.succeeded, 2);
+        assert!((eval.sr_percent - 50.0).abs() < 1e-12);
+        assert_eq!(eval.frames, 500);
+        // (100 x 10 + 300 x 30 + 100 x 50) / 500.
+        assert!((eval.mpjpe_mm - 30.0).abs() < 1e-12, "{}", eval.mpjpe_mm);
+        assert!((eval.e_g_mm - 60.0).abs() < 1e-12);
+        // (1 + 0.5 + 1 + 0) / 4 cases.
+        assert!((eval.completion - 0.625).abs() < 1e-12);
+        assert_eq!(eval.reassigned, 1);
+        assert_eq!(record["split"], "test-held");
+        assert_eq!(record["cases_run"], 3);
+        // The mean score is over the cases that ran.
+        assert!((record["s_exec_mean"].as_f64().unwrap() - 4.0 / 3.0).abs() < 1e-12);
+        assert_eq!(record["by_actor"]["case-2"], 0);
+        assert_eq!(record["by_actor"]["case-3"], 1);
     }
 }

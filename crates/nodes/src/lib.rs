@@ -9,7 +9,8 @@
 //!   pool;
 //! - [`coordinator`]: the schedule (tracker training, periodic frozen evaluation), the judge's
 //!   version, explicit job assignment, and supervision of the other processes (a dead actor is
-//!   cleaned up, restarted and its jobs reassigned);
+//!   cleaned up, restarted and its jobs reassigned), over two parts a test drives alone: a loop
+//!   round's steps (`round`) and the execution jobs in flight (`jobs`);
 //! - [`join`]: actors on another host joining the set through a spoke bridge;
 //! - [`scores`]: a round's execution results as a sealed file (the generator's rewards);
 //! - [`monitor`]: attaches to a running set, shows it, detaches without a trace;
@@ -22,9 +23,11 @@ pub mod bench;
 pub mod config;
 pub mod coordinator;
 pub mod generator_learner;
+mod jobs;
 pub mod join;
 pub mod learner;
 pub mod monitor;
+mod round;
 pub mod scores;
 pub mod supervisor;
 
