@@ -249,7 +249,8 @@ impl RoundState {
         (r, None)
     }
 
-    /// Moves the round on as far as what the set announced allows.
+    /// Moves the round on by one step where what the set announced allows it (called every
+    /// pass of the coordinator's loop).
     pub(crate) fn poll(
         &mut self,
         lp: &LoopSection,
