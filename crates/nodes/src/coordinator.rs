@@ -574,7 +574,7 @@ impl Coordinator {
                     announced.insert(c.kind, c);
                 }
             }
-            // Jobs to open now: what for, the tracker version that runs them, the round, the cases.
+            // The jobs this pass opens.
             let mut start: Option<Opening> = None;
             // The loop's schedule: one round after another, each through its steps.
             if let Some(lp) = &cotrain {
@@ -620,23 +620,17 @@ impl Coordinator {
                 start = Some(Opening::evaluation(version, round, &cases));
             }
             if let Some(opening) = start {
-                let phase = match opening.purpose {
-                    Purpose::Evaluation => Phase::Evaluation,
-                    Purpose::Candidates => Phase::Execution,
-                };
-                let judged = (opening.round, opening.version);
-                jobs.open(opening, &assignable(&live, &remote))?;
                 sequence += 1;
-                events
-                    .send_copy(Event {
-                        protocol: PROTOCOL_VERSION,
-                        kind: EventKind::Judge as u32,
-                        round: judged.0,
-                        phase: phase as u32,
-                        value: judged.1,
-                        sequence,
-                    })
-                    .map_err(|e| send_err(&e))?;
+                let judge = Event {
+                    protocol: PROTOCOL_VERSION,
+                    kind: EventKind::Judge as u32,
+                    round: opening.round,
+                    phase: opening.purpose.phase() as u32,
+                    value: opening.version,
+                    sequence,
+                };
+                jobs.open(opening, &assignable(&live, &remote))?;
+                events.send_copy(judge).map_err(|e| send_err(&e))?;
             }
             jobs.resend(JOB_RESEND)?;
             jobs.record(gentrack_transport::drain(&results)?);

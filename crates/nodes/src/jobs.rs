@@ -2,7 +2,7 @@
 //! round's candidates), each job assigned to one actor by name, published again while
 //! unfinished, and moved to another actor when its own dies.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use gentrack_proto::{CheckpointKind, ExecResult, JOB_FRAME, JobHeader, Label, PROTOCOL_VERSION};
@@ -40,7 +40,7 @@ pub(crate) struct PendingJobs {
     pub version: u64,
     pub round: u32,
     pub cases: BTreeMap<u64, JobCase>,
-    pub assigned: HashMap<u64, u32>,
+    pub assigned: BTreeMap<u64, u32>,
     pub results: BTreeMap<u64, ExecResult>,
     /// Jobs moved off a dead actor.
     pub reassigned: u32,
@@ -55,6 +55,29 @@ impl PendingJobs {
             .filter(|(job, _)| !self.results.contains_key(*job))
             .map(|(j, a)| (*j, *a))
     }
+}
+
+/// Sends job `job` of `pe` to `actor`.
+fn publish(sink: &impl JobSink, pe: &PendingJobs, job: u64, actor: u32) -> Result<(), NodeError> {
+    let JobCase {
+        id,
+        payload,
+        frames,
+        fps,
+    } = &pe.cases[&job];
+    debug_assert_eq!(payload.len(), frames * JOB_FRAME);
+    let header = JobHeader {
+        protocol: PROTOCOL_VERSION,
+        actor,
+        job,
+        tracker_version: pe.version,
+        tracker_kind: pe.kind as u32,
+        round: pe.round,
+        frames: *frames as u32,
+        fps: *fps,
+        case: Label::new("case id", id)?,
+    };
+    sink.send(header, payload)
 }
 
 /// The jobs of one coordinator: ids unique over its run.
@@ -89,7 +112,7 @@ impl<S: JobSink> Jobs<S> {
             version: opening.version,
             round: opening.round,
             cases: BTreeMap::new(),
-            assigned: HashMap::new(),
+            assigned: BTreeMap::new(),
             results: BTreeMap::new(),
             reassigned: 0,
             sent: Instant::now(),
@@ -99,51 +122,27 @@ impl<S: JobSink> Jobs<S> {
             pe.cases.insert(self.last_id, c);
             pe.assigned.insert(self.last_id, alive[k % alive.len()]);
         }
-        for job in pe.cases.keys() {
-            self.publish(&pe, *job, pe.assigned[job])?;
+        for (job, actor) in &pe.assigned {
+            publish(&self.sink, &pe, *job, *actor)?;
         }
         self.pending = Some(pe);
         Ok(())
-    }
-
-    fn publish(&self, pe: &PendingJobs, job: u64, actor: u32) -> Result<(), NodeError> {
-        let JobCase {
-            id,
-            payload,
-            frames,
-            fps,
-        } = &pe.cases[&job];
-        debug_assert_eq!(payload.len(), frames * JOB_FRAME);
-        let header = JobHeader {
-            protocol: PROTOCOL_VERSION,
-            actor,
-            job,
-            tracker_version: pe.version,
-            tracker_kind: pe.kind as u32,
-            round: pe.round,
-            frames: *frames as u32,
-            fps: *fps,
-            case: Label::new("case id", id)?,
-        };
-        self.sink.send(header, payload)
     }
 
     /// Publishes the unfinished jobs again once `after` passed since they last were: a job sent
     /// to an actor in the moment it restarted reaches no subscriber, and actors answer a job
     /// they already ran from their record.
     pub(crate) fn resend(&mut self, after: Duration) -> Result<(), NodeError> {
-        let Some(pe) = &self.pending else {
+        let Some(pe) = &mut self.pending else {
             return Ok(());
         };
         if pe.sent.elapsed() < after {
             return Ok(());
         }
-        for (job, actor) in pe.unfinished().collect::<Vec<_>>() {
-            self.publish(pe, job, actor)?;
+        for (job, actor) in pe.unfinished() {
+            publish(&self.sink, pe, job, actor)?;
         }
-        if let Some(pe) = &mut self.pending {
-            pe.sent = Instant::now();
-        }
+        pe.sent = Instant::now();
         Ok(())
     }
 
@@ -171,12 +170,11 @@ impl<S: JobSink> Jobs<S> {
         let Some(pe) = &mut self.pending else {
             return Ok(0);
         };
-        let mut orphans: Vec<u64> = pe
+        let orphans: Vec<u64> = pe
             .unfinished()
             .filter(|(_, a)| *a == from)
             .map(|(job, _)| job)
             .collect();
-        orphans.sort_unstable();
         let others: Vec<u32> = alive.iter().copied().filter(|a| *a != from).collect();
         let to = others
             .iter()
@@ -187,10 +185,7 @@ impl<S: JobSink> Jobs<S> {
         for job in &orphans {
             pe.assigned.insert(*job, to);
             pe.reassigned += 1;
-        }
-        let pe = self.pending.as_ref().expect("checked");
-        for job in &orphans {
-            self.publish(pe, *job, to)?;
+            publish(&self.sink, pe, *job, to)?;
         }
         Ok(orphans.len() as u32)
     }

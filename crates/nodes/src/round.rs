@@ -32,6 +32,16 @@ pub(crate) enum Purpose {
     Candidates,
 }
 
+impl Purpose {
+    /// The phase of a round the jobs run in.
+    pub(crate) fn phase(self) -> Phase {
+        match self {
+            Purpose::Evaluation => Phase::Evaluation,
+            Purpose::Candidates => Phase::Execution,
+        }
+    }
+}
+
 /// Jobs to open.
 #[derive(Debug, Clone)]
 pub(crate) struct Opening {
@@ -257,12 +267,17 @@ impl RoundState {
         now: &Announced<'_>,
         cases: &[JobCase],
     ) -> Result<Next, NodeError> {
+        // Every step waits while the round's jobs run: the steps that open jobs open one set at
+        // a time, and the others wait on files sealed after the jobs' results.
+        if !now.jobs_free {
+            return Ok(Next::Wait);
+        }
         let round = u64::from(self.round);
         match self.step {
             Step::Sampling => {
                 let Some(c) = now
                     .file(CheckpointKind::Candidates)
-                    .filter(|c| c.version == round && now.jobs_free)
+                    .filter(|c| c.version == round)
                 else {
                     return Ok(Next::Wait);
                 };
@@ -302,24 +317,23 @@ impl RoundState {
                     self.advance(tracker_target(lp, self.round));
                     Ok(Next::Wait)
                 } else {
-                    Ok(self.validate(now, cases))
+                    Ok(self.validate(cases))
                 }
             }
             Step::TrackerTraining { target } => {
-                let validating = lp.judge != Judge::Current;
-                if now.status.env_steps < target || (validating && !now.jobs_free) {
+                if now.status.env_steps < target {
                     return Ok(Next::Wait);
                 }
                 self.export = now.status.policy_version;
                 self.record["tracker_env_steps"] = json!(now.status.env_steps);
-                if validating {
-                    Ok(self.validate(now, cases))
-                } else {
+                if lp.judge == Judge::Current {
                     // The trainee just exported judges this round's candidates.
                     self.judge = self.export;
                     self.record["judge_tracker_version"] = json!(self.judge);
                     self.advance(Step::Sampling);
                     Ok(Next::Wait)
+                } else {
+                    Ok(self.validate(cases))
                 }
             }
             Step::GeneratorUpdate => Ok(
@@ -337,11 +351,8 @@ impl RoundState {
         }
     }
 
-    /// The frozen validation of the tracker this round exports, once no jobs are in flight.
-    fn validate(&mut self, now: &Announced<'_>, cases: &[JobCase]) -> Next {
-        if !now.jobs_free {
-            return Next::Wait;
-        }
+    /// The frozen validation of the tracker this round exports.
+    fn validate(&mut self, cases: &[JobCase]) -> Next {
         self.advance(Step::Validation);
         Next::Open(Opening::evaluation(self.export, self.round, cases))
     }
