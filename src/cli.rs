@@ -35,6 +35,9 @@ pub enum Command {
     /// Training.
     #[command(subcommand)]
     Train(TrainCommand),
+    /// Tracker checkpoints in and out of ONNX: a released policy imported, any tracker exported.
+    #[command(subcommand)]
+    Tracker(TrackerCommand),
     /// Text to motion with the generator: npz, LAFAN1-G1 CSV or MCAP; deterministic for a seed.
     Generate(GenerateArgs),
     /// The generator's text-motion corpus: hand-captioned registry windows and procedural motions.
@@ -342,9 +345,71 @@ pub struct TrainTrackerArgs {
     /// Hidden layer widths (default SPEC.md's 512,256,128).
     #[arg(long, value_delimiter = ',')]
     pub hidden: Option<Vec<usize>>,
-    /// Initial action standard deviation (default: SPEC.md's 1.0). Ignored on resume.
+    /// Initial action standard deviation (default: SPEC.md's 1.0). Ignored on resume and with
+    /// `--init`.
     #[arg(long)]
     pub init_std: Option<f64>,
+    /// Start a fresh run from this tracker checkpoint (either layout: an imported policy, a
+    /// run's final tracker) instead of fresh networks.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Train the critic alone first, the actor held bit-identical, until its value loss settles
+    /// (for an actor under a fresh critic, such as an imported policy).
+    #[arg(long)]
+    pub critic_warmup: bool,
+    /// End the run when the critic warm-up ends (a released policy with a fitted critic: the
+    /// released branch's T_0), whatever the budget.
+    #[arg(long)]
+    pub stop_after_warmup: bool,
+    /// PPO's initial learning rate (default SPEC.md's 1e-3; adapted to the KL target).
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TrackerCommand {
+    /// An ONNX tracking policy (default: holosoma-inference's released PPO policy from the
+    /// asset cache) as a project tracker checkpoint: its normaliser and layers, a fresh critic,
+    /// a small action std, provenance (package, version, wheel sha256, graph digest).
+    Import(TrackerImportArgs),
+    /// A project tracker (either layout) as an ONNX model a deployment stack loads; in the
+    /// holosoma layout, optionally with a clip's reference baked in as the released files carry
+    /// theirs.
+    Export(TrackerExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrackerImportArgs {
+    /// The ONNX file (default: holosoma-inference's `ppo_g1_29dof_dancing.onnx`).
+    pub onnx: Option<PathBuf>,
+    /// The checkpoint to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The imported policy's action standard deviation (post-training's exploration).
+    #[arg(long, default_value_t = gentrack_extpolicy::import::INIT_STD)]
+    pub init_std: f64,
+    /// Seed of the fresh critic.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TrackerExportArgs {
+    /// A tracker checkpoint (`train tracker`, `tracker import`, a run's final tracker).
+    pub ckpt: PathBuf,
+    /// The ONNX file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Bake this reference into the graph (holosoma layout): a library clip id, or
+    /// `holosoma-inference/dance` for the released policy's own clip.
+    #[arg(long)]
+    pub clip: Option<String>,
     #[command(flatten)]
     pub library: LibraryArg,
     #[arg(long)]
@@ -364,8 +429,9 @@ pub enum EvalCommand {
 
 #[derive(Debug, Args)]
 pub struct EvalTrackerArgs {
-    /// Who tracks: `pd` (PD holding the reference joints), `external` (holosoma's dance policy,
-    /// on its own clip only) or `untrained` (the SPEC networks as `train tracker --seed` starts
+    /// Who tracks: `pd` (PD holding the reference joints), `external` (holosoma's released PPO
+    /// policy, its command built from each reference), `external-fastsac` (holosoma's FastSAC
+    /// policy, likewise) or `untrained` (the SPEC networks as `train tracker --seed` starts
     /// them); ignored with `--ckpt`.
     #[arg(long, default_value = "pd")]
     pub controller: String,
@@ -418,6 +484,10 @@ pub struct Sim2SimArgs {
     /// Run only the first this many seconds of the clip (default: all of it).
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// An ONNX policy in holosoma's layout with its reference baked in (default: holosoma's
+    /// released dance policy): `gentrack tracker export --clip` writes such files.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     #[arg(long)]
     pub json: bool,
 }

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Every row of the paper's tables, from the same T_0 and G_0 with matched budgets, then one report
-# over all of them (runs/experiments-report/report.md). The GenTrack row runs first: final-g-replay
+# over all of them (runs/experiments-report/report.md). The released-* rows are the released
+# branch (T_0: holosoma's released policy, made by deploy/released.sh); the report gives each
+# branch its own tables. The GenTrack row runs first: final-g-replay
 # and strong-judge start from its final generator and tracker. SEEDS="0 1 2" runs every row with
 # each seed (seed 0: the config's own folder; seed N: runs/experiments/<row>-sN), and the report
 # shows their spread. A row whose final evaluation exists is not run again (RERUN=1 runs every
@@ -18,10 +20,13 @@ else
 fi
 all_rows="gentrack no-update tracker-only generator-only reference-only frozen-g0-replay final-g-replay
   no-exec-reward success-reward current-judge rw-sft dpo filtered-sft strong-judge
-  no-kl no-rehearsal no-anchors"
+  no-kl no-rehearsal no-anchors
+  released-gentrack released-no-update released-reference-only released-frozen-g0-replay"
 read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"
 for row in "${rows[@]}"; do
   [ -f "deploy/experiments/$row.toml" ] || { echo "run-all: ROWS names $row, but deploy/experiments/$row.toml does not exist" >&2; exit 2; }
+  # The released branch starts from holosoma's released policy, made here once.
+  case "$row" in released-*) GENTRACK="$gentrack" bash deploy/released.sh ;; esac
 done
 dirs=()
 for seed in ${SEEDS:-0}; do

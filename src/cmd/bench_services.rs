@@ -84,7 +84,7 @@ pub fn run(args: BenchServicesArgs) -> anyhow::Result<()> {
     )?;
     let set = cfg.set_name();
     let latency = bench::broadcast_latency_ms(&set, &dir.path().join("broadcast"), 20)?;
-    let layout = gentrack_nodes::actor::layout(&cfg);
+    let layout = gentrack_nodes::actor::layout(&cfg, gentrack_nodes::actor::actor_layout(&cfg)?);
     let transport = bench::transport_rate(&set, layout, args.seconds.min(3.0))?;
     let report = json!({
         "cores": cores,

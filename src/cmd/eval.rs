@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use gentrack_engines::{EngineKind, EngineSpec};
-use gentrack_eval::{Controller, ExternalDance, HoldReference, load_cases};
+use gentrack_eval::{Controller, External, HoldReference, load_cases};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_splits::{Split, SplitSet};
@@ -66,10 +66,20 @@ pub fn tracker_report(args: &EvalTrackerArgs) -> anyhow::Result<gentrack_eval::R
     let library = super::motions::open(&args.library)?;
     let model = Model::load_g1()?;
     let kin = Kinematics::new(&model);
+    // The dance split's reference is the released policy's baked clip: loaded when a split
+    // names it, whoever tracks.
     let mut policy = None;
-    if args.controller == "external" {
-        policy = Some(gentrack_extpolicy::ExternalPolicy::load_dance()?);
-    }
+    let external = match (args.ckpt.is_some(), args.controller.as_str()) {
+        (false, "external") => Some((
+            gentrack_extpolicy::ExternalPolicy::load_dance()?,
+            "holosoma PPO policy (external)",
+        )),
+        (false, "external-fastsac") => Some((
+            gentrack_extpolicy::ExternalPolicy::load_fastsac()?,
+            "holosoma FastSAC policy (external)",
+        )),
+        _ => None,
+    };
     let corpus = if splits.iter().any(|s| !s.corpus.is_empty()) {
         Some(
             super::loss_log::load_corpus(&args.corpus)
@@ -83,7 +93,7 @@ pub fn tracker_report(args: &EvalTrackerArgs) -> anyhow::Result<gentrack_eval::R
         "loading the splits' references (the library needs `gentrack motions import --registry`)",
     )?;
     let mut pd = HoldReference::default();
-    let mut external;
+    let mut runner;
     let mut tracker;
     let controller: &mut dyn Controller = match args.controller.as_str() {
         _ if args.ckpt.is_some() => {
@@ -101,17 +111,21 @@ pub fn tracker_report(args: &EvalTrackerArgs) -> anyhow::Result<gentrack_eval::R
             )?;
             tracker = gentrack_eval::Tracker::new(
                 policy,
+                gentrack_tracking::ActorLayout::Lookahead,
                 &format!("untrained (seed {})", args.seed),
                 &model,
             );
             &mut tracker
         }
-        "external" => {
-            external = ExternalDance::new(policy.as_ref().expect("loaded for external"));
-            &mut external
+        "external" | "external-fastsac" => {
+            let (p, label) = external.as_ref().expect("loaded above");
+            runner = External::new(p, label, &model);
+            &mut runner
         }
         other => {
-            anyhow::bail!("--controller: unknown controller `{other}` (pd, external or untrained)")
+            anyhow::bail!(
+                "--controller: unknown controller `{other}` (pd, external, external-fastsac or untrained)"
+            )
         }
     };
     let kind: EngineKind = args.engine.parse()?;

@@ -247,10 +247,10 @@ pub fn baselines(
         "G_0",
         || generator_row(g0, sources, protocol, &out.join("g0.eval")),
     )?;
-    // The external policy runs only the clip its graph carries (the dance split).
+    // The external policy on every split, its command built from each reference.
     let external = cached(
         &out.join("external.json"),
-        &json!({ "protocol": protocol }),
+        &json!({ "protocol": protocol, "command": "from each reference" }),
         "the external policy",
         || {
             tracker_row(

@@ -18,6 +18,7 @@ mod physics;
 mod report;
 mod robot;
 mod setup;
+mod tracker;
 mod train;
 mod train_tmr;
 
@@ -39,6 +40,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
         Command::Train(crate::cli::TrainCommand::Generator(args)) => generator::train(args),
+        Command::Tracker(crate::cli::TrackerCommand::Import(args)) => tracker::import_onnx(args),
+        Command::Tracker(crate::cli::TrackerCommand::Export(args)) => tracker::export_onnx(args),
         Command::Generate(args) => generator::generate(args),
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),

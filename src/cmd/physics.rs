@@ -65,7 +65,17 @@ fn bar(len: u64, label: &str, quiet: bool) -> ProgressBar {
 
 pub fn sim2sim(args: Sim2SimArgs) -> anyhow::Result<()> {
     let model = Model::load_g1()?;
-    let policy = ExternalPolicy::load_dance()?;
+    let (policy, name) = match &args.policy {
+        Some(path) => (
+            ExternalPolicy::load(path, gentrack_extpolicy::ActionScale::Effort)?,
+            path.display().to_string(),
+        ),
+        None => (ExternalPolicy::load_dance()?, DANCE_MEMBER.to_owned()),
+    };
+    anyhow::ensure!(
+        policy.has_reference(),
+        "--policy: {name} carries no reference of its own (export it with `gentrack tracker export --clip ID`)"
+    );
     let clip_frames = policy.reference.frames();
     let frames = match args.seconds {
         Some(s) => {
@@ -89,7 +99,7 @@ pub fn sim2sim(args: Sim2SimArgs) -> anyhow::Result<()> {
     }
     if args.json {
         super::print_json(&json!({
-            "policy": DANCE_MEMBER,
+            "policy": name,
             "clip_frames": clip_frames,
             "clip_s": policy.reference.duration_s(),
             "frames": frames,
@@ -103,7 +113,7 @@ pub fn sim2sim(args: Sim2SimArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "sim2sim: {DANCE_MEMBER}, frames 0..{frames} of {clip_frames} ({:.1} s of {:.1} s), \
+        "sim2sim: {name}, frames 0..{frames} of {clip_frames} ({:.1} s of {:.1} s), \
          no randomisation; metrics at 30 FPS, fall = pelvis height error > 0.25 m",
         (frames - 1) as f64 / POLICY_HZ,
         policy.reference.duration_s()

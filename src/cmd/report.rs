@@ -229,8 +229,68 @@ pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The tracker a run starts from (`tracker.init`): runs that share it form one branch of the
+/// tables (the paper's own-tracker and released-tracker branches), compared against their own
+/// T_0 and executor.
+fn branch_of(run: &Run) -> PathBuf {
+    run.config.tracker.init.clone().unwrap_or_default()
+}
+
+/// A branch's name: its starting tracker's file stem.
+fn branch_name(init: &Path) -> String {
+    init.file_stem()
+        .map_or_else(|| "fresh".to_owned(), |s| s.to_string_lossy().into_owned())
+}
+
+/// What a branch starts from, in words: the starting tracker, its actor layout, and for an
+/// imported policy where it came from.
+fn branch_line(init: &Path) -> String {
+    match gentrack_tracking::load_tracker(init) {
+        Ok((ck, layout)) => {
+            let p = &ck.provenance;
+            // A post-trained or warmed-up import keeps the import's provenance as its init's.
+            let inner: BTreeMap<String, String> = p
+                .get("init_provenance")
+                .and_then(|s| serde_json::from_str(s).ok())
+                .unwrap_or_default();
+            let source = if inner.contains_key("package") {
+                &inner
+            } else {
+                p
+            };
+            let field = |k: &str| source.get(k).map_or("", String::as_str);
+            let mut origin = String::new();
+            if source.contains_key("package") {
+                origin = format!(
+                    ", released: {} {} `{}` (wheel sha256 {}), imported",
+                    field("package"),
+                    field("package_version"),
+                    field("member"),
+                    &field("wheel_sha256")[..12.min(field("wheel_sha256").len())]
+                );
+            }
+            if let Some(n) = p.get("critic_warmup_iterations").filter(|n| *n != "0") {
+                origin += &format!("; critic warmed up for {n} iterations");
+            }
+            format!(
+                "Branch `{}`: every run starts from the tracker {} ({} actor layout{origin}).\n\n",
+                branch_name(init),
+                init.display(),
+                layout.name()
+            )
+        }
+        Err(e) => format!(
+            "Branch `{}`: the starting tracker {} cannot be read now ({e}).\n\n",
+            branch_name(init),
+            init.display()
+        ),
+    }
+}
+
 /// Writes the report of `dirs` into `out` (default `<first run>/report`); returns its JSON
-/// object and its Markdown.
+/// object and its Markdown. Runs that start from different trackers are reported branch by
+/// branch (each in `out/<branch>/`, with its own T_0, executor and baselines), and `out` gets
+/// the branches' reports one after the other.
 pub fn build(
     dirs: &[PathBuf],
     out: Option<PathBuf>,
@@ -242,6 +302,59 @@ pub fn build(
         .map(|d| load(d))
         .collect::<anyhow::Result<_>>()?;
     let out = out.unwrap_or_else(|| dirs[0].join("report"));
+    let mut branches: Vec<(PathBuf, Vec<Run>)> = Vec::new();
+    for run in runs {
+        let b = branch_of(&run);
+        match branches.iter_mut().find(|(init, _)| *init == b) {
+            Some((_, members)) => members.push(run),
+            None => branches.push((b, vec![run])),
+        }
+    }
+    if branches.len() == 1 {
+        let (_, runs) = branches.pop().expect("one branch");
+        return build_branch(runs, &out, evaluate);
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
+    let mut md = format!(
+        "# GenTrack loop report: {} branches\n\nThe runs start from {} different trackers; each \
+         branch is reported on its own, against its own T_0 and fixed executor.\n",
+        branches.len(),
+        branches.len()
+    );
+    let mut reports = Vec::new();
+    for (init, runs) in branches {
+        let name = branch_name(&init);
+        let (report, branch_md) = build_branch(runs, &out.join(&name), evaluate)?;
+        md += &format!("\n---\n\n(branch `{name}`: `{name}/report.md`)\n\n");
+        // One level down: the branch's title becomes a section of this report.
+        md += &branch_md
+            .lines()
+            .map(|l| {
+                if l.starts_with('#') {
+                    format!("#{l}")
+                } else {
+                    l.to_owned()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+            .replace("](rounds.png)", &format!("]({name}/rounds.png)"))
+            .replace("](qualitative.png)", &format!("]({name}/qualitative.png)"))
+            .replace("](gap.png)", &format!("]({name}/gap.png)"));
+        reports
+            .push(json!({ "branch": name, "init": init.display().to_string(), "report": report }));
+    }
+    let md_path = out.join("report.md");
+    gentrack_atomic::write_bytes(&md_path, md.as_bytes())?;
+    Ok((
+        json!({ "report_md": md_path.display().to_string(), "branches": reports }),
+        md,
+    ))
+}
+
+/// The report of one branch's runs (see [`build`]).
+fn build_branch(runs: Vec<Run>, out: &Path, evaluate: bool) -> anyhow::Result<(Value, String)> {
+    let out = out.to_owned();
     std::fs::create_dir_all(&out).with_context(|| format!("{}", out.display()))?;
     let finals = final_results(&runs, &out, evaluate)?;
     let mut rows = Vec::new();
@@ -264,6 +377,14 @@ pub fn build(
     }
     let variants: Vec<Value> = runs.iter().map(variant).collect();
     let mut md = markdown(&runs, &rows, &variants);
+    let init = branch_of(&runs[0]);
+    if !init.as_os_str().is_empty() {
+        md = md.replacen(
+            "\n\n## Runs",
+            &format!("\n\n{}## Runs", branch_line(&init)),
+            1,
+        );
+    }
     if evaluate {
         md = md.replacen("`gentrack report", "`gentrack report --evaluate", 1);
     }
@@ -352,11 +473,13 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
             .map_or(Value::Null, |v| v["result"].clone())
     };
     // Shared by every run folder beside the first (runs/experiments/*), so each experiment's
-    // report reuses them; a dot-name keeps `runs/experiments/*` globs to the runs.
+    // report reuses them; a dot-name keeps `runs/experiments/*` globs to the runs. One folder a
+    // branch: each has its own T_0.
     let base_dir = first
         .dir
         .parent()
-        .map_or_else(|| out.join(".baselines"), |p| p.join(".baselines"));
+        .map_or_else(|| out.join(".baselines"), |p| p.join(".baselines"))
+        .join(branch_name(&t0));
     let mut result = json!({ "runs": {}, "rounds": {} });
     if evaluate {
         let protocol = Protocol::new(&t0, lp.guidance)?;
@@ -680,7 +803,7 @@ fn tables(runs: &[Run], finals: &Value) -> String {
     };
     if !b["external"].is_null() {
         s += &tracker_line(
-            "external policy (holosoma dance; its own clip only)",
+            "external policy (holosoma's released PPO policy, frozen)",
             &b["external"],
         );
     }

@@ -7,7 +7,7 @@ use gentrack_engines::EngineKind;
 use gentrack_robot::Model;
 use gentrack_splits::SplitSet;
 use gentrack_tracking::TrackingEnv;
-use gentrack_tracking::train::{TrainSettings, Trainer, spec_net};
+use gentrack_tracking::train::{CriticWarmup, TrainSettings, Trainer, spec_net};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -93,12 +93,26 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         );
         net.init_std = std;
     }
+    let mut ppo = gentrack_ppo::PpoConfig::default();
+    if let Some(lr) = args.learning_rate {
+        anyhow::ensure!(
+            lr.is_finite() && lr > 0.0,
+            "--learning-rate: must be positive, got {lr}"
+        );
+        ppo.learning_rate = lr;
+    }
+    anyhow::ensure!(
+        !args.stop_after_warmup || args.critic_warmup,
+        "--stop-after-warmup: needs --critic-warmup"
+    );
     let settings = TrainSettings {
         budget_env_steps: args.budget,
         seed: args.seed,
         save_every: args.save_every,
         net,
-        ppo: gentrack_ppo::PpoConfig::default(),
+        ppo,
+        init: args.init.clone(),
+        critic_warmup: args.critic_warmup.then(CriticWarmup::default),
     };
     let command: Vec<String> = std::env::args().collect();
     let provenance = BTreeMap::from([
@@ -139,18 +153,25 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         )
     };
     bar.set_position(trainer.env_steps as u64);
-    while !trainer.done() {
+    let stopped = |t: &Trainer| args.stop_after_warmup && !t.warming_up();
+    while !trainer.done() && !stopped(&trainer) {
         let r = trainer.iterate()?;
         bar.set_message(format!(
-            "it {} return {} len {} kl {:.4}",
+            "it {}{} return {} len {} kl {:.4} value loss {:.4}",
             r["iteration"],
+            if r["critic_warmup"].as_bool() == Some(true) {
+                " (critic warm-up)"
+            } else {
+                ""
+            },
             r["mean_episode_return"]
                 .as_f64()
                 .map_or("-".into(), |v| format!("{v:.2}")),
             r["mean_episode_length"]
                 .as_f64()
                 .map_or("-".into(), |v| format!("{v:.0}")),
-            r["kl"].as_f64().unwrap_or(0.0)
+            r["kl"].as_f64().unwrap_or(0.0),
+            r["value_loss"].as_f64().unwrap_or(0.0)
         ));
         bar.set_position(trainer.env_steps as u64);
     }
@@ -165,6 +186,8 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         "resumed_at_iteration": resumed,
         "iterations": trainer.iterations,
         "env_steps": trainer.env_steps,
+        "critic_warmup_iterations": trainer.warmup_iterations,
+        "actor_layout": trainer.env.actor_layout(),
         "last": last,
     });
     if args.json {

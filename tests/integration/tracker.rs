@@ -185,3 +185,116 @@ fn the_shipped_t0_reproduces_its_committed_table() {
         );
     }
 }
+
+/// The released-tracker issue end to end: holosoma's policy runs on held-out references in the
+/// protocol (its command built from each reference), `tracker import` makes a checkpoint of it
+/// that the same protocol measures identically, `train tracker --critic-warmup
+/// --stop-after-warmup` fits a critic without moving the actor, and `tracker export --clip`
+/// writes a file that `sim2sim` dances as it dances holosoma's.
+#[test]
+fn the_released_policy_is_imported_evaluated_warmed_up_and_exported() {
+    let (dir, library) = registry_library();
+    let heldout = |who: &[&str]| {
+        let mut a = vec!["eval", "tracker", "--split", "registry-heldout", "--json"];
+        a.extend_from_slice(who);
+        json(&a, Some(&library))
+    };
+    let external = heldout(&["--controller", "external"]);
+    assert_eq!(external["cases"].as_array().unwrap().len(), 5, "{external}");
+    assert!(
+        external["all"]["sr_percent"].as_f64().unwrap() > 0.0,
+        "the released policy completes some held-out references: {external}"
+    );
+
+    let imported = dir.path().join("released.safetensors");
+    let imported_s = imported.to_str().unwrap();
+    let r = json(
+        &["tracker", "import", "--out", imported_s, "--json"],
+        Some(&library),
+    );
+    assert_eq!(r["actor_layout"], "holosoma", "{r}");
+    assert_eq!(r["wheel_sha256"].as_str().unwrap().len(), 64);
+    // The same policy through the project's networks: the same executions, case by case.
+    let ours = heldout(&["--ckpt", imported_s]);
+    for (a, b) in external["cases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(ours["cases"].as_array().unwrap())
+    {
+        assert_eq!(a["id"], b["id"]);
+        assert_eq!(a["metrics"]["fell"], b["metrics"]["fell"], "{a} / {b}");
+        let (ca, cb) = (
+            a["completion"].as_f64().unwrap(),
+            b["completion"].as_f64().unwrap(),
+        );
+        assert!(
+            (ca - cb).abs() < 0.05,
+            "completion {ca} vs {cb} on {}",
+            a["id"]
+        );
+    }
+
+    let t0 = dir.path().join("released-t0.safetensors");
+    let t0_s = t0.to_str().unwrap();
+    let warm = json(
+        &[
+            "train",
+            "tracker",
+            "--pool",
+            "base",
+            "--init",
+            imported_s,
+            "--critic-warmup",
+            "--stop-after-warmup",
+            "--budget",
+            "1000000",
+            "--robots",
+            "8",
+            "--out",
+            t0_s,
+            "--json",
+        ],
+        Some(&library),
+    );
+    assert_eq!(warm["actor_layout"], "holosoma", "{warm}");
+    let n = warm["critic_warmup_iterations"].as_u64().unwrap();
+    assert!(n >= 30 && warm["iterations"] == n, "{warm}");
+    // The warmed-up T_0 still acts as the released policy.
+    let warmed = heldout(&["--ckpt", t0_s]);
+    assert_eq!(warmed["all"], ours["all"], "the warm-up moved the actor");
+
+    let onnx = dir.path().join("released-dance.onnx");
+    let onnx_s = onnx.to_str().unwrap();
+    let e = json(
+        &[
+            "tracker",
+            "export",
+            t0_s,
+            "--out",
+            onnx_s,
+            "--clip",
+            "holosoma-inference/dance",
+            "--json",
+        ],
+        Some(&library),
+    );
+    assert_eq!(e["reference_frames"], 6574, "{e}");
+    let run = |policy: Option<&str>| {
+        let mut a = vec!["sim2sim", "--engine", "rapier", "--seconds", "5", "--json"];
+        if let Some(p) = policy {
+            a.extend_from_slice(&["--policy", p]);
+        }
+        json(&a, Some(&library))
+    };
+    let (exported, released) = (run(Some(onnx_s)), run(None));
+    let (a, b) = (&exported["engines"][0], &released["engines"][0]);
+    assert!(
+        a["fell_at_s"].is_null() && b["fell_at_s"].is_null(),
+        "{a} / {b}"
+    );
+    assert!(
+        (a["mpjpe_mm"].as_f64().unwrap() - b["mpjpe_mm"].as_f64().unwrap()).abs() < 5.0,
+        "{a} / {b}"
+    );
+}

@@ -3,10 +3,11 @@
 //! randomisation; reference and execution exported at 30 FPS and measured by `gentrack-metrics`,
 //! pooled frame-micro per split and over all splits.
 //!
-//! A [`Controller`] is whatever turns the robot's state into PD targets: the trained tracker, the
-//! external policy ([`ExternalDance`], only on its own clip), or the plain PD baseline
-//! ([`HoldReference`]) that holds the reference joint angles. Every controller is run by the same
-//! [`rollout`] and measured by the same code.
+//! A [`Controller`] is whatever turns the robot's state into PD targets: a tracker checkpoint of
+//! either actor layout ([`Tracker`]: trained here, or imported), an external ONNX policy run by
+//! tract on any reference ([`External`]: holosoma's, its command built from the case's
+//! reference), or the plain PD baseline ([`HoldReference`]) that holds the reference joint
+//! angles. Every controller is run by the same [`rollout`] and measured by the same code.
 //!
 //! Placement: the robot starts in the reference's frame-0 state (pose, finite-difference
 //! velocities) moved vertically so that its lowest collision point touches the floor, and the
@@ -18,12 +19,13 @@ pub mod cases;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use gentrack_extpolicy::{ExternalPolicy, Proprioception, action_to_targets, observation};
+use gentrack_extpolicy::ExternalPolicy;
 use gentrack_metrics::{CaseMetrics, Pooled, Summary, Trajectory, protocol};
 use gentrack_motion::Clip;
 use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{BodyState, Engine, RobotState};
+use gentrack_tracking::{ActorLayout, MotionCommand, holosoma_observation};
 use nalgebra::Vector3;
 
 pub use cases::{Case, load_cases};
@@ -98,33 +100,54 @@ impl Controller for HoldReference {
     }
 }
 
-/// holosoma's dance policy on its own baked clip (the paper's external-tracker rows).
-#[derive(Debug)]
-pub struct ExternalDance<'a> {
+/// An external ONNX policy in holosoma's layout (the paper's external-tracker rows) on any
+/// reference: each step's command is the case's reference frame (joint positions, their finite
+/// differences, the torso orientation by FK), as the policy's own graph would give it for its
+/// baked clip (SPEC.md section 11).
+pub struct External<'a> {
     policy: &'a ExternalPolicy,
+    label: String,
+    kin: Kinematics,
+    reference: Option<gentrack_tracking::Reference>,
     last: [f32; NUM_JOINTS],
+    obs: Vec<f32>,
 }
 
-impl<'a> ExternalDance<'a> {
-    /// Case id of the policy's clip in the `dance` split.
-    pub const CASE: &'static str = cases::DANCE_ID;
+impl std::fmt::Debug for External<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("External")
+            .field("label", &self.label)
+            .finish_non_exhaustive()
+    }
+}
 
-    pub fn new(policy: &'a ExternalPolicy) -> ExternalDance<'a> {
-        ExternalDance {
+impl<'a> External<'a> {
+    pub fn new(policy: &'a ExternalPolicy, label: &str, model: &Model) -> External<'a> {
+        External {
             policy,
+            label: label.to_owned(),
+            kin: Kinematics::new(model),
+            reference: None,
             last: [0.0; NUM_JOINTS],
+            obs: Vec::with_capacity(gentrack_extpolicy::OBS_DIM),
         }
     }
 }
 
-impl Controller for ExternalDance<'_> {
+impl Controller for External<'_> {
     fn name(&self) -> String {
-        "holosoma dance policy (external)".into()
+        self.label.clone()
     }
-    fn accepts(&self, case: &Case) -> bool {
-        case.id == Self::CASE
+    fn accepts(&self, _case: &Case) -> bool {
+        true
     }
-    fn begin(&mut self, _case: &Case, _reference: &Clip) -> Result<(), EvalError> {
+    fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError> {
+        self.reference = Some(gentrack_tracking::Reference::new(
+            &case.id,
+            reference,
+            reference.fps,
+            &self.kin,
+        ));
         self.last = [0.0; NUM_JOINTS];
         Ok(())
     }
@@ -134,19 +157,26 @@ impl Controller for ExternalDance<'_> {
         robot: &RobotState,
         bodies: &[BodyState; NUM_BODIES],
     ) -> Result<[f64; NUM_JOINTS], EvalError> {
-        let r = &self.policy.reference;
-        let t = t.min(r.frames() - 1);
-        let proprio = Proprioception {
-            q: robot.q,
-            qd: robot.qd,
-            base_ang_vel: robot.root_rot.inverse() * robot.root_ang_vel,
-            torso_rot: bodies[ANCHOR_BODY].pose.rotation,
+        let r = self.reference.as_ref().expect("begin runs first");
+        let f = t.min(r.frames() - 1);
+        let command = MotionCommand {
+            joint_pos: &r.clip.joints[f],
+            joint_vel: &r.qd[f],
+            anchor_rot: r.poses[f][ANCHOR_BODY].rotation,
         };
-        let action = self
-            .policy
-            .act(&observation(&proprio, &self.last, r, t), t)?;
+        self.obs.clear();
+        holosoma_observation(
+            robot,
+            &bodies[ANCHOR_BODY].pose.rotation,
+            &self.last,
+            &command,
+            &mut self.obs,
+        );
+        let obs: &[f32; gentrack_extpolicy::OBS_DIM] =
+            self.obs.as_slice().try_into().expect("the holosoma layout");
+        let action = self.policy.act(obs, f)?;
         self.last = action;
-        Ok(action_to_targets(&action))
+        Ok(self.policy.targets(&action))
     }
 }
 
@@ -154,6 +184,7 @@ impl Controller for ExternalDance<'_> {
 /// its means: no exploration noise in evaluation.
 pub struct Tracker {
     pub policy: gentrack_policy::ActorCritic,
+    pub layout: ActorLayout,
     pub label: String,
     kin: Kinematics,
     reference: Option<gentrack_tracking::Reference>,
@@ -171,9 +202,15 @@ impl std::fmt::Debug for Tracker {
 }
 
 impl Tracker {
-    pub fn new(policy: gentrack_policy::ActorCritic, label: &str, model: &Model) -> Tracker {
+    pub fn new(
+        policy: gentrack_policy::ActorCritic,
+        layout: ActorLayout,
+        label: &str,
+        model: &Model,
+    ) -> Tracker {
         Tracker {
             policy,
+            layout,
             label: label.to_owned(),
             kin: Kinematics::new(model),
             reference: None,
@@ -183,16 +220,14 @@ impl Tracker {
         }
     }
 
-    /// Loads a checkpoint, refusing one made for another observation or action layout.
+    /// Loads a checkpoint of either actor layout, refusing one made for another observation or
+    /// action layout.
     pub fn load(path: &Path, model: &Model) -> Result<Tracker, EvalError> {
-        let ck = gentrack_policy::Checkpoint::load(
-            path,
-            &gentrack_tracking::layout(),
-            &gentrack_policy::candle_device(),
-        )
-        .map_err(|e| EvalError::Controller(e.to_string()))?;
+        let (ck, layout) = gentrack_tracking::load_tracker(path)
+            .map_err(|e| EvalError::Controller(e.to_string()))?;
         Ok(Tracker::new(
             ck.policy,
+            layout,
             &format!("tracker {}", path.display()),
             model,
         ))
@@ -226,6 +261,7 @@ impl Controller for Tracker {
         self.actor.clear();
         self.critic.clear();
         gentrack_tracking::observe(
+            self.layout,
             reference,
             t,
             &self.last,
@@ -341,7 +377,7 @@ pub struct Report {
     pub cases: Vec<CaseResult>,
     pub splits: BTreeMap<String, Summary>,
     pub all: Summary,
-    /// Cases the controller cannot run (the external policy off its own clip).
+    /// Cases the controller cannot run.
     pub skipped: Vec<String>,
 }
 

@@ -11,7 +11,7 @@ use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::Engine;
 
 use crate::sim2sim::start_state;
-use crate::{ExternalPolicy, PolicyError, Proprioception, action_to_targets, observation};
+use crate::{ExternalPolicy, PolicyError, observation};
 
 /// One measurement: an engine with `robots` robots stepped `steps` control steps.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -61,14 +61,9 @@ pub fn measure(
             fallen[env] |=
                 ref_z - state.root_pos.z > gentrack_metrics::protocol::FALL_HEIGHT_ERROR_M;
             let bodies = engine.body_states(env);
-            let robot = Proprioception {
-                q: state.q,
-                qd: state.qd,
-                base_ang_vel: state.root_rot.inverse() * state.root_ang_vel,
-                torso_rot: bodies[ANCHOR_BODY].pose.rotation,
-            };
-            let action = policy.act(&observation(&robot, &last[env], r, t), t)?;
-            engine.set_targets(env, &action_to_targets(&action));
+            let torso = bodies[ANCHOR_BODY].pose.rotation;
+            let action = policy.act(&observation(&state, &torso, &last[env], r, t), t)?;
+            engine.set_targets(env, &policy.targets(&action));
             last[env] = action;
         }
         let stepped = Instant::now();

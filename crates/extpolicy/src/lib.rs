@@ -1,41 +1,61 @@
-//! An externally trained G1 tracking policy, run in pure Rust: holosoma-inference's
-//! `ppo_g1_29dof_dancing.onnx` (SPEC.md sections 10-11), through the tract ONNX runtime.
+//! Externally trained G1 tracking policies, run in pure Rust: holosoma-inference's
+//! whole-body-tracking ONNX models (SPEC.md sections 10-11) through the tract ONNX runtime, and
+//! the bridge between ONNX and the project's own tracker checkpoints ([`import`], [`export`]).
 //!
-//! The policy was trained in another simulator, so running it in ours is a sim-to-sim check of our
-//! physics. The ONNX graph carries its own reference (a 131 s dance at 50 Hz: joint positions and
-//! velocities, the torso pose) indexed by an input `time_step`, its PD gains and its training
-//! configuration in the metadata.
+//! The policies were trained in another simulator, so running them in ours is a sim-to-sim check
+//! of our physics; their observation is a generic tracking command, so they also track any
+//! reference (the evaluation's `external` controllers). The ONNX graph carries its own reference
+//! (a 131 s dance at 50 Hz: joint positions and velocities, the torso pose) indexed by an input
+//! `time_step`, its PD gains and its training configuration in the metadata.
 //!
-//! Observation, 154 numbers, terms in alphabetical order, scale 1, no history:
-//! ```text
-//! actions (29)          last raw action, clipped to +-100
-//! base_ang_vel (3)      pelvis angular velocity in the pelvis frame
-//! dof_pos (29)          q - q_default
-//! dof_vel (29)          qd
-//! motion_command (58)   reference joint positions, then reference joint velocities, at frame t
-//! motion_ref_ori_b (6)  first two columns of R(q_torso^-1 q_ref_torso), row-major [R00,R01,R10,R11,R20,R21]
-//! ```
-//! Actions map to PD targets by `q* = q_default + scale a` with `scale = 0.25 effort / kp`.
+//! The observation is the tracking MDP's holosoma layout (154 numbers, see
+//! `gentrack_tracking::layout`). Actions map to PD targets by `q* = q_default + scale a`: the PPO
+//! policy with `scale = 0.25 effort / kp` (as the project's trackers), the FastSAC policy with
+//! scale 1 (its outputs are radian offsets already).
 
 use std::path::{Path, PathBuf};
 
 use gentrack_robot::constants::{JOINTS, NUM_JOINTS, default_pose};
+use gentrack_sim::RobotState;
+use gentrack_tracking::{MotionCommand, holosoma_observation};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use tract_onnx::prelude::*;
 
 pub mod bench;
+pub mod export;
+pub mod import;
+mod onnx;
 pub mod sim2sim;
 
-/// Registry package and member of the policy.
+/// Registry package and members of the policies.
 pub const PACKAGE: &str = "holosoma-inference";
 pub const DANCE_MEMBER: &str = "holosoma_inference/models/wbt/ppo_g1_29dof_dancing.onnx";
+pub const FASTSAC_DANCE_MEMBER: &str =
+    "holosoma_inference/models/wbt/fastsac_g1_29dof_dancing.onnx";
 
-/// Observation length.
-pub const OBS_DIM: usize = 154;
+/// Observation length (the tracking MDP's holosoma layout).
+pub const OBS_DIM: usize = gentrack_tracking::layout::HOLOSOMA_OBS;
 /// Rate of the policy and of its baked-in reference (Hz).
 pub const POLICY_HZ: f64 = 50.0;
-/// The observation clips the previous action to this magnitude.
-const ACTION_OBS_CLIP: f32 = 100.0;
+
+/// How a policy's raw actions become PD targets: `q* = q_default + scale a`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionScale {
+    /// `scale = 0.25 effort / kp` (SPEC.md section 2): holosoma's PPO policy, and ours.
+    Effort,
+    /// `scale = 1`: holosoma's FastSAC policy, whose outputs are radian offsets already.
+    Unit,
+}
+
+impl ActionScale {
+    pub fn scale(self, joint: usize) -> f64 {
+        match self {
+            ActionScale::Effort => JOINTS[joint].motor.action_scale(),
+            ActionScale::Unit => 1.0,
+        }
+    }
+}
 
 /// Why the policy could not be loaded or run. Names the file and the reason.
 #[derive(Debug, thiserror::Error)]
@@ -54,6 +74,24 @@ pub enum PolicyError {
     Asset(#[from] gentrack_assets::AssetError),
     #[error("measuring the rollout: {0}")]
     Metrics(#[from] gentrack_metrics::MetricsError),
+    /// An ONNX graph that is not the kind the importer reads, naming the node (or metadata key)
+    /// and what was expected there.
+    #[error("{path}: {at}: {reason}")]
+    Graph {
+        path: PathBuf,
+        at: String,
+        reason: String,
+    },
+    #[error("{path}: {reason}")]
+    Write { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Policy(Box<gentrack_policy::PolicyError>),
+}
+
+impl From<gentrack_policy::PolicyError> for PolicyError {
+    fn from(e: gentrack_policy::PolicyError) -> Self {
+        PolicyError::Policy(Box::new(e))
+    }
 }
 
 /// The reference baked into the policy, at 50 Hz.
@@ -74,6 +112,16 @@ impl BakedReference {
     pub fn duration_s(&self) -> f64 {
         self.frames().saturating_sub(1) as f64 / POLICY_HZ
     }
+
+    /// The command of frame `t` (the last frame past the end, as the graph clamps it).
+    pub fn command(&self, t: usize) -> MotionCommand<'_> {
+        let t = t.min(self.frames() - 1);
+        MotionCommand {
+            joint_pos: &self.joint_pos[t],
+            joint_vel: &self.joint_vel[t],
+            anchor_rot: self.torso_rot[t],
+        }
+    }
 }
 
 /// The loaded policy.
@@ -84,6 +132,7 @@ pub struct ExternalPolicy {
     pub kp: [f64; NUM_JOINTS],
     pub kd: [f64; NUM_JOINTS],
     pub reference: BakedReference,
+    pub action_scale: ActionScale,
 }
 
 impl std::fmt::Debug for ExternalPolicy {
@@ -129,14 +178,24 @@ fn metadata_array(
 }
 
 impl ExternalPolicy {
-    /// The holosoma dance policy from the asset cache.
+    /// The holosoma PPO dance policy from the asset cache.
     pub fn load_dance() -> Result<ExternalPolicy, PolicyError> {
         let cache = gentrack_assets::AssetCache::locate()?;
-        ExternalPolicy::load(&cache.file(PACKAGE, DANCE_MEMBER)?)
+        ExternalPolicy::load(&cache.file(PACKAGE, DANCE_MEMBER)?, ActionScale::Effort)
     }
 
-    /// Loads a holosoma whole-body-tracking ONNX policy and reads out its baked reference.
-    pub fn load(path: &Path) -> Result<ExternalPolicy, PolicyError> {
+    /// The holosoma FastSAC dance policy from the asset cache.
+    pub fn load_fastsac() -> Result<ExternalPolicy, PolicyError> {
+        let cache = gentrack_assets::AssetCache::locate()?;
+        ExternalPolicy::load(
+            &cache.file(PACKAGE, FASTSAC_DANCE_MEMBER)?,
+            ActionScale::Unit,
+        )
+    }
+
+    /// Loads a holosoma whole-body-tracking ONNX policy (or one `gentrack tracker export` wrote
+    /// in its layout) and reads out its baked reference, if it has one.
+    pub fn load(path: &Path, action_scale: ActionScale) -> Result<ExternalPolicy, PolicyError> {
         let load = |e: anyhow_like::Error| PolicyError::Load {
             path: path.to_owned(),
             reason: e.to_string(),
@@ -158,9 +217,17 @@ impl ExternalPolicy {
         }
         let kp = metadata_array(&model, path, "kp")?;
         let kd = metadata_array(&model, path, "kd")?;
+        // An exported tracker of the own layout has no `time_step`; holosoma's have both inputs.
+        let with_time = model.inputs.len() >= 2;
         let plan = model
             .with_input_fact(0, f32::fact([1, OBS_DIM]).into())
-            .and_then(|m| m.with_input_fact(1, f32::fact([1, 1]).into()))
+            .and_then(|m| {
+                if with_time {
+                    m.with_input_fact(1, f32::fact([1, 1]).into())
+                } else {
+                    Ok(m)
+                }
+            })
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
             .map_err(load)?;
@@ -175,9 +242,23 @@ impl ExternalPolicy {
                 torso_pos: vec![],
                 torso_rot: vec![],
             },
+            action_scale,
         };
-        policy.reference = policy.read_reference()?;
+        if policy.plan.model().outputs.len() >= 5 {
+            policy.reference = policy.read_reference()?;
+        }
         Ok(policy)
+    }
+
+    /// Whether the graph carries a reference of its own (`sim2sim` needs one).
+    pub fn has_reference(&self) -> bool {
+        self.reference.frames() > 0
+    }
+
+    /// PD targets for a raw action: `q_default + scale a`.
+    pub fn targets(&self, action: &[f32; NUM_JOINTS]) -> [f64; NUM_JOINTS] {
+        let default = default_pose();
+        std::array::from_fn(|j| default[j] + self.action_scale.scale(j) * action[j] as f64)
     }
 
     pub fn path(&self) -> &Path {
@@ -190,8 +271,15 @@ impl ExternalPolicy {
             reason: e.to_string(),
         };
         let obs = Tensor::from_shape(&[1, OBS_DIM], obs).map_err(run)?;
-        let ts = Tensor::from_shape(&[1, 1], &[time_step as f32]).map_err(run)?;
-        self.plan.run(tvec![obs.into(), ts.into()]).map_err(run)
+        let mut inputs: TVec<TValue> = tvec![obs.into()];
+        if self.plan.model().inputs.len() >= 2 {
+            inputs.push(
+                Tensor::from_shape(&[1, 1], &[time_step as f32])
+                    .map_err(run)?
+                    .into(),
+            );
+        }
+        self.plan.run(inputs).map_err(run)
     }
 
     fn output(&self, outputs: &TVec<TValue>, i: usize) -> Result<Vec<f64>, PolicyError> {
@@ -261,53 +349,24 @@ impl ExternalPolicy {
     }
 }
 
-/// What the policy observes of the robot at one control step.
-#[derive(Debug, Clone)]
-pub struct Proprioception {
-    pub q: [f64; NUM_JOINTS],
-    pub qd: [f64; NUM_JOINTS],
-    /// Pelvis angular velocity in the pelvis frame.
-    pub base_ang_vel: Vector3<f64>,
-    /// World orientation of `torso_link`.
-    pub torso_rot: UnitQuaternion<f64>,
-}
-
-/// Builds the 154-number observation (see the crate docs for the layout).
+/// Builds the 154-number observation at reference frame `t` of the baked reference, for a robot
+/// whose `torso_link` has world orientation `torso_rot`.
 pub fn observation(
-    robot: &Proprioception,
+    robot: &RobotState,
+    torso_rot: &UnitQuaternion<f64>,
     last_action: &[f32; NUM_JOINTS],
     reference: &BakedReference,
     t: usize,
 ) -> [f32; OBS_DIM] {
-    let t = t.min(reference.frames() - 1);
-    let default = default_pose();
-    let mut obs = [0.0f32; OBS_DIM];
-    let mut k = 0;
-    let mut push = |v: f64| {
-        obs[k] = v as f32;
-        k += 1;
-    };
-    for a in last_action {
-        push(a.clamp(-ACTION_OBS_CLIP, ACTION_OBS_CLIP) as f64);
-    }
-    robot.base_ang_vel.iter().for_each(|&v| push(v));
-    (0..NUM_JOINTS).for_each(|j| push(robot.q[j] - default[j]));
-    robot.qd.iter().for_each(|&v| push(v));
-    reference.joint_pos[t].iter().for_each(|&v| push(v));
-    reference.joint_vel[t].iter().for_each(|&v| push(v));
-    let rel = (robot.torso_rot.inverse() * reference.torso_rot[t]).to_rotation_matrix();
-    let m = rel.matrix();
-    for (r, c) in [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)] {
-        push(m[(r, c)]);
-    }
-    debug_assert_eq!(k, OBS_DIM);
-    obs
-}
-
-/// PD targets for a raw action: `q_default + 0.25 effort / kp * a`.
-pub fn action_to_targets(action: &[f32; NUM_JOINTS]) -> [f64; NUM_JOINTS] {
-    let default = default_pose();
-    std::array::from_fn(|j| default[j] + JOINTS[j].motor.action_scale() * action[j] as f64)
+    let mut obs = Vec::with_capacity(OBS_DIM);
+    holosoma_observation(
+        robot,
+        torso_rot,
+        last_action,
+        &reference.command(t),
+        &mut obs,
+    );
+    obs.try_into().expect("the holosoma layout's length")
 }
 
 /// tract's error type, named once.
@@ -359,15 +418,17 @@ mod tests {
             torso_pos: vec![Vector3::zeros()],
             torso_rot: vec![UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3)],
         };
-        let robot = Proprioception {
+        let robot = RobotState {
+            root_pos: Vector3::zeros(),
+            root_rot: UnitQuaternion::identity(),
+            root_lin_vel: Vector3::zeros(),
+            root_ang_vel: Vector3::new(0.1, 0.2, 0.3),
             q: default_pose(),
             qd: [1.5; NUM_JOINTS],
-            base_ang_vel: Vector3::new(0.1, 0.2, 0.3),
-            torso_rot: UnitQuaternion::identity(),
         };
         let mut last = [0.0f32; NUM_JOINTS];
         last[0] = 500.0;
-        let obs = observation(&robot, &last, &reference, 0);
+        let obs = observation(&robot, &UnitQuaternion::identity(), &last, &reference, 0);
         assert_eq!(obs[0], 100.0, "last action clipped");
         assert_eq!(&obs[29..32], &[0.1, 0.2, 0.3]);
         assert!(

@@ -14,10 +14,7 @@ use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{Engine, RobotState};
 use nalgebra::{Isometry3, Translation3, Vector3};
 
-use crate::{
-    BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, Proprioception, action_to_targets,
-    observation,
-};
+use crate::{BakedReference, ExternalPolicy, POLICY_HZ, PolicyError, observation};
 
 /// What one sim-to-sim run measured.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -106,15 +103,10 @@ pub fn run(
         herr_max = herr_max.max(herr);
         drift = (state.root_pos.xy() - ref_root.translation.vector.xy()).norm();
 
-        let robot = Proprioception {
-            q: state.q,
-            qd: state.qd,
-            base_ang_vel: state.root_rot.inverse() * state.root_ang_vel,
-            torso_rot: bodies[ANCHOR_BODY].pose.rotation,
-        };
-        let obs = observation(&robot, &last_action, r, t);
+        let torso = bodies[ANCHOR_BODY].pose.rotation;
+        let obs = observation(&state, &torso, &last_action, r, t);
         let action = policy.act(&obs, t)?;
-        engine.set_targets(0, &action_to_targets(&action));
+        engine.set_targets(0, &policy.targets(&action));
         engine.step();
         last_action = action;
         progress(t + 1);

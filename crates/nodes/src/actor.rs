@@ -18,7 +18,7 @@ use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, Tracker};
 use gentrack_execscore::ExecScore;
 use gentrack_motion::Clip;
-use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
+use gentrack_policy::ActorCritic;
 use gentrack_ppo::{Ppo, PpoConfig};
 use gentrack_proto::{
     CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION,
@@ -26,7 +26,7 @@ use gentrack_proto::{
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
-use gentrack_tracking::{Pool, Reference, TrackingEnv};
+use gentrack_tracking::{ActorLayout, Pool, Reference, TrackingEnv};
 use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
@@ -107,12 +107,22 @@ pub fn pool_env(
     Ok((env, spec.describe()))
 }
 
-/// The layout of the transition batches an actor of `config` sends.
-pub fn layout(config: &SetConfig) -> gentrack_proto::TransitionLayout {
+/// The actor layout of the set's tracker: its starting checkpoint's (`tracker.init`), else the
+/// own layout of fresh networks.
+pub fn actor_layout(config: &SetConfig) -> Result<ActorLayout, NodeError> {
+    match &config.tracker.init {
+        Some(init) => Ok(gentrack_tracking::load_tracker(init)?.1),
+        None => Ok(ActorLayout::Lookahead),
+    }
+}
+
+/// The layout of the transition batches an actor of `config` sends, for a tracker that observes
+/// in `actor_layout`.
+pub fn layout(config: &SetConfig, actor_layout: ActorLayout) -> gentrack_proto::TransitionLayout {
     gentrack_proto::TransitionLayout {
         robots: config.actors.robots,
         steps: PpoConfig::default().steps_per_env,
-        actor_obs: gentrack_tracking::ACTOR_OBS,
+        actor_obs: actor_layout.actor_obs(),
         critic_obs: gentrack_tracking::CRITIC_OBS,
         actions: gentrack_robot::constants::NUM_JOINTS,
     }
@@ -139,15 +149,14 @@ pub fn clip_payload(clip: &Clip) -> Vec<f32> {
     gentrack_genpool::rows(clip)
 }
 
-/// Loads a tracker checkpoint after checking the bytes against their announcement.
-pub fn load_verified(announcement: &gentrack_proto::Checkpoint) -> Result<ActorCritic, NodeError> {
+/// Loads a tracker checkpoint (either actor layout) after checking the bytes against their
+/// announcement.
+pub fn load_verified(
+    announcement: &gentrack_proto::Checkpoint,
+) -> Result<(ActorCritic, ActorLayout), NodeError> {
     checkpoint::verified_bytes(announcement)?;
-    let ck = PolicyCheckpoint::load(
-        Path::new(announcement.path.as_str()),
-        &gentrack_tracking::layout(),
-        &gentrack_policy::candle_device(),
-    )?;
-    Ok(ck.policy)
+    let (ck, layout) = gentrack_tracking::load_tracker(Path::new(announcement.path.as_str()))?;
+    Ok((ck.policy, layout))
 }
 
 /// Whether loading failed only because the file is gone (pruned after a newer version).
@@ -225,7 +234,8 @@ impl Actor {
     }
 
     fn load_policy(&mut self, announcement: &gentrack_proto::Checkpoint) -> Result<(), NodeError> {
-        let policy = load_verified(announcement)?;
+        let (policy, actor_layout) = load_verified(announcement)?;
+        self.env.set_actor_layout(actor_layout);
         let seed =
             self.config.tracker.seed ^ 0xAC70 ^ (u64::from(self.id) << 20) ^ announcement.version;
         match &mut self.ppo {
@@ -286,10 +296,15 @@ impl Actor {
             if !self.frozen.contains_key(&key) {
                 // A frozen judge is a sealed file of the run: its sidecar digest vouches for it.
                 let sealed = self.store.sealed(kind, v)?;
-                let policy = load_verified(&sealed)?;
+                let (policy, actor_layout) = load_verified(&sealed)?;
                 self.frozen.insert(
                     key,
-                    Tracker::new(policy, &format!("{} v{v}", kind.name()), &self.model),
+                    Tracker::new(
+                        policy,
+                        actor_layout,
+                        &format!("{} v{v}", kind.name()),
+                        &self.model,
+                    ),
                 );
             }
             let tracker = self.frozen.get_mut(&key).expect("inserted above");
@@ -337,7 +352,7 @@ impl Actor {
     /// Runs until `stop` is set or the coordinator announces shutdown.
     pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<ActorSummary, NodeError> {
         let ports = &self.ports;
-        let layout = layout(&self.config);
+        let layout = layout(&self.config, actor_layout(&self.config)?);
         let transitions = ports.transition_publisher(layout.len())?;
         let checkpoints = ports.checkpoint_subscriber()?;
         let events = ports.event_subscriber()?;

@@ -133,7 +133,7 @@ pub fn broadcast_latency_ms(
     let path = store.path(CheckpointKind::Tracker, 1);
     gentrack_policy::save_policy(
         &policy,
-        &gentrack_tracking::layout(),
+        &gentrack_tracking::ActorLayout::Lookahead.layout(),
         &Default::default(),
         &path,
     )?;

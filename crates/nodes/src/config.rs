@@ -18,8 +18,9 @@
 //! batch_env_steps = 3072      # transitions per PPO update
 //! max_policy_lag = 1          # batches from an older policy are dropped, and counted
 //! seed = 0
-//! init = "assets/tracker/t0.safetensors"   # optional: start from a checkpoint
+//! init = "assets/tracker/t0.safetensors"   # optional: start from a checkpoint (either layout)
 //! init_std = 0.3
+//! learning_rate = 1e-3        # PPO's initial learning rate
 //! on_learner_exit = "resume"  # or "stop": what the coordinator does when the learner dies
 //!
 //! [evaluation]
@@ -117,6 +118,11 @@ pub struct TrackerSection {
     pub init: Option<PathBuf>,
     #[serde(default = "default_init_std")]
     pub init_std: f64,
+    /// PPO's initial learning rate (adapted to the KL target from there; SPEC.md section 4:
+    /// 1e-3). A trained tracker post-trains from a smaller one, whose first steps keep its KL
+    /// near the target instead of undoing it.
+    #[serde(default = "default_tracker_lr")]
+    pub learning_rate: f64,
     #[serde(default = "default_on_exit")]
     pub on_learner_exit: OnLearnerExit,
 }
@@ -132,6 +138,9 @@ fn default_lag() -> u64 {
 }
 fn default_init_std() -> f64 {
     0.3
+}
+fn default_tracker_lr() -> f64 {
+    gentrack_ppo::PpoConfig::default().learning_rate
 }
 fn default_on_exit() -> OnLearnerExit {
     OnLearnerExit::Resume
@@ -541,10 +550,15 @@ impl SetConfig {
         if !(t.init_std.is_finite() && t.init_std > 0.0) {
             return Err(self.key("tracker.init_std", "must be a positive number"));
         }
-        if let Some(init) = &t.init
-            && !init.is_file()
-        {
-            return Err(self.key("tracker.init", format!("{} does not exist", init.display())));
+        if !(t.learning_rate.is_finite() && t.learning_rate > 0.0) {
+            return Err(self.key("tracker.learning_rate", "must be a positive number"));
+        }
+        if let Some(init) = &t.init {
+            if !init.is_file() {
+                return Err(self.key("tracker.init", format!("{} does not exist", init.display())));
+            }
+            gentrack_tracking::load_tracker(init)
+                .map_err(|e| self.key("tracker.init", e.to_string()))?;
         }
         let splits = gentrack_splits::SplitSet::committed()
             .map_err(|e| self.key("tracker.pool", e.to_string()))?;

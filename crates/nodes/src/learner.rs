@@ -15,11 +15,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use gentrack_policy::{ActorCritic, Checkpoint as PolicyCheckpoint};
+use gentrack_policy::ActorCritic;
 use gentrack_ppo::{Ppo, PpoConfig, Segment};
 use gentrack_proto::{
     CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
 };
+use gentrack_tracking::ActorLayout;
 use gentrack_transport::{CheckpointStore, Ports, segment};
 use serde_json::{Value, json};
 
@@ -34,6 +35,8 @@ pub struct TrackerLearner {
     ports: Ports,
     store: CheckpointStore,
     pub ppo: Ppo,
+    /// What the tracker's actor observes (its starting checkpoint's layout).
+    pub actor_layout: ActorLayout,
     pub status: LearnerStatus,
     announcement: gentrack_proto::Checkpoint,
     last_sequence: [u64; MAX_ACTORS],
@@ -76,7 +79,6 @@ impl TrackerLearner {
             }
         }
         let device = gentrack_policy::candle_device();
-        let layout = gentrack_tracking::layout();
         let mut status = LearnerStatus {
             instance: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -86,9 +88,9 @@ impl TrackerLearner {
         };
         let resumed = store.latest(CheckpointKind::Tracker)?;
         let mut history = Vec::new();
-        let policy = match &resumed {
+        let (policy, actor_layout) = match &resumed {
             Some(latest) => {
-                let policy = crate::actor::load_verified(latest)?;
+                let loaded = crate::actor::load_verified(latest)?;
                 status.policy_version = latest.version;
                 if let Ok(text) = std::fs::read_to_string(metrics_path(config)) {
                     history = text
@@ -105,19 +107,29 @@ impl TrackerLearner {
                     status.iteration = last["iteration"].as_u64().unwrap_or(0);
                     status.env_steps = last["total_env_steps"].as_u64().unwrap_or(0);
                 }
-                policy
+                loaded
             }
             None => match &config.tracker.init {
-                Some(init) => PolicyCheckpoint::load(init, &layout, &device)?.policy,
+                Some(init) => {
+                    let (ck, actor_layout) = gentrack_tracking::load_tracker(init)?;
+                    (ck.policy, actor_layout)
+                }
                 None => {
                     let mut net = gentrack_tracking::train::spec_net();
                     net.init_std = config.tracker.init_std;
-                    ActorCritic::new(net, &device, config.tracker.seed)?
+                    (
+                        ActorCritic::new(net, &device, config.tracker.seed)?,
+                        ActorLayout::Lookahead,
+                    )
                 }
             },
         };
         let seed = config.tracker.seed.wrapping_add(status.iteration * 0x9E37);
-        let mut ppo = Ppo::new(policy, PpoConfig::default(), seed)?;
+        let ppo_config = PpoConfig {
+            learning_rate: config.tracker.learning_rate,
+            ..PpoConfig::default()
+        };
+        let mut ppo = Ppo::new(policy, ppo_config, seed)?;
         if resumed.is_some() {
             let tag = status.policy_version.to_string();
             let optim = gentrack_optim::state_path(
@@ -135,6 +147,7 @@ impl TrackerLearner {
             ports,
             store,
             ppo,
+            actor_layout,
             status,
             announcement: Default::default(),
             last_sequence: [0; MAX_ACTORS],
@@ -167,7 +180,7 @@ impl TrackerLearner {
         );
         gentrack_policy::save_policy(
             &self.ppo.policy,
-            &gentrack_tracking::layout(),
+            &self.actor_layout.layout(),
             &provenance,
             &path,
         )?;

@@ -230,7 +230,7 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
-    assert!(files.len() >= 17, "{files:?}");
+    assert!(files.len() >= 21, "{files:?}");
     for f in &files {
         let c = SetConfig::read_recorded(f).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(budgets(&c), budgets(&base), "{}", f.display());
@@ -245,7 +245,9 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
             f.display()
         );
         let l = c.cotrain.as_ref().unwrap();
+        // The branch (the tracker a row starts from) is part of the variant.
         let variant = serde_json::to_string(&(
+            (&c.tracker.init, c.tracker.learning_rate.to_bits()),
             (l.updates, l.reward, l.judge, &l.judge_tracker),
             (
                 l.objective,

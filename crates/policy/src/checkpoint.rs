@@ -86,9 +86,39 @@ pub fn save_policy(
     }
 }
 
+/// The first difference between a checkpoint's layout and what a loader expects, if any.
+fn layout_difference(layout: &Layout, expected: &Layout) -> Option<String> {
+    for (k, want) in expected {
+        match layout.get(k) {
+            None => return Some(format!("layout `{k}` missing (made for another layout)")),
+            Some(got) if got != want => {
+                return Some(format!(
+                    "layout `{k}` is `{got}`, this build expects `{want}`: a checkpoint for another layout"
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    layout
+        .keys()
+        .find(|k| !expected.contains_key(*k))
+        .map(|k| format!("layout `{k}` unknown to this build: a checkpoint for another layout"))
+}
+
 impl Checkpoint {
     /// Reads a checkpoint and checks that it was made for `expected` (every key equal).
     pub fn load(path: &Path, expected: &Layout, device: &Device) -> Result<Checkpoint> {
+        Ok(Self::load_any(path, std::slice::from_ref(expected), device)?.0)
+    }
+
+    /// Reads a checkpoint made for one of `candidates` (every key equal to that candidate's) and
+    /// says which. A file for none of them is refused with its first difference from the
+    /// candidate that shares the most entries.
+    pub fn load_any(
+        path: &Path,
+        candidates: &[Layout],
+        device: &Device,
+    ) -> Result<(Checkpoint, usize)> {
         let shown = path.display().to_string();
         let bad = |reason: String| PolicyError::Checkpoint {
             path: shown.clone(),
@@ -119,26 +149,23 @@ impl Checkpoint {
             .map_err(|e| bad(format!("metadata `layout`: {e}")))?;
         let provenance = serde_json::from_str(&field("provenance")?)
             .map_err(|e| bad(format!("metadata `provenance`: {e}")))?;
-        for (k, want) in expected {
-            match layout.get(k) {
-                None => {
-                    return Err(bad(format!(
-                        "layout `{k}` missing (made for another layout)"
-                    )));
-                }
-                Some(got) if got != want => {
-                    return Err(bad(format!(
-                        "layout `{k}` is `{got}`, this build expects `{want}`: a checkpoint for another layout"
-                    )));
-                }
-                Some(_) => {}
+        let chosen = match candidates
+            .iter()
+            .position(|c| layout_difference(&layout, c).is_none())
+        {
+            Some(i) => i,
+            None => {
+                let shared =
+                    |c: &Layout| c.iter().filter(|(k, v)| layout.get(*k) == Some(v)).count();
+                // Ties go to the earlier candidate.
+                let closest = candidates
+                    .iter()
+                    .rev()
+                    .max_by_key(|c| shared(c))
+                    .ok_or_else(|| bad("no layout to load it for".into()))?;
+                return Err(bad(layout_difference(&layout, closest).expect("differs")));
             }
-        }
-        if let Some(k) = layout.keys().find(|k| !expected.contains_key(*k)) {
-            return Err(bad(format!(
-                "layout `{k}` unknown to this build: a checkpoint for another layout"
-            )));
-        }
+        };
         let mut policy = ActorCritic::new(config, device, 0)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device)?;
         {
@@ -175,10 +202,13 @@ impl Checkpoint {
             norm.var = var;
             norm.count = count[0];
         }
-        Ok(Checkpoint {
-            policy,
-            layout,
-            provenance,
-        })
+        Ok((
+            Checkpoint {
+                policy,
+                layout,
+                provenance,
+            },
+            chosen,
+        ))
     }
 }

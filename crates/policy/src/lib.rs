@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 
 pub use checkpoint::{Checkpoint, Layout, save_policy};
 pub use gentrack_rng::Noise;
-pub use normalizer::Normalizer;
+pub use normalizer::{Normalizer, STD_EPS};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
@@ -131,6 +131,17 @@ impl Mlp {
     }
 }
 
+/// One linear layer's parameters, `y = x W^T + b`: what moves between this crate's networks and
+/// other formats (ONNX `Gemm` with `transB = 1` holds exactly these).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dense {
+    pub inputs: usize,
+    pub outputs: usize,
+    /// `W`, row-major `(outputs, inputs)`.
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
 /// Actor-critic with a learned log-std, and the normalisers of both observation vectors.
 pub struct ActorCritic {
     pub config: NetConfig,
@@ -240,6 +251,96 @@ impl ActorCritic {
 
     pub(crate) fn varmap(&self) -> &VarMap {
         &self.varmap
+    }
+
+    /// The checkpoint names of the actor's layers, input to output.
+    fn actor_layer_names(&self) -> Vec<String> {
+        (0..self.config.hidden.len())
+            .map(|k| format!("actor.l{k}"))
+            .chain(["actor.out".to_owned()])
+            .collect()
+    }
+
+    /// The actor's layers, input to output (ELU between them, none after the last).
+    pub fn actor_layers(&self) -> Result<Vec<Dense>> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        self.actor_layer_names()
+            .iter()
+            .map(|name| {
+                let w = &data[&format!("{name}.weight")];
+                let (outputs, inputs) = w.dims2()?;
+                Ok(Dense {
+                    inputs,
+                    outputs,
+                    weight: w.flatten_all()?.to_vec1()?,
+                    bias: data[&format!("{name}.bias")].to_vec1()?,
+                })
+            })
+            .collect()
+    }
+
+    /// Replaces the actor's weights by `layers`, which must have the network's widths.
+    pub fn set_actor_layers(&mut self, layers: &[Dense]) -> Result<()> {
+        let names = self.actor_layer_names();
+        let bad = |reason: String| PolicyError::Checkpoint {
+            path: "ActorCritic::set_actor_layers".into(),
+            reason,
+        };
+        if layers.len() != names.len() {
+            return Err(bad(format!(
+                "{} layers for an actor of {}",
+                layers.len(),
+                names.len()
+            )));
+        }
+        let data = self.varmap.data().lock().expect("varmap lock");
+        for (k, (name, layer)) in names.iter().zip(layers).enumerate() {
+            let w = &data[&format!("{name}.weight")];
+            let (outputs, inputs) = w.dims2()?;
+            if (layer.outputs, layer.inputs) != (outputs, inputs)
+                || layer.weight.len() != outputs * inputs
+                || layer.bias.len() != outputs
+            {
+                return Err(bad(format!(
+                    "layer {k} is {}x{} ({} weights, {} biases), the actor's is {outputs}x{inputs}",
+                    layer.outputs,
+                    layer.inputs,
+                    layer.weight.len(),
+                    layer.bias.len()
+                )));
+            }
+            w.set(&Tensor::from_vec(
+                layer.weight.clone(),
+                (outputs, inputs),
+                &self.device,
+            )?)?;
+            data[&format!("{name}.bias")].set(&Tensor::from_vec(
+                layer.bias.clone(),
+                outputs,
+                &self.device,
+            )?)?;
+        }
+        Ok(())
+    }
+
+    /// Sets every action dimension's standard deviation to `std`.
+    pub fn set_std(&mut self, std: f64) -> Result<()> {
+        let n = self.config.actions;
+        self.log_std.set(&Tensor::from_vec(
+            vec![std.ln() as f32; n],
+            n,
+            &self.device,
+        )?)?;
+        Ok(())
+    }
+
+    /// The actor's variables (its layers and the log-std), the ones a critic warm-up holds still.
+    pub fn actor_vars(&self) -> Vec<Var> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        data.iter()
+            .filter(|(k, _)| k.starts_with("actor.") || k.as_str() == "log_std")
+            .map(|(_, v)| v.clone())
+            .collect()
     }
 
     /// Action means for normalised observations `(batch, actor_obs)`.

@@ -168,6 +168,11 @@ pub struct IterationStats {
 pub struct Ppo {
     pub policy: ActorCritic,
     pub config: PpoConfig,
+    /// Whether updates move the actor (its layers, log-std and observation normaliser). Off, an
+    /// update trains the critic alone at the configured learning rate (the KL is zero, so it does
+    /// not adapt) and the actor stays bit-identical: the warm-up of a fresh critic under a
+    /// trained actor, whose first updates would otherwise follow a random value function.
+    pub train_actor: bool,
     optimizer: Adam,
     pub learning_rate: f64,
     noise: Noise,
@@ -202,6 +207,7 @@ impl Ppo {
             learning_rate: config.learning_rate,
             policy,
             config,
+            train_actor: true,
             optimizer,
             noise: Noise::new(seed),
             episode_return: Vec::new(),
@@ -353,7 +359,9 @@ impl Ppo {
             env.observe(&mut raw_a, &mut raw_c);
             simulate += clock.elapsed().as_secs_f64();
             if !frozen_normalizers {
-                self.policy.actor_norm.update(&raw_a);
+                if self.train_actor {
+                    self.policy.actor_norm.update(&raw_a);
+                }
                 self.policy.critic_norm.update(&raw_c);
             }
             if keep_raw {
@@ -478,9 +486,11 @@ impl Ppo {
         )?;
         let (wa, wc) = (segment.robots * da, segment.robots * dc);
         for t in 0..segment.steps {
-            self.policy
-                .actor_norm
-                .update(&segment.raw_actor_obs[t * wa..(t + 1) * wa]);
+            if self.train_actor {
+                self.policy
+                    .actor_norm
+                    .update(&segment.raw_actor_obs[t * wa..(t + 1) * wa]);
+            }
             self.policy
                 .critic_norm
                 .update(&segment.raw_critic_obs[t * wc..(t + 1) * wc]);
@@ -635,9 +645,14 @@ impl Ppo {
                     v.sub(&ret)?.sqr()?.mean_all()?
                 };
                 let entropy = self.policy.entropy()?;
-                let loss = surrogate
-                    .add(&value_loss.affine(self.config.value_loss_coef, 0.0)?)?
-                    .sub(&entropy.affine(self.config.entropy_coef, 0.0)?)?;
+                let value_term = value_loss.affine(self.config.value_loss_coef, 0.0)?;
+                let loss = if self.train_actor {
+                    surrogate
+                        .add(&value_term)?
+                        .sub(&entropy.affine(self.config.entropy_coef, 0.0)?)?
+                } else {
+                    value_term
+                };
 
                 // KL between the old and the new Gaussian, for the adaptive learning rate.
                 let new_mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
@@ -652,7 +667,9 @@ impl Ppo {
                     }
                 }
                 let kl = kl / b as f64;
-                if kl > 2.0 * self.config.desired_kl {
+                if !self.train_actor {
+                    // The actor does not move: nothing for the schedule to follow.
+                } else if kl > 2.0 * self.config.desired_kl {
                     self.learning_rate = (self.learning_rate / 1.5).max(1e-5);
                 } else if kl < 0.5 * self.config.desired_kl && kl > 0.0 {
                     self.learning_rate = (self.learning_rate * 1.5).min(1e-2);
@@ -660,6 +677,11 @@ impl Ppo {
                 self.optimizer.learning_rate = self.learning_rate;
 
                 let mut grads = loss.backward()?;
+                if !self.train_actor {
+                    for var in self.policy.actor_vars() {
+                        grads.remove(var.as_tensor());
+                    }
+                }
                 let vars = self.policy.vars();
                 let mut norm2 = 0.0f64;
                 for var in &vars {

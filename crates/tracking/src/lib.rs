@@ -9,7 +9,8 @@
 //!   robot's anchor, position in its yaw frame and orientation as a 6-D rotation; then
 //!   proprioception: pelvis angular velocity (pelvis frame), projected gravity, joint positions
 //!   minus default, joint velocities, last action. The critic also sees the 14 tracked bodies'
-//!   poses in the anchor frame (privileged).
+//!   poses in the anchor frame (privileged). A second actor layout, holosoma-inference's
+//!   (the current frame's command, [`layout`]), lets a tracker trained elsewhere train here.
 //! - Rewards, terminations, reset noise and adaptive start sampling: [`task`], one table. Rewards
 //!   are summed as IsaacLab's manager does, each term times the control step (0.02 s).
 //! - Actions: PD targets `default + action_scale * a` (SPEC.md section 2), raw actions clipped to
@@ -18,16 +19,17 @@
 //! - Domain randomisation ([`task::Randomization`]): per-robot friction, joint calibration offsets
 //!   and torso centre of mass drawn when the batch is built, and pushes on a per-robot timer.
 
+pub mod layout;
 pub mod task;
 pub mod train;
 
 use std::collections::BTreeMap;
 
 use gentrack_motion::Clip;
-use gentrack_policy::{Layout, Noise};
+use gentrack_policy::Noise;
 use gentrack_ppo::{StepResult, VecEnv};
 use gentrack_robot::constants::{
-    ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES, default_pose,
+    ANCHOR_BODY, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES, default_pose,
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{BodyState, Engine, RobotState, SimError};
@@ -40,7 +42,11 @@ const CONTACT_ALLOWED: [usize; 4] = [6, 12, 22, 29];
 /// Bodies whose height error ends an episode (the same end effectors).
 const END_EFFECTORS: [usize; 4] = [6, 12, 22, 29];
 
-pub const ACTOR_OBS: usize = task::COMMAND_STEPS.len() * (2 * NUM_JOINTS + 9) + 6 + 3 * NUM_JOINTS;
+pub use layout::{ActorLayout, MotionCommand, holosoma_observation, load_tracker};
+
+/// The own (lookahead) actor observation's length.
+pub const ACTOR_OBS: usize = layout::LOOKAHEAD_OBS;
+/// The critic's privileged observation, the same for every actor layout.
 pub const CRITIC_OBS: usize = ACTOR_OBS + TRACKED_BODIES.len() * 9;
 
 /// Raw actions are clipped to this before they become targets.
@@ -182,62 +188,6 @@ impl Pool {
     }
 }
 
-/// The layout a tracker checkpoint is made for: what the observation and action numbers mean.
-pub fn layout() -> Layout {
-    let names: Vec<&str> = JOINTS.iter().map(|j| j.name).collect();
-    let join = |v: Vec<String>| v.join(",");
-    Layout::from([
-        ("joints".to_owned(), names.join(",")),
-        (
-            "kp".to_owned(),
-            join(
-                JOINTS
-                    .iter()
-                    .map(|j| format!("{:.6}", j.motor.kp()))
-                    .collect(),
-            ),
-        ),
-        (
-            "kd".to_owned(),
-            join(
-                JOINTS
-                    .iter()
-                    .map(|j| format!("{:.6}", j.motor.kd()))
-                    .collect(),
-            ),
-        ),
-        (
-            "action_scale".to_owned(),
-            join(
-                JOINTS
-                    .iter()
-                    .map(|j| format!("{:.6}", j.motor.action_scale()))
-                    .collect(),
-            ),
-        ),
-        (
-            "default_pose".to_owned(),
-            join(JOINTS.iter().map(|j| format!("{:.6}", j.default)).collect()),
-        ),
-        (
-            "actor_observation".to_owned(),
-            format!(
-                "command steps {:?} x (joint_pos 29, joint_vel 29, anchor_pos_yaw 3, anchor_rot6 6), base_ang_vel 3, projected_gravity 3, joint_pos-default 29, joint_vel 29, last_action 29 = {ACTOR_OBS}",
-                task::COMMAND_STEPS
-            ),
-        ),
-        (
-            "critic_observation".to_owned(),
-            format!(
-                "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) = {CRITIC_OBS}",
-                TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
-            ),
-        ),
-        ("anchor".to_owned(), BODY_NAMES[ANCHOR_BODY].to_owned()),
-        ("control_hz".to_owned(), "50".to_owned()),
-    ])
-}
-
 fn yaw(q: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     let x = q * Vector3::x();
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x))
@@ -256,9 +206,12 @@ fn kernel(k: Kernel, err: f64) -> f64 {
     k.weight * (-err / (k.sigma * k.sigma)).exp()
 }
 
-/// Appends the actor and critic observations of a robot at `frame` of `reference` (see the crate
-/// docs): what training and evaluation both feed the policy.
+/// Appends the actor and critic observations of a robot at `frame` of `reference` in the actor
+/// `layout` (see the crate docs and [`layout`]): what training and evaluation both feed the
+/// policy. The critic's is the same privileged observation for every layout.
+#[allow(clippy::too_many_arguments)]
 pub fn observe(
+    layout: ActorLayout,
     reference: &Reference,
     frame: usize,
     last_action: &[f32; NUM_JOINTS],
@@ -267,30 +220,21 @@ pub fn observe(
     actor: &mut Vec<f32>,
     critic: &mut Vec<f32>,
 ) {
-    let default = default_pose();
+    let start = critic.len();
+    lookahead(reference, frame, last_action, robot, bodies, critic);
     let anchor = bodies[ANCHOR_BODY].pose;
-    let anchor_yaw_inv = yaw(&anchor.rotation).inverse();
-    let start = actor.len();
-    let last = reference.frames() - 1;
-    for k in task::COMMAND_STEPS {
-        let f = (frame + k).min(last);
-        actor.extend(reference.clip.joints[f].iter().map(|x| *x as f32));
-        actor.extend(reference.qd[f].iter().map(|x| *x as f32));
-        let ref_anchor = reference.poses[f][ANCHOR_BODY];
-        let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
-        actor.extend([d.x as f32, d.y as f32, d.z as f32]);
-        rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), actor);
+    match layout {
+        ActorLayout::Lookahead => actor.extend_from_slice(&critic[start..]),
+        ActorLayout::Holosoma => {
+            let f = frame.min(reference.frames() - 1);
+            let command = MotionCommand {
+                joint_pos: &reference.clip.joints[f],
+                joint_vel: &reference.qd[f],
+                anchor_rot: reference.poses[f][ANCHOR_BODY].rotation,
+            };
+            holosoma_observation(robot, &anchor.rotation, last_action, &command, actor);
+        }
     }
-    let w = robot.root_rot.inverse() * robot.root_ang_vel;
-    let g = robot.root_rot.inverse() * -Vector3::z();
-    actor.extend([
-        w.x as f32, w.y as f32, w.z as f32, g.x as f32, g.y as f32, g.z as f32,
-    ]);
-    actor.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - default[j]) as f32));
-    actor.extend(robot.qd.iter().map(|x| *x as f32));
-    actor.extend(last_action);
-    debug_assert_eq!(actor.len() - start, ACTOR_OBS);
-    critic.extend_from_slice(&actor[start..]);
     let anchor_inv = anchor.inverse();
     for b in TRACKED_BODIES {
         let p = anchor_inv * bodies[b].pose;
@@ -298,6 +242,40 @@ pub fn observe(
         critic.extend([t.x as f32, t.y as f32, t.z as f32]);
         rot6(&p.rotation, critic);
     }
+}
+
+/// Appends the own (lookahead) actor observation.
+fn lookahead(
+    reference: &Reference,
+    frame: usize,
+    last_action: &[f32; NUM_JOINTS],
+    robot: &RobotState,
+    bodies: &[BodyState; NUM_BODIES],
+    out: &mut Vec<f32>,
+) {
+    let default = default_pose();
+    let anchor = bodies[ANCHOR_BODY].pose;
+    let anchor_yaw_inv = yaw(&anchor.rotation).inverse();
+    let start = out.len();
+    let last = reference.frames() - 1;
+    for k in task::COMMAND_STEPS {
+        let f = (frame + k).min(last);
+        out.extend(reference.clip.joints[f].iter().map(|x| *x as f32));
+        out.extend(reference.qd[f].iter().map(|x| *x as f32));
+        let ref_anchor = reference.poses[f][ANCHOR_BODY];
+        let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
+        out.extend([d.x as f32, d.y as f32, d.z as f32]);
+        rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), out);
+    }
+    let w = robot.root_rot.inverse() * robot.root_ang_vel;
+    let g = robot.root_rot.inverse() * -Vector3::z();
+    out.extend([
+        w.x as f32, w.y as f32, w.z as f32, g.x as f32, g.y as f32, g.z as f32,
+    ]);
+    out.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - default[j]) as f32));
+    out.extend(robot.qd.iter().map(|x| *x as f32));
+    out.extend(last_action);
+    debug_assert_eq!(out.len() - start, ACTOR_OBS);
 }
 
 /// PD targets for raw actions: `default + action_scale * clip(a, +-100)`.
@@ -351,6 +329,8 @@ pub struct TrackingEnv {
     joint_offset: Vec<[f64; NUM_JOINTS]>,
     /// Seconds until each robot's next push.
     next_push: Vec<f64>,
+    /// What the actor observes.
+    actor_layout: ActorLayout,
 }
 
 impl std::fmt::Debug for TrackingEnv {
@@ -404,6 +384,7 @@ impl TrackingEnv {
             randomization,
             joint_offset,
             next_push,
+            actor_layout: ActorLayout::default(),
         };
         for e in 0..n {
             let slot = env.start(e);
@@ -431,6 +412,16 @@ impl TrackingEnv {
                 self.slots[e] = fresh;
             }
         }
+    }
+
+    /// Observes in `layout` from now on (the episodes go on: the layout is only what the actor
+    /// reads of them).
+    pub fn set_actor_layout(&mut self, layout: ActorLayout) {
+        self.actor_layout = layout;
+    }
+
+    pub fn actor_layout(&self) -> ActorLayout {
+        self.actor_layout
     }
 
     /// The generated pool, if the loop has given one.
@@ -526,6 +517,7 @@ impl TrackingEnv {
             *q -= offset;
         }
         observe(
+            self.actor_layout,
             self.reference_of(slot),
             slot.frame,
             &slot.last_action,
@@ -623,7 +615,7 @@ impl VecEnv for TrackingEnv {
         self.slots.len()
     }
     fn actor_obs_dim(&self) -> usize {
-        ACTOR_OBS
+        self.actor_layout.actor_obs()
     }
     fn critic_obs_dim(&self) -> usize {
         CRITIC_OBS

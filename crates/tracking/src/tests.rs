@@ -125,7 +125,7 @@ fn observations_have_the_layouts_sizes_and_a_robot_on_its_reference_scores_high(
     let (mut a, mut c) = (Vec::new(), Vec::new());
     e.observe(&mut a, &mut c);
     assert_eq!((a.len(), c.len()), (2 * ACTOR_OBS, 2 * CRITIC_OBS));
-    assert!(layout()["actor_observation"].ends_with(&ACTOR_OBS.to_string()));
+    assert!(ActorLayout::Lookahead.layout()["actor_observation"].ends_with(&ACTOR_OBS.to_string()));
     // Put robot 0 exactly on its reference frame and judge it with a zero action.
     let r = &e.pool.references[0];
     let state = RobotState::from_clip(&r.clip, 10);
@@ -246,6 +246,8 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
             minibatches: 1,
             ..PpoConfig::default()
         },
+        init: None,
+        critic_warmup: None,
     };
     let provenance = BTreeMap::from([("command".to_owned(), "test".to_owned())]);
     let mut first = Trainer::new_or_resume(
@@ -315,8 +317,8 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
         })
         .collect();
     assert_eq!(iterations, vec![1, 2, 3, 4, 5]);
-    let ck = gentrack_policy::Checkpoint::load(&out, &layout(), &gentrack_policy::candle_device())
-        .unwrap();
+    let (ck, actor_layout) = crate::load_tracker(&out).unwrap();
+    assert_eq!(actor_layout, ActorLayout::Lookahead);
     assert_eq!(ck.provenance["iterations"], "5");
     assert_eq!(ck.provenance["command"], "test");
 }
@@ -364,4 +366,166 @@ fn a_generated_pool_takes_the_upper_half_of_the_robots() {
     e.set_generated(None);
     assert!(sources(&e).iter().all(|(g, id)| !g && id == "stand"));
     assert!(e.generated().is_none());
+}
+
+#[test]
+fn the_holosoma_layout_observes_the_current_frame_and_the_same_critic() {
+    let model = model();
+    let mut e = env(&model, 2, 2.0, 4);
+    let (mut a, mut c) = (Vec::new(), Vec::new());
+    e.observe(&mut a, &mut c);
+    e.set_actor_layout(ActorLayout::Holosoma);
+    assert_eq!(e.actor_obs_dim(), layout::HOLOSOMA_OBS);
+    let (mut ha, mut hc) = (Vec::new(), Vec::new());
+    e.observe(&mut ha, &mut hc);
+    assert_eq!(ha.len(), 2 * layout::HOLOSOMA_OBS);
+    assert_eq!(hc, c, "the critic observes the same in both layouts");
+    // Robot 0: joints minus default and velocities as in the own layout's proprioception; the
+    // command is the reference's current frame; standing on the reference, the torso's relative
+    // orientation is close to identity.
+    let own_q = ACTOR_OBS - 3 * NUM_JOINTS;
+    assert_eq!(&ha[32..61], &a[own_q..own_q + NUM_JOINTS]);
+    assert_eq!(&ha[61..90], &a[own_q + NUM_JOINTS..own_q + 2 * NUM_JOINTS]);
+    let r = &e.pool.references[0];
+    for j in 0..NUM_JOINTS {
+        assert_eq!(ha[90 + j], r.clip.joints[0][j] as f32);
+    }
+    let ori = &ha[148..154];
+    for (got, want) in ori.iter().zip([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]) {
+        assert!((got - want).abs() < 0.25, "{ori:?}");
+    }
+    assert_eq!(
+        ActorLayout::Holosoma
+            .terms()
+            .iter()
+            .map(|(_, n)| n)
+            .sum::<usize>(),
+        layout::HOLOSOMA_OBS
+    );
+    assert_eq!(
+        ActorLayout::Lookahead
+            .terms()
+            .iter()
+            .map(|(_, n)| n)
+            .sum::<usize>(),
+        ACTOR_OBS
+    );
+}
+
+#[test]
+fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
+    use crate::train::{CriticWarmup, TrainSettings, Trainer, WARMUP_KEY};
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    // A "released" actor in the holosoma layout under a fresh critic.
+    let init = dir.path().join("init.safetensors");
+    let mut net = ActorLayout::Holosoma.spec_net();
+    net.hidden = vec![32, 16];
+    net.init_std = 0.1;
+    let mut policy = ActorCritic::new(net, &gentrack_policy::candle_device(), 11).unwrap();
+    policy
+        .actor_norm
+        .update(&vec![0.5; 3 * layout::HOLOSOMA_OBS]);
+    gentrack_policy::save_policy(
+        &policy,
+        &ActorLayout::Holosoma.layout(),
+        &Default::default(),
+        &init,
+    )
+    .unwrap();
+    let bits = |p: &ActorCritic| {
+        let layers: Vec<u32> = p
+            .actor_layers()
+            .unwrap()
+            .iter()
+            .flat_map(|l| l.weight.iter().chain(&l.bias).map(|v| v.to_bits()))
+            .collect();
+        let log_std: Vec<u32> = p
+            .log_std()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
+        (layers, log_std, p.actor_norm.clone())
+    };
+    let before = bits(&policy);
+    let critic_before = policy.critic_norm.clone();
+    let warmup = CriticWarmup {
+        min_iterations: 3,
+        max_iterations: 3,
+        ..CriticWarmup::default()
+    };
+    let settings = TrainSettings {
+        budget_env_steps: 10_000,
+        seed: 2,
+        save_every: 1,
+        net: train::spec_net(),
+        ppo: PpoConfig {
+            steps_per_env: 8,
+            epochs: 2,
+            minibatches: 2,
+            learning_rate: 1e-4,
+            ..PpoConfig::default()
+        },
+        init: Some(init.clone()),
+        critic_warmup: Some(warmup),
+    };
+    let out = dir.path().join("t0.safetensors");
+    let mut trainer = Trainer::new_or_resume(
+        &out,
+        env(&model, 4, 2.0, 1),
+        settings.clone(),
+        Default::default(),
+    )
+    .unwrap();
+    assert_eq!(trainer.env.actor_layout(), ActorLayout::Holosoma);
+    assert!(trainer.warming_up());
+    let mut value_losses = Vec::new();
+    while trainer.warming_up() {
+        let r = trainer.iterate().unwrap();
+        assert_eq!(r["critic_warmup"], true);
+        value_losses.push(r["value_loss"].as_f64().unwrap());
+    }
+    assert_eq!(trainer.warmup_iterations, Some(3));
+    let after = bits(&trainer.ppo.policy);
+    assert!(before == after, "the warm-up moved the actor");
+    assert_ne!(
+        trainer.ppo.policy.critic_norm, critic_before,
+        "the critic's normaliser follows the observations"
+    );
+    assert!(
+        value_losses[2] < value_losses[0],
+        "the critic learns: value losses {value_losses:?}"
+    );
+    // The actor trains from the run's own learning rate once the critic is warm.
+    assert_eq!(trainer.ppo.learning_rate, 1e-4);
+    trainer.iterate().unwrap();
+    assert!(bits(&trainer.ppo.policy) != before, "then the actor trains");
+    trainer.save().unwrap();
+    drop(trainer);
+    let (ck, layout) = crate::load_tracker(&out).unwrap();
+    assert_eq!(layout, ActorLayout::Holosoma);
+    assert_eq!(ck.provenance[WARMUP_KEY], "3");
+    assert_eq!(ck.provenance["init"], init.display().to_string());
+    // A resumed run does not warm up again.
+    let resumed =
+        Trainer::new_or_resume(&out, env(&model, 4, 2.0, 1), settings, Default::default()).unwrap();
+    assert!(!resumed.warming_up());
+    assert_eq!(resumed.env.actor_layout(), ActorLayout::Holosoma);
+}
+
+#[test]
+fn a_warm_up_ends_when_the_value_loss_settles() {
+    let rule = crate::train::CriticWarmup {
+        min_iterations: 4,
+        max_iterations: 50,
+        window: 2,
+        tolerance: 0.05,
+        learning_rate: 1e-3,
+    };
+    assert!(!rule.settled(&[10.0, 5.0, 2.0]));
+    assert!(!rule.settled(&[10.0, 5.0, 2.0, 1.0]), "still falling");
+    assert!(rule.settled(&[10.0, 5.0, 1.0, 1.0, 1.02, 0.99]));
+    assert!(rule.settled(&vec![9.0; 50]), "the cap ends it");
 }

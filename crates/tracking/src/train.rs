@@ -9,15 +9,21 @@
 //! `<out>`, the optimiser from its file when the tags agree (else fresh moments at the last logged
 //! learning rate, never the initial 1e-3, whose first steps would undo the run), and goes on to the
 //! budget.
+//!
+//! A run may start from another tracker's checkpoint (`init`), in either actor layout: the
+//! environments observe in that layout from then on. A trained actor under a fresh critic (an
+//! imported policy) first gets a critic warm-up ([`CriticWarmup`]): PPO updates of the critic alone,
+//! the actor bit-identical, until the value loss settles; the iterations it took are recorded in
+//! every later checkpoint, so a resumed run does not warm up again.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use gentrack_policy::{ActorCritic, Checkpoint, NetConfig, PolicyError};
+use gentrack_policy::{ActorCritic, NetConfig, PolicyError};
 use gentrack_ppo::{Ppo, PpoConfig, VecEnv};
 use serde_json::{Value, json};
 
-use crate::{TrackingEnv, layout};
+use crate::{ActorLayout, TrackingEnv};
 
 /// What a run is asked to do.
 #[derive(Debug, Clone)]
@@ -27,20 +33,69 @@ pub struct TrainSettings {
     pub seed: u64,
     /// Iterations between checkpoints.
     pub save_every: usize,
+    /// The networks of a fresh run (ignored with `init` and on resume).
     pub net: NetConfig,
     pub ppo: PpoConfig,
+    /// A tracker checkpoint to start a fresh run from (either layout), instead of fresh networks.
+    pub init: Option<PathBuf>,
+    /// Train the critic alone first (see [`CriticWarmup`]).
+    pub critic_warmup: Option<CriticWarmup>,
 }
 
-/// The networks of SPEC.md section 4: 512-256-128 ELU, initial std 1.0.
+/// The networks of SPEC.md section 4 for the own layout: 512-256-128 ELU, initial std 1.0.
 pub fn spec_net() -> NetConfig {
-    NetConfig {
-        actor_obs: crate::ACTOR_OBS,
-        critic_obs: crate::CRITIC_OBS,
-        actions: gentrack_robot::constants::NUM_JOINTS,
-        hidden: vec![512, 256, 128],
-        init_std: 1.0,
+    ActorLayout::Lookahead.spec_net()
+}
+
+/// A critic warm-up: the critic trains alone at `learning_rate` and the warm-up ends after at
+/// least `min_iterations`, once the mean value loss of the last `window` iterations is within
+/// `tolerance` (relative) of the `window` before, or after `max_iterations` whatever the loss
+/// does. The actor then trains from the run's own learning rate (`PpoConfig::learning_rate`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct CriticWarmup {
+    pub min_iterations: usize,
+    pub max_iterations: usize,
+    pub window: usize,
+    pub tolerance: f64,
+    pub learning_rate: f64,
+}
+
+impl Default for CriticWarmup {
+    fn default() -> Self {
+        // Windows of 10: one iteration's value loss swings by a third with the starts it drew
+        // (measured on the released policy's warm-up), ten average that out.
+        CriticWarmup {
+            min_iterations: 30,
+            max_iterations: 300,
+            window: 10,
+            tolerance: 0.05,
+            learning_rate: 1e-3,
+        }
     }
 }
+
+impl CriticWarmup {
+    /// Whether the warm-up is over after these value losses, one per warm-up iteration.
+    pub fn settled(&self, value_losses: &[f64]) -> bool {
+        let n = value_losses.len();
+        if n >= self.max_iterations {
+            return true;
+        }
+        let w = self.window.max(1);
+        if n < self.min_iterations.max(2 * w) {
+            return false;
+        }
+        let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+        let (before, last) = (
+            mean(&value_losses[n - 2 * w..n - w]),
+            mean(&value_losses[n - w..]),
+        );
+        (before - last).abs() <= self.tolerance * before.abs().max(1e-12)
+    }
+}
+
+/// Provenance key of the iterations a finished critic warm-up took.
+pub const WARMUP_KEY: &str = "critic_warmup_iterations";
 
 /// A run in progress.
 pub struct Trainer {
@@ -50,6 +105,8 @@ pub struct Trainer {
     pub iterations: usize,
     pub env_steps: usize,
     pub history: Vec<Value>,
+    /// Iterations the critic warm-up took, once it is over.
+    pub warmup_iterations: Option<usize>,
     out: PathBuf,
     provenance: BTreeMap<String, String>,
 }
@@ -83,13 +140,23 @@ impl Trainer {
     /// pool, revision...) is stored in every checkpoint beside the counters.
     pub fn new_or_resume(
         out: &Path,
-        env: TrackingEnv,
+        mut env: TrackingEnv,
         settings: TrainSettings,
-        provenance: BTreeMap<String, String>,
+        mut provenance: BTreeMap<String, String>,
     ) -> Result<Trainer, PolicyError> {
         let device = gentrack_policy::candle_device();
+        let mut warmup_iterations = None;
         let (policy, iterations, env_steps, history) = if out.exists() {
-            let ck = Checkpoint::load(out, &layout(), &device)?;
+            let (ck, actor_layout) = crate::load_tracker(out)?;
+            env.set_actor_layout(actor_layout);
+            warmup_iterations = ck.provenance.get(WARMUP_KEY).and_then(|v| v.parse().ok());
+            for key in ["init", "init_provenance"] {
+                if let Some(v) = ck.provenance.get(key) {
+                    provenance
+                        .entry(key.to_owned())
+                        .or_insert_with(|| v.clone());
+                }
+            }
             let count = |k: &str| -> Result<usize, PolicyError> {
                 ck.provenance
                     .get(k)
@@ -109,7 +176,17 @@ impl Trainer {
                 Err(_) => Vec::new(),
             };
             (ck.policy, it, steps, history)
+        } else if let Some(init) = &settings.init {
+            let (ck, actor_layout) = crate::load_tracker(init)?;
+            env.set_actor_layout(actor_layout);
+            provenance.insert("init".into(), init.display().to_string());
+            provenance.insert(
+                "init_provenance".into(),
+                serde_json::to_string(&ck.provenance).expect("provenance serialises"),
+            );
+            (ck.policy, 0, 0, Vec::new())
         } else {
+            env.set_actor_layout(ActorLayout::Lookahead);
             (
                 ActorCritic::new(settings.net.clone(), &device, settings.seed)?,
                 0,
@@ -117,6 +194,9 @@ impl Trainer {
                 Vec::new(),
             )
         };
+        if settings.critic_warmup.is_none() && warmup_iterations.is_none() {
+            warmup_iterations = Some(0);
+        }
         // A resumed stretch draws a fresh, still reproducible, noise stream.
         let seed = settings.seed.wrapping_add(iterations as u64 * 0x9E37);
         let mut ppo = Ppo::new(policy, settings.ppo.clone(), seed)?;
@@ -128,6 +208,10 @@ impl Trainer {
         {
             ppo.learning_rate = lr;
         }
+        ppo.train_actor = warmup_iterations.is_some();
+        if !ppo.train_actor {
+            ppo.learning_rate = settings.critic_warmup.unwrap_or_default().learning_rate;
+        }
         Ok(Trainer {
             ppo,
             env,
@@ -135,9 +219,15 @@ impl Trainer {
             iterations,
             env_steps,
             history,
+            warmup_iterations,
             out: out.to_owned(),
             provenance,
         })
+    }
+
+    /// Whether the critic is still warming up (the actor held still).
+    pub fn warming_up(&self) -> bool {
+        self.warmup_iterations.is_none()
     }
 
     pub fn done(&self) -> bool {
@@ -146,6 +236,7 @@ impl Trainer {
 
     /// One PPO iteration; saves when due. Returns the iteration's record.
     pub fn iterate(&mut self) -> Result<&Value, PolicyError> {
+        let warming_up = self.warming_up();
         let stats = self.ppo.iterate(&mut self.env)?;
         self.iterations += 1;
         self.env_steps += stats.env_steps;
@@ -154,7 +245,22 @@ impl Trainer {
         record["iteration"] = json!(self.iterations);
         record["total_env_steps"] = json!(self.env_steps);
         record["env_steps_per_s"] = json!(stats.env_steps as f64 / seconds.max(1e-9));
+        record["critic_warmup"] = json!(warming_up);
         self.history.push(record);
+        if warming_up {
+            let losses: Vec<f64> = self
+                .history
+                .iter()
+                .filter(|r| r["critic_warmup"].as_bool() == Some(true))
+                .filter_map(|r| r["value_loss"].as_f64())
+                .collect();
+            let rule = self.settings.critic_warmup.unwrap_or_default();
+            if rule.settled(&losses) {
+                self.warmup_iterations = Some(losses.len());
+                self.ppo.train_actor = true;
+                self.ppo.learning_rate = self.settings.ppo.learning_rate;
+            }
+        }
         if self
             .iterations
             .is_multiple_of(self.settings.save_every.max(1))
@@ -179,7 +285,15 @@ impl Trainer {
             "ppo".into(),
             serde_json::to_string(&self.settings.ppo).expect("config serialises"),
         );
-        gentrack_policy::save_policy(&self.ppo.policy, &layout(), &provenance, &self.out)?;
+        if let Some(n) = self.warmup_iterations {
+            provenance.insert(WARMUP_KEY.into(), n.to_string());
+        }
+        gentrack_policy::save_policy(
+            &self.ppo.policy,
+            &self.env.actor_layout().layout(),
+            &provenance,
+            &self.out,
+        )?;
         self.ppo
             .save_optimizer(&optimizer_path(&self.out), &self.iterations.to_string())?;
         let lines: String = self

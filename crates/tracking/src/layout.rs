@@ -1,0 +1,230 @@
+//! The tracking MDP's actor observations: the project's own (four future reference frames, 361
+//! numbers) and holosoma-inference's whole-body-tracking observation (the current frame's
+//! command, 154 numbers), so that a tracker trained elsewhere in that layout runs, trains and
+//! is judged here like one of ours. The critic observes the same privileged 487 numbers in both
+//! (the own actor observation and the 14 tracked bodies in the anchor frame); the actions, PD
+//! targets `default + 0.25 effort / kp * a`, are the same too.
+//!
+//! holosoma's observation, terms in alphabetical order, all scales 1, no history (SPEC.md
+//! section 11):
+//! ```text
+//! actions (29)          last raw action, clipped to +-100
+//! base_ang_vel (3)      pelvis angular velocity in the pelvis frame
+//! dof_pos (29)          q - q_default
+//! dof_vel (29)          qd
+//! motion_command (58)   reference joint positions, then reference joint velocities, at frame t
+//! motion_ref_ori_b (6)  first two columns of R(q_torso^-1 q_ref_torso), row-major
+//!                       [R00, R01, R10, R11, R20, R21]
+//! ```
+
+use gentrack_policy::{Layout, NetConfig};
+use gentrack_robot::constants::{
+    ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_JOINTS, TRACKED_BODIES, default_pose,
+};
+use gentrack_sim::RobotState;
+use nalgebra::UnitQuaternion;
+
+use crate::{ACTION_CLIP, CRITIC_OBS, task};
+
+/// The own actor observation's length.
+pub const LOOKAHEAD_OBS: usize =
+    task::COMMAND_STEPS.len() * (2 * NUM_JOINTS + 9) + 6 + 3 * NUM_JOINTS;
+/// holosoma's actor observation's length.
+pub const HOLOSOMA_OBS: usize = 3 * NUM_JOINTS + 3 + 2 * NUM_JOINTS + 6;
+
+/// What the actor observes.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActorLayout {
+    /// For future steps 1, 2, 4, 8: reference joint positions and velocities, the reference
+    /// anchor's position in the robot anchor's yaw frame and orientation as a 6-D rotation; then
+    /// pelvis angular velocity, projected gravity, joints minus default, joint velocities, last
+    /// action (the crate docs).
+    #[default]
+    Lookahead,
+    /// holosoma-inference's whole-body-tracking observation (the module docs).
+    Holosoma,
+}
+
+impl ActorLayout {
+    pub const ALL: [ActorLayout; 2] = [ActorLayout::Lookahead, ActorLayout::Holosoma];
+
+    pub fn actor_obs(self) -> usize {
+        match self {
+            ActorLayout::Lookahead => LOOKAHEAD_OBS,
+            ActorLayout::Holosoma => HOLOSOMA_OBS,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ActorLayout::Lookahead => "lookahead",
+            ActorLayout::Holosoma => "holosoma",
+        }
+    }
+
+    /// The networks of SPEC.md section 4 for this layout: 512-256-128 ELU, initial std 1.0.
+    pub fn spec_net(self) -> NetConfig {
+        NetConfig {
+            actor_obs: self.actor_obs(),
+            critic_obs: CRITIC_OBS,
+            actions: NUM_JOINTS,
+            hidden: vec![512, 256, 128],
+            init_std: 1.0,
+        }
+    }
+
+    /// The actor observation's terms and their sizes, in order.
+    pub fn terms(self) -> Vec<(String, usize)> {
+        match self {
+            ActorLayout::Lookahead => {
+                let mut terms: Vec<(String, usize)> = Vec::new();
+                for k in task::COMMAND_STEPS {
+                    for (name, n) in [
+                        ("joint_pos", NUM_JOINTS),
+                        ("joint_vel", NUM_JOINTS),
+                        ("anchor_pos_yaw", 3),
+                        ("anchor_rot6", 6),
+                    ] {
+                        terms.push((format!("command_t+{k}.{name}"), n));
+                    }
+                }
+                for (name, n) in [
+                    ("base_ang_vel", 3),
+                    ("projected_gravity", 3),
+                    ("joint_pos-default", NUM_JOINTS),
+                    ("joint_vel", NUM_JOINTS),
+                    ("last_action", NUM_JOINTS),
+                ] {
+                    terms.push((name.to_owned(), n));
+                }
+                terms
+            }
+            ActorLayout::Holosoma => [
+                ("actions", NUM_JOINTS),
+                ("base_ang_vel", 3),
+                ("dof_pos", NUM_JOINTS),
+                ("dof_vel", NUM_JOINTS),
+                ("motion_command", 2 * NUM_JOINTS),
+                ("motion_ref_ori_b", 6),
+            ]
+            .map(|(n, k)| (n.to_owned(), k))
+            .to_vec(),
+        }
+    }
+
+    /// What a tracker checkpoint for this layout says its numbers mean (a loader compares it).
+    pub fn layout(self) -> Layout {
+        let names: Vec<&str> = JOINTS.iter().map(|j| j.name).collect();
+        let join = |v: Vec<String>| v.join(",");
+        let actor = match self {
+            ActorLayout::Lookahead => format!(
+                "command steps {:?} x (joint_pos 29, joint_vel 29, anchor_pos_yaw 3, anchor_rot6 6), base_ang_vel 3, projected_gravity 3, joint_pos-default 29, joint_vel 29, last_action 29 = {LOOKAHEAD_OBS}",
+                task::COMMAND_STEPS
+            ),
+            ActorLayout::Holosoma => format!(
+                "holosoma wbt: actions 29 (clip {ACTION_CLIP}), base_ang_vel 3, dof_pos 29, dof_vel 29, motion_command 58 (joint_pos, joint_vel at frame t), motion_ref_ori_b 6 (row-major) = {HOLOSOMA_OBS}"
+            ),
+        };
+        Layout::from([
+            ("joints".to_owned(), names.join(",")),
+            (
+                "kp".to_owned(),
+                join(
+                    JOINTS
+                        .iter()
+                        .map(|j| format!("{:.6}", j.motor.kp()))
+                        .collect(),
+                ),
+            ),
+            (
+                "kd".to_owned(),
+                join(
+                    JOINTS
+                        .iter()
+                        .map(|j| format!("{:.6}", j.motor.kd()))
+                        .collect(),
+                ),
+            ),
+            (
+                "action_scale".to_owned(),
+                join(
+                    JOINTS
+                        .iter()
+                        .map(|j| format!("{:.6}", j.motor.action_scale()))
+                        .collect(),
+                ),
+            ),
+            (
+                "default_pose".to_owned(),
+                join(JOINTS.iter().map(|j| format!("{:.6}", j.default)).collect()),
+            ),
+            ("actor_observation".to_owned(), actor),
+            (
+                "critic_observation".to_owned(),
+                format!(
+                    "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) = {CRITIC_OBS}",
+                    TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
+                ),
+            ),
+            ("anchor".to_owned(), BODY_NAMES[ANCHOR_BODY].to_owned()),
+            ("control_hz".to_owned(), "50".to_owned()),
+        ])
+    }
+}
+
+/// The layouts' checkpoint descriptions, in [`ActorLayout::ALL`]'s order.
+pub fn layouts() -> Vec<Layout> {
+    ActorLayout::ALL.iter().map(|l| l.layout()).collect()
+}
+
+/// Loads a tracker checkpoint of either layout and says which.
+pub fn load_tracker(
+    path: &std::path::Path,
+) -> Result<(gentrack_policy::Checkpoint, ActorLayout), gentrack_policy::PolicyError> {
+    let device = gentrack_policy::candle_device();
+    let (ck, i) = gentrack_policy::Checkpoint::load_any(path, &layouts(), &device)?;
+    Ok((ck, ActorLayout::ALL[i]))
+}
+
+/// One reference frame as holosoma's command carries it.
+#[derive(Debug, Clone, Copy)]
+pub struct MotionCommand<'a> {
+    pub joint_pos: &'a [f64; NUM_JOINTS],
+    pub joint_vel: &'a [f64; NUM_JOINTS],
+    /// World orientation of the reference's anchor (`torso_link`).
+    pub anchor_rot: UnitQuaternion<f64>,
+}
+
+/// Appends holosoma's 154-number observation (the module docs) of a robot whose anchor
+/// (`torso_link`) has world orientation `anchor_rot`, with `command` the reference frame it
+/// tracks now.
+pub fn holosoma_observation(
+    robot: &RobotState,
+    anchor_rot: &UnitQuaternion<f64>,
+    last_action: &[f32; NUM_JOINTS],
+    command: &MotionCommand,
+    out: &mut Vec<f32>,
+) {
+    let start = out.len();
+    let default = default_pose();
+    out.extend(
+        last_action
+            .iter()
+            .map(|a| a.clamp(-ACTION_CLIP, ACTION_CLIP)),
+    );
+    let w = robot.root_rot.inverse() * robot.root_ang_vel;
+    out.extend([w.x as f32, w.y as f32, w.z as f32]);
+    out.extend((0..NUM_JOINTS).map(|j| (robot.q[j] - default[j]) as f32));
+    out.extend(robot.qd.iter().map(|v| *v as f32));
+    out.extend(command.joint_pos.iter().map(|v| *v as f32));
+    out.extend(command.joint_vel.iter().map(|v| *v as f32));
+    let rel = (anchor_rot.inverse() * command.anchor_rot).to_rotation_matrix();
+    let m = rel.matrix();
+    for (r, c) in [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)] {
+        out.push(m[(r, c)] as f32);
+    }
+    debug_assert_eq!(out.len() - start, HOLOSOMA_OBS);
+}
