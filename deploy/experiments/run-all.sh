@@ -21,7 +21,8 @@ fi
 all_rows="gentrack no-update tracker-only generator-only reference-only frozen-g0-replay final-g-replay
   no-exec-reward success-reward current-judge rw-sft dpo filtered-sft strong-judge
   no-kl no-rehearsal no-anchors
-  released-gentrack released-no-update released-reference-only released-frozen-g0-replay"
+  released-gentrack released-no-update released-reference-only released-frozen-g0-replay
+  released-no-exec-reward"
 read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"
 for row in "${rows[@]}"; do
   [ -f "deploy/experiments/$row.toml" ] || { echo "run-all: ROWS names $row, but deploy/experiments/$row.toml does not exist" >&2; exit 2; }

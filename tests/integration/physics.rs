@@ -124,7 +124,7 @@ fn eval_tracker_measures_the_splits_and_writes_the_report_and_recordings() {
     }
     assert!(out.join("report.md").is_file() && out.join("report.json").is_file());
 
-    // The external policy runs only on its own clip, and dances it.
+    // The external policy dances its own clip with the command built from the split's reference.
     let report = json(
         &[
             "eval",

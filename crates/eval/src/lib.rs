@@ -59,8 +59,11 @@ pub enum EvalError {
 /// Turns the robot's state into PD targets, one control step at a time.
 pub trait Controller {
     fn name(&self) -> String;
-    /// Whether this controller can run `case` (the external policy only knows its own clip).
-    fn accepts(&self, case: &Case) -> bool;
+    /// Whether this controller can run `case` (every controller here runs any reference; a
+    /// controller bound to one clip would say no to the others, which are then skipped).
+    fn accepts(&self, _case: &Case) -> bool {
+        true
+    }
     /// Called before a case's first step with the reference as it is run: at the control rate,
     /// placed on the floor with the robot.
     fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError>;
@@ -83,9 +86,6 @@ impl Controller for HoldReference {
     fn name(&self) -> String {
         "PD holding the reference joints".into()
     }
-    fn accepts(&self, _case: &Case) -> bool {
-        true
-    }
     fn begin(&mut self, _case: &Case, reference: &Clip) -> Result<(), EvalError> {
         self.joints = reference.joints.clone();
         Ok(())
@@ -100,6 +100,38 @@ impl Controller for HoldReference {
     }
 }
 
+/// What a controller that follows the reference keeps of a case: the reference at the control
+/// rate with its FK poses and velocities, and the last action it observes.
+struct Following {
+    kin: Kinematics,
+    reference: Option<gentrack_tracking::Reference>,
+    last: [f32; NUM_JOINTS],
+}
+
+impl Following {
+    fn new(model: &Model) -> Following {
+        Following {
+            kin: Kinematics::new(model),
+            reference: None,
+            last: [0.0; NUM_JOINTS],
+        }
+    }
+
+    fn begin(&mut self, case: &Case, reference: &Clip) {
+        self.reference = Some(gentrack_tracking::Reference::new(
+            &case.id,
+            reference,
+            reference.fps,
+            &self.kin,
+        ));
+        self.last = [0.0; NUM_JOINTS];
+    }
+
+    fn reference(&self) -> &gentrack_tracking::Reference {
+        self.reference.as_ref().expect("begin runs first")
+    }
+}
+
 /// An external ONNX policy in holosoma's layout (the paper's external-tracker rows) on any
 /// reference: each step's command is the case's reference frame (joint positions, their finite
 /// differences, the torso orientation by FK), as the policy's own graph would give it for its
@@ -107,9 +139,7 @@ impl Controller for HoldReference {
 pub struct External<'a> {
     policy: &'a ExternalPolicy,
     label: String,
-    kin: Kinematics,
-    reference: Option<gentrack_tracking::Reference>,
-    last: [f32; NUM_JOINTS],
+    follow: Following,
     obs: Vec<f32>,
 }
 
@@ -126,9 +156,7 @@ impl<'a> External<'a> {
         External {
             policy,
             label: label.to_owned(),
-            kin: Kinematics::new(model),
-            reference: None,
-            last: [0.0; NUM_JOINTS],
+            follow: Following::new(model),
             obs: Vec::with_capacity(gentrack_extpolicy::OBS_DIM),
         }
     }
@@ -138,17 +166,8 @@ impl Controller for External<'_> {
     fn name(&self) -> String {
         self.label.clone()
     }
-    fn accepts(&self, _case: &Case) -> bool {
-        true
-    }
     fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError> {
-        self.reference = Some(gentrack_tracking::Reference::new(
-            &case.id,
-            reference,
-            reference.fps,
-            &self.kin,
-        ));
-        self.last = [0.0; NUM_JOINTS];
+        self.follow.begin(case, reference);
         Ok(())
     }
     fn act(
@@ -157,7 +176,7 @@ impl Controller for External<'_> {
         robot: &RobotState,
         bodies: &[BodyState; NUM_BODIES],
     ) -> Result<[f64; NUM_JOINTS], EvalError> {
-        let r = self.reference.as_ref().expect("begin runs first");
+        let r = self.follow.reference();
         let f = t.min(r.frames() - 1);
         let command = MotionCommand {
             joint_pos: &r.clip.joints[f],
@@ -168,14 +187,14 @@ impl Controller for External<'_> {
         holosoma_observation(
             robot,
             &bodies[ANCHOR_BODY].pose.rotation,
-            &self.last,
+            &self.follow.last,
             &command,
             &mut self.obs,
         );
         let obs: &[f32; gentrack_extpolicy::OBS_DIM] =
             self.obs.as_slice().try_into().expect("the holosoma layout");
         let action = self.policy.act(obs, f)?;
-        self.last = action;
+        self.follow.last = action;
         Ok(self.policy.targets(&action))
     }
 }
@@ -186,9 +205,7 @@ pub struct Tracker {
     pub policy: gentrack_policy::ActorCritic,
     pub layout: ActorLayout,
     pub label: String,
-    kin: Kinematics,
-    reference: Option<gentrack_tracking::Reference>,
-    last: [f32; NUM_JOINTS],
+    follow: Following,
     actor: Vec<f32>,
     critic: Vec<f32>,
 }
@@ -212,9 +229,7 @@ impl Tracker {
             policy,
             layout,
             label: label.to_owned(),
-            kin: Kinematics::new(model),
-            reference: None,
-            last: [0.0; NUM_JOINTS],
+            follow: Following::new(model),
             actor: Vec::new(),
             critic: Vec::new(),
         }
@@ -238,17 +253,8 @@ impl Controller for Tracker {
     fn name(&self) -> String {
         self.label.clone()
     }
-    fn accepts(&self, _case: &Case) -> bool {
-        true
-    }
     fn begin(&mut self, case: &Case, reference: &Clip) -> Result<(), EvalError> {
-        self.reference = Some(gentrack_tracking::Reference::new(
-            &case.id,
-            reference,
-            reference.fps,
-            &self.kin,
-        ));
-        self.last = [0.0; NUM_JOINTS];
+        self.follow.begin(case, reference);
         Ok(())
     }
     fn act(
@@ -257,14 +263,13 @@ impl Controller for Tracker {
         robot: &RobotState,
         bodies: &[BodyState; NUM_BODIES],
     ) -> Result<[f64; NUM_JOINTS], EvalError> {
-        let reference = self.reference.as_ref().expect("begin runs first");
         self.actor.clear();
         self.critic.clear();
         gentrack_tracking::observe(
             self.layout,
-            reference,
+            self.follow.reference(),
             t,
-            &self.last,
+            &self.follow.last,
             robot,
             bodies,
             &mut self.actor,
@@ -274,7 +279,7 @@ impl Controller for Tracker {
             .policy
             .act_mean(&self.actor)
             .map_err(|e| EvalError::Controller(e.to_string()))?;
-        for (l, x) in self.last.iter_mut().zip(&a) {
+        for (l, x) in self.follow.last.iter_mut().zip(&a) {
             *l = x.clamp(
                 -gentrack_tracking::ACTION_CLIP,
                 gentrack_tracking::ACTION_CLIP,

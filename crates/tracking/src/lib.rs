@@ -181,6 +181,21 @@ impl Pool {
         (bin, r, frame)
     }
 
+    /// The sampling bin that holds `frame` of reference `reference`.
+    fn bin_of(&self, reference: usize, frame: usize) -> usize {
+        self.bins
+            .iter()
+            .position(|&(r, start, width)| {
+                r == reference && (start..start + width).contains(&frame)
+            })
+            .unwrap_or_else(|| {
+                self.bins
+                    .iter()
+                    .rposition(|&(r, _, _)| r == reference)
+                    .expect("every reference has a bin")
+            })
+    }
+
     /// Folds an episode's outcome into its start bin's failure EMA.
     fn record(&mut self, bin: usize, failed: bool) {
         let a = task::SAMPLING_EMA;
@@ -471,6 +486,33 @@ impl TrackingEnv {
         self.engine.as_ref()
     }
 
+    /// Starts robot `e` on `frame` of the base pool's reference `reference` exactly, with no
+    /// reset noise (lifted out of the floor if it would start in it): an episode whose return
+    /// measures the policy on that reference from where evaluation starts it. The episode ends
+    /// and the robot restarts as usual.
+    pub fn start_exactly(&mut self, e: usize, reference: usize, frame: usize) {
+        let r = &self.pool.references[reference];
+        let frame = frame.min(r.frames().saturating_sub(2));
+        let state = self.out_of_the_floor(RobotState::from_clip(&r.clip, frame));
+        self.engine.reset(e, &state);
+        self.slots[e] = Slot {
+            generated: false,
+            reference,
+            frame,
+            bin: self.pool.bin_of(reference, frame),
+            last_action: [0.0; NUM_JOINTS],
+        };
+    }
+
+    /// `state` lifted so that no collider starts inside the floor.
+    fn out_of_the_floor(&self, mut state: RobotState) -> RobotState {
+        let lowest = self.model.lowest_collider_z(&state.body_poses(&self.kin));
+        if lowest < 0.0 {
+            state.root_pos.z -= lowest;
+        }
+        state
+    }
+
     /// Reference-state initialisation with noise at a sampled start; returns the new episode.
     fn start(&mut self, e: usize) -> Slot {
         let generated = self.tracks_generated(e);
@@ -494,11 +536,7 @@ impl TrackingEnv {
         for (q, spec) in state.q.iter_mut().zip(JOINTS.iter()) {
             *q = (*q + u(task::RESET_JOINT_RAD)).clamp(spec.lower, spec.upper);
         }
-        // Never start inside the floor.
-        let lowest = self.model.lowest_collider_z(&state.body_poses(&self.kin));
-        if lowest < 0.0 {
-            state.root_pos.z -= lowest;
-        }
+        let state = self.out_of_the_floor(state);
         self.engine.reset(e, &state);
         Slot {
             generated,

@@ -288,6 +288,13 @@ impl Trainer {
         if let Some(n) = self.warmup_iterations {
             provenance.insert(WARMUP_KEY.into(), n.to_string());
         }
+        // Seconds of collection and update over every stretch (the metrics' sum).
+        let wall: f64 = self
+            .history
+            .iter()
+            .map(|r| r["collect_s"].as_f64().unwrap_or(0.0) + r["update_s"].as_f64().unwrap_or(0.0))
+            .sum();
+        provenance.insert("train_wall_s".into(), format!("{wall:.1}"));
         gentrack_policy::save_policy(
             &self.ppo.policy,
             &self.env.actor_layout().layout(),
