@@ -178,6 +178,34 @@ pub enum TrainCommand {
     /// The flow-matching generator on the corpus's training split (rectified flow, CFG dropout);
     /// resumes from `--out` if it exists.
     Generator(TrainGeneratorArgs),
+    /// Several tracker runs' learning curves in one PNG, against CPU seconds or environment
+    /// steps, and each run's level where all of them reached.
+    Compare(CompareArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CompareAxis {
+    /// CPU seconds of every thread (the metrics' `cpu_s`, summed).
+    Cpu,
+    /// Environment steps.
+    Steps,
+}
+
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// A run as `NAME=PATH` to a `train tracker` metrics file (`<ckpt>.metrics.jsonl`); repeat.
+    #[arg(long, required = true)]
+    pub run: Vec<String>,
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub x: CompareAxis,
+    /// Iterations in each point's moving average.
+    #[arg(long, default_value_t = 10)]
+    pub smooth: usize,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -364,6 +392,20 @@ pub struct TrainTrackerArgs {
     /// PPO's initial learning rate (default SPEC.md's 1e-3; adapted to the KL target).
     #[arg(long)]
     pub learning_rate: Option<f64>,
+    /// PPO's recipe: `spec` (SPEC.md's 5 epochs x 4 minibatches) or `cpu` (3 x 2, measured to
+    /// learn as fast per CPU-second on the base pool).
+    #[arg(long, default_value = "spec")]
+    pub recipe: gentrack_ppo::Recipe,
+    /// The recipe's passes over each batch, overridden.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// The recipe's minibatches per pass, overridden.
+    #[arg(long)]
+    pub minibatches: Option<usize>,
+    /// The update path: `cpu` (faer, hand-written gradients) or `candle` (autograd); default
+    /// cpu on a CPU, candle on CUDA.
+    #[arg(long)]
+    pub update: Option<gentrack_ppo::Backend>,
     #[command(flatten)]
     pub library: LibraryArg,
     #[arg(long)]
@@ -592,6 +634,13 @@ pub struct BenchTrackerArgs {
     /// Hidden layer widths (default SPEC.md's 512,256,128).
     #[arg(long, value_delimiter = ',')]
     pub hidden: Option<Vec<usize>>,
+    /// Update paths to measure side by side: `cpu` (faer, hand-written gradients; the default
+    /// on a CPU) and `candle` (candle's autograd; the CUDA path).
+    #[arg(long, value_delimiter = ',', default_value = "candle,cpu")]
+    pub backends: Vec<String>,
+    /// PPO's recipe: `spec` or `cpu` (see `train tracker`).
+    #[arg(long, default_value = "spec")]
+    pub recipe: gentrack_ppo::Recipe,
     /// Internal: run one measurement in this process on `--threads` cores.
     #[arg(long, hide = true)]
     pub worker: bool,

@@ -165,14 +165,7 @@ pub fn run(args: BenchGeneratorArgs) -> anyhow::Result<()> {
                 cmd.arg(flag).arg(p);
             }
         }
-        let out = cmd.output().context("running a bench worker")?;
-        anyhow::ensure!(
-            out.status.success(),
-            "bench worker on {c} cores failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let mut row: Value =
-            serde_json::from_slice(&out.stdout).context("reading a bench worker")?;
+        let mut row = super::worker_json(&mut cmd, c)?;
         row["cores"] = json!(c);
         runs.push(row);
     }

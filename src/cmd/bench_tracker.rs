@@ -1,12 +1,15 @@
 //! `gentrack bench tracker`: where a training iteration's time goes, on one core and on all.
 //!
-//! Each core count runs in its own process (this binary with `--worker`), because candle's thread
-//! pool is sized once per process: `RAYON_NUM_THREADS` and the physics threads are both set to it.
+//! Each core count and update path runs in its own process (this binary with `--worker`), because
+//! the rayon pool (candle's, and the CPU path's row blocks) is sized once per process:
+//! `RAYON_NUM_THREADS` and the physics threads are both set to it. Every worker measures, at the
+//! minibatch's shapes, both GEMMs this binary has (candle's matmul and faer's, on the CPU path's
+//! row blocks), so a path's update rate stands beside the best product rate of the same process.
 
 use std::process::Command;
 
 use anyhow::Context;
-use gentrack_ppo::{Ppo, PpoConfig};
+use gentrack_ppo::{Backend, Ppo};
 use gentrack_tracking::train::spec_net;
 use serde_json::{Value, json};
 
@@ -18,6 +21,13 @@ fn peak_rss_mib() -> Option<f64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+fn recipe_name(recipe: gentrack_ppo::Recipe) -> &'static str {
+    match recipe {
+        gentrack_ppo::Recipe::Spec => "spec",
+        gentrack_ppo::Recipe::Cpu => "cpu",
+    }
 }
 
 fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
@@ -36,8 +46,13 @@ fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
     }
     let device = gentrack_policy::candle_device();
     let policy = gentrack_policy::ActorCritic::new(net.clone(), &device, 0)?;
-    let config = PpoConfig::default();
-    let mut ppo = Ppo::new(policy, config.clone(), 0)?;
+    let config = args.recipe.config();
+    let backend = match args.backends.first().map(String::as_str) {
+        Some("cpu") => Backend::Cpu,
+        Some("candle") => Backend::Candle,
+        other => anyhow::bail!("--backends: `{}`: cpu or candle", other.unwrap_or("")),
+    };
+    let mut ppo = Ppo::with_backend(policy, config.clone(), 0, backend)?;
     ppo.iterate(&mut env)?;
     let (mut steps, mut physics, mut simulate, mut collect, mut update) = (0, 0.0, 0.0, 0.0, 0.0);
     for _ in 0..args.iterations.max(1) {
@@ -53,18 +68,37 @@ fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
     let minibatch = (args.robots * config.steps_per_env / config.minibatches.max(1)).max(1);
     let first = net.hidden.first().copied().unwrap_or(net.actions);
     let second = net.hidden.get(1).copied().unwrap_or(first);
-    let ceiling = gentrack_policy::matmul_gflops(&device, minibatch, net.actor_obs, first, 0.5)?
-        .max(gentrack_policy::matmul_gflops(
-            &device, minibatch, first, second, 0.5,
+    let shapes = [
+        (net.actor_obs, first),
+        (net.critic_obs, first),
+        (first, second),
+    ];
+    let mut candle_gemm = 0.0f64;
+    let mut faer_gemm = 0.0f64;
+    for (inner, cols) in shapes {
+        candle_gemm = candle_gemm.max(gentrack_policy::matmul_gflops(
+            &device, minibatch, inner, cols, 0.3,
         )?);
+        faer_gemm = faer_gemm.max(gentrack_mlp::gemm_gflops(minibatch, inner, cols, 0.3));
+    }
+    let ceiling = candle_gemm.max(faer_gemm);
     let (actor, critic) = net.macs_per_sample();
     let forward_flop = 2.0 * (actor + critic) as f64;
-    // Backward is two products per forward one; every sample passes `epochs` times.
-    let update_flop = 3.0 * forward_flop * config.epochs as f64 * steps as f64;
+    // Backward is two products per forward one, less, on the CPU path, the first layers' product
+    // into the observations, which candle's autograd computes and nothing reads. Every sample
+    // passes `epochs` times.
+    let first_layers = (net.actor_obs + net.critic_obs) * first;
+    let backward_flop = match backend {
+        Backend::Cpu => 2.0 * forward_flop - 2.0 * first_layers as f64,
+        Backend::Candle => 2.0 * forward_flop,
+    };
+    let update_flop = (forward_flop + backward_flop) * config.epochs as f64 * steps as f64;
     let inference_flop = forward_flop * steps as f64;
     let floor_s = (update_flop + inference_flop) / (ceiling * 1e9);
     Ok(json!({
-        "cores": args.threads, "robots": args.robots, "env_steps": steps,
+        "backend": backend, "cores": args.threads, "robots": args.robots, "env_steps": steps,
+        "candle_matmul_gflop_per_s": candle_gemm, "faer_gemm_gflop_per_s": faer_gemm,
+        "update_of_best_gemm_percent": 100.0 * update_flop / update.max(1e-9) / 1e9 / ceiling,
         "physics_s": physics, "task_s": simulate - physics, "inference_s": collect - simulate,
         "update_s": update, "peak_rss_mib": peak_rss_mib(),
         "matmul_ceiling_gflop_per_s": ceiling,
@@ -83,53 +117,72 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("locating this binary")?;
     let mut rows = Vec::new();
     for &c in &cores {
-        let mut cmd = Command::new(&exe);
-        cmd.args(["bench", "tracker", "--worker", "--json"])
-            .args(["--pool", &args.pool])
-            .args(["--robots", &args.robots.to_string()])
-            .args(["--iterations", &args.iterations.to_string()])
-            .args(["--threads", &c.to_string()])
-            .env("RAYON_NUM_THREADS", c.to_string());
-        if let Some(h) = &args.hidden {
-            let h: Vec<String> = h.iter().map(usize::to_string).collect();
-            cmd.args(["--hidden", &h.join(",")]);
+        for backend in &args.backends {
+            let mut cmd = Command::new(&exe);
+            cmd.args(["bench", "tracker", "--worker", "--json"])
+                .args(["--backends", backend])
+                .args(["--pool", &args.pool])
+                .args(["--robots", &args.robots.to_string()])
+                .args(["--iterations", &args.iterations.to_string()])
+                .args(["--recipe", recipe_name(args.recipe)])
+                .args(["--threads", &c.to_string()])
+                .env("RAYON_NUM_THREADS", c.to_string());
+            if let Some(h) = &args.hidden {
+                let h: Vec<String> = h.iter().map(usize::to_string).collect();
+                cmd.args(["--hidden", &h.join(",")]);
+            }
+            if let Some(lib) = &args.library.library {
+                cmd.arg("--library").arg(lib);
+            }
+            let mut row = super::worker_json(&mut cmd, c)?;
+            let parts = ["physics_s", "task_s", "inference_s", "update_s"]
+                .map(|k| (k, row[k].as_f64().unwrap_or(0.0)));
+            let total: f64 = parts.iter().map(|(_, v)| v).sum::<f64>().max(1e-9);
+            let physics = parts[0].1.max(1e-9);
+            let steps = row["env_steps"].as_f64().unwrap_or(0.0);
+            row["env_steps_per_s"] = json!(steps / total);
+            row["physics_only_env_steps_per_s"] = json!(steps / physics);
+            row["overhead_over_physics_percent"] = json!(100.0 * (total / physics - 1.0));
+            for (k, v) in parts {
+                row[format!("{}_share", k.trim_end_matches("_s"))] = json!(v / total);
+            }
+            rows.push(row);
         }
-        if let Some(lib) = &args.library.library {
-            cmd.arg("--library").arg(lib);
-        }
-        let out = cmd.output().context("running a bench worker")?;
-        anyhow::ensure!(
-            out.status.success(),
-            "bench worker on {c} cores failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let mut row: Value =
-            serde_json::from_slice(&out.stdout).context("reading a bench worker")?;
-        let parts = ["physics_s", "task_s", "inference_s", "update_s"]
-            .map(|k| (k, row[k].as_f64().unwrap_or(0.0)));
-        let total: f64 = parts.iter().map(|(_, v)| v).sum::<f64>().max(1e-9);
-        let physics = parts[0].1.max(1e-9);
-        let steps = row["env_steps"].as_f64().unwrap_or(0.0);
-        row["env_steps_per_s"] = json!(steps / total);
-        row["physics_only_env_steps_per_s"] = json!(steps / physics);
-        row["overhead_over_physics_percent"] = json!(100.0 * (total / physics - 1.0));
-        for (k, v) in parts {
-            row[format!("{}_share", k.trim_end_matches("_s"))] = json!(v / total);
-        }
-        rows.push(row);
     }
-    let report = json!({"robots": args.robots, "iterations": args.iterations, "pool": args.pool, "runs": rows});
+    // The new path against the old at each core count, both measured in this run.
+    let rate = |backend: &str, c: &Value| {
+        rows.iter()
+            .find(|r| r["backend"] == backend && &r["cores"] == c)
+            .and_then(|r| r["env_steps_per_s"].as_f64())
+    };
+    let speedups: Vec<Value> = cores
+        .iter()
+        .filter_map(|&c| {
+            let c = json!(c);
+            let (cpu, candle) = (rate("cpu", &c)?, rate("candle", &c)?);
+            Some(json!({"cores": c, "cpu_over_candle_env_steps_ratio": cpu / candle}))
+        })
+        .collect();
+    let report = json!({
+        "robots": args.robots, "iterations": args.iterations, "pool": args.pool, "runs": rows,
+        "recipe": args.recipe,
+        "speedups": speedups,
+    });
     if args.json {
         super::print_json(&report);
         return Ok(());
     }
     println!(
-        "bench tracker: PPO on `{}`, {} robots, {} iterations after a warm-up (SPEC networks unless --hidden)",
-        args.pool, args.robots, args.iterations
+        "bench tracker: PPO ({} recipe) on `{}`, {} robots, {} iterations after a warm-up (SPEC networks unless --hidden)",
+        recipe_name(args.recipe),
+        args.pool,
+        args.robots,
+        args.iterations
     );
     println!(
-        "{:>5} {:>12} {:>9} {:>7} {:>9} {:>7} {:>10} {:>9} {:>13} {:>14} {:>12}",
+        "{:>5} {:>7} {:>12} {:>9} {:>7} {:>9} {:>7} {:>10} {:>9} {:>13} {:>14} {:>12}",
         "cores",
+        "path",
         "env steps/s",
         "physics",
         "task",
@@ -138,14 +191,15 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
         "overhead",
         "peak MiB",
         "update GF/s",
-        "matmul GF/s",
+        "best GEMM GF/s",
         "at ceiling"
     );
     for r in &rows {
         let p = |k: &str| 100.0 * r[k].as_f64().unwrap_or(0.0);
         println!(
-            "{:>5} {:>12.0} {:>8.1}% {:>6.1}% {:>8.1}% {:>6.1}% {:>9.0}% {:>9.0} {:>13.1} {:>14.1} {:>11.0}%",
-            r["cores"],
+            "{:>5} {:>7} {:>12.0} {:>8.1}% {:>6.1}% {:>8.1}% {:>6.1}% {:>9.0}% {:>9.0} {:>13.1} {:>14.1} {:>11.0}%",
+            r["cores"].as_u64().unwrap_or(0),
+            r["backend"].as_str().unwrap_or(""),
             r["env_steps_per_s"].as_f64().unwrap_or(0.0),
             p("physics_share"),
             p("task_share"),
@@ -158,7 +212,20 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
             r["overhead_at_ceiling_percent"].as_f64().unwrap_or(0.0),
         );
     }
+    for s in &speedups {
+        println!(
+            "{} cores: the cpu path runs {:.2}x the environment steps per second of candle's",
+            s["cores"],
+            s["cpu_over_candle_env_steps_ratio"].as_f64().unwrap_or(0.0)
+        );
+    }
     println!("overhead: time beyond the physics engine's, relative to it (target 25 %)");
+    println!(
+        "update GF/s: the FLOPs each path performs (the cpu path computes no gradient into the observations)"
+    );
+    println!(
+        "best GEMM: the faster of candle's matmul and faer's GEMM, measured in the worker at the minibatch's shapes"
+    );
     println!(
         "at ceiling: the overhead if every network product ran at the measured matmul rate \
          (update + inference FLOPs, plus the task's own time): the floor on this device"

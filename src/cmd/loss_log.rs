@@ -152,6 +152,7 @@ pub(crate) fn finish(
             "train_items": train_items,
             "loss": loss,
             "wall_s": wall_s,
+            "device": gentrack_policy::device_name(&gentrack_policy::candle_device()),
             "curves": curve.display().to_string(),
         });
         println!("{report}");

@@ -4,6 +4,7 @@ mod bench_generator;
 mod bench_loop;
 mod bench_services;
 mod bench_tracker;
+mod compare;
 mod corpus;
 mod curves;
 mod eval;
@@ -40,6 +41,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
         Command::Train(crate::cli::TrainCommand::Generator(args)) => generator::train(args),
+        Command::Train(crate::cli::TrainCommand::Compare(args)) => compare::run(args),
         Command::Tracker(crate::cli::TrackerCommand::Import(args)) => tracker::import_onnx(args),
         Command::Tracker(crate::cli::TrackerCommand::Export(args)) => tracker::export_onnx(args),
         Command::Generate(args) => generator::generate(args),
@@ -71,6 +73,22 @@ pub fn core_counts(requested: &[usize]) -> anyhow::Result<Vec<usize>> {
 }
 
 /// Prints a value as the one JSON object of a `--json` run.
+/// Runs a bench worker (this binary with `--worker --json`, sized to `cores`) and reads the
+/// one JSON object it prints.
+pub fn worker_json(
+    cmd: &mut std::process::Command,
+    cores: usize,
+) -> anyhow::Result<serde_json::Value> {
+    use anyhow::Context;
+    let out = cmd.output().context("running a bench worker")?;
+    anyhow::ensure!(
+        out.status.success(),
+        "bench worker on {cores} cores failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).context("reading a bench worker")
+}
+
 pub fn print_json(value: &serde_json::Value) {
     println!(
         "{}",

@@ -93,13 +93,25 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         );
         net.init_std = std;
     }
-    let mut ppo = gentrack_ppo::PpoConfig::default();
+    let mut ppo = args.recipe.config();
     if let Some(lr) = args.learning_rate {
         anyhow::ensure!(
             lr.is_finite() && lr > 0.0,
             "--learning-rate: must be positive, got {lr}"
         );
         ppo.learning_rate = lr;
+    }
+    if let Some(e) = args.epochs {
+        anyhow::ensure!(e > 0, "--epochs: must be at least 1");
+        ppo.epochs = e;
+    }
+    if let Some(m) = args.minibatches {
+        let batch = args.robots * ppo.steps_per_env;
+        anyhow::ensure!(
+            m > 0 && m <= batch,
+            "--minibatches: must be between 1 and the batch ({batch}), got {m}"
+        );
+        ppo.minibatches = m;
     }
     anyhow::ensure!(
         !args.stop_after_warmup || args.critic_warmup,
@@ -111,6 +123,7 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         save_every: args.save_every,
         net,
         ppo,
+        backend: args.update,
         init: args.init.clone(),
         critic_warmup: args.critic_warmup.then(CriticWarmup::default),
     };
@@ -188,6 +201,8 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         "env_steps": trainer.env_steps,
         "critic_warmup_iterations": trainer.warmup_iterations,
         "actor_layout": trainer.env.actor_layout(),
+        "device": gentrack_policy::device_name(trainer.ppo.policy.device()),
+        "update": trainer.ppo.backend(),
         "last": last,
     });
     if args.json {

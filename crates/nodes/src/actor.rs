@@ -239,8 +239,16 @@ impl Actor {
         let seed =
             self.config.tracker.seed ^ 0xAC70 ^ (u64::from(self.id) << 20) ^ announcement.version;
         match &mut self.ppo {
-            Some(ppo) => ppo.policy = policy,
-            None => self.ppo = Some(Ppo::new(policy, PpoConfig::default(), seed)?),
+            Some(ppo) => ppo.set_policy(policy)?,
+            None => {
+                let backend = self.config.tracker.backend(&policy);
+                self.ppo = Some(Ppo::with_backend(
+                    policy,
+                    PpoConfig::default(),
+                    seed,
+                    backend,
+                )?)
+            }
         }
         self.version = Some(announcement.version);
         self.summary.policy_versions_loaded += 1;

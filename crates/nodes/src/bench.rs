@@ -73,10 +73,10 @@ pub fn single_process_rate(
     let mut scaled = config.clone();
     scaled.actors.robots = config.actors.robots * threads;
     let mut env = crate::actor::training_env_on(&scaled, &model, 0, threads)?;
-    let mut net = gentrack_tracking::train::spec_net();
-    net.init_std = config.tracker.init_std;
+    let net = config.tracker.net();
     let policy = gentrack_policy::ActorCritic::new(net, &gentrack_policy::candle_device(), 0)?;
-    let mut ppo = gentrack_ppo::Ppo::new(policy, gentrack_ppo::PpoConfig::default(), 0)?;
+    let backend = config.tracker.backend(&policy);
+    let mut ppo = gentrack_ppo::Ppo::with_backend(policy, config.tracker.ppo_config(), 0, backend)?;
     ppo.iterate(&mut env)?;
     let clock = Instant::now();
     let mut steps = 0;

@@ -21,6 +21,11 @@
 //! init = "assets/tracker/t0.safetensors"   # optional: start from a checkpoint (either layout)
 //! init_std = 0.3
 //! learning_rate = 1e-3        # PPO's initial learning rate
+//! recipe = "spec"             # PPO's: "spec" (5 epochs x 4 minibatches) or "cpu" (3 x 2)
+//! epochs = 5                  # optional: the recipe's passes over each batch, overridden
+//! minibatches = 4             # optional: its minibatches per pass, overridden
+//! hidden = [512, 256, 128]    # a fresh tracker's hidden widths
+//! update = "cpu"              # or "candle"; absent: cpu on a CPU, candle on CUDA
 //! on_learner_exit = "resume"  # or "stop": what the coordinator does when the learner dies
 //!
 //! [evaluation]
@@ -123,6 +128,24 @@ pub struct TrackerSection {
     /// near the target instead of undoing it.
     #[serde(default = "default_tracker_lr")]
     pub learning_rate: f64,
+    /// PPO's recipe (`spec`: SPEC.md section 4's 5 epochs x 4 minibatches; `cpu`: 3 x 2, the
+    /// cheaper one measured to learn as fast per CPU-second).
+    #[serde(default)]
+    pub recipe: gentrack_ppo::Recipe,
+    /// The recipe's passes over each batch and minibatches per pass, overridden.
+    #[serde(default)]
+    pub epochs: Option<usize>,
+    #[serde(default)]
+    pub minibatches: Option<usize>,
+    /// Hidden widths of a fresh actor and critic (SPEC.md section 4: 512, 256, 128); a tracker
+    /// from `init` or a resumed run keeps its own.
+    #[serde(default = "default_hidden")]
+    pub hidden: Vec<usize>,
+    /// Where the learner's update and the actors' inference run: `cpu` (faer, hand-written
+    /// gradients) or `candle` (autograd, the path of the tables measured before the CPU path
+    /// existed); absent, the CPU path on a CPU and candle on CUDA.
+    #[serde(default)]
+    pub update: Option<gentrack_ppo::Backend>,
     #[serde(default = "default_on_exit")]
     pub on_learner_exit: OnLearnerExit,
 }
@@ -142,6 +165,40 @@ fn default_init_std() -> f64 {
 fn default_tracker_lr() -> f64 {
     gentrack_ppo::PpoConfig::default().learning_rate
 }
+fn default_hidden() -> Vec<usize> {
+    gentrack_tracking::train::spec_net().hidden
+}
+
+impl TrackerSection {
+    /// PPO's settings for this section: its recipe's, with its rate, and its epochs and
+    /// minibatches where given.
+    pub fn ppo_config(&self) -> gentrack_ppo::PpoConfig {
+        let recipe = self.recipe.config();
+        gentrack_ppo::PpoConfig {
+            learning_rate: self.learning_rate,
+            epochs: self.epochs.unwrap_or(recipe.epochs),
+            minibatches: self.minibatches.unwrap_or(recipe.minibatches),
+            ..recipe
+        }
+    }
+
+    /// The update path for `policy` ([`TrackerSection::update`], else its device's).
+    pub fn backend(&self, policy: &gentrack_policy::ActorCritic) -> gentrack_ppo::Backend {
+        self.update
+            .unwrap_or_else(|| gentrack_ppo::Backend::for_device(policy.device()))
+    }
+
+    /// The networks of a fresh tracker: SPEC.md section 4's, with this section's widths and
+    /// initial std.
+    pub fn net(&self) -> gentrack_policy::NetConfig {
+        gentrack_policy::NetConfig {
+            hidden: self.hidden.clone(),
+            init_std: self.init_std,
+            ..gentrack_tracking::train::spec_net()
+        }
+    }
+}
+
 fn default_on_exit() -> OnLearnerExit {
     OnLearnerExit::Resume
 }
@@ -552,6 +609,22 @@ impl SetConfig {
         }
         if !(t.learning_rate.is_finite() && t.learning_rate > 0.0) {
             return Err(self.key("tracker.learning_rate", "must be a positive number"));
+        }
+        let ppo = t.ppo_config();
+        if ppo.epochs == 0 {
+            return Err(self.key("tracker.epochs", "must be at least 1"));
+        }
+        if ppo.minibatches == 0 || ppo.minibatches > t.batch_env_steps {
+            return Err(self.key(
+                "tracker.minibatches",
+                format!("must be between 1 and the batch ({})", t.batch_env_steps),
+            ));
+        }
+        if t.hidden.is_empty() || t.hidden.contains(&0) {
+            return Err(self.key(
+                "tracker.hidden",
+                "must list at least one positive layer width",
+            ));
         }
         if let Some(init) = &t.init {
             if !init.is_file() {

@@ -16,7 +16,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use gentrack_policy::ActorCritic;
-use gentrack_ppo::{Ppo, PpoConfig, Segment};
+use gentrack_ppo::{Ppo, Segment};
 use gentrack_proto::{
     CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
 };
@@ -115,8 +115,7 @@ impl TrackerLearner {
                     (ck.policy, actor_layout)
                 }
                 None => {
-                    let mut net = gentrack_tracking::train::spec_net();
-                    net.init_std = config.tracker.init_std;
+                    let net = config.tracker.net();
                     (
                         ActorCritic::new(net, &device, config.tracker.seed)?,
                         ActorLayout::Lookahead,
@@ -125,11 +124,8 @@ impl TrackerLearner {
             },
         };
         let seed = config.tracker.seed.wrapping_add(status.iteration * 0x9E37);
-        let ppo_config = PpoConfig {
-            learning_rate: config.tracker.learning_rate,
-            ..PpoConfig::default()
-        };
-        let mut ppo = Ppo::new(policy, ppo_config, seed)?;
+        let backend = config.tracker.backend(&policy);
+        let mut ppo = Ppo::with_backend(policy, config.tracker.ppo_config(), seed, backend)?;
         if resumed.is_some() {
             let tag = status.policy_version.to_string();
             let optim = gentrack_optim::state_path(

@@ -58,8 +58,39 @@ every_versions = 2
 fn a_config_is_refused_naming_the_key() {
     let dir = tempfile::tempdir().unwrap();
     let good = write_config(dir.path(), "cfg", "");
-    SetConfig::load(&good).unwrap();
+    let config = SetConfig::load(&good).unwrap();
+    // Absent, the recipe is SPEC.md's and the update path the device's.
+    assert_eq!(
+        config.tracker.ppo_config(),
+        gentrack_ppo::PpoConfig::default()
+    );
+    assert_eq!(
+        config.tracker.net(),
+        gentrack_policy::NetConfig {
+            init_std: 0.3,
+            ..gentrack_tracking::train::spec_net()
+        }
+    );
     let text = std::fs::read_to_string(&good).unwrap();
+    let recipe = dir.path().join("recipe.toml");
+    std::fs::write(
+        &recipe,
+        text.replace(
+            "[tracker]",
+            "[tracker]\nrecipe = \"cpu\"\nminibatches = 3\nhidden = [64, 32]\nupdate = \"candle\"",
+        ),
+    )
+    .unwrap();
+    let t = SetConfig::load(&recipe).unwrap().tracker;
+    assert_eq!(
+        (
+            t.ppo_config().epochs,
+            t.ppo_config().minibatches,
+            t.net().hidden
+        ),
+        (gentrack_ppo::CPU_RECIPE_EPOCHS, 3, vec![64, 32])
+    );
+    assert_eq!(t.update, Some(gentrack_ppo::Backend::Candle));
     let cases = [
         (text.replace("robots = 2", "robots = 2\nrobts = 3"), "robts"),
         (text.replace("robots = 2", "robots = 0"), "actors.robots"),
@@ -87,6 +118,22 @@ fn a_config_is_refused_naming_the_key() {
             "tracker.pool",
         ),
         (text.replace("count = 2", "count = 65"), "actors.count"),
+        (
+            text.replace("[tracker]", "[tracker]\nepochs = 0"),
+            "tracker.epochs",
+        ),
+        (
+            text.replace("[tracker]", "[tracker]\nminibatches = 97"),
+            "tracker.minibatches",
+        ),
+        (
+            text.replace("[tracker]", "[tracker]\nhidden = []"),
+            "tracker.hidden",
+        ),
+        (
+            text.replace("[tracker]", "[tracker]\nupdate = \"gpu\""),
+            "update",
+        ),
         (
             format!("{text}\n[bridge]\nlisten = \"udp/0.0.0.0:7447\"\n"),
             "bridge.listen",

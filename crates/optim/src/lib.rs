@@ -30,6 +30,46 @@ const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const EPS: f64 = 1e-8;
 
+/// One Adam step outside candle, the same arithmetic as [`Adam::step`] in the same order and
+/// precision (f32, the constants cast as candle casts them): for networks that live elsewhere
+/// (the CPU update path of `gentrack-ppo`), element by element in whatever layout they keep.
+#[derive(Debug, Clone, Copy)]
+pub struct AdamStep {
+    b1: f32,
+    nb1: f32,
+    b2: f32,
+    nb2: f32,
+    inv_c2: f32,
+    eps: f32,
+    rate: f32,
+}
+
+impl AdamStep {
+    /// The step numbered `step` (the count after it) at `learning_rate`.
+    pub fn new(learning_rate: f64, step: usize) -> AdamStep {
+        let t = step as i32;
+        let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
+        AdamStep {
+            b1: BETA1 as f32,
+            nb1: (1.0 - BETA1) as f32,
+            b2: BETA2 as f32,
+            nb2: (1.0 - BETA2) as f32,
+            inv_c2: (1.0 / c2) as f32,
+            eps: EPS as f32,
+            rate: (learning_rate / c1) as f32,
+        }
+    }
+
+    /// Updates one parameter `p` with gradient `g` and its moments `m`, `v`.
+    #[inline]
+    pub fn apply(&self, p: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
+        *m = *m * self.b1 + g * self.nb1;
+        *v = *v * self.b2 + (g * g) * self.nb2;
+        let denom = (*v * self.inv_c2).sqrt() + self.eps;
+        *p -= (*m * self.rate) / denom;
+    }
+}
+
 /// The optimiser over named variables.
 pub struct Adam {
     vars: Vec<(String, Var)>,

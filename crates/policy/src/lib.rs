@@ -43,6 +43,17 @@ pub fn candle_device() -> Device {
     Device::Cpu
 }
 
+/// What a device is, as reports name it: `cuda`, `metal` or `cpu`.
+pub fn device_name(device: &Device) -> &'static str {
+    if device.is_cuda() {
+        "cuda"
+    } else if device.is_metal() {
+        "metal"
+    } else {
+        "cpu"
+    }
+}
+
 /// Network sizes.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NetConfig {
@@ -253,18 +264,17 @@ impl ActorCritic {
         &self.varmap
     }
 
-    /// The checkpoint names of the actor's layers, input to output.
-    fn actor_layer_names(&self) -> Vec<String> {
+    /// The checkpoint names of a network's layers (`actor` or `critic`), input to output.
+    fn layer_names(&self, net: &str) -> Vec<String> {
         (0..self.config.hidden.len())
-            .map(|k| format!("actor.l{k}"))
-            .chain(["actor.out".to_owned()])
+            .map(|k| format!("{net}.l{k}"))
+            .chain([format!("{net}.out")])
             .collect()
     }
 
-    /// The actor's layers, input to output (ELU between them, none after the last).
-    pub fn actor_layers(&self) -> Result<Vec<Dense>> {
+    fn layers(&self, net: &str) -> Result<Vec<Dense>> {
         let data = self.varmap.data().lock().expect("varmap lock");
-        self.actor_layer_names()
+        self.layer_names(net)
             .iter()
             .map(|name| {
                 let w = &data[&format!("{name}.weight")];
@@ -279,16 +289,15 @@ impl ActorCritic {
             .collect()
     }
 
-    /// Replaces the actor's weights by `layers`, which must have the network's widths.
-    pub fn set_actor_layers(&mut self, layers: &[Dense]) -> Result<()> {
-        let names = self.actor_layer_names();
+    fn set_layers(&mut self, net: &str, layers: &[Dense]) -> Result<()> {
+        let names = self.layer_names(net);
         let bad = |reason: String| PolicyError::Checkpoint {
-            path: "ActorCritic::set_actor_layers".into(),
+            path: format!("ActorCritic::set_layers({net})"),
             reason,
         };
         if layers.len() != names.len() {
             return Err(bad(format!(
-                "{} layers for an actor of {}",
+                "{} layers for a network of {}",
                 layers.len(),
                 names.len()
             )));
@@ -302,7 +311,7 @@ impl ActorCritic {
                 || layer.bias.len() != outputs
             {
                 return Err(bad(format!(
-                    "layer {k} is {}x{} ({} weights, {} biases), the actor's is {outputs}x{inputs}",
+                    "layer {k} is {}x{} ({} weights, {} biases), the network's is {outputs}x{inputs}",
                     layer.outputs,
                     layer.inputs,
                     layer.weight.len(),
@@ -320,6 +329,36 @@ impl ActorCritic {
                 &self.device,
             )?)?;
         }
+        Ok(())
+    }
+
+    /// The actor's layers, input to output (ELU between them, none after the last).
+    pub fn actor_layers(&self) -> Result<Vec<Dense>> {
+        self.layers("actor")
+    }
+
+    /// The critic's layers, input to output.
+    pub fn critic_layers(&self) -> Result<Vec<Dense>> {
+        self.layers("critic")
+    }
+
+    /// Replaces the actor's weights by `layers`, which must have the network's widths.
+    pub fn set_actor_layers(&mut self, layers: &[Dense]) -> Result<()> {
+        self.set_layers("actor", layers)
+    }
+
+    /// Replaces the critic's weights by `layers`, which must have the network's widths.
+    pub fn set_critic_layers(&mut self, layers: &[Dense]) -> Result<()> {
+        self.set_layers("critic", layers)
+    }
+
+    /// Replaces the log standard deviations.
+    pub fn set_log_std(&mut self, log_std: &[f32]) -> Result<()> {
+        self.log_std.set(&Tensor::from_vec(
+            log_std.to_vec(),
+            log_std.len(),
+            &self.device,
+        )?)?;
         Ok(())
     }
 

@@ -26,6 +26,8 @@ use gentrack_policy::{ActorCritic, Noise, PolicyError};
 
 pub use gentrack_optim::Adam;
 
+mod cpu;
+
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
 /// PPO's settings. Defaults are SPEC.md section 4 (BeyondMimic's rsl_rl configuration).
@@ -61,6 +63,48 @@ impl Default for PpoConfig {
             minibatches: 4,
             max_grad_norm: 1.0,
             steps_per_env: 24,
+        }
+    }
+}
+
+/// The CPU recipe's passes over each batch and minibatches per pass: measured, not SPEC.md's (see
+/// [`Recipe::Cpu`]).
+pub const CPU_RECIPE_EPOCHS: usize = 3;
+pub const CPU_RECIPE_MINIBATCHES: usize = 2;
+
+/// A named PPO recipe.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recipe {
+    /// SPEC.md section 4: 5 epochs of 4 minibatches.
+    #[default]
+    Spec,
+    /// 3 epochs of 2 minibatches: 2.4x fewer update FLOPs in larger products. On the base pool
+    /// at equal CPU time it learned at least as fast as SPEC's (README, "Recipes at equal CPU
+    /// time"), so a CPU-bound run spends its time better with it.
+    Cpu,
+}
+
+impl Recipe {
+    pub fn config(self) -> PpoConfig {
+        match self {
+            Recipe::Spec => PpoConfig::default(),
+            Recipe::Cpu => PpoConfig {
+                epochs: CPU_RECIPE_EPOCHS,
+                minibatches: CPU_RECIPE_MINIBATCHES,
+                ..PpoConfig::default()
+            },
+        }
+    }
+}
+
+impl std::str::FromStr for Recipe {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Recipe, String> {
+        match s {
+            "spec" => Ok(Recipe::Spec),
+            "cpu" => Ok(Recipe::Cpu),
+            other => Err(format!("`{other}`: spec or cpu")),
         }
     }
 }
@@ -173,6 +217,8 @@ pub struct Ppo {
     /// not adapt) and the actor stays bit-identical: the warm-up of a fresh critic under a
     /// trained actor, whose first updates would otherwise follow a random value function.
     pub train_actor: bool,
+    /// The CPU path's networks and optimiser state ([`Backend::Cpu`]); `None` on candle's.
+    cpu: Option<cpu::CpuLearner>,
     optimizer: Adam,
     pub learning_rate: f64,
     noise: Noise,
@@ -199,15 +245,70 @@ fn optim_error(e: gentrack_optim::OptimError) -> PolicyError {
     }
 }
 
+/// Where the update and the rollout's inference run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// The networks on faer's GEMM with hand-written gradients (`cpu.rs`): a policy on the CPU.
+    Cpu,
+    /// candle's tensors and autograd: a policy on CUDA, and the reference the CPU path is held to.
+    Candle,
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Backend, String> {
+        match s {
+            "cpu" => Ok(Backend::Cpu),
+            "candle" => Ok(Backend::Candle),
+            other => Err(format!("`{other}`: cpu or candle")),
+        }
+    }
+}
+
+impl Backend {
+    /// The path for a policy on `device`.
+    pub fn for_device(device: &Device) -> Backend {
+        if device.is_cpu() {
+            Backend::Cpu
+        } else {
+            Backend::Candle
+        }
+    }
+}
+
 impl Ppo {
+    /// PPO on the path [`Backend::for_device`] picks for the policy's device.
     pub fn new(policy: ActorCritic, config: PpoConfig, seed: u64) -> Result<Ppo> {
+        let backend = Backend::for_device(policy.device());
+        Ppo::with_backend(policy, config, seed, backend)
+    }
+
+    /// PPO on the given path (the CPU path needs a policy on the CPU).
+    pub fn with_backend(
+        policy: ActorCritic,
+        config: PpoConfig,
+        seed: u64,
+        backend: Backend,
+    ) -> Result<Ppo> {
         let optimizer =
             Adam::new(policy.named_vars(), config.learning_rate).map_err(optim_error)?;
+        let cpu = match backend {
+            Backend::Cpu if policy.device().is_cpu() => Some(cpu::CpuLearner::new(&policy)?),
+            Backend::Cpu => {
+                return Err(refused(
+                    "Ppo::with_backend",
+                    "the CPU path needs a policy on the CPU".to_owned(),
+                ));
+            }
+            Backend::Candle => None,
+        };
         Ok(Ppo {
             learning_rate: config.learning_rate,
             policy,
             config,
             train_actor: true,
+            cpu,
             optimizer,
             noise: Noise::new(seed),
             episode_return: Vec::new(),
@@ -219,13 +320,47 @@ impl Ppo {
         self.policy.device().clone()
     }
 
+    pub fn backend(&self) -> Backend {
+        if self.cpu.is_some() {
+            Backend::Cpu
+        } else {
+            Backend::Candle
+        }
+    }
+
+    /// Adam's step count, on either path.
+    pub fn optimizer_steps(&self) -> usize {
+        match &self.cpu {
+            Some(cpu) => cpu.steps,
+            None => self.optimizer.steps(),
+        }
+    }
+
+    /// Adam's moments as candle's `Adam::state` names and shapes them, on either path.
+    pub fn optimizer_state(&self) -> Result<Vec<(String, Tensor)>> {
+        match &self.cpu {
+            Some(cpu) => cpu.state(&self.policy),
+            None => Ok(self.optimizer.state()),
+        }
+    }
+
+    /// Replaces the policy's weights and normalisers by `policy`'s (of the same networks; an
+    /// actor loading a newer version), keeping the optimiser and the episodes' bookkeeping.
+    pub fn set_policy(&mut self, policy: ActorCritic) -> Result<()> {
+        if let Some(cpu) = &mut self.cpu {
+            cpu.load_weights(&policy)?;
+        }
+        self.policy = policy;
+        Ok(())
+    }
+
     /// Writes the optimiser's moments, its step count, the adapted learning rate and `tag` (what
     /// the caller pairs the file with, e.g. an iteration count) to `path`, atomically.
     pub fn save_optimizer(&self, path: &Path, tag: &str) -> Result<()> {
         let label = path.display().to_string();
-        let tensors = self.optimizer.state();
+        let (tensors, steps) = (self.optimizer_state()?, self.optimizer_steps());
         let metadata = HashMap::from([
-            ("adam_steps".to_owned(), self.optimizer.steps().to_string()),
+            ("adam_steps".to_owned(), steps.to_string()),
             ("learning_rate".to_owned(), self.learning_rate.to_string()),
             ("tag".to_owned(), tag.to_owned()),
         ]);
@@ -276,9 +411,13 @@ impl Ppo {
             .parse()
             .map_err(|e| bad(format!("learning_rate: {e}")))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &self.device())?;
-        self.optimizer
-            .load_state(&tensors, steps, &label)
-            .map_err(optim_error)?;
+        match &mut self.cpu {
+            Some(cpu) => cpu.load_state(&tensors, steps, &label)?,
+            None => self
+                .optimizer
+                .load_state(&tensors, steps, &label)
+                .map_err(optim_error)?,
+        }
         self.learning_rate = lr;
         Ok(true)
     }
@@ -370,15 +509,18 @@ impl Ppo {
             }
             let a_obs = self.policy.actor_norm.normalize(&raw_a);
             let c_obs = self.policy.critic_norm.normalize(&raw_c);
-            let mean: Vec<f32> = self
-                .policy
-                .mean(&Tensor::from_slice(&a_obs, (n, da), &device)?)?
-                .flatten_all()?
-                .to_vec1()?;
-            let value: Vec<f32> = self
-                .policy
-                .value(&Tensor::from_slice(&c_obs, (n, dc), &device)?)?
-                .to_vec1()?;
+            let (mean, value) = match &mut self.cpu {
+                Some(cpu) => cpu.infer(&a_obs, &c_obs),
+                None => (
+                    self.policy
+                        .mean(&Tensor::from_slice(&a_obs, (n, da), &device)?)?
+                        .flatten_all()?
+                        .to_vec1()?,
+                    self.policy
+                        .value(&Tensor::from_slice(&c_obs, (n, dc), &device)?)?
+                        .to_vec1()?,
+                ),
+            };
             let mut actions = Vec::with_capacity(n * du);
             for e in 0..n {
                 let mut lp = -log_norm;
@@ -424,10 +566,13 @@ impl Ppo {
         // Bootstrap from the observation after the last step.
         env.observe(&mut raw_a, &mut raw_c);
         let c_obs = self.policy.critic_norm.normalize(&raw_c);
-        let last: Vec<f32> = self
-            .policy
-            .value(&Tensor::from_slice(&c_obs, (n, dc), &device)?)?
-            .to_vec1()?;
+        let last: Vec<f32> = match &mut self.cpu {
+            Some(cpu) => cpu.values(&c_obs),
+            None => self
+                .policy
+                .value(&Tensor::from_slice(&c_obs, (n, dc), &device)?)?
+                .to_vec1()?,
+        };
         let (gamma, lambda) = (self.config.gamma as f32, self.config.lambda as f32);
         for (e, last_e) in last.iter().enumerate() {
             let mut gae = 0.0f32;
@@ -609,16 +754,23 @@ impl Ppo {
                         })
                         .collect()
                 };
+                // The observations as the columns of `(width, b)` matrices, which the CPU path
+                // reads transposed (a row copied whole into a column), row-major for candle's.
+                let gather = |src: &[&[f32]], w: usize| -> faer::Mat<f32> {
+                    let mut m = faer::Mat::<f32>::zeros(w, chunk.len());
+                    for (c, &i) in chunk.iter().enumerate() {
+                        let (s, j) = rows[i];
+                        gentrack_mlp::column_mut(&mut m, c)
+                            .copy_from_slice(&src[s][j * w..(j + 1) * w]);
+                    }
+                    m
+                };
                 let b = chunk.len();
-                let t = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), &device);
-                let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, &device);
-                let obs = t(pick(&actor_obs, da), da)?;
-                let cobs = t(pick(&critic_obs, dc), dc)?;
-                let actions = t(pick(&actions_src, du), du)?;
-                let old_lp = t1(pick(&log_probs, 1))?;
-                let adv = t1(pick(&split, 1))?;
-                let ret = t1(pick(&returns, 1))?;
-                let old_v = t1(pick(&values, 1))?;
+                let actions = pick(&actions_src, du);
+                let old_lp = pick(&log_probs, 1);
+                let adv = pick(&split, 1);
+                let ret = pick(&returns, 1);
+                let old_v = pick(&values, 1);
                 let old_mean = pick(&means, du);
                 // The old standard deviations expanded per row: rows of one minibatch may come
                 // from different policy versions.
@@ -626,86 +778,53 @@ impl Ppo {
                     .iter()
                     .flat_map(|&i| old_std_src[rows[i].0].iter().copied())
                     .collect();
-
-                let mean = self.policy.mean(&obs)?;
-                let lp = self.policy.log_prob(&mean, &actions)?;
-                let ratio = lp.sub(&old_lp)?.exp()?;
-                let clip = self.config.clip;
-                let s1 = ratio.mul(&adv)?;
-                let s2 = ratio.clamp(1.0 - clip, 1.0 + clip)?.mul(&adv)?;
-                let surrogate = s1.minimum(&s2)?.mean_all()?.neg()?;
-                let v = self.policy.value(&cobs)?;
-                let value_loss = if self.config.clip_value {
-                    let vc = old_v.add(&v.sub(&old_v)?.clamp(-clip, clip)?)?;
-                    v.sub(&ret)?
-                        .sqr()?
-                        .maximum(&vc.sub(&ret)?.sqr()?)?
-                        .mean_all()?
-                } else {
-                    v.sub(&ret)?.sqr()?.mean_all()?
+                let minibatch = cpu::Minibatch {
+                    rows: b,
+                    actions: &actions,
+                    old_log_probs: &old_lp,
+                    advantages: &adv,
+                    returns: &ret,
+                    old_values: &old_v,
                 };
-                let entropy = self.policy.entropy()?;
-                let value_term = value_loss.affine(self.config.value_loss_coef, 0.0)?;
-                let loss = if self.train_actor {
-                    surrogate
-                        .add(&value_term)?
-                        .sub(&entropy.affine(self.config.entropy_coef, 0.0)?)?
-                } else {
-                    value_term
+                // The forward pass of the actor, then the KL between the old and the new
+                // Gaussian for the adaptive learning rate, then the gradient step at that rate.
+                let step = match &mut self.cpu {
+                    Some(cpu) => {
+                        let x = gather(&actor_obs, da);
+                        let c = gather(&critic_obs, dc);
+                        let new_mean = cpu.means(&x);
+                        let kl = mean_kl(&old_mean, &old_std, &new_mean, cpu.log_std(), du);
+                        let lr = adapt(&mut self.learning_rate, kl, &self.config, self.train_actor);
+                        let s = cpu.step(
+                            &minibatch,
+                            (&x, &c),
+                            &new_mean,
+                            &self.config,
+                            lr,
+                            self.train_actor,
+                        )?;
+                        (kl, s)
+                    }
+                    None => {
+                        let obs = (pick(&actor_obs, da), pick(&critic_obs, dc));
+                        self.candle_step(
+                            &minibatch,
+                            (&obs.0, &obs.1),
+                            &old_mean,
+                            &old_std,
+                            &device,
+                        )?
+                    }
                 };
-
-                // KL between the old and the new Gaussian, for the adaptive learning rate.
-                let new_mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
-                let new_log_std: Vec<f32> = self.policy.log_std().to_vec1()?;
-                let mut kl = 0.0f64;
-                for row in 0..b {
-                    for k in 0..du {
-                        let so = old_std[row * du + k] as f64;
-                        let sn = (new_log_std[k] as f64).exp();
-                        let dm = (old_mean[row * du + k] - new_mean[row * du + k]) as f64;
-                        kl += (sn / so).ln() + (so * so + dm * dm) / (2.0 * sn * sn) - 0.5;
-                    }
-                }
-                let kl = kl / b as f64;
-                if !self.train_actor {
-                    // The actor does not move: nothing for the schedule to follow.
-                } else if kl > 2.0 * self.config.desired_kl {
-                    self.learning_rate = (self.learning_rate / 1.5).max(1e-5);
-                } else if kl < 0.5 * self.config.desired_kl && kl > 0.0 {
-                    self.learning_rate = (self.learning_rate * 1.5).min(1e-2);
-                }
-                self.optimizer.learning_rate = self.learning_rate;
-
-                let mut grads = loss.backward()?;
-                if !self.train_actor {
-                    for var in self.policy.actor_vars() {
-                        grads.remove(var.as_tensor());
-                    }
-                }
-                let vars = self.policy.vars();
-                let mut norm2 = 0.0f64;
-                for var in &vars {
-                    if let Some(g) = grads.get(var.as_tensor()) {
-                        norm2 += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-                    }
-                }
-                let norm = norm2.sqrt();
-                if norm > self.config.max_grad_norm {
-                    let scale = self.config.max_grad_norm / (norm + 1e-6);
-                    for var in &vars {
-                        if let Some(g) = grads.remove(var.as_tensor()) {
-                            grads.insert(var.as_tensor(), g.affine(scale, 0.0)?);
-                        }
-                    }
-                }
-                self.optimizer.step(&grads).map_err(optim_error)?;
-
-                kl_sum += kl;
-                value_sum += value_loss.to_scalar::<f32>()? as f64;
-                surr_sum += surrogate.to_scalar::<f32>()? as f64;
-                stats.entropy = entropy.to_scalar::<f32>()? as f64;
+                kl_sum += step.0;
+                value_sum += step.1.value_loss;
+                surr_sum += step.1.surrogate;
+                stats.entropy = step.1.entropy;
                 count += 1;
             }
+        }
+        if let Some(cpu) = &self.cpu {
+            cpu.store_weights(&mut self.policy)?;
         }
         let c = count.max(1) as f64;
         stats.kl = kl_sum / c;
@@ -716,6 +835,132 @@ impl Ppo {
         stats.mean_std = std.iter().map(|s| *s as f64).sum::<f64>() / std.len() as f64;
         Ok(())
     }
+}
+
+impl Ppo {
+    /// One minibatch's update through candle's autograd (the path for CUDA, and the reference the
+    /// CPU path is held to): the forward pass, the KL for the adaptive rate, the loss, its
+    /// gradient clipped to the global norm, an Adam step.
+    fn candle_step(
+        &mut self,
+        mb: &cpu::Minibatch,
+        (obs, cobs): (&[f32], &[f32]),
+        old_mean: &[f32],
+        old_std: &[f32],
+        device: &Device,
+    ) -> Result<(f64, cpu::StepStats)> {
+        let net = &self.policy.config;
+        let (b, da, dc, du) = (mb.rows, net.actor_obs, net.critic_obs, net.actions);
+        let t = |v: &[f32], w: usize| Tensor::from_slice(v, (b, w), device);
+        let t1 = |v: &[f32]| Tensor::from_slice(v, b, device);
+        let obs = t(obs, da)?;
+        let cobs = t(cobs, dc)?;
+        let actions = t(mb.actions, du)?;
+        let old_lp = t1(mb.old_log_probs)?;
+        let adv = t1(mb.advantages)?;
+        let ret = t1(mb.returns)?;
+        let old_v = t1(mb.old_values)?;
+
+        let mean = self.policy.mean(&obs)?;
+        let new_mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
+        let new_log_std: Vec<f32> = self.policy.log_std().to_vec1()?;
+        let kl = mean_kl(old_mean, old_std, &new_mean, &new_log_std, du);
+        self.optimizer.learning_rate =
+            adapt(&mut self.learning_rate, kl, &self.config, self.train_actor);
+
+        let lp = self.policy.log_prob(&mean, &actions)?;
+        let ratio = lp.sub(&old_lp)?.exp()?;
+        let clip = self.config.clip;
+        let s1 = ratio.mul(&adv)?;
+        let s2 = ratio.clamp(1.0 - clip, 1.0 + clip)?.mul(&adv)?;
+        let surrogate = s1.minimum(&s2)?.mean_all()?.neg()?;
+        let v = self.policy.value(&cobs)?;
+        let value_loss = if self.config.clip_value {
+            let vc = old_v.add(&v.sub(&old_v)?.clamp(-clip, clip)?)?;
+            v.sub(&ret)?
+                .sqr()?
+                .maximum(&vc.sub(&ret)?.sqr()?)?
+                .mean_all()?
+        } else {
+            v.sub(&ret)?.sqr()?.mean_all()?
+        };
+        let entropy = self.policy.entropy()?;
+        let value_term = value_loss.affine(self.config.value_loss_coef, 0.0)?;
+        let loss = if self.train_actor {
+            surrogate
+                .add(&value_term)?
+                .sub(&entropy.affine(self.config.entropy_coef, 0.0)?)?
+        } else {
+            value_term
+        };
+        let mut grads = loss.backward()?;
+        if !self.train_actor {
+            for var in self.policy.actor_vars() {
+                grads.remove(var.as_tensor());
+            }
+        }
+        let vars = self.policy.vars();
+        let mut norm2 = 0.0f64;
+        for var in &vars {
+            if let Some(g) = grads.get(var.as_tensor()) {
+                norm2 += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+            }
+        }
+        let norm = norm2.sqrt();
+        if norm > self.config.max_grad_norm {
+            let scale = self.config.max_grad_norm / (norm + 1e-6);
+            for var in &vars {
+                if let Some(g) = grads.remove(var.as_tensor()) {
+                    grads.insert(var.as_tensor(), g.affine(scale, 0.0)?);
+                }
+            }
+        }
+        self.optimizer.step(&grads).map_err(optim_error)?;
+        Ok((
+            kl,
+            cpu::StepStats {
+                value_loss: value_loss.to_scalar::<f32>()? as f64,
+                surrogate: surrogate.to_scalar::<f32>()? as f64,
+                entropy: entropy.to_scalar::<f32>()? as f64,
+            },
+        ))
+    }
+}
+
+/// The mean over rows of KL(old || new) between diagonal Gaussians: each row's old means and
+/// standard deviations (its collecting policy's) against the new means and log-std.
+fn mean_kl(
+    old_mean: &[f32],
+    old_std: &[f32],
+    new_mean: &[f32],
+    new_log_std: &[f32],
+    du: usize,
+) -> f64 {
+    let rows = old_mean.len() / du.max(1);
+    let mut kl = 0.0f64;
+    for row in 0..rows {
+        for k in 0..du {
+            let so = old_std[row * du + k] as f64;
+            let sn = (new_log_std[k] as f64).exp();
+            let dm = (old_mean[row * du + k] - new_mean[row * du + k]) as f64;
+            kl += (sn / so).ln() + (so * so + dm * dm) / (2.0 * sn * sn) - 0.5;
+        }
+    }
+    kl / rows.max(1) as f64
+}
+
+/// rsl_rl's adaptive schedule: the rate falls by 1.5 above twice the KL target and rises by 1.5
+/// below half of it, within [1e-5, 1e-2]; it holds while the actor does not train (its KL is
+/// zero by construction). Returns the rate for this step.
+fn adapt(rate: &mut f64, kl: f64, config: &PpoConfig, train_actor: bool) -> f64 {
+    if !train_actor {
+        // The actor does not move: nothing for the schedule to follow.
+    } else if kl > 2.0 * config.desired_kl {
+        *rate = (*rate / 1.5).max(1e-5);
+    } else if kl < 0.5 * config.desired_kl && kl > 0.0 {
+        *rate = (*rate * 1.5).min(1e-2);
+    }
+    *rate
 }
 
 /// A refusal of bad input. [`PolicyError`] (the workspace's error, owned by the policy crate) has

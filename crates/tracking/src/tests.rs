@@ -246,6 +246,7 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
             minibatches: 1,
             ..PpoConfig::default()
         },
+        backend: None,
         init: None,
         critic_warmup: None,
     };
@@ -261,6 +262,12 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
         first.iterate().unwrap();
     }
     assert_eq!((first.iterations, first.env_steps), (2, 16));
+    for record in &first.history {
+        let cpu = record["cpu_s"]
+            .as_f64()
+            .expect("each iteration records its CPU seconds");
+        assert!(cpu >= 0.0, "{record}");
+    }
     let lr = first.ppo.learning_rate;
     drop(first);
     let optim = dir.path().join("t.safetensors.optim.safetensors");
@@ -468,6 +475,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
             learning_rate: 1e-4,
             ..PpoConfig::default()
         },
+        backend: None,
         init: Some(init.clone()),
         critic_warmup: Some(warmup),
     };

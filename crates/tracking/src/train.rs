@@ -36,6 +36,8 @@ pub struct TrainSettings {
     /// The networks of a fresh run (ignored with `init` and on resume).
     pub net: NetConfig,
     pub ppo: PpoConfig,
+    /// The update path; `None`: the policy's device's ([`gentrack_ppo::Backend::for_device`]).
+    pub backend: Option<gentrack_ppo::Backend>,
     /// A tracker checkpoint to start a fresh run from (either layout), instead of fresh networks.
     pub init: Option<PathBuf>,
     /// Train the critic alone first (see [`CriticWarmup`]).
@@ -96,6 +98,18 @@ impl CriticWarmup {
 
 /// Provenance key of the iterations a finished critic warm-up took.
 pub const WARMUP_KEY: &str = "critic_warmup_iterations";
+
+/// User and system CPU seconds this process has used (every thread), from `/proc/self/stat`;
+/// `None` where that file does not exist.
+pub fn process_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces, inside parentheses): utime and stime
+    // are the 12th and 13th, in clock ticks of USER_HZ (100 on Linux).
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |k: usize| fields.get(k)?.parse::<f64>().ok();
+    Some((ticks(11)? + ticks(12)?) / 100.0)
+}
 
 /// A run in progress.
 pub struct Trainer {
@@ -199,7 +213,10 @@ impl Trainer {
         }
         // A resumed stretch draws a fresh, still reproducible, noise stream.
         let seed = settings.seed.wrapping_add(iterations as u64 * 0x9E37);
-        let mut ppo = Ppo::new(policy, settings.ppo.clone(), seed)?;
+        let backend = settings
+            .backend
+            .unwrap_or_else(|| gentrack_ppo::Backend::for_device(policy.device()));
+        let mut ppo = Ppo::with_backend(policy, settings.ppo.clone(), seed, backend)?;
         let resumed = iterations > 0
             && ppo.resume_optimizer(&optimizer_path(out), &iterations.to_string())?;
         if iterations > 0
@@ -237,7 +254,11 @@ impl Trainer {
     /// One PPO iteration; saves when due. Returns the iteration's record.
     pub fn iterate(&mut self) -> Result<&Value, PolicyError> {
         let warming_up = self.warming_up();
+        let cpu_before = process_cpu_s();
         let stats = self.ppo.iterate(&mut self.env)?;
+        let cpu_s = process_cpu_s()
+            .zip(cpu_before)
+            .map(|(after, before)| after - before);
         self.iterations += 1;
         self.env_steps += stats.env_steps;
         let seconds = stats.collect_s + stats.update_s;
@@ -246,6 +267,9 @@ impl Trainer {
         record["total_env_steps"] = json!(self.env_steps);
         record["env_steps_per_s"] = json!(stats.env_steps as f64 / seconds.max(1e-9));
         record["critic_warmup"] = json!(warming_up);
+        // CPU seconds the whole process spent on the iteration (every thread): the cost of a
+        // recipe on a shared machine, where wall time also counts the neighbours.
+        record["cpu_s"] = json!(cpu_s);
         self.history.push(record);
         if warming_up {
             let losses: Vec<f64> = self
