@@ -48,7 +48,7 @@ pub use generator::{
     FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample, TEXT_ENCODER,
 };
 pub use model::{FlowModel, TextCond};
-pub use sample::{Padding, SdeConfig, SdeStep, SdeTrajectory, Solver, VelocityField};
+pub use sample::{Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField};
 pub use stats::{FPS, Frame, FrameStats, STD_FLOOR};
 pub use train::{FlowExample, FlowLoss, FlowTrainer, flow_matching_loss};
 

@@ -218,6 +218,30 @@ pub struct SdeConfig {
     /// Whether the last step (to `s = 0`) is the deterministic Euler step; true (see the module
     /// docs).
     pub deterministic_last: bool,
+    /// Flow-GRPO-Fast's branch: only the steps `start..start + len` are stochastic (SDE, with a
+    /// log-probability to train on), every other step the deterministic Euler step of the
+    /// probability-flow ODE. `None`: every step is stochastic (but the last, with
+    /// `deterministic_last`).
+    pub window: Option<SdeWindow>,
+}
+
+/// The stochastic steps of a Flow-GRPO-Fast rollout (see [`SdeConfig::window`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SdeWindow {
+    pub start: usize,
+    pub len: usize,
+}
+
+impl SdeConfig {
+    /// Whether step `k` is stochastic.
+    pub fn stochastic(&self, k: usize) -> bool {
+        let last = k + 1 == self.steps;
+        let inside = self
+            .window
+            .is_none_or(|w| (w.start..w.start + w.len).contains(&k));
+        inside && !(last && self.deterministic_last)
+    }
 }
 
 impl Default for SdeConfig {
@@ -226,6 +250,7 @@ impl Default for SdeConfig {
             steps: 10,
             noise_level: 0.7,
             deterministic_last: true,
+            window: None,
         }
     }
 }
@@ -314,6 +339,16 @@ pub fn sde<F: VelocityField>(
     if config.steps == 0 {
         return Err(FlowError::Input("an SDE needs at least one step".into()));
     }
+    if let Some(w) = config.window
+        && (w.len == 0 || w.start + w.len > config.steps)
+    {
+        return Err(FlowError::Input(format!(
+            "an SDE window of steps {}..{} in a rollout of {}",
+            w.start,
+            w.start + w.len,
+            config.steps
+        )));
+    }
     let (b, device) = (padding.batch(), x1.device());
     let dim = x1.dim(2)?;
     let grid = schedule(config.steps);
@@ -323,8 +358,7 @@ pub fn sde<F: VelocityField>(
         let (s, dt) = (grid[k], grid[k + 1] - grid[k]);
         let v =
             padding.apply(&field.velocity(&x, &level(s, b, device)?, cond, padding.mask())?)?;
-        let last = k + 1 == config.steps;
-        let step = if last && config.deterministic_last {
+        let step = if !config.stochastic(k) {
             let x_next = (&x + v.affine(dt, 0.0)?)?.detach();
             SdeStep {
                 s,

@@ -171,15 +171,25 @@ fn sde_and_ode_both_end_at_the_data_distribution_of_an_analytic_field() {
     check("ODE (Heun, 40 steps)", &heun);
     let euler = sample::ode(&field, &(), &x1, &padding, 200, Solver::Euler).unwrap();
     check("ODE (Euler, 200 steps)", &euler);
-    for deterministic_last in [true, false] {
+    // Every step, every step but the last, and Flow-GRPO-Fast's window of SDE steps between
+    // ODE steps: each kind of step keeps the marginals, so every mix does.
+    let window = Some(sample::SdeWindow { start: 30, len: 20 });
+    for (deterministic_last, window) in [(true, None), (false, None), (true, window)] {
         let config = SdeConfig {
             steps: 100,
             noise_level: 0.7,
             deterministic_last,
+            window,
         };
         let traj = sample::sde(&field, &(), &x1, &padding, &config, &mut streams).unwrap();
+        let stochastic: Vec<usize> = (0..100).filter(|&k| traj.steps[k].stochastic).collect();
+        let want: Vec<usize> = match window {
+            Some(_) => (30..50).collect(),
+            None => (0..100 - usize::from(deterministic_last)).collect(),
+        };
+        assert_eq!(stochastic, want, "the stochastic steps");
         check(
-            &format!("SDE (100 steps, deterministic last {deterministic_last})"),
+            &format!("SDE (100 steps, deterministic last {deterministic_last}, window {window:?})"),
             traj.sample(),
         );
         // The SDE is not the ODE in disguise: particles end far from their ODE images.

@@ -59,6 +59,13 @@ pub struct GrpoConfig {
     pub rehearsal_weight: f64,
     /// `beta` of the Diffusion-DPO control ([`FlowGrpo::dpo`]).
     pub dpo_beta: f64,
+    /// Flow-GRPO-Fast (and MixGRPO's window): the SDE, and with it the policy-ratio loss, on
+    /// only this many consecutive denoising steps of each rollout, the probability-flow ODE on
+    /// the others; 0: every step (FlowGRPO as published). The update's cost scales with it.
+    pub sde_window: usize,
+    /// The window starts at a step drawn per round from the first this many (the early steps,
+    /// where the coarse motion is decided).
+    pub sde_window_starts: usize,
 }
 
 impl Default for GrpoConfig {
@@ -71,11 +78,29 @@ impl Default for GrpoConfig {
             rehearse_every: 2,
             rehearsal_weight: 1.0,
             dpo_beta: DPO_BETA,
+            sde_window: 0,
+            sde_window_starts: 5,
         }
     }
 }
 
 impl GrpoConfig {
+    /// The SDE window of a rollout of `steps` steps, its start drawn from `seed` (`None`: every
+    /// step stochastic). The window stays clear of the last step, which is deterministic.
+    pub fn window(&self, steps: usize, seed: u64) -> Option<gentrack_flow::SdeWindow> {
+        if self.sde_window == 0 {
+            return None;
+        }
+        let len = self.sde_window.min(steps.saturating_sub(1)).max(1);
+        let latest = steps.saturating_sub(1 + len);
+        let starts = self.sde_window_starts.clamp(1, latest + 1);
+        let start = (gentrack_rng::Noise::new(seed).unit() * starts as f64) as usize;
+        Some(gentrack_flow::SdeWindow {
+            start: start.min(starts - 1),
+            len,
+        })
+    }
+
     /// Whether GRPO iteration `iteration` (from 1) is followed by a rehearsal update.
     pub fn rehearse_now(&self, iteration: usize) -> bool {
         self.rehearse_every > 0 && iteration > 0 && iteration.is_multiple_of(self.rehearse_every)
@@ -144,6 +169,8 @@ pub fn group_advantages(rewards: &[Option<f64>], groups: &[usize], clip: f64) ->
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct UpdateStats {
     pub replays: usize,
+    /// Stochastic denoising steps trained on per replay (all but the last, or the SDE window).
+    pub sde_steps: usize,
     pub policy_loss: f64,
     /// Mean `|ratio - 1|` over accepted candidates and steps (policy-ratio movement).
     pub ratio_movement: f64,
@@ -234,7 +261,10 @@ impl FlowGrpo {
             .collect::<Result<_>>()?;
         let eps = self.config.clip_range;
         let per_step = 1.0 / stochastic.len() as f64;
-        let mut stats = UpdateStats::default();
+        let mut stats = UpdateStats {
+            sde_steps: stochastic.len(),
+            ..UpdateStats::default()
+        };
         let terms = (self.config.replays * stochastic.len()) as f64;
         for _ in 0..self.config.replays {
             let mut acc: Option<GradStore> = None;

@@ -130,6 +130,7 @@ fn an_update_moves_probability_toward_the_better_candidate_and_away_from_g0() {
     let mut grpo = FlowGrpo::new(GrpoConfig::default(), reference);
     let stats = grpo.update(&mut trainer, &sample, &a).unwrap();
     assert_eq!((stats.replays, grpo.iterations, trainer.steps()), (4, 1, 4));
+    assert_eq!(stats.sde_steps, 9, "every step but the deterministic last");
     // The recorded log-probabilities were the sampling model's: the first replay starts at
     // ratio 1, the later ones have moved.
     assert!(stats.ratio_movement > 0.0 && stats.kl > 0.0, "{stats:?}");
@@ -139,6 +140,52 @@ fn an_update_moves_probability_toward_the_better_candidate_and_away_from_g0() {
     assert!(
         delta[0] > delta[1],
         "the better candidate must gain against the worse: {delta:?}"
+    );
+}
+
+#[test]
+fn a_fast_update_trains_on_its_sde_window_alone() {
+    let fast = GrpoConfig {
+        sde_window: 2,
+        ..GrpoConfig::default()
+    };
+    assert_eq!(GrpoConfig::default().window(10, 0), None, "full FlowGRPO");
+    let starts: std::collections::BTreeSet<usize> = (0..64)
+        .map(|seed| {
+            let w = fast.window(10, seed).unwrap();
+            assert_eq!(w.len, 2);
+            w.start
+        })
+        .collect();
+    assert_eq!(
+        starts,
+        (0..5).collect(),
+        "starts drawn from the first five steps"
+    );
+    let (g, reference) = generator_and_reference();
+    let config = SdeConfig {
+        window: fast.window(10, 7),
+        ..SdeConfig::default()
+    };
+    let sample = g
+        .sample_sde(&vec![text(); 4], &[16; 4], &config, 1.0, 11)
+        .unwrap();
+    let stochastic = sample
+        .trajectory
+        .steps
+        .iter()
+        .filter(|s| s.stochastic)
+        .count();
+    assert_eq!(stochastic, 2);
+    let before = log_probs(&sample, &g.model);
+    let a = group_advantages(&[Some(1.0), Some(-1.0), Some(0.0), None], &[0; 4], 5.0);
+    let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
+    let mut grpo = FlowGrpo::new(fast, reference);
+    assert_eq!(grpo.update(&mut trainer, &sample, &a).unwrap().sde_steps, 2);
+    let after = log_probs(&sample, &trainer.generator().model);
+    assert!(
+        after[0] - before[0] > after[1] - before[1],
+        "the better candidate gains on the window's steps: {before:?} -> {after:?}"
     );
 }
 

@@ -784,6 +784,19 @@ impl SetConfig {
         if !(g.clip_range > 0.0 && g.clip_range < 1.0) {
             return Err(self.key("loop.grpo.clip_range", "must be in (0, 1)"));
         }
+        let steps = gentrack_flow::SdeConfig::default().steps;
+        if g.sde_window >= steps {
+            return Err(self.key(
+                "loop.grpo.sde_window",
+                format!(
+                    "{} steps of a {steps}-step rollout whose last step is deterministic (0: all)",
+                    g.sde_window
+                ),
+            ));
+        }
+        if g.sde_window_starts == 0 {
+            return Err(self.key("loop.grpo.sde_window_starts", "must be at least 1"));
+        }
         if !(g.kl_weight >= 0.0 && g.rehearsal_weight >= 0.0 && g.advantage_clip > 0.0) {
             return Err(self.key(
                 "loop.grpo",

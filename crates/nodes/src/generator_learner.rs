@@ -307,13 +307,18 @@ impl GeneratorLearner {
             .map(|&p| self.prompt_text[p].as_slice())
             .collect();
         let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x5DE, round as usize);
+        let steps = SdeConfig::default().steps;
+        let sde = SdeConfig {
+            window: self.lp.grpo.window(steps, seed ^ 0x3D0),
+            ..SdeConfig::default()
+        };
         let sample = self
             .trainer
             .generator()
             .sample_sde(
                 &texts,
                 &vec![frames; rows.len()],
-                &SdeConfig::default(),
+                &sde,
                 self.lp.guidance,
                 seed,
             )
