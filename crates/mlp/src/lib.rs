@@ -261,8 +261,12 @@ pub struct Tape {
 
 impl Tape {
     fn fit(&mut self, net: &Mlp, batch: usize) {
-        let fits =
-            self.h.len() == net.layers.len() && self.h.first().is_some_and(|h| h.nrows() == batch);
+        let fits = self.h.len() == net.layers.len()
+            && self
+                .h
+                .iter()
+                .zip(&net.layers)
+                .all(|(h, l)| (h.nrows(), h.ncols()) == (batch, l.w.nrows()));
         if fits {
             return;
         }

@@ -206,10 +206,25 @@ impl CpuLearner {
         })
     }
 
-    /// Takes `policy`'s weights (a new policy of the same shapes); the optimiser state stays.
+    /// Takes `policy`'s weights; the optimiser state stays while the shapes do (a newer version
+    /// of the same networks), and starts afresh for other networks.
     pub(crate) fn load_weights(&mut self, policy: &ActorCritic) -> Result<()> {
-        self.actor = mlp_of(&policy.actor_layers()?);
-        self.critic = mlp_of(&policy.critic_layers()?);
+        let (actor, critic) = (
+            mlp_of(&policy.actor_layers()?),
+            mlp_of(&policy.critic_layers()?),
+        );
+        let shapes = |net: &Mlp| -> Vec<(usize, usize)> {
+            net.layers
+                .iter()
+                .map(|l| (l.w.nrows(), l.w.ncols()))
+                .collect()
+        };
+        if shapes(&actor) != shapes(&self.actor) || shapes(&critic) != shapes(&self.critic) {
+            *self = CpuLearner::new(policy)?;
+            return Ok(());
+        }
+        self.actor = actor;
+        self.critic = critic;
         self.log_std = policy.log_std().to_vec1()?;
         Ok(())
     }

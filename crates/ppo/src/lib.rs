@@ -344,11 +344,28 @@ impl Ppo {
         }
     }
 
-    /// Replaces the policy's weights and normalisers by `policy`'s (of the same networks; an
-    /// actor loading a newer version), keeping the optimiser and the episodes' bookkeeping.
+    /// Replaces the policy's weights and normalisers by `policy`'s (an actor loading a newer
+    /// version), keeping the episodes' bookkeeping and, while the networks' shapes stay, Adam's
+    /// moments (fresh ones for other networks).
     pub fn set_policy(&mut self, policy: ActorCritic) -> Result<()> {
-        if let Some(cpu) = &mut self.cpu {
-            cpu.load_weights(&policy)?;
+        match &mut self.cpu {
+            Some(cpu) => cpu.load_weights(&policy)?,
+            None => {
+                // candle's Adam holds the old policy's variables: a new one over the new
+                // variables, with the old moments where they fit.
+                let moments: HashMap<String, Tensor> = self.optimizer.state().into_iter().collect();
+                let steps = self.optimizer.steps();
+                let mut optimizer =
+                    Adam::new(policy.named_vars(), self.learning_rate).map_err(optim_error)?;
+                if optimizer
+                    .load_state(&moments, steps, "Ppo::set_policy")
+                    .is_err()
+                {
+                    optimizer =
+                        Adam::new(policy.named_vars(), self.learning_rate).map_err(optim_error)?;
+                }
+                self.optimizer = optimizer;
+            }
         }
         self.policy = policy;
         Ok(())

@@ -367,6 +367,35 @@ fn iterate_is_collect_segment_then_update_on() {
 }
 
 #[test]
+fn after_set_policy_an_update_moves_the_new_policy_on_either_path() {
+    let net = |hidden: Vec<usize>| NetConfig {
+        actor_obs: 2,
+        critic_obs: 2,
+        actions: 1,
+        hidden,
+        init_std: 1.0,
+    };
+    for backend in [Backend::Cpu, Backend::Candle] {
+        // The same networks (a newer version) and other ones (new widths).
+        for hidden in [vec![16, 16], vec![8]] {
+            let old = ActorCritic::new(net(vec![16, 16]), &Device::Cpu, 1).unwrap();
+            let mut ppo = Ppo::with_backend(old, PpoConfig::default(), 2, backend).unwrap();
+            let mut env = Reach::new(8);
+            ppo.iterate(&mut env).unwrap();
+            ppo.set_policy(ActorCritic::new(net(hidden.clone()), &Device::Cpu, 3).unwrap())
+                .unwrap();
+            let loaded = params(&ppo);
+            ppo.iterate(&mut env).unwrap();
+            assert_ne!(
+                params(&ppo),
+                loaded,
+                "{backend:?}, hidden {hidden:?}: the update moved the policy it was given"
+            );
+        }
+    }
+}
+
+#[test]
 fn frozen_normalizers_stay_and_the_learner_folds_raw_observations_in() {
     let mut actor = reach_ppo(7, 7, PpoConfig::default());
     let mut env = Reach::new(8);
