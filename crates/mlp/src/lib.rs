@@ -16,8 +16,9 @@
 //! ELU's exponential is a polynomial one within 2 ulp of libm's, so its loop vectorises.
 //!
 //! Products split their rows over the threads of the rayon pool (`RAYON_NUM_THREADS`), each
-//! half-product running faer's sequential kernel: the weight gradient sums its halves in a fixed
-//! order, so a result is reproducible for a given thread count. faer's own global parallelism
+//! half-product running faer's sequential kernel, and the element-wise passes split their
+//! columns: outputs and bias gradients do not depend on the thread count, and the weight
+//! gradient sums its halves in a fixed order, so it is reproducible for a given thread count. faer's own global parallelism
 //! is left as it is (its other users in this workspace run beside the actors).
 //!
 //! ```
@@ -40,6 +41,7 @@
 //! ```
 
 use faer::linalg::matmul::matmul;
+use faer::reborrow::ReborrowMut;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 /// One linear layer: `w` of shape `(out, in)`, `b` of `out`.
@@ -163,17 +165,26 @@ pub fn widest<W: Wide>(w: W) -> W::Output {
 
 /// A hidden layer's epilogue, `h = elu(z + b)` column by column, or the last layer's `y = z + b`.
 struct Epilogue<'a> {
-    out: &'a mut Mat<f32>,
+    out: MatMut<'a, f32>,
     bias: &'a [f32],
     elu: bool,
+}
+
+/// Column `j` of a column-major view, as a mutable slice.
+fn view_column<'m>(m: &'m mut MatMut<'_, f32>, j: usize) -> &'m mut [f32] {
+    m.rb_mut()
+        .col_mut(j)
+        .try_as_col_major_mut()
+        .expect("an owned matrix's columns are contiguous")
+        .as_slice_mut()
 }
 
 impl Wide for Epilogue<'_> {
     type Output = ();
     #[inline(always)]
-    fn run(self) {
+    fn run(mut self) {
         for (j, &b) in self.bias.iter().enumerate() {
-            let col = column_mut(self.out, j);
+            let col = view_column(&mut self.out, j);
             if self.elu {
                 col.iter_mut().for_each(|v| {
                     let z = *v + b;
@@ -188,23 +199,75 @@ impl Wide for Epilogue<'_> {
     }
 }
 
+/// The epilogue of a layer's output, its columns split over the rayon threads (each column is
+/// computed alone, so the split changes no number).
+fn epilogue(out: MatMut<f32>, bias: &[f32], elu: bool) {
+    let parts = blocks(out.nrows() * out.ncols() / 64)
+        .len()
+        .min(out.ncols());
+    if parts <= 1 {
+        widest(Epilogue { out, bias, elu });
+        return;
+    }
+    let per = out.ncols().div_ceil(parts);
+    let mut rest = out;
+    let mut views = Vec::with_capacity(parts);
+    let mut start = 0;
+    while start < bias.len() {
+        let take = per.min(bias.len() - start);
+        let (head, tail) = rest.split_at_col_mut(take);
+        views.push((head, &bias[start..start + take]));
+        rest = tail;
+        start += take;
+    }
+    rayon::scope(|s| {
+        for (out, bias) in views {
+            s.spawn(move |_| widest(Epilogue { out, bias, elu }));
+        }
+    });
+}
+
 /// `dz = dh * elu'(z)` in place, from the activations: `elu'(z) = 1` above zero, `h + 1` below.
 struct EluGradient<'a> {
-    dh: &'a mut Mat<f32>,
+    dh: MatMut<'a, f32>,
     h: MatRef<'a, f32>,
 }
 
 impl Wide for EluGradient<'_> {
     type Output = ();
     #[inline(always)]
-    fn run(self) {
+    fn run(mut self) {
         for j in 0..self.h.ncols() {
             let h = column(self.h, j);
-            for (g, a) in column_mut(self.dh, j).iter_mut().zip(h) {
+            for (g, a) in view_column(&mut self.dh, j).iter_mut().zip(h) {
                 *g *= if *a > 0.0 { 1.0 } else { *a + 1.0 };
             }
         }
     }
+}
+
+/// [`EluGradient`] with its columns split over the rayon threads, as [`epilogue`]'s.
+fn elu_gradient(dh: MatMut<f32>, h: MatRef<f32>) {
+    let parts = blocks(h.nrows() * h.ncols() / 64).len().min(h.ncols());
+    if parts <= 1 {
+        widest(EluGradient { dh, h });
+        return;
+    }
+    let per = h.ncols().div_ceil(parts);
+    let (mut rest, mut rest_h) = (dh, h);
+    let mut views = Vec::with_capacity(parts);
+    while rest_h.ncols() > 0 {
+        let take = per.min(rest_h.ncols());
+        let (head, tail) = rest.split_at_col_mut(take);
+        let (head_h, tail_h) = rest_h.split_at_col(take);
+        views.push((head, head_h));
+        (rest, rest_h) = (tail, tail_h);
+    }
+    rayon::scope(|s| {
+        for (dh, h) in views {
+            s.spawn(move |_| widest(EluGradient { dh, h }));
+        }
+    });
 }
 
 /// `dw += p` for each partial weight gradient `p`, in order.
@@ -371,11 +434,7 @@ impl Mlp {
             let input = if k == 0 { x } else { before[k - 1].as_ref() };
             let out = &mut after[0];
             product_rows(out.as_mut(), input, layer.w.transpose());
-            widest(Epilogue {
-                out,
-                bias: &layer.b,
-                elu: k < last,
-            });
+            epilogue(out.as_mut(), &layer.b, k < last);
         }
         tape.h[last].as_ref()
     }
@@ -394,10 +453,7 @@ impl Mlp {
         for k in (0..self.layers.len()).rev() {
             if k < last {
                 // dz = dh * elu'(z), elu'(z) = 1 above zero, h + 1 below.
-                widest(EluGradient {
-                    dh: &mut tape.dh[k],
-                    h: tape.h[k].as_ref(),
-                });
+                elu_gradient(tape.dh[k].as_mut(), tape.h[k].as_ref());
             }
             let (before, after) = tape.h.split_at(k);
             let _ = after;

@@ -160,3 +160,47 @@ fn the_elu_exponential_is_libms_to_two_ulp() {
     assert_eq!(exp_m1_neg(-100.0), -1.0);
     assert_eq!(exp_m1_neg(0.0), 0.0);
 }
+
+#[test]
+fn the_thread_count_moves_no_output_and_only_the_order_of_the_weight_sums() {
+    let mut rng = Lcg(11);
+    let net = net(&[40, 96, 48, 7], &mut rng);
+    let x = Mat::from_fn(512, 40, |_, _| rng.next() * 2.0);
+    let dy = Mat::from_fn(512, 7, |_, _| rng.next());
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut tape = Tape::default();
+            let y = net.forward(x.as_ref(), &mut tape).to_owned();
+            let mut grads = Grads::zeros_like(&net);
+            net.backward(x.as_ref(), &mut tape, dy.as_ref(), &mut grads);
+            (y, grads)
+        })
+    };
+    let (y1, g1) = run(1);
+    for threads in [2, 3] {
+        let (y, g) = run(threads);
+        // Rows and columns split; each output is one row's, each activation one column's.
+        assert_eq!(y, y1, "{threads} threads: outputs");
+        assert_eq!(
+            g.b, g1.b,
+            "{threads} threads: bias gradients sum one column each"
+        );
+        for (a, b) in g.w.iter().zip(&g1.w) {
+            let scale = (0..b.ncols())
+                .flat_map(|j| column(b.as_ref(), j).iter().map(|v| v.abs()))
+                .fold(0.0f32, f32::max);
+            for j in 0..a.ncols() {
+                for (p, q) in column(a.as_ref(), j).iter().zip(column(b.as_ref(), j)) {
+                    assert!(
+                        (p - q).abs() <= 1e-5 * scale,
+                        "{threads} threads: {p} vs {q}"
+                    );
+                }
+            }
+        }
+    }
+}
