@@ -637,7 +637,7 @@ pub struct BenchTrackerArgs {
     /// Update paths to measure side by side: `cpu` (faer, hand-written gradients; the default
     /// on a CPU) and `candle` (candle's autograd; the CUDA path).
     #[arg(long, value_delimiter = ',', default_value = "candle,cpu")]
-    pub backends: Vec<String>,
+    pub backends: Vec<gentrack_ppo::Backend>,
     /// PPO's recipe: `spec` or `cpu` (see `train tracker`).
     #[arg(long, default_value = "spec")]
     pub recipe: gentrack_ppo::Recipe,

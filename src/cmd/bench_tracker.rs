@@ -23,13 +23,6 @@ fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-fn recipe_name(recipe: gentrack_ppo::Recipe) -> &'static str {
-    match recipe {
-        gentrack_ppo::Recipe::Spec => "spec",
-        gentrack_ppo::Recipe::Cpu => "cpu",
-    }
-}
-
 fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
     let setup = super::train::training_setup(
         &args.pool,
@@ -47,12 +40,11 @@ fn worker(args: &BenchTrackerArgs) -> anyhow::Result<Value> {
     let device = gentrack_policy::candle_device();
     let policy = gentrack_policy::ActorCritic::new(net.clone(), &device, 0)?;
     let config = args.recipe.config();
-    let backend = match args.backends.first().map(String::as_str) {
-        Some("cpu") => Backend::Cpu,
-        Some("candle") => Backend::Candle,
-        other => anyhow::bail!("--backends: `{}`: cpu or candle", other.unwrap_or("")),
-    };
-    let mut ppo = Ppo::with_backend(policy, config.clone(), 0, backend)?;
+    let backend = *args
+        .backends
+        .first()
+        .context("--backends: name the worker's path")?;
+    let mut ppo = Ppo::with_backend(policy, config.clone(), 0, Some(backend))?;
     ppo.iterate(&mut env)?;
     let (mut steps, mut physics, mut simulate, mut collect, mut update) = (0, 0.0, 0.0, 0.0, 0.0);
     for _ in 0..args.iterations.max(1) {
@@ -117,14 +109,14 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("locating this binary")?;
     let mut rows = Vec::new();
     for &c in &cores {
-        for backend in &args.backends {
+        for backend in args.backends.iter().map(|b| b.name()) {
             let mut cmd = Command::new(&exe);
             cmd.args(["bench", "tracker", "--worker", "--json"])
                 .args(["--backends", backend])
                 .args(["--pool", &args.pool])
                 .args(["--robots", &args.robots.to_string()])
                 .args(["--iterations", &args.iterations.to_string()])
-                .args(["--recipe", recipe_name(args.recipe)])
+                .args(["--recipe", args.recipe.name()])
                 .args(["--threads", &c.to_string()])
                 .env("RAYON_NUM_THREADS", c.to_string());
             if let Some(h) = &args.hidden {
@@ -159,7 +151,10 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
         .iter()
         .filter_map(|&c| {
             let c = json!(c);
-            let (cpu, candle) = (rate("cpu", &c)?, rate("candle", &c)?);
+            let (cpu, candle) = (
+                rate(Backend::Cpu.name(), &c)?,
+                rate(Backend::Candle.name(), &c)?,
+            );
             Some(json!({"cores": c, "cpu_over_candle_env_steps_ratio": cpu / candle}))
         })
         .collect();
@@ -174,7 +169,7 @@ pub fn run(args: BenchTrackerArgs) -> anyhow::Result<()> {
     }
     println!(
         "bench tracker: PPO ({} recipe) on `{}`, {} robots, {} iterations after a warm-up (SPEC networks unless --hidden)",
-        recipe_name(args.recipe),
+        args.recipe.name(),
         args.pool,
         args.robots,
         args.iterations

@@ -63,7 +63,6 @@ const COLORS: [(u8, u8, u8); 4] = [
 ];
 
 pub fn run(args: CompareArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(!args.run.is_empty(), "--run: give at least one NAME=PATH");
     let mut runs = Vec::new();
     for spec in &args.run {
         let (name, path) = spec

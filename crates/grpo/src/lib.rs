@@ -95,10 +95,7 @@ impl GrpoConfig {
         let latest = steps.saturating_sub(1 + len);
         let starts = self.sde_window_starts.clamp(1, latest + 1);
         let start = (gentrack_rng::Noise::new(seed).unit() * starts as f64) as usize;
-        Some(gentrack_flow::SdeWindow {
-            start: start.min(starts - 1),
-            len,
-        })
+        Some(gentrack_flow::SdeWindow { start, len })
     }
 
     /// Whether GRPO iteration `iteration` (from 1) is followed by a rehearsal update.

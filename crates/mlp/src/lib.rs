@@ -179,6 +179,51 @@ fn view_column<'m>(m: &'m mut MatMut<'_, f32>, j: usize) -> &'m mut [f32] {
         .as_slice_mut()
 }
 
+/// Runs `f` on consecutive column blocks of `m` (with each block's column span), one block per
+/// rayon thread the work is worth. Each column is computed alone, so the split changes no number.
+fn on_column_blocks(m: MatMut<f32>, f: impl Fn(MatMut<f32>, (usize, usize)) + Sync) {
+    let parts = spans(m.ncols(), threads_for(m.nrows() * m.ncols(), 64 * 64));
+    let mut rest = m;
+    let mut views = Vec::with_capacity(parts.len());
+    for &(start, end) in &parts {
+        let (head, tail) = rest.split_at_col_mut(end - start);
+        views.push((head, (start, end)));
+        rest = tail;
+    }
+    run_blocks(views, f);
+}
+
+/// Runs `f` on consecutive row blocks of `m` (with each block's row span), as
+/// [`on_column_blocks`] does on columns, at least 64 rows a block.
+fn on_row_blocks(m: MatMut<f32>, f: impl Fn(MatMut<f32>, (usize, usize)) + Sync) {
+    let parts = spans(m.nrows(), threads_for(m.nrows(), 64));
+    let mut rest = m;
+    let mut views = Vec::with_capacity(parts.len());
+    for &(start, end) in &parts {
+        let (head, tail) = rest.split_at_row_mut(end - start);
+        views.push((head, (start, end)));
+        rest = tail;
+    }
+    run_blocks(views, f);
+}
+
+/// `f` on each block: on this thread for one, on the rayon threads for more.
+fn run_blocks<'a>(
+    views: Vec<(MatMut<'a, f32>, (usize, usize))>,
+    f: impl Fn(MatMut<f32>, (usize, usize)) + Sync,
+) {
+    if views.len() <= 1 {
+        views.into_iter().for_each(|(v, span)| f(v, span));
+        return;
+    }
+    let f = &f;
+    rayon::scope(|s| {
+        for (v, span) in views {
+            s.spawn(move |_| f(v, span));
+        }
+    });
+}
+
 impl Wide for Epilogue<'_> {
     type Output = ();
     #[inline(always)]
@@ -197,34 +242,6 @@ impl Wide for Epilogue<'_> {
             }
         }
     }
-}
-
-/// The epilogue of a layer's output, its columns split over the rayon threads (each column is
-/// computed alone, so the split changes no number).
-fn epilogue(out: MatMut<f32>, bias: &[f32], elu: bool) {
-    let parts = blocks(out.nrows() * out.ncols() / 64)
-        .len()
-        .min(out.ncols());
-    if parts <= 1 {
-        widest(Epilogue { out, bias, elu });
-        return;
-    }
-    let per = out.ncols().div_ceil(parts);
-    let mut rest = out;
-    let mut views = Vec::with_capacity(parts);
-    let mut start = 0;
-    while start < bias.len() {
-        let take = per.min(bias.len() - start);
-        let (head, tail) = rest.split_at_col_mut(take);
-        views.push((head, &bias[start..start + take]));
-        rest = tail;
-        start += take;
-    }
-    rayon::scope(|s| {
-        for (out, bias) in views {
-            s.spawn(move |_| widest(Epilogue { out, bias, elu }));
-        }
-    });
 }
 
 /// `dz = dh * elu'(z)` in place, from the activations: `elu'(z) = 1` above zero, `h + 1` below.
@@ -246,30 +263,6 @@ impl Wide for EluGradient<'_> {
     }
 }
 
-/// [`EluGradient`] with its columns split over the rayon threads, as [`epilogue`]'s.
-fn elu_gradient(dh: MatMut<f32>, h: MatRef<f32>) {
-    let parts = blocks(h.nrows() * h.ncols() / 64).len().min(h.ncols());
-    if parts <= 1 {
-        widest(EluGradient { dh, h });
-        return;
-    }
-    let per = h.ncols().div_ceil(parts);
-    let (mut rest, mut rest_h) = (dh, h);
-    let mut views = Vec::with_capacity(parts);
-    while rest_h.ncols() > 0 {
-        let take = per.min(rest_h.ncols());
-        let (head, tail) = rest.split_at_col_mut(take);
-        let (head_h, tail_h) = rest_h.split_at_col(take);
-        views.push((head, head_h));
-        (rest, rest_h) = (tail, tail_h);
-    }
-    rayon::scope(|s| {
-        for (dh, h) in views {
-            s.spawn(move |_| widest(EluGradient { dh, h }));
-        }
-    });
-}
-
 /// `dw += p` for each partial weight gradient `p`, in order.
 struct AddPartials<'a> {
     dw: MatMut<'a, f32>,
@@ -282,16 +275,22 @@ impl Wide for AddPartials<'_> {
     fn run(mut self) {
         for p in self.partials {
             for j in 0..p.ncols() {
-                let col = self.dw.as_mut().col_mut(j).try_as_col_major_mut();
-                let col = col
-                    .expect("a gradient's columns are contiguous")
-                    .as_slice_mut();
+                let col = view_column(&mut self.dw, j);
                 for (o, x) in col.iter_mut().zip(column(p.as_ref(), j)) {
                     *o += *x;
                 }
             }
         }
     }
+}
+
+/// A matrix's rows concatenated.
+pub fn row_major(m: MatRef<f32>) -> Vec<f32> {
+    let mut out = Vec::with_capacity(m.nrows() * m.ncols());
+    for i in 0..m.nrows() {
+        out.extend((0..m.ncols()).map(|j| m[(i, j)]));
+    }
+    out
 }
 
 /// Column `j` of a matrix faer stores column by column, as a slice.
@@ -318,8 +317,9 @@ pub struct Tape {
     h: Vec<Mat<f32>>,
     /// Each layer's output gradient.
     dh: Vec<Mat<f32>>,
-    /// Partial weight gradients of the row blocks, summed into the layer's.
-    partial: Vec<Mat<f32>>,
+    /// Each layer's partial weight gradients of the row blocks after the first, summed into
+    /// the layer's.
+    partial: Vec<Vec<Mat<f32>>>,
 }
 
 impl Tape {
@@ -333,52 +333,45 @@ impl Tape {
         if fits {
             return;
         }
-        self.h = net
-            .layers
-            .iter()
-            .map(|l| Mat::zeros(batch, l.w.nrows()))
-            .collect();
-        self.dh = net
-            .layers
-            .iter()
-            .map(|l| Mat::zeros(batch, l.w.nrows()))
-            .collect();
-        self.partial.clear();
+        let outputs = || {
+            net.layers
+                .iter()
+                .map(|l| Mat::zeros(batch, l.w.nrows()))
+                .collect()
+        };
+        self.h = outputs();
+        self.dh = outputs();
+        self.partial = net.layers.iter().map(|_| Vec::new()).collect();
     }
 }
 
-/// The row blocks a product of `rows` rows is split into, one per rayon thread (at least 64
-/// rows a block, below which a split costs more than it saves).
-fn blocks(rows: usize) -> Vec<(usize, usize)> {
-    let threads = rayon::current_num_threads().max(1);
-    let n = threads.min(rows.div_ceil(64)).max(1);
-    let per = rows.div_ceil(n);
-    (0..n)
-        .map(|k| (k * per, ((k + 1) * per).min(rows)))
-        .filter(|(a, b)| b > a)
+/// How many of the rayon threads `work` units are worth, at `grain` units a thread at least
+/// (below it a split costs more than it saves).
+fn threads_for(work: usize, grain: usize) -> usize {
+    rayon::current_num_threads()
+        .min(work.div_ceil(grain))
+        .max(1)
+}
+
+/// `0..len` in `n` near-equal consecutive spans (fewer when `len` is short; one, empty, for 0).
+fn spans(len: usize, n: usize) -> Vec<(usize, usize)> {
+    let per = len.div_ceil(n.max(1)).max(1);
+    (0..len.div_ceil(per).max(1))
+        .map(|k| (k * per, ((k + 1) * per).min(len)))
         .collect()
 }
 
 /// `out = a b` (`Replace`), its rows computed block by block on the rayon threads.
 fn product_rows(out: MatMut<f32>, a: MatRef<f32>, b: MatRef<f32>) {
-    let parts = blocks(a.nrows());
-    if parts.len() == 1 {
-        matmul(out, Accum::Replace, a, b, 1.0f32, Par::Seq);
-        return;
-    }
-    let mut rest = out;
-    let mut views = Vec::with_capacity(parts.len());
-    let mut taken = 0;
-    for &(start, end) in &parts {
-        let (head, tail) = rest.split_at_row_mut(end - taken);
-        views.push((head, a.subrows(start, end - start)));
-        rest = tail;
-        taken = end;
-    }
-    rayon::scope(|s| {
-        for (o, a) in views {
-            s.spawn(move |_| matmul(o, Accum::Replace, a, b, 1.0f32, Par::Seq));
-        }
+    on_row_blocks(out, |o, (start, end)| {
+        matmul(
+            o,
+            Accum::Replace,
+            a.subrows(start, end - start),
+            b,
+            1.0f32,
+            Par::Seq,
+        )
     });
 }
 
@@ -402,12 +395,7 @@ impl Mlp {
 
     /// Layer `k`'s weight, row-major `(outputs, inputs)`.
     pub fn weight_rows(&self, k: usize) -> Vec<f32> {
-        let w = &self.layers[k].w;
-        let mut out = Vec::with_capacity(w.nrows() * w.ncols());
-        for i in 0..w.nrows() {
-            out.extend((0..w.ncols()).map(|j| w[(i, j)]));
-        }
-        out
+        row_major(self.layers[k].w.as_ref())
     }
 
     pub fn inputs(&self) -> usize {
@@ -434,7 +422,14 @@ impl Mlp {
             let input = if k == 0 { x } else { before[k - 1].as_ref() };
             let out = &mut after[0];
             product_rows(out.as_mut(), input, layer.w.transpose());
-            epilogue(out.as_mut(), &layer.b, k < last);
+            on_column_blocks(out.as_mut(), |out, (start, end)| {
+                let bias = &layer.b[start..end];
+                widest(Epilogue {
+                    out,
+                    bias,
+                    elu: k < last,
+                })
+            });
         }
         tape.h[last].as_ref()
     }
@@ -453,13 +448,17 @@ impl Mlp {
         for k in (0..self.layers.len()).rev() {
             if k < last {
                 // dz = dh * elu'(z), elu'(z) = 1 above zero, h + 1 below.
-                elu_gradient(tape.dh[k].as_mut(), tape.h[k].as_ref());
+                let h = tape.h[k].as_ref();
+                on_column_blocks(tape.dh[k].as_mut(), |dh, (start, end)| {
+                    widest(EluGradient {
+                        dh,
+                        h: h.subcols(start, end - start),
+                    })
+                });
             }
-            let (before, after) = tape.h.split_at(k);
-            let _ = after;
-            let input = if k == 0 { x } else { before[k - 1].as_ref() };
+            let input = if k == 0 { x } else { tape.h[k - 1].as_ref() };
             let dz = tape.dh[k].as_ref();
-            weight_gradient(grads.w[k].as_mut(), dz, input, &mut tape.partial);
+            weight_gradient(grads.w[k].as_mut(), dz, input, &mut tape.partial[k]);
             for (j, b) in grads.b[k].iter_mut().enumerate() {
                 *b = column(dz, j).iter().sum();
             }
@@ -478,38 +477,33 @@ impl Mlp {
 /// `dw = dz^T a` summed over the row blocks, each block's product on its own thread, the blocks'
 /// results added in order.
 fn weight_gradient(dw: MatMut<f32>, dz: MatRef<f32>, a: MatRef<f32>, partial: &mut Vec<Mat<f32>>) {
-    let parts = blocks(dz.nrows());
-    if parts.len() == 1 {
-        matmul(dw, Accum::Replace, dz.transpose(), a, 1.0f32, Par::Seq);
-        return;
-    }
+    let parts = spans(dz.nrows(), threads_for(dz.nrows(), 64));
     let (r, c) = (dw.nrows(), dw.ncols());
-    if partial.len() < parts.len() || partial.iter().any(|p| (p.nrows(), p.ncols()) != (r, c)) {
-        *partial = (0..parts.len()).map(|_| Mat::zeros(r, c)).collect();
+    // The first block's product goes straight into `dw`, the others' into this layer's own
+    // buffers (kept in the tape, so sized once).
+    if partial.len() != parts.len() - 1 {
+        *partial = (1..parts.len()).map(|_| Mat::zeros(r, c)).collect();
     }
-    rayon::scope(|s| {
-        for (p, &(start, end)) in partial.iter_mut().zip(&parts) {
-            let (dz, a) = (
-                dz.subrows(start, end - start),
-                a.subrows(start, end - start),
-            );
-            s.spawn(move |_| {
-                matmul(
-                    p.as_mut(),
-                    Accum::Replace,
-                    dz.transpose(),
-                    a,
-                    1.0f32,
-                    Par::Seq,
-                )
-            });
-        }
-    });
+    let block = |out: MatMut<f32>, (start, end): (usize, usize)| {
+        matmul(
+            out,
+            Accum::Replace,
+            dz.subrows(start, end - start).transpose(),
+            a.subrows(start, end - start),
+            1.0f32,
+            Par::Seq,
+        )
+    };
     let mut dw = dw;
-    dw.copy_from(partial[0].as_ref());
+    rayon::scope(|s| {
+        for (p, &span) in partial.iter_mut().zip(&parts[1..]) {
+            s.spawn(move |_| block(p.as_mut(), span));
+        }
+        block(dw.rb_mut(), parts[0]);
+    });
     widest(AddPartials {
         dw,
-        partials: &partial[1..parts.len()],
+        partials: partial,
     });
 }
 

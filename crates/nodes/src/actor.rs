@@ -241,12 +241,12 @@ impl Actor {
         match &mut self.ppo {
             Some(ppo) => ppo.set_policy(policy)?,
             None => {
-                let backend = self.config.tracker.backend(&policy);
+                let update = self.config.tracker.update;
                 self.ppo = Some(Ppo::with_backend(
                     policy,
                     PpoConfig::default(),
                     seed,
-                    backend,
+                    update,
                 )?)
             }
         }

@@ -75,8 +75,8 @@ pub fn single_process_rate(
     let mut env = crate::actor::training_env_on(&scaled, &model, 0, threads)?;
     let net = config.tracker.net();
     let policy = gentrack_policy::ActorCritic::new(net, &gentrack_policy::candle_device(), 0)?;
-    let backend = config.tracker.backend(&policy);
-    let mut ppo = gentrack_ppo::Ppo::with_backend(policy, config.tracker.ppo_config(), 0, backend)?;
+    let ppo_config = config.tracker.ppo_config();
+    let mut ppo = gentrack_ppo::Ppo::with_backend(policy, ppo_config, 0, config.tracker.update)?;
     ppo.iterate(&mut env)?;
     let clock = Instant::now();
     let mut steps = 0;

@@ -182,12 +182,6 @@ impl TrackerSection {
         }
     }
 
-    /// The update path for `policy` ([`TrackerSection::update`], else its device's).
-    pub fn backend(&self, policy: &gentrack_policy::ActorCritic) -> gentrack_ppo::Backend {
-        self.update
-            .unwrap_or_else(|| gentrack_ppo::Backend::for_device(policy.device()))
-    }
-
     /// The networks of a fresh tracker: SPEC.md section 4's, with this section's widths and
     /// initial std.
     pub fn net(&self) -> gentrack_policy::NetConfig {

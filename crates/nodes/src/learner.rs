@@ -124,8 +124,8 @@ impl TrackerLearner {
             },
         };
         let seed = config.tracker.seed.wrapping_add(status.iteration * 0x9E37);
-        let backend = config.tracker.backend(&policy);
-        let mut ppo = Ppo::with_backend(policy, config.tracker.ppo_config(), seed, backend)?;
+        let ppo_config = config.tracker.ppo_config();
+        let mut ppo = Ppo::with_backend(policy, ppo_config, seed, config.tracker.update)?;
         if resumed.is_some() {
             let tag = status.policy_version.to_string();
             let optim = gentrack_optim::state_path(

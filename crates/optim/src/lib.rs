@@ -68,6 +68,15 @@ impl AdamStep {
         let denom = (*v * self.inv_c2).sqrt() + self.eps;
         *p -= (*m * self.rate) / denom;
     }
+
+    /// [`AdamStep::apply`] over parameters `p`, their gradients `g` and moments `m`, `v`, side by
+    /// side.
+    #[inline]
+    pub fn apply_all(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+            self.apply(p, *g, m, v);
+        }
+    }
 }
 
 /// The optimiser over named variables.

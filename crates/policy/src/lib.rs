@@ -264,8 +264,9 @@ impl ActorCritic {
         &self.varmap
     }
 
-    /// The checkpoint names of a network's layers (`actor` or `critic`), input to output.
-    fn layer_names(&self, net: &str) -> Vec<String> {
+    /// The checkpoint names of a network's layers (`actor` or `critic`), input to output; each
+    /// holds `<name>.weight` and `<name>.bias`.
+    pub fn layer_names(&self, net: &str) -> Vec<String> {
         (0..self.config.hidden.len())
             .map(|k| format!("{net}.l{k}"))
             .chain([format!("{net}.out")])
@@ -364,13 +365,7 @@ impl ActorCritic {
 
     /// Sets every action dimension's standard deviation to `std`.
     pub fn set_std(&mut self, std: f64) -> Result<()> {
-        let n = self.config.actions;
-        self.log_std.set(&Tensor::from_vec(
-            vec![std.ln() as f32; n],
-            n,
-            &self.device,
-        )?)?;
-        Ok(())
+        self.set_log_std(&vec![std.ln() as f32; self.config.actions])
     }
 
     /// The actor's variables (its layers and the log-std), the ones a critic warm-up holds still.

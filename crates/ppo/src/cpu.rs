@@ -19,7 +19,7 @@
 
 use candle_core::{DType, Tensor};
 use faer::Mat;
-use gentrack_mlp::{Grads, Mlp, Tape};
+use gentrack_mlp::{Grads, Mlp, Tape, row_major};
 use gentrack_policy::{ActorCritic, Dense, PolicyError};
 
 use crate::{PpoConfig, Result};
@@ -38,19 +38,16 @@ impl Moments {
     /// Candle's row-major order of a moment vector.
     fn to_rows(&self, x: &[f32]) -> Vec<f32> {
         match self.matrix {
-            Some((r, c)) => (0..r)
-                .flat_map(|i| (0..c).map(move |j| x[j * r + i]))
-                .collect(),
+            Some((r, c)) => row_major(faer::MatRef::from_column_major_slice(x, r, c)),
             None => x.to_vec(),
         }
     }
 
-    /// This block's order of a row-major moment vector.
+    /// This block's order of a row-major moment vector: its column-major order, which is the
+    /// row-major order of its transpose.
     fn in_block_order(&self, x: &[f32]) -> Vec<f32> {
         match self.matrix {
-            Some((r, c)) => (0..c)
-                .flat_map(|j| (0..r).map(move |i| x[i * c + j]))
-                .collect(),
+            Some((r, c)) => row_major(faer::MatRef::from_column_major_slice(x, c, r)),
             None => x.to_vec(),
         }
     }
@@ -73,10 +70,8 @@ impl gentrack_mlp::Wide for AdamColumns<'_> {
             let span = j * rows..(j + 1) * rows;
             let (m, v) = (&mut self.moments.m[span.clone()], &mut self.moments.v[span]);
             let g = gentrack_mlp::column(self.grads.as_ref(), j);
-            let params = gentrack_mlp::column_mut(self.params, j).iter_mut();
-            for (((p, g), m), v) in params.zip(g).zip(m).zip(v) {
-                self.adam.apply(p, *g, m, v);
-            }
+            self.adam
+                .apply_all(gentrack_mlp::column_mut(self.params, j), g, m, v);
         }
     }
 }
@@ -86,8 +81,8 @@ pub(crate) struct CpuLearner {
     actor: Mlp,
     critic: Mlp,
     log_std: Vec<f32>,
-    /// Hidden widths (the candle names: `l0`, `l1`, ..., `out`).
-    hidden: usize,
+    /// The checkpoint names of the actor's and the critic's layers, the moments' keys.
+    layer_names: [Vec<String>; 2],
     actor_tape: Tape,
     critic_tape: Tape,
     actor_grads: Grads,
@@ -128,29 +123,9 @@ fn dense_of(net: &Mlp) -> Vec<Dense> {
         .collect()
 }
 
-/// Rows of `width` numbers as the columns of a `(width, rows)` matrix: a copy in reading order
-/// (a row is a column of faer's column-major storage), whose transpose is the `(rows, width)`
-/// batch the networks read.
-pub(crate) fn columns(rows: &[f32], width: usize) -> Mat<f32> {
-    Mat::from_fn(width, rows.len() / width, |i, j| rows[j * width + i])
-}
-
-/// A matrix's rows concatenated.
-pub(crate) fn row_major(m: faer::MatRef<f32>) -> Vec<f32> {
-    let mut out = Vec::with_capacity(m.nrows() * m.ncols());
-    for i in 0..m.nrows() {
-        out.extend((0..m.ncols()).map(|j| m[(i, j)]));
-    }
-    out
-}
-
-/// The layer names of a network with `hidden` hidden layers, as candle's checkpoints name them.
-fn layer_name(net: &str, k: usize, hidden: usize) -> String {
-    if k < hidden {
-        format!("{net}.l{k}")
-    } else {
-        format!("{net}.out")
-    }
+/// Rows of `width` numbers, row-major, as the `(rows, width)` batch the networks read (a view).
+fn batch(rows: &[f32], width: usize) -> faer::MatRef<'_, f32> {
+    faer::MatRef::from_row_major_slice(rows, rows.len() / width, width)
 }
 
 /// What one minibatch's update measured.
@@ -162,12 +137,17 @@ pub(crate) struct StepStats {
 
 /// One minibatch, row-major, as the shared loop assembles it.
 pub(crate) struct Minibatch<'a> {
-    pub rows: usize,
     pub actions: &'a [f32],
     pub old_log_probs: &'a [f32],
     pub advantages: &'a [f32],
     pub returns: &'a [f32],
     pub old_values: &'a [f32],
+}
+
+impl Minibatch<'_> {
+    pub fn rows(&self) -> usize {
+        self.old_log_probs.len()
+    }
 }
 
 impl CpuLearner {
@@ -195,7 +175,7 @@ impl CpuLearner {
             actor_grads: Grads::zeros_like(&actor),
             critic_grads: Grads::zeros_like(&critic),
             log_std_grad: vec![0.0; log_std.len()],
-            hidden: policy.config.hidden.len(),
+            layer_names: [policy.layer_names("actor"), policy.layer_names("critic")],
             actor,
             critic,
             log_std,
@@ -239,23 +219,23 @@ impl CpuLearner {
 
     /// Action means and values for normalised observations (row-major), the rollout's inference.
     pub(crate) fn infer(&mut self, obs: &[f32], critic_obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
-        let x = columns(obs, self.actor.inputs());
-        let mean = row_major(self.actor.forward(x.transpose(), &mut self.actor_tape));
-        let c = columns(critic_obs, self.critic.inputs());
-        let value = row_major(self.critic.forward(c.transpose(), &mut self.critic_tape));
+        let x = batch(obs, self.actor.inputs());
+        let mean = row_major(self.actor.forward(x, &mut self.actor_tape));
+        let value = self.values(critic_obs);
         (mean, value)
     }
 
     /// Values for normalised critic observations (row-major).
     pub(crate) fn values(&mut self, critic_obs: &[f32]) -> Vec<f32> {
-        let c = columns(critic_obs, self.critic.inputs());
-        row_major(self.critic.forward(c.transpose(), &mut self.critic_tape))
+        let c = batch(critic_obs, self.critic.inputs());
+        row_major(self.critic.forward(c, &mut self.critic_tape))
     }
 
-    /// The actor's means for a minibatch (its observations as [`columns`]), kept for
+    /// The actor's means for a minibatch's observations (row-major), kept for
     /// [`CpuLearner::step`] (its forward pass).
-    pub(crate) fn means(&mut self, obs: &Mat<f32>) -> Vec<f32> {
-        row_major(self.actor.forward(obs.transpose(), &mut self.actor_tape))
+    pub(crate) fn means(&mut self, obs: &[f32]) -> Vec<f32> {
+        let x = batch(obs, self.actor.inputs());
+        row_major(self.actor.forward(x, &mut self.actor_tape))
     }
 
     pub(crate) fn log_std(&self) -> &[f32] {
@@ -263,19 +243,19 @@ impl CpuLearner {
     }
 
     /// The loss's gradients at the minibatch whose actor forward pass [`CpuLearner::means`] just
-    /// ran (`obs` its input, `means` its output; both observations as [`columns`]), clipped to
-    /// the global norm, and one Adam step at `learning_rate`; the actor and the log-std only with
+    /// ran (`obs` its input, `means` its output; both observations row-major), clipped to the
+    /// global norm, and one Adam step at `learning_rate`; the actor and the log-std only with
     /// `train_actor`.
     pub(crate) fn step(
         &mut self,
         mb: &Minibatch,
-        (obs, cobs): (&Mat<f32>, &Mat<f32>),
+        (obs, cobs): (&[f32], &[f32]),
         means: &[f32],
         config: &PpoConfig,
         learning_rate: f64,
         train_actor: bool,
     ) -> Result<StepStats> {
-        let b = mb.rows;
+        let b = mb.rows();
         let du = self.log_std.len();
         let bf = b as f32;
         let clip = config.clip as f32;
@@ -317,7 +297,11 @@ impl CpuLearner {
         self.log_std_grad.iter_mut().for_each(|g| *g -= ec);
 
         // The value term.
-        let values = row_major(self.critic.forward(cobs.transpose(), &mut self.critic_tape));
+        let (obs, cobs) = (
+            batch(obs, self.actor.inputs()),
+            batch(cobs, self.critic.inputs()),
+        );
+        let values = row_major(self.critic.forward(cobs, &mut self.critic_tape));
         let vc = config.value_loss_coef as f32;
         let mut d_value = Mat::<f32>::zeros(b, 1);
         let mut value_loss = 0.0f32;
@@ -347,7 +331,7 @@ impl CpuLearner {
 
         // Backward, the global norm, Adam.
         self.critic.backward(
-            cobs.transpose(),
+            cobs,
             &mut self.critic_tape,
             d_value.as_ref(),
             &mut self.critic_grads,
@@ -355,7 +339,7 @@ impl CpuLearner {
         let mut norm2 = self.critic_grads.norm2();
         if train_actor {
             self.actor.backward(
-                obs.transpose(),
+                obs,
                 &mut self.actor_tape,
                 d_mean.as_ref(),
                 &mut self.actor_grads,
@@ -378,45 +362,35 @@ impl CpuLearner {
         }
         self.steps += 1;
         let adam = gentrack_optim::AdamStep::new(learning_rate, self.steps);
-        let hidden = self.hidden;
         let moments = &mut self.moments;
-        let update_net = |net: &mut Mlp, grads: &Grads, prefix: &str| {
-            for (k, layer) in net.layers.iter_mut().enumerate() {
-                let name = layer_name(prefix, k, hidden);
+        let mut update_net = |net: &mut Mlp, grads: &Grads, names: &[String]| {
+            for ((layer, name), (gw, gb)) in net
+                .layers
+                .iter_mut()
+                .zip(names)
+                .zip(grads.w.iter().zip(&grads.b))
+            {
                 let m = moments
                     .get_mut(&format!("{name}.weight"))
                     .expect("a moment per parameter");
                 gentrack_mlp::widest(AdamColumns {
                     adam: &adam,
                     params: &mut layer.w,
-                    grads: &grads.w[k],
+                    grads: gw,
                     moments: m,
                 });
                 let m = moments
                     .get_mut(&format!("{name}.bias"))
                     .expect("a moment per parameter");
-                for (((p, g), m), v) in layer
-                    .b
-                    .iter_mut()
-                    .zip(&grads.b[k])
-                    .zip(&mut m.m)
-                    .zip(&mut m.v)
-                {
-                    adam.apply(p, *g, m, v);
-                }
+                adam.apply_all(&mut layer.b, gb, &mut m.m, &mut m.v);
             }
         };
-        let mut update_net = update_net;
-        update_net(&mut self.critic, &self.critic_grads, "critic");
+        let [actor_names, critic_names] = &self.layer_names;
+        update_net(&mut self.critic, &self.critic_grads, critic_names);
         if train_actor {
-            update_net(&mut self.actor, &self.actor_grads, "actor");
-        }
-        if train_actor {
+            update_net(&mut self.actor, &self.actor_grads, actor_names);
             let m = moments.get_mut("log_std").expect("a moment per parameter");
-            let params = self.log_std.iter_mut().zip(&self.log_std_grad);
-            for (((p, g), m), v) in params.zip(&mut m.m).zip(&mut m.v) {
-                adam.apply(p, *g, m, v);
-            }
+            adam.apply_all(&mut self.log_std, &self.log_std_grad, &mut m.m, &mut m.v);
         }
         Ok(StepStats {
             value_loss: value_loss as f64,

@@ -86,6 +86,14 @@ pub enum Recipe {
 }
 
 impl Recipe {
+    /// The name configs and flags give it (its serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Recipe::Spec => "spec",
+            Recipe::Cpu => "cpu",
+        }
+    }
+
     pub fn config(self) -> PpoConfig {
         match self {
             Recipe::Spec => PpoConfig::default(),
@@ -101,11 +109,10 @@ impl Recipe {
 impl std::str::FromStr for Recipe {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Recipe, String> {
-        match s {
-            "spec" => Ok(Recipe::Spec),
-            "cpu" => Ok(Recipe::Cpu),
-            other => Err(format!("`{other}`: spec or cpu")),
-        }
+        [Recipe::Spec, Recipe::Cpu]
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| format!("`{s}`: spec or cpu"))
     }
 }
 
@@ -208,6 +215,13 @@ pub struct IterationStats {
     pub update_s: f64,
 }
 
+/// The update path and its optimiser: the CPU path's own networks and Adam, or candle's Adam over
+/// the policy's variables.
+enum Learner {
+    Cpu(Box<cpu::CpuLearner>),
+    Candle(Adam),
+}
+
 /// The learner: policy, optimiser, noise, and each environment's running episode.
 pub struct Ppo {
     pub policy: ActorCritic,
@@ -217,9 +231,8 @@ pub struct Ppo {
     /// not adapt) and the actor stays bit-identical: the warm-up of a fresh critic under a
     /// trained actor, whose first updates would otherwise follow a random value function.
     pub train_actor: bool,
-    /// The CPU path's networks and optimiser state ([`Backend::Cpu`]); `None` on candle's.
-    cpu: Option<cpu::CpuLearner>,
-    optimizer: Adam,
+    /// Where updates run, with their optimiser state.
+    learner: Learner,
     pub learning_rate: f64,
     noise: Noise,
     episode_return: Vec<f64>,
@@ -258,15 +271,22 @@ pub enum Backend {
 impl std::str::FromStr for Backend {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Backend, String> {
-        match s {
-            "cpu" => Ok(Backend::Cpu),
-            "candle" => Ok(Backend::Candle),
-            other => Err(format!("`{other}`: cpu or candle")),
-        }
+        [Backend::Cpu, Backend::Candle]
+            .into_iter()
+            .find(|b| b.name() == s)
+            .ok_or_else(|| format!("`{s}`: cpu or candle"))
     }
 }
 
 impl Backend {
+    /// The name configs and flags give it (its serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Candle => "candle",
+        }
+    }
+
     /// The path for a policy on `device`.
     pub fn for_device(device: &Device) -> Backend {
         if device.is_cpu() {
@@ -280,36 +300,38 @@ impl Backend {
 impl Ppo {
     /// PPO on the path [`Backend::for_device`] picks for the policy's device.
     pub fn new(policy: ActorCritic, config: PpoConfig, seed: u64) -> Result<Ppo> {
-        let backend = Backend::for_device(policy.device());
-        Ppo::with_backend(policy, config, seed, backend)
+        Ppo::with_backend(policy, config, seed, None)
     }
 
-    /// PPO on the given path (the CPU path needs a policy on the CPU).
+    /// PPO on `backend` (the CPU path needs a policy on the CPU), or where `None` on the path
+    /// [`Backend::for_device`] picks.
     pub fn with_backend(
         policy: ActorCritic,
         config: PpoConfig,
         seed: u64,
-        backend: Backend,
+        backend: Option<Backend>,
     ) -> Result<Ppo> {
-        let optimizer =
-            Adam::new(policy.named_vars(), config.learning_rate).map_err(optim_error)?;
-        let cpu = match backend {
-            Backend::Cpu if policy.device().is_cpu() => Some(cpu::CpuLearner::new(&policy)?),
+        let backend = backend.unwrap_or_else(|| Backend::for_device(policy.device()));
+        let learner = match backend {
+            Backend::Cpu if policy.device().is_cpu() => {
+                Learner::Cpu(Box::new(cpu::CpuLearner::new(&policy)?))
+            }
             Backend::Cpu => {
                 return Err(refused(
                     "Ppo::with_backend",
                     "the CPU path needs a policy on the CPU".to_owned(),
                 ));
             }
-            Backend::Candle => None,
+            Backend::Candle => Learner::Candle(
+                Adam::new(policy.named_vars(), config.learning_rate).map_err(optim_error)?,
+            ),
         };
         Ok(Ppo {
             learning_rate: config.learning_rate,
             policy,
             config,
             train_actor: true,
-            cpu,
-            optimizer,
+            learner,
             noise: Noise::new(seed),
             episode_return: Vec::new(),
             episode_length: Vec::new(),
@@ -321,26 +343,25 @@ impl Ppo {
     }
 
     pub fn backend(&self) -> Backend {
-        if self.cpu.is_some() {
-            Backend::Cpu
-        } else {
-            Backend::Candle
+        match self.learner {
+            Learner::Cpu(_) => Backend::Cpu,
+            Learner::Candle(_) => Backend::Candle,
         }
     }
 
     /// Adam's step count, on either path.
     pub fn optimizer_steps(&self) -> usize {
-        match &self.cpu {
-            Some(cpu) => cpu.steps,
-            None => self.optimizer.steps(),
+        match &self.learner {
+            Learner::Cpu(cpu) => cpu.steps,
+            Learner::Candle(adam) => adam.steps(),
         }
     }
 
     /// Adam's moments as candle's `Adam::state` names and shapes them, on either path.
     pub fn optimizer_state(&self) -> Result<Vec<(String, Tensor)>> {
-        match &self.cpu {
-            Some(cpu) => cpu.state(&self.policy),
-            None => Ok(self.optimizer.state()),
+        match &self.learner {
+            Learner::Cpu(cpu) => cpu.state(&self.policy),
+            Learner::Candle(adam) => Ok(adam.state()),
         }
     }
 
@@ -348,23 +369,21 @@ impl Ppo {
     /// version), keeping the episodes' bookkeeping and, while the networks' shapes stay, Adam's
     /// moments (fresh ones for other networks).
     pub fn set_policy(&mut self, policy: ActorCritic) -> Result<()> {
-        match &mut self.cpu {
-            Some(cpu) => cpu.load_weights(&policy)?,
-            None => {
+        match &mut self.learner {
+            Learner::Cpu(cpu) => cpu.load_weights(&policy)?,
+            Learner::Candle(adam) => {
                 // candle's Adam holds the old policy's variables: a new one over the new
                 // variables, with the old moments where they fit.
-                let moments: HashMap<String, Tensor> = self.optimizer.state().into_iter().collect();
-                let steps = self.optimizer.steps();
-                let mut optimizer =
-                    Adam::new(policy.named_vars(), self.learning_rate).map_err(optim_error)?;
-                if optimizer
-                    .load_state(&moments, steps, "Ppo::set_policy")
+                let moments: HashMap<String, Tensor> = adam.state().into_iter().collect();
+                let fresh = || Adam::new(policy.named_vars(), self.learning_rate);
+                let mut next = fresh().map_err(optim_error)?;
+                if next
+                    .load_state(&moments, adam.steps(), "Ppo::set_policy")
                     .is_err()
                 {
-                    optimizer =
-                        Adam::new(policy.named_vars(), self.learning_rate).map_err(optim_error)?;
+                    next = fresh().map_err(optim_error)?;
                 }
-                self.optimizer = optimizer;
+                *adam = next;
             }
         }
         self.policy = policy;
@@ -428,10 +447,9 @@ impl Ppo {
             .parse()
             .map_err(|e| bad(format!("learning_rate: {e}")))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &self.device())?;
-        match &mut self.cpu {
-            Some(cpu) => cpu.load_state(&tensors, steps, &label)?,
-            None => self
-                .optimizer
+        match &mut self.learner {
+            Learner::Cpu(cpu) => cpu.load_state(&tensors, steps, &label)?,
+            Learner::Candle(adam) => adam
                 .load_state(&tensors, steps, &label)
                 .map_err(optim_error)?,
         }
@@ -526,9 +544,9 @@ impl Ppo {
             }
             let a_obs = self.policy.actor_norm.normalize(&raw_a);
             let c_obs = self.policy.critic_norm.normalize(&raw_c);
-            let (mean, value) = match &mut self.cpu {
-                Some(cpu) => cpu.infer(&a_obs, &c_obs),
-                None => (
+            let (mean, value) = match &mut self.learner {
+                Learner::Cpu(cpu) => cpu.infer(&a_obs, &c_obs),
+                Learner::Candle(_) => (
                     self.policy
                         .mean(&Tensor::from_slice(&a_obs, (n, da), &device)?)?
                         .flatten_all()?
@@ -583,9 +601,9 @@ impl Ppo {
         // Bootstrap from the observation after the last step.
         env.observe(&mut raw_a, &mut raw_c);
         let c_obs = self.policy.critic_norm.normalize(&raw_c);
-        let last: Vec<f32> = match &mut self.cpu {
-            Some(cpu) => cpu.values(&c_obs),
-            None => self
+        let last: Vec<f32> = match &mut self.learner {
+            Learner::Cpu(cpu) => cpu.values(&c_obs),
+            Learner::Candle(_) => self
                 .policy
                 .value(&Tensor::from_slice(&c_obs, (n, dc), &device)?)?
                 .to_vec1()?,
@@ -706,7 +724,6 @@ impl Ppo {
 
     /// The PPO update proper on the (validated) segments as one batch.
     fn update(&mut self, segments: &[Segment], stats: &mut IterationStats) -> Result<()> {
-        let device = self.device();
         // Row `i` of the merged batch is row `rows[i].1` of segment `rows[i].0`: the segments are
         // concatenated by index rather than copied.
         let rows: Vec<(usize, usize)> = segments
@@ -771,18 +788,7 @@ impl Ppo {
                         })
                         .collect()
                 };
-                // The observations as the columns of `(width, b)` matrices, which the CPU path
-                // reads transposed (a row copied whole into a column), row-major for candle's.
-                let gather = |src: &[&[f32]], w: usize| -> faer::Mat<f32> {
-                    let mut m = faer::Mat::<f32>::zeros(w, chunk.len());
-                    for (c, &i) in chunk.iter().enumerate() {
-                        let (s, j) = rows[i];
-                        gentrack_mlp::column_mut(&mut m, c)
-                            .copy_from_slice(&src[s][j * w..(j + 1) * w]);
-                    }
-                    m
-                };
-                let b = chunk.len();
+                let obs = (pick(&actor_obs, da), pick(&critic_obs, dc));
                 let actions = pick(&actions_src, du);
                 let old_lp = pick(&log_probs, 1);
                 let adv = pick(&split, 1);
@@ -796,7 +802,6 @@ impl Ppo {
                     .flat_map(|&i| old_std_src[rows[i].0].iter().copied())
                     .collect();
                 let minibatch = cpu::Minibatch {
-                    rows: b,
                     actions: &actions,
                     old_log_probs: &old_lp,
                     advantages: &adv,
@@ -805,16 +810,14 @@ impl Ppo {
                 };
                 // The forward pass of the actor, then the KL between the old and the new
                 // Gaussian for the adaptive learning rate, then the gradient step at that rate.
-                let step = match &mut self.cpu {
-                    Some(cpu) => {
-                        let x = gather(&actor_obs, da);
-                        let c = gather(&critic_obs, dc);
-                        let new_mean = cpu.means(&x);
+                let step = match &mut self.learner {
+                    Learner::Cpu(cpu) => {
+                        let new_mean = cpu.means(&obs.0);
                         let kl = mean_kl(&old_mean, &old_std, &new_mean, cpu.log_std(), du);
                         let lr = adapt(&mut self.learning_rate, kl, &self.config, self.train_actor);
                         let s = cpu.step(
                             &minibatch,
-                            (&x, &c),
+                            (&obs.0, &obs.1),
                             &new_mean,
                             &self.config,
                             lr,
@@ -822,15 +825,11 @@ impl Ppo {
                         )?;
                         (kl, s)
                     }
-                    None => {
-                        let obs = (pick(&actor_obs, da), pick(&critic_obs, dc));
-                        self.candle_step(
-                            &minibatch,
-                            (&obs.0, &obs.1),
-                            &old_mean,
-                            &old_std,
-                            &device,
-                        )?
+                    Learner::Candle(adam) => {
+                        let obs = (obs.0.as_slice(), obs.1.as_slice());
+                        let old = (old_mean.as_slice(), old_std.as_slice());
+                        let rate = (&mut self.learning_rate, self.train_actor);
+                        candle_step(&self.policy, adam, &self.config, rate, &minibatch, obs, old)?
                     }
                 };
                 kl_sum += step.0;
@@ -840,7 +839,7 @@ impl Ppo {
                 count += 1;
             }
         }
-        if let Some(cpu) = &self.cpu {
+        if let Learner::Cpu(cpu) = &self.learner {
             cpu.store_weights(&mut self.policy)?;
         }
         let c = count.max(1) as f64;
@@ -854,94 +853,93 @@ impl Ppo {
     }
 }
 
-impl Ppo {
-    /// One minibatch's update through candle's autograd (the path for CUDA, and the reference the
-    /// CPU path is held to): the forward pass, the KL for the adaptive rate, the loss, its
-    /// gradient clipped to the global norm, an Adam step.
-    fn candle_step(
-        &mut self,
-        mb: &cpu::Minibatch,
-        (obs, cobs): (&[f32], &[f32]),
-        old_mean: &[f32],
-        old_std: &[f32],
-        device: &Device,
-    ) -> Result<(f64, cpu::StepStats)> {
-        let net = &self.policy.config;
-        let (b, da, dc, du) = (mb.rows, net.actor_obs, net.critic_obs, net.actions);
-        let t = |v: &[f32], w: usize| Tensor::from_slice(v, (b, w), device);
-        let t1 = |v: &[f32]| Tensor::from_slice(v, b, device);
-        let obs = t(obs, da)?;
-        let cobs = t(cobs, dc)?;
-        let actions = t(mb.actions, du)?;
-        let old_lp = t1(mb.old_log_probs)?;
-        let adv = t1(mb.advantages)?;
-        let ret = t1(mb.returns)?;
-        let old_v = t1(mb.old_values)?;
+/// One minibatch's update through candle's autograd (the path for CUDA, and the reference the
+/// CPU path is held to): the forward pass, the KL for the adaptive `rate` (held while the actor
+/// does not train), the loss, its gradient clipped to the global norm, an Adam step.
+fn candle_step(
+    policy: &ActorCritic,
+    adam: &mut Adam,
+    config: &PpoConfig,
+    (rate, train_actor): (&mut f64, bool),
+    mb: &cpu::Minibatch,
+    (obs, cobs): (&[f32], &[f32]),
+    (old_mean, old_std): (&[f32], &[f32]),
+) -> Result<(f64, cpu::StepStats)> {
+    let net = &policy.config;
+    let device = policy.device();
+    let (b, da, dc, du) = (mb.rows(), net.actor_obs, net.critic_obs, net.actions);
+    let t = |v: &[f32], w: usize| Tensor::from_slice(v, (b, w), device);
+    let t1 = |v: &[f32]| Tensor::from_slice(v, b, device);
+    let obs = t(obs, da)?;
+    let cobs = t(cobs, dc)?;
+    let actions = t(mb.actions, du)?;
+    let old_lp = t1(mb.old_log_probs)?;
+    let adv = t1(mb.advantages)?;
+    let ret = t1(mb.returns)?;
+    let old_v = t1(mb.old_values)?;
 
-        let mean = self.policy.mean(&obs)?;
-        let new_mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
-        let new_log_std: Vec<f32> = self.policy.log_std().to_vec1()?;
-        let kl = mean_kl(old_mean, old_std, &new_mean, &new_log_std, du);
-        self.optimizer.learning_rate =
-            adapt(&mut self.learning_rate, kl, &self.config, self.train_actor);
+    let mean = policy.mean(&obs)?;
+    let new_mean: Vec<f32> = mean.flatten_all()?.to_vec1()?;
+    let new_log_std: Vec<f32> = policy.log_std().to_vec1()?;
+    let kl = mean_kl(old_mean, old_std, &new_mean, &new_log_std, du);
+    adam.learning_rate = adapt(rate, kl, config, train_actor);
 
-        let lp = self.policy.log_prob(&mean, &actions)?;
-        let ratio = lp.sub(&old_lp)?.exp()?;
-        let clip = self.config.clip;
-        let s1 = ratio.mul(&adv)?;
-        let s2 = ratio.clamp(1.0 - clip, 1.0 + clip)?.mul(&adv)?;
-        let surrogate = s1.minimum(&s2)?.mean_all()?.neg()?;
-        let v = self.policy.value(&cobs)?;
-        let value_loss = if self.config.clip_value {
-            let vc = old_v.add(&v.sub(&old_v)?.clamp(-clip, clip)?)?;
-            v.sub(&ret)?
-                .sqr()?
-                .maximum(&vc.sub(&ret)?.sqr()?)?
-                .mean_all()?
-        } else {
-            v.sub(&ret)?.sqr()?.mean_all()?
-        };
-        let entropy = self.policy.entropy()?;
-        let value_term = value_loss.affine(self.config.value_loss_coef, 0.0)?;
-        let loss = if self.train_actor {
-            surrogate
-                .add(&value_term)?
-                .sub(&entropy.affine(self.config.entropy_coef, 0.0)?)?
-        } else {
-            value_term
-        };
-        let mut grads = loss.backward()?;
-        if !self.train_actor {
-            for var in self.policy.actor_vars() {
-                grads.remove(var.as_tensor());
-            }
+    let lp = policy.log_prob(&mean, &actions)?;
+    let ratio = lp.sub(&old_lp)?.exp()?;
+    let clip = config.clip;
+    let s1 = ratio.mul(&adv)?;
+    let s2 = ratio.clamp(1.0 - clip, 1.0 + clip)?.mul(&adv)?;
+    let surrogate = s1.minimum(&s2)?.mean_all()?.neg()?;
+    let v = policy.value(&cobs)?;
+    let value_loss = if config.clip_value {
+        let vc = old_v.add(&v.sub(&old_v)?.clamp(-clip, clip)?)?;
+        v.sub(&ret)?
+            .sqr()?
+            .maximum(&vc.sub(&ret)?.sqr()?)?
+            .mean_all()?
+    } else {
+        v.sub(&ret)?.sqr()?.mean_all()?
+    };
+    let entropy = policy.entropy()?;
+    let value_term = value_loss.affine(config.value_loss_coef, 0.0)?;
+    let loss = if train_actor {
+        surrogate
+            .add(&value_term)?
+            .sub(&entropy.affine(config.entropy_coef, 0.0)?)?
+    } else {
+        value_term
+    };
+    let mut grads = loss.backward()?;
+    if !train_actor {
+        for var in policy.actor_vars() {
+            grads.remove(var.as_tensor());
         }
-        let vars = self.policy.vars();
-        let mut norm2 = 0.0f64;
-        for var in &vars {
-            if let Some(g) = grads.get(var.as_tensor()) {
-                norm2 += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
-            }
-        }
-        let norm = norm2.sqrt();
-        if norm > self.config.max_grad_norm {
-            let scale = self.config.max_grad_norm / (norm + 1e-6);
-            for var in &vars {
-                if let Some(g) = grads.remove(var.as_tensor()) {
-                    grads.insert(var.as_tensor(), g.affine(scale, 0.0)?);
-                }
-            }
-        }
-        self.optimizer.step(&grads).map_err(optim_error)?;
-        Ok((
-            kl,
-            cpu::StepStats {
-                value_loss: value_loss.to_scalar::<f32>()? as f64,
-                surrogate: surrogate.to_scalar::<f32>()? as f64,
-                entropy: entropy.to_scalar::<f32>()? as f64,
-            },
-        ))
     }
+    let vars = policy.vars();
+    let mut norm2 = 0.0f64;
+    for var in &vars {
+        if let Some(g) = grads.get(var.as_tensor()) {
+            norm2 += g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64;
+        }
+    }
+    let norm = norm2.sqrt();
+    if norm > config.max_grad_norm {
+        let scale = config.max_grad_norm / (norm + 1e-6);
+        for var in &vars {
+            if let Some(g) = grads.remove(var.as_tensor()) {
+                grads.insert(var.as_tensor(), g.affine(scale, 0.0)?);
+            }
+        }
+    }
+    adam.step(&grads).map_err(optim_error)?;
+    Ok((
+        kl,
+        cpu::StepStats {
+            value_loss: value_loss.to_scalar::<f32>()? as f64,
+            surrogate: surrogate.to_scalar::<f32>()? as f64,
+            entropy: entropy.to_scalar::<f32>()? as f64,
+        },
+    ))
 }
 
 /// The mean over rows of KL(old || new) between diagonal Gaussians: each row's old means and

@@ -379,7 +379,7 @@ fn after_set_policy_an_update_moves_the_new_policy_on_either_path() {
         // The same networks (a newer version) and other ones (new widths).
         for hidden in [vec![16, 16], vec![8]] {
             let old = ActorCritic::new(net(vec![16, 16]), &Device::Cpu, 1).unwrap();
-            let mut ppo = Ppo::with_backend(old, PpoConfig::default(), 2, backend).unwrap();
+            let mut ppo = Ppo::with_backend(old, PpoConfig::default(), 2, Some(backend)).unwrap();
             let mut env = Reach::new(8);
             ppo.iterate(&mut env).unwrap();
             ppo.set_policy(ActorCritic::new(net(hidden.clone()), &Device::Cpu, 3).unwrap())
@@ -670,7 +670,7 @@ fn the_cpu_path_gives_candles_update_on_a_minibatch() {
             ActorCritic::new(net.clone(), &dev, 3).unwrap(),
             config.clone(),
             9,
-            backend,
+            Some(backend),
         )
         .unwrap()
     };

@@ -213,10 +213,7 @@ impl Trainer {
         }
         // A resumed stretch draws a fresh, still reproducible, noise stream.
         let seed = settings.seed.wrapping_add(iterations as u64 * 0x9E37);
-        let backend = settings
-            .backend
-            .unwrap_or_else(|| gentrack_ppo::Backend::for_device(policy.device()));
-        let mut ppo = Ppo::with_backend(policy, settings.ppo.clone(), seed, backend)?;
+        let mut ppo = Ppo::with_backend(policy, settings.ppo.clone(), seed, settings.backend)?;
         let resumed = iterations > 0
             && ppo.resume_optimizer(&optimizer_path(out), &iterations.to_string())?;
         if iterations > 0
