@@ -13,6 +13,7 @@ use serde_json::{Value, json};
 
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_flow::{FlowExample, FlowTrainer, Generator, SampleOptions, Solver};
+use gentrack_policy::Backend;
 use gentrack_rng::Noise;
 use gentrack_robot::constants::MOTION_FPS;
 use gentrack_robot::{Kinematics, Model};
@@ -92,12 +93,7 @@ fn worker(args: &BenchGeneratorArgs) -> anyhow::Result<Value> {
             json!(2.0 * macs / (min * 1e-3) / 1e9),
         );
     }
-    // Training: one optimiser step on a batch of 32 random 4 s clips.
-    let mut trainer = FlowTrainer::new(
-        Generator::new(cfg.clone(), generator.stats.clone(), &device, 0)?,
-        1e-4,
-        0,
-    )?;
+    // Training: one optimiser step on a batch of 32 random 4 s clips, on each update path.
     let batch: Vec<FlowExample> = (0..BATCH)
         .map(|k| FlowExample {
             frames: (0..frames)
@@ -106,15 +102,33 @@ fn worker(args: &BenchGeneratorArgs) -> anyhow::Result<Value> {
             text: texts[k].clone(),
         })
         .collect();
-    let (train_min, _) = time_ms(args.repeats.min(3), || {
-        trainer.train_step(&batch)?;
-        Ok(())
-    })?;
-    row.insert("train_step_ms".into(), json!(train_min));
-    row.insert("train_steps_per_s".into(), json!(1e3 / train_min));
+    // Forward, backward (about twice the forward) and no input gradient at the first layer.
+    let train_flop = 3.0 * 2.0 * cfg.macs_per_forward(frames) as f64 * BATCH as f64;
+    for backend in [Backend::Candle, Backend::Cpu] {
+        let mut trainer = FlowTrainer::with_backend(
+            Generator::new(cfg.clone(), generator.stats.clone(), &device, 0)?,
+            1e-4,
+            0,
+            backend,
+        )?;
+        let (train_min, _) = time_ms(args.repeats.min(3), || {
+            trainer.train_step(&batch)?;
+            Ok(())
+        })?;
+        let name = backend.name();
+        row.insert(format!("train_{name}_step_ms"), json!(train_min));
+        row.insert(format!("train_{name}_steps_per_s"), json!(1e3 / train_min));
+        row.insert(
+            format!("train_{name}_gflops"),
+            json!(train_flop / (train_min * 1e-3) / 1e9),
+        );
+    }
     row.insert(
-        "train_clips_per_s".into(),
-        json!(1e3 * BATCH as f64 / train_min),
+        "train_cpu_over_candle".into(),
+        json!(
+            row["train_candle_step_ms"].as_f64().unwrap_or(f64::NAN)
+                / row["train_cpu_step_ms"].as_f64().unwrap_or(f64::NAN)
+        ),
     );
 
     // The reference: executing the generated 4 s motion with the tracker, robot 0 of rapier.
@@ -172,15 +186,15 @@ pub fn run(args: BenchGeneratorArgs) -> anyhow::Result<()> {
     let report = json!({"seconds": SECONDS, "batch": BATCH, "runs": runs});
     let mut md = format!(
         "bench generator: a {SECONDS} s motion ({} frames), ODE, minimum of {} runs\n\n\
-         | cores | 10 steps (ms) | 50 steps (ms) | 10 guided (ms) | 10 Heun (ms) | batch 32, 10 steps (ms/motion) | batch 32, 50 steps (ms/motion) | train steps/s (32 clips) | execute 4 s with T_0 (ms) | generation / execution |\n\
-         |---|---|---|---|---|---|---|---|---|---|\n",
+         | cores | 10 steps (ms) | 50 steps (ms) | 10 guided (ms) | 10 Heun (ms) | batch 32, 10 steps (ms/motion) | batch 32, 50 steps (ms/motion) | train steps/s, candle (32 clips) | train steps/s, cpu | cpu / candle | execute 4 s with T_0 (ms) | generation / execution |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
         (SECONDS * MOTION_FPS) as usize + 1,
         args.repeats
     );
     for r in &runs {
         let f = |k: &str, d: usize| r[k].as_f64().map_or("-".into(), |x| format!("{x:.d$}"));
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r["cores"],
             f("single_10_steps_ms", 1),
             f("single_50_steps_ms", 1),
@@ -188,7 +202,9 @@ pub fn run(args: BenchGeneratorArgs) -> anyhow::Result<()> {
             f("single_10_steps_heun_ms", 1),
             f("batch32_10_steps_ms_per_motion", 2),
             f("batch32_50_steps_ms_per_motion", 2),
-            f("train_steps_per_s", 2),
+            f("train_candle_steps_per_s", 2),
+            f("train_cpu_steps_per_s", 2),
+            f("train_cpu_over_candle", 2),
             f("execute_4s_ms", 0),
             f("generation_over_execution", 3),
         ));

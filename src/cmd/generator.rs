@@ -29,8 +29,11 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     let captions = CaptionRows::embed(&dir, &train)?;
 
     let device = gentrack_policy::candle_device();
+    let backend = args
+        .update
+        .unwrap_or_else(|| gentrack_policy::Backend::for_device(&device));
     let mut trainer = if args.out.exists() {
-        FlowTrainer::resume(&args.out, &device)?
+        FlowTrainer::resume_with(&args.out, &device, backend)?
     } else {
         let config = FlowConfig {
             d_model: args.d_model,
@@ -39,10 +42,11 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         };
         let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
         let stats = FrameStats::from_motions(&motions);
-        FlowTrainer::new(
+        FlowTrainer::with_backend(
             Generator::new(config, stats, &device, args.seed)?,
             args.learning_rate,
             args.seed,
+            backend,
         )?
     };
     let max_frames = trainer.generator().config().max_frames;

@@ -31,6 +31,7 @@
 //! ```
 
 mod config;
+pub mod cpu;
 mod generator;
 mod model;
 pub mod sample;

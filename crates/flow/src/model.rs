@@ -468,6 +468,16 @@ impl FlowModel {
         Ok(out.broadcast_mul(&fmask)?)
     }
 
+    /// The sinusoidal position table `[max_tokens, d]`, row-major.
+    pub(crate) fn positions_rows(&self) -> Result<Vec<f32>> {
+        Ok(self.positions.flatten_all()?.to_vec1()?)
+    }
+
+    /// The time embedding's frequencies `[TIME_FREQ_DIM / 2]`.
+    pub(crate) fn freqs_rows(&self) -> Result<Vec<f32>> {
+        Ok(self.freqs.flatten_all()?.to_vec1()?)
+    }
+
     /// Replaces every variable's value with `tensors[name]` (same shapes); `bad` words errors.
     pub(crate) fn set_vars(
         &self,

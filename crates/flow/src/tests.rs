@@ -602,12 +602,14 @@ fn a_resumed_run_continues_exactly_where_it_stopped() {
     let mut restarted = FlowTrainer::new(g, 2e-3, 5).unwrap();
     let zeros: HashMap<String, Tensor> = restarted
         .optimiser()
+        .unwrap()
         .state()
         .into_iter()
         .map(|(k, t)| (k, t.zeros_like().unwrap()))
         .collect();
     restarted
         .optimiser()
+        .unwrap()
         .load_state(&zeros, 3, "fresh")
         .unwrap();
     for _ in 0..3 {

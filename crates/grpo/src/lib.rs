@@ -304,7 +304,7 @@ impl FlowGrpo {
                 stats.kl += f64::from(kl.to_scalar::<f32>()?) / terms;
             }
             trainer
-                .optimiser()
+                .optimiser()?
                 .step(&acc.expect("at least one stochastic step"))?;
             stats.replays += 1;
         }
@@ -325,7 +325,7 @@ impl FlowGrpo {
             .total
             .affine(self.config.rehearsal_weight, 0.0)?
             .backward()?;
-        trainer.optimiser().step(&grads)?;
+        trainer.optimiser()?.step(&grads)?;
         Ok(f64::from(loss.total.to_scalar::<f32>()?))
     }
 }

@@ -86,7 +86,7 @@ impl FlowGrpo {
             )?;
             let loss = (loss.per_clip * &w)?.sum_all()?;
             let grads = loss.backward()?;
-            trainer.optimiser().step(&grads)?;
+            trainer.optimiser()?.step(&grads)?;
             stats.loss += f64::from(loss.to_scalar::<f32>()?) / self.config.replays as f64;
             stats.replays += 1;
         }
@@ -141,7 +141,7 @@ impl FlowGrpo {
                 .sum_all()?
                 .affine(1.0 / n, 0.0)?;
             let grads = loss.backward()?;
-            trainer.optimiser().step(&grads)?;
+            trainer.optimiser()?.step(&grads)?;
             let gaps: Vec<f32> = gap.to_vec1()?;
             let right = gaps.iter().filter(|g| **g < 0.0).count() as f64;
             stats.accuracy += right / n / self.config.replays as f64;

@@ -112,7 +112,7 @@ fn exp_m1_neg(x: f32) -> f32 {
 
 /// `exp(x)` for `x <= 0` ([`exp_m1_neg`]'s exponential), `exp(-87)` below -87.
 #[inline(always)]
-fn exp_neg(x: f32) -> f32 {
+pub fn exp_neg(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     // ln 2 split in two so that n * C1 is exact.
     const C1: f32 = 0.693_359_4;
@@ -347,14 +347,14 @@ impl Tape {
 
 /// How many of the rayon threads `work` units are worth, at `grain` units a thread at least
 /// (below it a split costs more than it saves).
-fn threads_for(work: usize, grain: usize) -> usize {
+pub fn threads_for(work: usize, grain: usize) -> usize {
     rayon::current_num_threads()
         .min(work.div_ceil(grain))
         .max(1)
 }
 
 /// `0..len` in `n` near-equal consecutive spans (fewer when `len` is short; one, empty, for 0).
-fn spans(len: usize, n: usize) -> Vec<(usize, usize)> {
+pub fn spans(len: usize, n: usize) -> Vec<(usize, usize)> {
     let per = len.div_ceil(n.max(1)).max(1);
     (0..len.div_ceil(per).max(1))
         .map(|k| (k * per, ((k + 1) * per).min(len)))
@@ -362,7 +362,7 @@ fn spans(len: usize, n: usize) -> Vec<(usize, usize)> {
 }
 
 /// `out = a b` (`Replace`), its rows computed block by block on the rayon threads.
-fn product_rows(out: MatMut<f32>, a: MatRef<f32>, b: MatRef<f32>) {
+pub fn product_rows(out: MatMut<f32>, a: MatRef<f32>, b: MatRef<f32>) {
     on_row_blocks(out, |o, (start, end)| {
         matmul(
             o,
@@ -475,8 +475,14 @@ impl Mlp {
 }
 
 /// `dw = dz^T a` summed over the row blocks, each block's product on its own thread, the blocks'
-/// results added in order.
-fn weight_gradient(dw: MatMut<f32>, dz: MatRef<f32>, a: MatRef<f32>, partial: &mut Vec<Mat<f32>>) {
+/// results added in order. `dw` must store its columns contiguously; `partial` keeps the other
+/// blocks' buffers between calls.
+pub fn weight_gradient(
+    dw: MatMut<f32>,
+    dz: MatRef<f32>,
+    a: MatRef<f32>,
+    partial: &mut Vec<Mat<f32>>,
+) {
     let parts = spans(dz.nrows(), threads_for(dz.nrows(), 64));
     let (r, c) = (dw.nrows(), dw.ncols());
     // The first block's product goes straight into `dw`, the others' into this layer's own

@@ -428,5 +428,47 @@ impl ActorCritic {
     }
 }
 
+/// Where a network's updates (and the tracker's rollout inference) run: on hand-written CPU
+/// passes over faer's GEMM, or on candle's tensors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// The networks on faer's GEMM with hand-written gradients (`gentrack-ppo`'s and
+    /// `gentrack-flow`'s `cpu` modules): a network on the CPU.
+    Cpu,
+    /// candle's tensors and autograd: a network on CUDA, and the reference the CPU path is held
+    /// to.
+    Candle,
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Backend, String> {
+        [Backend::Cpu, Backend::Candle]
+            .into_iter()
+            .find(|b| b.name() == s)
+            .ok_or_else(|| format!("`{s}`: cpu or candle"))
+    }
+}
+
+impl Backend {
+    /// The name configs and flags give it (its serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Candle => "candle",
+        }
+    }
+
+    /// The path for a network on `device`.
+    pub fn for_device(device: &Device) -> Backend {
+        if device.is_cpu() {
+            Backend::Cpu
+        } else {
+            Backend::Candle
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;

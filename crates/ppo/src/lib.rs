@@ -22,6 +22,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
+
+pub use gentrack_policy::Backend;
 use gentrack_policy::{ActorCritic, Noise, PolicyError};
 
 pub use gentrack_optim::Adam;
@@ -255,45 +257,6 @@ fn optim_error(e: gentrack_optim::OptimError) -> PolicyError {
             path: label,
             reason,
         },
-    }
-}
-
-/// Where the update and the rollout's inference run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Backend {
-    /// The networks on faer's GEMM with hand-written gradients (`cpu.rs`): a policy on the CPU.
-    Cpu,
-    /// candle's tensors and autograd: a policy on CUDA, and the reference the CPU path is held to.
-    Candle,
-}
-
-impl std::str::FromStr for Backend {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Backend, String> {
-        [Backend::Cpu, Backend::Candle]
-            .into_iter()
-            .find(|b| b.name() == s)
-            .ok_or_else(|| format!("`{s}`: cpu or candle"))
-    }
-}
-
-impl Backend {
-    /// The name configs and flags give it (its serde name).
-    pub fn name(self) -> &'static str {
-        match self {
-            Backend::Cpu => "cpu",
-            Backend::Candle => "candle",
-        }
-    }
-
-    /// The path for a policy on `device`.
-    pub fn for_device(device: &Device) -> Backend {
-        if device.is_cpu() {
-            Backend::Cpu
-        } else {
-            Backend::Candle
-        }
     }
 }
 

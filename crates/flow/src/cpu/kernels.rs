@@ -1,0 +1,670 @@
+//! The element-wise, normalisation and attention passes of the CPU network, each with its
+//! backward pass, over row-major `[rows, width]` buffers (a row is a token, or a clip for the
+//! condition). Every pass that a batch's size makes worth it splits its rows over the rayon
+//! threads; each row is computed alone, so the split changes no number.
+
+use faer::{Accum, MatMut, MatRef, Par};
+use gentrack_mlp::{Wide, exp_neg, product_rows, spans, threads_for, weight_gradient, widest};
+
+/// Variance floor of the parameter-free layer norms (the candle model's).
+pub(super) const LN_EPS: f32 = 1e-6;
+/// The GELU's sigmoid slope: `gelu(u) = u sigmoid(1.702 u)`.
+const GELU_K: f32 = 1.702;
+
+/// `1 / (1 + exp(-x))` from an exponential of a non-positive argument only (both signs as
+/// plain arithmetic, so a loop over it vectorises).
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    let e = exp_neg(-x.abs());
+    let r = 1.0 / (1.0 + e);
+    if x >= 0.0 { r } else { e * r }
+}
+
+/// Runs `f(first_row, rows)` on consecutive row blocks of `buf` (`width` numbers a row), one
+/// block per rayon thread the work is worth.
+pub(super) fn on_rows(buf: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    let rows = buf.len() / width.max(1);
+    let parts = spans(rows, threads_for(buf.len(), 32 * 1024));
+    if parts.len() <= 1 {
+        f(0, buf);
+        return;
+    }
+    let f = &f;
+    rayon::scope(|s| {
+        let mut rest = buf;
+        for &(start, end) in &parts {
+            let (head, tail) = rest.split_at_mut((end - start) * width);
+            rest = tail;
+            s.spawn(move |_| f(start, head));
+        }
+    });
+}
+
+/// A linear layer's place in the parameter list and its sizes: `y = x w^T + b`, `w` row-major
+/// `(out, inp)` as candle stores it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Lin {
+    pub w: usize,
+    pub b: usize,
+    pub out: usize,
+    pub inp: usize,
+}
+
+impl Lin {
+    /// `y [rows, out] = x [rows, inp] w^T + b`.
+    pub fn forward(self, params: &[Vec<f32>], x: &[f32], y: &mut [f32]) {
+        let rows = x.len() / self.inp;
+        debug_assert_eq!(y.len(), rows * self.out);
+        // candle's row-major `(out, inp)` weight is the column-major `(inp, out)` transpose.
+        let wt = MatRef::from_column_major_slice(&params[self.w], self.inp, self.out);
+        product_rows(
+            MatMut::from_row_major_slice_mut(y, rows, self.out),
+            MatRef::from_row_major_slice(x, rows, self.inp),
+            wt,
+        );
+        let bias = &params[self.b];
+        on_rows(y, self.out, |_, block| {
+            widest(AddBias { rows: block, bias })
+        });
+    }
+
+    /// The weight and bias gradients (replacing `dw`, `db`) of `dy` at input `x`, and, if asked,
+    /// the input gradient `dx = dy w` (replacing it).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        self,
+        params: &[Vec<f32>],
+        x: &[f32],
+        dy: &[f32],
+        dw: &mut [f32],
+        db: &mut [f32],
+        dx: Option<&mut [f32]>,
+        partial: &mut Vec<faer::Mat<f32>>,
+    ) {
+        let rows = x.len() / self.inp;
+        // dw^T (column-major (inp, out), candle's row-major dw) = x^T dy.
+        weight_gradient(
+            MatMut::from_column_major_slice_mut(dw, self.inp, self.out),
+            MatRef::from_row_major_slice(x, rows, self.inp),
+            MatRef::from_row_major_slice(dy, rows, self.out),
+            partial,
+        );
+        widest(ColumnSums {
+            rows: dy,
+            width: self.out,
+            out: db,
+        });
+        if let Some(dx) = dx {
+            product_rows(
+                MatMut::from_row_major_slice_mut(dx, rows, self.inp),
+                MatRef::from_row_major_slice(dy, rows, self.out),
+                MatRef::from_row_major_slice(&params[self.w], self.out, self.inp),
+            );
+        }
+    }
+}
+
+struct AddBias<'a> {
+    rows: &'a mut [f32],
+    bias: &'a [f32],
+}
+
+impl Wide for AddBias<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        for row in self.rows.chunks_exact_mut(self.bias.len()) {
+            row.iter_mut().zip(self.bias).for_each(|(y, b)| *y += b);
+        }
+    }
+}
+
+/// `out[j] = sum_r rows[r, j]`, the rows added in order.
+struct ColumnSums<'a> {
+    rows: &'a [f32],
+    width: usize,
+    out: &'a mut [f32],
+}
+
+impl Wide for ColumnSums<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.out.fill(0.0);
+        for row in self.rows.chunks_exact(self.width) {
+            self.out.iter_mut().zip(row).for_each(|(o, x)| *o += x);
+        }
+    }
+}
+
+/// `y = silu(x)` element-wise.
+pub(super) fn silu(x: &[f32], y: &mut [f32]) {
+    y.iter_mut().zip(x).for_each(|(y, &x)| *y = x * sigmoid(x));
+}
+
+/// `dx = dy silu'(x)`, `silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))`, in place on `dy`.
+pub(super) fn silu_backward(x: &[f32], dy: &mut [f32]) {
+    dy.iter_mut().zip(x).for_each(|(g, &x)| {
+        let s = sigmoid(x);
+        *g *= s * (1.0 + x * (1.0 - s));
+    });
+}
+
+struct Gelu<'a> {
+    u: &'a [f32],
+    g: &'a mut [f32],
+}
+
+impl Wide for Gelu<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.g
+            .iter_mut()
+            .zip(self.u)
+            .for_each(|(g, &u)| *g = u * sigmoid(GELU_K * u));
+    }
+}
+
+/// `g = u sigmoid(1.702 u)` element-wise, over the threads.
+pub(super) fn gelu(u: &[f32], g: &mut [f32], width: usize) {
+    on_rows(g, width, |row, block| {
+        let u = &u[row * width..][..block.len()];
+        widest(Gelu { u, g: block })
+    });
+}
+
+struct GeluBackward<'a> {
+    u: &'a [f32],
+    dg: &'a mut [f32],
+}
+
+impl Wide for GeluBackward<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.dg.iter_mut().zip(self.u).for_each(|(d, &u)| {
+            let s = sigmoid(GELU_K * u);
+            *d *= s + GELU_K * u * s * (1.0 - s);
+        });
+    }
+}
+
+/// `du = dg gelu'(u)` in place on `dg`, over the threads.
+pub(super) fn gelu_backward(u: &[f32], dg: &mut [f32], width: usize) {
+    on_rows(dg, width, |row, block| {
+        let u = &u[row * width..][..block.len()];
+        widest(GeluBackward { u, dg: block })
+    });
+}
+
+/// The modulation of one clip's rows: `a = xhat (1 + scale) + shift`.
+#[derive(Clone, Copy)]
+pub(super) struct Modulation<'a> {
+    /// `[B, k d]`: each clip's adaLN outputs.
+    pub m: &'a [f32],
+    /// Width of a row of `m`.
+    pub m_width: usize,
+    pub shift: usize,
+    pub scale: usize,
+    /// Tokens a clip.
+    pub tokens: usize,
+    pub d: usize,
+}
+
+impl Modulation<'_> {
+    fn of(&self, row: usize) -> (&[f32], &[f32]) {
+        let at = (row / self.tokens) * self.m_width;
+        (
+            &self.m[at + self.shift * self.d..][..self.d],
+            &self.m[at + self.scale * self.d..][..self.d],
+        )
+    }
+}
+
+struct LayerNorm<'a> {
+    h: &'a [f32],
+    xhat: &'a mut [f32],
+    rstd: &'a mut [f32],
+    a: &'a mut [f32],
+    first_row: usize,
+    modulation: Modulation<'a>,
+}
+
+impl Wide for LayerNorm<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let d = self.modulation.d;
+        let inv_d = 1.0 / d as f32;
+        for (i, ((h, xhat), a)) in self
+            .h
+            .chunks_exact(d)
+            .zip(self.xhat.chunks_exact_mut(d))
+            .zip(self.a.chunks_exact_mut(d))
+            .enumerate()
+        {
+            let mean = h.iter().sum::<f32>() * inv_d;
+            xhat.iter_mut().zip(h).for_each(|(x, &h)| *x = h - mean);
+            let var = xhat.iter().map(|x| x * x).sum::<f32>() * inv_d + LN_EPS;
+            let r = 1.0 / var.sqrt();
+            self.rstd[i] = r;
+            let (shift, scale) = self.modulation.of(self.first_row + i);
+            for (((a, x), sh), sc) in a.iter_mut().zip(xhat.iter_mut()).zip(shift).zip(scale) {
+                *x *= r;
+                *a = *x * (1.0 + sc) + sh;
+            }
+        }
+    }
+}
+
+/// The parameter-free layer norm of every row of `h` (`xhat`, and `rstd = 1 / sqrt(var + eps)`
+/// per row) and its modulation `a = xhat (1 + scale) + shift` with the row's clip's adaLN.
+pub(super) fn layer_norm(
+    h: &[f32],
+    xhat: &mut [f32],
+    rstd: &mut [f32],
+    a: &mut [f32],
+    modulation: Modulation,
+) {
+    let d = modulation.d;
+    let rows = h.len() / d;
+    let parts = spans(rows, threads_for(h.len(), 32 * 1024));
+    let run = |(start, end): (usize, usize), xhat: &mut [f32], rstd: &mut [f32], a: &mut [f32]| {
+        widest(LayerNorm {
+            h: &h[start * d..end * d],
+            xhat,
+            rstd,
+            a,
+            first_row: start,
+            modulation,
+        })
+    };
+    let (mut xhat, mut rstd, mut a) = (xhat, rstd, a);
+    rayon::scope(|s| {
+        for (k, &span) in parts.iter().enumerate() {
+            let n = span.1 - span.0;
+            let (x0, x1) = std::mem::take(&mut xhat).split_at_mut(n * d);
+            let (r0, r1) = std::mem::take(&mut rstd).split_at_mut(n);
+            let (a0, a1) = std::mem::take(&mut a).split_at_mut(n * d);
+            (xhat, rstd, a) = (x1, r1, a1);
+            if k + 1 == parts.len() {
+                run(span, x0, r0, a0);
+            } else {
+                s.spawn(move |_| run(span, x0, r0, a0));
+            }
+        }
+    });
+}
+
+struct LayerNormBackward<'a> {
+    da: &'a [f32],
+    xhat: &'a [f32],
+    rstd: &'a [f32],
+    dh: &'a mut [f32],
+    scratch: &'a mut [f32],
+    first_row: usize,
+    modulation: Modulation<'a>,
+}
+
+impl Wide for LayerNormBackward<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        let d = self.modulation.d;
+        let inv_d = 1.0 / d as f32;
+        let dxhat = self.scratch;
+        for (i, ((da, xhat), dh)) in self
+            .da
+            .chunks_exact(d)
+            .zip(self.xhat.chunks_exact(d))
+            .zip(self.dh.chunks_exact_mut(d))
+            .enumerate()
+        {
+            let (_, scale) = self.modulation.of(self.first_row + i);
+            dxhat
+                .iter_mut()
+                .zip(da)
+                .zip(scale)
+                .for_each(|((g, a), s)| *g = a * (1.0 + s));
+            let mean_g = dxhat.iter().sum::<f32>() * inv_d;
+            let mean_gx = dxhat.iter().zip(xhat).map(|(g, x)| g * x).sum::<f32>() * inv_d;
+            let r = self.rstd[i];
+            dh.iter_mut()
+                .zip(dxhat.iter())
+                .zip(xhat)
+                .for_each(|((o, g), x)| *o += r * (g - mean_g - x * mean_gx));
+        }
+    }
+}
+
+/// Adds to `dh` the gradient through the layer norm and its modulation of an upstream `da`
+/// (`dxhat = da (1 + scale)`, `dh += rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat))`).
+/// The shift and scale gradients are [`modulation_grads`]'s.
+pub(super) fn layer_norm_backward(
+    da: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    dh: &mut [f32],
+    modulation: Modulation,
+) {
+    let d = modulation.d;
+    on_rows(dh, d, |start, block| {
+        let n = block.len() / d;
+        let mut scratch = vec![0f32; d];
+        widest(LayerNormBackward {
+            da: &da[start * d..][..n * d],
+            xhat: &xhat[start * d..][..n * d],
+            rstd: &rstd[start..start + n],
+            dh: block,
+            scratch: &mut scratch,
+            first_row: start,
+            modulation,
+        })
+    });
+}
+
+/// Per clip, `dm[shift] += sum_n da` and `dm[scale] += sum_n da xhat` over its tokens' rows.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn modulation_grads(
+    da: &[f32],
+    xhat: &[f32],
+    dm: &mut [f32],
+    m_width: usize,
+    shift: usize,
+    scale: usize,
+    tokens: usize,
+    d: usize,
+) {
+    for (b, dm) in dm.chunks_exact_mut(m_width).enumerate() {
+        let span = b * tokens * d..(b + 1) * tokens * d;
+        let (da, xhat) = (&da[span.clone()], &xhat[span]);
+        let (lo, hi) = dm.split_at_mut(scale.max(shift) * d);
+        let (dshift, dscale) = if shift < scale {
+            (&mut lo[shift * d..][..d], &mut hi[..d])
+        } else {
+            (&mut hi[..d], &mut lo[scale * d..][..d])
+        };
+        for (g, x) in da.chunks_exact(d).zip(xhat.chunks_exact(d)) {
+            dshift.iter_mut().zip(g).for_each(|(o, g)| *o += g);
+            dscale
+                .iter_mut()
+                .zip(g)
+                .zip(x)
+                .for_each(|((o, g), x)| *o += g * x);
+        }
+    }
+}
+
+/// `h += gate y` (the gated residual), the gate the clip's `m[.., gate]`.
+pub(super) fn gated_add(
+    h: &mut [f32],
+    y: &[f32],
+    m: &[f32],
+    m_width: usize,
+    gate: usize,
+    tokens: usize,
+    d: usize,
+) {
+    on_rows(h, d, |start, block| {
+        for (i, (h, y)) in block
+            .chunks_exact_mut(d)
+            .zip(y[start * d..].chunks_exact(d))
+            .enumerate()
+        {
+            let g = &m[((start + i) / tokens) * m_width + gate * d..][..d];
+            h.iter_mut()
+                .zip(y)
+                .zip(g)
+                .for_each(|((h, y), g)| *h += g * y);
+        }
+    });
+}
+
+/// The gated residual's backward: `dy = dh gate` and `dm[gate] += sum_n dh y` per clip.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gated_backward(
+    dh: &[f32],
+    y: &[f32],
+    m: &[f32],
+    dm: &mut [f32],
+    dy: &mut [f32],
+    m_width: usize,
+    gate: usize,
+    tokens: usize,
+    d: usize,
+) {
+    for (b, dm) in dm.chunks_exact_mut(m_width).enumerate() {
+        let g = &m[b * m_width + gate * d..][..d];
+        let dg = &mut dm[gate * d..][..d];
+        let span = b * tokens * d..(b + 1) * tokens * d;
+        for ((dh, y), dy) in dh[span.clone()]
+            .chunks_exact(d)
+            .zip(y[span.clone()].chunks_exact(d))
+            .zip(dy[span].chunks_exact_mut(d))
+        {
+            for k in 0..d {
+                dy[k] = dh[k] * g[k];
+                dg[k] += dh[k] * y[k];
+            }
+        }
+    }
+}
+
+/// The attention's shapes: clips, tokens a clip, heads, width.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Heads {
+    pub batch: usize,
+    pub tokens: usize,
+    pub heads: usize,
+    pub d: usize,
+}
+
+impl Heads {
+    fn dh(&self) -> usize {
+        self.d / self.heads
+    }
+
+    fn scale(&self) -> f32 {
+        1.0 / (self.dh() as f32).sqrt()
+    }
+}
+
+/// Copies head columns `offset..offset + out.len() / rows` of every row of `rows` (`width` a row)
+/// into `out`, contiguous. The products run on contiguous heads because faer 0.24.4's kernels
+/// were measured writing past a destination whose rows are strided (`[n, dh]` rows `3 d` apart).
+fn gather(rows: &[f32], width: usize, offset: usize, out: &mut [f32]) {
+    let dh = out.len() / (rows.len() / width);
+    for (o, r) in out.chunks_exact_mut(dh).zip(rows.chunks_exact(width)) {
+        o.copy_from_slice(&r[offset..offset + dh]);
+    }
+}
+
+/// [`gather`]'s inverse: `head` into columns `offset..` of every row of `rows`.
+fn scatter(head: &[f32], rows: &mut [f32], width: usize, offset: usize) {
+    let dh = head.len() / (rows.len() / width);
+    for (h, r) in head.chunks_exact(dh).zip(rows.chunks_exact_mut(width)) {
+        r[offset..offset + dh].copy_from_slice(h);
+    }
+}
+
+/// `out = alpha a b` for contiguous row-major operands, `a` `(m, k)` or its transpose.
+#[allow(clippy::too_many_arguments)]
+fn product(
+    out: &mut [f32],
+    a: &[f32],
+    a_t: bool,
+    b: &[f32],
+    b_t: bool,
+    m: usize,
+    k: usize,
+    alpha: f32,
+) {
+    let n = out.len() / m;
+    let a = if a_t {
+        MatRef::from_row_major_slice(a, k, m).transpose()
+    } else {
+        MatRef::from_row_major_slice(a, m, k)
+    };
+    let b = if b_t {
+        MatRef::from_row_major_slice(b, n, k).transpose()
+    } else {
+        MatRef::from_row_major_slice(b, k, n)
+    };
+    faer::linalg::matmul::matmul(
+        MatMut::from_row_major_slice_mut(out, m, n),
+        Accum::Replace,
+        a,
+        b,
+        alpha,
+        Par::Seq,
+    );
+}
+
+/// Runs `f(clip, a_rows, b_rows)` for every clip on the rayon threads, `a` and `b` split into
+/// the clips' consecutive chunks of `a_len` and `b_len` numbers.
+fn per_clip(
+    batch: usize,
+    a: &mut [f32],
+    a_len: usize,
+    b: &mut [f32],
+    b_len: usize,
+    f: impl Fn(usize, &mut [f32], &mut [f32]) + Sync,
+) {
+    let parts = spans(batch, threads_for(batch, 1));
+    let f = &f;
+    rayon::scope(|s| {
+        let (mut a, mut b) = (a, b);
+        for &(start, end) in &parts {
+            let n = end - start;
+            let (a0, a1) = std::mem::take(&mut a).split_at_mut(n * a_len);
+            let (b0, b1) = std::mem::take(&mut b).split_at_mut(n * b_len);
+            (a, b) = (a1, b1);
+            s.spawn(move |_| {
+                for (k, (a, b)) in a0
+                    .chunks_exact_mut(a_len)
+                    .zip(b0.chunks_exact_mut(b_len))
+                    .enumerate()
+                {
+                    f(start + k, a, b);
+                }
+            });
+        }
+    });
+}
+
+/// Masked multi-head attention: from `qkv [R, 3d]` (queries, keys, values side by side, head
+/// `h` at columns `h dh..`), the probabilities `probs [B, H, N, N]` (0 on keys that are not
+/// `valid`) and the mixed values `o [R, d]`.
+pub(super) fn attention(
+    shape: Heads,
+    qkv: &[f32],
+    valid: &[bool],
+    probs: &mut [f32],
+    o: &mut [f32],
+) {
+    let Heads {
+        tokens: n,
+        heads,
+        d,
+        ..
+    } = shape;
+    let dh = shape.dh();
+    let scale = shape.scale();
+    per_clip(
+        shape.batch,
+        probs,
+        heads * n * n,
+        o,
+        n * d,
+        |b, probs, o| {
+            let rows = &qkv[b * n * 3 * d..][..n * 3 * d];
+            let keys = &valid[b * n..][..n];
+            let mut heads_buf = vec![0f32; 4 * n * dh];
+            let (q, rest) = heads_buf.split_at_mut(n * dh);
+            let (k, rest) = rest.split_at_mut(n * dh);
+            let (v, oh) = rest.split_at_mut(n * dh);
+            for h in 0..heads {
+                gather(rows, 3 * d, h * dh, q);
+                gather(rows, 3 * d, d + h * dh, k);
+                gather(rows, 3 * d, 2 * d + h * dh, v);
+                let p = &mut probs[h * n * n..][..n * n];
+                product(p, q, false, k, true, n, dh, scale);
+                for row in p.chunks_exact_mut(n) {
+                    let max = row
+                        .iter()
+                        .zip(keys)
+                        .filter(|(_, k)| **k)
+                        .map(|(s, _)| *s)
+                        .fold(f32::NEG_INFINITY, f32::max);
+                    let mut sum = 0.0;
+                    for (s, &k) in row.iter_mut().zip(keys) {
+                        *s = if k { exp_neg(*s - max) } else { 0.0 };
+                        sum += *s;
+                    }
+                    let inv = 1.0 / sum;
+                    row.iter_mut().for_each(|s| *s *= inv);
+                }
+                product(oh, p, false, v, false, n, n, 1.0);
+                scatter(oh, o, d, h * dh);
+            }
+        },
+    );
+}
+
+/// The attention's backward: from `do [R, d]`, `dqkv [R, 3d]` (replacing it); `scratch` holds
+/// `[B, H, N, N]` numbers.
+pub(super) fn attention_backward(
+    shape: Heads,
+    qkv: &[f32],
+    probs: &[f32],
+    d_o: &[f32],
+    dqkv: &mut [f32],
+    scratch: &mut [f32],
+) {
+    let Heads {
+        tokens: n,
+        heads,
+        d,
+        ..
+    } = shape;
+    let dh = shape.dh();
+    let scale = shape.scale();
+    per_clip(
+        shape.batch,
+        dqkv,
+        n * 3 * d,
+        scratch,
+        heads * n * n,
+        |b, dqkv, scratch| {
+            let rows = &qkv[b * n * 3 * d..][..n * 3 * d];
+            let d_o = &d_o[b * n * d..][..n * d];
+            let mut heads_buf = vec![0f32; 5 * n * dh];
+            let (q, rest) = heads_buf.split_at_mut(n * dh);
+            let (k, rest) = rest.split_at_mut(n * dh);
+            let (v, rest) = rest.split_at_mut(n * dh);
+            let (gout, gh) = rest.split_at_mut(n * dh);
+            for h in 0..heads {
+                gather(rows, 3 * d, h * dh, q);
+                gather(rows, 3 * d, d + h * dh, k);
+                gather(rows, 3 * d, 2 * d + h * dh, v);
+                gather(d_o, d, h * dh, gout);
+                let p = &probs[(b * heads + h) * n * n..][..n * n];
+                let ds = &mut scratch[h * n * n..][..n * n];
+                // dP = dO V^T, then dS = P (dP - rowsum(dP P)) in place.
+                product(ds, gout, false, v, true, n, dh, 1.0);
+                for (g, p) in ds.chunks_exact_mut(n).zip(p.chunks_exact(n)) {
+                    let dot: f32 = g.iter().zip(p).map(|(g, p)| g * p).sum();
+                    g.iter_mut().zip(p).for_each(|(g, p)| *g = p * (*g - dot));
+                }
+                // dV = P^T dO, dQ = scale dS K, dK = scale dS^T Q.
+                product(gh, p, true, gout, false, n, n, 1.0);
+                scatter(gh, dqkv, 3 * d, 2 * d + h * dh);
+                product(gh, ds, false, k, false, n, n, scale);
+                scatter(gh, dqkv, 3 * d, h * dh);
+                product(gh, ds, true, q, false, n, n, scale);
+                scatter(gh, dqkv, 3 * d, d + h * dh);
+            }
+        },
+    );
+}

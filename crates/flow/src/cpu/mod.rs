@@ -1,0 +1,746 @@
+//! The velocity network on the CPU at the rate of faer's GEMM: the same network as
+//! [`FlowModel`] (its variables, names and order, read from and written back to it), with every
+//! pass written out (layer norm and its modulation, masked attention, the sigmoid GELU, the time
+//! MLP and the text projection) and the backward pass written by hand: no autograd graph, no
+//! per-operation allocation (the tape's buffers keep their capacity from batch to batch), no
+//! gradient into the frames, and the products on faer's kernels, which pick AVX-512 at run time
+//! where candle's CPU matmul stays on AVX2.
+//!
+//! Activations are row-major `[rows, width]`: a row is a token (`R = B N` of them) or a clip (the
+//! condition, `B` rows), so every per-token pass reads contiguous numbers. A linear layer's
+//! weight is candle's row-major `(out, in)` buffer, which is the column-major `(in, out)`
+//! transpose faer multiplies by; gradients and Adam's moments live in that same order, so a
+//! checkpoint and an optimiser state move between the two paths unchanged.
+//!
+//! The backward pass, for a gated residual `h' = h + g y(LN(h)(1 + a) + b)` per block (the
+//! module docs of [`crate::model`] give the network):
+//!
+//! ```text
+//! dy = dh' g,   dg = sum_tokens dh' y,   da = sum_tokens dA xhat,   db = sum_tokens dA
+//! dh = dh' + rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat)),   dxhat = dA (1 + a)
+//! attention per head: dP = dO V^T, dS = P (dP - rowsum(dP P)), dQ = dS K / sqrt(dh),
+//!                     dK = dS^T Q / sqrt(dh), dV = P^T dO
+//! ```
+//!
+//! It computes what candle computes, in another summation order: results agree to float
+//! tolerance, not bit for bit (the tests hold the velocity and every gradient to candle's).
+
+mod kernels;
+pub(crate) mod learner;
+#[cfg(test)]
+mod tests;
+
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+use candle_core::{DType, Tensor};
+
+use crate::config::{FlowConfig, TIME_FREQ_DIM};
+use crate::model::FlowModel;
+use crate::{FlowError, Result};
+use kernels::{Heads, Lin, Modulation};
+
+/// One block's linear layers.
+#[derive(Debug, Clone, Copy)]
+struct BlockLayout {
+    ada: Lin,
+    qkv: Lin,
+    out: Lin,
+    fc1: Lin,
+    fc2: Lin,
+}
+
+/// Where each layer's parameters sit in the (candle-ordered) parameter list.
+#[derive(Debug, Clone)]
+struct Layout {
+    embed: Lin,
+    time1: Lin,
+    time2: Lin,
+    text: Lin,
+    null_text: usize,
+    blocks: Vec<BlockLayout>,
+    final_ada: Lin,
+    head: Lin,
+}
+
+impl Layout {
+    fn new(names: &[String], shapes: &[Vec<usize>]) -> Result<Layout> {
+        let index: HashMap<&str, usize> = names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| (n.as_str(), k))
+            .collect();
+        let find = |name: &str| {
+            index
+                .get(name)
+                .copied()
+                .ok_or_else(|| FlowError::Input(format!("the network has no variable `{name}`")))
+        };
+        let lin = |p: &str| -> Result<Lin> {
+            let w = find(&format!("{p}.weight"))?;
+            let b = find(&format!("{p}.bias"))?;
+            let [out, inp] = shapes[w][..] else {
+                return Err(FlowError::Input(format!("`{p}.weight` is not a matrix")));
+            };
+            Ok(Lin { w, b, out, inp })
+        };
+        let mut blocks = Vec::new();
+        while index.contains_key(format!("blocks.{}.ada.weight", blocks.len()).as_str()) {
+            let p = format!("blocks.{}", blocks.len());
+            blocks.push(BlockLayout {
+                ada: lin(&format!("{p}.ada"))?,
+                qkv: lin(&format!("{p}.attn.qkv"))?,
+                out: lin(&format!("{p}.attn.out"))?,
+                fc1: lin(&format!("{p}.mlp.fc1"))?,
+                fc2: lin(&format!("{p}.mlp.fc2"))?,
+            });
+        }
+        Ok(Layout {
+            embed: lin("embed")?,
+            time1: lin("time.fc1")?,
+            time2: lin("time.fc2")?,
+            text: lin("text")?,
+            null_text: find("null_text")?,
+            blocks,
+            final_ada: lin("final.ada")?,
+            head: lin("final.head")?,
+        })
+    }
+}
+
+/// What one block's forward pass keeps for its backward pass.
+#[derive(Debug, Default)]
+struct BlockTape {
+    m: Vec<f32>,
+    xhat1: Vec<f32>,
+    rstd1: Vec<f32>,
+    a1: Vec<f32>,
+    qkv: Vec<f32>,
+    probs: Vec<f32>,
+    o: Vec<f32>,
+    att: Vec<f32>,
+    xhat2: Vec<f32>,
+    rstd2: Vec<f32>,
+    a2: Vec<f32>,
+    u: Vec<f32>,
+    g: Vec<f32>,
+    y: Vec<f32>,
+}
+
+/// `buf` as `len` zeros, keeping its capacity.
+fn fit(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    buf.clear();
+    buf.resize(len, 0.0);
+    buf
+}
+
+/// The forward pass's record and the backward pass's buffers: one set, reused while shapes
+/// stay, grown when they do not.
+#[derive(Debug, Default)]
+pub struct CpuTape {
+    batch: usize,
+    frames: usize,
+    tokens: usize,
+    mask: Vec<f32>,
+    valid: Vec<bool>,
+    x0: Vec<f32>,
+    emb: Vec<f32>,
+    t1: Vec<f32>,
+    t1s: Vec<f32>,
+    /// The texts the projection saw (nulls mixed in), when the pass projected them.
+    text: Option<(Vec<f32>, Vec<bool>)>,
+    cpre: Vec<f32>,
+    cond: Vec<f32>,
+    h: Vec<f32>,
+    blocks: Vec<BlockTape>,
+    mf: Vec<f32>,
+    xhatf: Vec<f32>,
+    rstdf: Vec<f32>,
+    af: Vec<f32>,
+    out: Vec<f32>,
+    v: Vec<f32>,
+    // Backward buffers.
+    dh: Vec<f32>,
+    da: Vec<f32>,
+    dwide: Vec<f32>,
+    dqkv: Vec<f32>,
+    dcond: Vec<f32>,
+    dm: Vec<f32>,
+    dsmall: Vec<f32>,
+    partial: Vec<Vec<faer::Mat<f32>>>,
+}
+
+/// Gradients of every variable, in the network's order and candle's layout; `null_text` has
+/// one only when some text of the batch was dropped for it (candle's graph has it then only).
+#[derive(Debug, Clone)]
+pub struct CpuGrads {
+    pub params: Vec<Vec<f32>>,
+    pub null_text: bool,
+}
+
+/// The velocity network's weights on the CPU (see the module docs).
+#[derive(Debug)]
+pub struct CpuFlow {
+    config: FlowConfig,
+    names: Vec<String>,
+    shapes: Vec<Vec<usize>>,
+    params: Vec<Vec<f32>>,
+    layout: Layout,
+    positions: Vec<f32>,
+    freqs: Vec<f32>,
+    /// Sampling's buffers (a velocity call takes `&self`).
+    sampling: Mutex<CpuTape>,
+}
+
+impl CpuFlow {
+    /// The network with `model`'s current weights.
+    pub fn from_model(model: &FlowModel) -> Result<CpuFlow> {
+        let vars = model.vars();
+        let names: Vec<String> = vars.iter().map(|(n, _)| n.clone()).collect();
+        let shapes: Vec<Vec<usize>> = vars.iter().map(|(_, v)| v.dims().to_vec()).collect();
+        let params = vars
+            .iter()
+            .map(|(_, v)| {
+                Ok(v.as_tensor()
+                    .flatten_all()?
+                    .to_dtype(DType::F32)?
+                    .to_vec1()?)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let layout = Layout::new(&names, &shapes)?;
+        let config = model.config().clone();
+        let d = config.d_model;
+        let max_tokens = config.tokens(config.max_frames);
+        let positions = model.positions_rows()?;
+        debug_assert_eq!(positions.len(), max_tokens * d);
+        let freqs = model.freqs_rows()?;
+        Ok(CpuFlow {
+            config,
+            names,
+            shapes,
+            params,
+            layout,
+            positions,
+            freqs,
+            sampling: Mutex::new(CpuTape::default()),
+        })
+    }
+
+    pub fn config(&self) -> &FlowConfig {
+        &self.config
+    }
+
+    /// The variables' names, in the network's order.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    pub fn shapes(&self) -> &[Vec<usize>] {
+        &self.shapes
+    }
+
+    /// Every variable's values, row-major, in the network's order.
+    pub fn params(&self) -> &[Vec<f32>] {
+        &self.params
+    }
+
+    pub fn params_mut(&mut self) -> &mut [Vec<f32>] {
+        &mut self.params
+    }
+
+    /// Writes these weights into `model`'s variables (same network).
+    pub fn write_to(&self, model: &FlowModel) -> Result<()> {
+        for ((name, var), (p, shape)) in model
+            .vars()
+            .iter()
+            .zip(self.params.iter().zip(&self.shapes))
+        {
+            if var.dims() != &shape[..] {
+                return Err(FlowError::Input(format!(
+                    "variable `{name}` has shape {:?}, these weights {shape:?}",
+                    var.dims()
+                )));
+            }
+            var.set(&Tensor::from_slice(p, &shape[..], var.device())?)?;
+        }
+        Ok(())
+    }
+
+    /// Zeroed gradients shaped as the variables.
+    pub fn zero_grads(&self) -> CpuGrads {
+        CpuGrads {
+            params: self.params.iter().map(|p| vec![0.0; p.len()]).collect(),
+            null_text: false,
+        }
+    }
+
+    fn check_text(&self, text: &[f32]) -> Result<usize> {
+        let k = self.config.text_dim;
+        if text.is_empty() || !text.len().is_multiple_of(k) {
+            return Err(FlowError::Input(format!(
+                "text embeddings of {} numbers: not rows of {k}",
+                text.len()
+            )));
+        }
+        Ok(text.len() / k)
+    }
+
+    /// Rows of `[B, text_dim]` texts (the null embedding where `drop[b]`) projected to
+    /// `[B, d]`, kept in `tape` for the backward pass.
+    pub fn project_text(
+        &self,
+        text: &[f32],
+        drop: &[bool],
+        tape: &mut CpuTape,
+    ) -> Result<Vec<f32>> {
+        let b = self.check_text(text)?;
+        let k = self.config.text_dim;
+        let null = &self.params[self.layout.null_text];
+        let mut mixed = text.to_vec();
+        for (row, _) in mixed
+            .chunks_exact_mut(k)
+            .zip(drop.iter().chain(std::iter::repeat(&false)))
+            .filter(|(_, d)| **d)
+        {
+            row.copy_from_slice(null);
+        }
+        let mut proj = vec![0f32; b * self.config.d_model];
+        self.layout.text.forward(&self.params, &mixed, &mut proj);
+        let mut drops = drop.to_vec();
+        drops.resize(b, false);
+        tape.text = Some((mixed, drops));
+        Ok(proj)
+    }
+
+    /// The null embedding's projection `[1, d]` (guidance's unconditional branch).
+    pub fn null_projection(&self) -> Vec<f32> {
+        let mut proj = vec![0f32; self.config.d_model];
+        self.layout
+            .text
+            .forward(&self.params, &self.params[self.layout.null_text], &mut proj);
+        proj
+    }
+
+    /// The velocity `[B, T, 38]` (row-major) at frames `x [B, T, 38]`, flow times `s [B]`,
+    /// projected texts `[B, d]` and frame mask `[B, T]`, recorded in `tape`. A tape that
+    /// [`CpuFlow::project_text`] filled for this batch carries the projection's backward too.
+    pub fn forward<'t>(
+        &self,
+        x: &[f32],
+        s: &[f32],
+        text_proj: &[f32],
+        mask: &[f32],
+        tape: &'t mut CpuTape,
+    ) -> Result<&'t [f32]> {
+        let c = &self.config;
+        let (d, f, batch) = (c.d_model, c.frame_dim, s.len());
+        if batch == 0 || !mask.len().is_multiple_of(batch) {
+            return Err(FlowError::Input(format!(
+                "{} mask numbers for {batch} clips",
+                mask.len()
+            )));
+        }
+        let t = mask.len() / batch;
+        if x.len() != batch * t * f || text_proj.len() != batch * d {
+            return Err(FlowError::Input(format!(
+                "shapes do not fit: {} frame numbers, {} text numbers for {batch} clips of {t} frames",
+                x.len(),
+                text_proj.len()
+            )));
+        }
+        if t > c.max_frames {
+            return Err(FlowError::Input(format!(
+                "{t} frames, the model takes at most {}",
+                c.max_frames
+            )));
+        }
+        let (tp, n) = (c.padded_frames(t), c.tokens(t));
+        let rows = batch * n;
+        let td = c.token_dim();
+        let ff = c.ff_mult * d;
+        if let Some((text, _)) = &tape.text
+            && text.len() != batch * c.text_dim
+        {
+            tape.text = None;
+        }
+        (tape.batch, tape.frames, tape.tokens) = (batch, t, n);
+        tape.mask.clear();
+        tape.mask.extend_from_slice(mask);
+        // Tokens: each clip's masked frames, zero-padded to whole tokens, are its rows already.
+        let x0 = fit(&mut tape.x0, rows * td);
+        for b in 0..batch {
+            for i in 0..t {
+                let m = mask[b * t + i];
+                let src = &x[(b * t + i) * f..][..f];
+                x0[(b * tp + i) * f..][..f]
+                    .iter_mut()
+                    .zip(src)
+                    .for_each(|(o, v)| *o = v * m);
+            }
+        }
+        tape.valid.clear();
+        tape.valid.extend((0..rows).map(|r| {
+            let (b, k) = (r / n, r % n);
+            (k * c.patch..((k + 1) * c.patch).min(t)).any(|i| mask[b * t + i] > 0.0)
+        }));
+        let l = &self.layout;
+        let p = &self.params;
+        let h = fit(&mut tape.h, rows * d);
+        l.embed.forward(p, &tape.x0, h);
+        for (row, hr) in h.chunks_exact_mut(d).enumerate() {
+            let pos = &self.positions[(row % n) * d..][..d];
+            hr.iter_mut().zip(pos).for_each(|(h, p)| *h += p);
+        }
+
+        // The condition: SiLU(time MLP(sin/cos(1000 s)) + text).
+        let half = TIME_FREQ_DIM / 2;
+        let emb = fit(&mut tape.emb, batch * TIME_FREQ_DIM);
+        for (b, e) in emb.chunks_exact_mut(TIME_FREQ_DIM).enumerate() {
+            let s1000 = s[b] * 1000.0;
+            for (i, &fr) in self.freqs.iter().enumerate() {
+                let arg = s1000 * fr;
+                e[i] = arg.cos();
+                e[half + i] = arg.sin();
+            }
+        }
+        l.time1.forward(p, &tape.emb, fit(&mut tape.t1, batch * d));
+        kernels::silu(&tape.t1, fit(&mut tape.t1s, batch * d));
+        let cpre = fit(&mut tape.cpre, batch * d);
+        l.time2.forward(p, &tape.t1s, cpre);
+        cpre.iter_mut().zip(text_proj).for_each(|(c, t)| *c += t);
+        kernels::silu(&tape.cpre, fit(&mut tape.cond, batch * d));
+
+        let heads = Heads {
+            batch,
+            tokens: n,
+            heads: c.heads,
+            d,
+        };
+        tape.blocks.resize_with(l.blocks.len(), BlockTape::default);
+        for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter_mut()) {
+            let mw = 6 * d;
+            bl.ada.forward(p, &tape.cond, fit(&mut bt.m, batch * mw));
+            let modulation = |shift, scale| Modulation {
+                m: &bt.m,
+                m_width: mw,
+                shift,
+                scale,
+                tokens: n,
+                d,
+            };
+            kernels::layer_norm(
+                &tape.h,
+                fit(&mut bt.xhat1, rows * d),
+                fit(&mut bt.rstd1, rows),
+                fit(&mut bt.a1, rows * d),
+                modulation(0, 1),
+            );
+            bl.qkv.forward(p, &bt.a1, fit(&mut bt.qkv, rows * 3 * d));
+            kernels::attention(
+                heads,
+                &bt.qkv,
+                &tape.valid,
+                fit(&mut bt.probs, batch * c.heads * n * n),
+                fit(&mut bt.o, rows * d),
+            );
+            bl.out.forward(p, &bt.o, fit(&mut bt.att, rows * d));
+            kernels::gated_add(&mut tape.h, &bt.att, &bt.m, mw, 2, n, d);
+            kernels::layer_norm(
+                &tape.h,
+                fit(&mut bt.xhat2, rows * d),
+                fit(&mut bt.rstd2, rows),
+                fit(&mut bt.a2, rows * d),
+                modulation(3, 4),
+            );
+            bl.fc1.forward(p, &bt.a2, fit(&mut bt.u, rows * ff));
+            kernels::gelu(&bt.u, fit(&mut bt.g, rows * ff), ff);
+            bl.fc2.forward(p, &bt.g, fit(&mut bt.y, rows * d));
+            kernels::gated_add(&mut tape.h, &bt.y, &bt.m, mw, 5, n, d);
+        }
+        l.final_ada
+            .forward(p, &tape.cond, fit(&mut tape.mf, batch * 2 * d));
+        kernels::layer_norm(
+            &tape.h,
+            fit(&mut tape.xhatf, rows * d),
+            fit(&mut tape.rstdf, rows),
+            fit(&mut tape.af, rows * d),
+            Modulation {
+                m: &tape.mf,
+                m_width: 2 * d,
+                shift: 0,
+                scale: 1,
+                tokens: n,
+                d,
+            },
+        );
+        l.head.forward(p, &tape.af, fit(&mut tape.out, rows * td));
+        let v = fit(&mut tape.v, batch * t * f);
+        for b in 0..batch {
+            for i in 0..t {
+                let m = mask[b * t + i];
+                v[(b * t + i) * f..][..f]
+                    .iter_mut()
+                    .zip(&tape.out[(b * tp + i) * f..][..f])
+                    .for_each(|(o, y)| *o = y * m);
+            }
+        }
+        Ok(&tape.v)
+    }
+
+    /// The gradients (replacing `grads`) of a loss whose gradient with respect to the last
+    /// [`CpuFlow::forward`] on `tape` is `dv [B, T, 38]`. The text projection's (and the null
+    /// embedding's) come only when that pass's texts were projected on the same tape.
+    pub fn backward(&self, tape: &mut CpuTape, dv: &[f32], grads: &mut CpuGrads) -> Result<()> {
+        let c = &self.config;
+        let (batch, t, n) = (tape.batch, tape.frames, tape.tokens);
+        let (d, f) = (c.d_model, c.frame_dim);
+        if dv.len() != batch * t * f || tape.v.len() != dv.len() {
+            return Err(FlowError::Input(format!(
+                "a velocity gradient of {} numbers for a pass of {} clips of {t} frames",
+                dv.len(),
+                batch
+            )));
+        }
+        let (tp, rows, td, ff) = (c.padded_frames(t), batch * n, c.token_dim(), c.ff_mult * d);
+        let l = &self.layout;
+        let p = &self.params;
+        let g = &mut grads.params;
+        tape.partial.resize_with(p.len(), Vec::new);
+        let partial = &mut tape.partial;
+
+        // The head: dout on valid frames only.
+        let dout = fit(&mut tape.dwide, rows * td.max(ff).max(3 * d));
+        let dout = &mut dout[..rows * td];
+        for b in 0..batch {
+            for i in 0..t {
+                let m = tape.mask[b * t + i];
+                dout[(b * tp + i) * f..][..f]
+                    .iter_mut()
+                    .zip(&dv[(b * t + i) * f..][..f])
+                    .for_each(|(o, g)| *o = g * m);
+            }
+        }
+        let da = fit(&mut tape.da, rows * d);
+        let (gw, gb) = two(g, l.head.w, l.head.b);
+        l.head
+            .backward(p, &tape.af, dout, gw, gb, Some(da), &mut partial[l.head.w]);
+        let dh = fit(&mut tape.dh, rows * d);
+        let fm = Modulation {
+            m: &tape.mf,
+            m_width: 2 * d,
+            shift: 0,
+            scale: 1,
+            tokens: n,
+            d,
+        };
+        kernels::layer_norm_backward(&tape.da, &tape.xhatf, &tape.rstdf, dh, fm);
+        let dm = fit(&mut tape.dm, batch * 6 * d);
+        let dmf = &mut dm[..batch * 2 * d];
+        kernels::modulation_grads(&tape.da, &tape.xhatf, dmf, 2 * d, 0, 1, n, d);
+        let dcond = fit(&mut tape.dcond, batch * d);
+        fit(&mut tape.dsmall, batch * d.max(c.text_dim));
+        let (gw, gb) = two(g, l.final_ada.w, l.final_ada.b);
+        l.final_ada.backward(
+            p,
+            &tape.cond,
+            dmf,
+            gw,
+            gb,
+            Some(dcond),
+            &mut partial[l.final_ada.w],
+        );
+
+        let heads = Heads {
+            batch,
+            tokens: n,
+            heads: c.heads,
+            d,
+        };
+        let mw = 6 * d;
+        for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter()).rev() {
+            let dm = fit(&mut tape.dm, batch * mw);
+            let modulation = |shift, scale| Modulation {
+                m: &bt.m,
+                m_width: mw,
+                shift,
+                scale,
+                tokens: n,
+                d,
+            };
+            // h' = h_mid + g5 y.
+            let dy = fit(&mut tape.da, rows * d);
+            kernels::gated_backward(&tape.dh, &bt.y, &bt.m, dm, dy, mw, 5, n, d);
+            let dgelu = &mut tape.dwide[..rows * ff];
+            let (gw, gb) = two(g, bl.fc2.w, bl.fc2.b);
+            bl.fc2.backward(
+                p,
+                &bt.g,
+                &tape.da,
+                gw,
+                gb,
+                Some(dgelu),
+                &mut partial[bl.fc2.w],
+            );
+            kernels::gelu_backward(&bt.u, dgelu, ff);
+            let da2 = fit(&mut tape.da, rows * d);
+            let (gw, gb) = two(g, bl.fc1.w, bl.fc1.b);
+            bl.fc1
+                .backward(p, &bt.a2, dgelu, gw, gb, Some(da2), &mut partial[bl.fc1.w]);
+            kernels::modulation_grads(&tape.da, &bt.xhat2, dm, mw, 3, 4, n, d);
+            kernels::layer_norm_backward(
+                &tape.da,
+                &bt.xhat2,
+                &bt.rstd2,
+                &mut tape.dh,
+                modulation(3, 4),
+            );
+            // h_mid = h + g2 att.
+            let datt = fit(&mut tape.da, rows * d);
+            kernels::gated_backward(&tape.dh, &bt.att, &bt.m, dm, datt, mw, 2, n, d);
+            let d_o = &mut tape.dwide[..rows * d];
+            let (gw, gb) = two(g, bl.out.w, bl.out.b);
+            bl.out.backward(
+                p,
+                &bt.o,
+                &tape.da,
+                gw,
+                gb,
+                Some(d_o),
+                &mut partial[bl.out.w],
+            );
+            let dqkv = fit(&mut tape.dqkv, rows * 3 * d);
+            let scratch = fit(&mut tape.da, (batch * c.heads * n * n).max(rows * d));
+            kernels::attention_backward(
+                heads,
+                &bt.qkv,
+                &bt.probs,
+                &tape.dwide[..rows * d],
+                dqkv,
+                &mut scratch[..batch * c.heads * n * n],
+            );
+            let da1 = fit(&mut tape.da, rows * d);
+            let (gw, gb) = two(g, bl.qkv.w, bl.qkv.b);
+            bl.qkv.backward(
+                p,
+                &bt.a1,
+                &tape.dqkv,
+                gw,
+                gb,
+                Some(da1),
+                &mut partial[bl.qkv.w],
+            );
+            kernels::modulation_grads(&tape.da, &bt.xhat1, dm, mw, 0, 1, n, d);
+            kernels::layer_norm_backward(
+                &tape.da,
+                &bt.xhat1,
+                &bt.rstd1,
+                &mut tape.dh,
+                modulation(0, 1),
+            );
+            let (gw, gb) = two(g, bl.ada.w, bl.ada.b);
+            let dc = &mut tape.dsmall[..batch * d];
+            bl.ada.backward(
+                p,
+                &tape.cond,
+                &tape.dm,
+                gw,
+                gb,
+                Some(dc),
+                &mut partial[bl.ada.w],
+            );
+            tape.dcond
+                .iter_mut()
+                .zip(dc.iter())
+                .for_each(|(a, b)| *a += b);
+        }
+
+        // The condition: cond = silu(time2(silu(time1(emb))) + text_proj).
+        kernels::silu_backward(&tape.cpre, &mut tape.dcond);
+        let dt1 = &mut tape.dsmall[..batch * d];
+        let (gw, gb) = two(g, l.time2.w, l.time2.b);
+        l.time2.backward(
+            p,
+            &tape.t1s,
+            &tape.dcond,
+            gw,
+            gb,
+            Some(dt1),
+            &mut partial[l.time2.w],
+        );
+        kernels::silu_backward(&tape.t1, dt1);
+        let (gw, gb) = two(g, l.time1.w, l.time1.b);
+        l.time1
+            .backward(p, &tape.emb, dt1, gw, gb, None, &mut partial[l.time1.w]);
+        grads.null_text = false;
+        if let Some((text, drops)) = &tape.text {
+            let any = drops.iter().any(|&x| x);
+            let dtext = &mut tape.dsmall[..batch * c.text_dim];
+            let (gw, gb) = two(g, l.text.w, l.text.b);
+            l.text.backward(
+                p,
+                text,
+                &tape.dcond,
+                gw,
+                gb,
+                any.then_some(&mut *dtext),
+                &mut partial[l.text.w],
+            );
+            let dnull = &mut g[l.null_text];
+            dnull.fill(0.0);
+            if any {
+                for (row, _) in dtext
+                    .chunks_exact(c.text_dim)
+                    .zip(drops)
+                    .filter(|(_, d)| **d)
+                {
+                    dnull.iter_mut().zip(row).for_each(|(o, x)| *o += x);
+                }
+                grads.null_text = true;
+            }
+        }
+        let (gw, gb) = two(g, l.embed.w, l.embed.b);
+        l.embed
+            .backward(p, &tape.x0, &tape.dh, gw, gb, None, &mut partial[l.embed.w]);
+        Ok(())
+    }
+
+    /// The velocity under guidance `w` (`v_u + w (v_c - v_u)`, both branches as one batch of
+    /// `2B`) for sampling, with `proj` the conditional projections `[B, d]`.
+    pub fn guided_velocity(
+        &self,
+        x: &[f32],
+        s: &[f32],
+        proj: &[f32],
+        mask: &[f32],
+        guidance: f64,
+    ) -> Result<Vec<f32>> {
+        let mut tape = self.sampling.lock().unwrap_or_else(|e| e.into_inner());
+        tape.text = None;
+        if guidance == 1.0 {
+            return Ok(self.forward(x, s, proj, mask, &mut tape)?.to_vec());
+        }
+        let b = s.len();
+        let null = self.null_projection();
+        let both = |a: &[f32]| [a, a].concat();
+        let mut proj2 = proj.to_vec();
+        for _ in 0..b {
+            proj2.extend_from_slice(&null);
+        }
+        let v = self.forward(&both(x), &both(s), &proj2, &both(mask), &mut tape)?;
+        let (vc, vu) = v.split_at(v.len() / 2);
+        let w = guidance as f32;
+        Ok(vc.iter().zip(vu).map(|(c, u)| u + w * (c - u)).collect())
+    }
+}
+
+/// Two distinct entries of `g`, mutably.
+fn two(g: &mut [Vec<f32>], a: usize, b: usize) -> (&mut [f32], &mut [f32]) {
+    assert_ne!(a, b);
+    if a < b {
+        let (lo, hi) = g.split_at_mut(b);
+        (&mut lo[a], &mut hi[0])
+    } else {
+        let (lo, hi) = g.split_at_mut(a);
+        (&mut hi[0], &mut lo[b])
+    }
+}
