@@ -13,9 +13,11 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 
 use gentrack_motion::Motion38;
+use gentrack_policy::Backend;
 
 use crate::config::FlowConfig;
-use crate::model::{FlowModel, TextCond};
+use crate::cpu::CpuFlow;
+use crate::model::FlowModel;
 use crate::sample::{self, Padding, SdeConfig, SdeTrajectory, Solver};
 use crate::stats::{FPS, Frame, FrameStats};
 use crate::{FlowError, Result};
@@ -164,13 +166,13 @@ impl Generator {
         Padding::new(frames, self.config().patch, self.model.device())
     }
 
+    /// The padding, the initial noise and the per-clip streams of a sampling call.
     fn start<T: AsRef<[f32]>>(
         &self,
         texts: &[T],
         frames: &[usize],
-        guidance: f64,
         seed: u64,
-    ) -> Result<(TextCond, Padding, Tensor, Vec<gentrack_policy::Noise>)> {
+    ) -> Result<(Padding, Tensor, Vec<gentrack_policy::Noise>)> {
         if texts.len() != frames.len() {
             return Err(FlowError::Input(format!(
                 "{} texts for {} lengths",
@@ -178,11 +180,10 @@ impl Generator {
                 frames.len()
             )));
         }
-        let cond = self.model.prepare(&self.text_tensor(texts)?, guidance)?;
         let padding = self.padding(frames)?;
         let mut streams = sample::streams(seed, texts.len());
         let x1 = padding.gaussian(&mut streams, self.config().frame_dim)?;
-        Ok((cond, padding, x1, streams))
+        Ok((padding, x1, streams))
     }
 
     /// Samples one motion per text (`frames[b]` frames each) with the flow ODE; the same seed
@@ -193,15 +194,32 @@ impl Generator {
         frames: &[usize],
         options: &SampleOptions,
     ) -> Result<Vec<Motion38>> {
-        let (cond, padding, x1, _) = self.start(texts, frames, options.guidance, options.seed)?;
-        let x0 = sample::ode(
-            &self.model,
-            &cond,
-            &x1,
-            &padding,
-            options.steps,
-            options.solver,
-        )?;
+        self.sample_on(Backend::Candle, texts, frames, options)
+    }
+
+    /// [`Generator::sample`] with the network's passes on `backend` (the CPU path's numbers
+    /// agree with candle's to float tolerance, not to the bit).
+    pub fn sample_on<T: AsRef<[f32]>>(
+        &self,
+        backend: Backend,
+        texts: &[T],
+        frames: &[usize],
+        options: &SampleOptions,
+    ) -> Result<Vec<Motion38>> {
+        let (padding, x1, _) = self.start(texts, frames, options.seed)?;
+        let text = self.text_tensor(texts)?;
+        let (steps, solver) = (options.steps, options.solver);
+        let x0 = match backend {
+            Backend::Candle => {
+                let cond = self.model.prepare(&text, options.guidance)?;
+                sample::ode(&self.model, &cond, &x1, &padding, steps, solver)?
+            }
+            Backend::Cpu => {
+                let net = CpuFlow::from_model(&self.model)?;
+                let cond = net.prepare(&text.flatten_all()?.to_vec1()?, options.guidance)?;
+                sample::ode(&net, &cond, &x1, &padding, steps, solver)?
+            }
+        };
         self.motions(&x0, &padding)
     }
 
@@ -214,13 +232,37 @@ impl Generator {
         guidance: f64,
         seed: u64,
     ) -> Result<SdeSample> {
-        let (cond, padding, x1, mut streams) = self.start(texts, frames, guidance, seed)?;
-        let trajectory = sample::sde(&self.model, &cond, &x1, &padding, config, &mut streams)?;
+        self.sample_sde_on(Backend::Candle, texts, frames, config, guidance, seed)
+    }
+
+    /// [`Generator::sample_sde`] with the network's passes on `backend`.
+    pub fn sample_sde_on<T: AsRef<[f32]>>(
+        &self,
+        backend: Backend,
+        texts: &[T],
+        frames: &[usize],
+        config: &SdeConfig,
+        guidance: f64,
+        seed: u64,
+    ) -> Result<SdeSample> {
+        let (padding, x1, mut streams) = self.start(texts, frames, seed)?;
+        let text = self.text_tensor(texts)?;
+        let trajectory = match backend {
+            Backend::Candle => {
+                let cond = self.model.prepare(&text, guidance)?;
+                sample::sde(&self.model, &cond, &x1, &padding, config, &mut streams)?
+            }
+            Backend::Cpu => {
+                let net = CpuFlow::from_model(&self.model)?;
+                let cond = net.prepare(&text.flatten_all()?.to_vec1()?, guidance)?;
+                sample::sde(&net, &cond, &x1, &padding, config, &mut streams)?
+            }
+        };
         Ok(SdeSample {
             motions: self.motions(trajectory.sample(), &padding)?,
             trajectory,
             padding,
-            text: self.text_tensor(texts)?,
+            text,
             guidance,
             config: config.clone(),
         })

@@ -254,8 +254,30 @@ impl FlowTrainer {
         }
     }
 
-    /// candle's optimiser, for objectives that differentiate through candle (FlowGRPO's); the
-    /// CPU path has none.
+    /// The CPU path's learner (its network, tape, accumulated gradients and Adam), for
+    /// objectives written against it; `None` on candle's path.
+    pub fn cpu(&mut self) -> Option<&mut CpuLearner> {
+        match &mut self.learner {
+            Learner::Cpu(cpu) => Some(cpu),
+            Learner::Candle(_) => None,
+        }
+    }
+
+    /// On the CPU path, one Adam step on the gradients [`CpuLearner::accumulate`]d since the
+    /// last; the generator's weights follow.
+    pub fn apply_cpu(&mut self) -> Result<()> {
+        let Learner::Cpu(cpu) = &mut self.learner else {
+            return Err(FlowError::Input(
+                "this trainer updates through candle's optimiser, not the CPU path's".into(),
+            ));
+        };
+        cpu.apply(&self.generator.model)?;
+        self.generator.provenance.steps = cpu.steps();
+        Ok(())
+    }
+
+    /// candle's optimiser, for objectives that differentiate through candle; the CPU path has
+    /// none ([`FlowTrainer::cpu`]).
     pub fn optimiser(&mut self) -> Result<&mut Adam> {
         match &mut self.learner {
             Learner::Candle(adam) => Ok(adam),
@@ -294,10 +316,7 @@ impl FlowTrainer {
                 adam.step(&grads)?;
                 loss.total.to_scalar::<f32>()?
             }
-            Learner::Cpu(cpu) => {
-                let draws = Draws::new(self.generator.model.config(), batch, seed)?;
-                cpu.step(&draws, &self.generator.model)?
-            }
+            Learner::Cpu(cpu) => cpu.train_step(batch, seed, &self.generator.model)?,
         };
         self.generator.provenance.steps = self.steps();
         Ok(loss)

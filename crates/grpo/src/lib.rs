@@ -25,6 +25,7 @@
 //! clip range `eps` is that code's 1e-4, which SPEC.md leaves open.
 
 use candle_core::{Tensor, backprop::GradStore};
+use gentrack_flow::cpu::{CpuFlow, CpuTape};
 use gentrack_flow::{FlowExample, FlowModel, FlowTrainer, SdeSample, sample};
 
 pub type Result<T> = std::result::Result<T, GrpoError>;
@@ -177,11 +178,38 @@ pub struct UpdateStats {
     pub kl: f64,
 }
 
+impl UpdateStats {
+    /// Adds one (replay, step) term's ratios (of the candidates with `take > 0`), policy loss and
+    /// KL, each a `1 / terms` share of the means.
+    fn add_step(
+        &mut self,
+        ratio: &[f32],
+        take: &[f32],
+        eps: f64,
+        policy: f32,
+        kl: f32,
+        terms: f64,
+    ) {
+        let (mut moved, mut out) = (0.0, 0.0);
+        for (r, _) in ratio.iter().zip(take).filter(|(_, w)| **w > 0.0) {
+            moved += (f64::from(*r) - 1.0).abs();
+            out += f64::from(u8::from((f64::from(*r) - 1.0).abs() > eps));
+        }
+        let n = f64::from(take.iter().sum::<f32>().max(1.0));
+        self.ratio_movement += moved / n / terms;
+        self.clip_fraction += out / n / terms;
+        self.policy_loss += f64::from(policy) / terms;
+        self.kl += f64::from(kl) / terms;
+    }
+}
+
 /// The FlowGRPO updater: the frozen reference (G_0) and the settings.
 #[derive(Debug)]
 pub struct FlowGrpo {
     pub config: GrpoConfig,
     reference: FlowModel,
+    /// The reference on the CPU path, made when a CPU trainer first needs it.
+    reference_cpu: Option<CpuFlow>,
     /// GRPO iterations done (updates of fresh groups).
     pub iterations: usize,
 }
@@ -211,6 +239,7 @@ impl FlowGrpo {
         FlowGrpo {
             config,
             reference,
+            reference_cpu: None,
             iterations: 0,
         }
     }
@@ -251,6 +280,9 @@ impl FlowGrpo {
                 "the sample has no stochastic step to learn from".into(),
             ));
         }
+        if trainer.cpu().is_some() {
+            return self.update_cpu(trainer, sample, advantages, &stochastic);
+        }
         // The reference's step means do not change: computed once for every replay.
         let reference_means: Vec<Tensor> = stochastic
             .iter()
@@ -289,23 +321,126 @@ impl FlowGrpo {
                 let loss =
                     (&policy + kl.affine(self.config.kl_weight, 0.0)?)?.affine(per_step, 0.0)?;
                 accumulate(&mut acc, loss.backward()?, model)?;
-                let r: Vec<f32> = ratio.to_vec1()?;
-                let w: Vec<f32> = take.to_vec1()?;
-                let active = r.iter().zip(&w).filter(|(_, w)| **w > 0.0);
-                let (mut moved, mut out) = (0.0, 0.0);
-                for (r, _) in active {
-                    moved += (f64::from(*r) - 1.0).abs();
-                    out += f64::from(u8::from((f64::from(*r) - 1.0).abs() > eps));
-                }
-                let n = f64::from(n_take);
-                stats.ratio_movement += moved / n / terms;
-                stats.clip_fraction += out / n / terms;
-                stats.policy_loss += f64::from(policy.to_scalar::<f32>()?) / terms;
-                stats.kl += f64::from(kl.to_scalar::<f32>()?) / terms;
+                stats.add_step(
+                    &ratio.to_vec1()?,
+                    &take.to_vec1()?,
+                    eps,
+                    policy.to_scalar::<f32>()?,
+                    kl.to_scalar::<f32>()?,
+                    terms,
+                );
             }
             trainer
                 .optimiser()?
                 .step(&acc.expect("at least one stochastic step"))?;
+            stats.replays += 1;
+        }
+        self.iterations += 1;
+        Ok(stats)
+    }
+
+    /// The frozen reference on the CPU path (made once).
+    fn reference_cpu(&mut self) -> Result<&CpuFlow> {
+        if self.reference_cpu.is_none() {
+            self.reference_cpu = Some(CpuFlow::from_model(&self.reference)?);
+        }
+        Ok(self.reference_cpu.as_ref().expect("made above"))
+    }
+
+    /// [`FlowGrpo::update`] on the CPU path: the same objective, its gradient with respect to
+    /// each recomputed step mean written out (see [`gentrack_flow::cpu`]'s objectives), one
+    /// Adam step per replay on the gradients of every step.
+    ///
+    /// ```text
+    /// dL/dr_b = per_step take_b / n (-A_b)   where the unclipped side is the max (inside the clip
+    ///           range both sides are r and candle's maximum splits a tie evenly), else 0
+    /// dL/dmean = dL/dr_b r_b / n_b (x' - mean) / std^2 + per_step beta take_b / (n n_b) (mean - mean_ref) / std^2
+    /// ```
+    fn update_cpu(
+        &mut self,
+        trainer: &mut FlowTrainer,
+        sample: &SdeSample,
+        advantages: &Advantages,
+        stochastic: &[usize],
+    ) -> Result<UpdateStats> {
+        let b = sample.padding.batch();
+        let dim = trainer.generator().config().frame_dim;
+        let counts: Vec<f32> = sample
+            .padding
+            .lengths()
+            .iter()
+            .map(|&l| (l * dim) as f32)
+            .collect();
+        let adv: Vec<f32> = advantages.values.iter().map(|&a| a as f32).collect();
+        let take: Vec<f32> = advantages
+            .scored
+            .iter()
+            .map(|&s| f32::from(u8::from(s)))
+            .collect();
+        let n_take = take.iter().sum::<f32>().max(1.0);
+        let reference = self.reference_cpu()?;
+        let mut reference_tape = CpuTape::default();
+        let reference_means: Vec<Vec<f32>> = stochastic
+            .iter()
+            .map(|&k| Ok(reference.sde_step(sample, k, &mut reference_tape)?.mean))
+            .collect::<Result<_>>()?;
+        let old: Vec<Vec<f32>> = stochastic
+            .iter()
+            .map(|&k| Ok(sample.trajectory.steps[k].log_prob.to_vec1::<f32>()?))
+            .collect::<Result<_>>()?;
+        let eps = self.config.clip_range;
+        let (lo, hi) = ((1.0 - eps) as f32, (1.0 + eps) as f32);
+        let per_step = 1.0 / stochastic.len() as f32;
+        let beta = self.config.kl_weight as f32;
+        let mut stats = UpdateStats {
+            sde_steps: stochastic.len(),
+            ..UpdateStats::default()
+        };
+        let terms = (self.config.replays * stochastic.len()) as f64;
+        for _ in 0..self.config.replays {
+            for (j, &k) in stochastic.iter().enumerate() {
+                let std = sample.trajectory.steps[k].std;
+                let cpu = trainer.cpu().expect("the CPU path");
+                let (net, tape) = cpu.net_and_tape();
+                let pass = net.sde_step(sample, k, tape)?;
+                let ratio: Vec<f32> = (0..b)
+                    .map(|c| ((pass.log_prob[c] - old[j][c]) / counts[c]).exp())
+                    .collect();
+                let (mut policy, mut kl) = (0f32, 0f32);
+                let mut lp_weights = vec![0f32; b];
+                for c in 0..b {
+                    let (a, r) = (adv[c], ratio[c]);
+                    let (unclipped, clipped) = (-a * r, -a * r.clamp(lo, hi));
+                    policy += unclipped.max(clipped) * take[c];
+                    let gate = if (lo..=hi).contains(&r) || unclipped > clipped {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                    lp_weights[c] = per_step * take[c] / n_take * -a * gate * r / counts[c];
+                }
+                policy /= n_take;
+                let mut dmean = vec![0f32; pass.mean.len()];
+                pass.add_log_prob_gradient(&lp_weights, &mut dmean);
+                let per = pass.mean.len() / b;
+                let inv = (1.0 / (std * std)) as f32;
+                let mut kl_clip = vec![0f32; b];
+                for (i, g) in dmean.iter_mut().enumerate() {
+                    let c = i / per;
+                    let m = pass.mask()[i / dim];
+                    let gap = (pass.mean[i] - reference_means[j][i]) * m;
+                    kl_clip[c] += gap * gap * 0.5 * inv;
+                    *g += per_step * beta * take[c] / (n_take * counts[c]) * gap * inv;
+                }
+                for c in 0..b {
+                    kl += kl_clip[c] / counts[c] * take[c];
+                }
+                kl /= n_take;
+                let dv = net.sde_step_gradient(&pass, &dmean);
+                cpu.accumulate(None, &dv)?;
+                stats.add_step(&ratio, &take, eps, policy, kl, terms);
+            }
+            trainer.apply_cpu()?;
             stats.replays += 1;
         }
         self.iterations += 1;
@@ -320,6 +455,19 @@ impl FlowGrpo {
         batch: &[FlowExample],
         seed: u64,
     ) -> Result<f64> {
+        if let Some(cpu) = trainer.cpu() {
+            let (net, tape) = cpu.net_and_tape();
+            let pass = net.flow_matching(batch, seed, tape)?;
+            let weights: Vec<f32> = pass
+                .total_weights()
+                .iter()
+                .map(|w| w * self.config.rehearsal_weight as f32)
+                .collect();
+            let dv = net.flow_matching_gradient(&pass, &weights);
+            cpu.accumulate(None, &dv)?;
+            trainer.apply_cpu()?;
+            return Ok(f64::from(pass.total()));
+        }
         let loss = gentrack_flow::flow_matching_loss(&trainer.generator().model, batch, seed)?;
         let grads = loss
             .total

@@ -14,6 +14,7 @@
 //!   here) is a logit of 1.
 
 use candle_core::Tensor;
+use gentrack_flow::cpu::CpuTape;
 use gentrack_flow::{FlowExample, FlowTrainer, flow_matching_loss, train::step_seed};
 
 use crate::{FlowGrpo, GrpoError, Result};
@@ -78,6 +79,22 @@ impl FlowGrpo {
             examples: examples.len(),
             ..SftStats::default()
         };
+        if trainer.cpu().is_some() {
+            let w: Vec<f32> = weights.iter().map(|w| (w / total) as f32).collect();
+            for replay in 0..self.config.replays {
+                let cpu = trainer.cpu().expect("the CPU path");
+                let (net, tape) = cpu.net_and_tape();
+                let pass = net.flow_matching(examples, step_seed(seed, replay), tape)?;
+                let dv = net.flow_matching_gradient(&pass, &w);
+                let loss: f32 = pass.per_clip.iter().zip(&w).map(|(e, w)| e * w).sum();
+                cpu.accumulate(None, &dv)?;
+                trainer.apply_cpu()?;
+                stats.loss += f64::from(loss) / self.config.replays as f64;
+                stats.replays += 1;
+            }
+            self.iterations += 1;
+            return Ok(stats);
+        }
         for replay in 0..self.config.replays {
             let loss = flow_matching_loss(
                 &trainer.generator().model,
@@ -123,6 +140,11 @@ impl FlowGrpo {
             pairs: pairs.len(),
             ..DpoStats::default()
         };
+        if trainer.cpu().is_some() {
+            self.dpo_cpu(trainer, &winners, &losers, seed, &mut stats)?;
+            self.iterations += 1;
+            return Ok(stats);
+        }
         for replay in 0..self.config.replays {
             // One seed for both halves: example i of each list draws the same time, noise and
             // condition dropout (`flow_matching_loss` forks its draws by position).
@@ -150,5 +172,55 @@ impl FlowGrpo {
         }
         self.iterations += 1;
         Ok(stats)
+    }
+
+    /// [`FlowGrpo::dpo`]'s replays on the CPU path: `dL/de_w = -dL/de_l = beta sigmoid(beta gap)
+    /// / n` per pair, each half's errors on a tape of its own.
+    fn dpo_cpu(
+        &mut self,
+        trainer: &mut FlowTrainer,
+        winners: &[FlowExample],
+        losers: &[FlowExample],
+        seed: u64,
+        stats: &mut DpoStats,
+    ) -> Result<()> {
+        let beta = self.config.dpo_beta;
+        let n = winners.len() as f64;
+        let replays = self.config.replays;
+        let mut reference_tape = CpuTape::default();
+        let mut loser_tape = CpuTape::default();
+        for replay in 0..replays {
+            let s = step_seed(seed, replay);
+            let reference = self.reference_cpu()?;
+            let r_w = reference
+                .flow_matching(winners, s, &mut reference_tape)?
+                .per_clip;
+            let r_l = reference
+                .flow_matching(losers, s, &mut reference_tape)?
+                .per_clip;
+            let cpu = trainer.cpu().expect("the CPU path");
+            let (net, tape) = cpu.net_and_tape();
+            let e_w = net.flow_matching(winners, s, tape)?;
+            let e_l = net.flow_matching(losers, s, &mut loser_tape)?;
+            let (mut loss, mut right) = (0f64, 0f64);
+            let mut g_w = vec![0f32; winners.len()];
+            for i in 0..winners.len() {
+                let gap = f64::from((e_w.per_clip[i] - r_w[i]) - (e_l.per_clip[i] - r_l[i]));
+                let x = beta * gap;
+                loss += (x.max(0.0) + (-x.abs()).exp().ln_1p()) / n;
+                right += f64::from(u8::from(gap < 0.0));
+                g_w[i] = (beta / (1.0 + (-x).exp()) / n) as f32;
+            }
+            let g_l: Vec<f32> = g_w.iter().map(|g| -g).collect();
+            let dv_w = net.flow_matching_gradient(&e_w, &g_w);
+            let dv_l = net.flow_matching_gradient(&e_l, &g_l);
+            cpu.accumulate(None, &dv_w)?;
+            cpu.accumulate(Some(&mut loser_tape), &dv_l)?;
+            trainer.apply_cpu()?;
+            stats.accuracy += right / n / replays as f64;
+            stats.loss += loss / replays as f64;
+            stats.replays += 1;
+        }
+        Ok(())
     }
 }

@@ -310,3 +310,105 @@ fn dpo_prefers_the_winner_relative_to_the_reference() {
     );
     assert!(grpo.dpo(&mut trainer, &[], 0).is_err());
 }
+
+/// Both update paths from the same generator and reference.
+fn both_paths() -> [(FlowTrainer, FlowGrpo); 2] {
+    [
+        gentrack_policy::Backend::Candle,
+        gentrack_policy::Backend::Cpu,
+    ]
+    .map(|backend| {
+        let (g, reference) = generator_and_reference();
+        (
+            FlowTrainer::with_backend(g, 1e-3, 0, backend).unwrap(),
+            FlowGrpo::new(GrpoConfig::default(), reference),
+        )
+    })
+}
+
+/// The two paths' weights agree to a share of one Adam step (`lr` a step whatever the
+/// gradient's size), but for the attention keys' bias, whose true gradient is 0 and whose
+/// steps are each path's rounding noise (the softmax cancels a shift shared by every key).
+fn assert_same_weights(candle: &FlowTrainer, cpu: &FlowTrainer) {
+    let d = tiny().d_model;
+    for ((name, a), (_, b)) in candle
+        .generator()
+        .model
+        .vars()
+        .iter()
+        .zip(cpu.generator().model.vars())
+    {
+        let a: Vec<f32> = a.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = b.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        let keys = if name.ends_with("attn.qkv.bias") {
+            d..2 * d
+        } else {
+            0..0
+        };
+        let worst = (0..a.len())
+            .filter(|i| !keys.contains(i))
+            .map(|i| (a[i] - b[i]).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 2e-4, "`{name}` differs by {worst}");
+    }
+}
+
+#[test]
+fn every_objective_on_the_cpu_path_is_the_candle_paths() {
+    let close = |a: f64, b: f64, what: &str| {
+        assert!(
+            (a - b).abs() <= 1e-3 * b.abs().max(1e-3),
+            "{what}: {a} against {b}"
+        );
+    };
+    // FlowGRPO with guidance (both branches through the update) and a rehearsal.
+    let [(mut t0, mut g0), (mut t1, mut g1)] = both_paths();
+    let sample = t0
+        .generator()
+        .sample_sde(
+            &vec![text(); 4],
+            &[16, 11, 16, 9],
+            &SdeConfig::default(),
+            2.5,
+            11,
+        )
+        .unwrap();
+    let a = group_advantages(&[Some(1.0), Some(-1.0), Some(0.3), None], &[0; 4], 5.0);
+    let (s0, s1) = (
+        g0.update(&mut t0, &sample, &a).unwrap(),
+        g1.update(&mut t1, &sample, &a).unwrap(),
+    );
+    assert_eq!((s1.replays, s1.sde_steps, t1.steps()), (4, 9, 4));
+    close(s1.policy_loss, s0.policy_loss, "policy loss");
+    close(s1.kl, s0.kl, "KL");
+    close(s1.ratio_movement, s0.ratio_movement, "ratio movement");
+    assert!(s1.kl > 0.0 && s1.ratio_movement > 0.0, "{s1:?}");
+    assert_same_weights(&t0, &t1);
+    let batch = [clip(0, 12), clip(40, 9)];
+    close(
+        g1.rehearse(&mut t1, &batch, 3).unwrap(),
+        g0.rehearse(&mut t0, &batch, 3).unwrap(),
+        "rehearsal loss",
+    );
+    assert_same_weights(&t0, &t1);
+
+    // Weighted SFT and Diffusion-DPO.
+    let [(mut t0, mut g0), (mut t1, mut g1)] = both_paths();
+    let (s0, s1) = (
+        g0.sft(&mut t0, &batch, &[1.0, 0.25], 4).unwrap(),
+        g1.sft(&mut t1, &batch, &[1.0, 0.25], 4).unwrap(),
+    );
+    close(s1.loss, s0.loss, "SFT loss");
+    assert_same_weights(&t0, &t1);
+    let pairs = vec![(clip(0, 12), clip(40, 12)), (clip(7, 10), clip(90, 10))];
+    for seed in 0..2 {
+        let (d0, d1) = (
+            g0.dpo(&mut t0, &pairs, seed).unwrap(),
+            g1.dpo(&mut t1, &pairs, seed).unwrap(),
+        );
+        close(d1.loss, d0.loss, "DPO loss");
+        assert_eq!(d1.accuracy, d0.accuracy);
+    }
+    assert_eq!(t1.steps(), 4 + 8);
+    assert_same_weights(&t0, &t1);
+}

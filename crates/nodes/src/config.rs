@@ -366,6 +366,12 @@ pub struct LoopSection {
     pub generated_pool: PoolSource,
     #[serde(default)]
     pub grpo: gentrack_grpo::GrpoConfig,
+    /// Where the generator-learner's updates (FlowGRPO, its controls, the rehearsal) run: `cpu`
+    /// (the flow transformer's hand-written passes on faer's GEMM) or `candle` (its autograd,
+    /// the path every loop table before the CPU learner was measured on); absent: cpu on a CPU,
+    /// candle on CUDA.
+    #[serde(default)]
+    pub update: Option<gentrack_policy::Backend>,
 }
 
 fn default_seconds() -> f64 {

@@ -162,17 +162,21 @@ impl GeneratorLearner {
         let device = gentrack_policy::candle_device();
         let reference = Generator::load(&lp.generator, &device).map_err(flow)?;
         let resumed = store.latest(CheckpointKind::Generator)?;
+        let backend = lp
+            .update
+            .unwrap_or_else(|| gentrack_policy::Backend::for_device(&device));
         let (trainer, round_done) = match &resumed {
             Some(c) => (
-                FlowTrainer::resume(std::path::Path::new(c.path.as_str()), &device)
+                FlowTrainer::resume_with(std::path::Path::new(c.path.as_str()), &device, backend)
                     .map_err(flow)?,
                 c.version as u32,
             ),
             None => (
-                FlowTrainer::new(
+                FlowTrainer::with_backend(
                     Generator::load(&lp.generator, &device).map_err(flow)?,
                     lp.learning_rate,
                     lp.seed,
+                    backend,
                 )
                 .map_err(flow)?,
                 0,
@@ -312,10 +316,12 @@ impl GeneratorLearner {
             window: self.lp.grpo.window(steps, seed ^ 0x3D0),
             ..SdeConfig::default()
         };
+        // On the update's own path: a CPU update then recomputes the very numbers it sampled.
         let sample = self
             .trainer
             .generator()
-            .sample_sde(
+            .sample_sde_on(
+                self.trainer.backend(),
                 &texts,
                 &vec![frames; rows.len()],
                 &sde,
@@ -390,7 +396,12 @@ impl GeneratorLearner {
                 ..SampleOptions::default()
             };
             let motions = g
-                .sample(&texts, &vec![frames; texts.len()], &options)
+                .sample_on(
+                    self.trainer.backend(),
+                    &texts,
+                    &vec![frames; texts.len()],
+                    &options,
+                )
                 .map_err(flow)?;
             for (j, m) in motions.iter().enumerate() {
                 let id = format!("{VALIDATION}-r{round}-{j}");
@@ -569,6 +580,7 @@ impl GeneratorLearner {
         }
         if self.lp.updates.generator() {
             record["objective"] = json!(self.lp.objective.name());
+            record["update"] = json!(self.trainer.backend().name());
             let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x0B5, work.round as usize);
             let example = |b: usize| FlowExample {
                 frames: self

@@ -11,16 +11,18 @@ use gentrack_optim::AdamStep;
 
 use super::{CpuFlow, CpuGrads, CpuTape};
 use crate::model::FlowModel;
-use crate::train::Draws;
+use crate::train::FlowExample;
 use crate::{FlowError, Result};
 
-/// The network, its buffers and Adam's moments.
+/// The network, its buffers, the gradients accumulated since the last step, and Adam's
+/// moments. An objective records passes on [`CpuLearner::tape`] (or tapes of its own),
+/// [`CpuLearner::accumulate`]s their gradients and takes one [`CpuLearner::apply`].
 #[derive(Debug)]
-pub(crate) struct CpuLearner {
+pub struct CpuLearner {
     net: CpuFlow,
     tape: CpuTape,
     grads: CpuGrads,
-    dv: Vec<f32>,
+    acc: CpuGrads,
     m: Vec<Vec<f32>>,
     v: Vec<Vec<f32>>,
     steps: usize,
@@ -43,18 +45,31 @@ impl Wide for Update<'_> {
     }
 }
 
+struct AddInto<'a> {
+    acc: &'a mut [f32],
+    g: &'a [f32],
+}
+
+impl Wide for AddInto<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.acc.iter_mut().zip(self.g).for_each(|(a, g)| *a += g);
+    }
+}
+
 impl CpuLearner {
     /// A learner starting from `model`'s weights with fresh moments.
-    pub fn new(model: &FlowModel, learning_rate: f64) -> Result<CpuLearner> {
+    pub(crate) fn new(model: &FlowModel, learning_rate: f64) -> Result<CpuLearner> {
         let net = CpuFlow::from_model(model)?;
         let zeros = |n: &CpuFlow| n.params().iter().map(|p| vec![0f32; p.len()]).collect();
         Ok(CpuLearner {
             grads: net.zero_grads(),
+            acc: net.zero_grads(),
             m: zeros(&net),
             v: zeros(&net),
             net,
             tape: CpuTape::default(),
-            dv: Vec::new(),
             steps: 0,
             learning_rate,
         })
@@ -64,36 +79,40 @@ impl CpuLearner {
         self.steps
     }
 
-    /// One Adam step on a batch's draws; writes the new weights into `model` and returns the
-    /// loss before the step.
-    pub fn step(&mut self, draws: &Draws, model: &FlowModel) -> Result<f32> {
-        let dim = self.net.config().frame_dim;
-        let mask = draws.mask();
-        let proj = self
-            .net
-            .project_text(&draws.text, &draws.drop, &mut self.tape)?;
-        let v = self
-            .net
-            .forward(&draws.xs, &draws.times, &proj, &mask, &mut self.tape)?;
-        let inv = 1.0 / draws.elements(dim) as f32;
-        self.dv.clear();
-        let mut loss = 0f64;
-        for (i, (v, t)) in v.iter().zip(&draws.target).enumerate() {
-            let e = (v - t) * mask[i / dim];
-            loss += f64::from(e * e);
-            self.dv.push(2.0 * e * inv);
+    /// The network as it is now (the weights the next pass uses).
+    pub fn net(&self) -> &CpuFlow {
+        &self.net
+    }
+
+    /// The network and the learner's own tape, for a pass to accumulate.
+    pub fn net_and_tape(&mut self) -> (&CpuFlow, &mut CpuTape) {
+        (&self.net, &mut self.tape)
+    }
+
+    /// Adds to the accumulated gradients those of a loss whose velocity gradient for the last
+    /// pass on `tape` (the learner's own when `None`) is `dv`.
+    pub fn accumulate(&mut self, tape: Option<&mut CpuTape>, dv: &[f32]) -> Result<()> {
+        let tape = tape.unwrap_or(&mut self.tape);
+        self.net.backward(tape, dv, &mut self.grads)?;
+        for (a, g) in self.acc.params.iter_mut().zip(&self.grads.params) {
+            widest(AddInto { acc: a, g });
         }
-        self.net
-            .backward(&mut self.tape, &self.dv, &mut self.grads)?;
+        self.acc.null_text |= self.grads.null_text;
+        Ok(())
+    }
+
+    /// One Adam step on the accumulated gradients (then cleared); writes the new weights into
+    /// `model`.
+    pub fn apply(&mut self, model: &FlowModel) -> Result<()> {
         self.steps += 1;
         let adam = AdamStep::new(self.learning_rate, self.steps);
         let null = self.net.layout.null_text;
-        let has_null = self.grads.null_text;
+        let has_null = self.acc.null_text;
         for (k, (((p, g), m), v)) in self
             .net
             .params
             .iter_mut()
-            .zip(&self.grads.params)
+            .zip(&self.acc.params)
             .zip(&mut self.m)
             .zip(&mut self.v)
             .enumerate()
@@ -104,8 +123,28 @@ impl CpuLearner {
             }
             widest(Update { adam, p, g, m, v });
         }
-        self.net.write_to(model)?;
-        Ok((loss * f64::from(inv)) as f32)
+        for a in &mut self.acc.params {
+            a.fill(0.0);
+        }
+        self.acc.null_text = false;
+        self.net.write_to(model)
+    }
+
+    /// One Adam step on a batch's flow-matching loss with the draws of `seed`; returns the
+    /// loss before the step.
+    pub(crate) fn train_step(
+        &mut self,
+        batch: &[FlowExample],
+        seed: u64,
+        model: &FlowModel,
+    ) -> Result<f32> {
+        let pass = self.net.flow_matching(batch, seed, &mut self.tape)?;
+        let dv = self
+            .net
+            .flow_matching_gradient(&pass, &pass.total_weights());
+        self.accumulate(None, &dv)?;
+        self.apply(model)?;
+        Ok(pass.total())
     }
 
     /// The moments as [`gentrack_optim::Adam::state`] names and shapes them.

@@ -27,6 +27,7 @@
 
 mod kernels;
 pub(crate) mod learner;
+mod objectives;
 #[cfg(test)]
 mod tests;
 
@@ -39,6 +40,8 @@ use crate::config::{FlowConfig, TIME_FREQ_DIM};
 use crate::model::FlowModel;
 use crate::{FlowError, Result};
 use kernels::{Heads, Lin, Modulation};
+pub use learner::CpuLearner;
+pub use objectives::{FlowMatchingPass, SdeStepPass};
 
 /// One block's linear layers.
 #[derive(Debug, Clone, Copy)]
@@ -730,6 +733,42 @@ impl CpuFlow {
         let (vc, vu) = v.split_at(v.len() / 2);
         let w = guidance as f32;
         Ok(vc.iter().zip(vu).map(|(c, u)| u + w * (c - u)).collect())
+    }
+}
+
+/// The condition of a sampling call on the CPU network: the projected texts and the guidance.
+#[derive(Debug, Clone)]
+pub struct CpuCond {
+    proj: Vec<f32>,
+    guidance: f64,
+}
+
+impl CpuFlow {
+    /// The condition for sampling `texts` (`[B, text_dim]`) with guidance `w`.
+    pub fn prepare(&self, texts: &[f32], guidance: f64) -> Result<CpuCond> {
+        Ok(CpuCond {
+            proj: self.project_text(texts, &[], &mut CpuTape::default())?,
+            guidance,
+        })
+    }
+}
+
+fn values(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?)
+}
+
+impl crate::sample::VelocityField for CpuFlow {
+    type Cond = CpuCond;
+
+    fn velocity(&self, x: &Tensor, s: &Tensor, cond: &CpuCond, mask: &Tensor) -> Result<Tensor> {
+        let v = self.guided_velocity(
+            &values(x)?,
+            &values(s)?,
+            &cond.proj,
+            &values(mask)?,
+            cond.guidance,
+        )?;
+        Ok(Tensor::from_vec(v, x.dims(), x.device())?)
     }
 }
 

@@ -329,3 +329,60 @@ fn a_run_saved_on_one_path_resumes_on_the_other() {
     assert_eq!(again.steps(), 4);
     assert_weights_close(&weights(&again), &weights(&straight), &names);
 }
+
+#[test]
+fn sampling_on_the_cpu_path_gives_the_candle_paths_motions() {
+    use gentrack_policy::Backend;
+    let g =
+        crate::Generator::new(config(), crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
+    let mut noise = Noise::new(4);
+    for (_, var) in g.model.vars() {
+        let v: Vec<f32> = (0..var.elem_count())
+            .map(|_| (0.1 * noise.normal()) as f32)
+            .collect();
+        var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
+            .unwrap();
+    }
+    let texts: Vec<Vec<f32>> = (0..3)
+        .map(|_| (0..384).map(|_| (noise.normal() / 20.0) as f32).collect())
+        .collect();
+    let frames = [13, 20, 7];
+    let flat = |m: &[gentrack_motion::Motion38]| -> Vec<f32> {
+        m.iter()
+            .flat_map(|m| m.data.iter().flatten().map(|x| *x as f32))
+            .collect()
+    };
+    let options = crate::SampleOptions {
+        guidance: 2.5,
+        ..Default::default()
+    };
+    let (a, b) = (
+        g.sample_on(Backend::Candle, &texts, &frames, &options)
+            .unwrap(),
+        g.sample_on(Backend::Cpu, &texts, &frames, &options)
+            .unwrap(),
+    );
+    assert_eq!(a.iter().map(|m| m.data.len()).collect::<Vec<_>>(), frames);
+    assert_close("ODE sample", &flat(&b), &flat(&a), 1e-4);
+    let sde = crate::SdeConfig::default();
+    let (a, b) = (
+        g.sample_sde_on(Backend::Candle, &texts, &frames, &sde, 2.5, 9)
+            .unwrap(),
+        g.sample_sde_on(Backend::Cpu, &texts, &frames, &sde, 2.5, 9)
+            .unwrap(),
+    );
+    assert_close("SDE sample", &flat(&b.motions), &flat(&a.motions), 1e-4);
+    // The recorded log-probabilities are what the CPU path recomputes under the same weights:
+    // FlowGRPO's first replay starts at a per-element log-ratio within a hundredth of its clip
+    // range (1e-4).
+    let net = CpuFlow::from_model(&g.model).unwrap();
+    let mut tape = CpuTape::default();
+    for k in (0..sde.steps).filter(|&k| b.trajectory.steps[k].stochastic) {
+        let pass = net.sde_step(&b, k, &mut tape).unwrap();
+        let old: Vec<f32> = b.trajectory.steps[k].log_prob.to_vec1().unwrap();
+        for c in 0..3 {
+            let log_ratio = (pass.log_prob[c] - old[c]) / (frames[c] * DIM) as f32;
+            assert!(log_ratio.abs() < 1e-6, "step {k}, clip {c}: {log_ratio}");
+        }
+    }
+}
