@@ -346,6 +346,11 @@ pub struct TrainTmrArgs {
     /// Steps between checkpoints and log records.
     #[arg(long, default_value_t = 50)]
     pub save_every: usize,
+    /// Where the update runs: `cpu` (the encoders' hand-written passes on faer's GEMM, the
+    /// default on a CPU) or `candle` (its autograd; the default on CUDA). Both read and write the
+    /// same checkpoints and optimiser state.
+    #[arg(long)]
+    pub update: Option<gentrack_ppo::Backend>,
     #[arg(long)]
     pub json: bool,
 }

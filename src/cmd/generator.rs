@@ -100,6 +100,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         train.len(),
         last_loss,
         clock.elapsed().as_secs_f64(),
+        trainer.backend(),
         args.json,
     )
 }

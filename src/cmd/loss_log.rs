@@ -142,6 +142,7 @@ pub(crate) fn finish(
     train_items: usize,
     loss: f64,
     wall_s: f64,
+    update: gentrack_policy::Backend,
     json: bool,
 ) -> anyhow::Result<()> {
     let curve = log.write_curve(out, &format!("{what} training"), loss_name)?;
@@ -153,6 +154,7 @@ pub(crate) fn finish(
             "loss": loss,
             "wall_s": wall_s,
             "device": gentrack_policy::device_name(&gentrack_policy::candle_device()),
+            "update": update.name(),
             "curves": curve.display().to_string(),
         });
         println!("{report}");

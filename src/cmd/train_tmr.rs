@@ -27,8 +27,11 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
     let captions = CaptionRows::embed(&dir, &train)?;
 
     let device = gentrack_policy::candle_device();
+    let backend = args
+        .update
+        .unwrap_or_else(|| gentrack_policy::Backend::for_device(&device));
     let mut trainer = if args.out.exists() {
-        TmrTrainer::resume(&args.out, &device)?
+        TmrTrainer::resume_with(&args.out, &device, backend)?
     } else {
         let config = TmrConfig {
             d_model: args.d_model,
@@ -37,11 +40,12 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
             ff_dim: 4 * args.d_model,
             ..TmrConfig::default()
         };
-        TmrTrainer::new(
+        TmrTrainer::with_backend(
             config,
             FrameStats::from_motions(&motions)?,
             args.seed,
             &device,
+            backend,
         )?
     };
     let command = std::env::args().collect::<Vec<_>>().join(" ");
@@ -80,6 +84,7 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
         train.len(),
         last_loss,
         clock.elapsed().as_secs_f64(),
+        trainer.backend(),
         args.json,
     )
 }

@@ -18,7 +18,6 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use gentrack_motion::rep38::FRAME_DIM;
-use gentrack_optim::Adam;
 use serde::{Deserialize, Serialize};
 
 use crate::{FrameStats, MOTION_FPS, Result, TEXT_DIM, TEXT_ENCODER, Tmr, TmrConfig, TmrError};
@@ -237,25 +236,26 @@ impl Tmr {
     }
 }
 
-/// Writes the optimiser sidecar of `model_path` atomically.
+/// Writes the optimiser sidecar of `model_path` atomically: Adam's moments as
+/// [`gentrack_optim::Adam::state`] names them (either update path's).
 pub(crate) fn save_optimiser(
-    adam: &Adam,
+    state: &[(String, Tensor)],
     provenance: &Provenance,
     model_path: &Path,
 ) -> Result<()> {
     let mut meta = HashMap::new();
     meta.insert("format".into(), OPTIMISER_FORMAT.into());
     provenance_metadata(provenance, &mut meta);
-    write(&optimiser_path(model_path), &adam.state(), meta)
+    write(&optimiser_path(model_path), state, meta)
 }
 
-/// Restores Adam from the sidecar of `model_path`, which must come from the same save.
+/// Reads the moments from the sidecar of `model_path`, which must come from the same save; with
+/// the steps they were saved after and the file's name for errors.
 pub(crate) fn load_optimiser(
-    adam: &mut Adam,
     model: &Provenance,
     model_path: &Path,
     device: &Device,
-) -> Result<()> {
+) -> Result<(HashMap<String, Tensor>, usize, String)> {
     let path = optimiser_path(model_path);
     let (tensors, meta) = read(&path, device)?;
     check_format(&path, &meta, OPTIMISER_FORMAT)?;
@@ -275,6 +275,5 @@ pub(crate) fn load_optimiser(
             });
         }
     }
-    adam.load_state(&tensors, p.steps, &shown(&path))?;
-    Ok(())
+    Ok((tensors, p.steps, shown(&path)))
 }

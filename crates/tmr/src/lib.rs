@@ -31,6 +31,7 @@
 
 pub mod checkpoint;
 pub mod config;
+mod cpu;
 pub mod loss;
 pub mod metrics;
 pub mod model;

@@ -135,9 +135,9 @@ impl std::fmt::Debug for Tmr {
 /// A padded batch of motions: normalised tokens and which of them are real.
 pub(crate) struct MotionBatch {
     /// (B, T, patch * 38)
-    tokens: Tensor,
+    pub(crate) tokens: Tensor,
     /// (B, T + 1) with 1 for the CLS token and every real token, 0 for padding.
-    keep: Tensor,
+    pub(crate) keep: Tensor,
 }
 
 impl Tmr {

@@ -25,7 +25,6 @@
 //! It computes what candle computes, in another summation order: results agree to float
 //! tolerance, not bit for bit (the tests hold the velocity and every gradient to candle's).
 
-mod kernels;
 pub(crate) mod learner;
 mod objectives;
 #[cfg(test)]
@@ -39,9 +38,33 @@ use candle_core::{DType, Tensor};
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
 use crate::model::FlowModel;
 use crate::{FlowError, Result};
-use kernels::{Heads, Lin, Modulation};
+use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, two_mut as two};
 pub use learner::CpuLearner;
 pub use objectives::{FlowMatchingPass, SdeStepPass};
+
+/// Variance floor of the parameter-free layer norms (the candle model's).
+const LN_EPS: f32 = 1e-6;
+
+/// adaLN's affine, `xhat (1 + scale) + shift`, the clip's chunks `shift` and `scale` of `m`.
+fn ada(
+    m: &[f32],
+    m_width: usize,
+    shift: usize,
+    scale: usize,
+    tokens: usize,
+    d: usize,
+) -> Modulation<'_> {
+    Modulation {
+        m,
+        m_width,
+        shift,
+        scale,
+        tokens,
+        d,
+        plus_one: true,
+        eps: LN_EPS,
+    }
+}
 
 /// One block's linear layers.
 #[derive(Debug, Clone, Copy)]
@@ -423,14 +446,7 @@ impl CpuFlow {
         for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter_mut()) {
             let mw = 6 * d;
             bl.ada.forward(p, &tape.cond, fit(&mut bt.m, batch * mw));
-            let modulation = |shift, scale| Modulation {
-                m: &bt.m,
-                m_width: mw,
-                shift,
-                scale,
-                tokens: n,
-                d,
-            };
+            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, n, d);
             kernels::layer_norm(
                 &tape.h,
                 fit(&mut bt.xhat1, rows * d),
@@ -467,14 +483,7 @@ impl CpuFlow {
             fit(&mut tape.xhatf, rows * d),
             fit(&mut tape.rstdf, rows),
             fit(&mut tape.af, rows * d),
-            Modulation {
-                m: &tape.mf,
-                m_width: 2 * d,
-                shift: 0,
-                scale: 1,
-                tokens: n,
-                d,
-            },
+            ada(&tape.mf, 2 * d, 0, 1, n, d),
         );
         l.head.forward(p, &tape.af, fit(&mut tape.out, rows * td));
         let v = fit(&mut tape.v, batch * t * f);
@@ -528,18 +537,11 @@ impl CpuFlow {
         l.head
             .backward(p, &tape.af, dout, gw, gb, Some(da), &mut partial[l.head.w]);
         let dh = fit(&mut tape.dh, rows * d);
-        let fm = Modulation {
-            m: &tape.mf,
-            m_width: 2 * d,
-            shift: 0,
-            scale: 1,
-            tokens: n,
-            d,
-        };
+        let fm = ada(&tape.mf, 2 * d, 0, 1, n, d);
         kernels::layer_norm_backward(&tape.da, &tape.xhatf, &tape.rstdf, dh, fm);
         let dm = fit(&mut tape.dm, batch * 6 * d);
         let dmf = &mut dm[..batch * 2 * d];
-        kernels::modulation_grads(&tape.da, &tape.xhatf, dmf, 2 * d, 0, 1, n, d);
+        kernels::modulation_grads(&tape.da, &tape.xhatf, dmf, fm);
         let dcond = fit(&mut tape.dcond, batch * d);
         fit(&mut tape.dsmall, batch * d.max(c.text_dim));
         let (gw, gb) = two(g, l.final_ada.w, l.final_ada.b);
@@ -562,14 +564,7 @@ impl CpuFlow {
         let mw = 6 * d;
         for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter()).rev() {
             let dm = fit(&mut tape.dm, batch * mw);
-            let modulation = |shift, scale| Modulation {
-                m: &bt.m,
-                m_width: mw,
-                shift,
-                scale,
-                tokens: n,
-                d,
-            };
+            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, n, d);
             // h' = h_mid + g5 y.
             let dy = fit(&mut tape.da, rows * d);
             kernels::gated_backward(&tape.dh, &bt.y, &bt.m, dm, dy, mw, 5, n, d);
@@ -589,7 +584,7 @@ impl CpuFlow {
             let (gw, gb) = two(g, bl.fc1.w, bl.fc1.b);
             bl.fc1
                 .backward(p, &bt.a2, dgelu, gw, gb, Some(da2), &mut partial[bl.fc1.w]);
-            kernels::modulation_grads(&tape.da, &bt.xhat2, dm, mw, 3, 4, n, d);
+            kernels::modulation_grads(&tape.da, &bt.xhat2, dm, modulation(3, 4));
             kernels::layer_norm_backward(
                 &tape.da,
                 &bt.xhat2,
@@ -632,7 +627,7 @@ impl CpuFlow {
                 Some(da1),
                 &mut partial[bl.qkv.w],
             );
-            kernels::modulation_grads(&tape.da, &bt.xhat1, dm, mw, 0, 1, n, d);
+            kernels::modulation_grads(&tape.da, &bt.xhat1, dm, modulation(0, 1));
             kernels::layer_norm_backward(
                 &tape.da,
                 &bt.xhat1,
@@ -769,17 +764,5 @@ impl crate::sample::VelocityField for CpuFlow {
             cond.guidance,
         )?;
         Ok(Tensor::from_vec(v, x.dims(), x.device())?)
-    }
-}
-
-/// Two distinct entries of `g`, mutably.
-fn two(g: &mut [Vec<f32>], a: usize, b: usize) -> (&mut [f32], &mut [f32]) {
-    assert_ne!(a, b);
-    if a < b {
-        let (lo, hi) = g.split_at_mut(b);
-        (&mut lo[a], &mut hi[0])
-    } else {
-        let (lo, hi) = g.split_at_mut(a);
-        (&mut hi[0], &mut lo[b])
     }
 }

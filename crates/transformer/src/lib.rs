@@ -1,13 +1,19 @@
-//! The element-wise, normalisation and attention passes of the CPU network, each with its
-//! backward pass, over row-major `[rows, width]` buffers (a row is a token, or a clip for the
-//! condition). Every pass that a batch's size makes worth it splits its rows over the rayon
-//! threads; each row is computed alone, so the split changes no number.
+//! The passes of a transformer on the CPU, each with its backward pass, over row-major
+//! `[rows, width]` buffers (a row is a token, or a clip for a per-clip condition): linear layers
+//! on faer's GEMM ([`gentrack_mlp`]'s row-split products, AVX-512 where the CPU has it), layer norm
+//! with its affine (per clip, adaLN's `xhat (1 + scale) + shift`, or shared, `xhat w + b`),
+//! masked multi-head attention, the sigmoid and tanh GELUs and SiLU, and the gated residual.
+//! The generator's flow transformer (`gentrack-flow`) and the evaluator's motion encoder
+//! (`gentrack-tmr`) are built from them.
+//!
+//! Every pass that a batch's size makes worth it splits its rows over the rayon threads; each
+//! row is computed alone, so the split changes no number. Loops run at the CPU's widest vector
+//! width through [`gentrack_mlp::widest`], their exponentials as plain arithmetic
+//! ([`gentrack_mlp::exp_neg`]).
 
 use faer::{Accum, MatMut, MatRef, Par};
 use gentrack_mlp::{Wide, exp_neg, product_rows, spans, threads_for, weight_gradient, widest};
 
-/// Variance floor of the parameter-free layer norms (the candle model's).
-pub(super) const LN_EPS: f32 = 1e-6;
 /// The GELU's sigmoid slope: `gelu(u) = u sigmoid(1.702 u)`.
 const GELU_K: f32 = 1.702;
 
@@ -22,7 +28,7 @@ fn sigmoid(x: f32) -> f32 {
 
 /// Runs `f(first_row, rows)` on consecutive row blocks of `buf` (`width` numbers a row), one
 /// block per rayon thread the work is worth.
-pub(super) fn on_rows(buf: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+pub fn on_rows(buf: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
     let rows = buf.len() / width.max(1);
     let parts = spans(rows, threads_for(buf.len(), 32 * 1024));
     if parts.len() <= 1 {
@@ -43,7 +49,7 @@ pub(super) fn on_rows(buf: &mut [f32], width: usize, f: impl Fn(usize, &mut [f32
 /// A linear layer's place in the parameter list and its sizes: `y = x w^T + b`, `w` row-major
 /// `(out, inp)` as candle stores it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) struct Lin {
+pub struct Lin {
     pub w: usize,
     pub b: usize,
     pub out: usize,
@@ -138,12 +144,12 @@ impl Wide for ColumnSums<'_> {
 }
 
 /// `y = silu(x)` element-wise.
-pub(super) fn silu(x: &[f32], y: &mut [f32]) {
+pub fn silu(x: &[f32], y: &mut [f32]) {
     y.iter_mut().zip(x).for_each(|(y, &x)| *y = x * sigmoid(x));
 }
 
 /// `dx = dy silu'(x)`, `silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))`, in place on `dy`.
-pub(super) fn silu_backward(x: &[f32], dy: &mut [f32]) {
+pub fn silu_backward(x: &[f32], dy: &mut [f32]) {
     dy.iter_mut().zip(x).for_each(|(g, &x)| {
         let s = sigmoid(x);
         *g *= s * (1.0 + x * (1.0 - s));
@@ -167,7 +173,7 @@ impl Wide for Gelu<'_> {
 }
 
 /// `g = u sigmoid(1.702 u)` element-wise, over the threads.
-pub(super) fn gelu(u: &[f32], g: &mut [f32], width: usize) {
+pub fn gelu(u: &[f32], g: &mut [f32], width: usize) {
     on_rows(g, width, |row, block| {
         let u = &u[row * width..][..block.len()];
         widest(Gelu { u, g: block })
@@ -191,34 +197,113 @@ impl Wide for GeluBackward<'_> {
 }
 
 /// `du = dg gelu'(u)` in place on `dg`, over the threads.
-pub(super) fn gelu_backward(u: &[f32], dg: &mut [f32], width: usize) {
+pub fn gelu_backward(u: &[f32], dg: &mut [f32], width: usize) {
     on_rows(dg, width, |row, block| {
         let u = &u[row * width..][..block.len()];
         widest(GeluBackward { u, dg: block })
     });
 }
 
-/// The modulation of one clip's rows: `a = xhat (1 + scale) + shift`.
-#[derive(Clone, Copy)]
-pub(super) struct Modulation<'a> {
-    /// `[B, k d]`: each clip's adaLN outputs.
+/// `tanh(z)` from an exponential of a non-positive argument only.
+#[inline(always)]
+fn tanh(z: f32) -> f32 {
+    let e = exp_neg(-2.0 * z.abs());
+    let t = (1.0 - e) / (1.0 + e);
+    if z >= 0.0 { t } else { -t }
+}
+
+/// `sqrt(2 / pi)`, the tanh GELU's slope.
+const TANH_K: f32 = 0.797_884_6;
+const TANH_C: f32 = 0.044_715;
+
+struct GeluTanh<'a> {
+    u: &'a [f32],
+    g: &'a mut [f32],
+}
+
+impl Wide for GeluTanh<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.g.iter_mut().zip(self.u).for_each(|(g, &u)| {
+            *g = 0.5 * u * (1.0 + tanh(TANH_K * (u + TANH_C * u * u * u)));
+        });
+    }
+}
+
+/// `g = u (1 + tanh(sqrt(2 / pi) (u + 0.044715 u^3))) / 2` element-wise (candle's `gelu`), over
+/// the threads.
+pub fn gelu_tanh(u: &[f32], g: &mut [f32], width: usize) {
+    on_rows(g, width, |row, block| {
+        let u = &u[row * width..][..block.len()];
+        widest(GeluTanh { u, g: block })
+    });
+}
+
+struct GeluTanhBackward<'a> {
+    u: &'a [f32],
+    dg: &'a mut [f32],
+}
+
+impl Wide for GeluTanhBackward<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.dg.iter_mut().zip(self.u).for_each(|(d, &u)| {
+            let t = tanh(TANH_K * (u + TANH_C * u * u * u));
+            let dt = (1.0 - t * t) * TANH_K * (1.0 + 3.0 * TANH_C * u * u);
+            *d *= 0.5 * (1.0 + t) + 0.5 * u * dt;
+        });
+    }
+}
+
+/// `du = dg gelu_tanh'(u)` in place on `dg`, over the threads.
+pub fn gelu_tanh_backward(u: &[f32], dg: &mut [f32], width: usize) {
+    on_rows(dg, width, |row, block| {
+        let u = &u[row * width..][..block.len()];
+        widest(GeluTanhBackward { u, dg: block })
+    });
+}
+
+/// The affine after a layer norm: `a = xhat (1 + scale) + shift` with each clip's own `scale`
+/// and `shift` (adaLN), or `a = xhat scale + shift` shared by every row (`plus_one` false and
+/// `tokens` at least the rows: a plain layer norm's weight and bias).
+#[derive(Debug, Clone, Copy)]
+pub struct Modulation<'a> {
+    /// `[clips, k d]`: each clip's affine parameters (one row when shared).
     pub m: &'a [f32],
     /// Width of a row of `m`.
     pub m_width: usize,
+    /// Which `d`-wide chunk of a row of `m` is the shift, which the scale.
     pub shift: usize,
     pub scale: usize,
-    /// Tokens a clip.
+    /// Rows a clip (`usize::MAX`: one affine for every row).
     pub tokens: usize,
     pub d: usize,
+    /// adaLN's `1 + scale` (true) or a layer norm's own `scale` (false).
+    pub plus_one: bool,
+    /// Variance floor: `rstd = 1 / sqrt(var + eps)`.
+    pub eps: f32,
 }
 
 impl Modulation<'_> {
+    /// Clip `row` belongs to.
+    fn clip(&self, row: usize) -> usize {
+        row / self.tokens
+    }
+
     fn of(&self, row: usize) -> (&[f32], &[f32]) {
-        let at = (row / self.tokens) * self.m_width;
+        let at = self.clip(row) * self.m_width;
         (
             &self.m[at + self.shift * self.d..][..self.d],
             &self.m[at + self.scale * self.d..][..self.d],
         )
+    }
+
+    /// The factor on `xhat`: `1 + scale` or `scale`.
+    #[inline(always)]
+    fn factor(&self, scale: f32) -> f32 {
+        if self.plus_one { 1.0 + scale } else { scale }
     }
 }
 
@@ -246,13 +331,13 @@ impl Wide for LayerNorm<'_> {
         {
             let mean = h.iter().sum::<f32>() * inv_d;
             xhat.iter_mut().zip(h).for_each(|(x, &h)| *x = h - mean);
-            let var = xhat.iter().map(|x| x * x).sum::<f32>() * inv_d + LN_EPS;
+            let var = xhat.iter().map(|x| x * x).sum::<f32>() * inv_d + self.modulation.eps;
             let r = 1.0 / var.sqrt();
             self.rstd[i] = r;
             let (shift, scale) = self.modulation.of(self.first_row + i);
             for (((a, x), sh), sc) in a.iter_mut().zip(xhat.iter_mut()).zip(shift).zip(scale) {
                 *x *= r;
-                *a = *x * (1.0 + sc) + sh;
+                *a = *x * self.modulation.factor(*sc) + sh;
             }
         }
     }
@@ -260,7 +345,7 @@ impl Wide for LayerNorm<'_> {
 
 /// The parameter-free layer norm of every row of `h` (`xhat`, and `rstd = 1 / sqrt(var + eps)`
 /// per row) and its modulation `a = xhat (1 + scale) + shift` with the row's clip's adaLN.
-pub(super) fn layer_norm(
+pub fn layer_norm(
     h: &[f32],
     xhat: &mut [f32],
     rstd: &mut [f32],
@@ -326,7 +411,7 @@ impl Wide for LayerNormBackward<'_> {
                 .iter_mut()
                 .zip(da)
                 .zip(scale)
-                .for_each(|((g, a), s)| *g = a * (1.0 + s));
+                .for_each(|((g, a), s)| *g = a * self.modulation.factor(*s));
             let mean_g = dxhat.iter().sum::<f32>() * inv_d;
             let mean_gx = dxhat.iter().zip(xhat).map(|(g, x)| g * x).sum::<f32>() * inv_d;
             let r = self.rstd[i];
@@ -339,9 +424,10 @@ impl Wide for LayerNormBackward<'_> {
 }
 
 /// Adds to `dh` the gradient through the layer norm and its modulation of an upstream `da`
-/// (`dxhat = da (1 + scale)`, `dh += rstd (dxhat - mean(dxhat) - xhat mean(dxhat xhat))`).
+/// (`dxhat = da (1 + scale)`, or `da scale`; `dh += rstd (dxhat - mean(dxhat) - xhat
+/// mean(dxhat xhat))`).
 /// The shift and scale gradients are [`modulation_grads`]'s.
-pub(super) fn layer_norm_backward(
+pub fn layer_norm_backward(
     da: &[f32],
     xhat: &[f32],
     rstd: &[f32],
@@ -364,40 +450,36 @@ pub(super) fn layer_norm_backward(
     });
 }
 
-/// Per clip, `dm[shift] += sum_n da` and `dm[scale] += sum_n da xhat` over its tokens' rows.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn modulation_grads(
-    da: &[f32],
-    xhat: &[f32],
-    dm: &mut [f32],
-    m_width: usize,
-    shift: usize,
-    scale: usize,
-    tokens: usize,
-    d: usize,
-) {
-    for (b, dm) in dm.chunks_exact_mut(m_width).enumerate() {
-        let span = b * tokens * d..(b + 1) * tokens * d;
-        let (da, xhat) = (&da[span.clone()], &xhat[span]);
+/// Per clip, `dm[shift] += sum_rows da` and `dm[scale] += sum_rows da xhat` over its rows
+/// (`dm` shaped as the modulation's `m`).
+pub fn modulation_grads(da: &[f32], xhat: &[f32], dm: &mut [f32], modulation: Modulation) {
+    let Modulation {
+        m_width,
+        shift,
+        scale,
+        d,
+        ..
+    } = modulation;
+    for (row, (g, x)) in da.chunks_exact(d).zip(xhat.chunks_exact(d)).enumerate() {
+        let at = modulation.clip(row) * m_width;
+        let dm = &mut dm[at..at + m_width];
         let (lo, hi) = dm.split_at_mut(scale.max(shift) * d);
         let (dshift, dscale) = if shift < scale {
             (&mut lo[shift * d..][..d], &mut hi[..d])
         } else {
             (&mut hi[..d], &mut lo[scale * d..][..d])
         };
-        for (g, x) in da.chunks_exact(d).zip(xhat.chunks_exact(d)) {
-            dshift.iter_mut().zip(g).for_each(|(o, g)| *o += g);
-            dscale
-                .iter_mut()
-                .zip(g)
-                .zip(x)
-                .for_each(|((o, g), x)| *o += g * x);
-        }
+        dshift.iter_mut().zip(g).for_each(|(o, g)| *o += g);
+        dscale
+            .iter_mut()
+            .zip(g)
+            .zip(x)
+            .for_each(|((o, g), x)| *o += g * x);
     }
 }
 
 /// `h += gate y` (the gated residual), the gate the clip's `m[.., gate]`.
-pub(super) fn gated_add(
+pub fn gated_add(
     h: &mut [f32],
     y: &[f32],
     m: &[f32],
@@ -423,7 +505,7 @@ pub(super) fn gated_add(
 
 /// The gated residual's backward: `dy = dh gate` and `dm[gate] += sum_n dh y` per clip.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn gated_backward(
+pub fn gated_backward(
     dh: &[f32],
     y: &[f32],
     m: &[f32],
@@ -453,7 +535,7 @@ pub(super) fn gated_backward(
 
 /// The attention's shapes: clips, tokens a clip, heads, width.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Heads {
+pub struct Heads {
     pub batch: usize,
     pub tokens: usize,
     pub heads: usize,
@@ -556,13 +638,7 @@ fn per_clip(
 /// Masked multi-head attention: from `qkv [R, 3d]` (queries, keys, values side by side, head
 /// `h` at columns `h dh..`), the probabilities `probs [B, H, N, N]` (0 on keys that are not
 /// `valid`) and the mixed values `o [R, d]`.
-pub(super) fn attention(
-    shape: Heads,
-    qkv: &[f32],
-    valid: &[bool],
-    probs: &mut [f32],
-    o: &mut [f32],
-) {
+pub fn attention(shape: Heads, qkv: &[f32], valid: &[bool], probs: &mut [f32], o: &mut [f32]) {
     let Heads {
         tokens: n,
         heads,
@@ -614,7 +690,7 @@ pub(super) fn attention(
 
 /// The attention's backward: from `do [R, d]`, `dqkv [R, 3d]` (replacing it); `scratch` holds
 /// `[B, H, N, N]` numbers.
-pub(super) fn attention_backward(
+pub fn attention_backward(
     shape: Heads,
     qkv: &[f32],
     probs: &[f32],
@@ -667,4 +743,94 @@ pub(super) fn attention_backward(
             }
         },
     );
+}
+
+/// Two distinct entries of a parameter (or gradient) list, mutably: a layer's weight and bias.
+pub fn two_mut(g: &mut [Vec<f32>], a: usize, b: usize) -> (&mut [f32], &mut [f32]) {
+    assert_ne!(a, b, "two distinct entries");
+    if a < b {
+        let (lo, hi) = g.split_at_mut(b);
+        (&mut lo[a], &mut hi[0])
+    } else {
+        let (lo, hi) = g.split_at_mut(a);
+        (&mut hi[0], &mut lo[b])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The activations' exponential-based forms against libm's in f64, over the range the
+    /// networks see (and far beyond, where they saturate).
+    #[test]
+    fn activations_and_their_derivatives_match_libm() {
+        let xs: Vec<f32> = (-4000..=4000).map(|i| i as f32 * 0.005).collect();
+        let (mut g, mut dg) = (vec![0f32; xs.len()], vec![1f32; xs.len()]);
+        gelu_tanh(&xs, &mut g, xs.len());
+        gelu_tanh_backward(&xs, &mut dg, xs.len());
+        let (mut s, mut ds) = (vec![0f32; xs.len()], vec![1f32; xs.len()]);
+        gelu(&xs, &mut s, xs.len());
+        gelu_backward(&xs, &mut ds, xs.len());
+        for (i, &x) in xs.iter().enumerate() {
+            let x64 = f64::from(x);
+            let k = (2.0 / std::f64::consts::PI).sqrt();
+            let inner = k * (x64 + 0.044715 * x64.powi(3));
+            let want = 0.5 * x64 * (1.0 + inner.tanh());
+            let dwant = 0.5 * (1.0 + inner.tanh())
+                + 0.5 * x64 * (1.0 - inner.tanh().powi(2)) * k * (1.0 + 3.0 * 0.044715 * x64 * x64);
+            assert!(
+                (f64::from(g[i]) - want).abs() < 1e-5 * (1.0 + want.abs()),
+                "gelu_tanh({x})"
+            );
+            assert!(
+                (f64::from(dg[i]) - dwant).abs() < 1e-5 * (1.0 + dwant.abs()),
+                "gelu_tanh'({x})"
+            );
+            let sig = 1.0 / (1.0 + (-1.702 * x64).exp());
+            let want = x64 * sig;
+            let dwant = sig + 1.702 * x64 * sig * (1.0 - sig);
+            assert!(
+                (f64::from(s[i]) - want).abs() < 1e-5 * (1.0 + want.abs()),
+                "gelu({x})"
+            );
+            assert!(
+                (f64::from(ds[i]) - dwant).abs() < 1e-5 * (1.0 + dwant.abs()),
+                "gelu'({x})"
+            );
+        }
+    }
+
+    /// A shared affine is one weight and bias for every row; its gradients sum over all rows.
+    #[test]
+    fn a_shared_layer_norm_affine_applies_to_every_row() {
+        let d = 4;
+        let h = [1.0f32, 2.0, 3.0, 6.0, -1.0, 0.0, 1.0, 0.0];
+        let m = [0.5f32, 0.0, 0.0, -0.5, 2.0, 1.0, 1.0, 1.0];
+        let affine = Modulation {
+            m: &m,
+            m_width: 2 * d,
+            shift: 0,
+            scale: 1,
+            tokens: usize::MAX,
+            d,
+            plus_one: false,
+            eps: 1e-5,
+        };
+        let (mut xhat, mut rstd, mut a) = (vec![0f32; 8], vec![0f32; 2], vec![0f32; 8]);
+        layer_norm(&h, &mut xhat, &mut rstd, &mut a, affine);
+        for r in 0..2 {
+            let row = &xhat[r * d..(r + 1) * d];
+            assert!(row.iter().sum::<f32>().abs() < 1e-5);
+            for k in 0..d {
+                assert!((a[r * d + k] - (row[k] * m[d + k] + m[k])).abs() < 1e-6);
+            }
+        }
+        let mut dm = vec![0f32; 2 * d];
+        modulation_grads(&[1.0; 8], &xhat, &mut dm, affine);
+        assert_eq!(&dm[..d], &[2.0; 4], "the bias gradient sums both rows");
+        for k in 0..d {
+            assert!((dm[d + k] - (xhat[k] + xhat[d + k])).abs() < 1e-6);
+        }
+    }
 }
