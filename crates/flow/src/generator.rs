@@ -16,7 +16,7 @@ use gentrack_motion::Motion38;
 use gentrack_policy::Backend;
 
 use crate::config::FlowConfig;
-use crate::cpu::CpuFlow;
+use crate::cpu::{CpuCond, CpuFlow};
 use crate::model::FlowModel;
 use crate::sample::{self, Padding, SdeConfig, SdeTrajectory, Solver};
 use crate::stats::{FPS, Frame, FrameStats};
@@ -186,6 +186,13 @@ impl Generator {
         Ok((padding, x1, streams))
     }
 
+    /// The network on the CPU path with its condition for `text` at `guidance`.
+    fn cpu_field(&self, text: &Tensor, guidance: f64) -> Result<(CpuFlow, CpuCond)> {
+        let net = CpuFlow::from_model(&self.model)?;
+        let cond = net.prepare(&text.flatten_all()?.to_vec1()?, guidance)?;
+        Ok((net, cond))
+    }
+
     /// Samples one motion per text (`frames[b]` frames each) with the flow ODE; the same seed
     /// gives the same bits.
     pub fn sample<T: AsRef<[f32]>>(
@@ -215,8 +222,7 @@ impl Generator {
                 sample::ode(&self.model, &cond, &x1, &padding, steps, solver)?
             }
             Backend::Cpu => {
-                let net = CpuFlow::from_model(&self.model)?;
-                let cond = net.prepare(&text.flatten_all()?.to_vec1()?, options.guidance)?;
+                let (net, cond) = self.cpu_field(&text, options.guidance)?;
                 sample::ode(&net, &cond, &x1, &padding, steps, solver)?
             }
         };
@@ -253,8 +259,7 @@ impl Generator {
                 sample::sde(&self.model, &cond, &x1, &padding, config, &mut streams)?
             }
             Backend::Cpu => {
-                let net = CpuFlow::from_model(&self.model)?;
-                let cond = net.prepare(&text.flatten_all()?.to_vec1()?, guidance)?;
+                let (net, cond) = self.cpu_field(&text, guidance)?;
                 sample::sde(&net, &cond, &x1, &padding, config, &mut streams)?
             }
         };

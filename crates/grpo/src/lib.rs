@@ -121,6 +121,22 @@ pub struct Advantages {
     pub reward_var: f64,
 }
 
+impl Advantages {
+    /// The update's per-candidate weights: the advantages, whether each takes part (1) or not
+    /// (0: rejected candidates have advantage 0 and no reward, and weigh nothing), and how many
+    /// take part (at least 1, the means' divisor).
+    fn weights(&self) -> (Vec<f32>, Vec<f32>, f32) {
+        let adv = self.values.iter().map(|&a| a as f32).collect();
+        let take: Vec<f32> = self
+            .scored
+            .iter()
+            .map(|&s| f32::from(u8::from(s)))
+            .collect();
+        let n_take = take.iter().sum::<f32>().max(1.0);
+        (adv, take, n_take)
+    }
+}
+
 /// FlowGRPO's advantages: `rewards[i]` (`None`: rejected) of candidate `i` of prompt group
 /// `groups[i]`, normalised within each group and clipped to `+-clip`.
 pub fn group_advantages(rewards: &[Option<f64>], groups: &[usize], clip: f64) -> Advantages {
@@ -262,15 +278,8 @@ impl FlowGrpo {
         let device = trainer.generator().model.device().clone();
         let dim = trainer.generator().config().frame_dim;
         let counts = sample.padding.counts(dim)?;
-        let adv: Vec<f32> = advantages.values.iter().map(|&a| a as f32).collect();
+        let (adv, take, n_take) = advantages.weights();
         let adv = Tensor::from_vec(adv, b, &device)?;
-        // Rejected candidates have advantage 0 and no reward: they weigh nothing.
-        let take: Vec<f32> = advantages
-            .scored
-            .iter()
-            .map(|&s| f32::from(u8::from(s)))
-            .collect();
-        let n_take = take.iter().sum::<f32>().max(1.0);
         let take = Tensor::from_vec(take, b, &device)?;
         let stochastic: Vec<usize> = (0..sample.trajectory.steps.len())
             .filter(|&k| sample.trajectory.steps[k].stochastic)
@@ -371,13 +380,7 @@ impl FlowGrpo {
             .iter()
             .map(|&l| (l * dim) as f32)
             .collect();
-        let adv: Vec<f32> = advantages.values.iter().map(|&a| a as f32).collect();
-        let take: Vec<f32> = advantages
-            .scored
-            .iter()
-            .map(|&s| f32::from(u8::from(s)))
-            .collect();
-        let n_take = take.iter().sum::<f32>().max(1.0);
+        let (adv, take, n_take) = advantages.weights();
         let reference = self.reference_cpu()?;
         let mut reference_tape = CpuTape::default();
         let reference_means: Vec<Vec<f32>> = stochastic

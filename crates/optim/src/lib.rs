@@ -79,6 +79,166 @@ impl AdamStep {
     }
 }
 
+/// The saved moment `<prefix>.<name>` of `tensors`, which must have `dims`; `label` names the
+/// source in errors.
+fn moment<'t>(
+    tensors: &'t HashMap<String, Tensor>,
+    prefix: &str,
+    name: &str,
+    dims: &[usize],
+    label: &str,
+) -> Result<&'t Tensor, OptimError> {
+    let bad = |reason: String| OptimError::State {
+        label: label.to_owned(),
+        reason,
+    };
+    let key = format!("{prefix}.{name}");
+    let t = tensors
+        .get(&key)
+        .ok_or_else(|| bad(format!("optimiser moment `{key}` missing")))?;
+    if t.dims() != dims {
+        return Err(bad(format!(
+            "optimiser moment `{key}` has shape {:?}, the variable {dims:?}",
+            t.dims()
+        )));
+    }
+    Ok(t)
+}
+
+/// Adam's moments for named parameters kept outside candle as flat vectors in candle's
+/// row-major order (the CPU update paths of `gentrack-flow` and `gentrack-tmr`), with the step
+/// count; saved and restored under [`Adam::state`]'s names and shapes, so a state moves between
+/// such a path and [`Adam`] unchanged.
+#[derive(Debug, Clone)]
+pub struct FlatMoments {
+    names: Vec<String>,
+    shapes: Vec<Vec<usize>>,
+    pub m: Vec<Vec<f32>>,
+    pub v: Vec<Vec<f32>>,
+    pub steps: usize,
+}
+
+impl FlatMoments {
+    /// Zero moments for parameters `names` of `shapes`, no step taken.
+    pub fn new(names: Vec<String>, shapes: Vec<Vec<usize>>) -> FlatMoments {
+        let zeros = || -> Vec<Vec<f32>> {
+            shapes
+                .iter()
+                .map(|s| vec![0.0; s.iter().product()])
+                .collect()
+        };
+        FlatMoments {
+            m: zeros(),
+            v: zeros(),
+            names,
+            shapes,
+            steps: 0,
+        }
+    }
+
+    /// The parameters' names, in order.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Their shapes.
+    pub fn shapes(&self) -> &[Vec<usize>] {
+        &self.shapes
+    }
+
+    /// One Adam step at `learning_rate` on `params` with their `grads` (both in these moments'
+    /// order and layout), each loop at the CPU's widest vector width; parameters whose
+    /// `skip(k)` is true keep their values and moments (a variable outside the step's graph,
+    /// as [`Adam::step`] leaves one without a gradient).
+    pub fn step(
+        &mut self,
+        learning_rate: f64,
+        params: &mut [Vec<f32>],
+        grads: &[Vec<f32>],
+        skip: impl Fn(usize) -> bool,
+    ) {
+        struct Update<'a> {
+            adam: AdamStep,
+            p: &'a mut [f32],
+            g: &'a [f32],
+            m: &'a mut [f32],
+            v: &'a mut [f32],
+        }
+        impl gentrack_mlp::Wide for Update<'_> {
+            type Output = ();
+            #[inline(always)]
+            fn run(self) {
+                self.adam.apply_all(self.p, self.g, self.m, self.v);
+            }
+        }
+        self.steps += 1;
+        let adam = AdamStep::new(learning_rate, self.steps);
+        for (k, (((p, g), m), v)) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+            .enumerate()
+        {
+            if !skip(k) {
+                gentrack_mlp::widest(Update { adam, p, g, m, v });
+            }
+        }
+    }
+
+    /// The moments named `m.<name>` and `v.<name>` ([`Adam::state`]'s form).
+    pub fn state(&self, device: &candle_core::Device) -> Result<Vec<(String, Tensor)>, OptimError> {
+        let mut out = Vec::with_capacity(2 * self.names.len());
+        for (k, name) in self.names.iter().enumerate() {
+            let shape = &self.shapes[k][..];
+            out.push((
+                format!("m.{name}"),
+                Tensor::from_slice(&self.m[k], shape, device)?,
+            ));
+            out.push((
+                format!("v.{name}"),
+                Tensor::from_slice(&self.v[k], shape, device)?,
+            ));
+        }
+        Ok(out)
+    }
+
+    /// Restores moments saved by [`FlatMoments::state`] or [`Adam::state`] after `steps`
+    /// steps; every parameter must have both, of its shape. `label` names the source in errors.
+    pub fn load_state(
+        &mut self,
+        tensors: &HashMap<String, Tensor>,
+        steps: usize,
+        label: &str,
+    ) -> Result<(), OptimError> {
+        let bad = |reason: String| OptimError::State {
+            label: label.to_owned(),
+            reason,
+        };
+        for (k, name) in self.names.iter().enumerate() {
+            for (prefix, out) in [("m", &mut self.m[k]), ("v", &mut self.v[k])] {
+                let key = format!("{prefix}.{name}");
+                let t = tensors
+                    .get(&key)
+                    .ok_or_else(|| bad(format!("optimiser moment `{key}` missing")))?;
+                if t.dims() != &self.shapes[k][..] {
+                    return Err(bad(format!(
+                        "optimiser moment `{key}` has shape {:?}, the variable {:?}",
+                        t.dims(),
+                        self.shapes[k]
+                    )));
+                }
+                *out = t
+                    .flatten_all()?
+                    .to_dtype(candle_core::DType::F32)?
+                    .to_vec1()?;
+            }
+        }
+        self.steps = steps;
+        Ok(())
+    }
+}
+
 /// The optimiser over named variables.
 pub struct Adam {
     vars: Vec<(String, Var)>,
@@ -161,25 +321,11 @@ impl Adam {
         steps: usize,
         label: &str,
     ) -> Result<(), OptimError> {
-        let bad = |reason: String| OptimError::State {
-            label: label.to_owned(),
-            reason,
-        };
         let mut m = Vec::with_capacity(self.vars.len());
         let mut v = Vec::with_capacity(self.vars.len());
         for (name, var) in &self.vars {
             for (prefix, out) in [("m", &mut m), ("v", &mut v)] {
-                let key = format!("{prefix}.{name}");
-                let t = tensors
-                    .get(&key)
-                    .ok_or_else(|| bad(format!("optimiser moment `{key}` missing")))?;
-                if t.dims() != var.dims() {
-                    return Err(bad(format!(
-                        "optimiser moment `{key}` has shape {:?}, the variable {:?}",
-                        t.dims(),
-                        var.dims()
-                    )));
-                }
+                let t = moment(tensors, prefix, name, var.dims(), label)?;
                 out.push(t.to_device(var.device())?);
             }
         }
@@ -267,5 +413,37 @@ mod tests {
             err.contains("opt.safetensors") && err.contains("m.x"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn flat_moments_and_adam_read_each_others_state() {
+        // Two Adam steps through candle, their state into flat moments and back, unchanged.
+        let x = Var::from_vec(vec![0.0f32, 1.0, -2.0, 5.0], (2, 2), &Device::Cpu).unwrap();
+        let mut adam = Adam::new(vec![("x".into(), x.clone())], 0.1).unwrap();
+        adam.step(&quadratic(&x)).unwrap();
+        adam.step(&quadratic(&x)).unwrap();
+        let saved: HashMap<String, Tensor> = adam.state().into_iter().collect();
+        let mut flat = FlatMoments::new(vec!["x".into()], vec![vec![2, 2]]);
+        flat.load_state(&saved, 2, "adam").unwrap();
+        assert_eq!(flat.steps, 2);
+        assert_eq!(
+            flat.m[0],
+            saved["m.x"]
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        );
+        let back: HashMap<String, Tensor> = flat.state(&Device::Cpu).unwrap().into_iter().collect();
+        let mut again = Adam::new(vec![("x".into(), x)], 0.1).unwrap();
+        again.load_state(&back, 2, "flat").unwrap();
+        assert_eq!(
+            again.state()[1].1.to_vec2::<f32>().unwrap(),
+            saved["v.x"].to_vec2::<f32>().unwrap()
+        );
+        // A moment of another shape is refused by name.
+        let mut wrong = FlatMoments::new(vec!["x".into()], vec![vec![4]]);
+        let err = wrong.load_state(&saved, 2, "adam").unwrap_err().to_string();
+        assert!(err.contains("adam") && err.contains("m.x"), "{err}");
     }
 }

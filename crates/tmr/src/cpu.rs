@@ -14,12 +14,9 @@
 //! dS = dF keep / tau,   dm = dS t,   dt = dS^T m,   dx = (dm - m (m . dm)) / |x|
 //! ```
 
-use std::collections::HashMap;
-
-use candle_core::{DType, Device, Tensor};
-use gentrack_mlp::{Wide, widest};
-use gentrack_optim::AdamStep;
-use gentrack_transformer::{self as pass, Heads, Lin, Modulation, two_mut as two};
+use candle_core::{DType, Tensor};
+use gentrack_optim::FlatMoments;
+use gentrack_transformer::{self as pass, Heads, Lin, Modulation, ParamIndex, two_mut as two};
 
 use crate::model::MotionBatch;
 use crate::{Result, Tmr, TmrError};
@@ -120,22 +117,6 @@ fn affine(m: &[f32], d: usize) -> Modulation<'_> {
     }
 }
 
-struct Update<'a> {
-    adam: AdamStep,
-    p: &'a mut [f32],
-    g: &'a [f32],
-    m: &'a mut [f32],
-    v: &'a mut [f32],
-}
-
-impl Wide for Update<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run(self) {
-        self.adam.apply_all(self.p, self.g, self.m, self.v);
-    }
-}
-
 /// Unit rows of `x` (`[rows, k]`) and each row's norm, `sqrt(|x|^2 + 1e-12)` as candle's.
 fn unit_rows(x: &[f32], k: usize) -> (Vec<f32>, Vec<f32>) {
     let mut out = x.to_vec();
@@ -172,16 +153,12 @@ fn unit_rows_backward(y: &[f32], norms: &[f32], dy: &[f32], k: usize) -> Vec<f32
 pub(crate) struct CpuTmr {
     heads: usize,
     d: usize,
-    names: Vec<String>,
-    shapes: Vec<Vec<usize>>,
     params: Vec<Vec<f32>>,
     grads: Vec<Vec<f32>>,
     layout: Layout,
     tape: Tape,
     partial: Vec<Vec<faer::Mat<f32>>>,
-    m: Vec<Vec<f32>>,
-    v: Vec<Vec<f32>>,
-    pub steps: usize,
+    pub moments: FlatMoments,
     pub learning_rate: f64,
 }
 
@@ -195,29 +172,9 @@ impl CpuTmr {
             .iter()
             .map(|(_, v)| values(v.as_tensor()))
             .collect::<Result<Vec<_>>>()?;
-        let index: HashMap<&str, usize> = names
-            .iter()
-            .enumerate()
-            .map(|(k, n)| (n.as_str(), k))
-            .collect();
-        let find = |name: &str| {
-            index
-                .get(name)
-                .copied()
-                .ok_or_else(|| TmrError::Config(format!("the network has no variable `{name}`")))
-        };
-        let lin = |p: &str| -> Result<Lin> {
-            let w = find(&format!("{p}.weight"))?;
-            let [out, inp] = shapes[w][..] else {
-                return Err(TmrError::Config(format!("`{p}.weight` is not a matrix")));
-            };
-            Ok(Lin {
-                w,
-                b: find(&format!("{p}.bias"))?,
-                out,
-                inp,
-            })
-        };
+        let index = ParamIndex::new(&names, &shapes);
+        let find = |name: &str| index.find(name).map_err(TmrError::Config);
+        let lin = |name: &str| index.lin(name).map_err(TmrError::Config);
         let norm = |p: &str| -> Result<Norm> {
             Ok(Norm {
                 w: find(&format!("{p}.weight"))?,
@@ -255,15 +212,11 @@ impl CpuTmr {
             heads: c.heads,
             d: c.d_model,
             grads: zeros(&params),
-            m: zeros(&params),
-            v: zeros(&params),
             partial: names.iter().map(|_| Vec::new()).collect(),
-            names,
-            shapes,
+            moments: FlatMoments::new(names, shapes),
             params,
             layout,
             tape: Tape::default(),
-            steps: 0,
             learning_rate,
         })
     }
@@ -352,7 +305,7 @@ impl CpuTmr {
             fit(&mut bt.u, rows * ff);
             bl.ff1.forward(p, &bt.a2, &mut bt.u);
             fit(&mut bt.g, rows * ff);
-            pass::gelu_tanh(&bt.u, &mut bt.g, ff);
+            pass::activate::<pass::TanhGelu>(&bt.u, &mut bt.g, ff);
             bl.ff2.forward(p, &bt.g, &mut att);
             tape.h.iter_mut().zip(&att).for_each(|(h, a)| *h += a);
         }
@@ -386,7 +339,7 @@ impl CpuTmr {
         tape.t1 = vec![0f32; b * l.text1.out];
         l.text1.forward(p, &tape.text, &mut tape.t1);
         tape.t1g = vec![0f32; tape.t1.len()];
-        pass::gelu_tanh(&tape.t1, &mut tape.t1g, l.text1.out);
+        pass::activate::<pass::TanhGelu>(&tape.t1, &mut tape.t1g, l.text1.out);
         tape.text_latent = vec![0f32; b * l.text2.out];
         l.text2.forward(p, &tape.t1g, &mut tape.text_latent);
         Ok(())
@@ -492,7 +445,7 @@ impl CpuTmr {
             Some(&mut dg),
             &mut self.partial[l.text2.w],
         );
-        pass::gelu_tanh_backward(&tape.t1, &mut dg, l.text1.out);
+        pass::activate_backward::<pass::TanhGelu>(&tape.t1, &mut dg, l.text1.out);
         let (w, b) = two(g, l.text1.w, l.text1.b);
         l.text1
             .backward(p, &tape.text, &dg, w, b, None, &mut self.partial[l.text1.w]);
@@ -549,7 +502,7 @@ impl CpuTmr {
                 Some(&mut dgelu),
                 &mut partial[bl.ff2.w],
             );
-            pass::gelu_tanh_backward(&bt.u, &mut dgelu, ff);
+            pass::activate_backward::<pass::TanhGelu>(&bt.u, &mut dgelu, ff);
             let (w, bias) = two(g, bl.ff1.w, bl.ff1.b);
             bl.ff1.backward(
                 p,
@@ -627,72 +580,16 @@ impl CpuTmr {
     /// One Adam step on the gradients of the last [`CpuTmr::loss_and_grads`]; writes the new
     /// weights into `tmr`.
     pub fn apply(&mut self, tmr: &Tmr) -> Result<()> {
-        self.steps += 1;
-        let adam = AdamStep::new(self.learning_rate, self.steps);
-        for (((p, g), m), v) in self
-            .params
-            .iter_mut()
-            .zip(&self.grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            widest(Update { adam, p, g, m, v });
-        }
+        self.moments
+            .step(self.learning_rate, &mut self.params, &self.grads, |_| false);
         for ((name, var), (p, shape)) in tmr
             .named_vars()
             .iter()
-            .zip(self.params.iter().zip(&self.shapes))
+            .zip(self.params.iter().zip(self.moments.shapes()))
         {
             debug_assert_eq!(var.dims(), &shape[..], "`{name}`");
             var.set(&Tensor::from_slice(p, &shape[..], var.device())?)?;
         }
-        Ok(())
-    }
-
-    /// The moments as [`gentrack_optim::Adam::state`] names and shapes them.
-    pub fn state(&self, device: &Device) -> Result<Vec<(String, Tensor)>> {
-        let mut out = Vec::with_capacity(2 * self.names.len());
-        for (k, name) in self.names.iter().enumerate() {
-            let shape = &self.shapes[k][..];
-            out.push((
-                format!("m.{name}"),
-                Tensor::from_slice(&self.m[k], shape, device)?,
-            ));
-            out.push((
-                format!("v.{name}"),
-                Tensor::from_slice(&self.v[k], shape, device)?,
-            ));
-        }
-        Ok(out)
-    }
-
-    /// Restores moments saved by either path after `steps` steps; `label` names the source.
-    pub fn load_state(
-        &mut self,
-        tensors: &HashMap<String, Tensor>,
-        steps: usize,
-        label: &str,
-    ) -> Result<()> {
-        for (k, name) in self.names.iter().enumerate() {
-            for (prefix, out) in [("m", &mut self.m[k]), ("v", &mut self.v[k])] {
-                let key = format!("{prefix}.{name}");
-                let bad = |reason: String| TmrError::Checkpoint {
-                    path: label.to_owned(),
-                    field: format!("tensor {key}"),
-                    reason,
-                };
-                let t = tensors.get(&key).ok_or_else(|| bad("missing".into()))?;
-                if t.dims() != &self.shapes[k][..] {
-                    return Err(bad(format!(
-                        "shape {:?}, the variable's {:?}",
-                        t.dims(),
-                        self.shapes[k]
-                    )));
-                }
-                *out = values(t)?;
-            }
-        }
-        self.steps = steps;
         Ok(())
     }
 

@@ -81,7 +81,7 @@ impl TmrTrainer {
     pub fn steps(&self) -> usize {
         match &self.learner {
             Learner::Candle(adam) => adam.steps(),
-            Learner::Cpu(cpu) => cpu.steps,
+            Learner::Cpu(cpu) => cpu.moments.steps,
         }
     }
 
@@ -164,7 +164,7 @@ impl TmrTrainer {
         };
         let state = match &self.learner {
             Learner::Candle(adam) => adam.state(),
-            Learner::Cpu(cpu) => cpu.state(self.tmr.device())?,
+            Learner::Cpu(cpu) => cpu.moments.state(self.tmr.device())?,
         };
         checkpoint::save_optimiser(&state, &provenance, path)?;
         checkpoint::save_model(&self.tmr, &provenance, path)
@@ -182,7 +182,7 @@ impl TmrTrainer {
         let mut learner = Self::learner(&tmr, backend)?;
         match &mut learner {
             Learner::Candle(adam) => adam.load_state(&tensors, steps, &label)?,
-            Learner::Cpu(cpu) => cpu.load_state(&tensors, steps, &label)?,
+            Learner::Cpu(cpu) => cpu.moments.load_state(&tensors, steps, &label)?,
         }
         Ok(TmrTrainer {
             tmr,

@@ -143,65 +143,43 @@ impl Wide for ColumnSums<'_> {
     }
 }
 
-/// `y = silu(x)` element-wise.
-pub fn silu(x: &[f32], y: &mut [f32]) {
-    y.iter_mut().zip(x).for_each(|(y, &x)| *y = x * sigmoid(x));
+/// An element-wise activation and its derivative, as plain arithmetic (so that a loop over it
+/// vectorises inside [`widest`]).
+pub trait Activation: Sync {
+    fn value(x: f32) -> f32;
+    fn derivative(x: f32) -> f32;
 }
 
-/// `dx = dy silu'(x)`, `silu'(x) = sigmoid(x) (1 + x (1 - sigmoid(x)))`, in place on `dy`.
-pub fn silu_backward(x: &[f32], dy: &mut [f32]) {
-    dy.iter_mut().zip(x).for_each(|(g, &x)| {
+/// `silu(x) = x sigmoid(x)`.
+#[derive(Debug)]
+pub struct Silu;
+
+impl Activation for Silu {
+    #[inline(always)]
+    fn value(x: f32) -> f32 {
+        x * sigmoid(x)
+    }
+    #[inline(always)]
+    fn derivative(x: f32) -> f32 {
         let s = sigmoid(x);
-        *g *= s * (1.0 + x * (1.0 - s));
-    });
-}
-
-struct Gelu<'a> {
-    u: &'a [f32],
-    g: &'a mut [f32],
-}
-
-impl Wide for Gelu<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run(self) {
-        self.g
-            .iter_mut()
-            .zip(self.u)
-            .for_each(|(g, &u)| *g = u * sigmoid(GELU_K * u));
+        s * (1.0 + x * (1.0 - s))
     }
 }
 
-/// `g = u sigmoid(1.702 u)` element-wise, over the threads.
-pub fn gelu(u: &[f32], g: &mut [f32], width: usize) {
-    on_rows(g, width, |row, block| {
-        let u = &u[row * width..][..block.len()];
-        widest(Gelu { u, g: block })
-    });
-}
+/// GELU in its sigmoid form, `u sigmoid(1.702 u)`.
+#[derive(Debug)]
+pub struct SigmoidGelu;
 
-struct GeluBackward<'a> {
-    u: &'a [f32],
-    dg: &'a mut [f32],
-}
-
-impl Wide for GeluBackward<'_> {
-    type Output = ();
+impl Activation for SigmoidGelu {
     #[inline(always)]
-    fn run(self) {
-        self.dg.iter_mut().zip(self.u).for_each(|(d, &u)| {
-            let s = sigmoid(GELU_K * u);
-            *d *= s + GELU_K * u * s * (1.0 - s);
-        });
+    fn value(u: f32) -> f32 {
+        u * sigmoid(GELU_K * u)
     }
-}
-
-/// `du = dg gelu'(u)` in place on `dg`, over the threads.
-pub fn gelu_backward(u: &[f32], dg: &mut [f32], width: usize) {
-    on_rows(dg, width, |row, block| {
-        let u = &u[row * width..][..block.len()];
-        widest(GeluBackward { u, dg: block })
-    });
+    #[inline(always)]
+    fn derivative(u: f32) -> f32 {
+        let s = sigmoid(GELU_K * u);
+        s + GELU_K * u * s * (1.0 - s)
+    }
 }
 
 /// `tanh(z)` from an exponential of a non-positive argument only.
@@ -216,53 +194,69 @@ fn tanh(z: f32) -> f32 {
 const TANH_K: f32 = 0.797_884_6;
 const TANH_C: f32 = 0.044_715;
 
-struct GeluTanh<'a> {
-    u: &'a [f32],
-    g: &'a mut [f32],
-}
+/// GELU in its tanh form (candle's `gelu`), `u (1 + tanh(sqrt(2 / pi) (u + 0.044715 u^3))) / 2`.
+#[derive(Debug)]
+pub struct TanhGelu;
 
-impl Wide for GeluTanh<'_> {
-    type Output = ();
+impl Activation for TanhGelu {
     #[inline(always)]
-    fn run(self) {
-        self.g.iter_mut().zip(self.u).for_each(|(g, &u)| {
-            *g = 0.5 * u * (1.0 + tanh(TANH_K * (u + TANH_C * u * u * u)));
-        });
+    fn value(u: f32) -> f32 {
+        0.5 * u * (1.0 + tanh(TANH_K * (u + TANH_C * u * u * u)))
+    }
+    #[inline(always)]
+    fn derivative(u: f32) -> f32 {
+        let t = tanh(TANH_K * (u + TANH_C * u * u * u));
+        let dt = (1.0 - t * t) * TANH_K * (1.0 + 3.0 * TANH_C * u * u);
+        0.5 * (1.0 + t) + 0.5 * u * dt
     }
 }
 
-/// `g = u (1 + tanh(sqrt(2 / pi) (u + 0.044715 u^3))) / 2` element-wise (candle's `gelu`), over
-/// the threads.
-pub fn gelu_tanh(u: &[f32], g: &mut [f32], width: usize) {
-    on_rows(g, width, |row, block| {
-        let u = &u[row * width..][..block.len()];
-        widest(GeluTanh { u, g: block })
-    });
+struct Map<'a, A> {
+    x: &'a [f32],
+    y: &'a mut [f32],
+    /// `y *= f'(x)` (the backward pass) rather than `y = f(x)`.
+    derivative: bool,
+    _activation: std::marker::PhantomData<A>,
 }
 
-struct GeluTanhBackward<'a> {
-    u: &'a [f32],
-    dg: &'a mut [f32],
-}
-
-impl Wide for GeluTanhBackward<'_> {
+impl<A: Activation> Wide for Map<'_, A> {
     type Output = ();
     #[inline(always)]
     fn run(self) {
-        self.dg.iter_mut().zip(self.u).for_each(|(d, &u)| {
-            let t = tanh(TANH_K * (u + TANH_C * u * u * u));
-            let dt = (1.0 - t * t) * TANH_K * (1.0 + 3.0 * TANH_C * u * u);
-            *d *= 0.5 * (1.0 + t) + 0.5 * u * dt;
-        });
+        if self.derivative {
+            self.y
+                .iter_mut()
+                .zip(self.x)
+                .for_each(|(g, &x)| *g *= A::derivative(x));
+        } else {
+            self.y
+                .iter_mut()
+                .zip(self.x)
+                .for_each(|(y, &x)| *y = A::value(x));
+        }
     }
 }
 
-/// `du = dg gelu_tanh'(u)` in place on `dg`, over the threads.
-pub fn gelu_tanh_backward(u: &[f32], dg: &mut [f32], width: usize) {
-    on_rows(dg, width, |row, block| {
-        let u = &u[row * width..][..block.len()];
-        widest(GeluTanhBackward { u, dg: block })
+fn map<A: Activation>(x: &[f32], y: &mut [f32], width: usize, derivative: bool) {
+    on_rows(y, width, |row, block| {
+        let x = &x[row * width..][..block.len()];
+        widest(Map::<A> {
+            x,
+            y: block,
+            derivative,
+            _activation: std::marker::PhantomData,
+        })
     });
+}
+
+/// `y = f(x)` element-wise over rows of `width`, split over the threads.
+pub fn activate<A: Activation>(x: &[f32], y: &mut [f32], width: usize) {
+    map::<A>(x, y, width, false);
+}
+
+/// `dx = dy f'(x)` in place on `dy`, the backward pass of [`activate`].
+pub fn activate_backward<A: Activation>(x: &[f32], dy: &mut [f32], width: usize) {
+    map::<A>(x, dy, width, true);
 }
 
 /// The affine after a layer norm: `a = xhat (1 + scale) + shift` with each clip's own `scale`
@@ -745,6 +739,54 @@ pub fn attention_backward(
     );
 }
 
+/// Where named parameters sit in a list of them (a network's variables in its own order): a
+/// layer's weight and bias by the layer's name, as `<name>.weight` (`(out, in)`) and
+/// `<name>.bias`.
+#[derive(Debug)]
+pub struct ParamIndex<'a> {
+    index: std::collections::HashMap<&'a str, usize>,
+    shapes: &'a [Vec<usize>],
+}
+
+impl<'a> ParamIndex<'a> {
+    pub fn new(names: &'a [String], shapes: &'a [Vec<usize>]) -> ParamIndex<'a> {
+        ParamIndex {
+            index: names
+                .iter()
+                .enumerate()
+                .map(|(k, n)| (n.as_str(), k))
+                .collect(),
+            shapes,
+        }
+    }
+
+    /// The place of `name`, or why there is none.
+    pub fn find(&self, name: &str) -> Result<usize, String> {
+        self.index
+            .get(name)
+            .copied()
+            .ok_or_else(|| format!("the network has no variable `{name}`"))
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.index.contains_key(name)
+    }
+
+    /// The linear layer `name`.
+    pub fn lin(&self, name: &str) -> Result<Lin, String> {
+        let w = self.find(&format!("{name}.weight"))?;
+        let [out, inp] = self.shapes[w][..] else {
+            return Err(format!("`{name}.weight` is not a matrix"));
+        };
+        Ok(Lin {
+            w,
+            b: self.find(&format!("{name}.bias"))?,
+            out,
+            inp,
+        })
+    }
+}
+
 /// Two distinct entries of a parameter (or gradient) list, mutably: a layer's weight and bias.
 pub fn two_mut(g: &mut [Vec<f32>], a: usize, b: usize) -> (&mut [f32], &mut [f32]) {
     assert_ne!(a, b, "two distinct entries");
@@ -767,11 +809,11 @@ mod tests {
     fn activations_and_their_derivatives_match_libm() {
         let xs: Vec<f32> = (-4000..=4000).map(|i| i as f32 * 0.005).collect();
         let (mut g, mut dg) = (vec![0f32; xs.len()], vec![1f32; xs.len()]);
-        gelu_tanh(&xs, &mut g, xs.len());
-        gelu_tanh_backward(&xs, &mut dg, xs.len());
+        activate::<TanhGelu>(&xs, &mut g, xs.len());
+        activate_backward::<TanhGelu>(&xs, &mut dg, xs.len());
         let (mut s, mut ds) = (vec![0f32; xs.len()], vec![1f32; xs.len()]);
-        gelu(&xs, &mut s, xs.len());
-        gelu_backward(&xs, &mut ds, xs.len());
+        activate::<SigmoidGelu>(&xs, &mut s, xs.len());
+        activate_backward::<SigmoidGelu>(&xs, &mut ds, xs.len());
         for (i, &x) in xs.iter().enumerate() {
             let x64 = f64::from(x);
             let k = (2.0 / std::f64::consts::PI).sqrt();

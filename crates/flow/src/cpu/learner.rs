@@ -7,12 +7,12 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
 use gentrack_mlp::{Wide, widest};
-use gentrack_optim::AdamStep;
+use gentrack_optim::FlatMoments;
 
 use super::{CpuFlow, CpuGrads, CpuTape};
+use crate::Result;
 use crate::model::FlowModel;
 use crate::train::FlowExample;
-use crate::{FlowError, Result};
 
 /// The network, its buffers, the gradients accumulated since the last step, and Adam's
 /// moments. An objective records passes on [`CpuLearner::tape`] (or tapes of its own),
@@ -23,26 +23,8 @@ pub struct CpuLearner {
     tape: CpuTape,
     grads: CpuGrads,
     acc: CpuGrads,
-    m: Vec<Vec<f32>>,
-    v: Vec<Vec<f32>>,
-    steps: usize,
+    moments: FlatMoments,
     pub learning_rate: f64,
-}
-
-struct Update<'a> {
-    adam: AdamStep,
-    p: &'a mut [f32],
-    g: &'a [f32],
-    m: &'a mut [f32],
-    v: &'a mut [f32],
-}
-
-impl Wide for Update<'_> {
-    type Output = ();
-    #[inline(always)]
-    fn run(self) {
-        self.adam.apply_all(self.p, self.g, self.m, self.v);
-    }
 }
 
 struct AddInto<'a> {
@@ -62,21 +44,18 @@ impl CpuLearner {
     /// A learner starting from `model`'s weights with fresh moments.
     pub(crate) fn new(model: &FlowModel, learning_rate: f64) -> Result<CpuLearner> {
         let net = CpuFlow::from_model(model)?;
-        let zeros = |n: &CpuFlow| n.params().iter().map(|p| vec![0f32; p.len()]).collect();
         Ok(CpuLearner {
             grads: net.zero_grads(),
             acc: net.zero_grads(),
-            m: zeros(&net),
-            v: zeros(&net),
+            moments: FlatMoments::new(net.names().to_vec(), net.shapes().to_vec()),
             net,
             tape: CpuTape::default(),
-            steps: 0,
             learning_rate,
         })
     }
 
     pub fn steps(&self) -> usize {
-        self.steps
+        self.moments.steps
     }
 
     /// The network as it is now (the weights the next pass uses).
@@ -104,25 +83,14 @@ impl CpuLearner {
     /// One Adam step on the accumulated gradients (then cleared); writes the new weights into
     /// `model`.
     pub fn apply(&mut self, model: &FlowModel) -> Result<()> {
-        self.steps += 1;
-        let adam = AdamStep::new(self.learning_rate, self.steps);
-        let null = self.net.layout.null_text;
-        let has_null = self.acc.null_text;
-        for (k, (((p, g), m), v)) in self
-            .net
-            .params
-            .iter_mut()
-            .zip(&self.acc.params)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-            .enumerate()
-        {
-            // A variable outside the step's graph keeps its value and moments, as in candle.
-            if k == null && !has_null {
-                continue;
-            }
-            widest(Update { adam, p, g, m, v });
-        }
+        // A variable outside the step's graph keeps its value and moments, as in candle.
+        let (null, has_null) = (self.net.layout.null_text, self.acc.null_text);
+        self.moments.step(
+            self.learning_rate,
+            &mut self.net.params,
+            &self.acc.params,
+            |k| k == null && !has_null,
+        );
         for a in &mut self.acc.params {
             a.fill(0.0);
         }
@@ -148,50 +116,17 @@ impl CpuLearner {
     }
 
     /// The moments as [`gentrack_optim::Adam::state`] names and shapes them.
-    pub fn state(&self, device: &Device) -> Result<Vec<(String, Tensor)>> {
-        let mut out = Vec::with_capacity(2 * self.m.len());
-        for (k, name) in self.net.names().iter().enumerate() {
-            let shape = &self.net.shapes()[k][..];
-            out.push((
-                format!("m.{name}"),
-                Tensor::from_slice(&self.m[k], shape, device)?,
-            ));
-            out.push((
-                format!("v.{name}"),
-                Tensor::from_slice(&self.v[k], shape, device)?,
-            ));
-        }
-        Ok(out)
+    pub(crate) fn state(&self, device: &Device) -> Result<Vec<(String, Tensor)>> {
+        Ok(self.moments.state(device)?)
     }
 
     /// Restores moments saved by either path after `steps` steps; `label` names the source.
-    pub fn load_state(
+    pub(crate) fn load_state(
         &mut self,
         tensors: &HashMap<String, Tensor>,
         steps: usize,
         label: &str,
     ) -> Result<()> {
-        let bad = |reason: String| FlowError::Checkpoint {
-            path: label.to_owned(),
-            reason,
-        };
-        for (k, name) in self.net.names().iter().enumerate() {
-            for (prefix, out) in [("m", &mut self.m[k]), ("v", &mut self.v[k])] {
-                let key = format!("{prefix}.{name}");
-                let t = tensors
-                    .get(&key)
-                    .ok_or_else(|| bad(format!("optimiser moment `{key}` missing")))?;
-                if t.dims() != &self.net.shapes()[k][..] {
-                    return Err(bad(format!(
-                        "optimiser moment `{key}` has shape {:?}, the variable {:?}",
-                        t.dims(),
-                        self.net.shapes()[k]
-                    )));
-                }
-                *out = t.flatten_all()?.to_vec1()?;
-            }
-        }
-        self.steps = steps;
-        Ok(())
+        Ok(self.moments.load_state(tensors, steps, label)?)
     }
 }

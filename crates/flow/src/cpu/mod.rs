@@ -30,7 +30,6 @@ mod objectives;
 #[cfg(test)]
 mod tests;
 
-use std::collections::HashMap;
 use std::sync::Mutex;
 
 use candle_core::{DType, Tensor};
@@ -38,7 +37,7 @@ use candle_core::{DType, Tensor};
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
 use crate::model::FlowModel;
 use crate::{FlowError, Result};
-use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, two_mut as two};
+use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, ParamIndex, two_mut as two};
 pub use learner::CpuLearner;
 pub use objectives::{FlowMatchingPass, SdeStepPass};
 
@@ -91,27 +90,11 @@ struct Layout {
 
 impl Layout {
     fn new(names: &[String], shapes: &[Vec<usize>]) -> Result<Layout> {
-        let index: HashMap<&str, usize> = names
-            .iter()
-            .enumerate()
-            .map(|(k, n)| (n.as_str(), k))
-            .collect();
-        let find = |name: &str| {
-            index
-                .get(name)
-                .copied()
-                .ok_or_else(|| FlowError::Input(format!("the network has no variable `{name}`")))
-        };
-        let lin = |p: &str| -> Result<Lin> {
-            let w = find(&format!("{p}.weight"))?;
-            let b = find(&format!("{p}.bias"))?;
-            let [out, inp] = shapes[w][..] else {
-                return Err(FlowError::Input(format!("`{p}.weight` is not a matrix")));
-            };
-            Ok(Lin { w, b, out, inp })
-        };
+        let index = ParamIndex::new(names, shapes);
+        let find = |name: &str| index.find(name).map_err(FlowError::Input);
+        let lin = |name: &str| index.lin(name).map_err(FlowError::Input);
         let mut blocks = Vec::new();
-        while index.contains_key(format!("blocks.{}.ada.weight", blocks.len()).as_str()) {
+        while index.contains(&format!("blocks.{}.ada.weight", blocks.len())) {
             let p = format!("blocks.{}", blocks.len());
             blocks.push(BlockLayout {
                 ada: lin(&format!("{p}.ada"))?,
@@ -430,11 +413,11 @@ impl CpuFlow {
             }
         }
         l.time1.forward(p, &tape.emb, fit(&mut tape.t1, batch * d));
-        kernels::silu(&tape.t1, fit(&mut tape.t1s, batch * d));
+        kernels::activate::<kernels::Silu>(&tape.t1, fit(&mut tape.t1s, batch * d), d);
         let cpre = fit(&mut tape.cpre, batch * d);
         l.time2.forward(p, &tape.t1s, cpre);
         cpre.iter_mut().zip(text_proj).for_each(|(c, t)| *c += t);
-        kernels::silu(&tape.cpre, fit(&mut tape.cond, batch * d));
+        kernels::activate::<kernels::Silu>(&tape.cpre, fit(&mut tape.cond, batch * d), d);
 
         let heads = Heads {
             batch,
@@ -472,7 +455,7 @@ impl CpuFlow {
                 modulation(3, 4),
             );
             bl.fc1.forward(p, &bt.a2, fit(&mut bt.u, rows * ff));
-            kernels::gelu(&bt.u, fit(&mut bt.g, rows * ff), ff);
+            kernels::activate::<kernels::SigmoidGelu>(&bt.u, fit(&mut bt.g, rows * ff), ff);
             bl.fc2.forward(p, &bt.g, fit(&mut bt.y, rows * d));
             kernels::gated_add(&mut tape.h, &bt.y, &bt.m, mw, 5, n, d);
         }
@@ -579,7 +562,7 @@ impl CpuFlow {
                 Some(dgelu),
                 &mut partial[bl.fc2.w],
             );
-            kernels::gelu_backward(&bt.u, dgelu, ff);
+            kernels::activate_backward::<kernels::SigmoidGelu>(&bt.u, dgelu, ff);
             let da2 = fit(&mut tape.da, rows * d);
             let (gw, gb) = two(g, bl.fc1.w, bl.fc1.b);
             bl.fc1
@@ -653,7 +636,7 @@ impl CpuFlow {
         }
 
         // The condition: cond = silu(time2(silu(time1(emb))) + text_proj).
-        kernels::silu_backward(&tape.cpre, &mut tape.dcond);
+        kernels::activate_backward::<kernels::Silu>(&tape.cpre, &mut tape.dcond, d);
         let dt1 = &mut tape.dsmall[..batch * d];
         let (gw, gb) = two(g, l.time2.w, l.time2.b);
         l.time2.backward(
@@ -665,7 +648,7 @@ impl CpuFlow {
             Some(dt1),
             &mut partial[l.time2.w],
         );
-        kernels::silu_backward(&tape.t1, dt1);
+        kernels::activate_backward::<kernels::Silu>(&tape.t1, dt1, d);
         let (gw, gb) = two(g, l.time1.w, l.time1.b);
         l.time1
             .backward(p, &tape.emb, dt1, gw, gb, None, &mut partial[l.time1.w]);

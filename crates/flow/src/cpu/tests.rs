@@ -23,17 +23,22 @@ fn config() -> FlowConfig {
     }
 }
 
-/// A model whose every variable is random, the zero-initialised gates and head included.
-fn random_model(seed: u64) -> FlowModel {
-    let model = FlowModel::new(config(), &Device::Cpu, seed).unwrap();
-    let mut noise = Noise::new(seed + 1);
+/// Sets every variable of `model` to `N(0, scale^2)` draws, the zero-initialised gates and head
+/// included (which would make a fresh model's velocity 0).
+fn randomise(model: &FlowModel, scale: f64, noise: &mut Noise) {
     for (_, var) in model.vars() {
         let v: Vec<f32> = (0..var.elem_count())
-            .map(|_| (0.2 * noise.normal()) as f32)
+            .map(|_| (scale * noise.normal()) as f32)
             .collect();
         var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
             .unwrap();
     }
+}
+
+/// A model whose every variable is random.
+fn random_model(seed: u64) -> FlowModel {
+    let model = FlowModel::new(config(), &Device::Cpu, seed).unwrap();
+    randomise(&model, 0.2, &mut Noise::new(seed + 1));
     model
 }
 
@@ -232,14 +237,7 @@ fn trainer(backend: gentrack_policy::Backend) -> crate::FlowTrainer {
         ..config()
     };
     let g = crate::Generator::new(config, crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
-    let mut noise = Noise::new(3);
-    for (_, var) in g.model.vars() {
-        let v: Vec<f32> = (0..var.elem_count())
-            .map(|_| (0.1 * noise.normal()) as f32)
-            .collect();
-        var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
-            .unwrap();
-    }
+    randomise(&g.model, 0.1, &mut Noise::new(3));
     crate::FlowTrainer::with_backend(g, 2e-3, 5, backend).unwrap()
 }
 
@@ -336,13 +334,7 @@ fn sampling_on_the_cpu_path_gives_the_candle_paths_motions() {
     let g =
         crate::Generator::new(config(), crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
     let mut noise = Noise::new(4);
-    for (_, var) in g.model.vars() {
-        let v: Vec<f32> = (0..var.elem_count())
-            .map(|_| (0.1 * noise.normal()) as f32)
-            .collect();
-        var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
-            .unwrap();
-    }
+    randomise(&g.model, 0.1, &mut noise);
     let texts: Vec<Vec<f32>> = (0..3)
         .map(|_| (0..384).map(|_| (noise.normal() / 20.0) as f32).collect())
         .collect();
