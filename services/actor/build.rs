@@ -1,7 +1,7 @@
 //! The rpath to the registry's libmujoco for this package's binaries, which link it when a build
-//! turns `gentrack-engines/mujoco` on (see crates/sim-mujoco/rpath.rs).
+//! turns `gentrack-engines/mujoco` on (see crates/sim/sim-mujoco/rpath.rs).
 
-include!("../../crates/sim-mujoco/rpath.rs");
+include!("../../crates/sim/sim-mujoco/rpath.rs");
 
 fn main() {
     emit_mujoco_rpath_when_configured();

@@ -72,7 +72,7 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
         "The Wild split (the paper's Wild-G1 analogue): {} motions of compositions the generator's corpus\n\
          holds out, one per composition. Evaluation-only: the tracker never trains on the corpus.\n\
          Made by `gentrack corpus build` (seed {}, {} procedural motions); the motions are the corpus's,\n\
-         so `gentrack eval tracker` needs that corpus built. Hashes: see crates/splits.",
+         so `gentrack eval tracker` needs that corpus built. Hashes: see crates/motion/splits.",
         wild.corpus.len(),
         args.seed,
         args.procedural

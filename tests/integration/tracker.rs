@@ -215,7 +215,7 @@ fn the_released_policy_is_imported_evaluated_warmed_up_and_exported() {
     assert_eq!(r["actor_layout"], "holosoma", "{r}");
     assert_eq!(r["wheel_sha256"].as_str().unwrap().len(), 64);
     // The same policy through the project's networks (its actions agree with tract's to 1e-5,
-    // `crates/extpolicy/tests/onnx.rs`) also completes held-out references. Case by case the two
+    // `crates/tracker/extpolicy/tests/onnx.rs`) also completes held-out references. Case by case the two
     // runtimes may part: a difference in the sixth digit grows over seconds of contact dynamics.
     let ours = heldout(&["--ckpt", imported_s]);
     assert!(ours["all"]["sr_percent"].as_f64().unwrap() > 0.0, "{ours}");

@@ -1,0 +1,380 @@
+//! The CPU network held to the candle model: velocities, guided velocities and every variable's
+//! gradient, on a batch with padding inside tokens and one text dropped for the null embedding.
+
+use candle_core::{Device, Tensor};
+
+use gentrack_rng::Noise;
+
+use super::{CpuFlow, CpuGrads, CpuTape};
+use crate::sample::Padding;
+use crate::{FlowConfig, FlowModel};
+
+const DIM: usize = 38;
+
+fn config() -> FlowConfig {
+    FlowConfig {
+        d_model: 80,
+        layers: 2,
+        heads: 4,
+        ff_mult: 2,
+        patch: 2,
+        max_frames: 40,
+        ..FlowConfig::default()
+    }
+}
+
+/// Sets every variable of `model` to `N(0, scale^2)` draws, the zero-initialised gates and head
+/// included (which would make a fresh model's velocity 0).
+fn randomise(model: &FlowModel, scale: f64, noise: &mut Noise) {
+    for (_, var) in model.vars() {
+        let v: Vec<f32> = (0..var.elem_count())
+            .map(|_| (scale * noise.normal()) as f32)
+            .collect();
+        var.set(&Tensor::from_vec(v, var.dims(), var.device()).unwrap())
+            .unwrap();
+    }
+}
+
+/// A model whose every variable is random.
+fn random_model(seed: u64) -> FlowModel {
+    let model = FlowModel::new(config(), &Device::Cpu, seed).unwrap();
+    randomise(&model, 0.2, &mut Noise::new(seed + 1));
+    model
+}
+
+struct Batch {
+    x: Vec<f32>,
+    s: Vec<f32>,
+    text: Vec<f32>,
+    mask: Vec<f32>,
+    frames: usize,
+}
+
+/// Clips of 7, 12 and 10 frames (the first pads inside its last token) at the padding the
+/// samplers use, with a garbage fill on padded frames that the mask must remove.
+fn batch(seed: u64) -> Batch {
+    let lengths = [7, 12, 10];
+    let padding = Padding::new(&lengths, 1, &Device::Cpu).unwrap();
+    let frames = padding.frames();
+    let mask: Vec<f32> = padding.mask().flatten_all().unwrap().to_vec1().unwrap();
+    let mut noise = Noise::new(seed);
+    let x = (0..lengths.len() * frames * DIM)
+        .map(|i| {
+            if mask[i / DIM] > 0.0 {
+                noise.normal() as f32
+            } else {
+                9.0
+            }
+        })
+        .collect();
+    Batch {
+        x,
+        s: vec![0.93, 0.4, 0.05],
+        text: (0..lengths.len() * 384)
+            .map(|_| (noise.normal() / 20.0) as f32)
+            .collect(),
+        mask,
+        frames,
+    }
+}
+
+fn tensors(b: &Batch) -> (Tensor, Tensor, Tensor, Tensor) {
+    let n = b.s.len();
+    let dev = Device::Cpu;
+    (
+        Tensor::from_slice(&b.x, (n, b.frames, DIM), &dev).unwrap(),
+        Tensor::from_slice(&b.s, n, &dev).unwrap(),
+        Tensor::from_slice(&b.text, (n, 384), &dev).unwrap(),
+        Tensor::from_slice(&b.mask, (n, b.frames), &dev).unwrap(),
+    )
+}
+
+fn assert_close(name: &str, cpu: &[f32], candle: &[f32], tol: f32) {
+    assert_eq!(cpu.len(), candle.len(), "{name}: lengths");
+    let scale = candle.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-6);
+    let worst = cpu
+        .iter()
+        .zip(candle)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(
+        worst <= tol * scale,
+        "{name}: worst difference {worst} against a largest value of {scale}"
+    );
+}
+
+#[test]
+fn the_velocity_is_the_candle_models() {
+    let model = random_model(3);
+    let cpu = CpuFlow::from_model(&model).unwrap();
+    let b = batch(5);
+    let (x, s, text, mask) = tensors(&b);
+    let want: Vec<f32> = model
+        .velocity(&x, &s, &text, &mask)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let mut tape = CpuTape::default();
+    let proj = cpu.project_text(&b.text, &[], &mut tape).unwrap();
+    let got = cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+    assert_close("velocity", got, &want, 1e-4);
+    // Zero on padded frames, whatever they held.
+    assert!(
+        got.iter()
+            .enumerate()
+            .all(|(i, v)| b.mask[i / DIM] > 0.0 || *v == 0.0)
+    );
+    // A second pass on the same tape (a smaller batch first) gives the same numbers.
+    let one = cpu
+        .forward(
+            &b.x[..b.frames * DIM],
+            &b.s[..1],
+            &proj[..80],
+            &b.mask[..b.frames],
+            &mut tape,
+        )
+        .unwrap()
+        .to_vec();
+    assert_close("first clip alone", &one, &want[..b.frames * DIM], 1e-4);
+}
+
+#[test]
+fn the_guided_velocity_is_the_candle_models() {
+    let model = random_model(4);
+    let cpu = CpuFlow::from_model(&model).unwrap();
+    let b = batch(6);
+    let (x, s, text, mask) = tensors(&b);
+    let cond = model.prepare(&text, 2.5).unwrap();
+    let want: Vec<f32> = model
+        .guided_velocity(&x, &s, &cond, &mask)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let proj = cpu
+        .project_text(&b.text, &[], &mut CpuTape::default())
+        .unwrap();
+    let got = cpu
+        .guided_velocity(&b.x, &b.s, &proj, &b.mask, 2.5)
+        .unwrap();
+    assert_close("guided velocity", &got, &want, 1e-4);
+}
+
+#[test]
+fn every_gradient_is_the_candle_models() {
+    let model = random_model(7);
+    let cpu = CpuFlow::from_model(&model).unwrap();
+    let b = batch(8);
+    let (x, s, text, mask) = tensors(&b);
+    let drop = [false, true, false];
+    // loss = sum(v * r) for a fixed random r: dv = r.
+    let mut noise = Noise::new(9);
+    let r: Vec<f32> = (0..b.x.len()).map(|_| noise.normal() as f32).collect();
+    let proj = model.project_text(&text, &drop).unwrap();
+    let v = model.forward(&x, &s, &proj, &mask).unwrap();
+    let rt = Tensor::from_slice(&r, v.dims(), &Device::Cpu).unwrap();
+    let grads = (v * rt).unwrap().sum_all().unwrap().backward().unwrap();
+
+    let mut tape = CpuTape::default();
+    let proj = cpu.project_text(&b.text, &drop, &mut tape).unwrap();
+    cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+    let mut got: CpuGrads = cpu.zero_grads();
+    cpu.backward(&mut tape, &r, &mut got).unwrap();
+    assert!(
+        got.null_text,
+        "a dropped text gives the null embedding a gradient"
+    );
+    for ((name, var), g) in model.vars().iter().zip(&got.params) {
+        let want: Vec<f32> = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("candle has no gradient for `{name}`"))
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_close(name, g, &want, 2e-4);
+    }
+
+    // Without a dropped text, the null embedding has none (as in candle's graph).
+    let proj = cpu.project_text(&b.text, &[], &mut tape).unwrap();
+    cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+    cpu.backward(&mut tape, &r, &mut got).unwrap();
+    assert!(!got.null_text);
+}
+
+#[test]
+fn weights_written_back_are_the_models() {
+    let model = random_model(11);
+    let mut cpu = CpuFlow::from_model(&model).unwrap();
+    cpu.params_mut()[0][0] = 0.125;
+    let other = FlowModel::new(config(), &Device::Cpu, 1).unwrap();
+    cpu.write_to(&other).unwrap();
+    let back = CpuFlow::from_model(&other).unwrap();
+    assert_eq!(back.params(), cpu.params());
+    assert_eq!(back.params()[0][0], 0.125);
+}
+
+fn examples() -> Vec<crate::FlowExample> {
+    let mut noise = Noise::new(21);
+    [9usize, 14, 31, 6]
+        .iter()
+        .map(|&len| crate::FlowExample {
+            frames: (0..len)
+                .map(|_| std::array::from_fn(|_| noise.normal() as f32))
+                .collect(),
+            text: (0..384).map(|_| (noise.normal() / 20.0) as f32).collect(),
+        })
+        .collect()
+}
+
+fn trainer(backend: gentrack_device::Backend) -> crate::FlowTrainer {
+    let config = FlowConfig {
+        // Half the texts dropped: the null embedding trains on some steps and not others.
+        cond_dropout: 0.5,
+        ..config()
+    };
+    let g = crate::Generator::new(config, crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
+    randomise(&g.model, 0.1, &mut Noise::new(3));
+    crate::FlowTrainer::with_backend(g, 2e-3, 5, backend).unwrap()
+}
+
+fn weights(t: &crate::FlowTrainer) -> Vec<Vec<f32>> {
+    CpuFlow::from_model(&t.generator().model)
+        .unwrap()
+        .params()
+        .to_vec()
+}
+
+fn assert_weights_close(a: &[Vec<f32>], b: &[Vec<f32>], names: &[String]) {
+    let d = config().d_model;
+    for ((a, b), name) in a.iter().zip(b).zip(names) {
+        // The keys' bias adds `q . b` to every score of a query alike, which the softmax
+        // cancels: its true gradient is 0, and Adam turns either path's rounding noise there
+        // into full-size steps of its own sign. The queries' and values' biases are compared.
+        let keys = if name.ends_with("attn.qkv.bias") {
+            d..2 * d
+        } else {
+            0..0
+        };
+        let worst = (0..a.len())
+            .filter(|i| !keys.contains(i))
+            .map(|i| (a[i] - b[i]).abs())
+            .fold(0f32, f32::max);
+        // Adam moves a weight by about the learning rate a step whatever its gradient's size,
+        // so the paths agree to a small share of one step.
+        assert!(worst < 2e-4, "`{name}` differs by {worst}");
+    }
+}
+
+#[test]
+fn a_cpu_training_step_is_the_candle_trainers() {
+    use gentrack_device::Backend;
+    let batch = examples();
+    let (mut cpu, mut candle) = (trainer(Backend::Cpu), trainer(Backend::Candle));
+    assert_eq!(cpu.backend(), Backend::Cpu);
+    assert!(cpu.optimiser().is_err());
+    let names = CpuFlow::from_model(&cpu.generator().model)
+        .unwrap()
+        .names()
+        .to_vec();
+    let before = weights(&cpu);
+    for step in 0..3 {
+        let (a, b) = (
+            cpu.train_step(&batch).unwrap(),
+            candle.train_step(&batch).unwrap(),
+        );
+        assert!(
+            (a - b).abs() < 1e-4 * b.abs(),
+            "step {step}: loss {a} against {b}"
+        );
+    }
+    assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
+    assert_ne!(weights(&cpu), before, "the weights moved");
+    assert_weights_close(&weights(&cpu), &weights(&candle), &names);
+}
+
+#[test]
+fn a_run_saved_on_one_path_resumes_on_the_other() {
+    use gentrack_device::Backend;
+    let dir = tempfile::tempdir().unwrap();
+    let batch = examples();
+    let mut straight = trainer(Backend::Candle);
+    let mut cpu = trainer(Backend::Cpu);
+    let names = CpuFlow::from_model(&cpu.generator().model)
+        .unwrap()
+        .names()
+        .to_vec();
+    for _ in 0..2 {
+        straight.train_step(&batch).unwrap();
+        cpu.train_step(&batch).unwrap();
+    }
+    let path = dir.path().join("g.safetensors");
+    cpu.save(&path, "test", None).unwrap();
+    let mut resumed =
+        crate::FlowTrainer::resume_with(&path, &Device::Cpu, Backend::Candle).unwrap();
+    assert_eq!((resumed.steps(), resumed.seed()), (2, 5));
+    straight.train_step(&batch).unwrap();
+    resumed.train_step(&batch).unwrap();
+    assert_weights_close(&weights(&resumed), &weights(&straight), &names);
+    // And back: candle's save resumes on the CPU path.
+    resumed.save(&path, "test", None).unwrap();
+    let mut again = crate::FlowTrainer::resume_with(&path, &Device::Cpu, Backend::Cpu).unwrap();
+    straight.train_step(&batch).unwrap();
+    again.train_step(&batch).unwrap();
+    assert_eq!(again.steps(), 4);
+    assert_weights_close(&weights(&again), &weights(&straight), &names);
+}
+
+#[test]
+fn sampling_on_the_cpu_path_gives_the_candle_paths_motions() {
+    use gentrack_device::Backend;
+    let g =
+        crate::Generator::new(config(), crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
+    let mut noise = Noise::new(4);
+    randomise(&g.model, 0.1, &mut noise);
+    let texts: Vec<Vec<f32>> = (0..3)
+        .map(|_| (0..384).map(|_| (noise.normal() / 20.0) as f32).collect())
+        .collect();
+    let frames = [13, 20, 7];
+    let flat = |m: &[gentrack_motion::Motion38]| -> Vec<f32> {
+        m.iter()
+            .flat_map(|m| m.data.iter().flatten().map(|x| *x as f32))
+            .collect()
+    };
+    let options = crate::SampleOptions {
+        guidance: 2.5,
+        ..Default::default()
+    };
+    let (a, b) = (
+        g.sample_on(Backend::Candle, &texts, &frames, &options)
+            .unwrap(),
+        g.sample_on(Backend::Cpu, &texts, &frames, &options)
+            .unwrap(),
+    );
+    assert_eq!(a.iter().map(|m| m.data.len()).collect::<Vec<_>>(), frames);
+    assert_close("ODE sample", &flat(&b), &flat(&a), 1e-4);
+    let sde = crate::SdeConfig::default();
+    let (a, b) = (
+        g.sample_sde_on(Backend::Candle, &texts, &frames, &sde, 2.5, 9)
+            .unwrap(),
+        g.sample_sde_on(Backend::Cpu, &texts, &frames, &sde, 2.5, 9)
+            .unwrap(),
+    );
+    assert_close("SDE sample", &flat(&b.motions), &flat(&a.motions), 1e-4);
+    // The recorded log-probabilities are what the CPU path recomputes under the same weights:
+    // FlowGRPO's first replay starts at a per-element log-ratio within a hundredth of its clip
+    // range (1e-4).
+    let net = CpuFlow::from_model(&g.model).unwrap();
+    let mut tape = CpuTape::default();
+    for k in (0..sde.steps).filter(|&k| b.trajectory.steps[k].stochastic) {
+        let pass = net.sde_step(&b, k, &mut tape).unwrap();
+        let old: Vec<f32> = b.trajectory.steps[k].log_prob.to_vec1().unwrap();
+        for c in 0..3 {
+            let log_ratio = (pass.log_prob[c] - old[c]) / (frames[c] * DIM) as f32;
+            assert!(log_ratio.abs() < 1e-6, "step {k}, clip {c}: {log_ratio}");
+        }
+    }
+}

@@ -1,0 +1,510 @@
+//! The velocity network: a transformer encoder over patches of frames, conditioned by adaLN-Zero.
+//!
+//! Shapes (`B` clips, `T` frames, `N = ceil(T / patch)` tokens, `d = d_model`):
+//!
+//! ```text
+//! x [B,T,38] * mask ──pad to N*patch──▶ [B,N,patch*38] ──linear──▶ [B,N,d] + sinusoidal position
+//! s [B] ──sin/cos(1000 s, 256)──▶ MLP(SiLU) ──▶ [B,d] ┐
+//! text [B,384] (or the learned null) ──linear──▶ [B,d] ┴─ + ─▶ c, SiLU(c) feeds every adaLN
+//! block k:  h += g1 * Attn(LN(h) (1 + a1) + b1)     (keys of padded tokens masked out)
+//!           h += g2 * MLP (LN(h) (1 + a2) + b2)     (GELU; a, b, g = linear(SiLU(c)), zero-init)
+//! head:     LN(h) (1 + a) + b ──linear──▶ [B,N,patch*38] ──unpatch──▶ [B,T,38] * mask = v
+//! ```
+//!
+//! Why adaLN rather than a condition token or a vector added to the tokens: the condition is one
+//! vector per clip (a sentence embedding and a scalar time), so scaling and shifting every block's
+//! normalised activations lets it steer each layer at a cost per clip, not per token, and the
+//! zero-initialised gates (DiT's adaLN-Zero, Peebles & Xie 2023) make every block start as the
+//! identity, which keeps early training stable. Layer norms carry no affine parameters of their
+//! own because the modulation supplies them.
+//!
+//! Padding: padded frames are zeroed before patching and padded tokens are masked as attention
+//! keys, so the velocity of a valid frame does not depend on what, or how much, padding follows;
+//! the output is zero on padded frames.
+//!
+//! Every operation here has a backward pass (candle's fused layer norm and last-dimension
+//! softmax do not), so one code path serves training, sampling and FlowGRPO's recomputed
+//! log-probabilities, and a recomputation under unchanged weights gives the sampled numbers.
+//! (The fused kernels measured no faster here: at 60 tokens of width 128 the products dominate.)
+//! The head is zero-initialised as well, so a fresh model predicts `v = 0`.
+//!
+//! All randomness (initial weights) comes from a seed through [`Noise`].
+
+use candle_core::{D, DType, Device, Tensor, Var};
+
+use gentrack_rng::Noise;
+
+use crate::config::{FlowConfig, TIME_FREQ_DIM};
+use crate::sample::VelocityField;
+use crate::{FlowError, Result};
+
+/// Variance floor of the parameter-free layer norms.
+const LN_EPS: f64 = 1e-6;
+/// What a masked attention score becomes: exp underflows to exactly 0 after the max shift.
+const MASKED: f64 = -1e9;
+
+/// `y = x w^T + b` over the last dimension, as one 2-D product whatever the leading dims.
+#[derive(Debug, Clone)]
+struct Linear {
+    w: Tensor,
+    b: Tensor,
+}
+
+impl Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let inner = *dims
+            .last()
+            .expect("a linear layer's input has a last dimension");
+        let rows = x.elem_count() / inner.max(1);
+        let y = x
+            .reshape((rows, inner))?
+            .matmul(&self.w.t()?)?
+            .broadcast_add(&self.b)?;
+        let mut out = dims;
+        *out.last_mut().expect("non-empty") = self.w.dim(0)?;
+        Ok(y.reshape(out)?)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Init {
+    /// Uniform in +-sqrt(6 / (fan_in + fan_out)) (Glorot), DiT's choice for its linears.
+    Xavier,
+    /// N(0, std^2), DiT's choice for the time MLP.
+    Normal(f64),
+    Zero,
+}
+
+/// Creates the variables in a fixed order from one seeded stream.
+struct Builder {
+    noise: Noise,
+    device: Device,
+    vars: Vec<(String, Var)>,
+}
+
+impl Builder {
+    fn var(&mut self, name: String, data: Vec<f32>, shape: &[usize]) -> Result<Tensor> {
+        let var = Var::from_vec(data, shape, &self.device)?;
+        let t = var.as_tensor().clone();
+        self.vars.push((name, var));
+        Ok(t)
+    }
+
+    fn linear(&mut self, name: &str, input: usize, output: usize, init: Init) -> Result<Linear> {
+        let n = input * output;
+        let w: Vec<f32> = match init {
+            Init::Xavier => {
+                let bound = (6.0 / (input + output) as f64).sqrt();
+                (0..n)
+                    .map(|_| self.noise.range(-bound, bound) as f32)
+                    .collect()
+            }
+            Init::Normal(std) => (0..n).map(|_| (std * self.noise.normal()) as f32).collect(),
+            Init::Zero => vec![0.0; n],
+        };
+        Ok(Linear {
+            w: self.var(format!("{name}.weight"), w, &[output, input])?,
+            b: self.var(format!("{name}.bias"), vec![0.0; output], &[output])?,
+        })
+    }
+}
+
+/// One pre-norm transformer block with adaLN-Zero modulation.
+#[derive(Debug, Clone)]
+struct Block {
+    ada: Linear,
+    qkv: Linear,
+    out: Linear,
+    fc1: Linear,
+    fc2: Linear,
+}
+
+impl Block {
+    fn forward(&self, h: &Tensor, c: &Tensor, bias: &Tensor, heads: usize) -> Result<Tensor> {
+        let m = self.ada.forward(c)?.unsqueeze(1)?.chunk(6, 2)?;
+        let a = modulate(&layer_norm(h)?, &m[0], &m[1])?;
+        let h = (h + self.attention(&a, bias, heads)?.broadcast_mul(&m[2])?)?;
+        let a = modulate(&layer_norm(&h)?, &m[3], &m[4])?;
+        let y = self.fc2.forward(&gelu(&self.fc1.forward(&a)?)?)?;
+        Ok((h + y.broadcast_mul(&m[5])?)?)
+    }
+
+    fn attention(&self, x: &Tensor, bias: &Tensor, heads: usize) -> Result<Tensor> {
+        let (b, n, d) = x.dims3()?;
+        let dh = d / heads;
+        let qkv = self
+            .qkv
+            .forward(x)?
+            .reshape((b, n, 3, heads, dh))?
+            .permute((2, 0, 3, 1, 4))?;
+        // Scaling q (B,H,N,dh) is cheaper than scaling the scores (B,H,N,N) once N > dh.
+        let q = qkv.get(0)?.affine(1.0 / (dh as f64).sqrt(), 0.0)?;
+        let k = qkv.get(1)?.contiguous()?;
+        let v = qkv.get(2)?.contiguous()?;
+        let scores = q.matmul(&k.t()?)?.broadcast_add(bias)?;
+        let att = softmax_last(&scores)?;
+        let o = att.matmul(&v)?.transpose(1, 2)?.reshape((b, n, d))?;
+        self.out.forward(&o)
+    }
+}
+
+/// Layer norm over the last dimension without affine parameters (adaLN supplies them).
+fn layer_norm(x: &Tensor) -> Result<Tensor> {
+    let d = x.dim(D::Minus1)? as f64;
+    let mean = x.sum_keepdim(D::Minus1)?.affine(1.0 / d, 0.0)?;
+    let xc = x.broadcast_sub(&mean)?;
+    let var = xc.sqr()?.sum_keepdim(D::Minus1)?.affine(1.0 / d, LN_EPS)?;
+    Ok(xc.broadcast_div(&var.sqrt()?)?)
+}
+
+/// GELU in its sigmoid form `x sigmoid(1.702 x)` (Hendrycks & Gimpel 2016; within 0.02 of the
+/// erf form), written as `silu(1.702 x) / 1.702`: candle's erf and tanh GELUs evaluate scalar
+/// libm functions per element and made a single-core forward about 45% slower.
+fn gelu(x: &Tensor) -> Result<Tensor> {
+    const K: f64 = 1.702;
+    Ok(x.affine(K, 0.0)?.silu()?.affine(1.0 / K, 0.0)?)
+}
+
+/// `x (1 + scale) + shift`, the modulation broadcast over tokens.
+fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
+    Ok(x.broadcast_mul(&scale.affine(1.0, 1.0)?)?
+        .broadcast_add(shift)?)
+}
+
+/// Softmax over the last dimension; the max shift is a constant for the gradient, so it is
+/// detached rather than differentiated.
+fn softmax_last(x: &Tensor) -> Result<Tensor> {
+    let max = x.max_keepdim(D::Minus1)?.detach();
+    let e = x.broadcast_sub(&max)?.exp()?;
+    Ok(e.broadcast_div(&e.sum_keepdim(D::Minus1)?)?)
+}
+
+/// The text condition of a batch, projected once for a whole sampling call.
+#[derive(Debug, Clone)]
+pub struct TextCond {
+    /// `[B, d]`, or `[2B, d]` (conditional rows, then the null embedding's) when guided.
+    proj: Tensor,
+    guidance: f64,
+    batch: usize,
+}
+
+impl TextCond {
+    /// Clips in the batch.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// The guidance weight `w` of `v = v_u + w (v_c - v_u)`.
+    pub fn guidance(&self) -> f64 {
+        self.guidance
+    }
+
+    /// Whether a velocity needs the unconditional pass too (`w != 1`).
+    pub fn guided(&self) -> bool {
+        self.guidance != 1.0
+    }
+}
+
+/// The velocity network and its variables.
+pub struct FlowModel {
+    config: FlowConfig,
+    device: Device,
+    vars: Vec<(String, Var)>,
+    embed: Linear,
+    time1: Linear,
+    time2: Linear,
+    text: Linear,
+    null_text: Tensor,
+    blocks: Vec<Block>,
+    final_ada: Linear,
+    head: Linear,
+    /// `[max_tokens, d]`, constant.
+    positions: Tensor,
+    /// `[1, TIME_FREQ_DIM / 2]`, constant.
+    freqs: Tensor,
+}
+
+impl std::fmt::Debug for FlowModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FlowModel")
+            .field("config", &self.config)
+            .field("device", &self.device)
+            .field("parameters", &self.parameter_count())
+            .finish_non_exhaustive()
+    }
+}
+
+impl FlowModel {
+    /// A fresh network with weights drawn from `seed`.
+    pub fn new(config: FlowConfig, device: &Device, seed: u64) -> Result<FlowModel> {
+        config
+            .check()
+            .map_err(|e| FlowError::Input(format!("flow config: {e}")))?;
+        let d = config.d_model;
+        let mut b = Builder {
+            noise: Noise::new(seed),
+            device: device.clone(),
+            vars: Vec::new(),
+        };
+        let embed = b.linear("embed", config.token_dim(), d, Init::Xavier)?;
+        let time1 = b.linear("time.fc1", TIME_FREQ_DIM, d, Init::Normal(0.02))?;
+        let time2 = b.linear("time.fc2", d, d, Init::Normal(0.02))?;
+        let text = b.linear("text", config.text_dim, d, Init::Xavier)?;
+        // A random unit vector: the same scale as the sentence embeddings it stands in for.
+        let mut null: Vec<f64> = (0..config.text_dim).map(|_| b.noise.normal()).collect();
+        let norm = null.iter().map(|v| v * v).sum::<f64>().sqrt();
+        null.iter_mut().for_each(|v| *v /= norm);
+        let null_text = b.var(
+            "null_text".into(),
+            null.iter().map(|&v| v as f32).collect(),
+            &[1, config.text_dim],
+        )?;
+        let ff = config.ff_mult * d;
+        let mut blocks = Vec::with_capacity(config.layers);
+        for k in 0..config.layers {
+            let p = format!("blocks.{k}");
+            blocks.push(Block {
+                ada: b.linear(&format!("{p}.ada"), d, 6 * d, Init::Zero)?,
+                qkv: b.linear(&format!("{p}.attn.qkv"), d, 3 * d, Init::Xavier)?,
+                out: b.linear(&format!("{p}.attn.out"), d, d, Init::Xavier)?,
+                fc1: b.linear(&format!("{p}.mlp.fc1"), d, ff, Init::Xavier)?,
+                fc2: b.linear(&format!("{p}.mlp.fc2"), ff, d, Init::Xavier)?,
+            });
+        }
+        let final_ada = b.linear("final.ada", d, 2 * d, Init::Zero)?;
+        let head = b.linear("final.head", d, config.token_dim(), Init::Zero)?;
+
+        let max_tokens = config.tokens(config.max_frames);
+        let mut pos = vec![0f32; max_tokens * d];
+        for p in 0..max_tokens {
+            for i in 0..d / 2 {
+                let angle = p as f64 / 10_000f64.powf(2.0 * i as f64 / d as f64);
+                pos[p * d + 2 * i] = angle.sin() as f32;
+                pos[p * d + 2 * i + 1] = angle.cos() as f32;
+            }
+        }
+        let half = TIME_FREQ_DIM / 2;
+        let freqs: Vec<f32> = (0..half)
+            .map(|i| (-(10_000f64.ln()) * i as f64 / half as f64).exp() as f32)
+            .collect();
+        Ok(FlowModel {
+            positions: Tensor::from_vec(pos, (max_tokens, d), device)?,
+            freqs: Tensor::from_vec(freqs, (1, half), device)?,
+            config,
+            device: device.clone(),
+            vars: b.vars,
+            embed,
+            time1,
+            time2,
+            text,
+            null_text,
+            blocks,
+            final_ada,
+            head,
+        })
+    }
+
+    pub fn config(&self) -> &FlowConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The trainable variables by name, in a fixed order (what an optimiser and a checkpoint see).
+    pub fn vars(&self) -> &[(String, Var)] {
+        &self.vars
+    }
+
+    /// Trainable numbers.
+    pub fn parameter_count(&self) -> usize {
+        self.vars.iter().map(|(_, v)| v.elem_count()).sum()
+    }
+
+    /// `[B, text_dim]` texts to `[B, d]`; rows with `drop[b]` use the learned null embedding
+    /// instead (classifier-free-guidance dropout in training). `drop` may be empty: keep all.
+    pub fn project_text(&self, text: &Tensor, drop: &[bool]) -> Result<Tensor> {
+        let (b, k) = text.dims2()?;
+        if k != self.config.text_dim {
+            return Err(FlowError::Input(format!(
+                "text embeddings have {k} numbers, the model takes {}",
+                self.config.text_dim
+            )));
+        }
+        let text = if drop.iter().any(|&d| d) {
+            let keep: Vec<f32> = (0..b)
+                .map(|i| if drop.get(i) == Some(&true) { 0.0 } else { 1.0 })
+                .collect();
+            let keep = Tensor::from_vec(keep, (b, 1), &self.device)?;
+            let null = self.null_text.broadcast_as((b, k))?;
+            (text.broadcast_mul(&keep)? + null.broadcast_mul(&keep.affine(-1.0, 1.0)?)?)?
+        } else {
+            text.clone()
+        };
+        self.text.forward(&text)
+    }
+
+    /// The condition for sampling a batch with guidance `w` (`w = 1`: conditional only).
+    pub fn prepare(&self, text: &Tensor, guidance: f64) -> Result<TextCond> {
+        let batch = text.dim(0)?;
+        let cond = self.project_text(text, &[])?;
+        let proj = if guidance != 1.0 {
+            let null = self
+                .text
+                .forward(&self.null_text)?
+                .broadcast_as((batch, self.config.d_model))?;
+            Tensor::cat(&[&cond, &null], 0)?
+        } else {
+            cond
+        };
+        Ok(TextCond {
+            proj,
+            guidance,
+            batch,
+        })
+    }
+
+    fn time_embedding(&self, s: &Tensor) -> Result<Tensor> {
+        let args = s
+            .affine(1000.0, 0.0)?
+            .unsqueeze(1)?
+            .broadcast_mul(&self.freqs)?;
+        let emb = Tensor::cat(&[&args.cos()?, &args.sin()?], 1)?;
+        self.time2.forward(&self.time1.forward(&emb)?.silu()?)
+    }
+
+    /// The conditional velocity `[B,T,38]` at normalised frames `x [B,T,38]`, flow times
+    /// `s [B]`, texts `[B, text_dim]` and frame mask `[B,T]` (1 valid, 0 padding).
+    pub fn velocity(&self, x: &Tensor, s: &Tensor, text: &Tensor, mask: &Tensor) -> Result<Tensor> {
+        let proj = self.project_text(text, &[])?;
+        self.forward(x, s, &proj, mask)
+    }
+
+    /// The guided velocity `v_u + w (v_c - v_u)` under a prepared condition; both branches run
+    /// as one batch of `2B`.
+    pub fn guided_velocity(
+        &self,
+        x: &Tensor,
+        s: &Tensor,
+        cond: &TextCond,
+        mask: &Tensor,
+    ) -> Result<Tensor> {
+        if !cond.guided() {
+            return self.forward(x, s, &cond.proj, mask);
+        }
+        let b = cond.batch;
+        let v = self.forward(
+            &Tensor::cat(&[x, x], 0)?,
+            &Tensor::cat(&[s, s], 0)?,
+            &cond.proj,
+            &Tensor::cat(&[mask, mask], 0)?,
+        )?;
+        let (vc, vu) = (v.narrow(0, 0, b)?, v.narrow(0, b, b)?);
+        Ok(((vc - &vu)?.affine(cond.guidance, 0.0)? + vu)?)
+    }
+
+    /// The network on projected texts `[B, d]` (from [`FlowModel::project_text`]).
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        s: &Tensor,
+        text_proj: &Tensor,
+        mask: &Tensor,
+    ) -> Result<Tensor> {
+        let c = &self.config;
+        let (b, t, f) = x.dims3()?;
+        if f != c.frame_dim {
+            return Err(FlowError::Input(format!(
+                "frames have {f} numbers, the model takes {}",
+                c.frame_dim
+            )));
+        }
+        if t > c.max_frames {
+            return Err(FlowError::Input(format!(
+                "{t} frames, the model takes at most {}",
+                c.max_frames
+            )));
+        }
+        if mask.dims() != [b, t] || s.dims() != [b] || text_proj.dims() != [b, c.d_model] {
+            return Err(FlowError::Input(format!(
+                "shapes do not fit: x {:?}, s {:?}, text {:?}, mask {:?}",
+                x.dims(),
+                s.dims(),
+                text_proj.dims(),
+                mask.dims()
+            )));
+        }
+        let (tp, n) = (c.padded_frames(t), c.tokens(t));
+        let fmask = mask.unsqueeze(2)?;
+        let mut x = x.broadcast_mul(&fmask)?;
+        let mut m = mask.clone();
+        if tp > t {
+            x = x.pad_with_zeros(1, 0, tp - t)?;
+            m = m.pad_with_zeros(1, 0, tp - t)?;
+        }
+        let tokens = x.reshape((b, n, c.token_dim()))?;
+        let mut h = self
+            .embed
+            .forward(&tokens)?
+            .broadcast_add(&self.positions.narrow(0, 0, n)?)?;
+        // A token is a key iff any of its frames is valid; padding inside it is zero already.
+        let bias = m
+            .reshape((b, n, c.patch))?
+            .max_keepdim(2)?
+            .affine(-MASKED, MASKED)?
+            .reshape((b, 1, 1, n))?;
+        let cond = (self.time_embedding(s)? + text_proj)?.silu()?;
+        for block in &self.blocks {
+            h = block.forward(&h, &cond, &bias, c.heads)?;
+        }
+        let m = self.final_ada.forward(&cond)?.unsqueeze(1)?.chunk(2, 2)?;
+        let h = modulate(&layer_norm(&h)?, &m[0], &m[1])?;
+        let mut out = self.head.forward(&h)?.reshape((b, tp, f))?;
+        if tp > t {
+            out = out.narrow(1, 0, t)?;
+        }
+        Ok(out.broadcast_mul(&fmask)?)
+    }
+
+    /// The sinusoidal position table `[max_tokens, d]`, row-major.
+    pub(crate) fn positions_rows(&self) -> Result<Vec<f32>> {
+        Ok(self.positions.flatten_all()?.to_vec1()?)
+    }
+
+    /// The time embedding's frequencies `[TIME_FREQ_DIM / 2]`.
+    pub(crate) fn freqs_rows(&self) -> Result<Vec<f32>> {
+        Ok(self.freqs.flatten_all()?.to_vec1()?)
+    }
+
+    /// Replaces every variable's value with `tensors[name]` (same shapes); `bad` words errors.
+    pub(crate) fn set_vars(
+        &self,
+        tensors: &std::collections::HashMap<String, Tensor>,
+        bad: &dyn Fn(String) -> FlowError,
+    ) -> Result<()> {
+        for (name, var) in &self.vars {
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| bad(format!("tensor `{name}` missing")))?;
+            if t.dims() != var.dims() {
+                return Err(bad(format!(
+                    "tensor `{name}` has shape {:?}, the network needs {:?}",
+                    t.dims(),
+                    var.dims()
+                )));
+            }
+            var.set(&t.to_dtype(DType::F32)?.to_device(&self.device)?)?;
+        }
+        Ok(())
+    }
+}
+
+impl VelocityField for FlowModel {
+    type Cond = TextCond;
+
+    fn velocity(&self, x: &Tensor, s: &Tensor, cond: &TextCond, mask: &Tensor) -> Result<Tensor> {
+        self.guided_velocity(x, s, cond, mask)
+    }
+}

@@ -1,0 +1,411 @@
+//! Conditional flow matching: the training loss and a trainer that saves and resumes exactly.
+//!
+//! For a normalised clip `x0` with text `y`, draw `s` (see [`TimeSampling`]) and `eps ~ N(0, I)`,
+//! form `x_s = (1 - s) x0 + s eps` and regress the network's velocity on `eps - x0`:
+//!
+//! ```text
+//! loss = sum_{b, t < len_b, k} (v(x_s, s, y)_{btk} - (eps - x0)_{btk})^2 / (38 sum_b len_b)
+//! ```
+//!
+//! a mean over valid frames only, so padding changes nothing. With probability `cond_dropout`, `y`
+//! is replaced by the learned null embedding (the unconditional branch of guidance).
+//!
+//! Randomness: clip `b` of a batch draws, from its own stream `Noise::fork(seed, b)`, whether its
+//! text is dropped, its `s`, the start of its window when it is longer than `max_frames`, then its
+//! noise for its valid frames: its loss does not depend on the rest of the batch. The trainer's
+//! seed for step `n` is a hash of its seed and `n` ([`step_seed`]), so a run resumed from step `n` draws what the
+//! uninterrupted run would have, and continues identically given the saved optimiser moments.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+
+use gentrack_device::Backend;
+use gentrack_optim::Adam;
+use gentrack_rng::Noise;
+
+use crate::config::{FlowConfig, TimeSampling};
+use crate::cpu::learner::CpuLearner;
+use crate::generator::{Generator, read_metadata, write_safetensors};
+use crate::model::FlowModel;
+use crate::sample::Padding;
+use crate::stats::Frame;
+use crate::{FlowError, Result};
+
+/// Format tag of the optimiser sidecar.
+pub const OPTIMISER_FORMAT: &str = "gentrack-flow-adam-v1";
+
+/// One training pair: normalised frames and their text embedding.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlowExample {
+    pub frames: Vec<Frame>,
+    pub text: Vec<f32>,
+}
+
+/// The loss of a batch.
+#[derive(Debug, Clone)]
+pub struct FlowLoss {
+    /// Scalar: the masked mean over every valid element of the batch.
+    pub total: Tensor,
+    /// `[B]`: each clip's mean over its own valid elements.
+    pub per_clip: Tensor,
+}
+
+fn draw_time(sampling: TimeSampling, noise: &mut Noise) -> f64 {
+    match sampling {
+        TimeSampling::Uniform => noise.unit(),
+        TimeSampling::LogitNormal { mean, std } => {
+            1.0 / (1.0 + (-(mean + std * noise.normal())).exp())
+        }
+    }
+}
+
+/// A batch's draws (see the module docs): the noised frames, the regression target, the flow
+/// times, which texts are dropped, and the padding.
+pub(crate) struct Draws {
+    /// `[B, T, 38]`, row-major, 0 on padding.
+    pub xs: Vec<f32>,
+    /// `eps - x0`, `[B, T, 38]`, 0 on padding.
+    pub target: Vec<f32>,
+    pub times: Vec<f32>,
+    pub drop: Vec<bool>,
+    pub lengths: Vec<usize>,
+    /// Frames after padding (a multiple of the patch).
+    pub frames: usize,
+    /// `[B, text_dim]`.
+    pub text: Vec<f32>,
+}
+
+impl Draws {
+    pub(crate) fn new(c: &FlowConfig, batch: &[FlowExample], seed: u64) -> Result<Draws> {
+        if batch.is_empty() {
+            return Err(FlowError::Input("an empty training batch".into()));
+        }
+        let dim = c.frame_dim;
+        let mut drop = Vec::with_capacity(batch.len());
+        let mut times = Vec::with_capacity(batch.len());
+        let mut windows = Vec::with_capacity(batch.len());
+        let mut streams = Vec::with_capacity(batch.len());
+        for (b, ex) in batch.iter().enumerate() {
+            if ex.frames.is_empty() || ex.text.len() != c.text_dim {
+                return Err(FlowError::Input(format!(
+                    "training clip {b}: {} frames and {} text numbers (the model takes {})",
+                    ex.frames.len(),
+                    ex.text.len(),
+                    c.text_dim
+                )));
+            }
+            let mut noise = Noise::fork(seed, b as u64);
+            drop.push(noise.chance(c.cond_dropout));
+            times.push(draw_time(c.time_sampling, &mut noise));
+            let len = ex.frames.len().min(c.max_frames);
+            let start = if ex.frames.len() > len {
+                noise.below(ex.frames.len() - len + 1)
+            } else {
+                0
+            };
+            windows.push(&ex.frames[start..start + len]);
+            streams.push(noise);
+        }
+        let lengths: Vec<usize> = windows.iter().map(|w| w.len()).collect();
+        let t = c.padded_frames(lengths.iter().copied().max().unwrap_or(0));
+        let mut xs = vec![0f32; batch.len() * t * dim];
+        let mut target = vec![0f32; batch.len() * t * dim];
+        for (b, window) in windows.iter().enumerate() {
+            let s = times[b] as f32;
+            for (i, frame) in window.iter().enumerate() {
+                let at = (b * t + i) * dim;
+                for k in 0..dim {
+                    let eps = streams[b].normal() as f32;
+                    xs[at + k] = (1.0 - s) * frame[k] + s * eps;
+                    target[at + k] = eps - frame[k];
+                }
+            }
+        }
+        Ok(Draws {
+            xs,
+            target,
+            times: times.iter().map(|&s| s as f32).collect(),
+            drop,
+            lengths,
+            frames: t,
+            text: batch.iter().flat_map(|e| e.text.iter().copied()).collect(),
+        })
+    }
+
+    /// `[B, T]`, 1 on valid frames.
+    pub(crate) fn mask(&self) -> Vec<f32> {
+        let t = self.frames;
+        let mut m = vec![0f32; self.lengths.len() * t];
+        for (b, &len) in self.lengths.iter().enumerate() {
+            m[b * t..b * t + len].fill(1.0);
+        }
+        m
+    }
+
+    /// The masked mean's divisor: valid elements in the batch.
+    pub(crate) fn elements(&self, dim: usize) -> usize {
+        self.lengths.iter().sum::<usize>() * dim
+    }
+}
+
+/// The flow-matching loss of `batch` under `model`, with the draws of `seed` (see the module
+/// docs); differentiable with respect to the model's variables.
+pub fn flow_matching_loss(model: &FlowModel, batch: &[FlowExample], seed: u64) -> Result<FlowLoss> {
+    let c = model.config();
+    let draws = Draws::new(c, batch, seed)?;
+    let (n, t, dim) = (batch.len(), draws.frames, c.frame_dim);
+    let padding = Padding::new(&draws.lengths, c.patch, model.device())?;
+    let device = model.device();
+    let xs = Tensor::from_slice(&draws.xs, (n, t, dim), device)?;
+    let target = Tensor::from_slice(&draws.target, (n, t, dim), device)?;
+    let s = Tensor::from_slice(&draws.times, n, device)?;
+    let text = Tensor::from_slice(&draws.text, (n, c.text_dim), device)?;
+    let proj = model.project_text(&text, &draws.drop)?;
+    let v = model.forward(&xs, &s, &proj, padding.mask())?;
+    let err = padding.apply(&(v - target)?.sqr()?)?;
+    let per_elem: Vec<f32> = draws
+        .lengths
+        .iter()
+        .map(|&l| 1.0 / (l * dim) as f32)
+        .collect();
+    let per_clip = err
+        .sum((1, 2))?
+        .mul(&Tensor::from_vec(per_elem, n, device)?)?;
+    let total = err
+        .sum_all()?
+        .affine(1.0 / draws.elements(dim) as f64, 0.0)?;
+    Ok(FlowLoss { total, per_clip })
+}
+
+/// The loss seed of step `step` of a run seeded `seed` (a splitmix64 finaliser of both).
+pub fn step_seed(seed: u64, step: usize) -> u64 {
+    let mut z = seed
+        ^ (step as u64)
+            .wrapping_add(1)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Where the optimiser moments of the generator at `path` live ([`gentrack_optim::state_path`]).
+pub fn optimiser_path(path: &Path) -> PathBuf {
+    gentrack_optim::state_path(path)
+}
+
+/// The optimiser and, on the CPU path, the network it updates.
+#[derive(Debug)]
+enum Learner {
+    Candle(Adam),
+    Cpu(Box<CpuLearner>),
+}
+
+/// The generator with its optimiser, step counter and seed.
+#[derive(Debug)]
+pub struct FlowTrainer {
+    generator: Generator,
+    learner: Learner,
+    seed: u64,
+}
+
+impl FlowTrainer {
+    /// Starts training `generator` with Adam at `learning_rate`, drawing from `seed`, on
+    /// candle's autograd (what FlowGRPO's objectives differentiate through).
+    pub fn new(generator: Generator, learning_rate: f64, seed: u64) -> Result<FlowTrainer> {
+        FlowTrainer::with_backend(generator, learning_rate, seed, Backend::Candle)
+    }
+
+    /// [`FlowTrainer::new`] with the update on `backend`: [`Backend::Cpu`] runs the
+    /// flow-matching step on [`crate::cpu`]'s network (same numbers to float tolerance).
+    pub fn with_backend(
+        generator: Generator,
+        learning_rate: f64,
+        seed: u64,
+        backend: Backend,
+    ) -> Result<FlowTrainer> {
+        let learner = match backend {
+            Backend::Candle => {
+                Learner::Candle(Adam::new(generator.model.vars().to_vec(), learning_rate)?)
+            }
+            Backend::Cpu => {
+                Learner::Cpu(Box::new(CpuLearner::new(&generator.model, learning_rate)?))
+            }
+        };
+        Ok(FlowTrainer {
+            generator,
+            learner,
+            seed,
+        })
+    }
+
+    pub fn generator(&self) -> &Generator {
+        &self.generator
+    }
+
+    pub fn into_generator(self) -> Generator {
+        self.generator
+    }
+
+    pub fn backend(&self) -> Backend {
+        match self.learner {
+            Learner::Candle(_) => Backend::Candle,
+            Learner::Cpu(_) => Backend::Cpu,
+        }
+    }
+
+    /// The CPU path's learner (its network, tape, accumulated gradients and Adam), for
+    /// objectives written against it; `None` on candle's path.
+    pub fn cpu(&mut self) -> Option<&mut CpuLearner> {
+        match &mut self.learner {
+            Learner::Cpu(cpu) => Some(cpu),
+            Learner::Candle(_) => None,
+        }
+    }
+
+    /// On the CPU path, one Adam step on the gradients [`CpuLearner::accumulate`]d since the
+    /// last; the generator's weights follow.
+    pub fn apply_cpu(&mut self) -> Result<()> {
+        let Learner::Cpu(cpu) = &mut self.learner else {
+            return Err(FlowError::Input(
+                "this trainer updates through candle's optimiser, not the CPU path's".into(),
+            ));
+        };
+        cpu.apply(&self.generator.model)?;
+        self.generator.provenance.steps = cpu.steps();
+        Ok(())
+    }
+
+    /// candle's optimiser, for objectives that differentiate through candle; the CPU path has
+    /// none ([`FlowTrainer::cpu`]).
+    pub fn optimiser(&mut self) -> Result<&mut Adam> {
+        match &mut self.learner {
+            Learner::Candle(adam) => Ok(adam),
+            Learner::Cpu(_) => Err(FlowError::Input(
+                "this trainer updates on the CPU path, which has no candle optimiser".into(),
+            )),
+        }
+    }
+
+    /// Optimiser steps taken.
+    pub fn steps(&self) -> usize {
+        match &self.learner {
+            Learner::Candle(adam) => adam.steps(),
+            Learner::Cpu(cpu) => cpu.steps(),
+        }
+    }
+
+    fn learning_rate(&self) -> f64 {
+        match &self.learner {
+            Learner::Candle(adam) => adam.learning_rate,
+            Learner::Cpu(cpu) => cpu.learning_rate,
+        }
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// One Adam step on `batch`; returns the batch's loss before the step.
+    pub fn train_step(&mut self, batch: &[FlowExample]) -> Result<f32> {
+        let seed = step_seed(self.seed, self.steps());
+        let loss = match &mut self.learner {
+            Learner::Candle(adam) => {
+                let loss = flow_matching_loss(&self.generator.model, batch, seed)?;
+                let grads = loss.total.backward()?;
+                adam.step(&grads)?;
+                loss.total.to_scalar::<f32>()?
+            }
+            Learner::Cpu(cpu) => cpu.train_step(batch, seed, &self.generator.model)?,
+        };
+        self.generator.provenance.steps = self.steps();
+        Ok(loss)
+    }
+
+    /// Writes the generator to `path` and the optimiser moments beside it
+    /// ([`optimiser_path`]), each atomically; the moments first, so a crash between the two
+    /// leaves a pair whose step counts disagree, which [`FlowTrainer::resume`] refuses.
+    pub fn save(&mut self, path: &Path, command: &str, git_revision: Option<&str>) -> Result<()> {
+        let steps = self.steps();
+        let learning_rate = self.learning_rate();
+        let p = &mut self.generator.provenance;
+        p.command = command.to_owned();
+        p.seed = self.seed;
+        p.steps = steps;
+        p.git_revision = git_revision.map(str::to_owned);
+        let side = optimiser_path(path);
+        let meta = HashMap::from([
+            ("format".to_owned(), OPTIMISER_FORMAT.to_owned()),
+            ("steps".to_owned(), steps.to_string()),
+            ("seed".to_owned(), self.seed.to_string()),
+            (
+                "learning_rate".to_owned(),
+                serde_json::to_string(&learning_rate).expect("a float serialises"),
+            ),
+        ]);
+        let state = match &self.learner {
+            Learner::Candle(adam) => adam.state(),
+            Learner::Cpu(cpu) => cpu.state(self.generator.model.device())?,
+        };
+        write_safetensors(&side, &state, meta).map_err(|reason| FlowError::Checkpoint {
+            path: side.display().to_string(),
+            reason,
+        })?;
+        self.generator.save(path)
+    }
+
+    /// Continues a run saved by [`FlowTrainer::save`] on candle's path.
+    pub fn resume(path: &Path, device: &Device) -> Result<FlowTrainer> {
+        FlowTrainer::resume_with(path, device, Backend::Candle)
+    }
+
+    /// Continues a run saved by [`FlowTrainer::save`] (by either path): the same weights,
+    /// moments, step count, seed and learning rate, updating on `backend`.
+    pub fn resume_with(path: &Path, device: &Device, backend: Backend) -> Result<FlowTrainer> {
+        let generator = Generator::load(path, device)?;
+        let side = optimiser_path(path);
+        let shown = side.display().to_string();
+        let bad = |reason: String| FlowError::Checkpoint {
+            path: shown.clone(),
+            reason,
+        };
+        let bytes = std::fs::read(&side).map_err(|source| FlowError::Io {
+            path: shown.clone(),
+            source,
+        })?;
+        let meta = read_metadata(&bytes).map_err(&bad)?;
+        let field = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| bad(format!("metadata `{k}` missing")))
+        };
+        let format = field("format")?;
+        if format != OPTIMISER_FORMAT {
+            return Err(bad(format!(
+                "metadata `format` is `{format}`, expected `{OPTIMISER_FORMAT}`"
+            )));
+        }
+        let steps: usize = field("steps")?
+            .parse()
+            .map_err(|e| bad(format!("metadata `steps`: {e}")))?;
+        if steps != generator.provenance.steps {
+            return Err(bad(format!(
+                "metadata `steps` is {steps}, the generator's is {}: not the same save",
+                generator.provenance.steps
+            )));
+        }
+        let seed: u64 = field("seed")?
+            .parse()
+            .map_err(|e| bad(format!("metadata `seed`: {e}")))?;
+        let learning_rate: f64 = serde_json::from_str(&field("learning_rate")?)
+            .map_err(|e| bad(format!("metadata `learning_rate`: {e}")))?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, device)?;
+        let mut trainer = FlowTrainer::with_backend(generator, learning_rate, seed, backend)?;
+        match &mut trainer.learner {
+            Learner::Candle(adam) => adam.load_state(&tensors, steps, &shown)?,
+            Learner::Cpu(cpu) => cpu.load_state(&tensors, steps, &shown)?,
+        }
+        Ok(trainer)
+    }
+}
