@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds gentrack with candle's CUDA backend and checks it with a short training stretch of each
-# network, so that a machine with a GPU is used at once. Needs a Rust toolchain and nvcc (candle's
+# network (tracker, generator, TMR-G1), so that a machine with a GPU is used at once. Needs a Rust toolchain and nvcc (candle's
 # kernels are compiled at build time) and the registry data (deploy/setup.sh, the library, the
 # corpus). Each check's JSON names the device it trained on; the script fails unless it is `cuda`.
 #   bash deploy/cuda-check.sh            # writes runs/cuda-check/
@@ -20,7 +20,10 @@ echo "cuda-check: tracker: $(($(date +%s) - start)) s on $(device "$out/tracker.
 start=$(date +%s)
 "$gentrack" train generator --steps 50 --batch 64 --out "$out/generator.safetensors" --json > "$out/generator.json"
 echo "cuda-check: generator: $(($(date +%s) - start)) s on $(device "$out/generator.json")"
-for f in tracker generator; do
+start=$(date +%s)
+"$gentrack" train tmr --steps 50 --out "$out/tmr.safetensors" --json > "$out/tmr.json"
+echo "cuda-check: TMR-G1: $(($(date +%s) - start)) s on $(device "$out/tmr.json")"
+for f in tracker generator tmr; do
   [ "$(device "$out/$f.json")" = cuda ] || { echo "cuda-check: $f trained on $(device "$out/$f.json"), not cuda" >&2; exit 1; }
 done
-echo "cuda-check: both networks trained on CUDA; checkpoints in $out"
+echo "cuda-check: every network trained on CUDA; checkpoints in $out"

@@ -106,7 +106,10 @@ mod tests {
             assert_eq!(b.name().parse::<Backend>(), Ok(b));
         }
         let err = "gpu".parse::<Backend>().unwrap_err();
-        assert!(err.contains("`gpu`") && err.contains("cpu or candle"), "{err}");
+        assert!(
+            err.contains("`gpu`") && err.contains("cpu or candle"),
+            "{err}"
+        );
         assert_eq!(Backend::for_device(&Device::Cpu), Backend::Cpu);
         assert_eq!(device_name(&Device::Cpu), "cpu");
         let rate = matmul_gflops(&Device::Cpu, 32, 64, 48, 0.01).unwrap();
