@@ -18,8 +18,8 @@
 //! | service | payload | publishers | subscribers |
 //! |---|---|---|---|
 //! | `transitions` | `[f32]` + [`BatchHeader`] | actors | tracker-learner |
-//! | `jobs` | `[f32]` + [`JobHeader`] (a reference) | coordinator, generator-learner | actors (each takes its own) |
-//! | `results` | [`ExecResult`] | actors | coordinator, generator-learner |
+//! | `jobs` | `[f32]` + [`JobHeader`] (a reference) | coordinator (the loop's candidates too) | actors (each takes its own) |
+//! | `results` | [`ExecResult`] | actors | coordinator (which seals a round's scores for the generator-learner) |
 //! | `checkpoints` | [`Checkpoint`] | tracker-learner, generator-learner | actors, coordinator, monitor |
 //! | `events` | [`Event`] | coordinator | everyone |
 //! | `heartbeats` | [`Heartbeat`] | every node | coordinator, monitor |
@@ -203,6 +203,11 @@ impl Role {
 
     pub fn from_code(code: u32) -> Option<Role> {
         Role::ALL.into_iter().find(|r| *r as u32 == code)
+    }
+
+    /// Its code on the wire.
+    pub fn code(self) -> u32 {
+        self as u32
     }
 }
 
@@ -428,6 +433,11 @@ impl CheckpointKind {
     pub fn from_code(code: u32) -> Option<CheckpointKind> {
         CheckpointKind::ALL.into_iter().find(|k| *k as u32 == code)
     }
+
+    /// Its code on the wire.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
 }
 
 /// A checkpoint was written (atomically: write, fsync, rename) and may be loaded: its path,
@@ -459,6 +469,19 @@ pub enum EventKind {
     Judge = 3,
 }
 
+impl EventKind {
+    pub const ALL: [EventKind; 3] = [EventKind::Phase, EventKind::Shutdown, EventKind::Judge];
+
+    pub fn from_code(code: u32) -> Option<EventKind> {
+        EventKind::ALL.into_iter().find(|k| *k as u32 == code)
+    }
+
+    /// Its code on the wire.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
+}
+
 /// The phases of a round (SPEC.md section 8; for now training and frozen evaluation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -469,6 +492,26 @@ pub enum Phase {
     Execution = 4,
     GeneratorUpdate = 5,
     Done = 6,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 6] = [
+        Phase::TrackerTraining,
+        Phase::Evaluation,
+        Phase::Sampling,
+        Phase::Execution,
+        Phase::GeneratorUpdate,
+        Phase::Done,
+    ];
+
+    pub fn from_code(code: u32) -> Option<Phase> {
+        Phase::ALL.into_iter().find(|p| *p as u32 == code)
+    }
+
+    /// Its code on the wire.
+    pub fn code(self) -> u32 {
+        self as u32
+    }
 }
 
 #[derive(
@@ -586,6 +629,50 @@ pub struct Evaluation {
     /// Jobs reassigned because their actor died.
     pub reassigned: u32,
     pub pad: u32,
+}
+
+/// Typed readings of the messages' code fields: `None` for a code this build does not know (a
+/// peer of another protocol revision would have been refused at the port; a corrupt message
+/// reads as unknown rather than as some other value).
+impl Event {
+    /// What the event says.
+    pub fn event_kind(&self) -> Option<EventKind> {
+        EventKind::from_code(self.kind)
+    }
+
+    /// The round phase a [`EventKind::Phase`] event begins.
+    pub fn round_phase(&self) -> Option<Phase> {
+        Phase::from_code(self.phase)
+    }
+}
+
+impl Heartbeat {
+    /// What the sending node is.
+    pub fn node_role(&self) -> Option<Role> {
+        Role::from_code(self.role)
+    }
+}
+
+impl Checkpoint {
+    /// What the announced file holds.
+    pub fn checkpoint_kind(&self) -> Option<CheckpointKind> {
+        CheckpointKind::from_code(self.kind)
+    }
+}
+
+/// The wire's "never fell" in [`ExecResult::first_fall_frame`].
+pub const NEVER_FELL: u32 = u32::MAX;
+
+impl ExecResult {
+    /// The first frame at which the robot fell, or `None` when it never did.
+    pub fn fell_at(&self) -> Option<u32> {
+        (self.first_fall_frame != NEVER_FELL).then_some(self.first_fall_frame)
+    }
+
+    /// The wire form of [`ExecResult::fell_at`].
+    pub fn fall_code(fell_at: Option<u32>) -> u32 {
+        fell_at.unwrap_or(NEVER_FELL)
+    }
 }
 
 #[cfg(test)]

@@ -91,3 +91,49 @@ fn link_endpoints_are_checked() {
         );
     }
 }
+
+#[test]
+fn code_fields_read_back_as_their_types_and_unknown_codes_as_none() {
+    for kind in EventKind::ALL {
+        let e = Event {
+            kind: kind.code(),
+            ..Event::default()
+        };
+        assert_eq!(e.event_kind(), Some(kind));
+    }
+    for phase in Phase::ALL {
+        let e = Event {
+            phase: phase.code(),
+            ..Event::default()
+        };
+        assert_eq!(e.round_phase(), Some(phase));
+    }
+    for role in Role::ALL {
+        let h = Heartbeat {
+            role: role.code(),
+            ..Heartbeat::default()
+        };
+        assert_eq!(h.node_role(), Some(role));
+    }
+    for kind in CheckpointKind::ALL {
+        let c = Checkpoint {
+            kind: kind.code(),
+            ..Checkpoint::default()
+        };
+        assert_eq!(c.checkpoint_kind(), Some(kind));
+    }
+    // A zeroed (or corrupt) message names nothing.
+    assert_eq!(Event::default().event_kind(), None);
+    assert_eq!(Event::default().round_phase(), None);
+    assert_eq!(Heartbeat::default().node_role(), None);
+    assert_eq!(Checkpoint::default().checkpoint_kind(), None);
+    // "Never fell" is not a frame.
+    for fell in [None, Some(0), Some(117)] {
+        let r = ExecResult {
+            first_fall_frame: ExecResult::fall_code(fell),
+            ..ExecResult::default()
+        };
+        assert_eq!(r.fell_at(), fell);
+    }
+    assert_eq!(ExecResult::fall_code(None), NEVER_FELL);
+}

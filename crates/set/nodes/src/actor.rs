@@ -285,7 +285,7 @@ impl Actor {
             round: header.round,
             status: 1,
             frames: header.frames,
-            first_fall_frame: u32::MAX,
+            first_fall_frame: gentrack_proto::NEVER_FELL,
             case: header.case,
             ..Default::default()
         };
@@ -334,7 +334,8 @@ impl Actor {
                 let m = &r.metrics;
                 result.status = 0;
                 result.frames = m.frames as u32;
-                result.first_fall_frame = m.first_fall_frame.map_or(u32::MAX, |f| f as u32);
+                result.first_fall_frame =
+                    ExecResult::fall_code(m.first_fall_frame.map(|f| f as u32));
                 result.completion = r.completion;
                 result.mpjpe_mm = m.mpjpe_mm();
                 result.e_g_mm = m.e_g_mm();
@@ -376,24 +377,24 @@ impl Actor {
         // Working time since the start, and at the last heartbeat (the window's share).
         let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
         // The coordinator's phase: training segments are collected only in TrackerTraining.
-        let mut phase: Option<u32> = None;
+        let mut phase: Option<Phase> = None;
         'run: loop {
             if stop.load(Ordering::Relaxed) {
                 break;
             }
             for e in gentrack_transport::drain(&events)? {
-                if e.kind == EventKind::Shutdown as u32 {
+                if e.event_kind() == Some(EventKind::Shutdown) {
                     break 'run;
                 }
-                if e.kind == EventKind::Phase as u32 {
-                    phase = Some(e.phase);
+                if e.event_kind() == Some(EventKind::Phase) {
+                    phase = e.round_phase();
                 }
             }
             let announced = gentrack_transport::drain(&checkpoints)?;
             let newest = |kind: CheckpointKind| {
                 announced
                     .iter()
-                    .filter(|c| c.kind == kind as u32)
+                    .filter(|c| c.checkpoint_kind() == Some(kind))
                     .max_by_key(|c| c.version)
                     .copied()
             };
@@ -455,7 +456,7 @@ impl Actor {
             let in_flight = self.summary.batches.saturating_sub(consumed.max(baseline));
             if let (Some(ppo), Some(version)) = (&mut self.ppo, self.version)
                 && instance != 0
-                && phase == Some(Phase::TrackerTraining as u32)
+                && phase == Some(Phase::TrackerTraining)
                 && (in_flight as usize) < TRANSITION_WINDOW
             {
                 let seg = ppo.collect_segment(&mut self.env, true, true)?;
@@ -489,7 +490,7 @@ impl Actor {
                 heartbeats
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
-                        role: Role::Actor as u32,
+                        role: Role::Actor.code(),
                         id: self.id,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,

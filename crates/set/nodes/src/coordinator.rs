@@ -203,10 +203,7 @@ fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, serde_json::Valu
             / frames.max(1) as f64
     };
     let cases = pe.cases.len().max(1) as f64;
-    let succeeded = ran
-        .iter()
-        .filter(|r| r.first_fall_frame == u32::MAX)
-        .count();
+    let succeeded = ran.iter().filter(|r| r.fell_at().is_none()).count();
     let eval = Evaluation {
         protocol: PROTOCOL_VERSION,
         round: pe.round,
@@ -554,7 +551,7 @@ impl Coordinator {
                 status = s;
             }
             for b in gentrack_transport::drain(&heartbeats)? {
-                if b.role == Role::Actor as u32 {
+                if b.node_role() == Some(Role::Actor) {
                     self.summary.collected_steps.insert(b.id, b.env_steps);
                     if let Some(r) = &mut rs {
                         r.heard(&b);
@@ -623,9 +620,9 @@ impl Coordinator {
                 sequence += 1;
                 let judge = Event {
                     protocol: PROTOCOL_VERSION,
-                    kind: EventKind::Judge as u32,
+                    kind: EventKind::Judge.code(),
                     round: opening.round,
-                    phase: opening.purpose.phase() as u32,
+                    phase: opening.purpose.phase().code(),
                     value: opening.version,
                     sequence,
                 };
@@ -687,9 +684,9 @@ impl Coordinator {
                 events
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
-                        kind: EventKind::Phase as u32,
+                        kind: EventKind::Phase.code(),
                         round: phase_round,
-                        phase: phase as u32,
+                        phase: phase.code(),
                         value,
                         sequence,
                     })
@@ -697,7 +694,7 @@ impl Coordinator {
                 beat_pub
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
-                        role: Role::Coordinator as u32,
+                        role: Role::Coordinator.code(),
                         id: 0,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,
@@ -716,9 +713,9 @@ impl Coordinator {
             events
                 .send_copy(Event {
                     protocol: PROTOCOL_VERSION,
-                    kind: EventKind::Shutdown as u32,
+                    kind: EventKind::Shutdown.code(),
                     round: schedule.round,
-                    phase: Phase::Done as u32,
+                    phase: Phase::Done.code(),
                     value: status.policy_version,
                     sequence,
                 })
@@ -786,7 +783,7 @@ mod tests {
             job,
             actor: (job % 2) as u32,
             frames,
-            first_fall_frame: fell_at.unwrap_or(u32::MAX),
+            first_fall_frame: ExecResult::fall_code(fell_at),
             completion: fell_at.map_or(1.0, |f| f64::from(f) / f64::from(frames)),
             mpjpe_mm,
             e_g_mm: 2.0 * mpjpe_mm,

@@ -706,7 +706,7 @@ impl GeneratorLearner {
                 return Ok(());
             }
             for e in gentrack_transport::drain(&events)? {
-                if e.kind == EventKind::Shutdown as u32 {
+                if e.event_kind() == Some(EventKind::Shutdown) {
                     return Ok(());
                 }
             }
@@ -746,7 +746,7 @@ impl GeneratorLearner {
                 heartbeats
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
-                        role: Role::GeneratorLearner as u32,
+                        role: Role::GeneratorLearner.code(),
                         id: 0,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,

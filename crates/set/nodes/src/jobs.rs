@@ -71,7 +71,7 @@ fn publish(sink: &impl JobSink, pe: &PendingJobs, job: u64, actor: u32) -> Resul
         actor,
         job,
         tracker_version: pe.version,
-        tracker_kind: pe.kind as u32,
+        tracker_kind: pe.kind.code(),
         round: pe.round,
         frames: *frames as u32,
         fps: *fps,
@@ -256,7 +256,7 @@ mod tests {
             let (h, payload) = &all[2];
             assert_eq!(
                 (h.tracker_version, h.tracker_kind, h.round, h.frames, h.fps),
-                (3, CheckpointKind::Judge as u32, 2, 2, 50.0)
+                (3, CheckpointKind::Judge.code(), 2, 2, 50.0)
             );
             assert_eq!(h.case.as_str(), "r2-p0-k2");
             assert_eq!(payload, &vec![2.0; 2 * JOB_FRAME]);

@@ -101,9 +101,9 @@ pub fn run(
                 events
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
-                        kind: EventKind::Shutdown as u32,
+                        kind: EventKind::Shutdown.code(),
                         round: 0,
-                        phase: Phase::Done as u32,
+                        phase: Phase::Done.code(),
                         value: 0,
                         sequence,
                     })

@@ -268,8 +268,8 @@ impl TrackerLearner {
             }
             let mut shutdown = false;
             for e in gentrack_transport::drain(&events)? {
-                shutdown |= e.kind == gentrack_proto::EventKind::Shutdown as u32;
-                if e.kind == gentrack_proto::EventKind::Judge as u32 {
+                shutdown |= e.event_kind() == Some(gentrack_proto::EventKind::Shutdown);
+                if e.event_kind() == Some(gentrack_proto::EventKind::Judge) {
                     self.judges.insert(e.value);
                 }
             }
@@ -352,7 +352,7 @@ impl TrackerLearner {
                 heartbeats
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
-                        role: Role::TrackerLearner as u32,
+                        role: Role::TrackerLearner.code(),
                         id: 0,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,

@@ -250,9 +250,9 @@ pub fn watch(
             view.evaluation(&e);
         }
         for e in gentrack_transport::drain(&events)? {
-            if e.kind == EventKind::Shutdown as u32 {
+            if e.event_kind() == Some(EventKind::Shutdown) {
                 view.shutdown_seen = true;
-            } else if e.kind == EventKind::Phase as u32 {
+            } else if e.event_kind() == Some(EventKind::Phase) {
                 let name = [
                     (Phase::TrackerTraining, "tracker training"),
                     (Phase::Evaluation, "frozen evaluation"),
@@ -262,7 +262,7 @@ pub fn watch(
                     (Phase::Done, "between rounds"),
                 ]
                 .iter()
-                .find(|(p, _)| *p as u32 == e.phase)
+                .find(|(p, _)| Some(*p) == e.round_phase())
                 .map_or_else(|| format!("phase {}", e.phase), |(_, n)| (*n).to_owned());
                 view.phase = format!("{name} (round {})", e.round);
             }

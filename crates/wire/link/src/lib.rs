@@ -330,7 +330,7 @@ impl Bridge {
     fn heartbeat(&self, forwarded: u64) -> Heartbeat {
         Heartbeat {
             protocol: PROTOCOL_VERSION,
-            role: Role::Bridge as u32,
+            role: Role::Bridge.code(),
             id: self.spec.id,
             pid: std::process::id(),
             uptime_ms: self.started.elapsed().as_millis() as u64,
@@ -387,7 +387,7 @@ impl Bridge {
             let local_events = gentrack_transport::drain(&events)?;
             for e in &local_events {
                 put(&z_events, wire::encode(e, &[]))?;
-                if e.kind == EventKind::Shutdown as u32 && shutdown_at.is_none() {
+                if e.event_kind() == Some(EventKind::Shutdown) && shutdown_at.is_none() {
                     shutdown_at = Some(Instant::now());
                 }
             }

@@ -103,15 +103,15 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
         beat_out
             .send_copy(Heartbeat {
                 protocol: PROTOCOL_VERSION,
-                role: Role::Actor as u32,
+                role: Role::Actor.code(),
                 id: 5,
                 env_steps: 1234,
                 ..Default::default()
             })
             .unwrap();
         for h in gentrack_transport::drain(&beat_in).unwrap() {
-            seen.0 |= h.role == Role::Actor as u32 && h.id == 5 && h.env_steps == 1234;
-            seen.1 |= h.role == Role::Bridge as u32 && h.id == 5;
+            seen.0 |= h.node_role() == Some(Role::Actor) && h.id == 5 && h.env_steps == 1234;
+            seen.1 |= h.node_role() == Some(Role::Bridge) && h.id == 5;
         }
         (seen.0 && seen.1).then_some(())
     });
@@ -159,7 +159,7 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
         actor: 5,
         job: 9,
         tracker_version: 3,
-        tracker_kind: CheckpointKind::Tracker as u32,
+        tracker_kind: CheckpointKind::Tracker.code(),
         frames: 1,
         fps: 50.0,
         ..Default::default()
@@ -243,8 +243,8 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
     events
         .send_copy(Event {
             protocol: PROTOCOL_VERSION,
-            kind: EventKind::Shutdown as u32,
-            phase: Phase::Done as u32,
+            kind: EventKind::Shutdown.code(),
+            phase: Phase::Done.code(),
             sequence: 1,
             ..Default::default()
         })

@@ -47,7 +47,7 @@ fn announcement(
 ) -> Result<Checkpoint, CheckpointError> {
     Ok(Checkpoint {
         protocol: PROTOCOL_VERSION,
-        kind: kind as u32,
+        kind: kind.code(),
         version,
         bytes: bytes as u64,
         sha256,

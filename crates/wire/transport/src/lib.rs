@@ -272,7 +272,7 @@ pub fn latest<T: Debug + ZeroCopySend + Copy>(sub: &Sub<T>) -> Result<Option<T>,
 pub fn shutdown_requested(events: &Sub<Event>) -> Result<bool, TransportError> {
     Ok(drain(events)?
         .iter()
-        .any(|e| e.kind == gentrack_proto::EventKind::Shutdown as u32))
+        .any(|e| e.event_kind() == Some(gentrack_proto::EventKind::Shutdown)))
 }
 
 /// Every message waiting on a subscriber, oldest first.
