@@ -39,7 +39,7 @@ use crate::sample::VelocityField;
 use crate::{FlowError, Result};
 
 /// Variance floor of the parameter-free layer norms.
-const LN_EPS: f64 = 1e-6;
+pub(crate) const LN_EPS: f64 = 1e-6;
 /// What a masked attention score becomes: exp underflows to exactly 0 after the max shift.
 const MASKED: f64 = -1e9;
 

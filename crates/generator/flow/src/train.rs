@@ -264,6 +264,24 @@ impl FlowTrainer {
         }
     }
 
+    /// On the CPU path, one Adam step on `weight` times the flow-matching loss of `batch` with
+    /// the draws of `seed` (not the trainer's own step seed); returns the loss before the step.
+    pub fn flow_matching_step_cpu(
+        &mut self,
+        batch: &[FlowExample],
+        seed: u64,
+        weight: f32,
+    ) -> Result<f32> {
+        let Learner::Cpu(cpu) = &mut self.learner else {
+            return Err(FlowError::Input(
+                "this trainer updates through candle's optimiser, not the CPU path's".into(),
+            ));
+        };
+        let loss = cpu.flow_matching_step(batch, seed, weight, &self.generator.model)?;
+        self.generator.provenance.steps = cpu.steps();
+        Ok(loss)
+    }
+
     /// On the CPU path, one Adam step on the gradients [`CpuLearner::accumulate`]d since the
     /// last; the generator's weights follow.
     pub fn apply_cpu(&mut self) -> Result<()> {
@@ -317,7 +335,7 @@ impl FlowTrainer {
                 adam.step(&grads)?;
                 loss.total.to_scalar::<f32>()?
             }
-            Learner::Cpu(cpu) => cpu.train_step(batch, seed, &self.generator.model)?,
+            Learner::Cpu(cpu) => cpu.flow_matching_step(batch, seed, 1.0, &self.generator.model)?,
         };
         self.generator.provenance.steps = self.steps();
         Ok(loss)

@@ -458,18 +458,11 @@ impl FlowGrpo {
         batch: &[FlowExample],
         seed: u64,
     ) -> Result<f64> {
-        if let Some(cpu) = trainer.cpu() {
-            let (net, tape) = cpu.net_and_tape();
-            let pass = net.flow_matching(batch, seed, tape)?;
-            let weights: Vec<f32> = pass
-                .total_weights()
-                .iter()
-                .map(|w| w * self.config.rehearsal_weight as f32)
-                .collect();
-            let dv = net.flow_matching_gradient(&pass, &weights);
-            cpu.accumulate(None, &dv)?;
-            trainer.apply_cpu()?;
-            return Ok(f64::from(pass.total()));
+        if trainer.cpu().is_some() {
+            let weight = self.config.rehearsal_weight as f32;
+            return Ok(f64::from(
+                trainer.flow_matching_step_cpu(batch, seed, weight)?,
+            ));
         }
         let loss = gentrack_flow::flow_matching_loss(&trainer.generator().model, batch, seed)?;
         let grads = loss

@@ -21,10 +21,10 @@ use gentrack_transformer::{self as pass, Heads, Lin, Modulation, ParamIndex, two
 use crate::model::MotionBatch;
 use crate::{Result, Tmr, TmrError};
 
-/// The layer norms' variance floor (the candle model's).
-const LN_EPS: f32 = 1e-5;
-/// The logit a filtered pair gets (the candle loss's).
-const FILTERED_LOGIT: f32 = -1e4;
+/// The layer norms' variance floor: the candle model's.
+const LN_EPS: f32 = crate::model::LN_EPS as f32;
+/// The logit a filtered pair gets: the candle loss's.
+const FILTERED_LOGIT: f32 = crate::loss::FILTERED_LOGIT as f32;
 
 /// A layer norm's weight and bias.
 #[derive(Debug, Clone, Copy)]
@@ -60,11 +60,11 @@ struct Layout {
 /// One block's forward record.
 #[derive(Debug, Default)]
 struct BlockTape {
-    /// Each norm's `[bias; weight]` (the shared affine's row), the stacked `qkv` weight and bias.
+    /// Each norm's `[bias; weight]` (the shared affine's row), and the stacked `qkv` weight and
+    /// bias as the parameters of [`fused_qkv`].
     ln1: Vec<f32>,
     ln2: Vec<f32>,
-    qkv_w: Vec<f32>,
-    qkv_b: Vec<f32>,
+    qkv_params: [Vec<f32>; 2],
     xhat1: Vec<f32>,
     rstd1: Vec<f32>,
     a1: Vec<f32>,
@@ -114,6 +114,16 @@ fn affine(m: &[f32], d: usize) -> Modulation<'_> {
         d,
         plus_one: false,
         eps: LN_EPS,
+    }
+}
+
+/// A block's `q`, `k` and `v` as one layer over their stacked parameters (`[w; b]`).
+fn fused_qkv(d: usize) -> Lin {
+    Lin {
+        w: 0,
+        b: 1,
+        out: 3 * d,
+        inp: d,
     }
 }
 
@@ -260,8 +270,10 @@ impl CpuTmr {
             let ff = bl.ff1.out;
             bt.ln1 = [&p[bl.ln1.b][..], &p[bl.ln1.w][..]].concat();
             bt.ln2 = [&p[bl.ln2.b][..], &p[bl.ln2.w][..]].concat();
-            bt.qkv_w = [&p[bl.q.w][..], &p[bl.k.w][..], &p[bl.v.w][..]].concat();
-            bt.qkv_b = [&p[bl.q.b][..], &p[bl.k.b][..], &p[bl.v.b][..]].concat();
+            bt.qkv_params = [
+                [&p[bl.q.w][..], &p[bl.k.w][..], &p[bl.v.w][..]].concat(),
+                [&p[bl.q.b][..], &p[bl.k.b][..], &p[bl.v.b][..]].concat(),
+            ];
             let fit = |v: &mut Vec<f32>, len: usize| {
                 v.clear();
                 v.resize(len, 0.0);
@@ -277,15 +289,7 @@ impl CpuTmr {
                 affine(&bt.ln1, d),
             );
             fit(&mut bt.qkv, rows * 3 * d);
-            let qkv_params = [std::mem::take(&mut bt.qkv_w), std::mem::take(&mut bt.qkv_b)];
-            let fused = Lin {
-                w: 0,
-                b: 1,
-                out: 3 * d,
-                inp: d,
-            };
-            fused.forward(&qkv_params, &bt.a1, &mut bt.qkv);
-            [bt.qkv_w, bt.qkv_b] = qkv_params;
+            fused_qkv(d).forward(&bt.qkv_params, &bt.a1, &mut bt.qkv);
             fit(&mut bt.probs, b * self.heads * n * n);
             fit(&mut bt.o, rows * d);
             pass::attention(heads, &bt.qkv, &tape.valid, &mut bt.probs, &mut bt.o);
@@ -530,16 +534,9 @@ impl CpuTmr {
             let mut dqkv = vec![0f32; rows * 3 * d];
             let mut scratch = vec![0f32; bt.probs.len()];
             pass::attention_backward(heads, &bt.qkv, &bt.probs, &d_o, &mut dqkv, &mut scratch);
-            let fused = Lin {
-                w: 0,
-                b: 1,
-                out: 3 * d,
-                inp: d,
-            };
-            let fused_params = [bt.qkv_w.clone(), bt.qkv_b.clone()];
             let (mut dw, mut db) = (vec![0f32; 3 * d * d], vec![0f32; 3 * d]);
-            fused.backward(
-                &fused_params,
+            fused_qkv(d).backward(
+                &bt.qkv_params,
                 &bt.a1,
                 &dqkv,
                 &mut dw,

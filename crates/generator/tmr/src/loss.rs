@@ -18,7 +18,7 @@ use candle_core::{D, DType, Device, Tensor};
 use crate::Result;
 
 /// The logit a filtered entry gets.
-const FILTERED_LOGIT: f64 = -1e4;
+pub(crate) const FILTERED_LOGIT: f64 = -1e4;
 
 /// Cosine similarity of two vectors (0 when either is zero).
 pub fn cosine(a: &[f32], b: &[f32]) -> f64 {

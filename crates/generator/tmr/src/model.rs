@@ -24,7 +24,7 @@ use crate::{FrameStats, MOTION_FPS, Result, TmrConfig, TmrError};
 
 /// Motions or texts encoded per forward pass.
 pub const ENCODE_BATCH: usize = 64;
-const LN_EPS: f64 = 1e-5;
+pub(crate) const LN_EPS: f64 = 1e-5;
 const MASK_BIAS: f64 = -1e9;
 
 /// Layer normalisation from differentiable primitives (candle-nn's fused kernel has no backward).

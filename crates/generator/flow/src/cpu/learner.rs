@@ -98,18 +98,19 @@ impl CpuLearner {
         self.net.write_to(model)
     }
 
-    /// One Adam step on a batch's flow-matching loss with the draws of `seed`; returns the
-    /// loss before the step.
-    pub(crate) fn train_step(
+    /// One Adam step on `weight` times a batch's flow-matching loss with the draws of `seed`
+    /// (the trainer's step, and FlowGRPO's rehearsal); writes the new weights into `model` and
+    /// returns the loss before the step.
+    pub fn flow_matching_step(
         &mut self,
         batch: &[FlowExample],
         seed: u64,
+        weight: f32,
         model: &FlowModel,
     ) -> Result<f32> {
         let pass = self.net.flow_matching(batch, seed, &mut self.tape)?;
-        let dv = self
-            .net
-            .flow_matching_gradient(&pass, &pass.total_weights());
+        let weights: Vec<f32> = pass.total_weights().iter().map(|w| w * weight).collect();
+        let dv = self.net.flow_matching_gradient(&pass, &weights);
         self.accumulate(None, &dv)?;
         self.apply(model)?;
         Ok(pass.total())

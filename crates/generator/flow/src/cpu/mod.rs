@@ -41,8 +41,8 @@ use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, ParamIndex, 
 pub use learner::CpuLearner;
 pub use objectives::{FlowMatchingPass, SdeStepPass};
 
-/// Variance floor of the parameter-free layer norms (the candle model's).
-const LN_EPS: f32 = 1e-6;
+/// Variance floor of the parameter-free layer norms: the candle model's.
+const LN_EPS: f32 = crate::model::LN_EPS as f32;
 
 /// adaLN's affine, `xhat (1 + scale) + shift`, the clip's chunks `shift` and `scale` of `m`.
 fn ada(
