@@ -20,7 +20,7 @@
 //! | `transitions` | `[f32]` + [`BatchHeader`] | actors | tracker-learner |
 //! | `jobs` | `[f32]` + [`JobHeader`] (a reference) | coordinator (the loop's candidates too) | actors (each takes its own) |
 //! | `results` | [`ExecResult`] | actors | coordinator (which seals a round's scores for the generator-learner) |
-//! | `checkpoints` | [`Checkpoint`] | tracker-learner, generator-learner | actors, coordinator, monitor |
+//! | `checkpoints` | [`Checkpoint`] | tracker-learner, generator-learner, coordinator (a round's scores) | actors, coordinator, generator-learner (scores), monitor |
 //! | `events` | [`Event`] | coordinator | everyone |
 //! | `heartbeats` | [`Heartbeat`] | every node | coordinator, monitor |
 //! | `learner` | [`LearnerStatus`] | tracker-learner | actors (credits), coordinator, monitor |

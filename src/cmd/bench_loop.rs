@@ -9,7 +9,8 @@
 //! the generator (what the schedule exposes) and as the generator's own compute time.
 
 use anyhow::Context;
-use serde_json::{Value, json};
+use gentrack_records::{GeneratorRound, RoundRecord};
+use serde_json::json;
 
 use crate::cli::BenchLoopArgs;
 
@@ -65,44 +66,35 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let clock = std::time::Instant::now();
     let (config, summary) = super::launch::run_loop_set(&derived, args.actors)?;
     let wall_s = clock.elapsed().as_secs_f64();
-    let rounds: Vec<Value> = summary["rounds"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default()
-        .into_iter()
-        .filter(|r| r["round"].as_u64() > Some(0))
-        .collect();
-    anyhow::ensure!(!rounds.is_empty(), "the run recorded no rounds: {summary}");
+    let rounds: Vec<&RoundRecord> = summary.rounds.iter().filter(|r| r.round > 0).collect();
+    anyhow::ensure!(
+        !rounds.is_empty(),
+        "the run recorded no rounds: {summary:?}"
+    );
     let lp = config.cotrain.as_ref().expect("a loop config");
-    let generator =
-        super::report::lines(&gentrack_nodes::generator_learner::metrics_path(&config))?;
+    let generator: Vec<GeneratorRound> =
+        gentrack_records::read_lines(&gentrack_nodes::generator_learner::metrics_path(&config))?;
     let mut rows = Vec::new();
-    for r in &rounds {
-        let p = &r["phase_s"];
-        let t = |k: &str| p[k].as_f64().unwrap_or(0.0);
-        let total = r["wall_s"]
-            .as_f64()
-            .unwrap_or_else(|| PHASES.iter().map(|k| t(k)).sum());
+    for r in rounds {
+        let t = |k: &str| r.phase(k);
+        let total = r.wall_s;
         let g = generator
             .iter()
-            .find(|g| g["round"] == r["round"])
-            .with_context(|| format!("no generator record of round {}", r["round"]))?;
-        let (g_sampling, g_update) = (
-            g["sampling_s"].as_f64().unwrap_or(0.0),
-            g["update_s"].as_f64().unwrap_or(0.0),
-        );
+            .find(|g| g.round == r.round)
+            .with_context(|| format!("no generator record of round {}", r.round))?;
+        let (g_sampling, g_update) = (g.sampling_s, g.update_s);
         let sampled = (lp.prompts_per_round * lp.candidates + lp.validation_prompts) as f64;
-        let jobs = r["candidates_executed"].as_f64().unwrap_or(0.0);
+        let jobs = r.candidates_executed.unwrap_or(0) as f64;
         let waited: f64 = GENERATOR_PHASES.iter().map(|k| t(k)).sum();
         let mut row = json!({
-            "round": r["round"],
+            "round": r.round,
             "round_s": total,
             "generator_sampling_s": g_sampling,
             "generator_update_compute_s": g_update,
             "candidates_per_s": sampled / g_sampling.max(1e-9),
             "jobs_per_s": jobs / t("execution").max(1e-9),
-            "actor_busy_share": r["actor_busy"],
-            "actor_busy_tracker_update_share": r["actor_busy_phase"]["tracker_update"],
+            "actor_busy_share": r.actor_busy,
+            "actor_busy_tracker_update_share": r.actor_busy_phase.get("tracker_update"),
             "generator_wait_share": waited / total.max(1e-9),
             "generator_compute_share": (g_sampling + g_update) / total.max(1e-9),
         });
@@ -118,7 +110,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let compute = mean("generator_compute_share");
     let report = json!({
         "config": args.config.display().to_string(),
-        "actors": summary["actors"],
+        "actors": summary.actors,
         "rounds": rows,
         "wall_s": wall_s,
         "mean_round_s": mean("round_s"),
@@ -138,7 +130,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     let mut md = format!(
         "# `gentrack bench loop --config {}`\n\n{} actors, {} rounds of {} prompts x {} candidates ({} s each), {} tracker steps a round; {:.0} s in all.\n\nThe round's steps (s): the waits on the generator-learner (sampling, pooling, generator update) and the actors' work (execution, tracker update, validation); then the generator-learner's own times, which overlap the tracker update.\n\n| round | sampling wait | execution | pooling | tracker update | validation | generator wait | round (s) | G sampling (s) | G update (s) | candidates/s | jobs/s | actors busy | actors busy in tracker update | round waits on G | G compute / round |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         args.config.display(),
-        summary["actors"],
+        summary.actors,
         rows.len(),
         lp.prompts_per_round,
         lp.candidates,

@@ -6,31 +6,14 @@ use std::path::Path;
 
 use anyhow::Context;
 use gentrack_plot::{Figure, Layer, Mark, Panel};
-use serde::Deserialize;
+use gentrack_records::TrackerIteration;
 use serde_json::json;
 
 use crate::cli::{CompareArgs, CompareAxis};
 
-/// The fields of a `train tracker` metrics line (`<ckpt>.metrics.jsonl`) this command reads.
-#[derive(Debug, Clone, Deserialize)]
-struct IterationRecord {
-    total_env_steps: usize,
-    /// Absent in runs recorded before the field existed.
-    #[serde(default)]
-    cpu_s: Option<f64>,
-    mean_step_reward: f64,
-    mean_episode_return: Option<f64>,
-    mean_episode_length: Option<f64>,
-}
-
-fn read_run(path: &Path) -> anyhow::Result<Vec<IterationRecord>> {
-    super::report::lines(path)?
-        .into_iter()
-        .enumerate()
-        .map(|(i, v)| {
-            serde_json::from_value(v).with_context(|| format!("{}: line {}", path.display(), i + 1))
-        })
-        .collect()
+/// The iterations of a `train tracker` metrics file (`<ckpt>.metrics.jsonl`).
+fn read_run(path: &Path) -> anyhow::Result<Vec<TrackerIteration>> {
+    Ok(gentrack_records::read_lines(path)?)
 }
 
 /// The centred moving average of `y` over `window` points (fewer at the ends).
@@ -96,16 +79,16 @@ pub fn run(args: CompareArgs) -> anyhow::Result<()> {
         .iter()
         .map(|x| x.last().copied().unwrap_or(0.0))
         .fold(f64::INFINITY, f64::min);
-    type Field = fn(&IterationRecord) -> Option<f64>;
+    type Field = fn(&TrackerIteration) -> Option<f64>;
     let fields: [(&str, &str, Field); 3] = [
         ("mean episode length (steps)", "episode_length_steps", |r| {
-            r.mean_episode_length
+            r.ppo.mean_episode_length
         }),
         ("mean episode return", "episode_return", |r| {
-            r.mean_episode_return
+            r.ppo.mean_episode_return
         }),
         ("mean reward per step", "step_reward", |r| {
-            Some(r.mean_step_reward)
+            Some(r.ppo.mean_step_reward)
         }),
     ];
     let mut panels = Vec::new();

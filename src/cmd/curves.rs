@@ -3,18 +3,18 @@
 use std::path::{Path, PathBuf};
 
 use gentrack_plot::{Chart, Series};
-use serde_json::Value;
+use gentrack_records::TrackerIteration;
 
 /// Draws `<out>.curves.png` from the run's per-iteration records.
-pub fn write_learning_curves(history: &[Value], out: &Path) -> anyhow::Result<PathBuf> {
+pub fn write_learning_curves(history: &[TrackerIteration], out: &Path) -> anyhow::Result<PathBuf> {
     let mut path = out.as_os_str().to_owned();
     path.push(".curves.png");
     let path = PathBuf::from(path);
-    let panel = |title: &str, key: &str| Series {
+    let panel = |title: &str, read: fn(&TrackerIteration) -> Option<f64>| Series {
         title: title.to_owned(),
         points: history
             .iter()
-            .filter_map(|r| Some((r["total_env_steps"].as_f64()?, r[key].as_f64()?)))
+            .filter_map(|r| Some((r.total_env_steps as f64, read(r)?)))
             .collect(),
     };
     let chart = Chart {
@@ -22,15 +22,15 @@ pub fn write_learning_curves(history: &[Value], out: &Path) -> anyhow::Result<Pa
         x_label: "environment steps".into(),
         columns: 3,
         series: vec![
-            panel("mean episode return", "mean_episode_return"),
-            panel("mean episode length (steps)", "mean_episode_length"),
-            panel("mean reward per step", "mean_step_reward"),
-            panel("KL", "kl"),
-            panel("learning rate", "learning_rate"),
-            panel("mean action std", "mean_std"),
-            panel("value loss", "value_loss"),
-            panel("entropy", "entropy"),
-            panel("env steps per second", "env_steps_per_s"),
+            panel("mean episode return", |r| r.ppo.mean_episode_return),
+            panel("mean episode length (steps)", |r| r.ppo.mean_episode_length),
+            panel("mean reward per step", |r| Some(r.ppo.mean_step_reward)),
+            panel("KL", |r| Some(r.ppo.kl)),
+            panel("learning rate", |r| Some(r.ppo.learning_rate)),
+            panel("mean action std", |r| Some(r.ppo.mean_std)),
+            panel("value loss", |r| Some(r.ppo.value_loss)),
+            panel("entropy", |r| Some(r.ppo.entropy)),
+            panel("env steps per second", |r| Some(r.env_steps_per_s)),
         ],
     };
     if !chart.write_png(&path)? {

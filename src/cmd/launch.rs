@@ -64,7 +64,7 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
 pub(crate) fn run_loop_set(
     config_path: &std::path::Path,
     actors: Option<usize>,
-) -> anyhow::Result<(SetConfig, serde_json::Value)> {
+) -> anyhow::Result<(SetConfig, gentrack_records::RunSummary)> {
     let config = SetConfig::load(config_path)?;
     anyhow::ensure!(
         config.cotrain.is_some(),
@@ -109,7 +109,8 @@ pub(crate) fn run_loop_set(
         "the set failed ({status}); see {}",
         config.set.run_dir.join("logs").display()
     );
-    let summary = serde_json::from_str(text.trim()).context("the coordinator's summary")?;
+    let summary = gentrack_records::parse(text.trim())
+        .map_err(|e| anyhow::anyhow!("the coordinator's summary on its stdout: {e}"))?;
     Ok((config, summary))
 }
 
@@ -182,7 +183,7 @@ pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
             "joined set `{}` with actors {:?} ({}); logs in {}",
             link_set.as_str(),
             summary.actors,
-            summary.stopped_by,
+            summary.stopped_by.map_or("running", |r| r.name()),
             config.set.run_dir.join("logs").display()
         );
     }

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use gentrack_nodes::SetConfig;
 use gentrack_plot::{Chart, Series};
+use gentrack_records::{GeneratorRound, RoundRecord};
 use serde_json::{Value, json};
 
 use crate::cli::ReportArgs;
@@ -23,19 +24,9 @@ struct Run {
     name: String,
     dir: PathBuf,
     config: SetConfig,
-    rounds: Vec<Value>,
-    generator: BTreeMap<u64, Value>,
-}
-
-pub(crate) fn lines(path: &Path) -> anyhow::Result<Vec<Value>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(k, l)| {
-            serde_json::from_str(l).with_context(|| format!("{}: line {}", path.display(), k + 1))
-        })
-        .collect()
+    rounds: Vec<RoundRecord>,
+    /// The generator-learner's rounds, by round.
+    generator: BTreeMap<u32, GeneratorRound>,
 }
 
 fn load(dir: &Path) -> anyhow::Result<Run> {
@@ -51,14 +42,11 @@ fn load(dir: &Path) -> anyhow::Result<Run> {
         "{}: a tracker-only run (no [loop]); its summary.json has its evaluations",
         config_path.display()
     );
-    let rounds = lines(&dir.join("rounds.jsonl"))?;
-    let generator = match lines(&dir.join("generator.metrics.jsonl")) {
-        Ok(g) => g
-            .into_iter()
-            .filter_map(|v| Some((v["round"].as_u64()?, v)))
-            .collect(),
-        Err(_) => BTreeMap::new(),
-    };
+    let rounds = gentrack_records::read_lines(&dir.join(gentrack_records::ROUNDS))?;
+    // A run stopped before the generator-learner finished a round has none.
+    let generator: Vec<GeneratorRound> =
+        gentrack_records::read_lines_if_present(&dir.join(gentrack_records::GENERATOR_ROUNDS))?;
+    let generator = generator.into_iter().map(|g| (g.round, g)).collect();
     let name = dir.file_name().map_or_else(
         || dir.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -86,62 +74,86 @@ fn num(v: &Value, digits: usize) -> String {
     )
 }
 
+/// What a row of the per-round table reads: the coordinator's round, the generator-learner's
+/// (none for round 0), and the round's generator on the held-out prompts (when measured).
+struct RoundRow<'a> {
+    round: &'a RoundRecord,
+    generator: Option<&'a GeneratorRound>,
+    tmr: &'a Value,
+}
+
 /// The columns of the per-round table: header, unit-named key, and how to read it.
-type Column = (&'static str, &'static str, fn(&Value, &Value) -> Value);
+type Column = (&'static str, &'static str, fn(&RoundRow) -> Value);
 
 const COLUMNS: [Column; 18] = [
-    ("judge", "judge_tracker_version", |r, _| {
-        r["judge_tracker_version"].clone()
+    ("judge", "judge_tracker_version", |r| {
+        json!(r.round.judge_tracker_version)
     }),
-    ("export", "export_tracker_version", |r, _| {
-        r["export_tracker_version"].clone()
+    ("export", "export_tracker_version", |r| {
+        json!(r.round.export_tracker_version)
     }),
-    ("S_exec", "s_exec_mean", |_, g| g["s_exec_mean"].clone()),
-    ("Succ (%)", "succ_percent", |_, g| g["succ_percent"].clone()),
-    ("accepted", "accepted", |_, g| g["accepted"].clone()),
-    ("rejected", "rejected", |_, g| g["rejected"].clone()),
-    ("reward var", "reward_var", |_, g| g["reward_var"].clone()),
-    ("zero-var groups", "zero_variance_group_share", |_, g| {
-        g["zero_variance_group_share"].clone()
+    ("S_exec", "s_exec_mean", |r| {
+        json!(r.generator.map(|g| g.s_exec_mean))
     }),
-    ("ratio move", "ratio_movement", |_, g| {
-        g["grpo"]["ratio_movement"].clone()
+    ("Succ (%)", "succ_percent", |r| {
+        json!(r.generator.map(|g| g.succ_percent))
     }),
-    ("clip frac", "clip_fraction", |_, g| {
-        g["grpo"]["clip_fraction"].clone()
+    ("accepted", "accepted", |r| {
+        json!(r.generator.map(|g| g.accepted))
     }),
-    ("KL", "kl", |_, g| g["grpo"]["kl"].clone()),
-    ("rehearsal", "rehearsal_loss", |_, g| {
-        g["rehearsal_loss"].clone()
+    ("rejected", "rejected", |r| {
+        json!(r.generator.map(|g| g.rejected))
     }),
-    ("val Succ (%)", "validation_succ_percent", |_, g| {
-        g["validation"]["succ_percent"].clone()
+    ("reward var", "reward_var", |r| {
+        json!(r.generator.map(|g| g.reward_var))
     }),
-    ("SR (%)", "tracker_sr_percent", |r, _| {
-        r["tracker_evaluation"]["sr_percent"].clone()
+    ("zero-var groups", "zero_variance_group_share", |r| {
+        json!(r.generator.map(|g| g.zero_variance_group_share))
     }),
-    ("MPJPE (mm)", "tracker_mpjpe_mm", |r, _| {
-        r["tracker_evaluation"]["mpjpe_mm"].clone()
+    ("ratio move", "ratio_movement", |r| {
+        json!(
+            r.generator
+                .and_then(|g| g.grpo.as_ref())
+                .map(|u| u.ratio_movement)
+        )
     }),
-    ("R@1", "r_precision_top1", |_, g| {
-        g["tmr"]["r_precision_top1"].clone()
+    ("clip frac", "clip_fraction", |r| {
+        json!(
+            r.generator
+                .and_then(|g| g.grpo.as_ref())
+                .map(|u| u.clip_fraction)
+        )
     }),
-    ("FID", "fid", |_, g| g["tmr"]["fid"].clone()),
-    ("round (s)", "round_wall_s", |r, _| r["wall_s"].clone()),
+    ("KL", "kl", |r| {
+        json!(r.generator.and_then(|g| g.grpo.as_ref()).map(|u| u.kl))
+    }),
+    ("rehearsal", "rehearsal_loss", |r| {
+        json!(r.generator.and_then(|g| g.rehearsal_loss))
+    }),
+    ("val Succ (%)", "validation_succ_percent", |r| {
+        json!(
+            r.generator
+                .and_then(|g| g.validation.as_ref())
+                .map(|v| v.succ_percent)
+        )
+    }),
+    ("SR (%)", "tracker_sr_percent", |r| {
+        json!(r.round.tracker_evaluation.as_ref().map(|e| e.sr_percent))
+    }),
+    ("MPJPE (mm)", "tracker_mpjpe_mm", |r| {
+        json!(r.round.tracker_evaluation.as_ref().map(|e| e.mpjpe_mm))
+    }),
+    ("R@1", "r_precision_top1", |r| {
+        r.tmr["r_precision_top1"].clone()
+    }),
+    ("FID", "fid", |r| r.tmr["fid"].clone()),
+    ("round (s)", "round_wall_s", |r| json!(r.round.wall_s)),
 ];
 
 fn variant(run: &Run) -> Value {
     let l = run.config.cotrain.as_ref().expect("checked at load");
-    let rounds = run
-        .rounds
-        .iter()
-        .filter(|r| r["round"].as_u64() > Some(0))
-        .count();
-    let accepted: u64 = run
-        .generator
-        .values()
-        .filter_map(|g| g["accepted"].as_u64())
-        .sum();
+    let rounds = run.rounds.iter().filter(|r| r.round > 0).count();
+    let accepted: usize = run.generator.values().map(|g| g.accepted).sum();
     json!({
         "run": run.name,
         "dir": run.dir.display().to_string(),
@@ -360,17 +372,20 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: bool) -> anyhow::Result<(V
     let mut rows = Vec::new();
     for run in &runs {
         for r in &run.rounds {
-            let round = r["round"].as_u64().unwrap_or(0);
-            let mut g = run.generator.get(&round).cloned().unwrap_or(json!({}));
             // The round's generator on the held-out prompts (round 0: G_0), when measured.
-            g["tmr"] = if round == 0 {
-                finals["baselines"]["g0"].clone()
+            let tmr = if r.round == 0 {
+                &finals["baselines"]["g0"]
             } else {
-                finals["rounds"][run.name.as_str()][round.to_string()].clone()
+                &finals["rounds"][run.name.as_str()][r.round.to_string()]
             };
-            let mut row = json!({ "run": run.name, "round": round });
+            let source = RoundRow {
+                round: r,
+                generator: run.generator.get(&r.round),
+                tmr,
+            };
+            let mut row = json!({ "run": run.name, "round": r.round });
             for (_, key, read) in COLUMNS {
-                row[key] = read(r, &g);
+                row[key] = read(&source);
             }
             rows.push(row);
         }

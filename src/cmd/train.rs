@@ -171,27 +171,27 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         let r = trainer.iterate()?;
         bar.set_message(format!(
             "it {}{} return {} len {} kl {:.4} value loss {:.4}",
-            r["iteration"],
-            if r["critic_warmup"].as_bool() == Some(true) {
+            r.iteration,
+            if r.critic_warmup == Some(true) {
                 " (critic warm-up)"
             } else {
                 ""
             },
-            r["mean_episode_return"]
-                .as_f64()
+            r.ppo
+                .mean_episode_return
                 .map_or("-".into(), |v| format!("{v:.2}")),
-            r["mean_episode_length"]
-                .as_f64()
+            r.ppo
+                .mean_episode_length
                 .map_or("-".into(), |v| format!("{v:.0}")),
-            r["kl"].as_f64().unwrap_or(0.0),
-            r["value_loss"].as_f64().unwrap_or(0.0)
+            r.ppo.kl,
+            r.ppo.value_loss
         ));
         bar.set_position(trainer.env_steps as u64);
     }
     trainer.save()?;
     bar.finish_and_clear();
     let curves = super::curves::write_learning_curves(&trainer.history, &args.out)?;
-    let last = trainer.history.last().cloned().unwrap_or(json!({}));
+    let last = trainer.history.last();
     let report = json!({
         "checkpoint": args.out,
         "metrics": trainer.metrics_path(),

@@ -8,6 +8,8 @@
 
 use std::path::{Path, PathBuf};
 
+use gentrack_records::{GeneratorRound, RoundRecord};
+
 use crate::cli::{json, registry_library};
 
 /// A loop config in `dir` whose run folder is `dir/<set>`; `extra` lines join its `[loop]`.
@@ -84,12 +86,8 @@ fn library_and_corpus(procedural: u32) -> (tempfile::TempDir, PathBuf, PathBuf) 
     (dir, library, corpus)
 }
 
-fn records(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
+fn records<T: serde::de::DeserializeOwned + serde::Serialize>(path: &Path) -> Vec<T> {
+    gentrack_records::read_lines(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 #[test]
@@ -113,54 +111,51 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     );
     assert_eq!(summary["stopped_by"], "rounds", "{summary}");
     let run = dir.path().join(&set);
-    let rounds = records(&run.join("rounds.jsonl"));
+    let rounds: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
     assert_eq!(rounds.len(), 3, "round 0 and two rounds: {rounds:?}");
     for (r, rec) in rounds.iter().enumerate() {
-        assert_eq!(rec["round"], r as u64, "{rec}");
-        assert_eq!(rec["tracker_evaluation"]["cases_run"], 5, "{rec}");
+        assert_eq!(rec.round as usize, r, "{rec:?}");
+        let evaluation = rec.tracker_evaluation.as_ref().expect("validated");
+        assert_eq!(evaluation.cases_run, 5, "{rec:?}");
         if r > 0 {
             // The trainee of the round before is this round's judge.
             assert_eq!(
-                rec["judge_tracker_version"],
-                rounds[r - 1]["export_tracker_version"],
+                rec.judge_tracker_version,
+                rounds[r - 1].export_tracker_version,
                 "{rounds:?}"
             );
             assert!(
-                rec["export_tracker_version"].as_u64() > rec["judge_tracker_version"].as_u64(),
-                "the tracker trained in round {r}: {rec}"
+                rec.export_tracker_version > rec.judge_tracker_version,
+                "the tracker trained in round {r}: {rec:?}"
             );
             // Every step of the round is timed; the waits on the generator may be short (it
             // samples ahead and updates while the tracker trains), the actors' work is not.
             for phase in gentrack_nodes::coordinator::ROUND_PHASES {
-                let t = rec["phase_s"][phase].as_f64();
-                assert!(t.is_some_and(|t| t >= 0.0), "{phase}: {rec}");
+                let t = rec.phase_s.get(phase);
+                assert!(t.is_some_and(|t| *t >= 0.0), "{phase}: {rec:?}");
             }
             for phase in ["execution", "tracker_update", "validation"] {
-                assert!(
-                    rec["phase_s"][phase].as_f64().unwrap() > 0.0,
-                    "{phase}: {rec}"
-                );
+                assert!(rec.phase(phase) > 0.0, "{phase}: {rec:?}");
             }
-            assert!(rec["actor_busy"].as_f64().unwrap() > 0.0, "{rec}");
-            let training = rec["actor_busy_phase"]["tracker_update"].as_f64().unwrap();
-            assert!(training > 0.0 && training <= 1.0, "{rec}");
+            assert!(rec.actor_busy > 0.0, "{rec:?}");
+            let training = rec.actor_busy_phase["tracker_update"];
+            assert!(training > 0.0 && training <= 1.0, "{rec:?}");
         }
     }
     // The generator branch: every candidate accounted for, FlowGRPO and rehearsal logged, the
     // pool growing by each round's accepted candidates.
-    let generator = records(&run.join("generator.metrics.jsonl"));
+    let generator: Vec<GeneratorRound> = records(&run.join(gentrack_records::GENERATOR_ROUNDS));
     assert_eq!(generator.len(), 2);
     let mut pool = 0;
     for g in &generator {
-        let accepted = g["accepted"].as_u64().unwrap();
-        assert_eq!(accepted + g["rejected"].as_u64().unwrap(), 6, "{g}");
-        assert_eq!(g["grpo"]["replays"], 4, "{g}");
-        pool += accepted;
-        assert_eq!(g["pool_size"], pool, "{g}");
-        assert!(g["validation"]["prompts"] == 2, "{g}");
+        assert_eq!(g.accepted + g.rejected, 6, "{g:?}");
+        assert_eq!(g.grpo.as_ref().map(|u| u.replays), Some(4), "{g:?}");
+        pool += g.accepted;
+        assert_eq!(g.pool_size, pool, "{g:?}");
+        assert_eq!(g.validation.as_ref().map(|v| v.prompts), Some(2), "{g:?}");
     }
     assert!(
-        generator[1]["rehearsal_loss"].as_f64().unwrap() > 0.0,
+        generator[1].rehearsal_loss.unwrap() > 0.0,
         "rehearsal every 2 rounds"
     );
     let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
@@ -171,7 +166,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     let last = store.sealed(Pool, 2).unwrap();
     let bytes = gentrack_transport::checkpoint::verified_bytes(&last).unwrap();
     let grown = gentrack_genpool::GeneratedPool::from_bytes(&bytes).unwrap();
-    assert_eq!(grown.len() as u64, pool);
+    assert_eq!(grown.len(), pool);
     // The actor trained on the generated pool once it existed.
     let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
     if pool > 0 {
@@ -226,11 +221,11 @@ fn the_controls_run_as_loops_from_their_settings() {
         );
         assert_eq!(summary["stopped_by"], "rounds", "{set}: {summary}");
         let run = dir.path().join(set);
-        (
-            records(&run.join("rounds.jsonl")),
-            records(&run.join("generator.metrics.jsonl")),
-            run,
-        )
+        let rounds: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
+        let generator: Vec<GeneratorRound> =
+            gentrack_records::read_lines_if_present(&run.join(gentrack_records::GENERATOR_ROUNDS))
+                .unwrap();
+        (rounds, generator, run)
     };
     // The current trainee judges: the round trains first, its export scores the candidates;
     // Diffusion-DPO updates the generator.
@@ -238,30 +233,24 @@ fn the_controls_run_as_loops_from_their_settings() {
     let (rounds, generator, run) = launch(&a, 192, "judge = \"current\"\nobjective = \"dpo\"");
     let r1 = &rounds[1];
     assert_eq!(
-        r1["judge_tracker_version"], r1["export_tracker_version"],
-        "{r1}"
+        r1.judge_tracker_version, r1.export_tracker_version,
+        "{r1:?}"
     );
-    assert!(r1["judge_tracker_version"].as_u64() > rounds[0]["export_tracker_version"].as_u64());
-    assert_eq!(generator[0]["objective"], "dpo", "{}", generator[0]);
-    assert_eq!(
-        generator[0]["judge_tracker_version"],
-        r1["judge_tracker_version"]
-    );
-    let dpo = &generator[0]["dpo"];
+    assert!(r1.judge_tracker_version > rounds[0].export_tracker_version);
+    let g = &generator[0];
+    assert_eq!(g.objective.as_deref(), Some("dpo"), "{g:?}");
+    assert_eq!(g.judge_tracker_version, Some(r1.judge_tracker_version));
     assert!(
-        dpo["replays"] == 4 || dpo["skipped"].is_string(),
-        "{}",
-        generator[0]
+        g.dpo.as_ref().is_some_and(|d| d.replays == 4) || g.update_skipped.is_some(),
+        "{g:?}"
     );
     let strong = run.join("final/tracker.safetensors");
     assert!(strong.is_file() && run.join("final/generator.safetensors").is_file());
-    let fin: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("final/final.json")).unwrap())
+    let fin: gentrack_records::FinalRecord =
+        gentrack_records::read_json(&run.join("final").join(gentrack_records::FINAL_RECORD))
             .unwrap();
-    assert_eq!(
-        fin["tracker"]["version"], r1["export_tracker_version"],
-        "{fin}"
-    );
+    assert_eq!(fin.tracker.version, r1.export_tracker_version, "{fin:?}");
+    assert_eq!(fin.generator.version, 1, "{fin:?}");
 
     // One way: run a's final tracker, imported and frozen, judges; tracker-filtered SFT; the
     // run's own tracker never trains.
@@ -274,9 +263,14 @@ fn the_controls_run_as_loops_from_their_settings() {
             strong.display()
         ),
     );
-    assert_eq!(rounds[1]["judge_kind"], "judge", "{}", rounds[1]);
     assert_eq!(
-        rounds[1]["export_tracker_version"], rounds[0]["export_tracker_version"],
+        rounds[1].judge_kind.as_deref(),
+        Some("judge"),
+        "{:?}",
+        rounds[1]
+    );
+    assert_eq!(
+        rounds[1].export_tracker_version, rounds[0].export_tracker_version,
         "the tracker must not train"
     );
     let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
@@ -287,13 +281,10 @@ fn the_controls_run_as_loops_from_their_settings() {
         gentrack_transport::checkpoint::verified_bytes(&judge).unwrap(),
         std::fs::read(&strong).unwrap()
     );
-    assert_eq!(generator[0]["objective"], "filtered-sft");
-    assert!(generator[0]["sft"].is_object(), "{}", generator[0]);
-    assert!(
-        rounds[1]["candidates_run"].as_u64().unwrap() > 0,
-        "{}",
-        rounds[1]
-    );
+    let g = &generator[0];
+    assert_eq!(g.objective.as_deref(), Some("filtered-sft"));
+    assert!(g.sft.is_some() || g.update_skipped.is_some(), "{g:?}");
+    assert!(rounds[1].candidates_run.unwrap() > 0, "{:?}", rounds[1]);
 
     // Reference-only continuation: the tracker trains, the generated pool never reaches it.
     let c = format!("ctl-{pid}-c");
@@ -302,9 +293,7 @@ fn the_controls_run_as_loops_from_their_settings() {
         192,
         "updates = \"tracker\"\ntracker_references = \"base\"",
     );
-    assert!(
-        rounds[1]["export_tracker_version"].as_u64() > rounds[0]["export_tracker_version"].as_u64()
-    );
+    assert!(rounds[1].export_tracker_version > rounds[0].export_tracker_version);
     let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
     assert_eq!(actor["pools_loaded"], 0, "{actor}");
 
@@ -454,10 +443,10 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
 }
 
 /// The rounds `generator.metrics.jsonl` of a run folder has a record of.
-fn generator_rounds(run: &Path) -> Vec<serde_json::Value> {
-    records(&run.join("generator.metrics.jsonl"))
+fn generator_rounds(run: &Path) -> Vec<u32> {
+    records::<GeneratorRound>(&run.join(gentrack_records::GENERATOR_ROUNDS))
         .iter()
-        .map(|g| g["round"].clone())
+        .map(|g| g.round)
         .collect()
 }
 
@@ -510,7 +499,7 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
         .args(["-TERM", &child.id().to_string()])
         .status();
     child.wait_with_output().unwrap();
-    let before = records(&run.join("rounds.jsonl"));
+    let before: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
     assert_eq!(before.len(), 2, "rounds 0 and 1 were finished: {before:?}");
     let summary = json(
         &["launch", "--config", path.to_str().unwrap(), "--json"],
@@ -524,7 +513,7 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
             && log.contains("scores versions [2]"),
         "{log}"
     );
-    let rounds = records(&run.join("rounds.jsonl"));
+    let rounds: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
     assert_eq!(rounds.len(), 3, "{rounds:?}");
     assert_eq!(
         rounds[..2],
@@ -532,7 +521,7 @@ fn a_stopped_loop_resumes_at_its_round_boundary() {
         "the finished rounds are kept as they were"
     );
     assert_eq!(
-        rounds[2]["judge_tracker_version"], rounds[1]["export_tracker_version"],
+        rounds[2].judge_tracker_version, rounds[1].export_tracker_version,
         "round 2 is judged by round 1's export again"
     );
     assert_eq!(generator_rounds(&run), [1, 2], "one record a round");

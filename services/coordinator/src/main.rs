@@ -19,7 +19,7 @@ fn run() -> anyhow::Result<()> {
         println!(
             "set `{}` stopped ({}): {} tracker versions, {} env steps, {} stale batches dropped, {} lost; summary in {}",
             config.set.name,
-            summary.stopped_by,
+            summary.stopped_by.map_or("running", |r| r.name()),
             summary.tracker_versions,
             summary.env_steps,
             summary.dropped_stale_batches,

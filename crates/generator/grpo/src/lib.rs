@@ -179,44 +179,31 @@ pub fn group_advantages(rewards: &[Option<f64>], groups: &[usize], clip: f64) ->
     }
 }
 
-/// What one [`FlowGrpo::update`] did, averaged over its replays and steps.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct UpdateStats {
-    pub replays: usize,
-    /// Stochastic denoising steps trained on per replay (all but the last, or the SDE window).
-    pub sde_steps: usize,
-    pub policy_loss: f64,
-    /// Mean `|ratio - 1|` over accepted candidates and steps (policy-ratio movement).
-    pub ratio_movement: f64,
-    /// Share of (candidate, step) ratios outside `1 +- eps`.
-    pub clip_fraction: f64,
-    /// Mean per-element KL to the reference, over accepted candidates and steps.
-    pub kl: f64,
-}
+/// What one [`FlowGrpo::update`] did, averaged over its replays and steps (the run records'
+/// type).
+pub use gentrack_records::GrpoStats;
 
-impl UpdateStats {
-    /// Adds one (replay, step) term's ratios (of the candidates with `take > 0`), policy loss and
-    /// KL, each a `1 / terms` share of the means.
-    fn add_step(
-        &mut self,
-        ratio: &[f32],
-        take: &[f32],
-        eps: f64,
-        policy: f32,
-        kl: f32,
-        terms: f64,
-    ) {
-        let (mut moved, mut out) = (0.0, 0.0);
-        for (r, _) in ratio.iter().zip(take).filter(|(_, w)| **w > 0.0) {
-            moved += (f64::from(*r) - 1.0).abs();
-            out += f64::from(u8::from((f64::from(*r) - 1.0).abs() > eps));
-        }
-        let n = f64::from(take.iter().sum::<f32>().max(1.0));
-        self.ratio_movement += moved / n / terms;
-        self.clip_fraction += out / n / terms;
-        self.policy_loss += f64::from(policy) / terms;
-        self.kl += f64::from(kl) / terms;
+/// Adds one (replay, step) term's ratios (of the candidates with `take > 0`), policy loss and KL
+/// to `stats`, each a `1 / terms` share of the means.
+fn add_step(
+    stats: &mut GrpoStats,
+    ratio: &[f32],
+    take: &[f32],
+    eps: f64,
+    policy: f32,
+    kl: f32,
+    terms: f64,
+) {
+    let (mut moved, mut out) = (0.0, 0.0);
+    for (r, _) in ratio.iter().zip(take).filter(|(_, w)| **w > 0.0) {
+        moved += (f64::from(*r) - 1.0).abs();
+        out += f64::from(u8::from((f64::from(*r) - 1.0).abs() > eps));
     }
+    let n = f64::from(take.iter().sum::<f32>().max(1.0));
+    stats.ratio_movement += moved / n / terms;
+    stats.clip_fraction += out / n / terms;
+    stats.policy_loss += f64::from(policy) / terms;
+    stats.kl += f64::from(kl) / terms;
 }
 
 /// The FlowGRPO updater: the frozen reference (G_0) and the settings.
@@ -267,7 +254,7 @@ impl FlowGrpo {
         trainer: &mut FlowTrainer,
         sample: &SdeSample,
         advantages: &Advantages,
-    ) -> Result<UpdateStats> {
+    ) -> Result<GrpoStats> {
         let b = sample.padding.batch();
         if advantages.values.len() != b {
             return Err(GrpoError::Input(format!(
@@ -299,9 +286,9 @@ impl FlowGrpo {
             .collect::<Result<_>>()?;
         let eps = self.config.clip_range;
         let per_step = 1.0 / stochastic.len() as f64;
-        let mut stats = UpdateStats {
+        let mut stats = GrpoStats {
             sde_steps: stochastic.len(),
-            ..UpdateStats::default()
+            ..GrpoStats::default()
         };
         let terms = (self.config.replays * stochastic.len()) as f64;
         for _ in 0..self.config.replays {
@@ -330,7 +317,8 @@ impl FlowGrpo {
                 let loss =
                     (&policy + kl.affine(self.config.kl_weight, 0.0)?)?.affine(per_step, 0.0)?;
                 accumulate(&mut acc, loss.backward()?, model)?;
-                stats.add_step(
+                add_step(
+                    &mut stats,
                     &ratio.to_vec1()?,
                     &take.to_vec1()?,
                     eps,
@@ -371,7 +359,7 @@ impl FlowGrpo {
         sample: &SdeSample,
         advantages: &Advantages,
         stochastic: &[usize],
-    ) -> Result<UpdateStats> {
+    ) -> Result<GrpoStats> {
         let b = sample.padding.batch();
         let dim = trainer.generator().config().frame_dim;
         let counts: Vec<f32> = sample
@@ -395,9 +383,9 @@ impl FlowGrpo {
         let (lo, hi) = ((1.0 - eps) as f32, (1.0 + eps) as f32);
         let per_step = 1.0 / stochastic.len() as f32;
         let beta = self.config.kl_weight as f32;
-        let mut stats = UpdateStats {
+        let mut stats = GrpoStats {
             sde_steps: stochastic.len(),
-            ..UpdateStats::default()
+            ..GrpoStats::default()
         };
         let terms = (self.config.replays * stochastic.len()) as f64;
         for _ in 0..self.config.replays {
@@ -441,7 +429,7 @@ impl FlowGrpo {
                 kl /= n_take;
                 let dv = net.sde_step_gradient(&pass, &dmean);
                 cpu.accumulate(None, &dv)?;
-                stats.add_step(&ratio, &take, eps, policy, kl, terms);
+                add_step(&mut stats, &ratio, &take, eps, policy, kl, terms);
             }
             trainer.apply_cpu()?;
             stats.replays += 1;

@@ -22,26 +22,7 @@ use crate::{FlowGrpo, GrpoError, Result};
 /// Default `beta` of the Diffusion-DPO control (see the module docs for its scale).
 pub const DPO_BETA: f64 = 1000.0;
 
-/// What one [`FlowGrpo::sft`] did.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct SftStats {
-    pub replays: usize,
-    pub examples: usize,
-    /// Weighted flow-matching loss, mean over the replays (before each step).
-    pub loss: f64,
-}
-
-/// What one [`FlowGrpo::dpo`] did.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct DpoStats {
-    pub replays: usize,
-    pub pairs: usize,
-    /// The DPO loss, mean over the replays (before each step).
-    pub loss: f64,
-    /// Share of pairs whose implicit reward already prefers the winner (`e_w - e_w^ref <
-    /// e_l - e_l^ref`), mean over the replays.
-    pub accuracy: f64,
-}
+pub use gentrack_records::{DpoStats, SftStats};
 
 fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
     // log(1 + e^x) = max(x, 0) + log(1 + e^-|x|): no overflow for large |x|.

@@ -31,11 +31,85 @@ pub enum PoolError {
     Format { path: PathBuf, reason: String },
 }
 
+/// The prefix of the held-out validation samples' ids.
+pub const VALIDATION: &str = "val";
+
+/// Which generated motion of a run a case is. Its [`label`](SampleKey::label) is the motion's id
+/// in the pool's manifest and the case id of its execution job; the generator-learner keys the
+/// judge's results by the parsed key, not by the text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum SampleKey {
+    /// A training candidate: candidate `candidate` of the round's prompt `prompt`
+    /// (`r<round>-p<prompt>-k<candidate>`).
+    Candidate {
+        round: u32,
+        prompt: u32,
+        candidate: u32,
+    },
+    /// The round's frozen sample of held-out prompt `prompt` (`val-r<round>-<prompt>`).
+    Validation { round: u32, prompt: u32 },
+}
+
+impl SampleKey {
+    pub fn round(self) -> u32 {
+        match self {
+            SampleKey::Candidate { round, .. } | SampleKey::Validation { round, .. } => round,
+        }
+    }
+
+    /// The id as manifests and jobs carry it.
+    pub fn label(self) -> String {
+        match self {
+            SampleKey::Candidate {
+                round,
+                prompt,
+                candidate,
+            } => format!("r{round}-p{prompt}-k{candidate}"),
+            SampleKey::Validation { round, prompt } => format!("{VALIDATION}-r{round}-{prompt}"),
+        }
+    }
+
+    /// The key of a [`label`](SampleKey::label); `None` for any other text.
+    pub fn parse(label: &str) -> Option<SampleKey> {
+        let number = |s: &str| -> Option<u32> {
+            // Exactly the digits `label` writes: no sign, no leading zeros.
+            (!s.is_empty()
+                && (s == "0" || !s.starts_with('0'))
+                && s.bytes().all(|b| b.is_ascii_digit()))
+            .then(|| s.parse().ok())
+            .flatten()
+        };
+        if let Some(rest) = label
+            .strip_prefix(VALIDATION)
+            .and_then(|r| r.strip_prefix("-r"))
+        {
+            let (round, prompt) = rest.split_once('-')?;
+            return Some(SampleKey::Validation {
+                round: number(round)?,
+                prompt: number(prompt)?,
+            });
+        }
+        let (round, rest) = label.strip_prefix('r')?.split_once("-p")?;
+        let (prompt, candidate) = rest.split_once("-k")?;
+        Some(SampleKey::Candidate {
+            round: number(round)?,
+            prompt: number(prompt)?,
+            candidate: number(candidate)?,
+        })
+    }
+}
+
+impl std::fmt::Display for SampleKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.label())
+    }
+}
+
 /// What the manifest says of one generated motion.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PoolEntry {
-    /// `r<round>-p<prompt>-k<candidate>`: unique in a run.
+    /// The motion's [`SampleKey`] label: unique in a run.
     pub id: String,
     pub prompt: String,
     pub round: u32,
@@ -231,6 +305,40 @@ impl GeneratedPool {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn sample_keys_read_back_from_their_labels_and_nothing_else() {
+        use super::SampleKey;
+        let keys = [
+            SampleKey::Candidate {
+                round: 12,
+                prompt: 0,
+                candidate: 3,
+            },
+            SampleKey::Validation {
+                round: 1,
+                prompt: 10,
+            },
+        ];
+        assert_eq!(keys[0].label(), "r12-p0-k3");
+        assert_eq!(keys[1].label(), "val-r1-10");
+        for k in keys {
+            assert_eq!(SampleKey::parse(&k.label()), Some(k));
+        }
+        for other in [
+            "",
+            "r1-p2",
+            "r1-p2-k",
+            "r01-p2-k3",
+            "r1-p-2-k3",
+            "r1-p2-k3-x",
+            "val-r1",
+            "val-r1-+2",
+            "registry-000123",
+        ] {
+            assert_eq!(SampleKey::parse(other), None, "{other}");
+        }
+    }
+
     use super::*;
 
     fn clip(frames: usize, x: f64) -> Clip {

@@ -96,21 +96,17 @@ pub fn distributed_rate(
     let mut sup = crate::supervisor::Processes::new(config)?;
     let mut coordinator = Coordinator::new(config, actors)?;
     let summary = coordinator.run(&mut sup, &stop)?;
-    let metrics = std::fs::read_to_string(config.set.run_dir.join("tracker.metrics.jsonl"))
-        .map_err(crate::io(&config.set.run_dir))?;
-    let records: Vec<serde_json::Value> = metrics
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
+    let records: Vec<gentrack_records::LearnerIteration> = gentrack_records::read_lines(
+        &config
+            .set
+            .run_dir
+            .join(gentrack_records::TRACKER_ITERATIONS),
+    )?;
     // From the first update to the last: start-up (loading, the first segment) is not training.
     let (first, last) = (records.first(), records.last());
     let rate = match (first, last) {
         (Some(f), Some(l)) if records.len() > 1 => {
-            let steps = l["total_env_steps"].as_f64().unwrap_or(0.0)
-                - f["total_env_steps"].as_f64().unwrap_or(0.0);
-            steps
-                / (l["wall_s"].as_f64().unwrap_or(0.0) - f["wall_s"].as_f64().unwrap_or(0.0))
-                    .max(1e-9)
+            (l.total_env_steps - f.total_env_steps) as f64 / (l.wall_s - f.wall_s).max(1e-9)
         }
         _ => 0.0,
     };

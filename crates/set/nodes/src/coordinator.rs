@@ -22,8 +22,8 @@ use gentrack_proto::{
     CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, LearnerStatus,
     PROTOCOL_VERSION, Phase, Role,
 };
+use gentrack_records::{EvaluationRecord, FinalCheckpoint, FinalRecord, RoundRecord, StopReason};
 use gentrack_transport::{Ports, liveness};
-use serde_json::json;
 
 use crate::config::OnLearnerExit;
 use crate::jobs::{Jobs, PendingJobs};
@@ -54,30 +54,7 @@ pub trait Supervisor {
 }
 
 /// What a run did: the coordinator's record, written to `<run_dir>/summary.json`.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct RunSummary {
-    pub actors: usize,
-    pub tracker_versions: u64,
-    pub env_steps: u64,
-    pub dropped_stale_batches: u64,
-    pub lost_batches: u64,
-    pub actor_restarts: BTreeMap<u32, u32>,
-    pub learner_restarts: u32,
-    pub bridge_restarts: u32,
-    /// Actors that joined from other hosts, by id.
-    pub remote_actors: std::collections::BTreeSet<u32>,
-    pub jobs_reassigned: u32,
-    pub dead_nodes_cleaned: usize,
-    /// Environment steps each actor reported collecting, and the learner received from it.
-    pub collected_steps: BTreeMap<u32, u64>,
-    pub received_steps: BTreeMap<u32, u64>,
-    pub evaluations: Vec<serde_json::Value>,
-    /// The loop's rounds (also `rounds.jsonl`).
-    pub rounds: Vec<serde_json::Value>,
-    pub generator_restarts: u32,
-    pub wall_s: f64,
-    pub stopped_by: String,
-}
+pub use gentrack_records::RunSummary;
 
 /// Unfinished jobs are published again after this long (`Jobs::resend` says why).
 const JOB_RESEND: Duration = Duration::from_secs(5);
@@ -99,17 +76,21 @@ pub struct RoundBoundary {
 
 impl RoundBoundary {
     /// `None` before round 0 is recorded (or for a tracker-only set).
-    pub fn read(config: &SetConfig) -> Option<RoundBoundary> {
-        config.cotrain.as_ref()?;
-        let text = std::fs::read_to_string(rounds_path(config)).ok()?;
-        let last: serde_json::Value = text
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .next_back()?;
-        Some(RoundBoundary {
-            round: last["round"].as_u64()? as u32,
-            tracker_version: last["export_tracker_version"].as_u64()?,
-        })
+    pub fn read(config: &SetConfig) -> Result<Option<RoundBoundary>, NodeError> {
+        if config.cotrain.is_none() {
+            return Ok(None);
+        }
+        let rounds: Vec<RoundRecord> =
+            gentrack_records::read_lines_if_present(&rounds_path(config))?;
+        Ok(rounds.last().map(RoundBoundary::after))
+    }
+
+    /// The boundary after round `r`.
+    pub fn after(r: &RoundRecord) -> RoundBoundary {
+        RoundBoundary {
+            round: r.round,
+            tracker_version: r.export_tracker_version,
+        }
     }
 }
 
@@ -135,7 +116,7 @@ pub fn roll_back(
 
 /// The rounds a run finished, one JSON line each (`rounds.jsonl`).
 fn rounds_path(config: &SetConfig) -> std::path::PathBuf {
-    config.set.run_dir.join("rounds.jsonl")
+    config.set.run_dir.join(gentrack_records::ROUNDS)
 }
 
 /// The actors jobs may go to: the live local ones, then the remote ones heard from lately.
@@ -192,7 +173,7 @@ impl EvaluationSchedule {
 /// A finished set of jobs as an evaluation: the message for the monitor, and the record of
 /// `summary.json` (`split` names the cases). Errors and distances are weighted by frames; a case
 /// succeeds when it ran and never fell (the fall-only rule).
-fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, serde_json::Value) {
+fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, EvaluationRecord) {
     let ran: Vec<&ExecResult> = pe.results.values().filter(|r| r.status == 0).collect();
     let frames: u64 = pe.results.values().map(|r| u64::from(r.frames)).sum();
     let weighted = |f: &dyn Fn(&ExecResult) -> f64| {
@@ -218,22 +199,26 @@ fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, serde_json::Valu
         reassigned: pe.reassigned,
         ..Default::default()
     };
-    let record = json!({
-        "round": eval.round,
-        "tracker_version": eval.tracker_version,
-        "split": split,
-        "cases": eval.cases,
-        "cases_run": ran.len(),
-        "succeeded": eval.succeeded,
-        "sr_percent": eval.sr_percent,
-        "mpjpe_mm": eval.mpjpe_mm,
-        "e_g_mm": eval.e_g_mm,
-        "completion": eval.completion,
-        "s_exec_mean": ran.iter().map(|r| r.s_exec).sum::<f64>() / ran.len().max(1) as f64,
-        "frames": eval.frames,
-        "jobs_reassigned": eval.reassigned,
-        "by_actor": pe.results.values().map(|r| (r.case.as_str().to_owned(), r.actor)).collect::<BTreeMap<_, _>>(),
-    });
+    let record = EvaluationRecord {
+        round: eval.round,
+        tracker_version: eval.tracker_version,
+        split: split.to_owned(),
+        cases: eval.cases,
+        cases_run: ran.len(),
+        succeeded: eval.succeeded,
+        sr_percent: eval.sr_percent,
+        mpjpe_mm: eval.mpjpe_mm,
+        e_g_mm: eval.e_g_mm,
+        completion: eval.completion,
+        s_exec_mean: ran.iter().map(|r| r.s_exec).sum::<f64>() / ran.len().max(1) as f64,
+        frames: eval.frames,
+        jobs_reassigned: eval.reassigned,
+        by_actor: pe
+            .results
+            .values()
+            .map(|r| (r.case.as_str().to_owned(), r.actor))
+            .collect(),
+    };
     (eval, record)
 }
 
@@ -301,9 +286,8 @@ impl Coordinator {
 
     fn write_summary(&mut self) -> Result<(), NodeError> {
         self.summary.wall_s = self.started.elapsed().as_secs_f64();
-        let path = self.config.set.run_dir.join("summary.json");
-        let text = serde_json::to_string_pretty(&self.summary).expect("summary serialises");
-        gentrack_atomic::write_bytes(&path, text.as_bytes()).map_err(io(&path))
+        let path = self.config.set.run_dir.join(gentrack_records::SUMMARY);
+        Ok(gentrack_records::write_json(&path, &self.summary)?)
     }
 
     /// A `judge = "frozen"` loop's judge, copied into the run's store and sealed once (a resumed
@@ -334,23 +318,23 @@ impl Coordinator {
         let store = gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
         let dir = self.config.set.run_dir.join(FINAL_DIR);
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-        let mut record = json!({ "config": self.config.path, "seed": self.config.cotrain.as_ref().map(|l| l.seed) });
-        for (kind, version, name) in [
-            (CheckpointKind::Tracker, tracker, "tracker"),
-            (CheckpointKind::Generator, u64::from(rounds), "generator"),
-        ] {
+        let export = |kind, version, name: &str| -> Result<FinalCheckpoint, NodeError> {
             let (sealed, bytes) = store.sealed_bytes(kind, version)?;
             let to = dir.join(format!("{name}.safetensors"));
             gentrack_atomic::write_bytes(&to, &bytes).map_err(io(&to))?;
-            record[name] = json!({
-                "version": version,
-                "from": sealed.path.as_str(),
-                "sha256": gentrack_transport::checkpoint::hex(&sealed.sha256),
-            });
-        }
-        let to = dir.join("final.json");
-        let text = serde_json::to_string_pretty(&record).expect("serialises");
-        gentrack_atomic::write_bytes(&to, text.as_bytes()).map_err(io(&to))?;
+            Ok(FinalCheckpoint {
+                version,
+                from: sealed.path.as_str().to_owned(),
+                sha256: gentrack_transport::checkpoint::hex(&sealed.sha256),
+            })
+        };
+        let record = FinalRecord {
+            config: self.config.path.clone(),
+            seed: self.config.cotrain.as_ref().map(|l| l.seed),
+            tracker: export(CheckpointKind::Tracker, tracker, "tracker")?,
+            generator: export(CheckpointKind::Generator, u64::from(rounds), "generator")?,
+        };
+        gentrack_records::write_json(&dir.join(gentrack_records::FINAL_RECORD), &record)?;
         eprintln!(
             "coordinator: final tracker and generator in {}",
             dir.display()
@@ -364,7 +348,7 @@ impl Coordinator {
         let round = r.round;
         let (record, export) = r.close();
         self.summary.rounds.push(record);
-        crate::write_jsonl(&rounds_path(&self.config), &self.summary.rounds)?;
+        gentrack_records::write_lines(&rounds_path(&self.config), &self.summary.rounds)?;
         self.write_summary()?;
         Ok((round + 1, Some(export)))
     }
@@ -382,6 +366,10 @@ impl Coordinator {
         let results = self.ports.result_subscriber()?;
         let evaluations = self.ports.evaluation_publisher()?;
         let checkpoints = self.ports.checkpoint_subscriber()?;
+        // The coordinator announces the one file it seals, the round's scores, the way the
+        // learners announce theirs: at once and again with every heartbeat.
+        let announcer = self.ports.checkpoint_publisher()?;
+        let mut scores: Option<gentrack_proto::Checkpoint> = None;
         let cases = self.evaluation_cases()?;
         let loop_frames = self.config.loop_frames().unwrap_or(0) * JOB_FRAME;
         let max_len = cases
@@ -395,22 +383,15 @@ impl Coordinator {
             self.import_judge(path)?;
         }
         // A resumed loop continues after the last round it recorded.
-        let done_rounds: Vec<serde_json::Value> =
-            std::fs::read_to_string(rounds_path(&self.config))
-                .map(|t| {
-                    t.lines()
-                        .filter_map(|l| serde_json::from_str(l).ok())
-                        .collect()
-                })
-                .unwrap_or_default();
+        let done_rounds: Vec<RoundRecord> =
+            gentrack_records::read_lines_if_present(&rounds_path(&self.config))?;
         self.summary.rounds = done_rounds.clone();
         let mut rs: Option<RoundState> = None;
         let mut next_round: Option<(u32, Option<u64>)> = cotrain.as_ref().map(|_| {
-            let last = done_rounds.last();
+            let last = done_rounds.last().map(RoundBoundary::after);
             (
-                last.and_then(|r| r["round"].as_u64())
-                    .map_or(1, |r| r as u32 + 1),
-                last.and_then(|r| r["export_tracker_version"].as_u64()),
+                last.map_or(1, |b| b.round + 1),
+                last.map(|b| b.tracker_version),
             )
         });
         let mut announced: HashMap<u32, gentrack_proto::Checkpoint> = HashMap::new();
@@ -444,10 +425,11 @@ impl Coordinator {
         let budget = self.config.tracker.budget_env_steps as u64;
         let stopped_by = loop {
             if stop.load(Ordering::Relaxed) {
-                break "signal".to_owned();
+                break StopReason::Signal;
             }
             // Supervision: who ended, and is that expected?
             let mut dead_actors = Vec::new();
+            let mut ended = None;
             for (role, id, exit) in sup.exited() {
                 match role {
                     Role::Actor => dead_actors.push((id, exit)),
@@ -464,7 +446,7 @@ impl Coordinator {
                                 sup.start(Role::TrackerLearner, 0, self.summary.learner_restarts)?;
                             }
                             _ => {
-                                self.summary.stopped_by = "learner exit".into();
+                                ended = Some(StopReason::LearnerExit);
                             }
                         }
                     }
@@ -474,7 +456,7 @@ impl Coordinator {
                         );
                         if self.summary.generator_restarts >= self.config.actors.max_restarts as u32
                         {
-                            self.summary.stopped_by = "generator-learner exit".into();
+                            ended = Some(StopReason::GeneratorLearnerExit);
                         } else {
                             self.summary.generator_restarts += 1;
                             self.summary.dead_nodes_cleaned +=
@@ -492,11 +474,8 @@ impl Coordinator {
                     _ => {}
                 }
             }
-            if self.summary.stopped_by == "learner exit" {
-                break "learner exit".to_owned();
-            }
-            if self.summary.stopped_by == "generator-learner exit" {
-                break "generator-learner exit".to_owned();
+            if let Some(reason) = ended {
+                break reason;
             }
             if last_clean.elapsed() >= Duration::from_secs(1) {
                 // Nodes whose process died without the supervisor noticing (another host's).
@@ -544,7 +523,7 @@ impl Coordinator {
                 self.summary.jobs_reassigned += jobs.reassign(id, &alive_now)?;
             }
             if !live.iter().any(|l| *l) {
-                break "every actor down".to_owned();
+                break StopReason::EveryActorDown;
             }
 
             if let Some(s) = gentrack_transport::latest(&learner)? {
@@ -583,7 +562,7 @@ impl Coordinator {
                         if let Some(v) = export {
                             self.export_final(v, lp.rounds)?;
                         }
-                        break "rounds".to_owned();
+                        break StopReason::Rounds;
                     }
                     let trainee = status.policy_version;
                     let (r, opening) = RoundState::begin(lp, round, export, trainee, &cases);
@@ -644,7 +623,9 @@ impl Coordinator {
                             let results: Vec<ExecResult> = pe.results.values().copied().collect();
                             let path = store.path(CheckpointKind::Scores, version);
                             crate::scores::save(&path, &results)?;
-                            store.seal(CheckpointKind::Scores, version)?;
+                            let sealed = store.seal(CheckpointKind::Scores, version)?;
+                            announcer.send_copy(sealed).map_err(|e| send_err(&e))?;
+                            scores = Some(sealed);
                             let run = results.iter().filter(|r| r.status == 0).count();
                             r.executed(run, pe.reassigned);
                         }
@@ -665,7 +646,7 @@ impl Coordinator {
                 }
             }
             if cotrain.is_none() && trained_out && schedule.final_done && jobs.is_free() {
-                break "budget".to_owned();
+                break StopReason::Budget;
             }
             if last_beat.elapsed() >= heartbeat_every() {
                 sequence += 1;
@@ -703,6 +684,9 @@ impl Coordinator {
                         ..Default::default()
                     })
                     .map_err(|e| send_err(&e))?;
+                if let Some(c) = scores {
+                    announcer.send_copy(c).map_err(|e| send_err(&e))?;
+                }
                 last_beat = Instant::now();
             }
             std::thread::sleep(Duration::from_millis(5));
@@ -736,7 +720,7 @@ impl Coordinator {
                 .received_steps
                 .insert(a as u32, status.received_steps[a]);
         }
-        self.summary.stopped_by = stopped_by;
+        self.summary.stopped_by = Some(stopped_by);
         self.write_summary()?;
         Ok(self.summary.clone())
     }
@@ -847,11 +831,11 @@ mod tests {
         // (1 + 0.5 + 1 + 0) / 4 cases.
         assert!((eval.completion - 0.625).abs() < 1e-12);
         assert_eq!(eval.reassigned, 1);
-        assert_eq!(record["split"], "test-held");
-        assert_eq!(record["cases_run"], 3);
+        assert_eq!(record.split, "test-held");
+        assert_eq!(record.cases_run, 3);
         // The mean score is over the cases that ran.
-        assert!((record["s_exec_mean"].as_f64().unwrap() - 4.0 / 3.0).abs() < 1e-12);
-        assert_eq!(record["by_actor"]["case-2"], 0);
-        assert_eq!(record["by_actor"]["case-3"], 1);
+        assert!((record.s_exec_mean - 4.0 / 3.0).abs() < 1e-12);
+        assert_eq!(record.by_actor["case-2"], 0);
+        assert_eq!(record.by_actor["case-3"], 1);
     }
 }

@@ -33,21 +33,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use gentrack_flow::{FlowExample, FlowTrainer, Frame, Generator, SampleOptions, SdeConfig};
-use gentrack_genpool::{GeneratedPool, PoolEntry};
+use gentrack_genpool::{GeneratedPool, PoolEntry, SampleKey};
 use gentrack_grpo::{FlowGrpo, group_advantages};
 use gentrack_motion::validity::{ValidityConfig, check_motion38};
 use gentrack_motion::{Clip, rep38};
 use gentrack_proto::{CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Role};
+use gentrack_records::{GeneratorRound, GeneratorValidation};
 use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
 use gentrack_transport::{CheckpointStore, Ports};
-use serde_json::{Value, json};
 
 use crate::config::{LoopSection, Objective, Reward};
 use crate::{NodeError, SetConfig, heartbeat_every};
 
-/// The prefix of the held-out validation candidates' ids.
-pub const VALIDATION: &str = "val";
+pub use gentrack_genpool::VALIDATION;
 
 fn flow(e: gentrack_flow::FlowError) -> NodeError {
     NodeError::Job(format!("generator: {e}"))
@@ -80,15 +79,16 @@ fn best_and_worst(rewards: &[Option<f64>], groups: &[usize]) -> Vec<(usize, usiz
 struct RoundWork {
     round: u32,
     sample: gentrack_flow::SdeSample,
-    /// Per SDE row: its id and whether it passed the structural check.
-    ids: Vec<String>,
+    /// Per SDE row: which candidate it is and whether it passed the structural check.
+    ids: Vec<SampleKey>,
     valid: Vec<bool>,
     prompts: Vec<usize>,
     /// Per SDE row: its pool entry and motion, for a structurally valid one.
     clips: Vec<Option<(PoolEntry, Clip)>>,
     rejected: BTreeMap<String, usize>,
-    validation: Vec<String>,
-    results: HashMap<String, ExecResult>,
+    /// The validation samples that passed the structural check.
+    validation: Vec<SampleKey>,
+    results: HashMap<SampleKey, ExecResult>,
     sampling_s: f64,
 }
 
@@ -114,7 +114,7 @@ pub struct GeneratorLearner {
     announced: BTreeMap<u32, gentrack_proto::Checkpoint>,
     /// The last round whose update finished.
     pub round_done: u32,
-    history: Vec<Value>,
+    history: Vec<GeneratorRound>,
     started: Instant,
 }
 
@@ -128,7 +128,7 @@ impl std::fmt::Debug for GeneratorLearner {
 
 /// The generator-learner's one-line-a-round record of a run.
 pub fn metrics_path(config: &SetConfig) -> PathBuf {
-    config.set.run_dir.join("generator.metrics.jsonl")
+    config.set.run_dir.join(gentrack_records::GENERATOR_ROUNDS)
 }
 
 impl GeneratorLearner {
@@ -142,7 +142,7 @@ impl GeneratorLearner {
             .ok_or_else(|| NodeError::Supervision("the config has no [loop] section".into()))?;
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
         if incarnation == 0 {
-            let boundary = crate::coordinator::RoundBoundary::read(config);
+            let boundary = crate::coordinator::RoundBoundary::read(config)?;
             let keep = Some(u64::from(boundary.map_or(0, |b| b.round)));
             for kind in [
                 CheckpointKind::Candidates,
@@ -227,18 +227,9 @@ impl GeneratorLearner {
         let validation_text = text.split_off(prompts.len());
         let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference.model);
         grpo.iterations = round_done as usize;
-        let history = std::fs::read_to_string(metrics_path(config))
-            .map(|t| {
-                t.lines()
-                    .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-                    .filter(|v| {
-                        v["round"]
-                            .as_u64()
-                            .is_some_and(|r| r <= u64::from(round_done))
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
+        let mut history: Vec<GeneratorRound> =
+            gentrack_records::read_lines_if_present(&metrics_path(config))?;
+        history.retain(|r| r.round <= round_done);
         let model = Model::load_g1()?;
         let mut announced = BTreeMap::new();
         for kind in [CheckpointKind::Pool, CheckpointKind::Generator] {
@@ -333,11 +324,15 @@ impl GeneratorLearner {
         let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
         for (b, motion) in sample.motions.iter().enumerate() {
             let (p, c) = (b / k, b % k);
-            let id = format!("r{round}-p{p}-k{c}");
+            let key = SampleKey::Candidate {
+                round,
+                prompt: p as u32,
+                candidate: c as u32,
+            };
             match self.decode(motion) {
                 Ok(clip) => {
                     let entry = PoolEntry {
-                        id: id.clone(),
+                        id: key.label(),
                         prompt: self.prompts[rows[b]].clone(),
                         round,
                         candidate: c as u32,
@@ -356,7 +351,7 @@ impl GeneratorLearner {
                     clips.push(None);
                 }
             }
-            ids.push(id);
+            ids.push(key);
         }
         Ok(RoundWork {
             round,
@@ -404,12 +399,15 @@ impl GeneratorLearner {
                 )
                 .map_err(flow)?;
             for (j, m) in motions.iter().enumerate() {
-                let id = format!("{VALIDATION}-r{round}-{j}");
+                let key = SampleKey::Validation {
+                    round,
+                    prompt: j as u32,
+                };
                 if let Ok(clip) = self.decode(m) {
                     candidates
                         .push(
                             PoolEntry {
-                                id: id.clone(),
+                                id: key.label(),
                                 prompt: self.validation[j].clone(),
                                 round,
                                 candidate: 0,
@@ -420,7 +418,7 @@ impl GeneratorLearner {
                             clip,
                         )
                         .map_err(NodeError::Job)?;
-                    work.validation.push(id);
+                    work.validation.push(key);
                 }
             }
         }
@@ -463,22 +461,27 @@ impl GeneratorLearner {
         }
     }
 
-    /// Reads the round's sealed scores, once the coordinator has written them.
-    fn scores(&self, round: u32) -> Result<Option<HashMap<String, ExecResult>>, NodeError> {
+    /// Reads the round's sealed scores, once the coordinator has announced them.
+    fn scores(&self, round: u32) -> Result<Option<HashMap<SampleKey, ExecResult>>, NodeError> {
         let Ok((sealed, bytes)) = self
             .store
             .sealed_bytes(CheckpointKind::Scores, u64::from(round))
         else {
             return Ok(None);
         };
-        let results =
-            crate::scores::from_bytes(&bytes, std::path::Path::new(sealed.path.as_str()))?;
-        Ok(Some(
-            results
-                .into_iter()
-                .map(|r| (r.case.as_str().to_owned(), r))
-                .collect(),
-        ))
+        let path = std::path::Path::new(sealed.path.as_str());
+        crate::scores::from_bytes(&bytes, path)?
+            .into_iter()
+            .map(|r| match SampleKey::parse(r.case.as_str()) {
+                Some(key) if key.round() == round => Ok((key, r)),
+                _ => Err(NodeError::Job(format!(
+                    "{}: case `{}` is no sample of round {round}",
+                    path.display(),
+                    r.case.as_str()
+                ))),
+            })
+            .collect::<Result<_, _>>()
+            .map(Some)
     }
 
     /// Every structurally valid training candidate of the round joins the pool, whatever its
@@ -487,21 +490,22 @@ impl GeneratorLearner {
     /// every round's candidates of the frozen generator; a later round's candidates are the
     /// bank's already, and only their scores are recorded.
     fn grow_pool(&mut self, work: &mut RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
-        let mut rounds = vec![std::mem::take(&mut work.clips)];
+        let mut rounds = vec![(work.ids.clone(), std::mem::take(&mut work.clips))];
         let bank = self.lp.generated_pool == crate::config::PoolSource::Bank;
         if bank && work.round == 1 {
             for r in 2..=self.lp.rounds {
-                rounds.push(self.draw(r)?.clips);
+                let w = self.draw(r)?;
+                rounds.push((w.ids, w.clips));
             }
         }
-        for clips in rounds {
-            for (b, kept) in clips.into_iter().enumerate() {
+        for (keys, clips) in rounds {
+            for (b, (key, kept)) in keys.into_iter().zip(clips).enumerate() {
                 let Some((mut entry, clip)) = kept else {
                     continue;
                 };
                 let s_exec = work
                     .results
-                    .get(&entry.id)
+                    .get(&key)
                     .filter(|r| r.status == 0)
                     .map(|r| r.s_exec);
                 if let Some(banked) = self.pool.entry_mut(&entry.id).filter(|_| bank) {
@@ -536,19 +540,20 @@ impl GeneratorLearner {
             .map(|b| b / self.lp.candidates)
             .collect();
         let adv = group_advantages(&rewards, &groups, self.lp.grpo.advantage_clip);
-        let mut record = json!({
-            "round": work.round,
-            "judge_tracker_version": judge,
-            "candidates": work.ids.len(),
-            "accepted": work.valid.iter().filter(|v| **v).count(),
-            "rejected": work.valid.iter().filter(|v| !**v).count(),
-            "rejected_reasons": work.rejected,
-            "scored": adv.accepted,
-            "reward_mean": adv.reward_mean,
-            "reward_var": adv.reward_var,
-            "zero_variance_group_share": adv.zero_variance_groups as f64 / adv.groups.max(1) as f64,
-            "sampling_s": work.sampling_s,
-        });
+        let mut record = GeneratorRound {
+            round: work.round,
+            judge_tracker_version: judge,
+            candidates: work.ids.len(),
+            accepted: work.valid.iter().filter(|v| **v).count(),
+            rejected: work.valid.iter().filter(|v| !**v).count(),
+            rejected_reasons: work.rejected.clone(),
+            scored: adv.accepted,
+            reward_mean: adv.reward_mean,
+            reward_var: adv.reward_var,
+            zero_variance_group_share: adv.zero_variance_groups as f64 / adv.groups.max(1) as f64,
+            sampling_s: work.sampling_s,
+            ..GeneratorRound::default()
+        };
         let scored: Vec<&ExecResult> = work
             .ids
             .iter()
@@ -558,9 +563,8 @@ impl GeneratorLearner {
             .filter(|r| r.status == 0)
             .collect();
         let n = scored.len().max(1) as f64;
-        record["s_exec_mean"] = json!(scored.iter().map(|r| r.s_exec).sum::<f64>() / n);
-        record["succ_percent"] =
-            json!(100.0 * scored.iter().filter(|r| r.fell == 0).count() as f64 / n);
+        record.s_exec_mean = scored.iter().map(|r| r.s_exec).sum::<f64>() / n;
+        record.succ_percent = 100.0 * scored.iter().filter(|r| r.fell == 0).count() as f64 / n;
         let val: Vec<&ExecResult> = work
             .validation
             .iter()
@@ -569,18 +573,18 @@ impl GeneratorLearner {
             .collect();
         if !val.is_empty() {
             let n = val.len() as f64;
-            record["validation"] = json!({
-                "prompts": self.validation.len(),
-                "valid": work.validation.len(),
-                "succ_percent": 100.0 * val.iter().filter(|r| r.fell == 0).count() as f64 / n,
-                "s_exec_mean": val.iter().map(|r| r.s_exec).sum::<f64>() / n,
-                "e_joint_rad": val.iter().map(|r| r.joint_error_rad).sum::<f64>() / n,
-                "e_g_mm": val.iter().map(|r| r.e_g_mm).sum::<f64>() / n,
+            record.validation = Some(GeneratorValidation {
+                prompts: self.validation.len(),
+                valid: work.validation.len(),
+                succ_percent: 100.0 * val.iter().filter(|r| r.fell == 0).count() as f64 / n,
+                s_exec_mean: val.iter().map(|r| r.s_exec).sum::<f64>() / n,
+                e_joint_rad: val.iter().map(|r| r.joint_error_rad).sum::<f64>() / n,
+                e_g_mm: val.iter().map(|r| r.e_g_mm).sum::<f64>() / n,
             });
         }
         if self.lp.updates.generator() {
-            record["objective"] = json!(self.lp.objective.name());
-            record["update"] = json!(self.trainer.backend().name());
+            record.objective = Some(self.lp.objective.name().to_owned());
+            record.update = Some(self.trainer.backend().name().to_owned());
             let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x0B5, work.round as usize);
             let example = |b: usize| FlowExample {
                 frames: self
@@ -603,7 +607,7 @@ impl GeneratorLearner {
                         .grpo
                         .update(&mut self.trainer, &work.sample, &adv)
                         .map_err(grpo)?;
-                    record["grpo"] = serde_json::to_value(&stats).expect("stats serialise");
+                    record.grpo = Some(stats);
                 }
                 Objective::RwSft | Objective::FilteredSft => {
                     let chosen: Vec<(usize, f64)> = (0..work.ids.len())
@@ -613,8 +617,7 @@ impl GeneratorLearner {
                         })
                         .collect();
                     if chosen.is_empty() {
-                        record["sft"] =
-                            json!({ "examples": 0, "skipped": "no candidate qualified" });
+                        record.update_skipped = Some("no candidate qualified".into());
                     } else {
                         let examples: Vec<FlowExample> =
                             chosen.iter().map(|(b, _)| example(*b)).collect();
@@ -623,7 +626,7 @@ impl GeneratorLearner {
                             .grpo
                             .sft(&mut self.trainer, &examples, &weights, seed)
                             .map_err(grpo)?;
-                        record["sft"] = serde_json::to_value(&stats).expect("stats serialise");
+                        record.sft = Some(stats);
                     }
                 }
                 Objective::Dpo => {
@@ -632,14 +635,13 @@ impl GeneratorLearner {
                         .map(|(w, l)| (example(w), example(l)))
                         .collect();
                     if pairs.is_empty() {
-                        record["dpo"] =
-                            json!({ "pairs": 0, "skipped": "no group had two rewards apart" });
+                        record.update_skipped = Some("no group had two rewards apart".into());
                     } else {
                         let stats = self
                             .grpo
                             .dpo(&mut self.trainer, &pairs, seed)
                             .map_err(grpo)?;
-                        record["dpo"] = serde_json::to_value(&stats).expect("stats serialise");
+                        record.dpo = Some(stats);
                     }
                 }
             }
@@ -660,15 +662,15 @@ impl GeneratorLearner {
                     .grpo
                     .rehearse(&mut self.trainer, &batch, seed)
                     .map_err(grpo)?;
-                record["rehearsal_loss"] = json!(loss);
+                record.rehearsal_loss = Some(loss);
             }
         }
-        record["update_s"] = json!(clock.elapsed().as_secs_f64());
-        record["pool_size"] = json!(self.pool.len());
+        record.update_s = clock.elapsed().as_secs_f64();
+        record.pool_size = self.pool.len();
         let v = u64::from(work.round);
         // The metrics first, then the generator (whose seal marks the round done).
         self.history.push(record);
-        crate::write_jsonl(&metrics_path(&self.config), &self.history)?;
+        gentrack_records::write_lines(&metrics_path(&self.config), &self.history)?;
         let command = format!("gentrack launch --config {}", self.config.path.display());
         self.trainer
             .save(
@@ -686,6 +688,9 @@ impl GeneratorLearner {
     pub fn run(&mut self, stop: &Arc<AtomicBool>) -> Result<(), NodeError> {
         let events = self.ports.event_subscriber()?;
         let checkpoints = self.ports.checkpoint_publisher()?;
+        // The coordinator announces each round's sealed scores (again with every heartbeat,
+        // so a restarted learner hears of scores sealed while it was down).
+        let announcements = self.ports.checkpoint_subscriber()?;
         let heartbeats = self.ports.heartbeat_publisher()?;
         let send = |e: &dyn std::fmt::Debug| NodeError::Job(format!("generator-learner: {e:?}"));
         // Sealed files are announced at once (the coordinator waits on them) and again with
@@ -722,8 +727,16 @@ impl GeneratorLearner {
                 work = Some(w);
                 worked = true;
             }
+            let scored = gentrack_transport::drain(&announcements)?
+                .into_iter()
+                .any(|c| {
+                    c.checkpoint_kind() == Some(CheckpointKind::Scores)
+                        && work
+                            .as_ref()
+                            .is_some_and(|w| c.version == u64::from(w.round))
+                });
             let due = match &work {
-                Some(w) if last_beat.elapsed() >= heartbeat_every() => self.scores(w.round)?,
+                Some(w) if scored => self.scores(w.round)?,
                 _ => None,
             };
             if let Some(results) = due {

@@ -67,7 +67,7 @@ pub struct JoinSummary {
     pub bridge_restarts: u32,
     pub dead_nodes_cleaned: usize,
     pub wall_s: f64,
-    pub stopped_by: String,
+    pub stopped_by: Option<gentrack_records::StopReason>,
 }
 
 /// Runs this host's part of the set until the set shuts down or `stop` is set. `sup` must start
@@ -109,7 +109,7 @@ pub fn run(
                     })
                     .map_err(|e| NodeError::Supervision(format!("shutdown event: {e:?}")))?;
             }
-            break "signal".to_owned();
+            break gentrack_records::StopReason::Signal;
         }
         let mut bridge_done = false;
         for (role, id, exit) in sup.exited() {
@@ -141,13 +141,13 @@ pub fn run(
             }
         }
         if bridge_done {
-            break "set shutdown".to_owned();
+            break gentrack_records::StopReason::SetShutdown;
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     sup.stop_all(Duration::from_secs(20));
     summary.dead_nodes_cleaned += liveness::clean_dead(&set)?.len();
     summary.wall_s = started.elapsed().as_secs_f64();
-    summary.stopped_by = stopped_by;
+    summary.stopped_by = Some(stopped_by);
     Ok(summary)
 }

@@ -20,9 +20,9 @@ use gentrack_ppo::{Ppo, Segment};
 use gentrack_proto::{
     CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
 };
+use gentrack_records::LearnerIteration;
 use gentrack_tracking::ActorLayout;
 use gentrack_transport::{CheckpointStore, Ports, segment};
-use serde_json::{Value, json};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
 
@@ -40,7 +40,7 @@ pub struct TrackerLearner {
     pub status: LearnerStatus,
     announcement: gentrack_proto::Checkpoint,
     last_sequence: [u64; MAX_ACTORS],
-    history: Vec<Value>,
+    history: Vec<LearnerIteration>,
     /// Versions the coordinator made judges (frozen evaluations, round exports): never pruned.
     judges: std::collections::HashSet<u64>,
     started: Instant,
@@ -55,7 +55,10 @@ impl std::fmt::Debug for TrackerLearner {
 }
 
 fn metrics_path(config: &SetConfig) -> PathBuf {
-    config.set.run_dir.join("tracker.metrics.jsonl")
+    config
+        .set
+        .run_dir
+        .join(gentrack_records::TRACKER_ITERATIONS)
 }
 
 impl TrackerLearner {
@@ -69,7 +72,7 @@ impl TrackerLearner {
     pub fn new(config: &SetConfig, incarnation: u32) -> Result<TrackerLearner, NodeError> {
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
         if config.cotrain.is_some() && incarnation == 0 {
-            let boundary = crate::coordinator::RoundBoundary::read(config);
+            let boundary = crate::coordinator::RoundBoundary::read(config)?;
             let keep = boundary.map(|b| b.tracker_version);
             let dropped = crate::coordinator::roll_back(&store, CheckpointKind::Tracker, keep)?;
             if !dropped.is_empty() {
@@ -92,20 +95,11 @@ impl TrackerLearner {
             Some(latest) => {
                 let loaded = crate::actor::load_verified(latest)?;
                 status.policy_version = latest.version;
-                if let Ok(text) = std::fs::read_to_string(metrics_path(config)) {
-                    history = text
-                        .lines()
-                        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-                        .filter(|v| {
-                            v["policy_version"]
-                                .as_u64()
-                                .is_some_and(|p| p <= latest.version)
-                        })
-                        .collect();
-                }
+                history = gentrack_records::read_lines_if_present(&metrics_path(config))?;
+                history.retain(|r: &LearnerIteration| r.policy_version <= latest.version);
                 if let Some(last) = history.last() {
-                    status.iteration = last["iteration"].as_u64().unwrap_or(0);
-                    status.env_steps = last["total_env_steps"].as_u64().unwrap_or(0);
+                    status.iteration = last.iteration;
+                    status.env_steps = last.total_env_steps;
                 }
                 loaded
             }
@@ -132,9 +126,9 @@ impl TrackerLearner {
                 &store.path(CheckpointKind::Tracker, status.policy_version),
             );
             if !ppo.resume_optimizer(&optim, &tag)?
-                && let Some(lr) = history.last().and_then(|r| r["learning_rate"].as_f64())
+                && let Some(last) = history.last()
             {
-                ppo.learning_rate = lr;
+                ppo.learning_rate = last.ppo.learning_rate;
             }
         }
         let ports = Ports::new(&config.set_name(), Role::TrackerLearner, 0)?;
@@ -211,7 +205,10 @@ impl TrackerLearner {
     }
 
     fn write_metrics(&self) -> Result<(), NodeError> {
-        crate::write_jsonl(&metrics_path(&self.config), &self.history)
+        Ok(gentrack_records::write_lines(
+            &metrics_path(&self.config),
+            &self.history,
+        )?)
     }
 
     /// One PPO update on `pending`; publishes the new version.
@@ -233,15 +230,16 @@ impl TrackerLearner {
         self.status.kl = stats.kl;
         self.status.learning_rate = stats.learning_rate;
         self.status.update_s = stats.update_s;
-        let mut record = serde_json::to_value(&stats).expect("stats serialise");
-        record["iteration"] = json!(self.status.iteration);
-        record["policy_version"] = json!(self.status.policy_version);
-        record["total_env_steps"] = json!(self.status.env_steps);
-        record["dropped_stale_batches"] = json!(self.status.dropped_stale);
-        record["lost_batches"] = json!(self.status.lost_batches);
-        record["segments"] = json!(pending.len());
-        record["wall_s"] = json!(self.started.elapsed().as_secs_f64());
-        self.history.push(record);
+        self.history.push(LearnerIteration {
+            ppo: stats,
+            iteration: self.status.iteration,
+            policy_version: self.status.policy_version,
+            total_env_steps: self.status.env_steps,
+            dropped_stale_batches: self.status.dropped_stale,
+            lost_batches: self.status.lost_batches,
+            segments: pending.len(),
+            wall_s: self.started.elapsed().as_secs_f64(),
+        });
         self.announcement = self.publish_version()?;
         Ok(())
     }

@@ -64,6 +64,8 @@ pub enum NodeError {
     Robot(Box<gentrack_robot::RobotError>),
     #[error(transparent)]
     Eval(Box<gentrack_eval::EvalError>),
+    #[error(transparent)]
+    Record(Box<gentrack_records::RecordError>),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,
@@ -97,6 +99,7 @@ boxed_from!(
     Sim(gentrack_sim::SimError),
     Robot(gentrack_robot::RobotError),
     Eval(gentrack_eval::EvalError),
+    Record(gentrack_records::RecordError),
 );
 
 /// A flag that SIGINT or SIGTERM sets: every process of the set stops cleanly on either.
@@ -106,19 +109,6 @@ pub fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>,
     ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed))
         .map_err(|e| NodeError::Supervision(format!("installing the signal handler: {e}")))?;
     Ok(stop)
-}
-
-/// Writes `records` as JSON lines, atomically (a whole file each time: a reader or a resumed
-/// process never sees half a record).
-pub(crate) fn write_jsonl(
-    path: &std::path::Path,
-    records: &[serde_json::Value],
-) -> Result<(), NodeError> {
-    let lines: String = records
-        .iter()
-        .map(|v| serde_json::to_string(v).expect("a record serialises") + "\n")
-        .collect();
-    gentrack_atomic::write_bytes(path, lines.as_bytes()).map_err(io(path))
 }
 
 pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> NodeError + '_ {

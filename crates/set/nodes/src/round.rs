@@ -9,7 +9,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::time::Instant;
 
 use gentrack_proto::{Checkpoint, CheckpointKind, Heartbeat, LearnerStatus, Phase};
-use serde_json::json;
+use gentrack_records::{EvaluationRecord, RoundRecord};
 
 use crate::NodeError;
 use crate::config::{Judge, LoopSection};
@@ -195,7 +195,7 @@ pub(crate) struct RoundState {
     export: u64,
     started: Instant,
     step_started: Instant,
-    record: serde_json::Value,
+    record: RoundRecord,
     /// Per actor id: its working seconds in the round.
     busy: BTreeMap<u32, BusySpan>,
     /// The actors' working seconds when the current step began.
@@ -212,12 +212,11 @@ impl RoundState {
             export,
             started: Instant::now(),
             step_started: Instant::now(),
-            record: json!({
-                "round": round,
-                "judge_tracker_version": judge,
-                "phase_s": {},
-                "actor_busy_phase": {},
-            }),
+            record: RoundRecord {
+                round,
+                judge_tracker_version: judge,
+                ..RoundRecord::default()
+            },
             busy: BTreeMap::new(),
             worked_at_step: 0.0,
         }
@@ -248,8 +247,8 @@ impl RoundState {
                 r.judge = FROZEN_JUDGE;
             }
         }
-        r.record["judge_tracker_version"] = json!(r.judge);
-        r.record["judge_kind"] = json!(r.judge_kind.name());
+        r.record.judge_tracker_version = r.judge;
+        r.record.judge_kind = Some(r.judge_kind.name().to_owned());
         eprintln!(
             "coordinator: round {round} begins ({} judge: {} v{})",
             format!("{:?}", lp.judge).to_lowercase(),
@@ -295,7 +294,7 @@ impl RoundState {
                         fps: m.fps,
                     })
                     .collect();
-                self.record["candidates_executed"] = json!(jobs.len());
+                self.record.candidates_executed = Some(jobs.len());
                 self.advance(Step::Execution);
                 Ok(Next::Open(Opening {
                     purpose: Purpose::Candidates,
@@ -325,11 +324,11 @@ impl RoundState {
                     return Ok(Next::Wait);
                 }
                 self.export = now.status.policy_version;
-                self.record["tracker_env_steps"] = json!(now.status.env_steps);
+                self.record.tracker_env_steps = Some(now.status.env_steps);
                 if lp.judge == Judge::Current {
                     // The trainee just exported judges this round's candidates.
                     self.judge = self.export;
-                    self.record["judge_tracker_version"] = json!(self.judge);
+                    self.record.judge_tracker_version = self.judge;
                     self.advance(Step::Sampling);
                     Ok(Next::Wait)
                 } else {
@@ -360,15 +359,15 @@ impl RoundState {
     /// The round's candidates ran (`run` of them without error; `reassigned` jobs moved off a
     /// dead actor) and their scores are sealed.
     pub(crate) fn executed(&mut self, run: usize, reassigned: u32) {
-        self.record["candidates_run"] = json!(run);
-        self.record["jobs_reassigned"] = json!(reassigned);
+        self.record.candidates_run = Some(run);
+        self.record.jobs_reassigned = Some(reassigned);
         self.advance(Step::Pooling);
     }
 
     /// The frozen validation ended with `evaluation` (the coordinator's record of it). Round 0
     /// has no generator; a later round ends with its sealed generator.
-    pub(crate) fn validated(&mut self, evaluation: serde_json::Value) -> Next {
-        self.record["tracker_evaluation"] = evaluation;
+    pub(crate) fn validated(&mut self, evaluation: EvaluationRecord) -> Next {
+        self.record.tracker_evaluation = Some(evaluation);
         if self.round == 0 {
             Next::Close
         } else {
@@ -378,10 +377,10 @@ impl RoundState {
     }
 
     /// The finished round's record, and the tracker it exported (the next round's judge).
-    pub(crate) fn close(mut self) -> (serde_json::Value, u64) {
+    pub(crate) fn close(mut self) -> (RoundRecord, u64) {
         self.finish_step();
-        self.record["export_tracker_version"] = json!(self.export);
-        self.record["wall_s"] = json!(self.started.elapsed().as_secs_f64());
+        self.record.export_tracker_version = self.export;
+        self.record.wall_s = self.started.elapsed().as_secs_f64();
         (self.record, self.export)
     }
 
@@ -418,10 +417,11 @@ impl RoundState {
     fn finish_step(&mut self) {
         let step_s = self.step_started.elapsed().as_secs_f64();
         let worked = self.worked();
-        self.record["phase_s"][self.step.name()] = json!(step_s);
-        self.record["actor_busy_phase"][self.step.name()] =
-            json!(self.share(worked - self.worked_at_step, step_s));
-        self.record["actor_busy"] = json!(self.share(worked, self.started.elapsed().as_secs_f64()));
+        let name = self.step.name().to_owned();
+        let busy = self.share(worked - self.worked_at_step, step_s);
+        self.record.phase_s.insert(name.clone(), step_s);
+        self.record.actor_busy_phase.insert(name, busy);
+        self.record.actor_busy = self.share(worked, self.started.elapsed().as_secs_f64());
         self.worked_at_step = worked;
     }
 
@@ -497,7 +497,12 @@ mod tests {
                     })
                     .collect();
                 let entry = PoolEntry {
-                    id: format!("r{round}-p0-k{k}"),
+                    id: gentrack_genpool::SampleKey::Candidate {
+                        round,
+                        prompt: 0,
+                        candidate: k as u32,
+                    }
+                    .label(),
                     prompt: "a person walks forward".into(),
                     round,
                     candidate: k as u32,
@@ -555,15 +560,15 @@ mod tests {
         );
         assert_eq!(o.cases.len(), 1);
         assert!(matches!(
-            r.validated(json!({"sr_percent": 0.0})),
+            r.validated(EvaluationRecord::default()),
             Next::Close
         ));
         let (record, export) = r.close();
         assert_eq!(export, 7);
-        assert_eq!(record["round"], 0);
-        assert_eq!(record["export_tracker_version"], 7);
-        assert_eq!(record["tracker_evaluation"]["sr_percent"], 0.0);
-        assert!(record["phase_s"]["validation"].as_f64().is_some());
+        assert_eq!((record.round, record.export_tracker_version), (0, 7));
+        assert_eq!(record.tracker_evaluation, Some(EvaluationRecord::default()));
+        assert!(record.phase_s.contains_key("validation"));
+        assert_eq!(record.judge_kind, None);
     }
 
     #[test]
@@ -622,7 +627,11 @@ mod tests {
         );
         assert_eq!(r.step, Step::Validation);
 
-        waits(r.validated(json!({"tracker_version": 46})));
+        let evaluation = EvaluationRecord {
+            tracker_version: 46,
+            ..Default::default()
+        };
+        waits(r.validated(evaluation.clone()));
         assert_eq!(r.step, Step::GeneratorUpdate);
         set.seal(CheckpointKind::Generator, 1, b"G_1");
         waits(r.poll(&lp, &set.now(), &cases()).unwrap());
@@ -634,22 +643,21 @@ mod tests {
 
         let (record, export) = r.close();
         assert_eq!(export, 46, "the trainee of round 2 judges round 3");
-        assert_eq!(record["judge_tracker_version"], 40);
-        assert_eq!(record["judge_kind"], CheckpointKind::Tracker.name());
-        assert_eq!(record["candidates_executed"], 3);
+        assert_eq!(record.judge_tracker_version, 40);
         assert_eq!(
-            (
-                record["candidates_run"].clone(),
-                record["jobs_reassigned"].clone()
-            ),
-            (json!(3), json!(1))
+            record.judge_kind.as_deref(),
+            Some(CheckpointKind::Tracker.name())
         );
-        assert_eq!(record["tracker_env_steps"], target + 10);
+        assert_eq!(record.candidates_executed, Some(3));
+        assert_eq!(
+            (record.candidates_run, record.jobs_reassigned),
+            (Some(3), Some(1))
+        );
+        assert_eq!(record.tracker_env_steps, Some(target + 10));
+        assert_eq!(record.tracker_evaluation, Some(evaluation));
         for phase in ROUND_PHASES {
-            assert!(
-                record["phase_s"][phase].as_f64().is_some(),
-                "{phase}: {record}"
-            );
+            assert!(record.phase_s.contains_key(phase), "{phase}: {record:?}");
+            assert!(record.actor_busy_phase.contains_key(phase), "{phase}");
         }
     }
 
@@ -676,17 +684,14 @@ mod tests {
             (o.purpose, o.version, r.step),
             (Purpose::Evaluation, 12, Step::Validation)
         );
-        waits(r.validated(json!({})));
+        waits(r.validated(EvaluationRecord::default()));
         set.seal(CheckpointKind::Generator, 1, b"G_1");
         assert!(matches!(
             r.poll(&lp, &set.now(), &cases()).unwrap(),
             Next::Close
         ));
         let (record, export) = r.close();
-        assert_eq!(
-            (record["judge_tracker_version"].clone(), export),
-            (json!(12), 12)
-        );
+        assert_eq!((record.judge_tracker_version, export), (12, 12));
     }
 
     #[test]
@@ -707,7 +712,7 @@ mod tests {
             (o.purpose, o.kind, o.version),
             (Purpose::Evaluation, CheckpointKind::Tracker, 20)
         );
-        r.validated(json!({}));
+        r.validated(EvaluationRecord::default());
         set.seal(CheckpointKind::Generator, 3, b"G_3");
         assert!(matches!(
             r.poll(&lp, &set.now(), &cases()).unwrap(),
@@ -715,8 +720,11 @@ mod tests {
         ));
         let (record, export) = r.close();
         assert_eq!(export, 20);
-        assert_eq!(record["judge_kind"], CheckpointKind::Judge.name());
-        assert!(record.get("tracker_env_steps").is_none());
+        assert_eq!(
+            record.judge_kind.as_deref(),
+            Some(CheckpointKind::Judge.name())
+        );
+        assert_eq!(record.tracker_env_steps, None);
     }
 
     #[test]

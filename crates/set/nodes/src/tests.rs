@@ -191,7 +191,11 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
     let stop = Arc::new(AtomicBool::new(false));
     let mut coordinator = Coordinator::new(&config, 2).unwrap();
     let summary = coordinator.run(&mut sup, &stop).unwrap();
-    assert_eq!(summary.stopped_by, "budget", "{summary:?}");
+    assert_eq!(
+        summary.stopped_by,
+        Some(gentrack_records::StopReason::Budget),
+        "{summary:?}"
+    );
     assert!(summary.env_steps >= 480, "{summary:?}");
     assert_eq!(
         summary.tracker_versions,
@@ -213,17 +217,16 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
     let versions: Vec<u64> = summary
         .evaluations
         .iter()
-        .map(|e| e["tracker_version"].as_u64().unwrap())
+        .map(|e| e.tracker_version)
         .collect();
     assert!(versions.starts_with(&[2, 4]), "{versions:?}");
     assert_eq!(*versions.last().unwrap(), summary.tracker_versions);
     for e in &summary.evaluations {
-        assert_eq!(e["cases"], 5, "{e}");
-        assert_eq!(e["cases_run"], 5, "{e}");
+        assert_eq!((e.cases, e.cases_run), (5, 5), "{e:?}");
         // Every result carried its execution score: a barely trained tracker scores far from 0
         // (each term is bounded, so the mean is at most 1 + 2 + 2 + 1 + 2).
-        let s = e["s_exec_mean"].as_f64().unwrap();
-        assert!(s > 0.0 && s <= 8.0, "{e}");
+        let s = e.s_exec_mean;
+        assert!(s > 0.0 && s <= 8.0, "{e:?}");
     }
     // What the learner received is what the actors collected, minus what died with actor 1.
     let received: u64 = summary.received_steps.values().sum();
@@ -235,10 +238,17 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
         .unwrap()
         .unwrap();
     assert_eq!(latest.version, summary.tracker_versions);
-    let metrics =
-        std::fs::read_to_string(config.set.run_dir.join("tracker.metrics.jsonl")).unwrap();
-    assert_eq!(metrics.lines().count() as u64, summary.tracker_versions);
-    assert!(config.set.run_dir.join("summary.json").is_file());
+    let metrics: Vec<gentrack_records::LearnerIteration> = gentrack_records::read_lines(
+        &config
+            .set
+            .run_dir
+            .join(gentrack_records::TRACKER_ITERATIONS),
+    )
+    .unwrap();
+    assert_eq!(metrics.len() as u64, summary.tracker_versions);
+    let written: gentrack_records::RunSummary =
+        gentrack_records::read_json(&config.set.run_dir.join(gentrack_records::SUMMARY)).unwrap();
+    assert_eq!(written.evaluations, summary.evaluations);
     // Once the coordinator closes, no node of the set is left.
     drop(coordinator);
     assert!(

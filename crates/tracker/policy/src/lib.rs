@@ -30,6 +30,9 @@ pub enum PolicyError {
         path: String,
         source: std::io::Error,
     },
+    /// A training record (metrics beside a checkpoint) that cannot be read or written.
+    #[error(transparent)]
+    Record(#[from] gentrack_records::RecordError),
 }
 
 pub type Result<T> = std::result::Result<T, PolicyError>;

@@ -187,35 +187,11 @@ pub struct Segment {
     pub log_std: Vec<f32>,
     /// What the collection measured (steps, episodes, rewards, seconds); the update's fields are
     /// zero.
-    pub stats: IterationStats,
+    pub stats: PpoIteration,
 }
 
-/// What an iteration measured.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct IterationStats {
-    pub env_steps: usize,
-    /// Mean reward per environment step.
-    pub mean_step_reward: f64,
-    /// Returns and lengths of the episodes that ended in this iteration.
-    pub episodes: usize,
-    pub mean_episode_return: Option<f64>,
-    pub mean_episode_length: Option<f64>,
-    /// Per-term rewards, mean per environment step.
-    pub terms: BTreeMap<String, f64>,
-    pub kl: f64,
-    pub learning_rate: f64,
-    pub entropy: f64,
-    pub value_loss: f64,
-    pub surrogate_loss: f64,
-    pub mean_std: f64,
-    /// Seconds spent collecting (simulation and inference) and updating.
-    pub collect_s: f64,
-    /// Of `collect_s`: in the environments (observing, stepping, rewards, resets) and, of that,
-    /// in the physics engine alone (as the environment reports it).
-    pub simulate_s: f64,
-    pub physics_s: f64,
-    pub update_s: f64,
-}
+/// What an iteration measured: the run records' type, which every iteration fills.
+pub use gentrack_records::PpoIteration;
 
 /// The update path and its optimiser: the CPU path's own networks and Adam, or candle's Adam over
 /// the policy's variables.
@@ -424,7 +400,7 @@ impl Ppo {
     /// normalisers following the batch, then [`Ppo::update_on`] that one segment. The two halves
     /// draw from the generator in the same order and compute the same floats as one fused pass
     /// would, so splitting them (for actors and a learner) changes nothing here.
-    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<IterationStats> {
+    pub fn iterate(&mut self, env: &mut dyn VecEnv) -> Result<PpoIteration> {
         let segment = self.collect_segment(env, false, false)?;
         self.update_on(std::slice::from_ref(&segment))
     }
@@ -480,11 +456,11 @@ impl Ppo {
             advantages: vec![0.0; steps * n],
             returns: vec![0.0; steps * n],
             log_std: log_std.clone(),
-            stats: IterationStats::default(),
+            stats: PpoIteration::default(),
         };
         let mut rewards = Vec::with_capacity(steps * n);
         let mut dones = Vec::with_capacity(steps * n);
-        let mut stats = IterationStats::default();
+        let mut stats = PpoIteration::default();
         let (mut finished_return, mut finished_length) = (0.0, 0usize);
         let (mut raw_a, mut raw_c) = (Vec::new(), Vec::new());
         let log_norm: f32 =
@@ -650,7 +626,7 @@ impl Ppo {
     /// collected it. The collection numbers are merged: steps and episodes summed, episode means
     /// weighted by episodes, per-step means by steps, seconds summed (actor-seconds, not wall
     /// time). Refuses an empty slice and segments whose widths are not the policy's.
-    pub fn update_on(&mut self, segments: &[Segment]) -> Result<IterationStats> {
+    pub fn update_on(&mut self, segments: &[Segment]) -> Result<PpoIteration> {
         let clock = std::time::Instant::now();
         const WHO: &str = "Ppo::update_on";
         if segments.is_empty() {
@@ -686,7 +662,7 @@ impl Ppo {
     }
 
     /// The PPO update proper on the (validated) segments as one batch.
-    fn update(&mut self, segments: &[Segment], stats: &mut IterationStats) -> Result<()> {
+    fn update(&mut self, segments: &[Segment], stats: &mut PpoIteration) -> Result<()> {
         // Row `i` of the merged batch is row `rows[i].1` of segment `rows[i].0`: the segments are
         // concatenated by index rather than copied.
         let rows: Vec<(usize, usize)> = segments
@@ -970,8 +946,8 @@ fn check_len(who: &str, name: &str, len: usize, rows: usize, width: usize) -> Re
 /// The update's fields start at zero. One segment's are taken as they are, so that
 /// [`Ppo::iterate`] reports exactly what it did before collection and update were split (a mean
 /// multiplied back by its weight and divided again need not round to itself).
-fn merge_stats(segments: &[Segment]) -> IterationStats {
-    let collection = |s: &IterationStats| IterationStats {
+fn merge_stats(segments: &[Segment]) -> PpoIteration {
+    let collection = |s: &PpoIteration| PpoIteration {
         env_steps: s.env_steps,
         mean_step_reward: s.mean_step_reward,
         episodes: s.episodes,
@@ -981,12 +957,12 @@ fn merge_stats(segments: &[Segment]) -> IterationStats {
         collect_s: s.collect_s,
         simulate_s: s.simulate_s,
         physics_s: s.physics_s,
-        ..IterationStats::default()
+        ..PpoIteration::default()
     };
     if let [one] = segments {
         return collection(&one.stats);
     }
-    let mut out = IterationStats::default();
+    let mut out = PpoIteration::default();
     let (mut reward, mut ep_return, mut ep_length) = (0.0, 0.0, 0.0);
     let mut terms: BTreeMap<String, f64> = BTreeMap::new();
     for s in segments.iter().map(|s| &s.stats) {

@@ -287,13 +287,13 @@ fn normalizers(ppo: &Ppo) -> (gentrack_policy::Normalizer, gentrack_policy::Norm
 }
 
 /// Stats without the wall-clock seconds, which no two runs share.
-fn untimed(mut s: IterationStats) -> IterationStats {
+fn untimed(mut s: PpoIteration) -> PpoIteration {
     (s.collect_s, s.simulate_s, s.physics_s, s.update_s) = (0.0, 0.0, 0.0, 0.0);
     s
 }
 
 /// The update's numbers of `s`, as bits.
-fn update_numbers(s: &IterationStats) -> [u64; 6] {
+fn update_numbers(s: &PpoIteration) -> [u64; 6] {
     [
         s.kl,
         s.learning_rate,
@@ -322,7 +322,7 @@ fn concatenation(parts: &[&Segment]) -> Segment {
         advantages: cat(|s| &s.advantages),
         returns: cat(|s| &s.returns),
         log_std: parts[0].log_std.clone(),
-        stats: IterationStats::default(),
+        stats: PpoIteration::default(),
     }
 }
 
@@ -482,7 +482,7 @@ fn update_on_merges_segments_as_their_concatenation_and_refuses_bad_input() {
         a.episodes + b.episodes > 0,
         "the first segment crosses the time limit"
     );
-    let by_episodes = |f: fn(&IterationStats) -> Option<f64>| {
+    let by_episodes = |f: fn(&PpoIteration) -> Option<f64>| {
         (f(a).unwrap_or(0.0) * a.episodes as f64 + f(b).unwrap_or(0.0) * b.episodes as f64)
             / m.episodes as f64
     };

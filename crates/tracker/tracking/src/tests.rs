@@ -263,10 +263,10 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
     }
     assert_eq!((first.iterations, first.env_steps), (2, 16));
     for record in &first.history {
-        let cpu = record["cpu_s"]
-            .as_f64()
+        let cpu = record
+            .cpu_s
             .expect("each iteration records its CPU seconds");
-        assert!(cpu >= 0.0, "{record}");
+        assert!(cpu >= 0.0, "{record:?}");
     }
     let lr = first.ppo.learning_rate;
     drop(first);
@@ -310,19 +310,11 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
     assert_eq!(resumed.iterations, 5);
     assert_eq!(
         resumed.ppo.learning_rate,
-        third.history.last().unwrap()["learning_rate"]
-            .as_f64()
-            .unwrap()
+        third.history.last().unwrap().ppo.learning_rate
     );
-    let lines = std::fs::read_to_string(resumed.metrics_path()).unwrap();
-    let iterations: Vec<u64> = lines
-        .lines()
-        .map(|l| {
-            serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"]
-                .as_u64()
-                .unwrap()
-        })
-        .collect();
+    let records: Vec<gentrack_records::TrackerIteration> =
+        gentrack_records::read_lines(&resumed.metrics_path()).unwrap();
+    let iterations: Vec<usize> = records.iter().map(|r| r.iteration).collect();
     assert_eq!(iterations, vec![1, 2, 3, 4, 5]);
     let (ck, actor_layout) = crate::load_tracker(&out).unwrap();
     assert_eq!(actor_layout, ActorLayout::Lookahead);
@@ -492,8 +484,8 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     let mut value_losses = Vec::new();
     while trainer.warming_up() {
         let r = trainer.iterate().unwrap();
-        assert_eq!(r["critic_warmup"], true);
-        value_losses.push(r["value_loss"].as_f64().unwrap());
+        assert_eq!(r.critic_warmup, Some(true));
+        value_losses.push(r.ppo.value_loss);
     }
     assert_eq!(trainer.warmup_iterations, Some(3));
     let after = bits(&trainer.ppo.policy);

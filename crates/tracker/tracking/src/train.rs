@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 
 use gentrack_policy::{ActorCritic, NetConfig, PolicyError};
 use gentrack_ppo::{Ppo, PpoConfig, VecEnv};
-use serde_json::{Value, json};
+use gentrack_records::TrackerIteration;
 
 use crate::{ActorLayout, TrackingEnv};
 
@@ -118,7 +118,7 @@ pub struct Trainer {
     pub settings: TrainSettings,
     pub iterations: usize,
     pub env_steps: usize,
-    pub history: Vec<Value>,
+    pub history: Vec<TrackerIteration>,
     /// Iterations the critic warm-up took, once it is over.
     pub warmup_iterations: Option<usize>,
     out: PathBuf,
@@ -181,14 +181,9 @@ impl Trainer {
                     })
             };
             let (it, steps) = (count("iterations")?, count("env_steps")?);
-            let history = match std::fs::read_to_string(metrics_path(out)) {
-                Ok(text) => text
-                    .lines()
-                    .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-                    .take(it)
-                    .collect(),
-                Err(_) => Vec::new(),
-            };
+            let mut history: Vec<TrackerIteration> =
+                gentrack_records::read_lines_if_present(&metrics_path(out))?;
+            history.truncate(it);
             (ck.policy, it, steps, history)
         } else if let Some(init) = &settings.init {
             let (ck, actor_layout) = crate::load_tracker(init)?;
@@ -218,9 +213,9 @@ impl Trainer {
             && ppo.resume_optimizer(&optimizer_path(out), &iterations.to_string())?;
         if iterations > 0
             && !resumed
-            && let Some(lr) = history.last().and_then(|r| r["learning_rate"].as_f64())
+            && let Some(last) = history.last()
         {
-            ppo.learning_rate = lr;
+            ppo.learning_rate = last.ppo.learning_rate;
         }
         ppo.train_actor = warmup_iterations.is_some();
         if !ppo.train_actor {
@@ -249,7 +244,7 @@ impl Trainer {
     }
 
     /// One PPO iteration; saves when due. Returns the iteration's record.
-    pub fn iterate(&mut self) -> Result<&Value, PolicyError> {
+    pub fn iterate(&mut self) -> Result<&TrackerIteration, PolicyError> {
         let warming_up = self.warming_up();
         let cpu_before = process_cpu_s();
         let stats = self.ppo.iterate(&mut self.env)?;
@@ -259,21 +254,21 @@ impl Trainer {
         self.iterations += 1;
         self.env_steps += stats.env_steps;
         let seconds = stats.collect_s + stats.update_s;
-        let mut record = serde_json::to_value(&stats).expect("stats serialise");
-        record["iteration"] = json!(self.iterations);
-        record["total_env_steps"] = json!(self.env_steps);
-        record["env_steps_per_s"] = json!(stats.env_steps as f64 / seconds.max(1e-9));
-        record["critic_warmup"] = json!(warming_up);
-        // CPU seconds the whole process spent on the iteration (every thread): the cost of a
-        // recipe on a shared machine, where wall time also counts the neighbours.
-        record["cpu_s"] = json!(cpu_s);
-        self.history.push(record);
+        let env_steps_per_s = stats.env_steps as f64 / seconds.max(1e-9);
+        self.history.push(TrackerIteration {
+            ppo: stats,
+            iteration: self.iterations,
+            total_env_steps: self.env_steps,
+            env_steps_per_s,
+            critic_warmup: Some(warming_up),
+            cpu_s,
+        });
         if warming_up {
             let losses: Vec<f64> = self
                 .history
                 .iter()
-                .filter(|r| r["critic_warmup"].as_bool() == Some(true))
-                .filter_map(|r| r["value_loss"].as_f64())
+                .filter(|r| r.critic_warmup == Some(true))
+                .map(|r| r.ppo.value_loss)
                 .collect();
             let rule = self.settings.critic_warmup.unwrap_or_default();
             if rule.settled(&losses) {
@@ -310,11 +305,7 @@ impl Trainer {
             provenance.insert(WARMUP_KEY.into(), n.to_string());
         }
         // Seconds of collection and update over every stretch (the metrics' sum).
-        let wall: f64 = self
-            .history
-            .iter()
-            .map(|r| r["collect_s"].as_f64().unwrap_or(0.0) + r["update_s"].as_f64().unwrap_or(0.0))
-            .sum();
+        let wall: f64 = self.history.iter().map(TrackerIteration::seconds).sum();
         provenance.insert("train_wall_s".into(), format!("{wall:.1}"));
         gentrack_policy::save_policy(
             &self.ppo.policy,
@@ -324,16 +315,10 @@ impl Trainer {
         )?;
         self.ppo
             .save_optimizer(&optimizer_path(&self.out), &self.iterations.to_string())?;
-        let lines: String = self
-            .history
-            .iter()
-            .map(|v| serde_json::to_string(v).expect("record serialises") + "\n")
-            .collect();
-        let path = metrics_path(&self.out);
-        gentrack_atomic::write_bytes(&path, lines.as_bytes()).map_err(|source| PolicyError::Io {
-            path: path.display().to_string(),
-            source,
-        })
+        Ok(gentrack_records::write_lines(
+            &metrics_path(&self.out),
+            &self.history,
+        )?)
     }
 
     pub fn metrics_path(&self) -> PathBuf {

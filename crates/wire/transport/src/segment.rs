@@ -1,7 +1,7 @@
 //! A PPO [`Segment`] as a transition batch: its arrays back to back in the flat `[f32]` payload
 //! in [`TransitionLayout`] order, its counts and collection statistics in the [`BatchHeader`].
 
-use gentrack_ppo::{IterationStats, Segment};
+use gentrack_ppo::{PpoIteration, Segment};
 use gentrack_proto::{BatchHeader, PROTOCOL_VERSION, TransitionLayout};
 
 use crate::TransportError;
@@ -140,7 +140,7 @@ pub fn read(header: &BatchHeader, payload: &[f32]) -> Result<Segment, TransportE
         advantages,
         returns,
         log_std,
-        stats: IterationStats {
+        stats: PpoIteration {
             env_steps,
             episodes,
             mean_episode_return: per_episode(header.return_sum),
