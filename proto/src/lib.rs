@@ -7,7 +7,12 @@
 //! size or alignment differ, and every service carries the attribute
 //! `gentrack.protocol = PROTOCOL_VERSION`, so a stale process whose types kept their sizes but
 //! changed their meaning is refused too ([`ProtoError::Protocol`]). Bump [`PROTOCOL_VERSION`] with
-//! any change to this crate's types or to the transition layout.
+//! any change to the layout or meaning of this crate's types or to the transition layout.
+//!
+//! Fields that name an enum hold its code type ([`RoleCode`], [`KindCode`], [`EventCode`],
+//! [`PhaseCode`]: a `u32` on the wire, read only through `get()` or the messages' typed readers,
+//! so an unknown code reads as `None` and no reader compares bare numbers); tracker versions and
+//! rounds are [`TrackerVersion`] and [`Round`].
 //!
 //! Every payload is also plain data ([`bytemuck::Pod`], which the compiler checks: no padding,
 //! every bit pattern valid), so the bridge between hosts (`gentrack-bridge`) sends its bytes as
@@ -93,7 +98,12 @@ impl SetName {
 
     /// `gentrack/<set>/<service>`.
     pub fn service(&self, service: Service) -> String {
-        format!("gentrack/{}/{}", self.0, service.name())
+        format!("{}{}", self.service_prefix(), service.name())
+    }
+
+    /// What every service and node name of this set begins with: `gentrack/<set>/`.
+    pub fn service_prefix(&self) -> String {
+        format!("gentrack/{}/", self.0)
     }
 
     /// The iceoryx2 node name of a process of this set: `gentrack/<set>/<role>-<id>`; the
@@ -163,6 +173,120 @@ impl Service {
     }
 }
 
+/// A wire field holding an enum's code: a plain `u32` in shared memory (`repr(C)` with one
+/// field, which iceoryx2's `ZeroCopySend` derive requires, has `u32`'s layout), read back only
+/// through [`get`](RoleCode::get), so no reader compares bare numbers.
+macro_rules! wire_code {
+    ($(#[$doc:meta])* $code:ident => $enum:ident) => {
+        $(#[$doc])*
+        #[derive(
+            Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, ZeroCopySend,
+            bytemuck::Pod, bytemuck::Zeroable,
+        )]
+        #[repr(C)]
+        pub struct $code(u32);
+
+        impl $code {
+            /// What the code names; `None` for a code this protocol does not know (a zeroed
+            /// message, or a newer peer).
+            pub fn get(self) -> Option<$enum> {
+                $enum::from_code(self.0)
+            }
+
+            /// The number on the wire (for keys and logs).
+            pub fn raw(self) -> u32 {
+                self.0
+            }
+        }
+
+        impl From<$enum> for $code {
+            fn from(v: $enum) -> $code {
+                v.code()
+            }
+        }
+
+        impl std::fmt::Display for $code {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "{}", self.0)
+            }
+        }
+    };
+}
+
+wire_code!(
+    /// A [`Role`] on the wire.
+    RoleCode => Role
+);
+wire_code!(
+    /// A [`CheckpointKind`] on the wire.
+    KindCode => CheckpointKind
+);
+wire_code!(
+    /// An [`EventKind`] on the wire.
+    EventCode => EventKind
+);
+wire_code!(
+    /// A [`Phase`] on the wire.
+    PhaseCode => Phase
+);
+
+/// A version of the run's tracker: the tracker-learner's update count (0: the tracker it
+/// started from).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
+#[repr(C)]
+pub struct TrackerVersion(pub u64);
+
+impl TrackerVersion {
+    /// The version the next update publishes.
+    pub fn next(self) -> TrackerVersion {
+        TrackerVersion(self.0 + 1)
+    }
+}
+
+impl std::fmt::Display for TrackerVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+/// A loop round (0: the starting tracker's evaluation, then 1, 2, ...), or in a tracker-only set
+/// the number of an evaluation.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
+#[repr(C)]
+pub struct Round(pub u32);
+
+impl std::fmt::Display for Round {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
 /// What a process of the set is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
@@ -206,8 +330,8 @@ impl Role {
     }
 
     /// Its code on the wire.
-    pub fn code(self) -> u32 {
-        self as u32
+    pub fn code(self) -> RoleCode {
+        RoleCode(self as u32)
     }
 }
 
@@ -310,7 +434,7 @@ pub struct BatchHeader {
     pub protocol: u32,
     pub actor: u32,
     /// The tracker version whose policy collected it.
-    pub policy_version: u64,
+    pub policy_version: TrackerVersion,
     /// The actor's count of batches sent, from 1: a gap is a lost batch.
     pub sequence: u64,
     pub robots: u32,
@@ -339,14 +463,14 @@ pub struct JobHeader {
     /// assigned explicitly and the others skip them.
     pub actor: u32,
     pub job: u64,
-    pub tracker_version: u64,
+    pub tracker_version: TrackerVersion,
     /// The round (or evaluation) it belongs to.
-    pub round: u32,
+    pub round: Round,
     pub frames: u32,
     pub fps: f64,
-    /// The [`CheckpointKind`] code of the tracker file that runs it: `Tracker` (a version of the
-    /// run's learner) or `Judge` (a frozen tracker from outside the run).
-    pub tracker_kind: u32,
+    /// The tracker file that runs it: `Tracker` (a version of the run's learner) or `Judge` (a
+    /// frozen tracker from outside the run).
+    pub tracker_kind: KindCode,
     pub case: Label,
 }
 
@@ -362,8 +486,8 @@ pub struct ExecResult {
     pub protocol: u32,
     pub actor: u32,
     pub job: u64,
-    pub tracker_version: u64,
-    pub round: u32,
+    pub tracker_version: TrackerVersion,
+    pub round: Round,
     /// 0 ran, 1 the reference could not be run (see the actor's log).
     pub status: u32,
     pub frames: u32,
@@ -435,8 +559,8 @@ impl CheckpointKind {
     }
 
     /// Its code on the wire.
-    pub fn code(self) -> u32 {
-        self as u32
+    pub fn code(self) -> KindCode {
+        KindCode(self as u32)
     }
 }
 
@@ -448,8 +572,7 @@ impl CheckpointKind {
 #[repr(C)]
 pub struct Checkpoint {
     pub protocol: u32,
-    /// [`CheckpointKind`] as a number.
-    pub kind: u32,
+    pub kind: KindCode,
     pub version: u64,
     pub bytes: u64,
     pub sha256: [u8; 32],
@@ -477,8 +600,8 @@ impl EventKind {
     }
 
     /// Its code on the wire.
-    pub fn code(self) -> u32 {
-        self as u32
+    pub fn code(self) -> EventCode {
+        EventCode(self as u32)
     }
 }
 
@@ -509,8 +632,8 @@ impl Phase {
     }
 
     /// Its code on the wire.
-    pub fn code(self) -> u32 {
-        self as u32
+    pub fn code(self) -> PhaseCode {
+        PhaseCode(self as u32)
     }
 }
 
@@ -520,9 +643,10 @@ impl Phase {
 #[repr(C)]
 pub struct Event {
     pub protocol: u32,
-    pub kind: u32,
-    pub round: u32,
-    pub phase: u32,
+    pub kind: EventCode,
+    pub round: Round,
+    /// The phase an [`EventKind::Phase`] event begins.
+    pub phase: PhaseCode,
     pub value: u64,
     /// Its number in the coordinator's sequence.
     pub sequence: u64,
@@ -535,13 +659,13 @@ pub struct Event {
 #[repr(C)]
 pub struct Heartbeat {
     pub protocol: u32,
-    /// [`Role`] as a number.
-    pub role: u32,
+    pub role: RoleCode,
     pub id: u32,
     pub pid: u32,
     /// Milliseconds since the node started.
     pub uptime_ms: u64,
-    /// The tracker version the node runs (actors) or has published (learner).
+    /// The tracker version the node runs (actors) or has published (tracker-learner); the rounds
+    /// the generator-learner has finished.
     pub policy_version: u64,
     /// Environment steps collected (actors) or trained on (learner).
     pub env_steps: u64,
@@ -568,7 +692,7 @@ pub struct LearnerStatus {
     /// Which start of the learner this is (its start time): consumption counts restart with it.
     pub instance: u64,
     pub iteration: u64,
-    pub policy_version: u64,
+    pub policy_version: TrackerVersion,
     pub env_steps: u64,
     /// Batches dropped because their policy was older than the lag bound, and missing from an
     /// actor's sequence.
@@ -593,7 +717,7 @@ impl Default for LearnerStatus {
             actors: 0,
             instance: 0,
             iteration: 0,
-            policy_version: 0,
+            policy_version: TrackerVersion(0),
             env_steps: 0,
             dropped_stale: 0,
             lost_batches: 0,
@@ -617,8 +741,8 @@ impl Default for LearnerStatus {
 #[repr(C)]
 pub struct Evaluation {
     pub protocol: u32,
-    pub round: u32,
-    pub tracker_version: u64,
+    pub round: Round,
+    pub tracker_version: TrackerVersion,
     pub cases: u32,
     pub succeeded: u32,
     pub frames: u64,
@@ -637,26 +761,26 @@ pub struct Evaluation {
 impl Event {
     /// What the event says.
     pub fn event_kind(&self) -> Option<EventKind> {
-        EventKind::from_code(self.kind)
+        self.kind.get()
     }
 
     /// The round phase a [`EventKind::Phase`] event begins.
     pub fn round_phase(&self) -> Option<Phase> {
-        Phase::from_code(self.phase)
+        self.phase.get()
     }
 }
 
 impl Heartbeat {
     /// What the sending node is.
     pub fn node_role(&self) -> Option<Role> {
-        Role::from_code(self.role)
+        self.role.get()
     }
 }
 
 impl Checkpoint {
     /// What the announced file holds.
     pub fn checkpoint_kind(&self) -> Option<CheckpointKind> {
-        CheckpointKind::from_code(self.kind)
+        self.kind.get()
     }
 }
 

@@ -1,7 +1,9 @@
 //! The service set as real processes: `gentrack launch` with two actors trains a tracker from a
 //! config; a monitor attaches and detaches; an actor killed with SIGKILL mid-run is cleaned up,
 //! restarted and its jobs reassigned; the tracker-learner killed the same way resumes from its
-//! last sealed checkpoint; and the run leaves no node in shared memory.
+//! last sealed checkpoint; and the run leaves no node in shared memory. The coordinator killed
+//! the same way takes the set with it: every node stops by itself, nothing sealed is lost, and a
+//! second launch of the config resumes the run.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -168,6 +170,95 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
             .unwrap()
             .is_empty()
     );
+}
+
+#[test]
+fn a_killed_coordinator_takes_its_nodes_with_it_and_the_run_resumes() {
+    let (dir, library) = registry_library();
+    let set = format!("headless-{}", std::process::id());
+    let path = config(dir.path(), &library, &set);
+    let run = dir.path().join("run");
+    let metrics = run.join(gentrack_records::TRACKER_ITERATIONS);
+    let versions = || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count());
+    let mut coordinator = Command::new(env!("CARGO_BIN_EXE_gentrack"))
+        .args(["launch", "--config", path.to_str().unwrap(), "--json"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let deadline = Duration::from_secs(600);
+    while versions() < 3 {
+        assert!(started.elapsed() < deadline, "no tracker version 3");
+        assert!(
+            coordinator.try_wait().unwrap().is_none(),
+            "the set ended early"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // `launch` became the coordinator (exec): this is its SIGKILL, mid-run.
+    kill9(u64::from(coordinator.id()));
+    coordinator.wait().unwrap();
+    let killed = Instant::now();
+    let set_name = gentrack_proto::SetName::new(&set).unwrap();
+    let running = || {
+        let nodes = gentrack_transport::liveness::nodes(&set_name).unwrap();
+        let services = gentrack_transport::liveness::services(&set_name).unwrap();
+        (nodes, services)
+    };
+    // Every node notices (a watchdog, not a timing claim: a learner mid-update finishes it).
+    loop {
+        let (nodes, services) = running();
+        if nodes.is_empty() && services.is_empty() {
+            break;
+        }
+        assert!(
+            killed.elapsed() < Duration::from_secs(120),
+            "left behind: {nodes:?} {services:?}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    for log in ["actor-0", "actor-1", "tracker-learner-0"] {
+        let text = std::fs::read_to_string(run.join(format!("logs/{log}.log"))).unwrap();
+        assert!(text.contains("the coordinator is gone"), "{log}: {text}");
+    }
+    // Nothing sealed is lost: every sealed version verifies, and the learner's records stop at
+    // its newest.
+    let store = gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).unwrap();
+    let tracker = gentrack_proto::CheckpointKind::Tracker;
+    let sealed = store.versions(tracker).unwrap();
+    for v in &sealed {
+        let c = store.sealed(tracker, *v).unwrap();
+        gentrack_transport::checkpoint::verified_bytes(&c).unwrap();
+    }
+    let records: Vec<gentrack_records::LearnerIteration> =
+        gentrack_records::read_lines(&metrics).unwrap();
+    let newest = records.last().unwrap().policy_version;
+    assert!(
+        newest >= 3 && sealed.contains(&newest),
+        "{sealed:?} v{newest}"
+    );
+    // Nothing to adopt or clean up, and the same config resumes from the newest version.
+    let check = crate::cli::json(
+        &["launch", "--check", "--config", path.to_str().unwrap()],
+        None,
+    );
+    assert_eq!(check["dead_nodes_cleaned"], 0, "{check}");
+    let summary = crate::cli::json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "budget", "{summary}");
+    let records: Vec<gentrack_records::LearnerIteration> =
+        gentrack_records::read_lines(&metrics).unwrap();
+    for (k, r) in records.iter().enumerate() {
+        assert_eq!(
+            r.policy_version,
+            k as u64 + 1,
+            "one record a version: {r:?}"
+        );
+    }
+    assert!(records.last().unwrap().total_env_steps >= 2880);
 }
 
 #[test]

@@ -19,7 +19,7 @@ fn run() -> anyhow::Result<()> {
         "{}",
         serde_json::json!({
             "iterations": status.iteration,
-            "policy_version": status.policy_version,
+            "policy_version": status.policy_version.0,
             "env_steps": status.env_steps,
             "dropped_stale_batches": status.dropped_stale,
             "lost_batches": status.lost_batches,

@@ -22,11 +22,12 @@ use gentrack_policy::ActorCritic;
 use gentrack_ppo::{Ppo, PpoConfig};
 use gentrack_proto::{
     CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION,
-    Phase, Role,
+    Phase, Role, TrackerVersion,
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_tracking::{ActorLayout, Pool, Reference, TrackingEnv};
+use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
@@ -194,8 +195,8 @@ pub struct Actor {
     version: Option<u64>,
     /// The generated pool's version the upper half of the robots track (the loop's).
     pool_version: Option<u64>,
-    /// Frozen judges by (kind code, version), loaded once each.
-    frozen: HashMap<(u32, u64), Tracker>,
+    /// Frozen judges by (kind, version), loaded once each.
+    frozen: HashMap<(gentrack_proto::KindCode, u64), Tracker>,
     done_jobs: HashMap<u64, ExecResult>,
     pub summary: ActorSummary,
     started: Instant,
@@ -291,8 +292,10 @@ impl Actor {
         };
         let outcome = (|| -> Result<(gentrack_eval::CaseResult, ExecScore), NodeError> {
             let clip = job_clip(header, payload)?;
-            let v = header.tracker_version;
-            let kind = CheckpointKind::from_code(header.tracker_kind)
+            let v = header.tracker_version.0;
+            let kind = header
+                .tracker_kind
+                .get()
                 .filter(|k| matches!(k, CheckpointKind::Tracker | CheckpointKind::Judge))
                 .ok_or_else(|| {
                     NodeError::Job(format!(
@@ -300,7 +303,7 @@ impl Actor {
                         header.job, header.tracker_kind
                     ))
                 })?;
-            let key = (kind as u32, v);
+            let key = (kind.code(), v);
             if !self.frozen.contains_key(&key) {
                 // A frozen judge is a sealed file of the run: its sidecar digest vouches for it.
                 let sealed = self.store.sealed(kind, v)?;
@@ -378,8 +381,13 @@ impl Actor {
         let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
         // The coordinator's phase: training segments are collected only in TrackerTraining.
         let mut phase: Option<Phase> = None;
+        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
         'run: loop {
             if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if coordinator.gone()? {
+                eprintln!("actor {}: the coordinator is gone; stopping", self.id);
                 break;
             }
             for e in gentrack_transport::drain(&events)? {
@@ -473,7 +481,7 @@ impl Actor {
                 segment::write(&seg, sample.payload_mut())?;
                 self.summary.batches += 1;
                 *sample.user_header_mut() =
-                    segment::header(&seg, self.id, version, self.summary.batches);
+                    segment::header(&seg, self.id, TrackerVersion(version), self.summary.batches);
                 sample
                     .send()
                     .map_err(|e| NodeError::Job(format!("sending a transition batch: {e:?}")))?;

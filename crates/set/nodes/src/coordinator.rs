@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use gentrack_proto::{
     CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, LearnerStatus,
-    PROTOCOL_VERSION, Phase, Role,
+    PROTOCOL_VERSION, Phase, Role, Round, TrackerVersion,
 };
 use gentrack_records::{EvaluationRecord, FinalCheckpoint, FinalRecord, RoundRecord, StopReason};
 use gentrack_transport::{Ports, liveness};
@@ -44,7 +44,9 @@ pub enum Exit {
 /// Starts and watches the set's processes: real processes ([`crate::coordinator::Processes`]
 /// in the binary), or threads in a test.
 pub trait Supervisor {
-    /// Starts a process; `incarnation` counts its restarts.
+    /// Starts a process; `incarnation` counts its restarts. An earlier process of the same role
+    /// and id that is still known (the registry saw it die before its exit was reaped) is
+    /// replaced: its exit is never reported, so one death is one restart.
     fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError>;
     /// The processes that ended since the last call.
     fn exited(&mut self) -> Vec<(Role, u32, Exit)>;
@@ -187,8 +189,8 @@ fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, EvaluationRecord
     let succeeded = ran.iter().filter(|r| r.fell_at().is_none()).count();
     let eval = Evaluation {
         protocol: PROTOCOL_VERSION,
-        round: pe.round,
-        tracker_version: pe.version,
+        round: Round(pe.round),
+        tracker_version: TrackerVersion(pe.version),
         cases: pe.cases.len() as u32,
         succeeded: succeeded as u32,
         frames,
@@ -200,8 +202,8 @@ fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, EvaluationRecord
         ..Default::default()
     };
     let record = EvaluationRecord {
-        round: eval.round,
-        tracker_version: eval.tracker_version,
+        round: pe.round,
+        tracker_version: pe.version,
         split: split.to_owned(),
         cases: eval.cases,
         cases_run: ran.len(),
@@ -394,7 +396,8 @@ impl Coordinator {
                 last.map(|b| b.tracker_version),
             )
         });
-        let mut announced: HashMap<u32, gentrack_proto::Checkpoint> = HashMap::new();
+        let mut announced: HashMap<gentrack_proto::KindCode, gentrack_proto::Checkpoint> =
+            HashMap::new();
         // The run folder keeps the config it ran with (the report reads it).
         let copy = self.config.set.run_dir.join("config.toml");
         let text = self.config.to_toml()?;
@@ -564,7 +567,7 @@ impl Coordinator {
                         }
                         break StopReason::Rounds;
                     }
-                    let trainee = status.policy_version;
+                    let trainee = status.policy_version.0;
                     let (r, opening) = RoundState::begin(lp, round, export, trainee, &cases);
                     start = opening;
                     rs = Some(r);
@@ -591,7 +594,7 @@ impl Coordinator {
             let trained_out = status.env_steps >= budget;
             if cotrain.is_none()
                 && jobs.is_free()
-                && let Some((round, version)) = schedule.due(status.policy_version, trained_out)
+                && let Some((round, version)) = schedule.due(status.policy_version.0, trained_out)
             {
                 start = Some(Opening::evaluation(version, round, &cases));
             }
@@ -600,7 +603,7 @@ impl Coordinator {
                 let judge = Event {
                     protocol: PROTOCOL_VERSION,
                     kind: EventKind::Judge.code(),
-                    round: opening.round,
+                    round: Round(opening.round),
                     phase: opening.purpose.phase().code(),
                     value: opening.version,
                     sequence,
@@ -657,16 +660,16 @@ impl Coordinator {
                     (None, _) => (
                         Phase::TrackerTraining,
                         schedule.round,
-                        status.policy_version,
+                        status.policy_version.0,
                     ),
                     (Some(_), Some(r)) => (r.step.phase(), r.round, r.judge),
-                    (Some(_), None) => (Phase::Done, 0, status.policy_version),
+                    (Some(_), None) => (Phase::Done, 0, status.policy_version.0),
                 };
                 events
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
                         kind: EventKind::Phase.code(),
-                        round: phase_round,
+                        round: Round(phase_round),
                         phase: phase.code(),
                         value,
                         sequence,
@@ -679,7 +682,7 @@ impl Coordinator {
                         id: 0,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,
-                        policy_version: status.policy_version,
+                        policy_version: status.policy_version.0,
                         env_steps: status.env_steps,
                         ..Default::default()
                     })
@@ -698,16 +701,16 @@ impl Coordinator {
                 .send_copy(Event {
                     protocol: PROTOCOL_VERSION,
                     kind: EventKind::Shutdown.code(),
-                    round: schedule.round,
+                    round: Round(schedule.round),
                     phase: Phase::Done.code(),
-                    value: status.policy_version,
+                    value: status.policy_version.0,
                     sequence,
                 })
                 .map_err(|e| send_err(&e))?;
         }
         sup.stop_all(Duration::from_secs(20));
         self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
-        self.summary.tracker_versions = status.policy_version;
+        self.summary.tracker_versions = status.policy_version.0;
         self.summary.env_steps = status.env_steps;
         self.summary.dropped_stale_batches = status.dropped_stale;
         self.summary.lost_batches = status.lost_batches;
@@ -820,7 +823,10 @@ mod tests {
         jobs.record(answers);
         let pe = jobs.take_finished().expect("every job answered");
         let (eval, record) = evaluation_of(&pe, "test-held");
-        assert_eq!((eval.round, eval.tracker_version, eval.cases), (2, 9, 4));
+        assert_eq!(
+            (eval.round, eval.tracker_version, eval.cases),
+            (Round(2), TrackerVersion(9), 4)
+        );
         // Cases 1 and 3 never fell; the one that could not run is no success.
         assert_eq!(eval.succeeded, 2);
         assert!((eval.sr_percent - 50.0).abs() < 1e-12);

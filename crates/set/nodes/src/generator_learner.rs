@@ -41,6 +41,7 @@ use gentrack_proto::{CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_
 use gentrack_records::{GeneratorRound, GeneratorValidation};
 use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
+use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports};
 
 use crate::config::{LoopSection, Objective, Reward};
@@ -111,7 +112,7 @@ pub struct GeneratorLearner {
     rehearsal: Vec<(Vec<Frame>, Vec<usize>)>,
     pool: GeneratedPool,
     /// The newest sealed file of each kind this learner writes, as announced.
-    announced: BTreeMap<u32, gentrack_proto::Checkpoint>,
+    announced: BTreeMap<gentrack_proto::KindCode, gentrack_proto::Checkpoint>,
     /// The last round whose update finished.
     pub round_done: u32,
     history: Vec<GeneratorRound>,
@@ -236,7 +237,7 @@ impl GeneratorLearner {
             if let Some(c) = store.latest(kind)?
                 && c.version as u32 == round_done
             {
-                announced.insert(kind as u32, c);
+                announced.insert(kind.code(), c);
             }
         }
         Ok(GeneratorLearner {
@@ -542,7 +543,7 @@ impl GeneratorLearner {
         let adv = group_advantages(&rewards, &groups, self.lp.grpo.advantage_clip);
         let mut record = GeneratorRound {
             round: work.round,
-            judge_tracker_version: judge,
+            judge_tracker_version: judge.map(|v| v.0),
             candidates: work.ids.len(),
             accepted: work.valid.iter().filter(|v| **v).count(),
             rejected: work.valid.iter().filter(|v| !**v).count(),
@@ -695,19 +696,29 @@ impl GeneratorLearner {
         let send = |e: &dyn std::fmt::Debug| NodeError::Job(format!("generator-learner: {e:?}"));
         // Sealed files are announced at once (the coordinator waits on them) and again with
         // every heartbeat, so a node that (re)starts later catches up.
-        let announce = |announced: &mut BTreeMap<u32, gentrack_proto::Checkpoint>,
-                        c: gentrack_proto::Checkpoint|
-         -> Result<(), NodeError> {
-            announced.insert(c.kind, c);
-            checkpoints.send_copy(c).map_err(|e| send(&e))?;
-            Ok(())
-        };
+        let announce =
+            |announced: &mut BTreeMap<gentrack_proto::KindCode, gentrack_proto::Checkpoint>,
+             c: gentrack_proto::Checkpoint|
+             -> Result<(), NodeError> {
+                announced.insert(c.kind, c);
+                checkpoints.send_copy(c).map_err(|e| send(&e))?;
+                Ok(())
+            };
         let mut work: Option<RoundWork> = None;
         let mut last_beat = Instant::now() - heartbeat_every();
         // Working time since the start, and at the last heartbeat (the window's share).
         let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
+        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
         loop {
             if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            // A round's files are sealed as they are made; a relaunch resumes at the boundary.
+            if coordinator.gone()? {
+                eprintln!(
+                    "generator-learner: the coordinator is gone; stopping after round {}",
+                    self.round_done
+                );
                 return Ok(());
             }
             for e in gentrack_transport::drain(&events)? {

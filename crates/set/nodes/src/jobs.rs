@@ -70,9 +70,9 @@ fn publish(sink: &impl JobSink, pe: &PendingJobs, job: u64, actor: u32) -> Resul
         protocol: PROTOCOL_VERSION,
         actor,
         job,
-        tracker_version: pe.version,
+        tracker_version: gentrack_proto::TrackerVersion(pe.version),
         tracker_kind: pe.kind.code(),
-        round: pe.round,
+        round: gentrack_proto::Round(pe.round),
         frames: *frames as u32,
         fps: *fps,
         case: Label::new("case id", id)?,
@@ -256,7 +256,13 @@ mod tests {
             let (h, payload) = &all[2];
             assert_eq!(
                 (h.tracker_version, h.tracker_kind, h.round, h.frames, h.fps),
-                (3, CheckpointKind::Judge.code(), 2, 2, 50.0)
+                (
+                    gentrack_proto::TrackerVersion(3),
+                    CheckpointKind::Judge.code(),
+                    gentrack_proto::Round(2),
+                    2,
+                    50.0
+                )
             );
             assert_eq!(h.case.as_str(), "r2-p0-k2");
             assert_eq!(payload, &vec![2.0; 2 * JOB_FRAME]);

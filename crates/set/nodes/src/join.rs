@@ -102,7 +102,7 @@ pub fn run(
                     .send_copy(Event {
                         protocol: PROTOCOL_VERSION,
                         kind: EventKind::Shutdown.code(),
-                        round: 0,
+                        round: gentrack_proto::Round(0),
                         phase: Phase::Done.code(),
                         value: 0,
                         sequence,

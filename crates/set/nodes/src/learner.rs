@@ -18,10 +18,11 @@ use std::time::Instant;
 use gentrack_policy::ActorCritic;
 use gentrack_ppo::{Ppo, Segment};
 use gentrack_proto::{
-    CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role,
+    CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role, TrackerVersion,
 };
 use gentrack_records::LearnerIteration;
 use gentrack_tracking::ActorLayout;
+use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports, segment};
 
 use crate::{NodeError, SetConfig, heartbeat_every};
@@ -94,7 +95,7 @@ impl TrackerLearner {
         let (policy, actor_layout) = match &resumed {
             Some(latest) => {
                 let loaded = crate::actor::load_verified(latest)?;
-                status.policy_version = latest.version;
+                status.policy_version = TrackerVersion(latest.version);
                 history = gentrack_records::read_lines_if_present(&metrics_path(config))?;
                 history.retain(|r: &LearnerIteration| r.policy_version <= latest.version);
                 if let Some(last) = history.last() {
@@ -123,7 +124,7 @@ impl TrackerLearner {
         if resumed.is_some() {
             let tag = status.policy_version.to_string();
             let optim = gentrack_optim::state_path(
-                &store.path(CheckpointKind::Tracker, status.policy_version),
+                &store.path(CheckpointKind::Tracker, status.policy_version.0),
             );
             if !ppo.resume_optimizer(&optim, &tag)?
                 && let Some(last) = history.last()
@@ -155,7 +156,7 @@ impl TrackerLearner {
     /// Writes the current policy as version `status.policy_version`, atomically, with its
     /// optimiser state, then seals it.
     fn publish_version(&mut self) -> Result<gentrack_proto::Checkpoint, NodeError> {
-        let v = self.status.policy_version;
+        let v = self.status.policy_version.0;
         let path = self.store.path(CheckpointKind::Tracker, v);
         let mut provenance = BTreeMap::new();
         provenance.insert("iterations".to_owned(), self.status.iteration.to_string());
@@ -218,7 +219,7 @@ impl TrackerLearner {
         }
         let stats = self.ppo.update_on(pending)?;
         self.status.iteration += 1;
-        self.status.policy_version += 1;
+        self.status.policy_version = self.status.policy_version.next();
         self.status.env_steps += stats.env_steps as u64;
         if let Some(r) = stats.mean_episode_return {
             self.status.mean_episode_return = r;
@@ -233,7 +234,7 @@ impl TrackerLearner {
         self.history.push(LearnerIteration {
             ppo: stats,
             iteration: self.status.iteration,
-            policy_version: self.status.policy_version,
+            policy_version: self.status.policy_version.0,
             total_env_steps: self.status.env_steps,
             dropped_stale_batches: self.status.dropped_stale,
             lost_batches: self.status.lost_batches,
@@ -260,8 +261,17 @@ impl TrackerLearner {
         let (mut busy_total, mut busy_at_beat) =
             (std::time::Duration::ZERO, std::time::Duration::ZERO);
         let send_err = |e: &dyn std::fmt::Debug| NodeError::Job(format!("learner publish: {e:?}"));
+        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
         loop {
             if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            // Every update is sealed as it is published: nothing sealed is lost by stopping.
+            if coordinator.gone()? {
+                eprintln!(
+                    "tracker-learner: the coordinator is gone; stopping at v{}",
+                    self.status.policy_version
+                );
                 break;
             }
             let mut shutdown = false;
@@ -296,8 +306,8 @@ impl TrackerLearner {
                 self.status.actors = self.status.actors.max(h.actor + 1);
                 let rows = (h.robots * h.steps) as u64;
                 self.status.received_steps[a] += rows;
-                if h.policy_version + self.config.tracker.max_policy_lag
-                    < self.status.policy_version
+                if h.policy_version.0 + self.config.tracker.max_policy_lag
+                    < self.status.policy_version.0
                 {
                     self.status.dropped_stale += 1;
                     continue;
@@ -354,7 +364,7 @@ impl TrackerLearner {
                         id: 0,
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,
-                        policy_version: self.status.policy_version,
+                        policy_version: self.status.policy_version.0,
                         env_steps: self.status.env_steps,
                         steps_per_s: self.status.steps_per_s,
                         batches,

@@ -71,7 +71,7 @@ pub struct EvaluationRow {
 impl MonitorView {
     fn beat(&mut self, b: &Heartbeat) {
         self.heartbeats += 1;
-        let role = Role::from_code(b.role).map_or("unknown", |r| r.name());
+        let role = b.node_role().map_or("unknown", |r| r.name());
         self.nodes.insert(
             format!("{role}-{}", b.id),
             NodeRow {
@@ -93,7 +93,7 @@ impl MonitorView {
     fn learner(&mut self, s: &LearnerStatus) {
         self.learner = Some(LearnerRow {
             iteration: s.iteration,
-            policy_version: s.policy_version,
+            policy_version: s.policy_version.0,
             env_steps: s.env_steps,
             steps_per_s: s.steps_per_s,
             mean_episode_return: s.mean_episode_return,
@@ -105,12 +105,12 @@ impl MonitorView {
     }
 
     fn evaluation(&mut self, e: &Evaluation) {
-        if self.evaluations.iter().any(|r| r.round == e.round) {
+        if self.evaluations.iter().any(|r| r.round == e.round.0) {
             return;
         }
         self.evaluations.push(EvaluationRow {
-            round: e.round,
-            tracker_version: e.tracker_version,
+            round: e.round.0,
+            tracker_version: e.tracker_version.0,
             cases: e.cases,
             sr_percent: e.sr_percent,
             mpjpe_mm: e.mpjpe_mm,

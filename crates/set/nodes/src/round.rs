@@ -8,7 +8,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::time::Instant;
 
-use gentrack_proto::{Checkpoint, CheckpointKind, Heartbeat, LearnerStatus, Phase};
+use gentrack_proto::{Checkpoint, CheckpointKind, Heartbeat, KindCode, LearnerStatus, Phase};
 use gentrack_records::{EvaluationRecord, RoundRecord};
 
 use crate::NodeError;
@@ -148,7 +148,7 @@ fn tracker_target(lp: &LoopSection, round: u32) -> Step {
 /// What the set has announced, as a round's schedule reads it.
 pub(crate) struct Announced<'a> {
     /// The newest sealed file of each kind (`CheckpointKind` as a number).
-    pub files: &'a HashMap<u32, Checkpoint>,
+    pub files: &'a HashMap<KindCode, Checkpoint>,
     pub status: &'a LearnerStatus,
     /// No jobs are in flight, so new ones may open.
     pub jobs_free: bool,
@@ -156,7 +156,7 @@ pub(crate) struct Announced<'a> {
 
 impl Announced<'_> {
     fn file(&self, kind: CheckpointKind) -> Option<&Checkpoint> {
-        self.files.get(&(kind as u32))
+        self.files.get(&kind.code())
     }
 }
 
@@ -323,7 +323,7 @@ impl RoundState {
                 if now.status.env_steps < target {
                     return Ok(Next::Wait);
                 }
-                self.export = now.status.policy_version;
+                self.export = now.status.policy_version.0;
                 self.record.tracker_env_steps = Some(now.status.env_steps);
                 if lp.judge == Judge::Current {
                     // The trainee just exported judges this round's candidates.
@@ -458,7 +458,7 @@ mod tests {
     struct Set {
         _dir: tempfile::TempDir,
         store: CheckpointStore,
-        files: HashMap<u32, Checkpoint>,
+        files: HashMap<KindCode, Checkpoint>,
         status: LearnerStatus,
         jobs_free: bool,
     }
@@ -480,7 +480,7 @@ mod tests {
             let path = self.store.path(kind, version);
             std::fs::write(&path, bytes).unwrap();
             let c = self.store.seal(kind, version).unwrap();
-            self.files.insert(kind as u32, c);
+            self.files.insert(kind.code(), c);
         }
 
         /// Round `round`'s candidates: `n` motions of `frames` frames.
@@ -616,10 +616,10 @@ mod tests {
         assert_eq!(r.step, Step::TrackerTraining { target });
 
         set.status.env_steps = target - 1;
-        set.status.policy_version = 45;
+        set.status.policy_version = gentrack_proto::TrackerVersion(45);
         waits(r.poll(&lp, &set.now(), &cases()).unwrap());
         set.status.env_steps = target + 10;
-        set.status.policy_version = 46;
+        set.status.policy_version = gentrack_proto::TrackerVersion(46);
         let o = opened(r.poll(&lp, &set.now(), &cases()).unwrap());
         assert_eq!(
             (o.purpose, o.version, o.round),
@@ -671,7 +671,7 @@ mod tests {
         assert_eq!(r.step, Step::TrackerTraining { target });
         set.candidates(1, 2, 4);
         set.status.env_steps = target;
-        set.status.policy_version = 12;
+        set.status.policy_version = gentrack_proto::TrackerVersion(12);
         waits(r.poll(&lp, &set.now(), &cases()).unwrap());
         assert_eq!((r.step, r.judge), (Step::Sampling, 12));
         let o = opened(r.poll(&lp, &set.now(), &cases()).unwrap());

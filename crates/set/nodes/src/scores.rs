@@ -85,7 +85,7 @@ mod tests {
         ExecResult {
             protocol: PROTOCOL_VERSION,
             job,
-            round: 3,
+            round: gentrack_proto::Round(3),
             s_exec,
             fell,
             case: gentrack_proto::Label::new("case id", &format!("r3-p{job}-k0")).unwrap(),

@@ -90,6 +90,15 @@ impl Processes {
 impl Supervisor for Processes {
     fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError> {
         let bin = find_binary(&self.exe, role)?;
+        self.children.retain_mut(|(r, i, child)| {
+            if (*r, *i) != (role, id) {
+                return true;
+            }
+            // Dead already (the registry said so) or as good as: reaped here, not reported.
+            let _ = child.kill();
+            let _ = child.wait();
+            false
+        });
         let log = self.log_dir.join(format!("{}-{id}.log", role.name()));
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -196,6 +205,15 @@ impl Threads {
 
 impl Supervisor for Threads {
     fn start(&mut self, role: Role, id: u32, incarnation: u32) -> Result<(), NodeError> {
+        let (earlier, others): (Vec<_>, Vec<_>) = self
+            .running
+            .drain(..)
+            .partition(|(r, i, _, _)| (*r, *i) == (role, id));
+        self.running = others;
+        for (_, _, flag, handle) in earlier {
+            flag.store(true, Ordering::Relaxed);
+            let _ = handle.join();
+        }
         let config = self.config.clone();
         let flag = Arc::new(AtomicBool::new(false));
         let f = flag.clone();

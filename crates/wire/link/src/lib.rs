@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 
 use gentrack_proto::{
     BatchHeader, Checkpoint, CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat,
-    JobHeader, LearnerStatus, PROTOCOL_VERSION, Role, Service, SetName,
+    JobHeader, KindCode, LearnerStatus, PROTOCOL_VERSION, Role, Service, SetName,
 };
 use gentrack_transport::{
     CheckpointStore, Ports, Pub, SlicePub, SliceSub, Sub, checkpoint, liveness,
@@ -278,9 +278,9 @@ pub struct Bridge {
     link: Link,
     store: CheckpointStore,
     /// The spoke's local announcements of the checkpoints it holds, by kind and version.
-    copies: HashMap<(u32, u64), Checkpoint>,
+    copies: HashMap<(KindCode, u64), Checkpoint>,
     /// Versions a job named as its judge: kept for the run.
-    judges: std::collections::HashSet<(u32, u64)>,
+    judges: std::collections::HashSet<(KindCode, u64)>,
     pub summary: BridgeSummary,
     started: Instant,
 }
@@ -371,11 +371,24 @@ impl Bridge {
             .map_err(zerr("checkpoint-file queryable"))?;
         let mut shutdown_at: Option<Instant> = None;
         let mut last_beat = Instant::now() - Duration::from_secs(1);
+        let mut coordinator = gentrack_transport::liveness::CoordinatorWatch::new(&self.ports.set);
         loop {
             if stop.load(Ordering::Relaxed)
                 || shutdown_at.is_some_and(|t| t.elapsed() > SHUTDOWN_LINGER)
             {
                 return Ok(());
+            }
+            // A dead coordinator sends no shutdown: the hub says it for it, so the other hosts'
+            // actors stop too.
+            if shutdown_at.is_none() && coordinator.gone()? {
+                eprintln!("bridge: the coordinator is gone; telling the other hosts to stop");
+                let e = Event {
+                    protocol: PROTOCOL_VERSION,
+                    kind: EventKind::Shutdown.code(),
+                    ..Default::default()
+                };
+                put(&z_events, wire::encode(&e, &[]))?;
+                shutdown_at = Some(Instant::now());
             }
             let mut moved = 0;
             let n = pump_slices_up(&jobs, &z_jobs)?;
@@ -478,14 +491,14 @@ impl Bridge {
     /// `expected` (the hub's digest), written atomically and sealed.
     fn copy_of(
         &mut self,
-        kind: u32,
+        kind: KindCode,
         version: u64,
         expected: Option<[u8; 32]>,
     ) -> Result<Checkpoint, BridgeError> {
         if let Some(c) = self.copies.get(&(kind, version)) {
             return Ok(*c);
         }
-        let k = CheckpointKind::from_code(kind).ok_or_else(|| BridgeError::Zenoh {
+        let k = kind.get().ok_or_else(|| BridgeError::Zenoh {
             what: "checkpoint announcement".into(),
             reason: format!("unknown kind {kind}"),
         })?;
@@ -554,8 +567,8 @@ impl Bridge {
     }
 
     /// Removes the spoke's copies of a kind beyond the newest [`KEEP_COPIES`], judges excepted.
-    fn prune(&mut self, kind: u32) {
-        let Some(k) = CheckpointKind::from_code(kind) else {
+    fn prune(&mut self, kind: KindCode) {
+        let Some(k) = kind.get() else {
             return;
         };
         let mut versions: Vec<u64> = self
@@ -623,7 +636,7 @@ impl Bridge {
             let evals = receive::<Evaluation>(&z_evaluations, &mut refused)?;
             self.summary.refused = refused;
             // The newest of each kind is what actors load; older re-announcements are skipped.
-            let mut newest: HashMap<u32, Checkpoint> = HashMap::new();
+            let mut newest: HashMap<KindCode, Checkpoint> = HashMap::new();
             for (c, _) in announced {
                 let e = newest.entry(c.kind).or_insert(c);
                 if c.version > e.version {
@@ -647,13 +660,13 @@ impl Bridge {
                     continue;
                 };
                 // The judge must be on this host before an actor is asked to run it.
-                let judge = (header.tracker_kind, header.tracker_version);
+                let judge = (header.tracker_kind, header.tracker_version.0);
                 self.judges.insert(judge);
                 if let Err(e) = self.copy_of(judge.0, judge.1, None) {
                     eprintln!(
                         "bridge: job {} needs {} v{}: {e}",
                         header.job,
-                        CheckpointKind::from_code(header.tracker_kind).map_or("?", |k| k.name()),
+                        header.tracker_kind.get().map_or("?", |k| k.name()),
                         header.tracker_version
                     );
                 }

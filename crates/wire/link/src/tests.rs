@@ -121,7 +121,7 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
     let header = BatchHeader {
         protocol: PROTOCOL_VERSION,
         actor: 5,
-        policy_version: 1,
+        policy_version: gentrack_proto::TrackerVersion(1),
         sequence: 1,
         ..Default::default()
     };
@@ -158,7 +158,7 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
         protocol: PROTOCOL_VERSION,
         actor: 5,
         job: 9,
-        tracker_version: 3,
+        tracker_version: gentrack_proto::TrackerVersion(3),
         tracker_kind: CheckpointKind::Tracker.code(),
         frames: 1,
         fps: 50.0,
@@ -185,7 +185,7 @@ fn every_service_crosses_in_its_direction_and_files_are_checked() {
     let status_out = at_hub.learner_publisher().unwrap();
     let status_in = at_spoke.learner_subscriber().unwrap();
     let mut status = LearnerStatus {
-        policy_version: 3,
+        policy_version: gentrack_proto::TrackerVersion(3),
         ..Default::default()
     };
     status.consumed[5] = 11;

@@ -92,7 +92,7 @@ mod tests {
         let header = BatchHeader {
             protocol: PROTOCOL_VERSION,
             actor: 3,
-            policy_version: 17,
+            policy_version: gentrack_proto::TrackerVersion(17),
             sequence: 9,
             return_sum: -2.5,
             ..Default::default()

@@ -34,7 +34,12 @@ fn arrays(segment: &Segment) -> [&[f32]; 10] {
 }
 
 /// The header of `segment` from `actor`, collected by `policy_version`, its `sequence`-th batch.
-pub fn header(segment: &Segment, actor: u32, policy_version: u64, sequence: u64) -> BatchHeader {
+pub fn header(
+    segment: &Segment,
+    actor: u32,
+    policy_version: gentrack_proto::TrackerVersion,
+    sequence: u64,
+) -> BatchHeader {
     let l = layout(segment);
     let s = &segment.stats;
     let episodes = s.episodes as f64;
