@@ -50,7 +50,7 @@ pub(crate) fn training_setup(
     let kind: EngineKind = engine.parse()?;
     let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let (env, engine) = gentrack_nodes::actor::pool_env(
+    let (env, engine) = gentrack_tracking::pool_env(
         &pool_split,
         &library,
         robots,

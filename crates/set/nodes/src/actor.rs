@@ -53,7 +53,7 @@ pub fn training_env_on(
     let pool = splits.training_pool(&config.tracker.pool)?;
     let library = gentrack_library::Library::open(&config.library_dir()?)?;
     let kind: EngineKind = config.actors.engine.parse()?;
-    Ok(pool_env(
+    Ok(gentrack_tracking::pool_env(
         pool,
         &library,
         config.actors.robots,
@@ -63,49 +63,6 @@ pub fn training_env_on(
         seed,
     )?
     .0)
-}
-
-/// The tracking environments of a training pool (checked against the library) on `robots` robots
-/// of an engine with `threads` physics threads, and the engine's description: what
-/// `gentrack train tracker` and every actor train on.
-pub fn pool_env(
-    pool: &gentrack_splits::Split,
-    library: &gentrack_library::Library,
-    robots: usize,
-    kind: EngineKind,
-    threads: usize,
-    model: &Model,
-    seed: u64,
-) -> Result<(TrackingEnv, String), NodeError> {
-    pool.verify(library)?;
-    let kin = Kinematics::new(model);
-    let sim = SimConfig {
-        num_envs: robots,
-        ..SimConfig::default()
-    };
-    let control_hz = 1.0 / sim.control_dt();
-    let references = pool
-        .clips
-        .iter()
-        .map(|c| {
-            Ok(Reference::new(
-                &c.id,
-                &library.load(&c.id)?,
-                control_hz,
-                &kin,
-            ))
-        })
-        .collect::<Result<Vec<_>, NodeError>>()?;
-    let mut spec = EngineSpec::new(kind, sim);
-    spec.rapier.threads = threads.max(1);
-    let env = TrackingEnv::new(
-        spec.build(model)?,
-        model,
-        Pool::weighted(references, pool.clips.iter().map(|c| c.weight).collect()),
-        gentrack_tracking::task::RANDOMIZATION,
-        seed,
-    )?;
-    Ok((env, spec.describe()))
 }
 
 /// The actor layout of the set's tracker: its starting checkpoint's (`tracker.init`), else the

@@ -102,6 +102,18 @@ boxed_from!(
     Record(gentrack_records::RecordError),
 );
 
+impl From<gentrack_tracking::PoolEnvError> for NodeError {
+    fn from(e: gentrack_tracking::PoolEnvError) -> NodeError {
+        use gentrack_tracking::PoolEnvError as P;
+        match e {
+            P::Split(e) => e.into(),
+            P::Library(e) => e.into(),
+            P::Engine(e) => e.into(),
+            P::Sim(e) => e.into(),
+        }
+    }
+}
+
 /// A flag that SIGINT or SIGTERM sets: every process of the set stops cleanly on either.
 pub fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, NodeError> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));

@@ -20,8 +20,11 @@
 //!   and torso centre of mass drawn when the batch is built, and pushes on a per-robot timer.
 
 pub mod layout;
+mod pool_env;
 pub mod task;
 pub mod train;
+
+pub use pool_env::{PoolEnvError, pool_env};
 
 use std::collections::BTreeMap;
 
