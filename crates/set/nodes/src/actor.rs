@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use gentrack_engines::{EngineKind, EngineSpec};
@@ -27,10 +27,10 @@ use gentrack_proto::{
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_tracking::{ActorLayout, Pool, Reference, TrackingEnv};
-use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
 
-use crate::{NodeError, SetConfig, heartbeat_every};
+use crate::node_loop::NodeLoop;
+use crate::{NodeError, SetConfig};
 
 /// The training environments of an actor: the pool's references on `robots` robots, stepped on
 /// one thread (one process per core).
@@ -332,25 +332,12 @@ impl Actor {
         // Flow control against the learner instance now running (a restarted learner has consumed
         // nothing of what was sent to the one before).
         let (mut consumed, mut instance, mut baseline) = (0u64, 0u64, 0u64);
-        let mut last_beat = Instant::now() - heartbeat_every();
-        let (mut window_start, mut steps_at_beat) = (Instant::now(), 0u64);
-        // Working time since the start, and at the last heartbeat (the window's share).
-        let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
+        let mut steps_at_beat = 0u64;
         // The coordinator's phase: training segments are collected only in TrackerTraining.
         let mut phase: Option<Phase> = None;
-        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
-        'run: loop {
-            if stop.load(Ordering::Relaxed) {
-                break;
-            }
-            if coordinator.gone()? {
-                eprintln!("actor {}: the coordinator is gone; stopping", self.id);
-                break;
-            }
-            for e in gentrack_transport::drain(&events)? {
-                if e.event_kind() == Some(EventKind::Shutdown) {
-                    break 'run;
-                }
+        let mut node = NodeLoop::new(format!("actor {}", self.id), &self.ports.set, stop);
+        while let Some(events) = node.begin(&events)? {
+            for e in events {
                 if e.event_kind() == Some(EventKind::Phase) {
                     phase = e.round_phase();
                 }
@@ -446,12 +433,12 @@ impl Actor {
                 worked = true;
             }
             if worked {
-                busy_total += clock.elapsed();
+                node.worked(clock);
             } else {
                 std::thread::sleep(Duration::from_millis(2));
             }
-            if last_beat.elapsed() >= heartbeat_every() {
-                let window = window_start.elapsed().as_secs_f64().max(1e-9);
+            if node.beat_due() {
+                let busy = node.beat();
                 heartbeats
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
@@ -461,17 +448,15 @@ impl Actor {
                         uptime_ms: self.started.elapsed().as_millis() as u64,
                         policy_version: self.version.unwrap_or(0),
                         env_steps: self.summary.env_steps,
-                        steps_per_s: (self.summary.env_steps - steps_at_beat) as f64 / window,
+                        steps_per_s: (self.summary.env_steps - steps_at_beat) as f64
+                            / busy.window_s,
                         batches: self.summary.batches,
                         queue_depth: in_flight as u32,
                         jobs_done: self.summary.jobs,
-                        busy: (busy_total - busy_at_beat).as_secs_f64() / window,
-                        busy_s: busy_total.as_secs_f64(),
+                        busy: busy.share,
+                        busy_s: busy.total_s,
                     })
                     .map_err(|e| NodeError::Job(format!("heartbeat: {e:?}")))?;
-                last_beat = Instant::now();
-                window_start = Instant::now();
-                busy_at_beat = busy_total;
                 steps_at_beat = self.summary.env_steps;
             }
         }

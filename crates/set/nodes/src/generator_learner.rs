@@ -29,7 +29,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use gentrack_flow::{FlowExample, FlowTrainer, Frame, Generator, SampleOptions, SdeConfig};
@@ -37,15 +37,15 @@ use gentrack_genpool::{GeneratedPool, PoolEntry, SampleKey};
 use gentrack_grpo::{FlowGrpo, group_advantages};
 use gentrack_motion::validity::{ValidityConfig, check_motion38};
 use gentrack_motion::{Clip, rep38};
-use gentrack_proto::{CheckpointKind, EventKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Role};
+use gentrack_proto::{CheckpointKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Role};
 use gentrack_records::{GeneratorRound, GeneratorValidation};
 use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
-use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports};
 
 use crate::config::{LoopSection, Objective, Reward};
-use crate::{NodeError, SetConfig, heartbeat_every};
+use crate::node_loop::NodeLoop;
+use crate::{NodeError, SetConfig};
 
 pub use gentrack_genpool::VALIDATION;
 
@@ -705,27 +705,9 @@ impl GeneratorLearner {
                 Ok(())
             };
         let mut work: Option<RoundWork> = None;
-        let mut last_beat = Instant::now() - heartbeat_every();
-        // Working time since the start, and at the last heartbeat (the window's share).
-        let (mut busy_total, mut busy_at_beat) = (Duration::ZERO, Duration::ZERO);
-        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
-        loop {
-            if stop.load(Ordering::Relaxed) {
-                return Ok(());
-            }
-            // A round's files are sealed as they are made; a relaunch resumes at the boundary.
-            if coordinator.gone()? {
-                eprintln!(
-                    "generator-learner: the coordinator is gone; stopping after round {}",
-                    self.round_done
-                );
-                return Ok(());
-            }
-            for e in gentrack_transport::drain(&events)? {
-                if e.event_kind() == Some(EventKind::Shutdown) {
-                    return Ok(());
-                }
-            }
+        // A round's files are sealed as they are made: a relaunch resumes at the boundary.
+        let mut node = NodeLoop::new("generator-learner", &self.ports.set, stop);
+        while node.begin(&events)?.is_some() {
             let clock = Instant::now();
             let mut worked = false;
             // The next round is sampled as soon as the generator that draws it exists.
@@ -760,13 +742,13 @@ impl GeneratorLearner {
                 worked = true;
             }
             if worked {
-                busy_total += clock.elapsed();
+                node.worked(clock);
             }
-            if last_beat.elapsed() >= heartbeat_every() {
+            if node.beat_due() {
                 for c in self.announced.values() {
                     checkpoints.send_copy(*c).map_err(|e| send(&e))?;
                 }
-                let window = last_beat.elapsed().as_secs_f64().max(1e-9);
+                let busy = node.beat();
                 heartbeats
                     .send_copy(Heartbeat {
                         protocol: PROTOCOL_VERSION,
@@ -775,15 +757,14 @@ impl GeneratorLearner {
                         pid: std::process::id(),
                         uptime_ms: self.started.elapsed().as_millis() as u64,
                         policy_version: u64::from(self.round_done),
-                        busy: ((busy_total - busy_at_beat).as_secs_f64() / window).min(1.0),
-                        busy_s: busy_total.as_secs_f64(),
+                        busy: busy.share,
+                        busy_s: busy.total_s,
                         ..Default::default()
                     })
                     .map_err(|e| send(&e))?;
-                busy_at_beat = busy_total;
-                last_beat = Instant::now();
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        Ok(())
     }
 }

@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use gentrack_policy::ActorCritic;
@@ -22,10 +22,10 @@ use gentrack_proto::{
 };
 use gentrack_records::LearnerIteration;
 use gentrack_tracking::ActorLayout;
-use gentrack_transport::liveness::CoordinatorWatch;
 use gentrack_transport::{CheckpointStore, Ports, segment};
 
-use crate::{NodeError, SetConfig, heartbeat_every};
+use crate::node_loop::NodeLoop;
+use crate::{NodeError, SetConfig};
 
 /// Versions kept on disk besides evaluation versions (multiples of `every_versions`).
 const KEEP_RECENT: u64 = 3;
@@ -254,35 +254,16 @@ impl TrackerLearner {
         let heartbeats = self.ports.heartbeat_publisher()?;
         let mut pending: Vec<Segment> = Vec::new();
         let mut pending_steps = 0usize;
-        let mut last_beat = Instant::now() - heartbeat_every();
-        let mut rate_clock = (Instant::now(), self.status.env_steps);
+        let mut steps_at_beat = self.status.env_steps;
         let mut batches = 0u64;
-        // Working time since the start, and at the last heartbeat (the window's share).
-        let (mut busy_total, mut busy_at_beat) =
-            (std::time::Duration::ZERO, std::time::Duration::ZERO);
         let send_err = |e: &dyn std::fmt::Debug| NodeError::Job(format!("learner publish: {e:?}"));
-        let mut coordinator = CoordinatorWatch::new(&self.ports.set);
-        loop {
-            if stop.load(Ordering::Relaxed) {
-                break;
-            }
-            // Every update is sealed as it is published: nothing sealed is lost by stopping.
-            if coordinator.gone()? {
-                eprintln!(
-                    "tracker-learner: the coordinator is gone; stopping at v{}",
-                    self.status.policy_version
-                );
-                break;
-            }
-            let mut shutdown = false;
-            for e in gentrack_transport::drain(&events)? {
-                shutdown |= e.event_kind() == Some(gentrack_proto::EventKind::Shutdown);
+        // Every update is sealed as it is published: nothing sealed is lost by stopping.
+        let mut node = NodeLoop::new("tracker-learner", &self.ports.set, stop);
+        while let Some(events) = node.begin(&events)? {
+            for e in events {
                 if e.event_kind() == Some(gentrack_proto::EventKind::Judge) {
                     self.judges.insert(e.value);
                 }
-            }
-            if shutdown {
-                break;
             }
             let clock = Instant::now();
             let mut got = false;
@@ -342,14 +323,14 @@ impl TrackerLearner {
                     .map_err(|e| send_err(&e))?;
             }
             if got {
-                busy_total += clock.elapsed();
+                node.worked(clock);
             } else {
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
-            if last_beat.elapsed() >= heartbeat_every() {
-                let (t0, s0) = rate_clock;
-                let window = t0.elapsed().as_secs_f64().max(1e-9);
-                self.status.steps_per_s = (self.status.env_steps - s0) as f64 / window;
+            if node.beat_due() {
+                let busy = node.beat();
+                self.status.steps_per_s =
+                    (self.status.env_steps - steps_at_beat) as f64 / busy.window_s;
                 status_pub
                     .send_copy(self.status)
                     .map_err(|e| send_err(&e))?;
@@ -370,13 +351,11 @@ impl TrackerLearner {
                         batches,
                         queue_depth: pending.len() as u32,
                         jobs_done: 0,
-                        busy: (busy_total - busy_at_beat).as_secs_f64() / window,
-                        busy_s: busy_total.as_secs_f64(),
+                        busy: busy.share,
+                        busy_s: busy.total_s,
                     })
                     .map_err(|e| send_err(&e))?;
-                last_beat = Instant::now();
-                rate_clock = (Instant::now(), self.status.env_steps);
-                busy_at_beat = busy_total;
+                steps_at_beat = self.status.env_steps;
             }
         }
         Ok(self.status)

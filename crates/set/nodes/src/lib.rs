@@ -27,6 +27,7 @@ mod jobs;
 pub mod join;
 pub mod learner;
 pub mod monitor;
+mod node_loop;
 mod round;
 pub mod scores;
 pub mod supervisor;
