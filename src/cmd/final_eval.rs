@@ -14,7 +14,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use serde_json::{Value, json};
 
-use crate::cli::{EvalGeneratorArgs, EvalTrackerArgs, LibraryArg};
+use gentrack_eval::generator::{GeneratorEvaluation, evaluate_generator};
+use gentrack_eval::run::{TrackerChoice, TrackerRun, evaluate_tracker, write_report};
+use gentrack_flow::SampleOptions;
 
 /// Held-out prompts each generator is measured on (the suite's first; R-precision needs
 /// batches of 32).
@@ -71,19 +73,19 @@ pub fn tracker_row(
     protocol: &Protocol,
     out: &Path,
 ) -> anyhow::Result<Value> {
-    let report = super::eval::tracker_report(&EvalTrackerArgs {
-        controller: controller.into(),
-        seed: 0,
-        ckpt: ckpt.map(Path::to_owned),
-        split: Vec::new(),
-        engine: protocol.engine.clone(),
-        out: Some(out.to_owned()),
-        library: LibraryArg {
-            library: sources.library.clone(),
+    let run = TrackerRun {
+        tracker: TrackerChoice::parse(controller, ckpt, 0)?,
+        splits: Vec::new(),
+        library: match &sources.library {
+            Some(p) => p.clone(),
+            None => gentrack_library::Library::default_root()?,
         },
-        corpus: Some(sources.corpus.clone()),
-        json: true,
-    })?;
+        corpus: sources.corpus.clone(),
+        engine: protocol.engine.parse()?,
+        progress: false,
+    };
+    let report = evaluate_tracker(&run)?;
+    write_report(&report, out)?;
     let v = serde_json::to_value(&report)?;
     Ok(json!({ "all": v["all"], "splits": v["splits"], "controller": v["controller"] }))
 }
@@ -95,43 +97,42 @@ pub fn generator_row(
     protocol: &Protocol,
     out: &Path,
 ) -> anyhow::Result<Value> {
-    let (report, _) = super::eval_generator::evaluate(&EvalGeneratorArgs {
-        ckpt: Some(ckpt.to_owned()),
-        suite: None,
+    let root = gentrack_assets::project_root()?;
+    let evaluation = GeneratorEvaluation {
+        generator: ckpt.to_owned(),
+        suite: root.join("assets/generator/suite.txt"),
         prompts: Some(protocol.prompts),
-        tmr: None,
-        corpus: Some(sources.corpus.clone()),
+        tmr: root.join("assets/generator/tmr.safetensors"),
+        corpus: sources.corpus.clone(),
         seconds: 4.0,
-        steps: 10,
-        solver: "euler".into(),
-        guidance: protocol.guidance,
-        seed: protocol.seed,
+        sample: SampleOptions {
+            steps: 10,
+            solver: gentrack_flow::Solver::Euler,
+            guidance: protocol.guidance,
+            seed: protocol.seed,
+        },
         execute: protocol.execute,
-        tracker: Some(protocol.executor.clone()),
-        engine: protocol.engine.clone(),
-        out: Some(out.to_owned()),
-        json: true,
-    })?;
-    let name = ckpt
-        .file_stem()
-        .map_or(String::new(), |s| s.to_string_lossy().into_owned());
-    let row = report["rows"]
-        .as_array()
-        .and_then(|rows| rows.iter().find(|r| r["row"] == name.as_str()))
-        .cloned()
-        .with_context(|| format!("{}: no row for {name}", out.display()))?;
-    let e = &row["execution"];
+        tracker: protocol.executor.clone(),
+        engine: protocol.engine.parse()?,
+        progress: false,
+    };
+    let report = evaluate_generator(&evaluation)?;
+    report.write(out)?;
+    let row = report
+        .generator_row()
+        .with_context(|| format!("{}: no row for {}", out.display(), ckpt.display()))?;
+    let e = row.execution.as_ref();
     Ok(json!({
-        "succ_percent": e["succ_pct"],
-        "e_joint_rad": e["e_joint_rad"],
-        "e_key_m": e["e_key_m"],
-        "r_precision_top1": row["r_precision_top1"],
-        "r_precision_top2": row["r_precision_top2"],
-        "r_precision_top3": row["r_precision_top3"],
-        "mm_dist": row["mm_dist"],
-        "fid": row["fid"],
-        "diversity": row["diversity"],
-        "valid_frac": row["valid_frac"],
+        "succ_percent": e.map(|e| e.succ_percent),
+        "e_joint_rad": e.map(|e| e.e_joint_rad),
+        "e_key_m": e.map(|e| e.e_key_m),
+        "r_precision_top1": row.r_precision_top1,
+        "r_precision_top2": row.r_precision_top2,
+        "r_precision_top3": row.r_precision_top3,
+        "mm_dist": row.mm_dist,
+        "fid": row.fid,
+        "diversity": row.diversity,
+        "valid_frac": row.valid_frac,
     }))
 }
 

@@ -753,7 +753,7 @@ fn seed_table(runs: &[Run], finals: &Value, splits: &[String]) -> String {
 }
 
 fn pct(v: &Value) -> String {
-    super::eval_generator::cell(v, 1)
+    v.as_f64().map_or("-".into(), |x| format!("{x:.1}"))
 }
 
 /// The paper's tables from the final evaluations: tracker, generator, three ablation panels.

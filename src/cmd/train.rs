@@ -50,15 +50,8 @@ pub(crate) fn training_setup(
     let kind: EngineKind = engine.parse()?;
     let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let (env, engine) = gentrack_tracking::pool_env(
-        &pool_split,
-        &library,
-        robots,
-        kind,
-        threads,
-        &model,
-        seed,
-    )?;
+    let (env, engine) =
+        gentrack_tracking::pool_env(&pool_split, &library, robots, kind, threads, &model, seed)?;
     Ok(TrainingSetup {
         env,
         pool: pool_split,

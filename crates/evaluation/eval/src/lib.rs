@@ -15,6 +15,8 @@
 //! compared on the floor it is executed on.
 
 pub mod cases;
+pub mod generator;
+pub mod run;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

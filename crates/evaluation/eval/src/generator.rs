@@ -1,0 +1,518 @@
+//! A generator on a prompt suite, measured as SPEC.md section 6 says, beside the ground-truth
+//! test motions and a trivial baseline (the training clip whose caption is nearest the prompt):
+//! the paper's source-validation table for our data, and each generator row of its tables.
+//!
+//! Every source is a row: TMR-G1's semantic metrics (R-precision, MM-Dist, FID against every
+//! ground-truth test motion, diversity) once it has a full R-precision batch, the reference-only
+//! diagnostics (validity, foot skate, penetration, jerk, limit saturation, root speed), and,
+//! with a tracker, its first `execute` motions executed in physics (Succ, E_joint, E_key).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use gentrack_corpus::{Corpus, Item, Role};
+use gentrack_engines::{EngineKind, EngineSpec};
+use gentrack_flow::{Generator, SampleOptions};
+use gentrack_metrics::reference::{ReferenceConfig, reference_quality};
+use gentrack_motion::{Motion38, rep38};
+use gentrack_robot::constants::MOTION_FPS;
+use gentrack_robot::{Kinematics, Model};
+use gentrack_sim::SimConfig;
+use gentrack_tmr::Tmr;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::run::RunError;
+use crate::{Case, Tracker, rollout};
+
+/// Prompts a batch of generation holds.
+pub const GENERATE_BATCH: usize = 32;
+
+/// What to evaluate and how.
+#[derive(Debug, Clone)]
+pub struct GeneratorEvaluation {
+    pub generator: PathBuf,
+    /// Prompts, one a line; only the first `prompts` with `Some`.
+    pub suite: PathBuf,
+    pub prompts: Option<usize>,
+    pub tmr: PathBuf,
+    /// The corpus folder: ground truth, prompt lengths, the nearest-clip baseline, the caption
+    /// cache.
+    pub corpus: PathBuf,
+    /// Length of prompts that are not test captions (s).
+    pub seconds: f64,
+    /// The ODE sampler (each batch of [`GENERATE_BATCH`] prompts offsets its seed by its first
+    /// prompt, so a prompt's motion does not depend on the batch size).
+    pub sample: SampleOptions,
+    /// Motions per row the tracker executes (0: none), the first of the suite.
+    pub execute: usize,
+    pub tracker: PathBuf,
+    pub engine: EngineKind,
+    /// Progress bars on stderr.
+    pub progress: bool,
+}
+
+/// A row's motions executed by the frozen tracker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Execution {
+    pub tracker: PathBuf,
+    pub cases: usize,
+    /// Executions that never fell (%).
+    pub succ_percent: f64,
+    /// Mean absolute joint error (rad), mean over the cases.
+    pub e_joint_rad: f64,
+    /// Key-body error (m), frame-weighted over the cases.
+    pub e_key_m: f64,
+}
+
+/// One source of motions and what was measured on them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceRow {
+    pub row: String,
+    pub motions: usize,
+    /// The semantic metrics, once the row has a full R-precision batch.
+    pub r_precision_top1: Option<f64>,
+    pub r_precision_top2: Option<f64>,
+    pub r_precision_top3: Option<f64>,
+    pub mm_dist: Option<f64>,
+    pub fid: Option<f64>,
+    pub diversity: Option<f64>,
+    pub valid_frac: f64,
+    pub foot_skate_mps: f64,
+    pub penetration_mm: f64,
+    pub jerk_mps3: f64,
+    pub limit_saturation_frac: f64,
+    pub root_speed_mps: f64,
+    pub execution: Option<Execution>,
+}
+
+/// The evaluation of one generator (`report.json` of `gentrack eval generator --out`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GeneratorReport {
+    pub generator: PathBuf,
+    pub tmr: PathBuf,
+    pub suite: PathBuf,
+    pub prompts: usize,
+    pub steps: usize,
+    pub solver: gentrack_flow::Solver,
+    pub guidance: f64,
+    pub seed: u64,
+    pub engine: String,
+    pub generate_ms_per_motion: f64,
+    pub rows: Vec<SourceRow>,
+}
+
+/// Reads a suite: one prompt a line, blank lines skipped.
+pub fn read_suite(path: &Path) -> Result<Vec<String>, RunError> {
+    let text = std::fs::read_to_string(path).map_err(|source| RunError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let prompts: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(str::to_owned)
+        .collect();
+    if prompts.is_empty() {
+        return Err(RunError::Input {
+            path: path.to_owned(),
+            reason: "no prompts (one a line)".into(),
+        });
+    }
+    Ok(prompts)
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    if n == 0 { f64::NAN } else { s / n as f64 }
+}
+
+/// A source's motions, by prompt index.
+struct Source {
+    label: String,
+    motions: Vec<(usize, Motion38)>,
+}
+
+fn load_error(path: &Path) -> impl FnOnce(gentrack_flow::FlowError) -> RunError + '_ {
+    move |e| RunError::Load {
+        path: path.to_owned(),
+        source: Box::new(e),
+    }
+}
+
+/// Measures the generator of `e`.
+pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, RunError> {
+    let mut prompts = read_suite(&e.suite)?;
+    if let Some(n) = e.prompts {
+        if n == 0 {
+            return Err(RunError::Input {
+                path: e.suite.clone(),
+                reason: "asked for 0 prompts (at least 1)".into(),
+            });
+        }
+        prompts.truncate(n);
+    }
+    let corpus = Corpus::load(&e.corpus).map_err(|source| RunError::Input {
+        path: e.corpus.clone(),
+        reason: format!("{source} (build it with `gentrack corpus build`)"),
+    })?;
+    let device = gentrack_policy::candle_device();
+    let generator = Generator::load(&e.generator, &device).map_err(load_error(&e.generator))?;
+    let tmr = Tmr::load(&e.tmr, &device).map_err(|source| RunError::Load {
+        path: e.tmr.clone(),
+        source: Box::new(source),
+    })?;
+    let max_frames = generator.config().max_frames;
+    let embed = |texts: &[&str]| -> Result<Vec<Vec<f32>>, RunError> {
+        Ok(gentrack_text::embed_cached(
+            &e.corpus.join(gentrack_corpus::EMBEDDINGS),
+            texts,
+        )?)
+    };
+    let bar = |len: usize, what: &str| {
+        if e.progress {
+            ProgressBar::new(len as u64).with_style(
+                ProgressStyle::with_template(&format!("{what} {{bar:30}} {{pos}}/{{len}} {{eta}}"))
+                    .expect("valid template"),
+            )
+        } else {
+            ProgressBar::hidden()
+        }
+    };
+
+    // A prompt that is a test caption has that item's motion as ground truth and its length.
+    let mut by_caption: HashMap<&str, &Item> = HashMap::new();
+    for item in corpus.items_of(Role::Test) {
+        for c in &item.captions {
+            by_caption.entry(c.as_str()).or_insert(item);
+        }
+    }
+    let fallback = (e.seconds * MOTION_FPS).round() as usize + 1;
+    let lengths: Vec<usize> = prompts
+        .iter()
+        .map(|p| {
+            by_caption
+                .get(p.as_str())
+                .map_or(fallback, |i| i.frames)
+                .min(max_frames)
+        })
+        .collect();
+    let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
+    let prompt_emb = embed(&refs)?;
+
+    let b = bar(prompts.len(), "generating");
+    let clock = std::time::Instant::now();
+    let mut generated = Vec::with_capacity(prompts.len());
+    for start in (0..prompts.len()).step_by(GENERATE_BATCH) {
+        let end = (start + GENERATE_BATCH).min(prompts.len());
+        let opts = SampleOptions {
+            seed: e.sample.seed.wrapping_add(start as u64),
+            ..e.sample
+        };
+        let out = generator.sample(&prompt_emb[start..end], &lengths[start..end], &opts)?;
+        generated.extend(out.into_iter().enumerate().map(|(k, m)| (start + k, m)));
+        b.set_position(end as u64);
+    }
+    b.finish_and_clear();
+    let generate_ms = clock.elapsed().as_secs_f64() * 1e3 / prompts.len() as f64;
+
+    // The nearest training clip by caption embedding: retrieval, not generation.
+    let train: Vec<&Item> = corpus.items_of(Role::Train).collect();
+    let train_texts: Vec<&str> = train
+        .iter()
+        .flat_map(|i| i.captions.iter().map(String::as_str))
+        .collect();
+    let owner: Vec<usize> = train
+        .iter()
+        .enumerate()
+        .flat_map(|(k, i)| std::iter::repeat_n(k, i.captions.len()))
+        .collect();
+    let train_emb = embed(&train_texts)?;
+    if train_emb.is_empty() {
+        return Err(RunError::Input {
+            path: e.corpus.clone(),
+            reason: "no training captions (the nearest-clip baseline needs them)".into(),
+        });
+    }
+    let truncated = |item: &Item| {
+        let mut m = corpus.motion(item);
+        m.data.truncate(max_frames);
+        m
+    };
+    let nearest: Vec<(usize, Motion38)> = prompt_emb
+        .iter()
+        .enumerate()
+        .map(|(p, q)| {
+            let best = (0..train_emb.len())
+                .max_by(|&a, &b| cosine(q, &train_emb[a]).total_cmp(&cosine(q, &train_emb[b])))
+                .expect("checked: training captions");
+            (p, truncated(train[owner[best]]))
+        })
+        .collect();
+    let truth: Vec<(usize, Motion38)> = prompts
+        .iter()
+        .enumerate()
+        .filter_map(|(p, text)| by_caption.get(text.as_str()).map(|i| (p, truncated(i))))
+        .collect();
+    let name = e
+        .generator
+        .file_stem()
+        .map_or("generator".into(), |s| s.to_string_lossy().into_owned());
+    let mut sources = Vec::new();
+    if !truth.is_empty() {
+        sources.push(Source {
+            label: "ground truth (test motions)".into(),
+            motions: truth,
+        });
+    }
+    sources.push(Source {
+        label: name,
+        motions: generated,
+    });
+    sources.push(Source {
+        label: "nearest training clip by text".into(),
+        motions: nearest,
+    });
+
+    // FID's reference: every ground-truth test motion of the corpus.
+    let test_motions: Vec<Motion38> = corpus.items_of(Role::Test).map(truncated).collect();
+    let reference_latents = tmr.encode_motions(&test_motions)?;
+    let text_refs: Vec<&[f32]> = prompt_emb.iter().map(Vec::as_slice).collect();
+    let text_latents = tmr.encode_texts(&text_refs)?;
+
+    let model = Model::load_g1()?;
+    let kin = Kinematics::new(&model);
+    let mut tracker = if e.execute > 0 {
+        Some(Tracker::load(&e.tracker, &model)?)
+    } else {
+        None
+    };
+    let mut engine = EngineSpec::new(e.engine, SimConfig::default()).build(&model)?;
+
+    let mut rows = Vec::new();
+    for source in &sources {
+        let motions: Vec<Motion38> = source.motions.iter().map(|(_, m)| m.clone()).collect();
+        let latents = tmr.encode_motions(&motions)?;
+        let texts: Vec<Vec<f32>> = source
+            .motions
+            .iter()
+            .map(|(p, _)| text_latents[*p].clone())
+            .collect();
+        let semantic = if latents.len() >= gentrack_tmr::metrics::R_PRECISION_BATCH {
+            Some(gentrack_tmr::metrics::semantic_metrics(
+                &latents,
+                &texts,
+                &reference_latents,
+                e.sample.seed,
+            )?)
+        } else {
+            None
+        };
+        let mut valid = 0usize;
+        let mut quality = Vec::with_capacity(motions.len());
+        for m in &motions {
+            let problems = gentrack_motion::validity::check_motion38(
+                m,
+                &kin,
+                &gentrack_motion::ValidityConfig::default(),
+            );
+            valid += usize::from(problems.is_empty());
+            let clip = rep38::decode(m)?;
+            quality.push(reference_quality(
+                &clip,
+                &model,
+                &ReferenceConfig::default(),
+            )?);
+        }
+        let execution = match tracker.as_mut() {
+            None => None,
+            Some(t) => {
+                let n = e.execute.min(motions.len());
+                let b = bar(n, &format!("executing {}", source.label));
+                let (mut succ, mut frames, mut e_key_sum, mut e_joint) =
+                    (0usize, 0usize, 0.0, Vec::new());
+                for (k, (p, m)) in source.motions.iter().take(n).enumerate() {
+                    let case = Case {
+                        split: source.label.clone(),
+                        id: format!("prompt {p}"),
+                        clip: rep38::decode(m)?,
+                    };
+                    let r = rollout(engine.as_mut(), &model, &kin, t, &case)?;
+                    succ += usize::from(!r.metrics.fell);
+                    frames += r.metrics.frames;
+                    e_key_sum += r.metrics.e_g_sum_m;
+                    e_joint.push(r.joint_error_rad);
+                    b.set_position(k as u64 + 1);
+                }
+                b.finish_and_clear();
+                Some(Execution {
+                    tracker: e.tracker.clone(),
+                    cases: n,
+                    succ_percent: 100.0 * succ as f64 / n.max(1) as f64,
+                    e_joint_rad: mean(e_joint.iter().copied()),
+                    e_key_m: e_key_sum / frames.max(1) as f64,
+                })
+            }
+        };
+        rows.push(SourceRow {
+            row: source.label.clone(),
+            motions: motions.len(),
+            r_precision_top1: semantic.map(|s| s.r_precision.top1),
+            r_precision_top2: semantic.map(|s| s.r_precision.top2),
+            r_precision_top3: semantic.map(|s| s.r_precision.top3),
+            mm_dist: semantic.map(|s| s.mm_dist),
+            fid: semantic.map(|s| s.fid),
+            diversity: semantic.map(|s| s.diversity),
+            valid_frac: valid as f64 / motions.len().max(1) as f64,
+            foot_skate_mps: mean(quality.iter().map(|q| q.foot_skate_mps)),
+            penetration_mm: mean(quality.iter().map(|q| q.penetration_mm)),
+            jerk_mps3: mean(quality.iter().map(|q| q.jerk_mps3)),
+            limit_saturation_frac: mean(quality.iter().map(|q| q.limit_saturation_frac)),
+            root_speed_mps: mean(quality.iter().map(|q| q.root_speed_mps)),
+            execution,
+        });
+    }
+    Ok(GeneratorReport {
+        generator: e.generator.clone(),
+        tmr: e.tmr.clone(),
+        suite: e.suite.clone(),
+        prompts: prompts.len(),
+        steps: e.sample.steps,
+        solver: e.sample.solver,
+        guidance: e.sample.guidance,
+        seed: e.sample.seed,
+        engine: e.engine.name().to_owned(),
+        generate_ms_per_motion: generate_ms,
+        rows,
+    })
+}
+
+/// A table cell: `x` with `digits` decimals, or `-`.
+fn cell(x: Option<f64>, digits: usize) -> String {
+    x.filter(|x| x.is_finite())
+        .map_or("-".into(), |x| format!("{x:.digits$}"))
+}
+
+impl GeneratorReport {
+    /// Writes `report.json` and `report.md` into `out`, each atomically.
+    pub fn write(&self, out: &Path) -> Result<(), RunError> {
+        let io = |path: &Path| {
+            let path = path.to_owned();
+            move |source| RunError::Io { path, source }
+        };
+        std::fs::create_dir_all(out).map_err(io(out))?;
+        let json = out.join("report.json");
+        let text = serde_json::to_string_pretty(self).map_err(|e| RunError::Input {
+            path: json.clone(),
+            reason: e.to_string(),
+        })?;
+        gentrack_atomic::write_bytes(&json, text.as_bytes()).map_err(io(&json))?;
+        let md = out.join("report.md");
+        gentrack_atomic::write_bytes(&md, self.markdown().as_bytes()).map_err(io(&md))
+    }
+
+    /// The row of the generator itself (named by its file stem).
+    pub fn generator_row(&self) -> Option<&SourceRow> {
+        let name = self.generator.file_stem()?.to_string_lossy();
+        self.rows.iter().find(|r| r.row == name)
+    }
+
+    /// The two tables as Markdown: semantic metrics and execution, then the reference-only
+    /// diagnostics.
+    pub fn markdown(&self) -> String {
+        let mut s = format!(
+            "{} on {} ({} prompts; {} {} steps, w = {}; TMR-G1 {})\n\n\
+             | source | motions | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity | Succ (%) | E_joint (rad) | E_key (m) |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|\n",
+            self.generator.display(),
+            self.suite.display(),
+            self.prompts,
+            match self.solver {
+                gentrack_flow::Solver::Euler => "euler",
+                gentrack_flow::Solver::Heun => "heun",
+            },
+            self.steps,
+            self.guidance,
+            self.tmr.display(),
+        );
+        for r in &self.rows {
+            let x = r.execution.as_ref();
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                r.row,
+                r.motions,
+                cell(r.r_precision_top1, 3),
+                cell(r.r_precision_top2, 3),
+                cell(r.r_precision_top3, 3),
+                cell(r.mm_dist, 3),
+                cell(r.fid, 4),
+                cell(r.diversity, 3),
+                cell(x.map(|x| x.succ_percent), 1),
+                cell(x.map(|x| x.e_joint_rad), 3),
+                cell(x.map(|x| x.e_key_m), 3),
+            ));
+        }
+        s.push_str(
+            "\nReference-only diagnostics (no physics)\n\n\
+             | source | valid (%) | foot skate (m/s) | penetration (mm) | jerk (m/s^3) | limit saturation (%) | root speed (m/s) |\n\
+             |---|---|---|---|---|---|---|\n",
+        );
+        for r in &self.rows {
+            s.push_str(&format!(
+                "| {} | {:.1} | {} | {} | {} | {:.2} | {} |\n",
+                r.row,
+                100.0 * r.valid_frac,
+                cell(Some(r.foot_skate_mps), 3),
+                cell(Some(r.penetration_mm), 1),
+                cell(Some(r.jerk_mps3), 1),
+                100.0 * r.limit_saturation_frac,
+                cell(Some(r.root_speed_mps), 2),
+            ));
+        }
+        s.push_str(&format!(
+            "\nGeneration: {:.1} ms per motion (batches of {GENERATE_BATCH}).\n",
+            self.generate_ms_per_motion
+        ));
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_g0_report_reads_back_and_renders() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../assets/generator/g0.eval/report.json");
+        let report: GeneratorReport = gentrack_records::read_json(&path).unwrap();
+        assert_eq!(report.prompts, 1024);
+        let g0 = report.generator_row().expect("G_0's own row");
+        assert_eq!(g0.row, "g0");
+        let x = g0.execution.as_ref().expect("executed by T_0");
+        assert_eq!(x.cases, 64);
+        assert!((0.0..=100.0).contains(&x.succ_percent));
+        let md = report.markdown();
+        assert!(md.contains("| g0 | 1024 |"), "{md}");
+        assert!(md.contains("Reference-only diagnostics"));
+    }
+
+    #[test]
+    fn a_suite_without_prompts_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("suite.txt");
+        std::fs::write(&path, "\n  \n").unwrap();
+        let e = read_suite(&path).unwrap_err().to_string();
+        assert!(e.contains("suite.txt") && e.contains("no prompts"), "{e}");
+        std::fs::write(&path, "a person waves\n\nwalks forward \n").unwrap();
+        assert_eq!(
+            read_suite(&path).unwrap(),
+            ["a person waves", "walks forward"]
+        );
+    }
+}
