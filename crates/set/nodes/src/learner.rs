@@ -118,7 +118,7 @@ impl TrackerLearner {
                 }
             },
         };
-        let seed = config.tracker.seed.wrapping_add(status.iteration * 0x9E37);
+        let seed = gentrack_ppo::resumed_seed(config.tracker.seed, status.iteration);
         let ppo_config = config.tracker.ppo_config();
         let mut ppo = Ppo::with_backend(policy, ppo_config, seed, config.tracker.update)?;
         if resumed.is_some() {
@@ -126,11 +126,7 @@ impl TrackerLearner {
             let optim = gentrack_optim::state_path(
                 &store.path(CheckpointKind::Tracker, status.policy_version.0),
             );
-            if !ppo.resume_optimizer(&optim, &tag)?
-                && let Some(last) = history.last()
-            {
-                ppo.learning_rate = last.ppo.learning_rate;
-            }
+            ppo.resume(&optim, &tag, history.last().map(|r| &r.ppo))?;
         }
         let ports = Ports::new(&config.set_name(), Role::TrackerLearner, 0)?;
         let mut learner = TrackerLearner {

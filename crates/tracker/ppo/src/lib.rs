@@ -190,6 +190,12 @@ pub struct Segment {
     pub stats: PpoIteration,
 }
 
+/// The noise seed of a run resumed after `iterations` iterations: a fresh stream for the new
+/// stretch, still reproducible from the run's seed.
+pub fn resumed_seed(seed: u64, iterations: u64) -> u64 {
+    seed.wrapping_add(iterations * 0x9E37)
+}
+
 /// What an iteration measured: the run records' type, which every iteration fills.
 pub use gentrack_records::PpoIteration;
 
@@ -349,6 +355,18 @@ impl Ppo {
             path: label,
             source,
         })
+    }
+
+    /// Resumes a run's optimisation: the optimiser state saved under `tag`
+    /// ([`Ppo::resume_optimizer`]), else the adapted learning rate of the run's last recorded
+    /// iteration (`last`), so a stale or missing state costs the moments, not the schedule.
+    /// Returns whether the state was resumed.
+    pub fn resume(&mut self, path: &Path, tag: &str, last: Option<&PpoIteration>) -> Result<bool> {
+        let resumed = self.resume_optimizer(path, tag)?;
+        if !resumed && let Some(last) = last {
+            self.learning_rate = last.learning_rate;
+        }
+        Ok(resumed)
     }
 
     /// Continues from [`Ppo::save_optimizer`]'s file if its tag is `tag`; returns whether it did.

@@ -206,16 +206,14 @@ impl Trainer {
         if settings.critic_warmup.is_none() && warmup_iterations.is_none() {
             warmup_iterations = Some(0);
         }
-        // A resumed stretch draws a fresh, still reproducible, noise stream.
-        let seed = settings.seed.wrapping_add(iterations as u64 * 0x9E37);
+        let seed = gentrack_ppo::resumed_seed(settings.seed, iterations as u64);
         let mut ppo = Ppo::with_backend(policy, settings.ppo.clone(), seed, settings.backend)?;
-        let resumed = iterations > 0
-            && ppo.resume_optimizer(&optimizer_path(out), &iterations.to_string())?;
-        if iterations > 0
-            && !resumed
-            && let Some(last) = history.last()
-        {
-            ppo.learning_rate = last.ppo.learning_rate;
+        if iterations > 0 {
+            ppo.resume(
+                &optimizer_path(out),
+                &iterations.to_string(),
+                history.last().map(|r| &r.ppo),
+            )?;
         }
         ppo.train_actor = warmup_iterations.is_some();
         if !ppo.train_actor {
