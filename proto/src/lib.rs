@@ -173,9 +173,10 @@ impl Service {
     }
 }
 
-/// A wire field holding an enum's code: a plain `u32` in shared memory (`repr(C)` with one
-/// field, which iceoryx2's `ZeroCopySend` derive requires, has `u32`'s layout), read back only
-/// through [`get`](RoleCode::get), so no reader compares bare numbers.
+/// A wire field holding an enum's code (the enum's `from_code` and `code` with it): a plain
+/// `u32` in shared memory (`repr(C)` with one field, which iceoryx2's `ZeroCopySend` derive
+/// requires, has `u32`'s layout), read back only through [`get`](RoleCode::get), so no reader
+/// compares bare numbers.
 macro_rules! wire_code {
     ($(#[$doc:meta])* $code:ident => $enum:ident) => {
         $(#[$doc])*
@@ -185,6 +186,18 @@ macro_rules! wire_code {
         )]
         #[repr(C)]
         pub struct $code(u32);
+
+        impl $enum {
+            /// The variant whose code on the wire is `code`, if any.
+            pub fn from_code(code: u32) -> Option<$enum> {
+                $enum::ALL.into_iter().find(|v| *v as u32 == code)
+            }
+
+            /// Its code on the wire.
+            pub fn code(self) -> $code {
+                $code(self as u32)
+            }
+        }
 
         impl $code {
             /// What the code names; `None` for a code this protocol does not know (a zeroed
@@ -230,60 +243,41 @@ wire_code!(
     PhaseCode => Phase
 );
 
-/// A version of the run's tracker: the tracker-learner's update count (0: the tracker it
-/// started from).
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    Default,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    ZeroCopySend,
-    bytemuck::Pod,
-    bytemuck::Zeroable,
-)]
-#[repr(C)]
-pub struct TrackerVersion(pub u64);
+/// A counter on the wire: a plain number in shared memory (one-field `repr(C)`, as for the codes)
+/// that says what it counts.
+macro_rules! wire_number {
+    ($(#[$doc:meta])* $name:ident($inner:ty)) => {
+        $(#[$doc])*
+        #[derive(
+            Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, ZeroCopySend,
+            bytemuck::Pod, bytemuck::Zeroable,
+        )]
+        #[repr(C)]
+        pub struct $name(pub $inner);
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "{}", self.0)
+            }
+        }
+    };
+}
+
+wire_number!(
+    /// A version of the run's tracker: the tracker-learner's update count (0: the tracker it
+    /// started from).
+    TrackerVersion(u64)
+);
+wire_number!(
+    /// A loop round (0: the starting tracker's evaluation, then 1, 2, ...), or in a tracker-only
+    /// set the number of an evaluation.
+    Round(u32)
+);
 
 impl TrackerVersion {
     /// The version the next update publishes.
     pub fn next(self) -> TrackerVersion {
         TrackerVersion(self.0 + 1)
-    }
-}
-
-impl std::fmt::Display for TrackerVersion {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}", self.0)
-    }
-}
-
-/// A loop round (0: the starting tracker's evaluation, then 1, 2, ...), or in a tracker-only set
-/// the number of an evaluation.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    Default,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    ZeroCopySend,
-    bytemuck::Pod,
-    bytemuck::Zeroable,
-)]
-#[repr(C)]
-pub struct Round(pub u32);
-
-impl std::fmt::Display for Round {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}", self.0)
     }
 }
 
@@ -323,15 +317,6 @@ impl Role {
 
     pub fn from_name(name: &str) -> Option<Role> {
         Role::ALL.into_iter().find(|r| r.name() == name)
-    }
-
-    pub fn from_code(code: u32) -> Option<Role> {
-        Role::ALL.into_iter().find(|r| *r as u32 == code)
-    }
-
-    /// Its code on the wire.
-    pub fn code(self) -> RoleCode {
-        RoleCode(self as u32)
     }
 }
 
@@ -553,15 +538,6 @@ impl CheckpointKind {
             CheckpointKind::Scores => "scores",
         }
     }
-
-    pub fn from_code(code: u32) -> Option<CheckpointKind> {
-        CheckpointKind::ALL.into_iter().find(|k| *k as u32 == code)
-    }
-
-    /// Its code on the wire.
-    pub fn code(self) -> KindCode {
-        KindCode(self as u32)
-    }
 }
 
 /// A checkpoint was written (atomically: write, fsync, rename) and may be loaded: its path,
@@ -594,15 +570,6 @@ pub enum EventKind {
 
 impl EventKind {
     pub const ALL: [EventKind; 3] = [EventKind::Phase, EventKind::Shutdown, EventKind::Judge];
-
-    pub fn from_code(code: u32) -> Option<EventKind> {
-        EventKind::ALL.into_iter().find(|k| *k as u32 == code)
-    }
-
-    /// Its code on the wire.
-    pub fn code(self) -> EventCode {
-        EventCode(self as u32)
-    }
 }
 
 /// The phases of a round (SPEC.md section 8; for now training and frozen evaluation).
@@ -626,15 +593,6 @@ impl Phase {
         Phase::GeneratorUpdate,
         Phase::Done,
     ];
-
-    pub fn from_code(code: u32) -> Option<Phase> {
-        Phase::ALL.into_iter().find(|p| *p as u32 == code)
-    }
-
-    /// Its code on the wire.
-    pub fn code(self) -> PhaseCode {
-        PhaseCode(self as u32)
-    }
 }
 
 #[derive(

@@ -136,49 +136,18 @@ fn code_fields_read_back_as_their_types_and_unknown_codes_as_none() {
         assert_eq!(r.fell_at(), fell);
     }
     assert_eq!(ExecResult::fall_code(None), NEVER_FELL);
-}
-
-#[test]
-fn code_fields_read_back_as_their_enums_and_a_zeroed_one_as_unknown() {
     // The typed fields keep the wire layout: one u32 each, one u64 and one u32 for the counters.
     assert_eq!(std::mem::size_of::<RoleCode>(), 4);
     assert_eq!(std::mem::size_of::<KindCode>(), 4);
     assert_eq!(std::mem::size_of::<TrackerVersion>(), 8);
     assert_eq!(std::mem::size_of::<Round>(), 4);
-    let zeroed = Heartbeat::default();
-    assert_eq!(zeroed.node_role(), None);
-    assert_eq!(Event::default().event_kind(), None);
-    assert_eq!(Event::default().round_phase(), None);
-    assert_eq!(Checkpoint::default().checkpoint_kind(), None);
     for role in Role::ALL {
-        let beat = Heartbeat {
-            role: role.code(),
-            ..Default::default()
-        };
-        assert_eq!(beat.node_role(), Some(role));
         assert_eq!(RoleCode::from(role).raw(), role as u32);
     }
-    for kind in CheckpointKind::ALL {
-        let c = Checkpoint {
-            kind: kind.into(),
-            ..Default::default()
-        };
-        assert_eq!(c.checkpoint_kind(), Some(kind));
-    }
-    for phase in Phase::ALL {
-        let e = Event {
-            kind: EventKind::Phase.code(),
-            phase: phase.code(),
-            ..Default::default()
-        };
-        assert_eq!(
-            (e.event_kind(), e.round_phase()),
-            (Some(EventKind::Phase), Some(phase))
-        );
-    }
     // A code no enum names, as a corrupt or newer message would carry it, reads as unknown.
-    let mut bytes = bytemuck::bytes_of(&zeroed).to_vec();
-    bytes[4..8].copy_from_slice(&99u32.to_ne_bytes());
+    let mut bytes = bytemuck::bytes_of(&Heartbeat::default()).to_vec();
+    let at = std::mem::offset_of!(Heartbeat, role);
+    bytes[at..at + 4].copy_from_slice(&99u32.to_ne_bytes());
     let odd: Heartbeat = bytemuck::pod_read_unaligned(&bytes);
     assert_eq!((odd.role.raw(), odd.node_role()), (99, None));
     assert_eq!(TrackerVersion(4).next(), TrackerVersion(5));

@@ -134,7 +134,7 @@ fn worker(args: &BenchGeneratorArgs) -> anyhow::Result<Value> {
     // The reference: executing the generated 4 s motion with the tracker, robot 0 of rapier.
     let tracker_path = match &args.tracker {
         Some(p) => p.clone(),
-        None => gentrack_assets::project_root()?.join("assets/tracker/t0.safetensors"),
+        None => super::eval_generator::asset(super::eval_generator::T0)?,
     };
     let model = Model::load_g1()?;
     let kin = Kinematics::new(&model);

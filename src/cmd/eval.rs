@@ -40,10 +40,7 @@ pub fn tracker_report(args: &EvalTrackerArgs) -> anyhow::Result<gentrack_eval::R
     let run = TrackerRun {
         tracker: TrackerChoice::parse(&args.controller, args.ckpt.as_deref(), args.seed)?,
         splits: args.split.iter().map(|s| SplitChoice::parse(s)).collect(),
-        library: match &args.library.library {
-            Some(p) => p.clone(),
-            None => gentrack_library::Library::default_root()?,
-        },
+        library: gentrack_library::Library::root_or_default(args.library.library.as_deref())?,
         corpus: match &args.corpus {
             Some(p) => p.clone(),
             None => super::corpus::default_dir()?,

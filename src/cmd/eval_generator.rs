@@ -8,7 +8,13 @@ use gentrack_flow::SampleOptions;
 
 use crate::cli::EvalGeneratorArgs;
 
-fn asset(rel: &str) -> anyhow::Result<PathBuf> {
+/// The shipped prompt suite, evaluator and tracker, as the project's files name them.
+pub(crate) const SUITE: &str = "assets/generator/suite.txt";
+pub(crate) const TMR: &str = "assets/generator/tmr.safetensors";
+pub(crate) const T0: &str = "assets/tracker/t0.safetensors";
+
+/// A file of the project (`rel` from its root).
+pub(crate) fn asset(rel: &str) -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join(rel))
 }
 
@@ -38,9 +44,9 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             Some(p) => p.clone(),
             None => super::generator::default_generator()?,
         },
-        suite: or_asset(&args.suite, "assets/generator/suite.txt")?,
+        suite: or_asset(&args.suite, SUITE)?,
         prompts: args.prompts,
-        tmr: or_asset(&args.tmr, "assets/generator/tmr.safetensors")?,
+        tmr: or_asset(&args.tmr, TMR)?,
         corpus: match &args.corpus {
             Some(p) => p.clone(),
             None => super::corpus::default_dir()?,
@@ -53,7 +59,7 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             seed: args.seed,
         },
         execute: args.execute,
-        tracker: or_asset(&args.tracker, "assets/tracker/t0.safetensors")?,
+        tracker: or_asset(&args.tracker, T0)?,
         engine: args.engine.parse()?,
         progress: !args.json,
     })

@@ -83,7 +83,7 @@ impl World {
 
 /// The suite's first `n` prompts and their embeddings.
 fn prompts(sources: &Sources, n: usize) -> anyhow::Result<(Vec<String>, Vec<Vec<f32>>)> {
-    let suite = gentrack_assets::project_root()?.join("assets/generator/suite.txt");
+    let suite = super::eval_generator::asset(super::eval_generator::SUITE)?;
     let mut prompts = gentrack_eval::generator::read_suite(&suite)?;
     prompts.truncate(n);
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();

@@ -76,10 +76,7 @@ pub fn tracker_row(
     let run = TrackerRun {
         tracker: TrackerChoice::parse(controller, ckpt, 0)?,
         splits: Vec::new(),
-        library: match &sources.library {
-            Some(p) => p.clone(),
-            None => gentrack_library::Library::default_root()?,
-        },
+        library: gentrack_library::Library::root_or_default(sources.library.as_deref())?,
         corpus: sources.corpus.clone(),
         engine: protocol.engine.parse()?,
         progress: false,
@@ -97,19 +94,19 @@ pub fn generator_row(
     protocol: &Protocol,
     out: &Path,
 ) -> anyhow::Result<Value> {
-    let root = gentrack_assets::project_root()?;
+    use super::eval_generator::{SUITE, TMR, asset};
     let evaluation = GeneratorEvaluation {
         generator: ckpt.to_owned(),
-        suite: root.join("assets/generator/suite.txt"),
+        suite: asset(SUITE)?,
         prompts: Some(protocol.prompts),
-        tmr: root.join("assets/generator/tmr.safetensors"),
+        tmr: asset(TMR)?,
         corpus: sources.corpus.clone(),
         seconds: 4.0,
+        // The ODE with the sampler's defaults (10 Euler steps).
         sample: SampleOptions {
-            steps: 10,
-            solver: gentrack_flow::Solver::Euler,
             guidance: protocol.guidance,
             seed: protocol.seed,
+            ..SampleOptions::default()
         },
         execute: protocol.execute,
         tracker: protocol.executor.clone(),

@@ -25,11 +25,9 @@ pub fn run(cmd: MotionsCommand) -> anyhow::Result<()> {
 }
 
 pub(crate) fn open(arg: &LibraryArg) -> anyhow::Result<Library> {
-    let root = match &arg.library {
-        Some(p) => p.clone(),
-        None => Library::default_root()?,
-    };
-    Ok(Library::open(&root)?)
+    Ok(Library::open(&Library::root_or_default(
+        arg.library.as_deref(),
+    )?)?)
 }
 
 fn format_arg(name: &str) -> anyhow::Result<Format> {

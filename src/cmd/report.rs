@@ -82,6 +82,12 @@ struct RoundRow<'a> {
     tmr: &'a Value,
 }
 
+impl RoundRow<'_> {
+    fn grpo(&self) -> Option<&gentrack_records::GrpoStats> {
+        self.generator?.grpo.as_ref()
+    }
+}
+
 /// The columns of the per-round table: header, unit-named key, and how to read it.
 type Column = (&'static str, &'static str, fn(&RoundRow) -> Value);
 
@@ -111,22 +117,12 @@ const COLUMNS: [Column; 18] = [
         json!(r.generator.map(|g| g.zero_variance_group_share))
     }),
     ("ratio move", "ratio_movement", |r| {
-        json!(
-            r.generator
-                .and_then(|g| g.grpo.as_ref())
-                .map(|u| u.ratio_movement)
-        )
+        json!(r.grpo().map(|u| u.ratio_movement))
     }),
     ("clip frac", "clip_fraction", |r| {
-        json!(
-            r.generator
-                .and_then(|g| g.grpo.as_ref())
-                .map(|u| u.clip_fraction)
-        )
+        json!(r.grpo().map(|u| u.clip_fraction))
     }),
-    ("KL", "kl", |r| {
-        json!(r.generator.and_then(|g| g.grpo.as_ref()).map(|u| u.kl))
-    }),
+    ("KL", "kl", |r| json!(r.grpo().map(|u| u.kl))),
     ("rehearsal", "rehearsal_loss", |r| {
         json!(r.generator.and_then(|g| g.rehearsal_loss))
     }),

@@ -75,24 +75,24 @@ pub struct GeneratorRound {
     /// Over the accepted candidates that ran.
     pub s_exec_mean: f64,
     pub succ_percent: f64,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub validation: Option<GeneratorValidation>,
     /// The objective that updated the generator, and on which path; absent when the loop does
     /// not update it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub objective: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub update: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub grpo: Option<GrpoStats>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub sft: Option<SftStats>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub dpo: Option<DpoStats>,
     /// Why the objective made no step this round (no candidate qualified, no pair apart).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub update_skipped: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub rehearsal_loss: Option<f64>,
     /// Seconds of the update (objective, rehearsal, metrics), before the generator is saved.
     pub update_s: f64,

@@ -50,7 +50,7 @@ pub struct RoundRecord {
     /// The frozen tracker that executed the round's candidates (round 0: the starting one).
     pub judge_tracker_version: u64,
     /// Which file it was (a learner version, or the imported frozen judge); absent for round 0.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub judge_kind: Option<String>,
     /// Wall seconds of each step.
     pub phase_s: BTreeMap<String, f64>,
@@ -58,18 +58,18 @@ pub struct RoundRecord {
     pub actor_busy_phase: BTreeMap<String, f64>,
     /// The actors' working share of the whole round.
     pub actor_busy: f64,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub candidates_executed: Option<usize>,
     /// Candidates that ran without error, and jobs moved off a dead actor.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub candidates_run: Option<usize>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub jobs_reassigned: Option<u32>,
     /// The tracker-learner's environment steps when the round's training ended.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub tracker_env_steps: Option<u64>,
     /// The frozen validation of the exported tracker.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub tracker_evaluation: Option<EvaluationRecord>,
     /// The tracker the round exported: the next round's judge.
     pub export_tracker_version: u64,
@@ -110,32 +110,36 @@ pub struct RunSummary {
     pub stopped_by: Option<StopReason>,
 }
 
-/// Why a set (or a joined host's actors) stopped.
+/// Why a set (or a joined host's actors) stopped. Records write it as its [`name`](Self::name).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "&'static str")]
 pub enum StopReason {
     /// The tracker was trained to its budget (a tracker-only set).
-    #[serde(rename = "budget")]
     Budget,
     /// The loop ran its rounds.
-    #[serde(rename = "rounds")]
     Rounds,
     /// SIGINT or SIGTERM.
-    #[serde(rename = "signal")]
     Signal,
     /// The tracker-learner ended and was not (or no longer) restarted.
-    #[serde(rename = "learner exit")]
     LearnerExit,
     /// The generator-learner failed past its restarts.
-    #[serde(rename = "generator-learner exit")]
     GeneratorLearnerExit,
-    #[serde(rename = "every actor down")]
     EveryActorDown,
     /// A joined host heard the set shut down.
-    #[serde(rename = "set shutdown")]
     SetShutdown,
 }
 
 impl StopReason {
+    pub const ALL: [StopReason; 7] = [
+        StopReason::Budget,
+        StopReason::Rounds,
+        StopReason::Signal,
+        StopReason::LearnerExit,
+        StopReason::GeneratorLearnerExit,
+        StopReason::EveryActorDown,
+        StopReason::SetShutdown,
+    ];
+
     /// The reason as the records write it.
     pub fn name(self) -> &'static str {
         match self {
@@ -147,6 +151,29 @@ impl StopReason {
             StopReason::EveryActorDown => "every actor down",
             StopReason::SetShutdown => "set shutdown",
         }
+    }
+}
+
+impl From<StopReason> for &'static str {
+    fn from(r: StopReason) -> &'static str {
+        r.name()
+    }
+}
+
+impl TryFrom<String> for StopReason {
+    type Error = String;
+
+    fn try_from(name: String) -> Result<StopReason, String> {
+        StopReason::ALL
+            .into_iter()
+            .find(|r| r.name() == name)
+            .ok_or_else(|| {
+                let known: Vec<&str> = StopReason::ALL.iter().map(|r| r.name()).collect();
+                format!(
+                    "unknown stop reason `{name}` (one of: {})",
+                    known.join(", ")
+                )
+            })
     }
 }
 

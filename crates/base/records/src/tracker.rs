@@ -43,11 +43,10 @@ pub struct TrackerIteration {
     pub env_steps_per_s: f64,
     /// Whether the iteration trained the critic alone (the warm-up under an imported actor).
     /// Absent in runs recorded before the warm-up existed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub critic_warmup: Option<bool>,
     /// CPU seconds of the whole process (every thread) over the iteration: the cost of a recipe
     /// on a shared machine. Absent where the platform does not tell, and in older runs.
-    #[serde(default)]
     pub cpu_s: Option<f64>,
 }
 

@@ -132,6 +132,12 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { f64::NAN } else { s / n as f64 }
 }
 
+/// A generator's row label: its file stem.
+fn generator_label(path: &Path) -> String {
+    path.file_stem()
+        .map_or("generator".into(), |s| s.to_string_lossy().into_owned())
+}
+
 /// A source's motions, by prompt index.
 struct Source {
     label: String,
@@ -259,10 +265,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         .enumerate()
         .filter_map(|(p, text)| by_caption.get(text.as_str()).map(|i| (p, truncated(i))))
         .collect();
-    let name = e
-        .generator
-        .file_stem()
-        .map_or("generator".into(), |s| s.to_string_lossy().into_owned());
+    let name = generator_label(&e.generator);
     let mut sources = Vec::new();
     if !truth.is_empty() {
         sources.push(Source {
@@ -401,24 +404,12 @@ fn cell(x: Option<f64>, digits: usize) -> String {
 impl GeneratorReport {
     /// Writes `report.json` and `report.md` into `out`, each atomically.
     pub fn write(&self, out: &Path) -> Result<(), RunError> {
-        let io = |path: &Path| {
-            let path = path.to_owned();
-            move |source| RunError::Io { path, source }
-        };
-        std::fs::create_dir_all(out).map_err(io(out))?;
-        let json = out.join("report.json");
-        let text = serde_json::to_string_pretty(self).map_err(|e| RunError::Input {
-            path: json.clone(),
-            reason: e.to_string(),
-        })?;
-        gentrack_atomic::write_bytes(&json, text.as_bytes()).map_err(io(&json))?;
-        let md = out.join("report.md");
-        gentrack_atomic::write_bytes(&md, self.markdown().as_bytes()).map_err(io(&md))
+        crate::run::write_json_and_markdown(out, self, &self.markdown())
     }
 
-    /// The row of the generator itself (named by its file stem).
+    /// The row of the generator itself.
     pub fn generator_row(&self) -> Option<&SourceRow> {
-        let name = self.generator.file_stem()?.to_string_lossy();
+        let name = generator_label(&self.generator);
         self.rows.iter().find(|r| r.row == name)
     }
 

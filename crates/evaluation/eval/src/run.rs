@@ -53,6 +53,8 @@ pub enum RunError {
     External(Box<gentrack_extpolicy::PolicyError>),
     #[error(transparent)]
     Policy(Box<gentrack_policy::PolicyError>),
+    #[error(transparent)]
+    Record(Box<gentrack_records::RecordError>),
 }
 
 // The crates' errors are boxed: some are large, and an evaluation's error path is cold.
@@ -79,6 +81,7 @@ boxed_from!(
     Library(gentrack_library::LibraryError),
     External(gentrack_extpolicy::PolicyError),
     Policy(gentrack_policy::PolicyError),
+    Record(gentrack_records::RecordError),
 );
 
 /// Who tracks.
@@ -252,18 +255,23 @@ pub fn evaluate_tracker(run: &TrackerRun) -> Result<Report, RunError> {
 
 /// Writes `report` into `out`: the recordings, `report.md` and `report.json`, each atomically.
 pub fn write_report(report: &Report, out: &Path) -> Result<(), RunError> {
+    write_json_and_markdown(out, report, &report.markdown())?;
+    report.write_recordings(out)?;
+    Ok(())
+}
+
+/// `report.json` and `report.md` of an evaluation into `out` (created), each atomically.
+pub(crate) fn write_json_and_markdown(
+    out: &Path,
+    report: &impl serde::Serialize,
+    markdown: &str,
+) -> Result<(), RunError> {
     let io = |path: &Path| {
         let path = path.to_owned();
         move |source| RunError::Io { path, source }
     };
     std::fs::create_dir_all(out).map_err(io(out))?;
-    report.write_recordings(out)?;
+    gentrack_records::write_json(&out.join("report.json"), report)?;
     let md = out.join("report.md");
-    gentrack_atomic::write_bytes(&md, report.markdown().as_bytes()).map_err(io(&md))?;
-    let json = out.join("report.json");
-    let text = serde_json::to_string_pretty(report).map_err(|e| RunError::Input {
-        path: json.clone(),
-        reason: e.to_string(),
-    })?;
-    gentrack_atomic::write_bytes(&json, text.as_bytes()).map_err(io(&json))
+    gentrack_atomic::write_bytes(&md, markdown.as_bytes()).map_err(io(&md))
 }

@@ -71,14 +71,8 @@ impl SampleKey {
 
     /// The key of a [`label`](SampleKey::label); `None` for any other text.
     pub fn parse(label: &str) -> Option<SampleKey> {
-        let number = |s: &str| -> Option<u32> {
-            // Exactly the digits `label` writes: no sign, no leading zeros.
-            (!s.is_empty()
-                && (s == "0" || !s.starts_with('0'))
-                && s.bytes().all(|b| b.is_ascii_digit()))
-            .then(|| s.parse().ok())
-            .flatten()
-        };
+        // Exactly the digits `label` writes: no sign, no leading zeros.
+        let number = |s: &str| s.parse::<u32>().ok().filter(|n| n.to_string() == s);
         if let Some(rest) = label
             .strip_prefix(VALIDATION)
             .and_then(|r| r.strip_prefix("-r"))

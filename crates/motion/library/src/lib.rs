@@ -251,6 +251,14 @@ impl Library {
             .join("library"))
     }
 
+    /// `root` where one is given, else [`Library::default_root`].
+    pub fn root_or_default(root: Option<&Path>) -> Result<PathBuf, LibraryError> {
+        match root {
+            Some(r) => Ok(r.to_owned()),
+            None => Library::default_root(),
+        }
+    }
+
     /// Opens the library at `root`; a folder without an index is an empty library.
     pub fn open(root: &Path) -> Result<Library, LibraryError> {
         let index_path = root.join("index.json");

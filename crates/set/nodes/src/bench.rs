@@ -96,12 +96,8 @@ pub fn distributed_rate(
     let mut sup = crate::supervisor::Processes::new(config)?;
     let mut coordinator = Coordinator::new(config, actors)?;
     let summary = coordinator.run(&mut sup, &stop)?;
-    let records: Vec<gentrack_records::LearnerIteration> = gentrack_records::read_lines(
-        &config
-            .set
-            .run_dir
-            .join(gentrack_records::TRACKER_ITERATIONS),
-    )?;
+    let records: Vec<gentrack_records::LearnerIteration> =
+        gentrack_records::read_lines(&crate::learner::metrics_path(config))?;
     // From the first update to the last: start-up (loading, the first segment) is not training.
     let (first, last) = (records.first(), records.last());
     let rate = match (first, last) {

@@ -833,10 +833,7 @@ impl SetConfig {
     /// The clip library: the config's, else the library's default (`GENTRACK_LIBRARY`, else
     /// `data/library`).
     pub fn library_dir(&self) -> Result<PathBuf, ConfigError> {
-        match &self.set.library {
-            Some(lib) => Ok(lib.clone()),
-            None => gentrack_library::Library::default_root()
-                .map_err(|e| self.key("set.library", e.to_string())),
-        }
+        gentrack_library::Library::root_or_default(self.set.library.as_deref())
+            .map_err(|e| self.key("set.library", e.to_string()))
     }
 }

@@ -55,7 +55,8 @@ impl std::fmt::Debug for TrackerLearner {
     }
 }
 
-fn metrics_path(config: &SetConfig) -> PathBuf {
+/// The tracker-learner's records of a set (`tracker.metrics.jsonl`).
+pub fn metrics_path(config: &SetConfig) -> PathBuf {
     config
         .set
         .run_dir

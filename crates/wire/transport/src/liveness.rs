@@ -98,6 +98,10 @@ const WATCH_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 /// The longest a node of the set runs on after its coordinator died: a listing interval and
 /// the grace.
 pub const COORDINATOR_NOTICE: std::time::Duration = std::time::Duration::from_secs(5);
+const _: () = assert!(
+    WATCH_EVERY.as_secs() + COORDINATOR_GRACE.as_secs() < COORDINATOR_NOTICE.as_secs(),
+    "a dead coordinator must be noticed within COORDINATOR_NOTICE"
+);
 
 /// Whether the set's coordinator still runs, as another node of the set sees it.
 ///
@@ -179,6 +183,5 @@ mod watch_tests {
         // Gone for the grace.
         assert!(!w.heard(false, t0 + Duration::from_secs(3)));
         assert!(w.heard(false, t0 + Duration::from_secs(3) + COORDINATOR_GRACE));
-        assert!(WATCH_EVERY + COORDINATOR_GRACE < COORDINATOR_NOTICE);
     }
 }
