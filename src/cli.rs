@@ -52,7 +52,7 @@ pub enum Command {
     /// Join a running set from another host: a spoke bridge to its hub, and actors here.
     Join(JoinArgs),
     /// Attach to a running service set and show it.
-    Monitor(gentrack_nodes::monitor::MonitorArgs),
+    Monitor(gentrack_monitor::MonitorArgs),
 }
 
 #[derive(Debug, Args)]

@@ -14,7 +14,7 @@ use serde_json::json;
 
 use crate::cli::BenchLoopArgs;
 
-use gentrack_nodes::coordinator::{GENERATOR_PHASES, ROUND_PHASES as PHASES};
+use gentrack_coordinator::{GENERATOR_PHASES, ROUND_PHASES as PHASES};
 
 /// The targets (section 7): actors busy at least this share of a round, and the
 /// generator's sampling and update at most this share of it.
@@ -46,7 +46,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
         // Another tracker budget is another experiment, which `extends` refuses: the whole
         // config, written out with the new budget.
         Some(steps) => {
-            let mut config = gentrack_nodes::SetConfig::load(&base)?;
+            let mut config = gentrack_node::SetConfig::load(&base)?;
             let lp = config
                 .cotrain
                 .as_mut()
@@ -73,7 +73,7 @@ pub fn run(args: BenchLoopArgs) -> anyhow::Result<()> {
     );
     let lp = config.cotrain.as_ref().expect("a loop config");
     let generator: Vec<GeneratorRound> =
-        gentrack_records::read_lines(&gentrack_nodes::generator_learner::metrics_path(&config))?;
+        gentrack_records::read_lines(&gentrack_generator_learner::metrics_path(&config))?;
     let mut rows = Vec::new();
     for r in rounds {
         let t = |k: &str| r.phase(k);

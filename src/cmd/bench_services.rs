@@ -1,10 +1,10 @@
 //! `gentrack bench services`: the service set's throughput and latencies, each beside its
-//! reference measured in the same run (see `gentrack_nodes::bench`).
+//! reference measured in the same run (see `gentrack_set::bench`).
 
 use anyhow::Context;
-use gentrack_nodes::SetConfig;
-use gentrack_nodes::bench;
+use gentrack_node::SetConfig;
 use gentrack_plot::{Chart, Series};
+use gentrack_set::bench;
 use serde_json::json;
 
 use crate::cli::BenchServicesArgs;
@@ -84,7 +84,7 @@ pub fn run(args: BenchServicesArgs) -> anyhow::Result<()> {
     )?;
     let set = cfg.set_name();
     let latency = bench::broadcast_latency_ms(&set, &dir.path().join("broadcast"), 20)?;
-    let layout = gentrack_nodes::actor::layout(&cfg, gentrack_nodes::actor::actor_layout(&cfg)?);
+    let layout = gentrack_actor::layout(&cfg, gentrack_actor::actor_layout(&cfg)?);
     let transport = bench::transport_rate(&set, layout, args.seconds.min(3.0))?;
     let report = json!({
         "cores": cores,

@@ -159,7 +159,7 @@ pub fn cached(
 
 /// The final evaluation of the finished run in `run` (its `final/` files).
 pub fn evaluate_run(run: &Path, sources: &Sources, protocol: &Protocol) -> anyhow::Result<Value> {
-    let dir = run.join(gentrack_nodes::coordinator::FINAL_DIR);
+    let dir = run.join(gentrack_node::run_dir::FINAL_DIR);
     let tracker = dir.join("tracker.safetensors");
     let generator = dir.join("generator.safetensors");
     anyhow::ensure!(
@@ -207,7 +207,7 @@ pub fn evaluate_rounds(
         execute: 0,
         ..protocol.clone()
     };
-    let dir = run.join(gentrack_nodes::coordinator::FINAL_DIR);
+    let dir = run.join(gentrack_node::run_dir::FINAL_DIR);
     cached(
         &dir.join("rounds.json"),
         &json!({ "protocol": semantic, "generators": digests }),

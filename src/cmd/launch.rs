@@ -9,8 +9,8 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use gentrack_nodes::SetConfig;
-use gentrack_nodes::supervisor::find_binary;
+use gentrack_coordinator::processes::find_binary;
+use gentrack_node::SetConfig;
 use gentrack_proto::Role;
 
 use crate::cli::LaunchArgs;
@@ -78,7 +78,7 @@ pub(crate) fn run_loop_set(
         find_binary(&exe, role)?;
     }
     gentrack_transport::liveness::clean_dead(&config.set_name())?;
-    let stop = gentrack_nodes::stop_on_signal()?;
+    let stop = gentrack_node::stop_on_signal()?;
     let mut child = std::process::Command::new(&coordinator)
         .arg("--config")
         .arg(config_path)
@@ -161,7 +161,7 @@ fn seeded(config: &Path, seed: u64) -> anyhow::Result<PathBuf> {
 /// This host's actors and a spoke bridge, for a set whose hub runs elsewhere.
 pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
     let config = SetConfig::load(&args.config)?;
-    let spec = gentrack_nodes::join::JoinSpec {
+    let spec = gentrack_coordinator::join::JoinSpec {
         hub: args.hub,
         first_id: args.first_id,
         actors: args.actors.unwrap_or_else(|| config.actor_count()),
@@ -170,12 +170,12 @@ pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
     let link_set = spec.check(&config)?;
     let exe = std::env::current_exe().context("locating this binary")?;
     find_binary(&exe, Role::Bridge)?;
-    let stop = gentrack_nodes::stop_on_signal()?;
-    let mut processes = gentrack_nodes::supervisor::Processes::new(&config)?;
+    let stop = gentrack_node::stop_on_signal()?;
+    let mut processes = gentrack_coordinator::processes::Processes::new(&config)?;
     processes
         .extra_args
         .insert(Role::Bridge, spec.bridge_args(&link_set));
-    let summary = gentrack_nodes::join::run(&config, &spec, &mut processes, &stop)?;
+    let summary = gentrack_coordinator::join::run(&config, &spec, &mut processes, &stop)?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -190,6 +190,6 @@ pub fn join(args: crate::cli::JoinArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn monitor(args: gentrack_nodes::monitor::MonitorArgs) -> anyhow::Result<()> {
-    Ok(gentrack_nodes::monitor::attach(&args)?)
+pub fn monitor(args: gentrack_monitor::MonitorArgs) -> anyhow::Result<()> {
+    Ok(gentrack_monitor::attach(&args)?)
 }

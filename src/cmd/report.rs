@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use gentrack_nodes::SetConfig;
+use gentrack_node::SetConfig;
 use gentrack_plot::{Chart, Series};
 use gentrack_records::{GeneratorRound, RoundRecord};
 use serde_json::{Value, json};
@@ -528,7 +528,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> anyhow::Result<Val
             .or_else(|| runs.iter().find(measured));
         if let Some(r) = shown {
             eprintln!("report: drawing the figures of {}", r.name);
-            let fin = r.dir.join(gentrack_nodes::coordinator::FINAL_DIR);
+            let fin = r.dir.join(gentrack_node::run_dir::FINAL_DIR);
             let mut figures = super::figures::draw(
                 &super::figures::Inputs {
                     executor: t0.clone(),
@@ -592,7 +592,7 @@ fn start_generator(runs: &[Run]) -> PathBuf {
 
 /// Which ablation panel a run belongs to (the paper's three), or none for a tracker control.
 fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
-    use gentrack_nodes::config::{Judge, Objective, PoolSource, Reward, TrackerReferences};
+    use gentrack_node::config::{Judge, Objective, PoolSource, Reward, TrackerReferences};
     let l = run.config.cotrain.as_ref().expect("checked at load");
     if l.grpo.kl_weight == 0.0 || l.grpo.rehearse_every == 0 {
         Some("retention")
@@ -613,8 +613,7 @@ fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
 
 fn is_gentrack(run: &Run, g0: &Path) -> bool {
     let l = run.config.cotrain.as_ref().expect("checked at load");
-    panel(run, g0) == Some("update directions")
-        && l.updates == gentrack_nodes::config::Updates::Both
+    panel(run, g0) == Some("update directions") && l.updates == gentrack_node::config::Updates::Both
 }
 
 /// What a run changes from GenTrack, in words.
@@ -627,31 +626,31 @@ fn label(run: &Run) -> String {
 }
 
 /// A loop's variant in words: every setting a row of the tables differs by, not its seeds.
-fn describe(l: &gentrack_nodes::config::LoopSection) -> String {
+fn describe(l: &gentrack_node::config::LoopSection) -> String {
     let named = |v: Value| v.as_str().unwrap_or("").to_owned();
     let mut parts = vec![format!(
         "updates {}",
         named(serde_json::to_value(l.updates).unwrap_or_default())
     )];
-    if l.reward != gentrack_nodes::config::Reward::Exec {
+    if l.reward != gentrack_node::config::Reward::Exec {
         parts.push(format!(
             "reward {}",
             named(serde_json::to_value(l.reward).unwrap_or_default())
         ));
     }
-    if l.judge != gentrack_nodes::config::Judge::Lagged {
+    if l.judge != gentrack_node::config::Judge::Lagged {
         parts.push(format!(
             "judge {}",
             named(serde_json::to_value(l.judge).unwrap_or_default())
         ));
     }
-    if l.objective != gentrack_nodes::config::Objective::FlowGrpo {
+    if l.objective != gentrack_node::config::Objective::FlowGrpo {
         parts.push(l.objective.name().to_owned());
     }
-    if l.tracker_references == gentrack_nodes::config::TrackerReferences::Base {
+    if l.tracker_references == gentrack_node::config::TrackerReferences::Base {
         parts.push("base references only".into());
     }
-    if l.generated_pool == gentrack_nodes::config::PoolSource::Bank {
+    if l.generated_pool == gentrack_node::config::PoolSource::Bank {
         parts.push("replay bank".into());
     }
     if l.grpo.kl_weight == 0.0 {

@@ -130,7 +130,7 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
             );
             // Every step of the round is timed; the waits on the generator may be short (it
             // samples ahead and updates while the tracker trains), the actors' work is not.
-            for phase in gentrack_nodes::coordinator::ROUND_PHASES {
+            for phase in gentrack_coordinator::ROUND_PHASES {
                 let t = rec.phase_s.get(phase);
                 assert!(t.is_some_and(|t| *t >= 0.0), "{phase}: {rec:?}");
             }
@@ -326,10 +326,7 @@ fn the_controls_run_as_loops_from_their_settings() {
     ] {
         let c = load(file);
         for (e, m) in c.entries.iter().zip(&c.motions) {
-            if !e
-                .id
-                .starts_with(gentrack_nodes::generator_learner::VALIDATION)
-            {
+            if !e.id.starts_with(gentrack_generator_learner::VALIDATION) {
                 sampled.push((e.id.clone(), gentrack_genpool::rows(m)));
             }
         }
@@ -371,7 +368,7 @@ fn the_controls_run_as_loops_from_their_settings() {
         (2, 384),
         "generated_pool = \"bank\"",
     );
-    let err = gentrack_nodes::SetConfig::load(&bad)
+    let err = gentrack_node::SetConfig::load(&bad)
         .unwrap_err()
         .to_string();
     assert!(

@@ -1,4 +1,4 @@
-//! `gentrack-actor`: a thin shell over `gentrack_nodes::actor`.
+//! `gentrack-actor`: a thin shell over `gentrack_actor`.
 
 mod cli;
 
@@ -6,7 +6,7 @@ use clap::Parser;
 
 fn run() -> anyhow::Result<()> {
     let args = cli::Args::parse();
-    let config = gentrack_nodes::SetConfig::load(&args.config)?;
+    let config = gentrack_node::SetConfig::load(&args.config)?;
     if let Some(core) = args.pin_core {
         let ids = core_affinity::get_core_ids().unwrap_or_default();
         let Some(id) = ids.get(core % ids.len().max(1)) else {
@@ -17,8 +17,8 @@ fn run() -> anyhow::Result<()> {
             "--pin-core {core}: pinning failed"
         );
     }
-    let stop = gentrack_nodes::stop_on_signal()?;
-    let mut actor = gentrack_nodes::actor::Actor::new(&config, args.id, args.incarnation)?;
+    let stop = gentrack_node::stop_on_signal()?;
+    let mut actor = gentrack_actor::Actor::new(&config, args.id, args.incarnation)?;
     let summary = actor.run(&stop)?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())

@@ -7,7 +7,7 @@ use gentrack_link::{Bridge, BridgeSpec, Side};
 
 fn run() -> anyhow::Result<()> {
     let args = cli::Args::parse();
-    let config = gentrack_nodes::SetConfig::load(&args.config)?;
+    let config = gentrack_node::SetConfig::load(&args.config)?;
     let (side, endpoints) = match (&args.connect, &config.bridge) {
         (Some(hub), _) => (Side::Spoke, vec![hub.clone()]),
         (None, Some(bridge)) => (Side::Hub, vec![bridge.listen.clone()]),
@@ -28,7 +28,7 @@ fn run() -> anyhow::Result<()> {
         endpoints,
         checkpoint_dir: config.checkpoint_dir(),
     };
-    let stop = gentrack_nodes::stop_on_signal()?;
+    let stop = gentrack_node::stop_on_signal()?;
     let mut bridge = Bridge::new(&spec)?;
     eprintln!(
         "gentrack-bridge: {side:?} of set `{}` on {:?}",

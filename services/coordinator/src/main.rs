@@ -1,4 +1,4 @@
-//! `gentrack-coordinator`: a thin shell over `gentrack_nodes::coordinator`, supervising real
+//! `gentrack-coordinator`: a thin shell over `gentrack_coordinator`, supervising real
 //! processes.
 
 mod cli;
@@ -7,11 +7,11 @@ use clap::Parser;
 
 fn run() -> anyhow::Result<()> {
     let args = cli::Args::parse();
-    let config = gentrack_nodes::SetConfig::load(&args.config)?;
+    let config = gentrack_node::SetConfig::load(&args.config)?;
     let actors = args.actors.unwrap_or_else(|| config.actor_count());
-    let stop = gentrack_nodes::stop_on_signal()?;
-    let mut processes = gentrack_nodes::supervisor::Processes::new(&config)?;
-    let mut coordinator = gentrack_nodes::coordinator::Coordinator::new(&config, actors)?;
+    let stop = gentrack_node::stop_on_signal()?;
+    let mut processes = gentrack_coordinator::processes::Processes::new(&config)?;
+    let mut coordinator = gentrack_coordinator::Coordinator::new(&config, actors)?;
     let summary = coordinator.run(&mut processes, &stop)?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);

@@ -1,4 +1,4 @@
-//! `gentrack-generator-learner`: a thin shell over `gentrack_nodes::generator_learner`.
+//! `gentrack-generator-learner`: a thin shell over `gentrack_generator_learner`.
 
 mod cli;
 
@@ -11,15 +11,14 @@ fn run() -> anyhow::Result<()> {
         "--id {}: a set has one generator-learner, id 0",
         args.id
     );
-    let config = gentrack_nodes::SetConfig::load(&args.config)?;
+    let config = gentrack_node::SetConfig::load(&args.config)?;
     anyhow::ensure!(
         config.cotrain.is_some(),
         "{}: no [loop] section, so there is nothing for a generator-learner to do",
         args.config.display()
     );
-    let stop = gentrack_nodes::stop_on_signal()?;
-    let mut learner =
-        gentrack_nodes::generator_learner::GeneratorLearner::new(&config, args.incarnation)?;
+    let stop = gentrack_node::stop_on_signal()?;
+    let mut learner = gentrack_generator_learner::GeneratorLearner::new(&config, args.incarnation)?;
     learner.run(&stop)?;
     println!(
         "{}",

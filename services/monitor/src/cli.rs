@@ -4,5 +4,5 @@
 #[command(name = "gentrack-monitor", version)]
 pub struct Args {
     #[command(flatten)]
-    pub monitor: gentrack_nodes::monitor::MonitorArgs,
+    pub monitor: gentrack_monitor::MonitorArgs,
 }

@@ -1,4 +1,4 @@
-//! `gentrack-monitor`: a thin shell over `gentrack_nodes::monitor`.
+//! `gentrack-monitor`: a thin shell over `gentrack_monitor`.
 
 mod cli;
 
@@ -6,7 +6,7 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     let args = cli::Args::parse();
-    match gentrack_nodes::monitor::attach(&args.monitor) {
+    match gentrack_monitor::attach(&args.monitor) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("gentrack-monitor: {e}");

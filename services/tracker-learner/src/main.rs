@@ -1,4 +1,4 @@
-//! `gentrack-tracker-learner`: a thin shell over `gentrack_nodes::learner`.
+//! `gentrack-tracker-learner`: a thin shell over `gentrack_tracker_learner`.
 
 mod cli;
 
@@ -11,9 +11,9 @@ fn run() -> anyhow::Result<()> {
         "--id {}: a set has one tracker-learner, id 0",
         args.id
     );
-    let config = gentrack_nodes::SetConfig::load(&args.config)?;
-    let stop = gentrack_nodes::stop_on_signal()?;
-    let mut learner = gentrack_nodes::learner::TrackerLearner::new(&config, args.incarnation)?;
+    let config = gentrack_node::SetConfig::load(&args.config)?;
+    let stop = gentrack_node::stop_on_signal()?;
+    let mut learner = gentrack_tracker_learner::TrackerLearner::new(&config, args.incarnation)?;
     let status = learner.run(&stop)?;
     println!(
         "{}",

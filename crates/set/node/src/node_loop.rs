@@ -14,7 +14,7 @@ use crate::{NodeError, heartbeat_every};
 
 /// One node's loop bookkeeping.
 #[derive(Debug)]
-pub(crate) struct NodeLoop<'a> {
+pub struct NodeLoop<'a> {
     /// The node as its log lines name it (`actor 1`, `tracker-learner`).
     who: String,
     stop: &'a AtomicBool,
@@ -26,7 +26,7 @@ pub(crate) struct NodeLoop<'a> {
 
 /// How busy a node was, as its heartbeat says.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Busy {
+pub struct Busy {
     /// Share of the window since the last heartbeat spent working (0-1).
     pub share: f64,
     /// Seconds spent working since the node started.

@@ -1,36 +1,18 @@
-//! The processes of the service set as library code: each `services/*` binary parses its
-//! arguments and calls one of these, and a test can run them as threads of one process.
-//!
-//! - [`actor`]: simulated G1s collecting PPO segments with the announced tracker, and running
-//!   execution jobs with a named frozen tracker;
-//! - [`learner`]: the tracker-learner, PPO on the streamed segments with a bounded, measured
-//!   policy lag, publishing sealed checkpoints;
-//! - [`generator_learner`]: the loop's generator branch: candidates, FlowGRPO, the generated
-//!   pool;
-//! - [`coordinator`]: the schedule (tracker training, periodic frozen evaluation), the judge's
-//!   version, explicit job assignment, and supervision of the other processes (a dead actor is
-//!   cleaned up, restarted and its jobs reassigned), over two parts a test drives alone: a loop
-//!   round's steps (`round`) and the execution jobs in flight (`jobs`);
-//! - [`join`]: actors on another host joining the set through a spoke bridge;
-//! - [`scores`]: a round's execution results as a sealed file (the generator's rewards);
-//! - [`monitor`]: attaches to a running set, shows it, detaches without a trace;
-//! - [`config`]: the one config file every process reads.
+//! What every process of the service set shares: the one config file ([`config`]), the error
+//! type, the node loop (stop, shutdown, coordinator watch, busy clock, heartbeats:
+//! [`node_loop`]), a round's sealed execution results ([`scores`]), the run folder's round
+//! boundary ([`run_dir`]), a job's reference on the wire ([`job`]) and loading an announced
+//! tracker. Each process is its own crate above this one (`gentrack-actor`,
+//! `gentrack-tracker-learner`, `gentrack-generator-learner`, `gentrack-coordinator`,
+//! `gentrack-monitor`); `gentrack-set` runs them together in one process.
 //!
 //! Who talks to whom is in `proto/README.md`.
 
-pub mod actor;
-pub mod bench;
 pub mod config;
-pub mod coordinator;
-pub mod generator_learner;
-mod jobs;
-pub mod join;
-pub mod learner;
-pub mod monitor;
-mod node_loop;
-mod round;
+pub mod job;
+pub mod node_loop;
+pub mod run_dir;
 pub mod scores;
-pub mod supervisor;
 
 use std::time::Duration;
 
@@ -124,12 +106,21 @@ pub fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>,
     Ok(stop)
 }
 
-pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> NodeError + '_ {
+/// An I/O error's mapping into [`NodeError`], naming the file.
+pub fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> NodeError + '_ {
     move |source| NodeError::Io {
         path: path.to_owned(),
         source,
     }
 }
 
-#[cfg(test)]
-mod tests;
+/// Loads a tracker checkpoint (either actor layout) after checking the bytes against their
+/// announcement.
+pub fn load_verified(
+    announcement: &gentrack_proto::Checkpoint,
+) -> Result<(gentrack_policy::ActorCritic, gentrack_tracking::ActorLayout), NodeError> {
+    gentrack_transport::checkpoint::verified_bytes(announcement)?;
+    let (ck, layout) =
+        gentrack_tracking::load_tracker(std::path::Path::new(announcement.path.as_str()))?;
+    Ok((ck.policy, layout))
+}

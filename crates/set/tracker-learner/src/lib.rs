@@ -24,8 +24,9 @@ use gentrack_records::LearnerIteration;
 use gentrack_tracking::ActorLayout;
 use gentrack_transport::{CheckpointStore, Ports, segment};
 
-use crate::node_loop::NodeLoop;
-use crate::{NodeError, SetConfig};
+use gentrack_node::node_loop::NodeLoop;
+use gentrack_node::run_dir::{RoundBoundary, roll_back};
+use gentrack_node::{NodeError, SetConfig, load_verified};
 
 /// Versions kept on disk besides evaluation versions (multiples of `every_versions`).
 const KEEP_RECENT: u64 = 3;
@@ -74,9 +75,9 @@ impl TrackerLearner {
     pub fn new(config: &SetConfig, incarnation: u32) -> Result<TrackerLearner, NodeError> {
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
         if config.cotrain.is_some() && incarnation == 0 {
-            let boundary = crate::coordinator::RoundBoundary::read(config)?;
+            let boundary = RoundBoundary::read(config)?;
             let keep = boundary.map(|b| b.tracker_version);
-            let dropped = crate::coordinator::roll_back(&store, CheckpointKind::Tracker, keep)?;
+            let dropped = roll_back(&store, CheckpointKind::Tracker, keep)?;
             if !dropped.is_empty() {
                 eprintln!(
                     "tracker-learner: resuming at the round boundary {boundary:?}: removed tracker versions {dropped:?}"
@@ -95,7 +96,7 @@ impl TrackerLearner {
         let mut history = Vec::new();
         let (policy, actor_layout) = match &resumed {
             Some(latest) => {
-                let loaded = crate::actor::load_verified(latest)?;
+                let loaded = load_verified(latest)?;
                 status.policy_version = TrackerVersion(latest.version);
                 history = gentrack_records::read_lines_if_present(&metrics_path(config))?;
                 history.retain(|r: &LearnerIteration| r.policy_version <= latest.version);

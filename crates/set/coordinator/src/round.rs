@@ -11,8 +11,8 @@ use std::time::Instant;
 use gentrack_proto::{Checkpoint, CheckpointKind, Heartbeat, KindCode, LearnerStatus, Phase};
 use gentrack_records::{EvaluationRecord, RoundRecord};
 
-use crate::NodeError;
-use crate::config::{Judge, LoopSection};
+use gentrack_node::NodeError;
+use gentrack_node::config::{Judge, LoopSection};
 
 /// An execution case as jobs carry it: id, reference payload, frames, fps.
 #[derive(Debug, Clone)]
@@ -442,9 +442,9 @@ impl RoundState {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::SetConfig;
-    use crate::config::Updates;
     use gentrack_genpool::{GeneratedPool, PoolEntry};
+    use gentrack_node::SetConfig;
+    use gentrack_node::config::Updates;
     use gentrack_transport::CheckpointStore;
 
     fn loop_section() -> LoopSection {

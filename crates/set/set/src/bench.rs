@@ -18,8 +18,8 @@ use gentrack_proto::{BatchHeader, CheckpointKind, Role, SetName, TransitionLayou
 use gentrack_transport::{CheckpointStore, Ports};
 use iceoryx2::port::update_connections::UpdateConnections;
 
-use crate::coordinator::Coordinator;
-use crate::{NodeError, SetConfig};
+use gentrack_coordinator::Coordinator;
+use gentrack_node::{NodeError, SetConfig};
 
 /// Environment steps per second of `threads` threads each stepping its own actor's environments
 /// (zero actions) for `seconds`.
@@ -34,7 +34,7 @@ pub fn physics_only_rate(
             .map(|t| {
                 let model = &model;
                 s.spawn(move || -> Result<(usize, f64), NodeError> {
-                    let mut env = crate::actor::training_env(config, model, t as u64)?;
+                    let mut env = gentrack_actor::training_env(config, model, t as u64)?;
                     let actions = vec![0.0f32; env.num_envs() * env.action_dim()];
                     let (mut a, mut c) = (Vec::new(), Vec::new());
                     let clock = Instant::now();
@@ -72,7 +72,7 @@ pub fn single_process_rate(
     let model = gentrack_robot::Model::load_g1()?;
     let mut scaled = config.clone();
     scaled.actors.robots = config.actors.robots * threads;
-    let mut env = crate::actor::training_env_on(&scaled, &model, 0, threads)?;
+    let mut env = gentrack_actor::training_env_on(&scaled, &model, 0, threads)?;
     let net = config.tracker.net();
     let policy = gentrack_policy::ActorCritic::new(net, &gentrack_policy::candle_device(), 0)?;
     let ppo_config = config.tracker.ppo_config();
@@ -91,13 +91,13 @@ pub fn single_process_rate(
 pub fn distributed_rate(
     config: &SetConfig,
     actors: usize,
-) -> Result<(f64, crate::coordinator::RunSummary), NodeError> {
+) -> Result<(f64, gentrack_records::RunSummary), NodeError> {
     let stop = Arc::new(AtomicBool::new(false));
-    let mut sup = crate::supervisor::Processes::new(config)?;
+    let mut sup = gentrack_coordinator::processes::Processes::new(config)?;
     let mut coordinator = Coordinator::new(config, actors)?;
     let summary = coordinator.run(&mut sup, &stop)?;
     let records: Vec<gentrack_records::LearnerIteration> =
-        gentrack_records::read_lines(&crate::learner::metrics_path(config))?;
+        gentrack_records::read_lines(&gentrack_tracker_learner::metrics_path(config))?;
     // From the first update to the last: start-up (loading, the first segment) is not training.
     let (first, last) = (records.first(), records.last());
     let rate = match (first, last) {
@@ -145,7 +145,7 @@ pub fn broadcast_latency_ms(
                 break c;
             }
         };
-        crate::actor::load_verified(&got)?;
+        gentrack_node::load_verified(&got)?;
         times.push(clock.elapsed().as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);
@@ -233,7 +233,7 @@ pub fn transport_rate(
     // Unix socket: the same bytes written by one thread and read by another.
     let unix = {
         let (mut tx, mut rx) = std::os::unix::net::UnixStream::pair()
-            .map_err(crate::io(std::path::Path::new("<socketpair>")))?;
+            .map_err(gentrack_node::io(std::path::Path::new("<socketpair>")))?;
         let deadline = Duration::from_secs_f64(seconds);
         let writer = std::thread::spawn(move || {
             let buf: Vec<u8> = (0..bytes).map(|i| i as u8).collect();

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use gentrack_proto::{CheckpointKind, ExecResult, JOB_FRAME, JobHeader, Label, PROTOCOL_VERSION};
 use gentrack_transport::SlicePub;
 
-use crate::NodeError;
 use crate::round::{JobCase, Opening, Purpose};
+use gentrack_node::NodeError;
 
 /// Where jobs go: the set's job service, or a test's record.
 pub(crate) trait JobSink {

@@ -43,9 +43,10 @@ use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
 use gentrack_transport::{CheckpointStore, Ports};
 
-use crate::config::{LoopSection, Objective, Reward};
-use crate::node_loop::NodeLoop;
-use crate::{NodeError, SetConfig};
+use gentrack_node::config::{LoopSection, Objective, Reward};
+use gentrack_node::node_loop::NodeLoop;
+use gentrack_node::run_dir::{RoundBoundary, roll_back};
+use gentrack_node::{NodeError, SetConfig};
 
 pub use gentrack_genpool::VALIDATION;
 
@@ -143,7 +144,7 @@ impl GeneratorLearner {
             .ok_or_else(|| NodeError::Supervision("the config has no [loop] section".into()))?;
         let store = CheckpointStore::new(&config.checkpoint_dir())?;
         if incarnation == 0 {
-            let boundary = crate::coordinator::RoundBoundary::read(config)?;
+            let boundary = RoundBoundary::read(config)?;
             let keep = Some(u64::from(boundary.map_or(0, |b| b.round)));
             for kind in [
                 CheckpointKind::Candidates,
@@ -151,7 +152,7 @@ impl GeneratorLearner {
                 CheckpointKind::Generator,
                 CheckpointKind::Pool,
             ] {
-                let dropped = crate::coordinator::roll_back(&store, kind, keep)?;
+                let dropped = roll_back(&store, kind, keep)?;
                 if !dropped.is_empty() {
                     eprintln!(
                         "generator-learner: resuming at the round boundary {boundary:?}: removed {} versions {dropped:?}",
@@ -471,7 +472,7 @@ impl GeneratorLearner {
             return Ok(None);
         };
         let path = std::path::Path::new(sealed.path.as_str());
-        crate::scores::from_bytes(&bytes, path)?
+        gentrack_node::scores::from_bytes(&bytes, path)?
             .into_iter()
             .map(|r| match SampleKey::parse(r.case.as_str()) {
                 Some(key) if key.round() == round => Ok((key, r)),
@@ -492,7 +493,7 @@ impl GeneratorLearner {
     /// bank's already, and only their scores are recorded.
     fn grow_pool(&mut self, work: &mut RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
         let mut rounds = vec![(work.ids.clone(), std::mem::take(&mut work.clips))];
-        let bank = self.lp.generated_pool == crate::config::PoolSource::Bank;
+        let bank = self.lp.generated_pool == gentrack_node::config::PoolSource::Bank;
         if bank && work.round == 1 {
             for r in 2..=self.lp.rounds {
                 let w = self.draw(r)?;

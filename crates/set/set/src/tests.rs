@@ -5,9 +5,10 @@ use std::time::Duration;
 
 use gentrack_proto::Role;
 
-use super::*;
-use crate::coordinator::{Coordinator, Exit, Supervisor};
-use crate::supervisor::Threads;
+use gentrack_coordinator::{Coordinator, Exit, Supervisor};
+use gentrack_node::{NodeError, SetConfig};
+
+use crate::Threads;
 
 /// The registry library, imported once for this test binary.
 fn library() -> &'static Path {

@@ -15,8 +15,9 @@ use std::time::{Duration, Instant};
 use gentrack_proto::{Event, EventKind, PROTOCOL_VERSION, Phase, Role, SetName};
 use gentrack_transport::{Ports, liveness};
 
-use crate::coordinator::{Exit, Supervisor};
-use crate::{NodeError, SetConfig};
+use gentrack_node::{NodeError, SetConfig};
+
+use crate::{Exit, Supervisor};
 
 /// What to join with.
 #[derive(Debug, Clone)]
@@ -85,7 +86,7 @@ pub fn run(
         dead_nodes_cleaned: liveness::clean_dead(&set)?.len(),
         ..Default::default()
     };
-    std::fs::create_dir_all(&config.set.run_dir).map_err(crate::io(&config.set.run_dir))?;
+    std::fs::create_dir_all(&config.set.run_dir).map_err(gentrack_node::io(&config.set.run_dir))?;
     // This host's stand-in for the coordinator: only to tell its own processes to stop.
     let ports = Ports::new(&set, Role::Coordinator, spec.first_id)?;
     let events = ports.event_publisher()?;

@@ -9,7 +9,6 @@
 //! New weights are loaded between segments: the robots' episodes go on under the new policy.
 
 use std::collections::HashMap;
-use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -17,20 +16,19 @@ use std::time::{Duration, Instant};
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, Tracker};
 use gentrack_execscore::ExecScore;
-use gentrack_motion::Clip;
-use gentrack_policy::ActorCritic;
 use gentrack_ppo::{Ppo, PpoConfig};
 use gentrack_proto::{
-    CheckpointKind, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader, PROTOCOL_VERSION,
-    Phase, Role, TrackerVersion,
+    CheckpointKind, EventKind, ExecResult, Heartbeat, JobHeader, PROTOCOL_VERSION, Phase, Role,
+    TrackerVersion,
 };
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_tracking::{ActorLayout, Pool, Reference, TrackingEnv};
 use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
 
-use crate::node_loop::NodeLoop;
-use crate::{NodeError, SetConfig};
+use gentrack_node::job::job_clip;
+use gentrack_node::node_loop::NodeLoop;
+use gentrack_node::{NodeError, SetConfig, load_verified};
 
 /// The training environments of an actor: the pool's references on `robots` robots, stepped on
 /// one thread (one process per core).
@@ -84,37 +82,6 @@ pub fn layout(config: &SetConfig, actor_layout: ActorLayout) -> gentrack_proto::
         critic_obs: gentrack_tracking::CRITIC_OBS,
         actions: gentrack_robot::constants::NUM_JOINTS,
     }
-}
-
-// A job carries a reference in the generated pool's row layout.
-const _: () = assert!(gentrack_genpool::FRAME == JOB_FRAME);
-
-/// A job's reference back as a clip.
-pub fn job_clip(header: &JobHeader, payload: &[f32]) -> Result<Clip, NodeError> {
-    let frames = header.frames as usize;
-    if payload.len() != frames * JOB_FRAME || frames == 0 {
-        return Err(NodeError::Job(format!(
-            "job {}: {} numbers for {frames} frames of {JOB_FRAME}",
-            header.job,
-            payload.len()
-        )));
-    }
-    Ok(gentrack_genpool::clip_of(payload, header.fps))
-}
-
-/// A clip as a job's payload rows.
-pub fn clip_payload(clip: &Clip) -> Vec<f32> {
-    gentrack_genpool::rows(clip)
-}
-
-/// Loads a tracker checkpoint (either actor layout) after checking the bytes against their
-/// announcement.
-pub fn load_verified(
-    announcement: &gentrack_proto::Checkpoint,
-) -> Result<(ActorCritic, ActorLayout), NodeError> {
-    checkpoint::verified_bytes(announcement)?;
-    let (ck, layout) = gentrack_tracking::load_tracker(Path::new(announcement.path.as_str()))?;
-    Ok((ck.policy, layout))
 }
 
 /// Whether loading failed only because the file is gone (pruned after a newer version).
@@ -363,7 +330,7 @@ impl Actor {
             }
             // Reference-only continuation trains on the base pool alone.
             let mixed = self.config.cotrain.as_ref().is_some_and(|l| {
-                l.tracker_references == crate::config::TrackerReferences::BaseAndGenerated
+                l.tracker_references == gentrack_node::config::TrackerReferences::BaseAndGenerated
             });
             if let Some(c) = newest(CheckpointKind::Pool)
                 && mixed

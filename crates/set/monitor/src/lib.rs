@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use gentrack_proto::{Evaluation, EventKind, Heartbeat, LearnerStatus, Phase, Role, SetName};
 use gentrack_transport::Ports;
 
-use crate::NodeError;
+use gentrack_node::NodeError;
 
 /// A node is reported stale when its last heartbeat is older than this.
 pub const STALE_AFTER: Duration = Duration::from_secs(2);
@@ -311,7 +311,7 @@ pub struct MonitorArgs {
 /// `--seconds`, or at the set's shutdown.
 pub fn attach(args: &MonitorArgs) -> Result<(), NodeError> {
     let set = SetName::new(&args.set)?;
-    let stop = crate::stop_on_signal()?;
+    let stop = gentrack_node::stop_on_signal()?;
     let display = match (args.json, args.log) {
         (true, _) => Display::Quiet,
         (false, true) => Display::Log,

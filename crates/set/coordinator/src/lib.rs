@@ -25,12 +25,19 @@ use gentrack_proto::{
 use gentrack_records::{EvaluationRecord, FinalCheckpoint, FinalRecord, RoundRecord, StopReason};
 use gentrack_transport::{Ports, liveness};
 
-use crate::config::OnLearnerExit;
+use gentrack_node::config::OnLearnerExit;
+use gentrack_node::run_dir::{FINAL_DIR, RoundBoundary, rounds_path};
+use gentrack_node::{NodeError, SetConfig, heartbeat_every, io};
+
 use crate::jobs::{Jobs, PendingJobs};
 use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState};
-use crate::{NodeError, SetConfig, heartbeat_every, io};
 
 pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES};
+
+mod jobs;
+pub mod join;
+pub mod processes;
+mod round;
 
 /// How a supervised process ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,7 +48,7 @@ pub enum Exit {
     Failed,
 }
 
-/// Starts and watches the set's processes: real processes ([`crate::coordinator::Processes`]
+/// Starts and watches the set's processes: real processes ([`processes::Processes`]
 /// in the binary), or threads in a test.
 pub trait Supervisor {
     /// Starts a process; `incarnation` counts its restarts. An earlier process of the same role
@@ -62,64 +69,6 @@ pub use gentrack_records::RunSummary;
 const JOB_RESEND: Duration = Duration::from_secs(5);
 /// A remote actor whose heartbeats (4 Hz) stop for this long is taken for dead.
 pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
-
-/// Where a finished loop leaves its last tracker and generator (and `final.json`), for the
-/// controls that start from them (final-G replay, a frozen strong judge).
-pub const FINAL_DIR: &str = "final";
-
-/// The last round boundary of a loop run: the round `rounds.jsonl` recorded last and the
-/// tracker it exported (round 0's: the starting tracker). A set started again resumes here:
-/// the coordinator runs the next round, the learners roll back to it ([`roll_back`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RoundBoundary {
-    pub round: u32,
-    pub tracker_version: u64,
-}
-
-impl RoundBoundary {
-    /// `None` before round 0 is recorded (or for a tracker-only set).
-    pub fn read(config: &SetConfig) -> Result<Option<RoundBoundary>, NodeError> {
-        if config.cotrain.is_none() {
-            return Ok(None);
-        }
-        let rounds: Vec<RoundRecord> =
-            gentrack_records::read_lines_if_present(&rounds_path(config))?;
-        Ok(rounds.last().map(RoundBoundary::after))
-    }
-
-    /// The boundary after round `r`.
-    pub fn after(r: &RoundRecord) -> RoundBoundary {
-        RoundBoundary {
-            round: r.round,
-            tracker_version: r.export_tracker_version,
-        }
-    }
-}
-
-/// Removes the files of `kind` after version `keep` (every one with `None`), with their seals
-/// and optimiser states: what a round that did not finish left behind. Returns the versions
-/// removed.
-pub fn roll_back(
-    store: &gentrack_transport::CheckpointStore,
-    kind: CheckpointKind,
-    keep: Option<u64>,
-) -> Result<Vec<u64>, NodeError> {
-    let after: Vec<u64> = store
-        .versions(kind)?
-        .into_iter()
-        .filter(|v| keep.is_none_or(|k| *v > k))
-        .collect();
-    for v in &after {
-        let _ = std::fs::remove_file(gentrack_optim::state_path(&store.path(kind, *v)));
-        store.remove(kind, *v);
-    }
-    Ok(after)
-}
-
-/// The rounds a run finished, one JSON line each (`rounds.jsonl`).
-fn rounds_path(config: &SetConfig) -> std::path::PathBuf {
-    config.set.run_dir.join(gentrack_records::ROUNDS)
-}
 
 /// The actors jobs may go to: the live local ones, then the remote ones heard from lately.
 fn assignable(live: &[bool], remote: &BTreeMap<u32, (Instant, bool)>) -> Vec<u32> {
@@ -278,7 +227,7 @@ impl Coordinator {
                 let clip = library.load(&c.id)?;
                 Ok(JobCase {
                     id: c.id.clone(),
-                    payload: crate::actor::clip_payload(&clip),
+                    payload: gentrack_node::job::clip_payload(&clip),
                     frames: clip.frames(),
                     fps: clip.fps,
                 })
@@ -625,7 +574,7 @@ impl Coordinator {
                             let version = u64::from(r.round);
                             let results: Vec<ExecResult> = pe.results.values().copied().collect();
                             let path = store.path(CheckpointKind::Scores, version);
-                            crate::scores::save(&path, &results)?;
+                            gentrack_node::scores::save(&path, &results)?;
                             let sealed = store.seal(CheckpointKind::Scores, version)?;
                             announcer.send_copy(sealed).map_err(|e| send_err(&e))?;
                             scores = Some(sealed);
