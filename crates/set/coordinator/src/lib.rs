@@ -13,24 +13,25 @@
 //! while their heartbeats arrive, and an actor silent for [`REMOTE_SILENCE`] counts as dead (its
 //! jobs are reassigned; its own host restarts it).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use gentrack_proto::{
-    CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, LearnerStatus,
-    PROTOCOL_VERSION, Phase, Role, Round, TrackerVersion,
+    CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader,
+    LearnerStatus, PROTOCOL_VERSION, Phase, Role, Round, TrackerVersion,
 };
 use gentrack_records::{EvaluationRecord, FinalCheckpoint, FinalRecord, RoundRecord, StopReason};
-use gentrack_transport::{Ports, liveness};
+use gentrack_transport::{Ports, Pub, SlicePub, Sub, liveness};
 
-use gentrack_node::config::OnLearnerExit;
+use gentrack_node::config::LoopSection;
 use gentrack_node::run_dir::{FINAL_DIR, RoundBoundary, rounds_path};
 use gentrack_node::{NodeError, SetConfig, heartbeat_every, io};
 
 use crate::jobs::{Jobs, PendingJobs};
 use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState};
+use crate::supervision::{Action, Limits, Supervision};
 
 pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES};
 
@@ -38,6 +39,9 @@ mod jobs;
 pub mod join;
 pub mod processes;
 mod round;
+mod supervision;
+
+pub use supervision::REMOTE_SILENCE;
 
 /// How a supervised process ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,17 +71,6 @@ pub use gentrack_records::RunSummary;
 
 /// Unfinished jobs are published again after this long (`Jobs::resend` says why).
 const JOB_RESEND: Duration = Duration::from_secs(5);
-/// A remote actor whose heartbeats (4 Hz) stop for this long is taken for dead.
-pub const REMOTE_SILENCE: Duration = Duration::from_secs(3);
-
-/// The actors jobs may go to: the live local ones, then the remote ones heard from lately.
-fn assignable(live: &[bool], remote: &BTreeMap<u32, (Instant, bool)>) -> Vec<u32> {
-    let local = (0..live.len() as u32).filter(|a| live[*a as usize]);
-    local
-        .chain(remote.iter().filter(|(_, (_, a))| *a).map(|(id, _)| *id))
-        .collect()
-}
-
 /// A tracker-only set's evaluations: every `every` tracker versions as the learner passes them,
 /// and the final version once the budget is trained out.
 #[derive(Debug)]
@@ -310,17 +303,64 @@ impl Coordinator {
         sup: &mut dyn Supervisor,
         stop: &Arc<AtomicBool>,
     ) -> Result<RunSummary, NodeError> {
-        let events = self.ports.event_publisher()?;
-        let heartbeats = self.ports.heartbeat_subscriber()?;
-        let beat_pub = self.ports.heartbeat_publisher()?;
-        let learner = self.ports.learner_subscriber()?;
-        let results = self.ports.result_subscriber()?;
-        let evaluations = self.ports.evaluation_publisher()?;
-        let checkpoints = self.ports.checkpoint_subscriber()?;
-        // The coordinator announces the one file it seals, the round's scores, the way the
-        // learners announce theirs: at once and again with every heartbeat.
-        let announcer = self.ports.checkpoint_publisher()?;
-        let mut scores: Option<gentrack_proto::Checkpoint> = None;
+        let mut wires = Wires::open(&self.ports)?;
+        let mut run = self.prepare()?;
+        let mut supervision = Supervision::new(
+            Limits {
+                max_restarts: self.config.actors.max_restarts as u32,
+                on_learner_exit: self.config.tracker.on_learner_exit,
+            },
+            self.actors,
+        );
+        let launch = supervision.launch(self.config.bridge.is_some(), run.cotrain.is_some());
+        self.carry_out(sup, &mut run.jobs, launch)?;
+        let mut last_beat = Instant::now() - heartbeat_every();
+        let mut last_clean = Instant::now();
+        let stopped_by = loop {
+            if stop.load(Ordering::Relaxed) {
+                break StopReason::Signal;
+            }
+            if let Some(reason) =
+                self.supervise(sup, &mut supervision, &mut run, &mut last_clean)?
+            {
+                break reason;
+            }
+            self.listen(&wires, &mut supervision, &mut run)?;
+            match self.schedule(&mut run)? {
+                Scheduled::Stop(reason) => break reason,
+                Scheduled::Open(opening) => {
+                    let (round, phase, version) =
+                        (opening.round, opening.purpose.phase(), opening.version);
+                    run.jobs.open(opening, &supervision.assignable())?;
+                    wires.event(EventKind::Judge, round, phase, version)?;
+                }
+                Scheduled::Nothing => {}
+            }
+            run.jobs.resend(JOB_RESEND)?;
+            run.jobs.record(gentrack_transport::drain(&wires.results)?);
+            if let Some(finished) = run.jobs.take_finished() {
+                self.finished(finished, &wires, &mut run)?;
+            }
+            if run.cotrain.is_none()
+                && run.trained_out()
+                && run.schedule.final_done
+                && run.jobs.is_free()
+            {
+                break StopReason::Budget;
+            }
+            if last_beat.elapsed() >= heartbeat_every() {
+                self.beat(&mut wires, &run)?;
+                last_beat = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        self.shut_down(sup, &mut wires, &run, stopped_by)
+    }
+
+    /// What a run needs before its nodes start: the evaluation's cases, a frozen judge sealed,
+    /// the rounds a resumed loop already recorded, and the config it runs with copied into the
+    /// run folder (the report reads it).
+    fn prepare(&mut self) -> Result<Run, NodeError> {
         let cases = self.evaluation_cases()?;
         let loop_frames = self.config.loop_frames().unwrap_or(0) * JOB_FRAME;
         let max_len = cases
@@ -333,329 +373,260 @@ impl Coordinator {
         if let Some(path) = cotrain.as_ref().and_then(|l| l.judge_tracker.as_ref()) {
             self.import_judge(path)?;
         }
-        // A resumed loop continues after the last round it recorded.
         let done_rounds: Vec<RoundRecord> =
             gentrack_records::read_lines_if_present(&rounds_path(&self.config))?;
         self.summary.rounds = done_rounds.clone();
-        let mut rs: Option<RoundState> = None;
-        let mut next_round: Option<(u32, Option<u64>)> = cotrain.as_ref().map(|_| {
+        // A resumed loop continues after the last round it recorded.
+        let next_round = cotrain.as_ref().map(|_| {
             let last = done_rounds.last().map(RoundBoundary::after);
             (
                 last.map_or(1, |b| b.round + 1),
                 last.map(|b| b.tracker_version),
             )
         });
-        let mut announced: HashMap<gentrack_proto::KindCode, gentrack_proto::Checkpoint> =
-            HashMap::new();
-        // The run folder keeps the config it ran with (the report reads it).
         let copy = self.config.set.run_dir.join("config.toml");
         let text = self.config.to_toml()?;
         gentrack_atomic::write_bytes(&copy, text.as_bytes()).map_err(io(&copy))?;
-        let mut jobs = Jobs::new(self.ports.job_publisher(max_len)?);
-        let send_err =
-            |e: &dyn std::fmt::Debug| NodeError::Job(format!("coordinator publish: {e:?}"));
+        Ok(Run {
+            cases,
+            cotrain,
+            round: None,
+            next_round,
+            status: LearnerStatus::default(),
+            announced: HashMap::new(),
+            schedule: EvaluationSchedule::new(self.config.evaluation.every_versions),
+            scores: None,
+            jobs: Jobs::new(self.ports.job_publisher(max_len)?),
+            budget: self.config.tracker.budget_env_steps as u64,
+        })
+    }
 
-        sup.start(Role::TrackerLearner, 0, 0)?;
-        for id in 0..self.actors as u32 {
-            sup.start(Role::Actor, id, 0)?;
+    /// Carries out the supervision's actions in order, up to one that stops the set.
+    fn carry_out(
+        &mut self,
+        sup: &mut dyn Supervisor,
+        jobs: &mut Jobs<SlicePub<JobHeader>>,
+        actions: Vec<Action>,
+    ) -> Result<Option<StopReason>, NodeError> {
+        for action in actions {
+            match action {
+                Action::CleanDead => {
+                    self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
+                }
+                Action::Start {
+                    role,
+                    id,
+                    incarnation,
+                } => sup.start(role, id, incarnation)?,
+                Action::Reassign { from, to } => {
+                    self.summary.jobs_reassigned += jobs.reassign(from, &to)?;
+                }
+                Action::Stop(reason) => return Ok(Some(reason)),
+            }
         }
-        if self.config.bridge.is_some() {
-            sup.start(Role::Bridge, 0, 0)?;
-        }
-        if cotrain.is_some() {
-            sup.start(Role::GeneratorLearner, 0, 0)?;
-        }
-        // Remote actors by id: when each was last heard, and whether it counts as alive.
-        let mut remote: BTreeMap<u32, (Instant, bool)> = BTreeMap::new();
-        let mut incarnation: HashMap<(Role, u32), u32> = HashMap::new();
-        let mut live: Vec<bool> = vec![true; self.actors];
-        let mut status = LearnerStatus::default();
-        let mut sequence = 0u64;
-        let mut schedule = EvaluationSchedule::new(self.config.evaluation.every_versions);
-        let mut last_beat = Instant::now() - heartbeat_every();
-        let mut last_clean = Instant::now();
-        let budget = self.config.tracker.budget_env_steps as u64;
-        let stopped_by = loop {
-            if stop.load(Ordering::Relaxed) {
-                break StopReason::Signal;
-            }
-            // Supervision: who ended, and is that expected?
-            let mut dead_actors = Vec::new();
-            let mut ended = None;
-            for (role, id, exit) in sup.exited() {
-                match role {
-                    Role::Actor => dead_actors.push((id, exit)),
-                    Role::TrackerLearner => {
-                        eprintln!("coordinator: the tracker-learner ended ({exit:?})");
-                        self.summary.dead_nodes_cleaned +=
-                            liveness::clean_dead(&self.ports.set)?.len();
-                        match self.config.tracker.on_learner_exit {
-                            OnLearnerExit::Resume
-                                if self.summary.learner_restarts
-                                    < self.config.actors.max_restarts as u32 =>
-                            {
-                                self.summary.learner_restarts += 1;
-                                sup.start(Role::TrackerLearner, 0, self.summary.learner_restarts)?;
-                            }
-                            _ => {
-                                ended = Some(StopReason::LearnerExit);
-                            }
-                        }
-                    }
-                    Role::GeneratorLearner if exit == Exit::Failed => {
-                        eprintln!(
-                            "coordinator: the generator-learner failed; it resumes from its last round"
-                        );
-                        if self.summary.generator_restarts >= self.config.actors.max_restarts as u32
-                        {
-                            ended = Some(StopReason::GeneratorLearnerExit);
-                        } else {
-                            self.summary.generator_restarts += 1;
-                            self.summary.dead_nodes_cleaned +=
-                                liveness::clean_dead(&self.ports.set)?.len();
-                            sup.start(Role::GeneratorLearner, 0, self.summary.generator_restarts)?;
-                        }
-                    }
-                    Role::Bridge => {
-                        eprintln!("coordinator: the hub bridge ended ({exit:?})");
-                        if self.summary.bridge_restarts < self.config.actors.max_restarts as u32 {
-                            self.summary.bridge_restarts += 1;
-                            sup.start(Role::Bridge, 0, self.summary.bridge_restarts)?;
-                        }
-                    }
-                    _ => {}
-                }
-            }
-            if let Some(reason) = ended {
-                break reason;
-            }
-            if last_clean.elapsed() >= Duration::from_secs(1) {
-                // Nodes whose process died without the supervisor noticing (another host's).
-                for n in liveness::clean_dead(&self.ports.set)? {
-                    self.summary.dead_nodes_cleaned += 1;
-                    if n.role == Role::Actor && live.get(n.id as usize) == Some(&true) {
-                        dead_actors.push((n.id, Exit::Failed));
-                    }
-                }
-                last_clean = Instant::now();
-            }
-            for (id, (seen, alive)) in remote.iter_mut() {
-                if *alive && seen.elapsed() > REMOTE_SILENCE {
-                    *alive = false;
-                    eprintln!(
-                        "coordinator: remote actor {id} silent for {REMOTE_SILENCE:?}; its jobs go to others"
-                    );
-                    let alive_now = assignable(&live, &BTreeMap::new());
-                    self.summary.jobs_reassigned += jobs.reassign(*id, &alive_now)?;
-                }
-            }
-            for (id, exit) in dead_actors {
-                let Some(slot) = live.get_mut(id as usize) else {
-                    continue;
-                };
-                if !*slot {
-                    continue;
-                }
-                eprintln!("coordinator: actor {id} ended ({exit:?}); cleaning and restarting it");
-                self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
-                let n = incarnation.entry((Role::Actor, id)).or_insert(0);
-                *n += 1;
-                *self.summary.actor_restarts.entry(id).or_insert(0) += 1;
-                if *n as usize > self.config.actors.max_restarts {
-                    *slot = false;
-                    eprintln!(
-                        "coordinator: actor {id} exceeded {} restarts; leaving it down",
-                        self.config.actors.max_restarts
-                    );
-                } else {
-                    sup.start(Role::Actor, id, *n)?;
-                }
-                // Its unfinished jobs go to the next live actor.
-                let alive_now = assignable(&live, &remote);
-                self.summary.jobs_reassigned += jobs.reassign(id, &alive_now)?;
-            }
-            if !live.iter().any(|l| *l) {
-                break StopReason::EveryActorDown;
-            }
+        Ok(None)
+    }
 
-            if let Some(s) = gentrack_transport::latest(&learner)? {
-                status = s;
-            }
-            for b in gentrack_transport::drain(&heartbeats)? {
-                if b.node_role() == Some(Role::Actor) {
-                    self.summary.collected_steps.insert(b.id, b.env_steps);
-                    if let Some(r) = &mut rs {
-                        r.heard(&b);
-                    }
-                    if b.id as usize >= self.actors && (b.id as usize) < gentrack_proto::MAX_ACTORS
-                    {
-                        if self.summary.remote_actors.insert(b.id) {
-                            eprintln!("coordinator: remote actor {} joined", b.id);
-                        }
-                        remote.insert(b.id, (Instant::now(), true));
-                    }
+    /// Who ended since the last pass, by the supervisor, by iceoryx2's registry (once a second:
+    /// nodes whose process died without the supervisor noticing, another host's) and by remote
+    /// actors' silence; and what that does.
+    fn supervise(
+        &mut self,
+        sup: &mut dyn Supervisor,
+        supervision: &mut Supervision,
+        run: &mut Run,
+        last_clean: &mut Instant,
+    ) -> Result<Option<StopReason>, NodeError> {
+        let exits = sup.exited();
+        let actions = supervision.exited(&exits, &mut self.summary);
+        if let Some(reason) = self.carry_out(sup, &mut run.jobs, actions)? {
+            return Ok(Some(reason));
+        }
+        let mut actions = Vec::new();
+        if last_clean.elapsed() >= Duration::from_secs(1) {
+            let dead: Vec<(Role, u32)> = liveness::clean_dead(&self.ports.set)?
+                .iter()
+                .map(|n| (n.role, n.id))
+                .collect();
+            actions.extend(supervision.dead_nodes(&dead, &mut self.summary));
+            *last_clean = Instant::now();
+        }
+        actions.extend(supervision.silent_remotes(Instant::now()));
+        if let Some(reason) = self.carry_out(sup, &mut run.jobs, actions)? {
+            return Ok(Some(reason));
+        }
+        Ok(supervision
+            .every_actor_down()
+            .then_some(StopReason::EveryActorDown))
+    }
+
+    /// The learner's newest status, the actors' heartbeats, the checkpoints announced.
+    fn listen(
+        &mut self,
+        wires: &Wires,
+        supervision: &mut Supervision,
+        run: &mut Run,
+    ) -> Result<(), NodeError> {
+        if let Some(s) = gentrack_transport::latest(&wires.learner)? {
+            run.status = s;
+        }
+        for b in gentrack_transport::drain(&wires.heartbeats)? {
+            if b.node_role() == Some(Role::Actor) {
+                self.summary.collected_steps.insert(b.id, b.env_steps);
+                if let Some(r) = &mut run.round {
+                    r.heard(&b);
                 }
+                supervision.heard(b.id, Instant::now(), &mut self.summary);
             }
-            for c in gentrack_transport::drain(&checkpoints)? {
-                let newer = announced.get(&c.kind).is_none_or(|a| c.version > a.version);
-                if newer {
-                    announced.insert(c.kind, c);
-                }
-            }
-            // The jobs this pass opens.
-            let mut start: Option<Opening> = None;
-            // The loop's schedule: one round after another, each through its steps.
-            if let Some(lp) = &cotrain {
-                if rs.is_none()
-                    && let Some((round, export)) = next_round
-                    && status.instance != 0
-                {
-                    if round > lp.rounds {
-                        if let Some(v) = export {
-                            self.export_final(v, lp.rounds)?;
-                        }
-                        break StopReason::Rounds;
-                    }
-                    let trainee = status.policy_version.0;
-                    let (r, opening) = RoundState::begin(lp, round, export, trainee, &cases);
-                    start = opening;
-                    rs = Some(r);
-                    next_round = None;
-                }
-                if let Some(r) = &mut rs {
-                    let now = Announced {
-                        files: &announced,
-                        status: &status,
-                        jobs_free: jobs.is_free(),
-                    };
-                    match r.poll(lp, &now, &cases)? {
-                        Next::Wait => {}
-                        Next::Open(o) => start = Some(o),
-                        Next::Close => {
-                            let r = rs.take().expect("in a round");
-                            next_round = Some(self.close_round(r)?);
-                        }
-                    }
-                }
-            }
-            // The tracker-only schedule: evaluate sealed versions as the learner passes them, and
-            // at the end.
-            let trained_out = status.env_steps >= budget;
-            if cotrain.is_none()
-                && jobs.is_free()
-                && let Some((round, version)) = schedule.due(status.policy_version.0, trained_out)
+        }
+        for c in gentrack_transport::drain(&wires.checkpoints)? {
+            if run
+                .announced
+                .get(&c.kind)
+                .is_none_or(|a| c.version > a.version)
             {
-                start = Some(Opening::evaluation(version, round, &cases));
+                run.announced.insert(c.kind, c);
             }
-            if let Some(opening) = start {
-                sequence += 1;
-                let judge = Event {
-                    protocol: PROTOCOL_VERSION,
-                    kind: EventKind::Judge.code(),
-                    round: Round(opening.round),
-                    phase: opening.purpose.phase().code(),
-                    value: opening.version,
-                    sequence,
-                };
-                jobs.open(opening, &assignable(&live, &remote))?;
-                events.send_copy(judge).map_err(|e| send_err(&e))?;
+        }
+        Ok(())
+    }
+
+    /// The schedule's next step: a loop runs one round after another, each through its steps;
+    /// a tracker-only set evaluates sealed versions as the learner passes them, and at the end.
+    fn schedule(&mut self, run: &mut Run) -> Result<Scheduled, NodeError> {
+        let Some(lp) = run.cotrain.clone() else {
+            let trained_out = run.trained_out();
+            if !run.jobs.is_free() {
+                return Ok(Scheduled::Nothing);
             }
-            jobs.resend(JOB_RESEND)?;
-            jobs.record(gentrack_transport::drain(&results)?);
-            if let Some(pe) = jobs.take_finished() {
-                match pe.purpose {
-                    Purpose::Candidates => {
-                        if let Some(r) = &mut rs {
-                            // The generator-learner reads the round's rewards from this file,
-                            // and so does one restarted in the middle of its update.
-                            let store = gentrack_transport::CheckpointStore::new(
-                                &self.config.checkpoint_dir(),
-                            )?;
-                            let version = u64::from(r.round);
-                            let results: Vec<ExecResult> = pe.results.values().copied().collect();
-                            let path = store.path(CheckpointKind::Scores, version);
-                            gentrack_node::scores::save(&path, &results)?;
-                            let sealed = store.seal(CheckpointKind::Scores, version)?;
-                            announcer.send_copy(sealed).map_err(|e| send_err(&e))?;
-                            scores = Some(sealed);
-                            let run = results.iter().filter(|r| r.status == 0).count();
-                            r.executed(run, pe.reassigned);
-                        }
+            return Ok(
+                match run.schedule.due(run.status.policy_version.0, trained_out) {
+                    Some((round, version)) => {
+                        Scheduled::Open(Opening::evaluation(version, round, &run.cases))
                     }
-                    Purpose::Evaluation => {
-                        let (eval, record) = evaluation_of(&pe, &self.config.evaluation.split);
-                        evaluations.send_copy(eval).map_err(|e| send_err(&e))?;
-                        self.summary.evaluations.push(record.clone());
-                        if let Some(r) = &mut rs
-                            && let Next::Close = r.validated(record)
-                        {
-                            let r = rs.take().expect("in a round");
-                            next_round = Some(self.close_round(r)?);
-                        } else {
-                            self.write_summary()?;
-                        }
-                    }
-                }
-            }
-            if cotrain.is_none() && trained_out && schedule.final_done && jobs.is_free() {
-                break StopReason::Budget;
-            }
-            if last_beat.elapsed() >= heartbeat_every() {
-                sequence += 1;
-                // Tracker-only sets train through their evaluations; a loop round is in one
-                // phase at a time (actors collect only in TrackerTraining). The Sampling phase
-                // names the round's judge.
-                let (phase, phase_round, value) = match (&cotrain, &rs) {
-                    (None, _) => (
-                        Phase::TrackerTraining,
-                        schedule.round,
-                        status.policy_version.0,
-                    ),
-                    (Some(_), Some(r)) => (r.step.phase(), r.round, r.judge),
-                    (Some(_), None) => (Phase::Done, 0, status.policy_version.0),
-                };
-                events
-                    .send_copy(Event {
-                        protocol: PROTOCOL_VERSION,
-                        kind: EventKind::Phase.code(),
-                        round: Round(phase_round),
-                        phase: phase.code(),
-                        value,
-                        sequence,
-                    })
-                    .map_err(|e| send_err(&e))?;
-                beat_pub
-                    .send_copy(Heartbeat {
-                        protocol: PROTOCOL_VERSION,
-                        role: Role::Coordinator.code(),
-                        id: 0,
-                        pid: std::process::id(),
-                        uptime_ms: self.started.elapsed().as_millis() as u64,
-                        policy_version: status.policy_version.0,
-                        env_steps: status.env_steps,
-                        ..Default::default()
-                    })
-                    .map_err(|e| send_err(&e))?;
-                if let Some(c) = scores {
-                    announcer.send_copy(c).map_err(|e| send_err(&e))?;
-                }
-                last_beat = Instant::now();
-            }
-            std::thread::sleep(Duration::from_millis(5));
+                    None => Scheduled::Nothing,
+                },
+            );
         };
-        // Shutdown: tell everyone, give them time to finish their step, then make sure.
+        let mut opened = None;
+        if run.round.is_none()
+            && let Some((round, export)) = run.next_round
+            && run.status.instance != 0
+        {
+            if round > lp.rounds {
+                if let Some(v) = export {
+                    self.export_final(v, lp.rounds)?;
+                }
+                return Ok(Scheduled::Stop(StopReason::Rounds));
+            }
+            let trainee = run.status.policy_version.0;
+            let (r, opening) = RoundState::begin(&lp, round, export, trainee, &run.cases);
+            opened = opening;
+            run.round = Some(r);
+            run.next_round = None;
+        }
+        if let Some(r) = &mut run.round {
+            let now = Announced {
+                files: &run.announced,
+                status: &run.status,
+                jobs_free: run.jobs.is_free(),
+            };
+            match r.poll(&lp, &now, &run.cases)? {
+                Next::Wait => {}
+                Next::Open(o) => opened = Some(o),
+                Next::Close => {
+                    let r = run.round.take().expect("in a round");
+                    run.next_round = Some(self.close_round(r)?);
+                }
+            }
+        }
+        Ok(opened.map_or(Scheduled::Nothing, Scheduled::Open))
+    }
+
+    /// A finished set of jobs: a round's candidates become its sealed, announced scores (the
+    /// generator-learner reads its rewards there, as does one restarted mid-update); an
+    /// evaluation goes to the monitor and the summary, and may close the round.
+    fn finished(&mut self, pe: PendingJobs, wires: &Wires, run: &mut Run) -> Result<(), NodeError> {
+        match pe.purpose {
+            Purpose::Candidates => {
+                if let Some(r) = &mut run.round {
+                    let store =
+                        gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
+                    let version = u64::from(r.round);
+                    let results: Vec<ExecResult> = pe.results.values().copied().collect();
+                    let path = store.path(CheckpointKind::Scores, version);
+                    gentrack_node::scores::save(&path, &results)?;
+                    let sealed = store.seal(CheckpointKind::Scores, version)?;
+                    wires.announcer.send_copy(sealed).map_err(send_err)?;
+                    run.scores = Some(sealed);
+                    let ran = results.iter().filter(|r| r.status == 0).count();
+                    r.executed(ran, pe.reassigned);
+                }
+            }
+            Purpose::Evaluation => {
+                let (eval, record) = evaluation_of(&pe, &self.config.evaluation.split);
+                wires.evaluations.send_copy(eval).map_err(send_err)?;
+                self.summary.evaluations.push(record.clone());
+                if let Some(r) = &mut run.round
+                    && let Next::Close = r.validated(record)
+                {
+                    let r = run.round.take().expect("in a round");
+                    run.next_round = Some(self.close_round(r)?);
+                } else {
+                    self.write_summary()?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The set's phase (tracker-only sets train through their evaluations; a loop round is in
+    /// one phase at a time, and its Sampling phase names the round's judge), the coordinator's
+    /// heartbeat, and the sealed scores announced again for late subscribers.
+    fn beat(&self, wires: &mut Wires, run: &Run) -> Result<(), NodeError> {
+        let version = run.status.policy_version.0;
+        let (phase, round, value) = match (&run.cotrain, &run.round) {
+            (None, _) => (Phase::TrackerTraining, run.schedule.round, version),
+            (Some(_), Some(r)) => (r.step.phase(), r.round, r.judge),
+            (Some(_), None) => (Phase::Done, 0, version),
+        };
+        wires.event(EventKind::Phase, round, phase, value)?;
+        wires
+            .beat
+            .send_copy(Heartbeat {
+                protocol: PROTOCOL_VERSION,
+                role: Role::Coordinator.code(),
+                id: 0,
+                pid: std::process::id(),
+                uptime_ms: self.started.elapsed().as_millis() as u64,
+                policy_version: version,
+                env_steps: run.status.env_steps,
+                ..Default::default()
+            })
+            .map_err(send_err)?;
+        if let Some(c) = run.scores {
+            wires.announcer.send_copy(c).map_err(send_err)?;
+        }
+        Ok(())
+    }
+
+    /// Tells everyone to stop, gives them time to finish their step, makes sure, and writes the
+    /// summary.
+    fn shut_down(
+        &mut self,
+        sup: &mut dyn Supervisor,
+        wires: &mut Wires,
+        run: &Run,
+        stopped_by: StopReason,
+    ) -> Result<RunSummary, NodeError> {
+        let status = &run.status;
         for _ in 0..3 {
-            sequence += 1;
-            events
-                .send_copy(Event {
-                    protocol: PROTOCOL_VERSION,
-                    kind: EventKind::Shutdown.code(),
-                    round: Round(schedule.round),
-                    phase: Phase::Done.code(),
-                    value: status.policy_version.0,
-                    sequence,
-                })
-                .map_err(|e| send_err(&e))?;
+            wires.event(
+                EventKind::Shutdown,
+                run.schedule.round,
+                Phase::Done,
+                status.policy_version.0,
+            )?;
         }
         sup.stop_all(Duration::from_secs(20));
         self.summary.dead_nodes_cleaned += liveness::clean_dead(&self.ports.set)?.len();
@@ -676,6 +647,94 @@ impl Coordinator {
         self.write_summary()?;
         Ok(self.summary.clone())
     }
+}
+
+fn send_err(e: impl std::fmt::Debug) -> NodeError {
+    NodeError::Job(format!("coordinator publish: {e:?}"))
+}
+
+/// The ports a run talks on, and the sequence number of its events.
+struct Wires {
+    events: Pub<Event>,
+    heartbeats: Sub<Heartbeat>,
+    beat: Pub<Heartbeat>,
+    learner: Sub<LearnerStatus>,
+    results: Sub<ExecResult>,
+    evaluations: Pub<Evaluation>,
+    checkpoints: Sub<gentrack_proto::Checkpoint>,
+    /// The coordinator announces the one file it seals, the round's scores, the way the
+    /// learners announce theirs: at once and again with every heartbeat.
+    announcer: Pub<gentrack_proto::Checkpoint>,
+    sequence: u64,
+}
+
+impl Wires {
+    fn open(ports: &Ports) -> Result<Wires, NodeError> {
+        Ok(Wires {
+            events: ports.event_publisher()?,
+            heartbeats: ports.heartbeat_subscriber()?,
+            beat: ports.heartbeat_publisher()?,
+            learner: ports.learner_subscriber()?,
+            results: ports.result_subscriber()?,
+            evaluations: ports.evaluation_publisher()?,
+            checkpoints: ports.checkpoint_subscriber()?,
+            announcer: ports.checkpoint_publisher()?,
+            sequence: 0,
+        })
+    }
+
+    fn event(
+        &mut self,
+        kind: EventKind,
+        round: u32,
+        phase: Phase,
+        value: u64,
+    ) -> Result<(), NodeError> {
+        self.sequence += 1;
+        self.events
+            .send_copy(Event {
+                protocol: PROTOCOL_VERSION,
+                kind: kind.code(),
+                round: Round(round),
+                phase: phase.code(),
+                value,
+                sequence: self.sequence,
+            })
+            .map_err(send_err)?;
+        Ok(())
+    }
+}
+
+/// What one run has heard and is doing, beside its supervision.
+struct Run {
+    /// The evaluation split's references, as jobs.
+    cases: Vec<JobCase>,
+    cotrain: Option<LoopSection>,
+    /// The loop round in progress.
+    round: Option<RoundState>,
+    /// The loop round to begin next, and the tracker the last one exported.
+    next_round: Option<(u32, Option<u64>)>,
+    status: LearnerStatus,
+    /// The newest checkpoint announced of each kind.
+    announced: HashMap<gentrack_proto::KindCode, gentrack_proto::Checkpoint>,
+    schedule: EvaluationSchedule,
+    /// The round's sealed scores, once announced.
+    scores: Option<gentrack_proto::Checkpoint>,
+    jobs: Jobs<SlicePub<JobHeader>>,
+    budget: u64,
+}
+
+impl Run {
+    fn trained_out(&self) -> bool {
+        self.status.env_steps >= self.budget
+    }
+}
+
+/// What the schedule does this pass.
+enum Scheduled {
+    Nothing,
+    Open(Opening),
+    Stop(StopReason),
 }
 
 #[cfg(test)]
