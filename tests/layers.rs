@@ -18,8 +18,9 @@ const LAYERS: &[(&str, u32)] = &[
     ("evaluation", 5),
     ("wire", 6),
     ("set", 7),
-    ("services", 8),
-    ("binary", 9),
+    ("report", 8),
+    ("services", 9),
+    ("binary", 10),
 ];
 
 fn rank(layer: &str) -> u32 {

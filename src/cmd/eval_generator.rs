@@ -3,14 +3,14 @@
 
 use std::path::PathBuf;
 
-use gentrack_eval::generator::{GeneratorEvaluation, GeneratorReport, evaluate_generator};
+use gentrack_eval::generator::{
+    GeneratorEvaluation, GeneratorReport, SUITE, TMR, evaluate_generator,
+};
 use gentrack_flow::SampleOptions;
 
 use crate::cli::EvalGeneratorArgs;
 
-/// The shipped prompt suite, evaluator and tracker, as the project's files name them.
-pub(crate) const SUITE: &str = "assets/generator/suite.txt";
-pub(crate) const TMR: &str = "assets/generator/tmr.safetensors";
+/// The shipped tracker, as the project's files name it.
 pub(crate) const T0: &str = "assets/tracker/t0.safetensors";
 
 /// A file of the project (`rel` from its root).

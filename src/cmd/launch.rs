@@ -122,7 +122,8 @@ pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
         Some(seed) => seeded(&args.config, seed)?,
     };
     let (config, summary) = run_loop_set(&path, args.actors)?;
-    let (report, md) = super::report::build(std::slice::from_ref(&config.set.run_dir), None, true)?;
+    let (report, md) =
+        gentrack_report::build(std::slice::from_ref(&config.set.run_dir), None, true)?;
     if args.json {
         println!(
             "{}",

@@ -9,8 +9,6 @@ mod corpus;
 mod curves;
 mod eval;
 mod eval_generator;
-mod figures;
-mod final_eval;
 mod generator;
 mod launch;
 mod loss_log;

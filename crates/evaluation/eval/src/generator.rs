@@ -28,6 +28,10 @@ use crate::{Case, Tracker, rollout};
 /// Prompts a batch of generation holds.
 pub const GENERATE_BATCH: usize = 32;
 
+/// The shipped prompt suite and TMR-G1 evaluator, relative to the project's root.
+pub const SUITE: &str = "assets/generator/suite.txt";
+pub const TMR: &str = "assets/generator/tmr.safetensors";
+
 /// What to evaluate and how.
 #[derive(Debug, Clone)]
 pub struct GeneratorEvaluation {

@@ -13,8 +13,14 @@
 //! velocities) moved vertically so that its lowest collision point touches the floor, and the
 //! whole reference moves with it, so a clip recorded a few millimetres into or above the floor is
 //! compared on the floor it is executed on.
+//!
+//! Above the rollouts: [`run`] evaluates a chosen controller over chosen splits (what
+//! `gentrack eval tracker` runs), [`generator`] a generator on a prompt suite (`gentrack eval
+//! generator`), and [`final_eval`] a finished loop run's tracker and generator and the baselines
+//! under one protocol, cached beside what they measure (the report's paper tables).
 
 pub mod cases;
+pub mod final_eval;
 pub mod generator;
 pub mod run;
 

@@ -237,7 +237,7 @@ pub struct Pooled {
 }
 
 /// The main table's row.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     pub cases: usize,
     pub frames: usize,

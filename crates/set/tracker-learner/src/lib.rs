@@ -120,16 +120,20 @@ impl TrackerLearner {
                 }
             },
         };
-        let seed = gentrack_ppo::resumed_seed(config.tracker.seed, status.iteration);
-        let ppo_config = config.tracker.ppo_config();
-        let mut ppo = Ppo::with_backend(policy, ppo_config, seed, config.tracker.update)?;
-        if resumed.is_some() {
-            let tag = status.policy_version.to_string();
-            let optim = gentrack_optim::state_path(
-                &store.path(CheckpointKind::Tracker, status.policy_version.0),
-            );
-            ppo.resume(&optim, &tag, history.last().map(|r| &r.ppo))?;
-        }
+        let checkpoint = store.path(CheckpointKind::Tracker, status.policy_version.0);
+        let tag = status.policy_version.to_string();
+        let ppo = gentrack_tracking::start_ppo(
+            policy,
+            config.tracker.ppo_config(),
+            config.tracker.seed,
+            config.tracker.update,
+            resumed.is_some().then(|| gentrack_tracking::Resume {
+                checkpoint: &checkpoint,
+                iterations: status.iteration,
+                tag: &tag,
+                last: history.last().map(|r| &r.ppo),
+            }),
+        )?;
         let ports = Ports::new(&config.set_name(), Role::TrackerLearner, 0)?;
         let mut learner = TrackerLearner {
             config: config.clone(),
@@ -167,14 +171,13 @@ impl TrackerLearner {
             "command".to_owned(),
             "gentrack launch (tracker-learner)".to_owned(),
         );
-        gentrack_policy::save_policy(
-            &self.ppo.policy,
-            &self.actor_layout.layout(),
+        gentrack_tracking::save_tracker(
+            &self.ppo,
+            self.actor_layout,
             &provenance,
             &path,
+            &v.to_string(),
         )?;
-        self.ppo
-            .save_optimizer(&gentrack_optim::state_path(&path), &v.to_string())?;
         // Metrics before the seal: a resume keeps the records up to the sealed version, so a
         // death between the two redoes this version and the file stays one record per version.
         self.write_metrics()?;

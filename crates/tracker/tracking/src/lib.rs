@@ -19,11 +19,13 @@
 //! - Domain randomisation ([`task::Randomization`]): per-robot friction, joint calibration offsets
 //!   and torso centre of mass drawn when the batch is built, and pushes on a per-robot timer.
 
+mod checkpoint;
 pub mod layout;
 mod pool_env;
 pub mod task;
 pub mod train;
 
+pub use checkpoint::{Resume, save_tracker, start_ppo};
 pub use pool_env::{PoolEnvError, pool_env};
 
 use std::collections::BTreeMap;

@@ -145,10 +145,6 @@ fn metrics_path(out: &Path) -> PathBuf {
     sibling(out, ".metrics.jsonl")
 }
 
-fn optimizer_path(out: &Path) -> PathBuf {
-    gentrack_optim::state_path(out)
-}
-
 impl Trainer {
     /// Starts a run, or resumes the one whose checkpoint is at `out`. `provenance` (command,
     /// pool, revision...) is stored in every checkpoint beside the counters.
@@ -206,15 +202,20 @@ impl Trainer {
         if settings.critic_warmup.is_none() && warmup_iterations.is_none() {
             warmup_iterations = Some(0);
         }
-        let seed = gentrack_ppo::resumed_seed(settings.seed, iterations as u64);
-        let mut ppo = Ppo::with_backend(policy, settings.ppo.clone(), seed, settings.backend)?;
-        if iterations > 0 {
-            ppo.resume(
-                &optimizer_path(out),
-                &iterations.to_string(),
-                history.last().map(|r| &r.ppo),
-            )?;
-        }
+        let tag = iterations.to_string();
+        let resume = (iterations > 0).then(|| crate::Resume {
+            checkpoint: out,
+            iterations: iterations as u64,
+            tag: &tag,
+            last: history.last().map(|r| &r.ppo),
+        });
+        let mut ppo = crate::start_ppo(
+            policy,
+            settings.ppo.clone(),
+            settings.seed,
+            settings.backend,
+            resume,
+        )?;
         ppo.train_actor = warmup_iterations.is_some();
         if !ppo.train_actor {
             ppo.learning_rate = settings.critic_warmup.unwrap_or_default().learning_rate;
@@ -305,14 +306,13 @@ impl Trainer {
         // Seconds of collection and update over every stretch (the metrics' sum).
         let wall: f64 = self.history.iter().map(TrackerIteration::seconds).sum();
         provenance.insert("train_wall_s".into(), format!("{wall:.1}"));
-        gentrack_policy::save_policy(
-            &self.ppo.policy,
-            &self.env.actor_layout().layout(),
+        crate::save_tracker(
+            &self.ppo,
+            self.env.actor_layout(),
             &provenance,
             &self.out,
+            &self.iterations.to_string(),
         )?;
-        self.ppo
-            .save_optimizer(&optimizer_path(&self.out), &self.iterations.to_string())?;
         Ok(gentrack_records::write_lines(
             &metrics_path(&self.out),
             &self.history,

@@ -11,7 +11,6 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, CaseResult, Tracker};
 use gentrack_flow::{Generator, SampleOptions};
@@ -20,9 +19,11 @@ use gentrack_plot::{Figure, Layer, Mark, Panel};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use nalgebra::{Isometry3, Translation3};
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
 
-use super::final_eval::Sources;
+use gentrack_eval::final_eval::Sources;
+
+use crate::{ReportError, Result};
 
 /// Phases a row shows.
 pub const PHASES: usize = 5;
@@ -55,7 +56,7 @@ struct World {
 }
 
 impl World {
-    fn new() -> anyhow::Result<World> {
+    fn new() -> Result<World> {
         let model = Model::load_g1()?;
         let engine = EngineSpec::new(EngineKind::Rapier, SimConfig::default()).build(&model)?;
         Ok(World {
@@ -65,7 +66,7 @@ impl World {
         })
     }
 
-    fn run(&mut self, tracker: &mut Tracker, id: &str, clip: Clip) -> anyhow::Result<CaseResult> {
+    fn run(&mut self, tracker: &mut Tracker, id: &str, clip: Clip) -> Result<CaseResult> {
         let case = Case {
             split: "figure".into(),
             id: id.into(),
@@ -82,19 +83,23 @@ impl World {
 }
 
 /// The suite's first `n` prompts and their embeddings.
-fn prompts(sources: &Sources, n: usize) -> anyhow::Result<(Vec<String>, Vec<Vec<f32>>)> {
-    let suite = super::eval_generator::asset(super::eval_generator::SUITE)?;
-    let mut prompts = gentrack_eval::generator::read_suite(&suite)?;
+fn prompts(sources: &Sources, n: usize) -> Result<(Vec<String>, Vec<Vec<f32>>)> {
+    let mut prompts = gentrack_eval::generator::read_suite(&sources.suite)?;
     prompts.truncate(n);
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-    let emb = super::loss_log::embed_captions(&sources.corpus, &refs)?;
+    let emb =
+        gentrack_text::embed_cached(&sources.corpus.join(gentrack_corpus::EMBEDDINGS), &refs)?;
     Ok((prompts, emb))
 }
 
 /// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded.
-fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> anyhow::Result<Vec<Clip>> {
-    let g = Generator::load(path, &gentrack_policy::candle_device())
-        .with_context(|| format!("loading {}", path.display()))?;
+fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>> {
+    let g = Generator::load(path, &gentrack_policy::candle_device()).map_err(|e| {
+        ReportError::Input {
+            path: path.to_owned(),
+            reason: format!("loading the generator: {e}"),
+        }
+    })?;
     let frames = (SECONDS * gentrack_flow::FPS).round() as usize;
     let options = SampleOptions {
         guidance,
@@ -195,19 +200,69 @@ fn short(text: &str, n: usize) -> String {
     }
 }
 
-fn case_json(name: &str, r: &CaseResult) -> Value {
-    json!({
-        "row": name,
-        "fell": r.metrics.fell,
-        "first_fall_frame": r.metrics.first_fall_frame,
-        "frames": r.metrics.frames,
-        "mpjpe_mm": r.metrics.mpjpe_mm(),
-        "completion": r.completion,
-    })
+/// What the figures show (`figures.json` beside them): the prompt and held-out clip of the
+/// qualitative figure, how each of its rows ran, and the gap diagnostic's numbers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Drawn {
+    pub qualitative_png: PathBuf,
+    pub gap_png: PathBuf,
+    pub prompt: String,
+    pub heldout_clip: String,
+    pub qualitative_rows: Vec<RowRun>,
+    pub gap: GapNumbers,
+}
+
+/// A run of the qualitative figure's row.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowRun {
+    pub row: String,
+    pub fell: bool,
+    pub first_fall_frame: Option<usize>,
+    pub frames: usize,
+    pub mpjpe_mm: f64,
+    pub completion: f64,
+}
+
+/// The gap diagnostic's numbers (`gentrack_gap::GapReport` without its points).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GapNumbers {
+    pub pairs: usize,
+    pub windows: usize,
+    pub explained_variance: [f64; 2],
+    pub relative_pca_gap: f64,
+    pub statistics: Vec<GapStatistic>,
+}
+
+/// One statistic's mean over the references and over the executions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GapStatistic {
+    pub name: String,
+    pub unit: String,
+    pub reference_mean: f64,
+    pub execution_mean: f64,
+}
+
+/// The figures a report shows, and whose run they are.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Shown {
+    pub run: String,
+    #[serde(flatten)]
+    pub figures: Drawn,
+}
+
+fn row_run(name: &str, r: &CaseResult) -> RowRun {
+    RowRun {
+        row: name.to_owned(),
+        fell: r.metrics.fell,
+        first_fall_frame: r.metrics.first_fall_frame,
+        frames: r.metrics.frames,
+        mpjpe_mm: r.metrics.mpjpe_mm(),
+        completion: r.completion,
+    }
 }
 
 /// Draws `qualitative.png` and `gap.png` into `out`; returns what they show.
-pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
+pub fn draw(inputs: &Inputs, out: &Path) -> Result<Drawn> {
     let mut world = World::new()?;
     let mut executor = Tracker::load(&inputs.executor, &world.model)?;
     let mut trained = Tracker::load(&inputs.tracker, &world.model)?;
@@ -218,13 +273,16 @@ pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
     let aligned_all = generate(&inputs.aligned, &emb, inputs.guidance)?;
     let splits = gentrack_splits::SplitSet::committed()?;
     let heldout = splits.get("registry-heldout")?;
-    let library = super::motions::open(&crate::cli::LibraryArg {
-        library: inputs.sources.library.clone(),
-    })?;
+    let library = gentrack_library::Library::open(&gentrack_library::Library::root_or_default(
+        inputs.sources.library.as_deref(),
+    )?)?;
     let clip_id = heldout
         .clips
         .first()
-        .context("registry-heldout is empty")?
+        .ok_or_else(|| ReportError::Input {
+            path: PathBuf::from("registry-heldout"),
+            reason: "the split is empty".into(),
+        })?
         .id
         .clone();
     let heldout_clip = library.load(&clip_id)?;
@@ -309,21 +367,27 @@ pub fn draw(inputs: &Inputs, out: &Path) -> anyhow::Result<Value> {
         panels,
     }
     .write_png(&gap_png)?;
-    Ok(json!({
-        "qualitative_png": qualitative.display().to_string(),
-        "gap_png": gap_png.display().to_string(),
-        "prompt": texts[0],
-        "heldout_clip": clip_id,
-        "qualitative_rows": rows.iter().map(|(n, r)| case_json(n, r)).collect::<Vec<_>>(),
-        "gap": {
-            "pairs": report.pairs,
-            "windows": report.windows,
-            "explained_variance": report.explained_variance,
-            "relative_pca_gap": report.relative_pca_gap,
-            "statistics": report.statistics.iter().map(|s| json!({
-                "name": s.name, "unit": s.unit,
-                "reference_mean": s.reference_mean, "execution_mean": s.execution_mean,
-            })).collect::<Vec<_>>(),
+    Ok(Drawn {
+        qualitative_png: qualitative,
+        gap_png,
+        prompt: texts[0].clone(),
+        heldout_clip: clip_id,
+        qualitative_rows: rows.iter().map(|(n, r)| row_run(n, r)).collect(),
+        gap: GapNumbers {
+            pairs: report.pairs,
+            windows: report.windows,
+            explained_variance: report.explained_variance,
+            relative_pca_gap: report.relative_pca_gap,
+            statistics: report
+                .statistics
+                .iter()
+                .map(|s| GapStatistic {
+                    name: s.name.clone(),
+                    unit: s.unit.clone(),
+                    reference_mean: s.reference_mean,
+                    execution_mean: s.execution_mean,
+                })
+                .collect(),
         },
-    }))
+    })
 }
