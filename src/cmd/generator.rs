@@ -14,6 +14,7 @@ use gentrack_rng::Noise;
 
 use super::loss_log::{CaptionRows, LossLog, step_bar};
 use crate::cli::{GenerateArgs, TrainGeneratorArgs};
+use gentrack_records::TrainRate;
 
 /// The shipped G_0.
 pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
@@ -62,7 +63,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let revision = super::train::git_revision();
     let start = trainer.steps();
-    let mut log = LossLog::open(&args.out, args.batch, "clips_per_s");
+    let mut log = LossLog::open(&args.out, args.batch, TrainRate::ClipsPerS)?;
     let bar = step_bar("generator", args.steps, start, args.json);
     let clock = std::time::Instant::now();
     let mut last_loss = f64::NAN;

@@ -1,7 +1,6 @@
 //! What the corpus trainers (`train tmr`, `train generator`) share: every training item's caption
 //! embeddings, and the loss log beside a checkpoint (`.metrics.jsonl` records and a `.curves.png`).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -9,6 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use gentrack_corpus::Item;
 use gentrack_plot::{Chart, Series};
+use gentrack_records::{LossRecord, TrainRate};
 use gentrack_rng::Noise;
 
 /// Embeds `texts` once, through the corpus folder's cache.
@@ -61,33 +61,30 @@ fn sidecar(out: &Path, suffix: &str) -> PathBuf {
 /// with their rate; earlier stretches' records are kept, so a resumed run draws one curve.
 pub(crate) struct LossLog {
     path: PathBuf,
-    history: Vec<(f64, f64)>,
+    history: Vec<LossRecord>,
     sum: f64,
     count: usize,
     since: std::time::Instant,
-    /// Items a step trains on, and what the rate counts (`pairs_per_s`, `clips_per_s`).
+    /// Items a step trains on, and what the rate counts.
     batch: usize,
-    rate_key: &'static str,
+    rate: fn(f64) -> TrainRate,
 }
 
 impl LossLog {
-    pub fn open(out: &Path, batch: usize, rate_key: &'static str) -> LossLog {
+    /// The log beside `out`, with the records of earlier stretches (read strictly: a damaged
+    /// log is an error naming its line, never a silently shorter curve).
+    pub fn open(out: &Path, batch: usize, rate: fn(f64) -> TrainRate) -> anyhow::Result<LossLog> {
         let path = sidecar(out, ".metrics.jsonl");
-        let history = std::fs::read_to_string(&path)
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter_map(|v| Some((v["step"].as_f64()?, v["loss"].as_f64()?)))
-            .collect();
-        LossLog {
+        let history = gentrack_records::read_lines_if_present(&path)?;
+        Ok(LossLog {
             path,
             history,
             sum: 0.0,
             count: 0,
             since: std::time::Instant::now(),
             batch,
-            rate_key,
-        }
+            rate,
+        })
     }
 
     pub fn add(&mut self, step: usize, loss: f32) -> anyhow::Result<()> {
@@ -97,19 +94,19 @@ impl LossLog {
         Ok(())
     }
 
-    /// Appends the record of the steps since the last one (ending at `step`); returns its loss.
+    /// Records the steps since the last record (ending at `step`), rewriting the log
+    /// atomically; returns their mean loss.
     pub fn record(&mut self, step: usize) -> anyhow::Result<f64> {
         let loss = self.sum / self.count.max(1) as f64;
         let rate = (self.count * self.batch) as f64 / self.since.elapsed().as_secs_f64().max(1e-9);
-        let mut record = serde_json::json!({"step": step, "loss": loss});
-        record[self.rate_key] = serde_json::json!(rate);
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&self.path)
-            .with_context(|| self.path.display().to_string())?;
-        writeln!(f, "{record}")?;
-        self.history.push((step as f64, loss));
+        // A resumed stretch replaces what an interrupted one recorded past its checkpoint.
+        self.history.retain(|r| r.step < step);
+        self.history.push(LossRecord {
+            step,
+            loss,
+            rate: (self.rate)(rate),
+        });
+        gentrack_records::write_lines(&self.path, &self.history)?;
         (self.sum, self.count, self.since) = (0.0, 0, std::time::Instant::now());
         Ok(loss)
     }
@@ -123,7 +120,11 @@ impl LossLog {
             columns: 1,
             series: vec![Series {
                 title: format!("{loss} (mean since the previous record)"),
-                points: self.history.clone(),
+                points: self
+                    .history
+                    .iter()
+                    .map(|r| (r.step as f64, r.loss))
+                    .collect(),
             }],
         }
         .write_png(&curve)?;

@@ -8,6 +8,7 @@ use gentrack_tmr::{FrameStats, TmrConfig, TmrTrainer};
 
 use super::loss_log::{CaptionRows, LossLog, step_bar};
 use crate::cli::TrainTmrArgs;
+use gentrack_records::TrainRate;
 
 pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
@@ -50,7 +51,7 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
     };
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let start = trainer.steps();
-    let mut log = LossLog::open(&args.out, args.batch, "pairs_per_s");
+    let mut log = LossLog::open(&args.out, args.batch, TrainRate::PairsPerS)?;
     let bar = step_bar("tmr", args.steps, start, args.json);
     let clock = std::time::Instant::now();
     let mut last_loss = f64::NAN;

@@ -12,6 +12,7 @@
 //! | `rounds.jsonl` | coordinator | [`RoundRecord`] per loop round |
 //! | `summary.json` | coordinator | [`RunSummary`] |
 //! | `final/final.json` | coordinator | [`FinalRecord`] |
+//! | `<checkpoint>.metrics.jsonl` | `train tmr`, `train generator` | [`LossRecord`] per stretch of steps |
 //!
 //! Reading is strict ([`read_lines`], [`read_json`]): a missing field, a field of the wrong type
 //! and a field the type does not know are each an error naming the file, the line and the
@@ -21,6 +22,7 @@
 
 mod generator;
 mod lines;
+mod loss;
 mod run;
 mod tracker;
 
@@ -28,6 +30,7 @@ pub use generator::{DpoStats, GeneratorRound, GeneratorValidation, GrpoStats, Sf
 pub use lines::{
     RecordError, parse, read_json, read_lines, read_lines_if_present, write_json, write_lines,
 };
+pub use loss::{LossRecord, TrainRate};
 pub use run::{
     EvaluationRecord, FINAL_RECORD, FinalCheckpoint, FinalRecord, GENERATOR_ROUNDS, ROUNDS,
     RoundRecord, RunSummary, SUMMARY, StopReason, TRACKER_ITERATIONS,

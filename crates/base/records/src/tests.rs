@@ -110,3 +110,48 @@ fn the_shipped_tracker_metrics_read_as_iterations() {
             .all(|w| w[1].total_env_steps > w[0].total_env_steps)
     );
 }
+
+#[test]
+fn the_shipped_loss_logs_read_with_their_rates_and_write_back_the_same() {
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../assets/generator");
+    for (file, pairs) in [
+        ("tmr.safetensors.metrics.jsonl", true),
+        ("g0.safetensors.metrics.jsonl", false),
+    ] {
+        let path = assets.join(file);
+        let log: Vec<LossRecord> = read_lines(&path).unwrap();
+        assert!(log.len() > 3, "{file}");
+        assert!(log.windows(2).all(|w| w[1].step > w[0].step), "{file}");
+        for r in &log {
+            assert!(r.loss.is_finite());
+            assert_eq!(matches!(r.rate, TrainRate::PairsPerS(_)), pairs, "{file}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let copy = dir.path().join(file);
+        write_lines(&copy, &log).unwrap();
+        let reread: Vec<serde_json::Value> = std::fs::read_to_string(&copy)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let shipped: Vec<serde_json::Value> = std::fs::read_to_string(&path)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(reread, shipped, "{file}");
+    }
+    // A record of neither rate, or of a loss that is no number, names its line.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.metrics.jsonl");
+    std::fs::write(
+        &bad,
+        "{\"step\":1,\"loss\":0.5,\"pairs_per_s\":2.0}\n{\"step\":2,\"loss\":0.4}\n",
+    )
+    .unwrap();
+    let err = read_lines::<LossRecord>(&bad).unwrap_err().to_string();
+    assert!(
+        err.contains("bad.metrics.jsonl") && err.contains("line 2"),
+        "{err}"
+    );
+}

@@ -24,10 +24,11 @@ use gentrack_proto::{
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use gentrack_tracking::{ActorLayout, Pool, Reference, TrackingEnv};
-use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint, segment};
+use gentrack_transport::{CheckpointStore, Ports, TRANSITION_WINDOW, checkpoint};
 
 use gentrack_node::job::job_clip;
 use gentrack_node::node_loop::NodeLoop;
+use gentrack_node::segment;
 use gentrack_node::{NodeError, SetConfig, load_verified};
 
 /// The training environments of an actor: the pool's references on `robots` robots, stepped on

@@ -1,8 +1,8 @@
 //! What every process of the service set shares: the one config file ([`config`]), the error
 //! type, the node loop (stop, shutdown, coordinator watch, busy clock, heartbeats:
 //! [`node_loop`]), a round's sealed execution results ([`scores`]), the run folder's round
-//! boundary ([`run_dir`]), a job's reference on the wire ([`job`]) and loading an announced
-//! tracker. Each process is its own crate above this one (`gentrack-actor`,
+//! boundary ([`run_dir`]), a job's reference on the wire ([`job`]), a PPO segment as a transition
+//! batch ([`segment`]) and loading an announced tracker. Each process is its own crate above this one (`gentrack-actor`,
 //! `gentrack-tracker-learner`, `gentrack-generator-learner`, `gentrack-coordinator`,
 //! `gentrack-monitor`); `gentrack-set` runs them together in one process.
 //!
@@ -13,6 +13,7 @@ pub mod job;
 pub mod node_loop;
 pub mod run_dir;
 pub mod scores;
+pub mod segment;
 
 use std::time::Duration;
 
@@ -56,6 +57,8 @@ pub enum NodeError {
     },
     #[error("{0}")]
     Job(String),
+    #[error("transition batch: {0}")]
+    Batch(String),
     #[error("{0}")]
     Supervision(String),
 }

@@ -22,10 +22,11 @@ use gentrack_proto::{
 };
 use gentrack_records::LearnerIteration;
 use gentrack_tracking::ActorLayout;
-use gentrack_transport::{CheckpointStore, Ports, segment};
+use gentrack_transport::{CheckpointStore, Ports};
 
 use gentrack_node::node_loop::NodeLoop;
 use gentrack_node::run_dir::{RoundBoundary, roll_back};
+use gentrack_node::segment;
 use gentrack_node::{NodeError, SetConfig, load_verified};
 
 /// Versions kept on disk besides evaluation versions (multiples of `every_versions`).

@@ -3,8 +3,6 @@
 //! - [`Ports`]: one iceoryx2 node per process and the set's services opened the one way every
 //!   process opens them (the same limits, the protocol attribute required), so processes start in
 //!   any order and a process of another revision is refused at connect.
-//! - [`segment`]: a PPO [`Segment`](gentrack_ppo::Segment) into and out of a transition batch's
-//!   flat shared-memory payload.
 //! - [`checkpoint`]: versioned checkpoint files, written atomically with their SHA-256, and
 //!   announcements a loader verifies before it trusts the file.
 //! - [`liveness`]: which of a set's nodes died, and the clean-up of what they left in shared memory.
@@ -21,7 +19,6 @@
 
 pub mod checkpoint;
 pub mod liveness;
-pub mod segment;
 
 use std::fmt::Debug;
 
@@ -56,8 +53,6 @@ pub enum TransportError {
     Proto(#[from] ProtoError),
     #[error("{what}: {reason}")]
     Port { what: String, reason: String },
-    #[error("transition batch: {0}")]
-    Segment(String),
 }
 
 pub(crate) fn port_error(what: impl Into<String>, e: impl Debug) -> TransportError {

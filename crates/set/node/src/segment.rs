@@ -4,7 +4,7 @@
 use gentrack_ppo::{PpoIteration, Segment};
 use gentrack_proto::{BatchHeader, PROTOCOL_VERSION, TransitionLayout};
 
-use crate::TransportError;
+use crate::NodeError;
 
 /// The layout of a segment (it must hold raw observations: the learner's normalisers need them).
 pub fn layout(segment: &Segment) -> TransitionLayout {
@@ -63,11 +63,11 @@ pub fn header(
 }
 
 /// Checks that every array has its layout's length.
-pub fn check(segment: &Segment) -> Result<TransitionLayout, TransportError> {
+pub fn check(segment: &Segment) -> Result<TransitionLayout, NodeError> {
     let l = layout(segment);
     for (k, (array, width)) in arrays(segment).iter().zip(l.widths()).enumerate() {
         if array.len() != l.rows() * width {
-            return Err(TransportError::Segment(format!(
+            return Err(NodeError::Batch(format!(
                 "array {k} holds {} numbers, the layout {} ({} rows x {width}); raw observations are required",
                 array.len(),
                 l.rows() * width,
@@ -79,10 +79,10 @@ pub fn check(segment: &Segment) -> Result<TransitionLayout, TransportError> {
 }
 
 /// Writes `segment` into a payload of exactly `layout(segment).len()` numbers.
-pub fn write(segment: &Segment, out: &mut [f32]) -> Result<(), TransportError> {
+pub fn write(segment: &Segment, out: &mut [f32]) -> Result<(), NodeError> {
     let l = check(segment)?;
     if out.len() != l.len() {
-        return Err(TransportError::Segment(format!(
+        return Err(NodeError::Batch(format!(
             "payload of {} numbers for a segment of {}",
             out.len(),
             l.len()
@@ -100,16 +100,16 @@ pub fn write(segment: &Segment, out: &mut [f32]) -> Result<(), TransportError> {
 }
 
 /// Reads a segment back from a batch.
-pub fn read(header: &BatchHeader, payload: &[f32]) -> Result<Segment, TransportError> {
+pub fn read(header: &BatchHeader, payload: &[f32]) -> Result<Segment, NodeError> {
     if header.protocol != PROTOCOL_VERSION {
-        return Err(TransportError::Segment(format!(
+        return Err(NodeError::Batch(format!(
             "protocol {} (this build speaks {PROTOCOL_VERSION})",
             header.protocol
         )));
     }
     let l = TransitionLayout::of(header);
     if payload.len() != l.len() {
-        return Err(TransportError::Segment(format!(
+        return Err(NodeError::Batch(format!(
             "{} numbers, the header's layout needs {}",
             payload.len(),
             l.len()
