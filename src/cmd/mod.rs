@@ -6,7 +6,6 @@ mod bench_services;
 mod bench_tracker;
 mod compare;
 mod corpus;
-mod curves;
 mod eval;
 mod eval_generator;
 mod generator;

@@ -183,7 +183,15 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
     }
     trainer.save()?;
     bar.finish_and_clear();
-    let curves = super::curves::write_learning_curves(&trainer.history, &args.out)?;
+    let (curves, with_text) =
+        gentrack_report::training::learning_curves(&trainer.history, &args.out)?;
+    if !with_text {
+        eprintln!(
+            "warning: no TrueType font found ({}): {} has no text",
+            gentrack_plot::FONT_CANDIDATES.join(", "),
+            curves.display()
+        );
+    }
     let last = trainer.history.last();
     let report = json!({
         "checkpoint": args.out,

@@ -6,7 +6,11 @@
 //! `generator.metrics.jsonl` (the generator-learner's: rewards, group statistics, FlowGRPO's
 //! ratio movement, clipping and KL, rehearsal, accepted and rejected candidates, the held-out
 //! validation). The report puts one row per run and round side by side, states each run's
-//! variant, budgets and seeds, and draws the per-round curves.
+//! variant, budgets and seeds, and draws the per-round curves; with the final evaluations
+//! (`gentrack_eval::final_eval`) it adds the paper's tables and the [`figures`].
+//!
+//! [`training`] is the same for `train tracker` runs: one run's learning curves, several runs
+//! compared at equal cost (`gentrack train compare`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,6 +32,7 @@ use error::io;
 
 mod error;
 pub mod figures;
+pub mod training;
 
 type Result<T> = std::result::Result<T, ReportError>;
 

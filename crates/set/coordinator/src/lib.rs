@@ -116,7 +116,9 @@ impl EvaluationSchedule {
 
 /// A finished set of jobs as an evaluation: the message for the monitor, and the record of
 /// `summary.json` (`split` names the cases). Errors and distances are weighted by frames; a case
-/// succeeds when it ran and never fell (the fall-only rule).
+/// succeeds when it ran and never fell (the fall-only rule). Not `gentrack_metrics::Pooled`:
+/// actors answer with per-case means, not the sums it pools, and a case that failed to run
+/// counts against SR here.
 fn evaluation_of(pe: &PendingJobs, split: &str) -> (Evaluation, EvaluationRecord) {
     let ran: Vec<&ExecResult> = pe.results.values().filter(|r| r.status == 0).collect();
     let frames: u64 = pe.results.values().map(|r| u64::from(r.frames)).sum();
