@@ -113,7 +113,10 @@ pub struct Pool {
     pub references: Vec<Reference>,
     /// (reference, first frame, frames) of every sampling bin.
     bins: Vec<(usize, usize, usize)>,
+    /// Each bin's failure EMA: falls in it per control step, smoothed.
     failure: Vec<f64>,
+    /// Falls in each bin since the last [`Pool::fold_step`].
+    falls: Vec<u32>,
     /// Each reference's sampling weight.
     weights: Vec<f64>,
 }
@@ -144,10 +147,12 @@ impl Pool {
             }
         }
         let failure = vec![0.0; bins.len()];
+        let falls = vec![0; bins.len()];
         Pool {
             references,
             bins,
             failure,
+            falls,
             weights,
         }
     }
@@ -201,10 +206,22 @@ impl Pool {
             })
     }
 
-    /// Folds an episode's outcome into its start bin's failure EMA.
-    fn record(&mut self, bin: usize, failed: bool) {
-        let a = task::SAMPLING_EMA;
-        self.failure[bin] = (1.0 - a) * self.failure[bin] + a * f64::from(u8::from(failed));
+    /// Counts a fall at `frame` of `reference` against the bin that holds that frame: where the
+    /// reference got too hard, not where the episode began (every bin before a hard segment
+    /// would share its failures).
+    fn fell_at(&mut self, reference: usize, frame: usize) {
+        let bin = self.bin_of(reference, frame);
+        self.falls[bin] += 1;
+    }
+
+    /// Folds one control step's falls into every bin's failure EMA, so a bin nobody falls in any
+    /// more decays (BeyondMimic's per-step rule).
+    fn fold_step(&mut self) {
+        let a = task::SAMPLING_EMA_PER_STEP;
+        for (f, n) in self.failure.iter_mut().zip(&mut self.falls) {
+            *f = (1.0 - a) * *f + a * f64::from(*n);
+            *n = 0;
+        }
     }
 }
 
@@ -327,7 +344,6 @@ struct Slot {
     generated: bool,
     reference: usize,
     frame: usize,
-    bin: usize,
     last_action: [f32; NUM_JOINTS],
 }
 
@@ -504,7 +520,6 @@ impl TrackingEnv {
             generated: false,
             reference,
             frame,
-            bin: self.pool.bin_of(reference, frame),
             last_action: [0.0; NUM_JOINTS],
         };
     }
@@ -525,7 +540,7 @@ impl TrackingEnv {
             (Some(g), true) => g,
             _ => &self.pool,
         };
-        let (bin, r, frame) = pool.sample(&mut self.noise);
+        let (_, r, frame) = pool.sample(&mut self.noise);
         let reference = &pool.references[r];
         let mut state = RobotState::from_clip(&reference.clip, frame);
         let mut u = |h: f64| symmetric(&mut self.noise, h);
@@ -547,7 +562,6 @@ impl TrackingEnv {
             generated,
             reference: r,
             frame,
-            bin,
             last_action: [0.0; NUM_JOINTS],
         }
     }
@@ -708,15 +722,21 @@ impl VecEnv for TrackingEnv {
             slot.last_action = std::array::from_fn(|j| action[j].clamp(-ACTION_CLIP, ACTION_CLIP));
             out.terminated[e] = fell;
             out.truncated[e] = end && !fell;
-            if fell || end {
-                let bin = slot.bin;
+            if fell {
+                let (reference, frame) = (slot.reference, slot.frame);
                 match (&mut self.generated, slot.generated) {
-                    (Some(g), true) => g.record(bin, fell),
-                    _ => self.pool.record(bin, fell),
+                    (Some(g), true) => g.fell_at(reference, frame),
+                    _ => self.pool.fell_at(reference, frame),
                 }
+            }
+            if fell || end {
                 let fresh = self.start(e);
                 self.slots[e] = fresh;
             }
+        }
+        self.pool.fold_step();
+        if let Some(g) = &mut self.generated {
+            g.fold_step();
         }
         out
     }

@@ -55,10 +55,12 @@ pub const RESET_ROLL_PITCH_RAD: f64 = 0.1;
 pub const RESET_YAW_RAD: f64 = 0.2;
 pub const RESET_JOINT_RAD: f64 = 0.1;
 
-/// Adaptive start sampling: bin width (s), failure EMA rate, uniform share.
+/// Adaptive start sampling: bin width (s), uniform share (SPEC.md section 4), and the failure
+/// EMA's rate per control step (SPEC.md names no rate: BeyondMimic's `adaptive_alpha`, a bin's
+/// falls of the last ~1,000 steps, i.e. 20 s of every robot).
 pub const SAMPLING_BIN_S: f64 = 1.0;
-pub const SAMPLING_EMA: f64 = 0.1;
 pub const SAMPLING_UNIFORM: f64 = 0.1;
+pub const SAMPLING_EMA_PER_STEP: f64 = 0.001;
 
 /// Future reference frames in the command, in control steps (ProtoMotions' G1 choice).
 pub const COMMAND_STEPS: [usize; 4] = [1, 2, 4, 8];

@@ -150,8 +150,10 @@ fn starts_favour_the_bins_that_fail() {
     let model = model();
     let mut pool = Pool::new(vec![standing(&model, 4.0)]);
     assert_eq!(pool.bins(), 4);
+    // Robots falling at 2.5 s of the reference, one a step.
     for _ in 0..50 {
-        pool.record(2, true);
+        pool.fell_at(0, 125);
+        pool.fold_step();
     }
     let mut noise = Noise::new(9);
     let mut count = [0usize; 4];
@@ -163,6 +165,38 @@ fn starts_favour_the_bins_that_fail() {
         count[2] > 3500 && count.iter().all(|c| *c > 50),
         "{count:?}"
     );
+}
+
+#[test]
+fn a_fall_is_blamed_on_the_bin_it_happened_in_and_a_bin_nobody_falls_in_decays() {
+    let model = model();
+    let mut e = env(&model, 1, 4.0, 2);
+    // An episode that started in the first second fails in the second: half a metre off its
+    // reference at frame 70 (in the air, so one step cannot undo it).
+    let mut off = RobotState::from_clip(&e.pool.references[0].clip, 70);
+    off.root_pos.z += 0.5;
+    e.engine.reset(0, &off);
+    e.slots[0] = Slot {
+        generated: false,
+        reference: 0,
+        frame: 70,
+        last_action: [0.0; NUM_JOINTS],
+    };
+    let out = e.step(&[0.0; NUM_JOINTS]);
+    assert!(out.terminated[0]);
+    let blamed = e.pool.failure.clone();
+    assert!(blamed[1] > 0.0, "{blamed:?}");
+    assert!(
+        blamed.iter().enumerate().all(|(b, f)| b == 1 || *f == 0.0),
+        "only the bin it fell in: {blamed:?}"
+    );
+    // Without falls the EMA decays step by step (1,000 steps: to about 1/e).
+    let mut pool = e.pool.clone();
+    for _ in 0..1000 {
+        pool.fold_step();
+    }
+    let ratio = pool.failure[1] / blamed[1];
+    assert!((ratio - (-1.0f64).exp()).abs() < 0.01, "{ratio}");
 }
 
 #[test]
