@@ -262,7 +262,7 @@ pub struct EvalGeneratorArgs {
     #[arg(long)]
     pub corpus: Option<PathBuf>,
     /// Length of prompts that are not corpus captions (s).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = gentrack_eval::generator::PROMPT_SECONDS)]
     pub seconds: f64,
     /// ODE steps.
     #[arg(long, default_value_t = 10)]
@@ -295,7 +295,7 @@ pub struct GenerateArgs {
     /// What the robot should do.
     pub text: String,
     /// Length of the motion (s, at most the generator's window).
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = gentrack_eval::generator::PROMPT_SECONDS)]
     pub seconds: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

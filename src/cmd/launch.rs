@@ -9,7 +9,7 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use gentrack_coordinator::processes::find_binary;
+use gentrack_coordinator::processes::{check_binaries, find_binary};
 use gentrack_node::SetConfig;
 use gentrack_proto::Role;
 
@@ -25,15 +25,7 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<()> {
     );
     let exe = std::env::current_exe().context("locating this binary")?;
     let coordinator = find_binary(&exe, Role::Coordinator)?;
-    for role in [Role::Actor, Role::TrackerLearner] {
-        find_binary(&exe, role)?;
-    }
-    if config.bridge.is_some() {
-        find_binary(&exe, Role::Bridge)?;
-    }
-    if config.cotrain.is_some() {
-        find_binary(&exe, Role::GeneratorLearner)?;
-    }
+    check_binaries(&exe, &config)?;
     let cleaned = gentrack_transport::liveness::clean_dead(&config.set_name())?;
     if args.check {
         let v = serde_json::json!({
@@ -74,9 +66,7 @@ pub(crate) fn run_loop_set(
     let actors = actors.unwrap_or_else(|| config.actor_count());
     let exe = std::env::current_exe().context("locating this binary")?;
     let coordinator = find_binary(&exe, Role::Coordinator)?;
-    for role in [Role::Actor, Role::TrackerLearner, Role::GeneratorLearner] {
-        find_binary(&exe, role)?;
-    }
+    check_binaries(&exe, &config)?;
     gentrack_transport::liveness::clean_dead(&config.set_name())?;
     let stop = gentrack_node::stop_on_signal()?;
     let mut child = std::process::Command::new(&coordinator)

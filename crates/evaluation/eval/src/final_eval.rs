@@ -17,12 +17,9 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use crate::generator::{GeneratorEvaluation, evaluate_generator};
+use crate::generator::{GeneratorEvaluation, PROMPT_SECONDS, evaluate_generator};
 use crate::run::{RunError, TrackerChoice, TrackerRun, evaluate_tracker, write_report};
 use gentrack_flow::SampleOptions;
-
-/// Every generated reference's length (s), as `gentrack eval generator` samples by default.
-pub const SECONDS: f64 = 4.0;
 
 /// Held-out prompts each generator is measured on (the suite's first; R-precision needs
 /// batches of 32).
@@ -128,10 +125,12 @@ struct Cached<T> {
 /// The result a cache file holds, whatever it was measured for; `None` when there is none or it
 /// is of an older form (a later `--evaluate` measures it again).
 pub fn read_cached<T: DeserializeOwned>(cache: &Path) -> Option<T> {
+    read_record(cache).map(|c| c.result)
+}
+
+fn read_record<T: DeserializeOwned>(cache: &Path) -> Option<Cached<T>> {
     let text = std::fs::read_to_string(cache).ok()?;
-    serde_json::from_str::<Cached<T>>(&text)
-        .ok()
-        .map(|c| c.result)
+    serde_json::from_str(&text).ok()
 }
 
 /// A tracker on every test split: the splits' SR and the pooled errors.
@@ -172,7 +171,7 @@ pub fn generator_row(
         prompts: Some(protocol.prompts),
         tmr: sources.tmr.clone(),
         corpus: sources.corpus.clone(),
-        seconds: SECONDS,
+        seconds: PROMPT_SECONDS,
         // The ODE with the sampler's defaults (10 Euler steps).
         sample: SampleOptions {
             guidance: protocol.guidance,
@@ -212,10 +211,7 @@ pub fn cached<T: Serialize + DeserializeOwned>(
     what: &str,
     compute: impl FnOnce() -> Result<T, RunError>,
 ) -> Result<T, RunError> {
-    if let Ok(text) = std::fs::read_to_string(cache)
-        && let Ok(c) = serde_json::from_str::<Cached<T>>(&text)
-        && &c.key == key
-    {
+    if let Some(c) = read_record::<T>(cache).filter(|c| &c.key == key) {
         return Ok(c.result);
     }
     eprintln!("evaluating {what} (cached in {})", cache.display());

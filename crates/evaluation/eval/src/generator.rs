@@ -28,6 +28,10 @@ use crate::{Case, Tracker, rollout};
 /// Prompts a batch of generation holds.
 pub const GENERATE_BATCH: usize = 32;
 
+/// How long a generated motion is when its prompt is no corpus caption (s): `gentrack generate`,
+/// `eval generator` and the report's evaluations and figures alike.
+pub const PROMPT_SECONDS: f64 = 4.0;
+
 /// The shipped prompt suite and TMR-G1 evaluator, relative to the project's root.
 pub const SUITE: &str = "assets/generator/suite.txt";
 pub const TMR: &str = "assets/generator/tmr.safetensors";

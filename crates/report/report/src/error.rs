@@ -1,7 +1,10 @@
-//! What a report can fail on: a run folder or a file it reads, or one of the libraries it
-//! measures and draws with. Each names the file it is about.
+//! What a report can fail on: a run folder or a file it reads, an evaluation (the rollouts and
+//! the generators the figures run fail as evaluations do: [`RunError`]), or the records, config,
+//! store and pictures it reads and writes. Each names the file it is about.
 
 use std::path::{Path, PathBuf};
+
+use gentrack_eval::run::RunError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
@@ -12,35 +15,16 @@ pub enum ReportError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{}: {source}", path.display())]
-    Json {
-        path: PathBuf,
-        source: serde_json::Error,
-    },
     #[error(transparent)]
-    Run(Box<gentrack_eval::run::RunError>),
-    #[error(transparent)]
-    Eval(Box<gentrack_eval::EvalError>),
+    Run(Box<RunError>),
     #[error(transparent)]
     Record(Box<gentrack_records::RecordError>),
     #[error(transparent)]
     Config(Box<gentrack_node::ConfigError>),
     #[error(transparent)]
+    Checkpoint(Box<gentrack_transport::CheckpointError>),
+    #[error(transparent)]
     Plot(Box<gentrack_plot::PlotError>),
-    #[error(transparent)]
-    Robot(Box<gentrack_robot::RobotError>),
-    #[error(transparent)]
-    Engine(Box<gentrack_engines::EngineError>),
-    #[error(transparent)]
-    Flow(Box<gentrack_flow::FlowError>),
-    #[error(transparent)]
-    Text(Box<gentrack_text::TextError>),
-    #[error(transparent)]
-    Motion(Box<gentrack_motion::MotionError>),
-    #[error(transparent)]
-    Split(Box<gentrack_splits::SplitError>),
-    #[error(transparent)]
-    Library(Box<gentrack_library::LibraryError>),
     #[error(transparent)]
     Gap(Box<gentrack_gap::GapError>),
     #[error(transparent)]
@@ -59,18 +43,11 @@ macro_rules! boxed_from {
 }
 
 boxed_from!(
-    Run(gentrack_eval::run::RunError),
-    Eval(gentrack_eval::EvalError),
+    Run(RunError),
     Record(gentrack_records::RecordError),
     Config(gentrack_node::ConfigError),
+    Checkpoint(gentrack_transport::CheckpointError),
     Plot(gentrack_plot::PlotError),
-    Robot(gentrack_robot::RobotError),
-    Engine(gentrack_engines::EngineError),
-    Flow(gentrack_flow::FlowError),
-    Text(gentrack_text::TextError),
-    Motion(gentrack_motion::MotionError),
-    Split(gentrack_splits::SplitError),
-    Library(gentrack_library::LibraryError),
     Gap(gentrack_gap::GapError),
     Asset(gentrack_assets::AssetError),
 );

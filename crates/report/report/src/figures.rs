@@ -23,14 +23,12 @@ use serde::{Deserialize, Serialize};
 
 use gentrack_eval::final_eval::Sources;
 
-use crate::{ReportError, Result};
+use gentrack_eval::run::RunError;
 
 /// Phases a row shows.
 pub const PHASES: usize = 5;
 /// Generated references the gap diagnostic executes (the suite's first).
 pub const GAP_PROMPTS: usize = 16;
-/// Length of every generated reference of the figures (s).
-const SECONDS: f64 = 4.0;
 
 const REFERENCE_COLOR: (u8, u8, u8) = (40, 90, 200);
 const EXECUTION_COLOR: (u8, u8, u8) = (210, 50, 40);
@@ -56,7 +54,7 @@ struct World {
 }
 
 impl World {
-    fn new() -> Result<World> {
+    fn new() -> Result<World, RunError> {
         let model = Model::load_g1()?;
         let engine = EngineSpec::new(EngineKind::Rapier, SimConfig::default()).build(&model)?;
         Ok(World {
@@ -66,7 +64,11 @@ impl World {
         })
     }
 
-    fn run(&mut self, tracker: &mut Tracker, id: &str, clip: Clip) -> Result<CaseResult> {
+    fn tracker(&self, path: &Path) -> Result<Tracker, RunError> {
+        Ok(Tracker::load(path, &self.model)?)
+    }
+
+    fn run(&mut self, tracker: &mut Tracker, id: &str, clip: Clip) -> Result<CaseResult, RunError> {
         let case = Case {
             split: "figure".into(),
             id: id.into(),
@@ -83,7 +85,7 @@ impl World {
 }
 
 /// The suite's first `n` prompts and their embeddings.
-fn prompts(sources: &Sources, n: usize) -> Result<(Vec<String>, Vec<Vec<f32>>)> {
+fn prompts(sources: &Sources, n: usize) -> Result<(Vec<String>, Vec<Vec<f32>>), RunError> {
     let mut prompts = gentrack_eval::generator::read_suite(&sources.suite)?;
     prompts.truncate(n);
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
@@ -93,14 +95,13 @@ fn prompts(sources: &Sources, n: usize) -> Result<(Vec<String>, Vec<Vec<f32>>)> 
 }
 
 /// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded.
-fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>> {
-    let g = Generator::load(path, &gentrack_policy::candle_device()).map_err(|e| {
-        ReportError::Input {
+fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>, RunError> {
+    let g =
+        Generator::load(path, &gentrack_policy::candle_device()).map_err(|e| RunError::Load {
             path: path.to_owned(),
-            reason: format!("loading the generator: {e}"),
-        }
-    })?;
-    let frames = (SECONDS * gentrack_flow::FPS).round() as usize;
+            source: Box::new(e),
+        })?;
+    let frames = (gentrack_eval::generator::PROMPT_SECONDS * gentrack_flow::FPS).round() as usize;
     let options = SampleOptions {
         guidance,
         seed: 0,
@@ -261,31 +262,31 @@ fn row_run(name: &str, r: &CaseResult) -> RowRun {
     }
 }
 
+/// The first reference of the `registry-heldout` split: its id and clip.
+fn heldout_reference(sources: &Sources) -> Result<(String, Clip), RunError> {
+    let splits = gentrack_splits::SplitSet::committed()?;
+    let heldout = splits.get("registry-heldout")?;
+    let root = gentrack_library::Library::root_or_default(sources.library.as_deref())?;
+    let library = gentrack_library::Library::open(&root)?;
+    let id = &heldout
+        .clips
+        .first()
+        .ok_or_else(|| RunError::Setting("the split registry-heldout is empty".into()))?
+        .id;
+    Ok((id.clone(), library.load(id)?))
+}
+
 /// Draws `qualitative.png` and `gap.png` into `out`; returns what they show.
-pub fn draw(inputs: &Inputs, out: &Path) -> Result<Drawn> {
+pub fn draw(inputs: &Inputs, out: &Path) -> crate::Result<Drawn> {
     let mut world = World::new()?;
-    let mut executor = Tracker::load(&inputs.executor, &world.model)?;
-    let mut trained = Tracker::load(&inputs.tracker, &world.model)?;
+    let mut executor = world.tracker(&inputs.executor)?;
+    let mut trained = world.tracker(&inputs.tracker)?;
     let (texts, emb) = prompts(&inputs.sources, GAP_PROMPTS)?;
     // Qualitative: prompt 0 from both generators, one held-out reference under both trackers.
     let first = std::slice::from_ref(&emb[0]);
     let g0 = generate(&inputs.g0, first, inputs.guidance)?.remove(0);
     let aligned_all = generate(&inputs.aligned, &emb, inputs.guidance)?;
-    let splits = gentrack_splits::SplitSet::committed()?;
-    let heldout = splits.get("registry-heldout")?;
-    let library = gentrack_library::Library::open(&gentrack_library::Library::root_or_default(
-        inputs.sources.library.as_deref(),
-    )?)?;
-    let clip_id = heldout
-        .clips
-        .first()
-        .ok_or_else(|| ReportError::Input {
-            path: PathBuf::from("registry-heldout"),
-            reason: "the split is empty".into(),
-        })?
-        .id
-        .clone();
-    let heldout_clip = library.load(&clip_id)?;
+    let (clip_id, heldout_clip) = heldout_reference(&inputs.sources)?;
     let rows = [
         ("G_0 / T_0", world.run(&mut executor, "g0", g0)?),
         (

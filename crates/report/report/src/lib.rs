@@ -21,7 +21,7 @@ use gentrack_eval::final_eval::{
     read_cached,
 };
 use gentrack_node::SetConfig;
-use gentrack_node::run_dir::FINAL_DIR;
+use gentrack_node::run_dir::{CHECKPOINTS, FINAL_DIR};
 use gentrack_plot::{Chart, Series};
 use gentrack_records::{GeneratorRound, RoundRecord};
 use serde_json::{Value, json};
@@ -543,9 +543,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
         .join(branch_name(&t0));
     let mut result = Finals::default();
     if !evaluate {
-        result.protocol = std::fs::read_to_string(base_dir.join(PROTOCOL))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
+        result.protocol = gentrack_records::read_json(&base_dir.join(PROTOCOL)).ok();
         result.baselines = BaselineRows {
             t0: read_cached(&base_dir.join(T0_CACHE)),
             g0: read_cached(&base_dir.join(G0_CACHE)),
@@ -558,9 +556,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
             let rounds = read_cached(&fin.join(ROUND_GENERATORS));
             result.rounds.insert(r.name.clone(), rounds);
         }
-        result.figures = std::fs::read_to_string(out.join(FIGURES))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
+        result.figures = gentrack_records::read_json(&out.join(FIGURES)).ok();
         return Ok(result);
     }
     let protocol = Protocol::new(&t0, lp.guidance)?;
@@ -619,18 +615,9 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
 /// Each round's generator in a run's checkpoint store (`generator-v<R>`), by round.
 fn round_generators(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let kind = gentrack_proto::CheckpointKind::Generator;
-    let store =
-        gentrack_transport::CheckpointStore::new(&run.join("checkpoints")).map_err(|e| {
-            ReportError::Input {
-                path: run.join("checkpoints"),
-                reason: e.to_string(),
-            }
-        })?;
-    let versions = store.versions(kind).map_err(|e| ReportError::Input {
-        path: run.join("checkpoints"),
-        reason: e.to_string(),
-    })?;
-    Ok(versions
+    let store = gentrack_transport::CheckpointStore::new(&run.join(CHECKPOINTS))?;
+    Ok(store
+        .versions(kind)?
         .into_iter()
         .map(|v| (v, store.path(kind, v)))
         .collect())

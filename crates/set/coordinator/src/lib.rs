@@ -71,6 +71,7 @@ pub use gentrack_records::RunSummary;
 
 /// Unfinished jobs are published again after this long (`Jobs::resend` says why).
 const JOB_RESEND: Duration = Duration::from_secs(5);
+
 /// A tracker-only set's evaluations: every `every` tracker versions as the learner passes them,
 /// and the final version once the budget is trained out.
 #[derive(Debug)]
@@ -344,7 +345,7 @@ impl Coordinator {
                 self.finished(finished, &wires, &mut run)?;
             }
             if run.cotrain.is_none()
-                && run.trained_out()
+                && self.trained_out(&run)
                 && run.schedule.final_done
                 && run.jobs.is_free()
             {
@@ -399,8 +400,12 @@ impl Coordinator {
             schedule: EvaluationSchedule::new(self.config.evaluation.every_versions),
             scores: None,
             jobs: Jobs::new(self.ports.job_publisher(max_len)?),
-            budget: self.config.tracker.budget_env_steps as u64,
         })
+    }
+
+    /// Whether the learner has trained the tracker's budget.
+    fn trained_out(&self, run: &Run) -> bool {
+        run.status.env_steps >= self.config.tracker.budget_env_steps as u64
     }
 
     /// Carries out the supervision's actions in order, up to one that stops the set.
@@ -496,19 +501,18 @@ impl Coordinator {
     /// The schedule's next step: a loop runs one round after another, each through its steps;
     /// a tracker-only set evaluates sealed versions as the learner passes them, and at the end.
     fn schedule(&mut self, run: &mut Run) -> Result<Scheduled, NodeError> {
-        let Some(lp) = run.cotrain.clone() else {
-            let trained_out = run.trained_out();
-            if !run.jobs.is_free() {
-                return Ok(Scheduled::Nothing);
-            }
-            return Ok(
-                match run.schedule.due(run.status.policy_version.0, trained_out) {
-                    Some((round, version)) => {
-                        Scheduled::Open(Opening::evaluation(version, round, &run.cases))
-                    }
-                    None => Scheduled::Nothing,
-                },
-            );
+        let Some(lp) = &run.cotrain else {
+            let trained_out = self.trained_out(run);
+            let due = run.jobs.is_free().then(|| {
+                let version = run.status.policy_version.0;
+                run.schedule.due(version, trained_out)
+            });
+            return Ok(match due.flatten() {
+                Some((round, version)) => {
+                    Scheduled::Open(Opening::evaluation(version, round, &run.cases))
+                }
+                None => Scheduled::Nothing,
+            });
         };
         let mut opened = None;
         if run.round.is_none()
@@ -522,7 +526,7 @@ impl Coordinator {
                 return Ok(Scheduled::Stop(StopReason::Rounds));
             }
             let trainee = run.status.policy_version.0;
-            let (r, opening) = RoundState::begin(&lp, round, export, trainee, &run.cases);
+            let (r, opening) = RoundState::begin(lp, round, export, trainee, &run.cases);
             opened = opening;
             run.round = Some(r);
             run.next_round = None;
@@ -533,7 +537,7 @@ impl Coordinator {
                 status: &run.status,
                 jobs_free: run.jobs.is_free(),
             };
-            match r.poll(&lp, &now, &run.cases)? {
+            match r.poll(lp, &now, &run.cases)? {
                 Next::Wait => {}
                 Next::Open(o) => opened = Some(o),
                 Next::Close => {
@@ -711,6 +715,8 @@ impl Wires {
 struct Run {
     /// The evaluation split's references, as jobs.
     cases: Vec<JobCase>,
+    /// The config's loop section, copied once: the schedule reads it while the coordinator
+    /// records rounds.
     cotrain: Option<LoopSection>,
     /// The loop round in progress.
     round: Option<RoundState>,
@@ -723,13 +729,6 @@ struct Run {
     /// The round's sealed scores, once announced.
     scores: Option<gentrack_proto::Checkpoint>,
     jobs: Jobs<SlicePub<JobHeader>>,
-    budget: u64,
-}
-
-impl Run {
-    fn trained_out(&self) -> bool {
-        self.status.env_steps >= self.budget
-    }
 }
 
 /// What the schedule does this pass.

@@ -39,6 +39,21 @@ pub fn find_binary(exe: &Path, role: Role) -> Result<PathBuf, NodeError> {
     )))
 }
 
+/// Checks that every binary a set of `config` starts is beside `exe`, before anything starts.
+pub fn check_binaries(exe: &Path, config: &SetConfig) -> Result<(), NodeError> {
+    let mut roles = vec![Role::Actor, Role::TrackerLearner];
+    if config.bridge.is_some() {
+        roles.push(Role::Bridge);
+    }
+    if config.cotrain.is_some() {
+        roles.push(Role::GeneratorLearner);
+    }
+    for role in roles {
+        find_binary(exe, role)?;
+    }
+    Ok(())
+}
+
 /// Real processes.
 #[derive(Debug)]
 pub struct Processes {
@@ -56,15 +71,7 @@ impl Processes {
         let log_dir = config.set.run_dir.join("logs");
         std::fs::create_dir_all(&log_dir).map_err(io(&log_dir))?;
         let exe = std::env::current_exe().map_err(io(Path::new("<current exe>")))?;
-        for role in [Role::Actor, Role::TrackerLearner] {
-            find_binary(&exe, role)?;
-        }
-        if config.bridge.is_some() {
-            find_binary(&exe, Role::Bridge)?;
-        }
-        if config.cotrain.is_some() {
-            find_binary(&exe, Role::GeneratorLearner)?;
-        }
+        check_binaries(&exe, config)?;
         Ok(Processes {
             config_path: config.path.clone(),
             log_dir,

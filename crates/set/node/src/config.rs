@@ -827,7 +827,7 @@ impl SetConfig {
     }
 
     pub fn checkpoint_dir(&self) -> PathBuf {
-        self.set.run_dir.join("checkpoints")
+        self.set.run_dir.join(crate::run_dir::CHECKPOINTS)
     }
 
     /// The clip library: the config's, else the library's default (`GENTRACK_LIBRARY`, else

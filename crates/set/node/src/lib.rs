@@ -1,10 +1,11 @@
 //! What every process of the service set shares: the one config file ([`config`]), the error
 //! type, the node loop (stop, shutdown, coordinator watch, busy clock, heartbeats:
-//! [`node_loop`]), a round's sealed execution results ([`scores`]), the run folder's round
-//! boundary ([`run_dir`]), a job's reference on the wire ([`job`]), a PPO segment as a transition
-//! batch ([`segment`]) and loading an announced tracker. Each process is its own crate above this one (`gentrack-actor`,
-//! `gentrack-tracker-learner`, `gentrack-generator-learner`, `gentrack-coordinator`,
-//! `gentrack-monitor`); `gentrack-set` runs them together in one process.
+//! [`node_loop`]), a round's sealed execution results ([`scores`]), the run folder's layout and
+//! round boundary ([`run_dir`]), a job's reference on the wire ([`job`]), a PPO segment as a
+//! transition batch ([`segment`]) and loading an announced tracker. Each process is its own
+//! crate above this one (`gentrack-actor`, `gentrack-tracker-learner`,
+//! `gentrack-generator-learner`, `gentrack-coordinator`, `gentrack-monitor`); `gentrack-set` runs
+//! them together in one process.
 //!
 //! Who talks to whom is in `proto/README.md`.
 

@@ -7,6 +7,9 @@ use gentrack_records::RoundRecord;
 
 use crate::{NodeError, SetConfig};
 
+/// The run folder's checkpoint store (sealed tracker, generator, pool and scores versions).
+pub const CHECKPOINTS: &str = "checkpoints";
+
 /// Where a finished loop leaves its last tracker and generator (and `final.json`), for the
 /// controls that start from them (final-G replay, a frozen strong judge).
 pub const FINAL_DIR: &str = "final";

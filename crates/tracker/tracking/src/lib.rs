@@ -174,8 +174,8 @@ impl Pool {
         self.bins.len()
     }
 
-    /// A start: (bin, reference, frame), from the failure-weighted mix of SPEC.md section 4.
-    fn sample(&self, noise: &mut Noise) -> (usize, usize, usize) {
+    /// A start: (reference, frame), from the failure-weighted mix of SPEC.md section 4.
+    fn sample(&self, noise: &mut Noise) -> (usize, usize) {
         let weight = |b: usize| self.weights[self.bins[b].0];
         let failed = |b: usize| weight(b) * self.failure[b];
         let total: f64 = (0..self.bins.len()).map(failed).sum();
@@ -188,7 +188,7 @@ impl Pool {
         };
         let (r, start, width) = self.bins[bin];
         let frame = start + ((noise.unit() * width as f64) as usize).min(width - 1);
-        (bin, r, frame)
+        (r, frame)
     }
 
     /// The sampling bin that holds `frame` of reference `reference`.
@@ -540,7 +540,7 @@ impl TrackingEnv {
             (Some(g), true) => g,
             _ => &self.pool,
         };
-        let (_, r, frame) = pool.sample(&mut self.noise);
+        let (r, frame) = pool.sample(&mut self.noise);
         let reference = &pool.references[r];
         let mut state = RobotState::from_clip(&reference.clip, frame);
         let mut u = |h: f64| symmetric(&mut self.noise, h);

@@ -158,7 +158,8 @@ fn starts_favour_the_bins_that_fail() {
     let mut noise = Noise::new(9);
     let mut count = [0usize; 4];
     for _ in 0..4000 {
-        count[pool.sample(&mut noise).0] += 1;
+        let (r, frame) = pool.sample(&mut noise);
+        count[pool.bin_of(r, frame)] += 1;
     }
     // 90 % on the failing bin, 10 % spread uniformly.
     assert!(
@@ -210,7 +211,7 @@ fn starts_follow_the_references_weights() {
     let mut noise = Noise::new(4);
     let mut count = [0usize; 2];
     for _ in 0..4000 {
-        count[pool.sample(&mut noise).1] += 1;
+        count[pool.sample(&mut noise).0] += 1;
     }
     let share = count[1] as f64 / 4000.0;
     assert!((share - 0.75).abs() < 0.03, "{count:?}");
