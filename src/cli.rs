@@ -387,7 +387,15 @@ pub struct TrainTrackerArgs {
     /// `--init`.
     #[arg(long)]
     pub init_std: Option<f64>,
-    /// Start a fresh run from this tracker checkpoint (either layout: an imported policy, a
+    /// What a fresh run's actor observes: `lookahead` (the own 361 numbers) or
+    /// `lookahead-lin-vel` (and the pelvis's linear velocity). Ignored on resume and with `--init`.
+    #[arg(long, default_value = "lookahead")]
+    pub actor_layout: gentrack_tracking::ActorLayout,
+    /// A fresh actor's output layer is multiplied by this (default 0.01: the first actions sit
+    /// at the default pose; 1 keeps PyTorch's init). Ignored on resume and with `--init`.
+    #[arg(long, default_value_t = gentrack_tracking::train::ACTOR_OUTPUT_GAIN)]
+    pub actor_output_gain: f32,
+    /// Start a fresh run from this tracker checkpoint (any layout: an imported policy, a
     /// run's final tracker) instead of fresh networks.
     #[arg(long)]
     pub init: Option<PathBuf>,
@@ -399,9 +407,15 @@ pub struct TrainTrackerArgs {
     /// released branch's T_0), whatever the budget.
     #[arg(long)]
     pub stop_after_warmup: bool,
-    /// PPO's initial learning rate (default SPEC.md's 1e-3; adapted to the KL target).
+    /// PPO's initial learning rate (default SPEC.md's 1e-3; adapted to the KL target). A run
+    /// of fresh networks refits it, the adaptive rate's bounds and the log-std's rate to its
+    /// initial std (a rate for std 1.0 times the std; see `--rates-at-spec-std`).
     #[arg(long)]
     pub learning_rate: Option<f64>,
+    /// Keep the rates as given whatever the initial std (rsl_rl's: one rate for means and
+    /// log-std, bounds 1e-5 and 1e-2), instead of refitting them to it.
+    #[arg(long)]
+    pub rates_at_spec_std: bool,
     /// PPO's recipe: `spec` (SPEC.md's 5 epochs x 4 minibatches) or `cpu` (3 x 2, measured to
     /// learn as fast per CPU-second on the base pool).
     #[arg(long, default_value = "spec")]

@@ -7,7 +7,7 @@ use gentrack_engines::EngineKind;
 use gentrack_robot::Model;
 use gentrack_splits::SplitSet;
 use gentrack_tracking::TrackingEnv;
-use gentrack_tracking::train::{CriticWarmup, TrainSettings, Trainer, spec_net};
+use gentrack_tracking::train::{CriticWarmup, TrainSettings, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
@@ -75,7 +75,7 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
     let pool_split = &setup.pool;
     let env = setup.env;
 
-    let mut net = spec_net();
+    let mut net = args.actor_layout.spec_net();
     if let Some(h) = &args.hidden {
         net.hidden = h.clone();
     }
@@ -115,7 +115,10 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         seed: args.seed,
         save_every: args.save_every,
         net,
+        actor_layout: args.actor_layout,
+        actor_output_gain: args.actor_output_gain,
         ppo,
+        fit_rates_to_std: !args.rates_at_spec_std,
         backend: args.update,
         init: args.init.clone(),
         critic_warmup: args.critic_warmup.then(CriticWarmup::default),

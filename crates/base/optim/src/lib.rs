@@ -246,6 +246,8 @@ pub struct Adam {
     v: Vec<Tensor>,
     step: usize,
     pub learning_rate: f64,
+    /// Each variable's rate as a multiple of `learning_rate`.
+    rate_scales: Vec<f64>,
 }
 
 impl std::fmt::Debug for Adam {
@@ -269,13 +271,27 @@ impl Adam {
             .iter()
             .map(|(_, v)| zeros(v))
             .collect::<Result<_, _>>()?;
+        let rate_scales = vec![1.0; vars.len()];
         Ok(Adam {
             vars,
             m,
             v,
             step: 0,
             learning_rate,
+            rate_scales,
         })
+    }
+
+    /// Steps the variable `name` at `scale` times the learning rate from now on; false when no
+    /// variable has that name.
+    pub fn set_rate_scale(&mut self, name: &str, scale: f64) -> bool {
+        match self.vars.iter().position(|(n, _)| n == name) {
+            Some(k) => {
+                self.rate_scales[k] = scale;
+                true
+            }
+            None => false,
+        }
     }
 
     /// Steps taken so far.
@@ -295,7 +311,8 @@ impl Adam {
             let m = (self.m[k].affine(BETA1, 0.0)? + g.affine(1.0 - BETA1, 0.0)?)?;
             let v = (self.v[k].affine(BETA2, 0.0)? + g.sqr()?.affine(1.0 - BETA2, 0.0)?)?;
             let denom = v.affine(1.0 / c2, 0.0)?.sqrt()?.affine(1.0, EPS)?;
-            let delta = m.affine(self.learning_rate / c1, 0.0)?.div(&denom)?;
+            let rate = self.learning_rate * self.rate_scales[k];
+            let delta = m.affine(rate / c1, 0.0)?.div(&denom)?;
             var.set(&var.as_tensor().sub(&delta)?)?;
             self.m[k] = m;
             self.v[k] = v;

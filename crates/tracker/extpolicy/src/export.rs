@@ -8,7 +8,7 @@
 //!   clip) behind the outputs `joint_pos`, `joint_vel` (29 each), `ref_pos_xyz` and
 //!   `ref_quat_xyzw` (the torso's world pose, quaternion x, y, z, w), so `sim2sim` and
 //!   holosoma-inference run it on that clip with no motion file.
-//! - **own layout** (361): input `obs [1, 361]`, output `actions [1, 29]`, with BeyondMimic-style
+//! - **own layouts** (361, or 364 with the pelvis velocity): input `obs [1, 361]` (`[1, 364]`), output `actions [1, 29]`, with BeyondMimic-style
 //!   metadata (comma-separated: `joint_names` in order, `joint_stiffness`, `joint_damping`,
 //!   `action_scale`, `default_joint_pos`, `anchor_body_name`, `body_names`, `observation_names`
 //!   and `observation_sizes`).
@@ -185,7 +185,7 @@ pub fn export(
                 metadata.push(("robot_urdf".into(), json(urdf)));
             }
         }
-        ActorLayout::Lookahead => {
+        ActorLayout::Lookahead | ActorLayout::LookaheadLinVel => {
             let f = |v: &[f64]| csv(v.iter().map(|x| format!("{x:.9}")));
             let terms = actor_layout.terms();
             metadata.push(("joint_names".into(), names.join(",")));

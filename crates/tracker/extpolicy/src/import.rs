@@ -8,7 +8,7 @@
 //! obs [1, N] -> Sub(mean) -> Div(std + eps) -> Gemm -> Elu -> ... -> Gemm -> actions [1, 29]
 //! ```
 //!
-//! `N` picks the actor layout (154: holosoma's, 361: the project's own, see
+//! `N` picks the actor layout (154: holosoma's, 361 or 364: the project's own, see
 //! `gentrack_tracking::layout`); every `Gemm` has `transB = 1`, `alpha = beta = 1`; every `Elu`
 //! `alpha = 1`. The normaliser becomes the checkpoint's actor normaliser (`var = (d - eps)^2` for
 //! the denominator `d`, the project's `eps` being rsl_rl's), with the sample count of the run
@@ -123,9 +123,10 @@ pub fn import(path: &Path, options: &ImportOptions) -> Result<Imported, PolicyEr
             graph_err(
                 "input `obs`",
                 format!(
-                    "{width} numbers wide: expected {} (holosoma) or {} (lookahead)",
-                    ActorLayout::Holosoma.actor_obs(),
-                    ActorLayout::Lookahead.actor_obs()
+                    "{width} numbers wide: expected one of {}",
+                    ActorLayout::ALL
+                        .map(|l| format!("{} ({})", l.actor_obs(), l.name()))
+                        .join(", ")
                 ),
             )
         })?;

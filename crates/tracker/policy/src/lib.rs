@@ -308,6 +308,56 @@ impl ActorCritic {
         self.set_layers("critic", layers)
     }
 
+    /// Multiplies the actor's output layer (weights and bias) by `gain`: a fresh policy's means
+    /// then start near zero, the default pose, whatever the observation (Andrychowicz et al.
+    /// 2021, "What matters in on-policy RL", scale 0.01).
+    pub fn scale_actor_output(&mut self, gain: f32) -> Result<()> {
+        let mut layers = self.actor_layers()?;
+        let last = layers.last_mut().expect("an actor has an output layer");
+        last.weight.iter_mut().for_each(|w| *w *= gain);
+        last.bias.iter_mut().for_each(|b| *b *= gain);
+        self.set_actor_layers(&layers)
+    }
+
+    /// The same policy with a critic that reads `critic_obs` inputs, the old ones first: the
+    /// new inputs get zero weights in the first layer and a unit normaliser (mean 0, variance
+    /// 1), so every value is what it was until training moves them. Refuses to narrow.
+    pub fn with_critic_inputs(self, critic_obs: usize) -> Result<ActorCritic> {
+        let old = self.config.critic_obs;
+        if critic_obs < old {
+            return Err(PolicyError::Checkpoint {
+                path: "ActorCritic::with_critic_inputs".to_owned(),
+                reason: format!("cannot narrow a critic of {old} inputs to {critic_obs}"),
+            });
+        }
+        let config = NetConfig {
+            critic_obs,
+            ..self.config.clone()
+        };
+        let mut wider = ActorCritic::new(config, &self.device, 0)?;
+        wider.set_actor_layers(&self.actor_layers()?)?;
+        wider.set_log_std(&self.log_std.to_vec1::<f32>()?)?;
+        let mut critic = self.critic_layers()?;
+        let first = &mut critic[0];
+        first.weight = first
+            .weight
+            .chunks(old)
+            .flat_map(|row| {
+                row.iter()
+                    .copied()
+                    .chain(std::iter::repeat_n(0.0, critic_obs - old))
+            })
+            .collect();
+        first.inputs = critic_obs;
+        wider.set_critic_layers(&critic)?;
+        wider.actor_norm = self.actor_norm.clone();
+        let mut norm = self.critic_norm.clone();
+        norm.mean.resize(critic_obs, 0.0);
+        norm.var.resize(critic_obs, 1.0);
+        wider.critic_norm = norm;
+        Ok(wider)
+    }
+
     /// Replaces the log standard deviations.
     pub fn set_log_std(&mut self, log_std: &[f32]) -> Result<()> {
         self.log_std.set(&Tensor::from_vec(

@@ -390,7 +390,11 @@ impl CpuLearner {
         if train_actor {
             update_net(&mut self.actor, &self.actor_grads, actor_names);
             let m = moments.get_mut("log_std").expect("a moment per parameter");
-            adam.apply_all(&mut self.log_std, &self.log_std_grad, &mut m.m, &mut m.v);
+            let log_std_adam = gentrack_optim::AdamStep::new(
+                learning_rate * config.log_std_rate_scale,
+                self.steps,
+            );
+            log_std_adam.apply_all(&mut self.log_std, &self.log_std_grad, &mut m.m, &mut m.v);
         }
         Ok(StepStats {
             value_loss: value_loss as f64,

@@ -35,7 +35,12 @@ pub type Result<T> = std::result::Result<T, PolicyError>;
 /// PPO's settings. Defaults are SPEC.md section 4 (BeyondMimic's rsl_rl configuration).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PpoConfig {
+    /// The adaptive learning rate's starting value.
     pub learning_rate: f64,
+    /// The bounds the adaptive rate stays within (rsl_rl's 1e-5 and 1e-2).
+    pub learning_rate_bounds: (f64, f64),
+    /// The log-std's Adam rate as a multiple of the adapted rate (rsl_rl: 1, one rate for all).
+    pub log_std_rate_scale: f64,
     /// KL target of the adaptive learning rate.
     pub desired_kl: f64,
     pub clip: f64,
@@ -54,6 +59,8 @@ impl Default for PpoConfig {
     fn default() -> Self {
         PpoConfig {
             learning_rate: 1e-3,
+            learning_rate_bounds: (1e-5, 1e-2),
+            log_std_rate_scale: 1.0,
             desired_kl: 0.01,
             clip: 0.2,
             clip_value: true,
@@ -65,6 +72,31 @@ impl Default for PpoConfig {
             minibatches: 4,
             max_grad_norm: 1.0,
             steps_per_env: 24,
+        }
+    }
+}
+
+/// The initial action std the SPEC's rates are set for (SPEC.md section 4).
+pub const SPEC_INIT_STD: f64 = 1.0;
+
+impl PpoConfig {
+    /// These rates refitted to a policy starting at action std `init_std` instead of
+    /// [`SPEC_INIT_STD`]. A step `d` of the means costs a KL of `d^2 / (2 sigma^2)` per action,
+    /// so the rate (and the bounds the adaptive rule keeps it in) scale with `sigma`: a step then
+    /// costs the KL it costs at the SPEC's std, and the schedule can go as low as the target
+    /// needs. The log-std's KL (`~ (d log sigma)^2`) does not depend on `sigma`: its rate
+    /// keeps the SPEC's (scale `1 / sigma`), instead of shrinking with the means' until the std
+    /// cannot move (T_0: std 0.300 -> 0.297 in 733 iterations, at a rate of 1e-5).
+    pub fn fitted_to_std(self, init_std: f64) -> PpoConfig {
+        let k = init_std / SPEC_INIT_STD;
+        PpoConfig {
+            learning_rate: self.learning_rate * k,
+            learning_rate_bounds: (
+                self.learning_rate_bounds.0 * k,
+                self.learning_rate_bounds.1 * k,
+            ),
+            log_std_rate_scale: self.log_std_rate_scale / k,
+            ..self
         }
     }
 }
@@ -840,6 +872,7 @@ fn candle_step(
     let new_log_std: Vec<f32> = policy.log_std().to_vec1()?;
     let kl = mean_kl(old_mean, old_std, &new_mean, &new_log_std, du);
     adam.learning_rate = adapt(rate, kl, config, train_actor);
+    adam.set_rate_scale("log_std", config.log_std_rate_scale);
 
     let lp = policy.log_prob(&mean, &actions)?;
     let ratio = lp.sub(&old_lp)?.exp()?;
@@ -922,15 +955,16 @@ fn mean_kl(
 }
 
 /// rsl_rl's adaptive schedule: the rate falls by 1.5 above twice the KL target and rises by 1.5
-/// below half of it, within [1e-5, 1e-2]; it holds while the actor does not train (its KL is
-/// zero by construction). Returns the rate for this step.
+/// below half of it, within the config's bounds; it holds while the actor does not train (its
+/// KL is zero by construction). Returns the rate for this step.
 fn adapt(rate: &mut f64, kl: f64, config: &PpoConfig, train_actor: bool) -> f64 {
+    let (lo, hi) = config.learning_rate_bounds;
     if !train_actor {
         // The actor does not move: nothing for the schedule to follow.
     } else if kl > 2.0 * config.desired_kl {
-        *rate = (*rate / 1.5).max(1e-5);
+        *rate = (*rate / 1.5).max(lo);
     } else if kl < 0.5 * config.desired_kl && kl > 0.0 {
-        *rate = (*rate * 1.5).min(1e-2);
+        *rate = (*rate * 1.5).min(hi);
     }
     *rate
 }

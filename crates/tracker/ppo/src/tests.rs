@@ -757,3 +757,61 @@ fn the_cpu_path_gives_candles_update_on_a_minibatch() {
     let s_cpu = cpu.iterate(&mut env).unwrap();
     assert!(s_cpu.value_loss.is_finite() && s_cpu.kl.is_finite());
 }
+
+#[test]
+fn rates_fitted_to_a_smaller_std_scale_the_means_rate_and_keep_the_log_stds() {
+    let spec = PpoConfig::default();
+    let fitted = spec.clone().fitted_to_std(0.3);
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs();
+    assert!(close(fitted.learning_rate, 3e-4), "{fitted:?}");
+    assert!(close(fitted.learning_rate_bounds.0, 3e-6));
+    assert!(close(fitted.learning_rate_bounds.1, 3e-3));
+    // The log-std steps at the SPEC's rate whenever the means step at the fitted one.
+    assert!(close(
+        fitted.learning_rate * fitted.log_std_rate_scale,
+        1e-3
+    ));
+    assert_eq!(
+        spec.clone().fitted_to_std(SPEC_INIT_STD),
+        spec,
+        "the SPEC's std keeps the SPEC's rates"
+    );
+}
+
+/// Adam's first step moves every coordinate by its rate: with one minibatch and one epoch, the
+/// log-std moves by the adapted rate times its scale, on either update path.
+#[test]
+fn the_log_std_steps_at_its_own_rate_on_both_paths() {
+    let dev = Device::Cpu;
+    let net = NetConfig {
+        actor_obs: 2,
+        critic_obs: 2,
+        actions: 1,
+        hidden: vec![8],
+        init_std: 0.3,
+    };
+    for backend in [Backend::Cpu, Backend::Candle] {
+        for scale in [1.0, 4.0] {
+            let config = PpoConfig {
+                epochs: 1,
+                minibatches: 1,
+                steps_per_env: 8,
+                learning_rate: 1e-4,
+                log_std_rate_scale: scale,
+                ..PpoConfig::default()
+            };
+            let policy = ActorCritic::new(net.clone(), &dev, 2).unwrap();
+            let before: Vec<f32> = policy.log_std().to_vec1().unwrap();
+            let mut ppo = Ppo::with_backend(policy, config, 3, Some(backend)).unwrap();
+            let stats = ppo.iterate(&mut Reach::new(16)).unwrap();
+            // One step: the rate it took is the one reported.
+            let rate = stats.learning_rate * scale;
+            let after: Vec<f32> = ppo.policy.log_std().to_vec1().unwrap();
+            let moved = (after[0] - before[0]).abs() as f64;
+            assert!(
+                (moved - rate).abs() < rate * 1e-2,
+                "{backend:?} scale {scale}: moved {moved}, rate {rate}"
+            );
+        }
+    }
+}

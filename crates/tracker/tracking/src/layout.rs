@@ -1,9 +1,14 @@
 //! The tracking MDP's actor observations: the project's own (four future reference frames, 361
-//! numbers) and holosoma-inference's whole-body-tracking observation (the current frame's
-//! command, 154 numbers), so that a tracker trained elsewhere in that layout runs, trains and
-//! is judged here like one of ours. The critic observes the same privileged 487 numbers in both
-//! (the own actor observation and the 14 tracked bodies in the anchor frame); the actions, PD
-//! targets `default + 0.25 effort / kp * a`, are the same too.
+//! numbers), the same with the pelvis's linear velocity (364, BeyondMimic's actor where the robot
+//! estimates its state), and holosoma-inference's whole-body-tracking observation (the current
+//! frame's command, 154 numbers), so that a tracker trained elsewhere in that layout runs, trains
+//! and is judged here like one of ours. The critic observes the same privileged 490 numbers in
+//! all (the own actor observation, the 14 tracked bodies in the anchor frame, the pelvis's linear
+//! velocity); the actions, PD targets `default + 0.25 effort / kp * a`, are the same too.
+//!
+//! Checkpoints from before the critic saw the pelvis's velocity (a 487-number critic) still load:
+//! [`load_tracker`] widens their critic's first layer by zero columns, which leaves every value
+//! it computes as it was.
 //!
 //! holosoma's observation, terms in alphabetical order, all scales 1, no history (SPEC.md
 //! section 11):
@@ -29,6 +34,8 @@ use crate::{ACTION_CLIP, CRITIC_OBS, task};
 /// The own actor observation's length.
 pub const LOOKAHEAD_OBS: usize =
     task::COMMAND_STEPS.len() * (2 * NUM_JOINTS + 9) + 6 + 3 * NUM_JOINTS;
+/// The own actor observation with the pelvis's linear velocity.
+pub const LOOKAHEAD_LIN_VEL_OBS: usize = LOOKAHEAD_OBS + 3;
 /// holosoma's actor observation's length.
 pub const HOLOSOMA_OBS: usize = 3 * NUM_JOINTS + 3 + 2 * NUM_JOINTS + 6;
 
@@ -44,16 +51,23 @@ pub enum ActorLayout {
     /// action (the crate docs).
     #[default]
     Lookahead,
+    /// [`ActorLayout::Lookahead`], then the pelvis's linear velocity in the pelvis frame.
+    LookaheadLinVel,
     /// holosoma-inference's whole-body-tracking observation (the module docs).
     Holosoma,
 }
 
 impl ActorLayout {
-    pub const ALL: [ActorLayout; 2] = [ActorLayout::Lookahead, ActorLayout::Holosoma];
+    pub const ALL: [ActorLayout; 3] = [
+        ActorLayout::Lookahead,
+        ActorLayout::LookaheadLinVel,
+        ActorLayout::Holosoma,
+    ];
 
     pub fn actor_obs(self) -> usize {
         match self {
             ActorLayout::Lookahead => LOOKAHEAD_OBS,
+            ActorLayout::LookaheadLinVel => LOOKAHEAD_LIN_VEL_OBS,
             ActorLayout::Holosoma => HOLOSOMA_OBS,
         }
     }
@@ -61,8 +75,14 @@ impl ActorLayout {
     pub fn name(self) -> &'static str {
         match self {
             ActorLayout::Lookahead => "lookahead",
+            ActorLayout::LookaheadLinVel => "lookahead-lin-vel",
             ActorLayout::Holosoma => "holosoma",
         }
+    }
+
+    /// The layout a name ([`ActorLayout::name`]) stands for.
+    pub fn named(name: &str) -> Option<ActorLayout> {
+        ActorLayout::ALL.into_iter().find(|l| l.name() == name)
     }
 
     /// The networks of SPEC.md section 4 for this layout: 512-256-128 ELU, initial std 1.0.
@@ -79,7 +99,7 @@ impl ActorLayout {
     /// The actor observation's terms and their sizes, in order.
     pub fn terms(self) -> Vec<(String, usize)> {
         match self {
-            ActorLayout::Lookahead => {
+            ActorLayout::Lookahead | ActorLayout::LookaheadLinVel => {
                 let mut terms: Vec<(String, usize)> = Vec::new();
                 for k in task::COMMAND_STEPS {
                     for (name, n) in [
@@ -100,6 +120,9 @@ impl ActorLayout {
                 ] {
                     terms.push((name.to_owned(), n));
                 }
+                if self == ActorLayout::LookaheadLinVel {
+                    terms.push(("base_lin_vel".to_owned(), 3));
+                }
                 terms
             }
             ActorLayout::Holosoma => [
@@ -117,11 +140,30 @@ impl ActorLayout {
 
     /// What a tracker checkpoint for this layout says its numbers mean (a loader compares it).
     pub fn layout(self) -> Layout {
+        self.described(&format!(
+            "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) + base_lin_vel 3 = {CRITIC_OBS}",
+            TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
+        ))
+    }
+
+    /// The layout a checkpoint from before the critic saw the pelvis's velocity says.
+    pub(crate) fn legacy_layout(self) -> Layout {
+        self.described(&format!(
+            "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) = {LEGACY_CRITIC_OBS}",
+            TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
+        ))
+    }
+
+    fn described(self, critic: &str) -> Layout {
         let names: Vec<&str> = JOINTS.iter().map(|j| j.name).collect();
         let join = |v: Vec<String>| v.join(",");
         let actor = match self {
             ActorLayout::Lookahead => format!(
                 "command steps {:?} x (joint_pos 29, joint_vel 29, anchor_pos_yaw 3, anchor_rot6 6), base_ang_vel 3, projected_gravity 3, joint_pos-default 29, joint_vel 29, last_action 29 = {LOOKAHEAD_OBS}",
+                task::COMMAND_STEPS
+            ),
+            ActorLayout::LookaheadLinVel => format!(
+                "command steps {:?} x (joint_pos 29, joint_vel 29, anchor_pos_yaw 3, anchor_rot6 6), base_ang_vel 3, projected_gravity 3, joint_pos-default 29, joint_vel 29, last_action 29, base_lin_vel 3 = {LOOKAHEAD_LIN_VEL_OBS}",
                 task::COMMAND_STEPS
             ),
             ActorLayout::Holosoma => format!(
@@ -162,16 +204,26 @@ impl ActorLayout {
                 join(JOINTS.iter().map(|j| format!("{:.6}", j.default)).collect()),
             ),
             ("actor_observation".to_owned(), actor),
-            (
-                "critic_observation".to_owned(),
-                format!(
-                    "actor + 14 bodies ({}) x (pos in anchor 3, rot6 in anchor 6) = {CRITIC_OBS}",
-                    TRACKED_BODIES.map(|b| BODY_NAMES[b]).join(",")
-                ),
-            ),
+            ("critic_observation".to_owned(), critic.to_owned()),
             ("anchor".to_owned(), BODY_NAMES[ANCHOR_BODY].to_owned()),
             ("control_hz".to_owned(), "50".to_owned()),
         ])
+    }
+}
+
+/// The critic observation's length before the pelvis's velocity joined it.
+const LEGACY_CRITIC_OBS: usize = CRITIC_OBS - 3;
+
+/// The actor layouts checkpoints with the legacy critic were made for.
+const LEGACY: [ActorLayout; 2] = [ActorLayout::Lookahead, ActorLayout::Holosoma];
+
+impl std::str::FromStr for ActorLayout {
+    type Err = String;
+    fn from_str(s: &str) -> Result<ActorLayout, String> {
+        ActorLayout::named(s).ok_or_else(|| {
+            let names: Vec<&str> = ActorLayout::ALL.iter().map(|l| l.name()).collect();
+            format!("`{s}`: one of {}", names.join(", "))
+        })
     }
 }
 
@@ -180,13 +232,21 @@ pub fn layouts() -> Vec<Layout> {
     ActorLayout::ALL.iter().map(|l| l.layout()).collect()
 }
 
-/// Loads a tracker checkpoint of either layout and says which.
+/// Loads a tracker checkpoint of any layout and says which. A checkpoint with the legacy
+/// critic (the module docs) comes back with its critic widened and this build's layout.
 pub fn load_tracker(
     path: &std::path::Path,
 ) -> Result<(gentrack_policy::Checkpoint, ActorLayout), gentrack_policy::PolicyError> {
     let device = gentrack_policy::candle_device();
-    let (ck, i) = gentrack_policy::Checkpoint::load_any(path, &layouts(), &device)?;
-    Ok((ck, ActorLayout::ALL[i]))
+    let mut candidates = layouts();
+    candidates.extend(LEGACY.iter().map(|l| l.legacy_layout()));
+    let (mut ck, i) = gentrack_policy::Checkpoint::load_any(path, &candidates, &device)?;
+    let Some(&legacy) = i.checked_sub(ActorLayout::ALL.len()).map(|k| &LEGACY[k]) else {
+        return Ok((ck, ActorLayout::ALL[i]));
+    };
+    ck.policy = ck.policy.with_critic_inputs(CRITIC_OBS)?;
+    ck.layout = legacy.layout();
+    Ok((ck, legacy))
 }
 
 /// One reference frame as holosoma's command carries it.

@@ -9,8 +9,10 @@
 //!   robot's anchor, position in its yaw frame and orientation as a 6-D rotation; then
 //!   proprioception: pelvis angular velocity (pelvis frame), projected gravity, joint positions
 //!   minus default, joint velocities, last action. The critic also sees the 14 tracked bodies'
-//!   poses in the anchor frame (privileged). A second actor layout, holosoma-inference's
-//!   (the current frame's command, [`layout`]), lets a tracker trained elsewhere train here.
+//!   poses in the anchor frame and the pelvis's linear velocity (privileged, as BeyondMimic's
+//!   critic does). Other actor layouts ([`layout`]): the same with the pelvis's linear velocity
+//!   (BeyondMimic's actor with state estimation), and holosoma-inference's (the current frame's
+//!   command), which lets a tracker trained elsewhere train here.
 //! - Rewards, terminations, reset noise and adaptive start sampling: [`task`], one table. Rewards
 //!   are summed as IsaacLab's manager does, each term times the control step (0.02 s).
 //! - Actions: PD targets `default + action_scale * a` (SPEC.md section 2), raw actions clipped to
@@ -51,8 +53,9 @@ pub use layout::{ActorLayout, MotionCommand, holosoma_observation, load_tracker}
 
 /// The own (lookahead) actor observation's length.
 pub const ACTOR_OBS: usize = layout::LOOKAHEAD_OBS;
-/// The critic's privileged observation, the same for every actor layout.
-pub const CRITIC_OBS: usize = ACTOR_OBS + TRACKED_BODIES.len() * 9;
+/// The critic's privileged observation, the same for every actor layout: the own actor
+/// observation, the tracked bodies in the anchor frame, the pelvis's linear velocity.
+pub const CRITIC_OBS: usize = ACTOR_OBS + TRACKED_BODIES.len() * 9 + 3;
 
 /// Raw actions are clipped to this before they become targets.
 pub const ACTION_CLIP: f32 = 100.0;
@@ -260,8 +263,14 @@ pub fn observe(
     let start = critic.len();
     lookahead(reference, frame, last_action, robot, bodies, critic);
     let anchor = bodies[ANCHOR_BODY].pose;
+    let v = robot.root_rot.inverse() * robot.root_lin_vel;
+    let base_lin_vel = [v.x as f32, v.y as f32, v.z as f32];
     match layout {
         ActorLayout::Lookahead => actor.extend_from_slice(&critic[start..]),
+        ActorLayout::LookaheadLinVel => {
+            actor.extend_from_slice(&critic[start..]);
+            actor.extend(base_lin_vel);
+        }
         ActorLayout::Holosoma => {
             let f = frame.min(reference.frames() - 1);
             let command = MotionCommand {
@@ -279,6 +288,7 @@ pub fn observe(
         critic.extend([t.x as f32, t.y as f32, t.z as f32]);
         rot6(&p.rotation, critic);
     }
+    critic.extend(base_lin_vel);
 }
 
 /// Appends the own (lookahead) actor observation.
@@ -344,6 +354,8 @@ struct Slot {
     generated: bool,
     reference: usize,
     frame: usize,
+    /// Control steps since the episode began (the time-out's clock).
+    steps: usize,
     last_action: [f32; NUM_JOINTS],
 }
 
@@ -367,6 +379,8 @@ pub struct TrackingEnv {
     next_push: Vec<f64>,
     /// What the actor observes.
     actor_layout: ActorLayout,
+    /// Control steps after which an episode is cut ([`task::EPISODE_S`]).
+    episode_steps: usize,
 }
 
 impl std::fmt::Debug for TrackingEnv {
@@ -421,6 +435,7 @@ impl TrackingEnv {
             joint_offset,
             next_push,
             actor_layout: ActorLayout::default(),
+            episode_steps: (task::EPISODE_S / dt).round() as usize,
         };
         for e in 0..n {
             let slot = env.start(e);
@@ -520,6 +535,7 @@ impl TrackingEnv {
             generated: false,
             reference,
             frame,
+            steps: 0,
             last_action: [0.0; NUM_JOINTS],
         };
     }
@@ -556,12 +572,16 @@ impl TrackingEnv {
         for (q, spec) in state.q.iter_mut().zip(JOINTS.iter()) {
             *q = (*q + u(task::RESET_JOINT_RAD)).clamp(spec.lower, spec.upper);
         }
+        let v: [f64; 6] = std::array::from_fn(|k| u(task::VELOCITY_RANGE[k]));
+        state.root_lin_vel += Vector3::new(v[0], v[1], v[2]);
+        state.root_ang_vel += Vector3::new(v[3], v[4], v[5]);
         let state = self.out_of_the_floor(state);
         self.engine.reset(e, &state);
         Slot {
             generated,
             reference: r,
             frame,
+            steps: 0,
             last_action: [0.0; NUM_JOINTS],
         }
     }
@@ -714,10 +734,12 @@ impl VecEnv for TrackingEnv {
         };
         for e in 0..n {
             self.slots[e].frame += 1;
+            self.slots[e].steps += 1;
             let action = &actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS];
             let (reward, fell) = self.judge(e, action, &mut out.terms);
             out.reward[e] = reward as f32;
-            let end = self.slots[e].frame + 1 >= self.reference_of(&self.slots[e]).frames();
+            let end = self.slots[e].frame + 1 >= self.reference_of(&self.slots[e]).frames()
+                || self.slots[e].steps >= self.episode_steps;
             let slot = &mut self.slots[e];
             slot.last_action = std::array::from_fn(|j| action[j].clamp(-ACTION_CLIP, ACTION_CLIP));
             out.terminated[e] = fell;

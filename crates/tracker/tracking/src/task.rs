@@ -55,6 +55,15 @@ pub const RESET_ROLL_PITCH_RAD: f64 = 0.1;
 pub const RESET_YAW_RAD: f64 = 0.2;
 pub const RESET_JOINT_RAD: f64 = 0.1;
 
+/// Half-ranges of the root velocity change a start and a push draw: x, y, z (m/s), roll, pitch,
+/// yaw (rad/s), world frame. SPEC.md gives none; BeyondMimic draws these (its `VELOCITY_RANGE`)
+/// for both, added to the reference's velocity at a start.
+pub const VELOCITY_RANGE: [f64; 6] = [0.5, 0.5, 0.2, 0.52, 0.52, 0.78];
+
+/// An episode that neither falls nor reaches its reference's end is cut (truncated, its value
+/// bootstrapped) after this long. SPEC.md gives none; BeyondMimic's `episode_length_s`.
+pub const EPISODE_S: f64 = 10.0;
+
 /// Adaptive start sampling: bin width (s), uniform share (SPEC.md section 4), and the failure
 /// EMA's rate per control step (SPEC.md names no rate: BeyondMimic's `adaptive_alpha`, a bin's
 /// falls of the last ~1,000 steps, i.e. 20 s of every robot).
@@ -89,7 +98,7 @@ pub const RANDOMIZATION: Randomization = Randomization {
     joint_offset_rad: 0.01,
     torso_com_m: [0.025, 0.05, 0.05],
     push_interval_s: (1.0, 3.0),
-    push_velocity: [0.5, 0.5, 0.2, 0.52, 0.52, 0.78],
+    push_velocity: VELOCITY_RANGE,
 };
 
 impl Randomization {

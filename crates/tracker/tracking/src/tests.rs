@@ -181,6 +181,7 @@ fn a_fall_is_blamed_on_the_bin_it_happened_in_and_a_bin_nobody_falls_in_decays()
         generated: false,
         reference: 0,
         frame: 70,
+        steps: 0,
         last_action: [0.0; NUM_JOINTS],
     };
     let out = e.step(&[0.0; NUM_JOINTS]);
@@ -281,6 +282,9 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
             minibatches: 1,
             ..PpoConfig::default()
         },
+        actor_layout: ActorLayout::Lookahead,
+        actor_output_gain: train::ACTOR_OUTPUT_GAIN,
+        fit_rates_to_std: true,
         backend: None,
         init: None,
         critic_warmup: None,
@@ -457,9 +461,12 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     net.hidden = vec![32, 16];
     net.init_std = 0.1;
     let mut policy = ActorCritic::new(net, &gentrack_policy::candle_device(), 11).unwrap();
-    policy
-        .actor_norm
-        .update(&vec![0.5; 3 * layout::HOLOSOMA_OBS]);
+    // Observations of the task, so that the actor's actions are of a trained policy's size.
+    let mut seen = env(&model, 4, 2.0, 3);
+    seen.set_actor_layout(ActorLayout::Holosoma);
+    let (mut a, mut c) = (Vec::new(), Vec::new());
+    seen.observe(&mut a, &mut c);
+    policy.actor_norm.update(&a);
     gentrack_policy::save_policy(
         &policy,
         &ActorLayout::Holosoma.layout(),
@@ -502,6 +509,9 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
             learning_rate: 1e-4,
             ..PpoConfig::default()
         },
+        actor_layout: ActorLayout::Lookahead,
+        actor_output_gain: train::ACTOR_OUTPUT_GAIN,
+        fit_rates_to_std: true,
         backend: None,
         init: Some(init.clone()),
         critic_warmup: Some(warmup),
@@ -563,4 +573,180 @@ fn a_warm_up_ends_when_the_value_loss_settles() {
     assert!(!rule.settled(&[10.0, 5.0, 2.0, 1.0]), "still falling");
     assert!(rule.settled(&[10.0, 5.0, 1.0, 1.0, 1.02, 0.99]));
     assert!(rule.settled(&vec![9.0; 50]), "the cap ends it");
+}
+
+#[test]
+fn an_episode_that_neither_falls_nor_ends_its_reference_times_out_at_ten_seconds() {
+    let model = model();
+    let robots = 4;
+    let mut e = env(&model, robots, 40.0, 2);
+    let limit = (task::EPISODE_S * 50.0).round() as usize;
+    // Every robot is put back on its (standing) reference before each step, so none falls.
+    let zeros = vec![0.0f32; robots * NUM_JOINTS];
+    let mut length = vec![0usize; robots];
+    let mut timed_out = 0;
+    for _ in 0..limit + 10 {
+        for k in 0..robots {
+            let slot = &e.slots[k];
+            let on = RobotState::from_clip(&e.pool.references[0].clip, slot.frame);
+            e.engine.reset(k, &on);
+        }
+        let s = e.step(&zeros);
+        for (k, n) in length.iter_mut().enumerate() {
+            *n += 1;
+            assert!(*n <= limit, "robot {k} ran {n} steps");
+            if s.terminated[k] || s.truncated[k] {
+                timed_out += usize::from(s.truncated[k] && *n == limit);
+                *n = 0;
+            }
+        }
+    }
+    assert!(timed_out > 0, "no episode reached the time-out");
+}
+
+#[test]
+fn a_start_draws_the_root_velocity_around_the_references() {
+    let model = model();
+    let robots = 16;
+    let e = env(&model, robots, 2.0, 6);
+    // The standing reference is at rest: each start's root velocity is the noise alone.
+    let r = task::VELOCITY_RANGE;
+    let mut fastest: f64 = 0.0;
+    for k in 0..robots {
+        let s = e.engine().robot_state(k);
+        let (v, w) = (s.root_lin_vel, s.root_ang_vel);
+        for (i, x) in [v.x, v.y, v.z, w.x, w.y, w.z].into_iter().enumerate() {
+            assert!(x.abs() <= r[i] + 1e-6, "robot {k}: component {i} is {x}");
+        }
+        fastest = fastest.max(v.norm());
+    }
+    assert!(fastest > 0.2, "no start moved faster than {fastest} m/s");
+}
+
+#[test]
+fn the_critic_and_the_lin_vel_layout_see_the_pelvis_velocity() {
+    let model = model();
+    let robots = 2;
+    let mut e = env(&model, robots, 2.0, 4);
+    let (mut a, mut c) = (Vec::new(), Vec::new());
+    e.observe(&mut a, &mut c);
+    e.set_actor_layout(ActorLayout::LookaheadLinVel);
+    assert_eq!(e.actor_obs_dim(), layout::LOOKAHEAD_LIN_VEL_OBS);
+    let (mut la, mut lc) = (Vec::new(), Vec::new());
+    e.observe(&mut la, &mut lc);
+    assert_eq!(lc, c, "the critic observes the same in every layout");
+    let w = layout::LOOKAHEAD_LIN_VEL_OBS;
+    for k in 0..robots {
+        let s = e.engine().robot_state(k);
+        let v = s.root_rot.inverse() * s.root_lin_vel;
+        assert!(
+            v.norm() > 1e-3,
+            "the start's velocity noise moves robot {k}"
+        );
+        let critic_tail = &c[(k + 1) * CRITIC_OBS - 3..(k + 1) * CRITIC_OBS];
+        for (got, want) in critic_tail.iter().zip([v.x, v.y, v.z]) {
+            assert!((*got as f64 - want).abs() < 1e-5, "{critic_tail:?} vs {v}");
+        }
+        assert_eq!(
+            &la[k * w..k * w + ACTOR_OBS],
+            &a[k * ACTOR_OBS..(k + 1) * ACTOR_OBS]
+        );
+        assert_eq!(&la[k * w + ACTOR_OBS..(k + 1) * w], critic_tail);
+    }
+    let size = |l: ActorLayout| l.terms().iter().map(|(_, n)| n).sum::<usize>();
+    assert_eq!(size(ActorLayout::LookaheadLinVel), w);
+    assert_eq!(
+        "lookahead-lin-vel".parse(),
+        Ok(ActorLayout::LookaheadLinVel)
+    );
+}
+
+#[test]
+fn a_checkpoint_with_the_legacy_critic_loads_widened_with_the_same_values() {
+    let device = gentrack_policy::candle_device();
+    let net = NetConfig {
+        critic_obs: CRITIC_OBS - 3,
+        hidden: vec![16],
+        ..ActorLayout::Holosoma.spec_net()
+    };
+    let mut policy = ActorCritic::new(net, &device, 9).unwrap();
+    let mut noise = Noise::new(1);
+    let rows: Vec<f32> = (0..8 * (CRITIC_OBS - 3))
+        .map(|_| noise.normal() as f32)
+        .collect();
+    policy.critic_norm.update(&rows);
+    let value = |p: &ActorCritic, raw: &[f32], width: usize| -> Vec<f32> {
+        let x = p.critic_norm.normalize(raw);
+        let x = candle_core::Tensor::from_vec(x, (raw.len() / width, width), &device).unwrap();
+        p.value(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()
+    };
+    let before = value(&policy, &rows, CRITIC_OBS - 3);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("legacy.safetensors");
+    gentrack_policy::Checkpoint {
+        policy,
+        layout: ActorLayout::Holosoma.legacy_layout(),
+        provenance: BTreeMap::new(),
+    }
+    .save(&path)
+    .unwrap();
+    let (ck, layout) = load_tracker(&path).unwrap();
+    assert_eq!(layout, ActorLayout::Holosoma);
+    assert_eq!(ck.layout, ActorLayout::Holosoma.layout());
+    assert_eq!(ck.policy.config.critic_obs, CRITIC_OBS);
+    // Whatever the pelvis's velocity, the widened critic values a state as the old one did.
+    let wide: Vec<f32> = rows
+        .chunks(CRITIC_OBS - 3)
+        .flat_map(|r| r.iter().copied().chain([0.7, -1.3, 2.0]))
+        .collect();
+    let after = value(&ck.policy, &wide, CRITIC_OBS);
+    for (a, b) in before.iter().zip(&after) {
+        assert!((a - b).abs() < 1e-5, "{before:?} vs {after:?}");
+    }
+}
+
+#[test]
+fn a_fresh_run_starts_at_the_default_pose_with_rates_fitted_to_its_std() {
+    use crate::train::{TrainSettings, Trainer};
+    let model = model();
+    let dir = tempfile::tempdir().unwrap();
+    let settings = |gain: f32| TrainSettings {
+        budget_env_steps: 64,
+        seed: 5,
+        save_every: 1,
+        net: NetConfig {
+            init_std: 0.3,
+            ..train::spec_net()
+        },
+        actor_layout: ActorLayout::Lookahead,
+        actor_output_gain: gain,
+        ppo: PpoConfig::default(),
+        fit_rates_to_std: true,
+        backend: None,
+        init: None,
+        critic_warmup: None,
+    };
+    let widest_mean = |gain: f32| {
+        let out = dir.path().join(format!("g{gain}.safetensors"));
+        let mut t = Trainer::new_or_resume(
+            &out,
+            env(&model, 2, 2.0, 1),
+            settings(gain),
+            BTreeMap::new(),
+        )
+        .unwrap();
+        assert!((t.ppo.config.learning_rate - 3e-4).abs() < 1e-12);
+        let (mut a, mut c) = (Vec::new(), Vec::new());
+        t.env.observe(&mut a, &mut c);
+        t.ppo.policy.actor_norm.update(&a);
+        let means = t.ppo.policy.act_mean(&a).unwrap();
+        means.iter().fold(0.0f32, |m, x| m.max(x.abs()))
+    };
+    let (small, default) = (widest_mean(train::ACTOR_OUTPUT_GAIN), widest_mean(1.0));
+    assert!(small < 0.02 && default > 0.1, "{small} vs {default}");
 }

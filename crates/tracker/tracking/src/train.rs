@@ -33,9 +33,19 @@ pub struct TrainSettings {
     pub seed: u64,
     /// Iterations between checkpoints.
     pub save_every: usize,
-    /// The networks of a fresh run (ignored with `init` and on resume).
+    /// The networks of a fresh run (ignored with `init` and on resume); their observation
+    /// widths must be `actor_layout`'s.
     pub net: NetConfig,
+    /// What a fresh run's actor observes (ignored with `init` and on resume).
+    pub actor_layout: ActorLayout,
+    /// A fresh run's actor output layer is multiplied by this
+    /// ([`ActorCritic::scale_actor_output`]; 1 keeps the default init).
+    pub actor_output_gain: f32,
+    /// PPO's settings, its rates for the SPEC's initial std.
     pub ppo: PpoConfig,
+    /// Refit the rates to the policy's initial std ([`PpoConfig::fitted_to_std`]) in a run of
+    /// fresh networks (not one from `init`, whose rates are its own).
+    pub fit_rates_to_std: bool,
     /// The update path; `None`: the policy's device's ([`gentrack_ppo::Backend::for_device`]).
     pub backend: Option<gentrack_ppo::Backend>,
     /// A tracker checkpoint to start a fresh run from (either layout), instead of fresh networks.
@@ -48,6 +58,11 @@ pub struct TrainSettings {
 pub fn spec_net() -> NetConfig {
     ActorLayout::Lookahead.spec_net()
 }
+
+/// The gain of a fresh actor's output layer (SPEC.md names no init: the scale of
+/// [`ActorCritic::scale_actor_output`]'s reference), so the first actions sit near the default
+/// pose instead of +-0.3 action units away from it.
+pub const ACTOR_OUTPUT_GAIN: f32 = 0.01;
 
 /// A critic warm-up: the critic trains alone at `learning_rate` and the warm-up ends after at
 /// least `min_iterations`, once the mean value loss of the last `window` iterations is within
@@ -151,7 +166,7 @@ impl Trainer {
     pub fn new_or_resume(
         out: &Path,
         mut env: TrackingEnv,
-        settings: TrainSettings,
+        mut settings: TrainSettings,
         mut provenance: BTreeMap<String, String>,
     ) -> Result<Trainer, PolicyError> {
         let device = gentrack_policy::candle_device();
@@ -191,14 +206,19 @@ impl Trainer {
             );
             (ck.policy, 0, 0, Vec::new())
         } else {
-            env.set_actor_layout(ActorLayout::Lookahead);
-            (
-                ActorCritic::new(settings.net.clone(), &device, settings.seed)?,
-                0,
-                0,
-                Vec::new(),
-            )
+            env.set_actor_layout(settings.actor_layout);
+            let mut policy = ActorCritic::new(settings.net.clone(), &device, settings.seed)?;
+            policy.scale_actor_output(settings.actor_output_gain)?;
+            provenance.insert(
+                "actor_output_gain".into(),
+                settings.actor_output_gain.to_string(),
+            );
+            (policy, 0, 0, Vec::new())
         };
+        let from_init = provenance.contains_key("init");
+        if settings.fit_rates_to_std && !from_init {
+            settings.ppo = settings.ppo.clone().fitted_to_std(policy.config.init_std);
+        }
         if settings.critic_warmup.is_none() && warmup_iterations.is_none() {
             warmup_iterations = Some(0);
         }
