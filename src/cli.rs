@@ -178,9 +178,75 @@ pub enum TrainCommand {
     /// The flow-matching generator on the corpus's training split (rectified flow, CFG dropout);
     /// resumes from `--out` if it exists.
     Generator(TrainGeneratorArgs),
+    /// A tracker distilled from a teacher by DAgger (the student acts, the teacher labels every
+    /// state it visits); resumes from `--out` if it exists. The result is an ordinary tracker
+    /// checkpoint marked as distilled, for `eval tracker` or `train tracker --init`.
+    Distill(TrainDistillArgs),
     /// Several tracker runs' learning curves in one PNG, against CPU seconds or environment
     /// steps, and each run's level where all of them reached.
     Compare(CompareArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainDistillArgs {
+    /// The teacher: a tracker checkpoint of any layout (`gentrack tracker import` makes one of
+    /// holosoma's released policy: `data/trackers/released.safetensors`).
+    #[arg(long)]
+    pub teacher: PathBuf,
+    /// Training split (a `train` manifest of assets/splits).
+    #[arg(long, default_value = "base")]
+    pub pool: String,
+    /// Total environment steps (robots x 50 Hz steps), counting earlier stretches.
+    #[arg(long)]
+    pub budget: usize,
+    /// Checkpoint to write (and resume from).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robots simulated at once.
+    #[arg(long, default_value_t = 64)]
+    pub robots: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// rapier or mujoco.
+    #[arg(long, default_value = "rapier")]
+    pub engine: String,
+    /// Physics threads (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Iterations between checkpoints.
+    #[arg(long, default_value_t = 10)]
+    pub save_every: usize,
+    /// What the student observes: `lookahead` or `lookahead-lin-vel` (a fresh run's).
+    #[arg(long, default_value = "lookahead")]
+    pub actor_layout: gentrack_tracking::ActorLayout,
+    /// Hidden layer widths of the student (default SPEC.md's 512,256,128).
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Option<Vec<usize>>,
+    /// Control steps per robot per iteration.
+    #[arg(long, default_value_t = 24)]
+    pub steps_per_env: usize,
+    /// Adam's rate for the supervised loss.
+    #[arg(long, default_value_t = 5e-4)]
+    pub learning_rate: f64,
+    /// Adam steps per iteration.
+    #[arg(long, default_value_t = 8)]
+    pub updates: usize,
+    /// Rows per Adam step.
+    #[arg(long, default_value_t = 4096)]
+    pub minibatch: usize,
+    /// Iterations of labelled states the updates draw from.
+    #[arg(long, default_value_t = 20)]
+    pub buffer_iterations: usize,
+    /// Iterations over which the teacher's share of the actions falls from 1 to 0.
+    #[arg(long, default_value_t = 30)]
+    pub beta_iterations: usize,
+    /// Action std the checkpoint is saved with (a PPO stage's exploration after it).
+    #[arg(long, default_value_t = 0.1)]
+    pub student_std: f64,
+    #[command(flatten)]
+    pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

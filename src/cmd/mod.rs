@@ -6,6 +6,7 @@ mod bench_services;
 mod bench_tracker;
 mod compare;
 mod corpus;
+mod distill;
 mod eval;
 mod eval_generator;
 mod generator;
@@ -39,6 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
         Command::Train(crate::cli::TrainCommand::Generator(args)) => generator::train(args),
         Command::Train(crate::cli::TrainCommand::Compare(args)) => compare::run(args),
+        Command::Train(crate::cli::TrainCommand::Distill(args)) => distill::run(args),
         Command::Tracker(crate::cli::TrackerCommand::Import(args)) => tracker::import_onnx(args),
         Command::Tracker(crate::cli::TrackerCommand::Export(args)) => tracker::export_onnx(args),
         Command::Generate(args) => generator::generate(args),

@@ -35,7 +35,7 @@ pub use run::{
     EvaluationRecord, FINAL_RECORD, FinalCheckpoint, FinalRecord, GENERATOR_ROUNDS, ROUNDS,
     RoundRecord, RunSummary, SUMMARY, StopReason, TRACKER_ITERATIONS,
 };
-pub use tracker::{LearnerIteration, PpoIteration, TrackerIteration};
+pub use tracker::{DistillIteration, LearnerIteration, PpoIteration, TrackerIteration};
 
 #[cfg(test)]
 mod tests;

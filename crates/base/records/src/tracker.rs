@@ -74,3 +74,32 @@ pub struct LearnerIteration {
     /// Seconds since the learner started.
     pub wall_s: f64,
 }
+
+/// One iteration of `train distill` (`<checkpoint>.metrics.jsonl`): a DAgger round of
+/// collection under the student (the teacher acting for a share `beta` of the steps) and
+/// supervised updates on the aggregated labels.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct DistillIteration {
+    /// Iterations so far, this one included (from 1).
+    pub iteration: usize,
+    pub env_steps: usize,
+    pub total_env_steps: usize,
+    /// The chance a step executed the teacher's action instead of the student's.
+    pub beta: f64,
+    /// Mean squared error per action between the student's and the teacher's actions, over
+    /// the iteration's updates, and on the iteration's own fresh states before any update
+    /// (the student's error where it goes now).
+    pub loss: f64,
+    pub fresh_loss: f64,
+    /// Mean task reward per environment step, and the episodes that ended in the iteration.
+    pub mean_step_reward: f64,
+    pub episodes: usize,
+    /// Of those, the ones a termination ended (a fall), not a time-out or the reference's end.
+    pub falls: usize,
+    pub mean_episode_length: Option<f64>,
+    /// Labelled states the updates drew from.
+    pub buffer_rows: usize,
+    pub collect_s: f64,
+    pub update_s: f64,
+    pub env_steps_per_s: f64,
+}

@@ -43,6 +43,44 @@ pub fn learning_curves(history: &[TrackerIteration], out: &Path) -> Result<(Path
     Ok((path, with_text))
 }
 
+/// The learning curves of a distillation run (`train distill`), beside its checkpoint as
+/// `<out>.curves.png`; says whether the text was drawn.
+pub fn distillation_curves(
+    history: &[gentrack_records::DistillIteration],
+    out: &Path,
+) -> Result<(PathBuf, bool)> {
+    let mut path = out.as_os_str().to_owned();
+    path.push(".curves.png");
+    let path = PathBuf::from(path);
+    type Read = fn(&gentrack_records::DistillIteration) -> Option<f64>;
+    let panel = |title: &str, read: Read| Series {
+        title: title.to_owned(),
+        points: history
+            .iter()
+            .filter_map(|r| Some((r.total_env_steps as f64, read(r)?)))
+            .collect(),
+    };
+    let chart = Chart {
+        title: format!("tracker distillation (DAgger): {}", out.display()),
+        x_label: "environment steps".into(),
+        columns: 3,
+        series: vec![
+            panel("action MSE on the iteration's new states", |r| {
+                Some(r.fresh_loss)
+            }),
+            panel("action MSE of the updates", |r| Some(r.loss)),
+            panel("teacher's share of the actions (beta)", |r| Some(r.beta)),
+            panel("mean episode length (steps)", |r| r.mean_episode_length),
+            panel("falls per 1,000 steps", |r| {
+                Some(1e3 * r.falls as f64 / r.env_steps.max(1) as f64)
+            }),
+            panel("mean reward per step", |r| Some(r.mean_step_reward)),
+        ],
+    };
+    let with_text = chart.write_png(&path)?;
+    Ok((path, with_text))
+}
+
 /// What the runs are compared against.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Axis {

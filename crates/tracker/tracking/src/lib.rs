@@ -586,7 +586,24 @@ impl TrackingEnv {
         }
     }
 
-    fn observe_one(&self, e: usize, actor: &mut Vec<f32>, critic: &mut Vec<f32>) {
+    /// Every robot's actor observation in `layout`, whatever the layout the batch observes in
+    /// (a teacher's, beside its student's).
+    pub fn observe_actor_in(&self, layout: ActorLayout, actor: &mut Vec<f32>) {
+        actor.clear();
+        let mut critic = Vec::with_capacity(CRITIC_OBS);
+        for e in 0..self.slots.len() {
+            critic.clear();
+            self.observe_one(layout, e, actor, &mut critic);
+        }
+    }
+
+    fn observe_one(
+        &self,
+        layout: ActorLayout,
+        e: usize,
+        actor: &mut Vec<f32>,
+        critic: &mut Vec<f32>,
+    ) {
         let slot = &self.slots[e];
         // What the encoders read.
         let mut robot = self.engine.robot_state(e);
@@ -594,7 +611,7 @@ impl TrackingEnv {
             *q -= offset;
         }
         observe(
-            self.actor_layout,
+            layout,
             self.reference_of(slot),
             slot.frame,
             &slot.last_action,
@@ -705,7 +722,7 @@ impl VecEnv for TrackingEnv {
         actor.clear();
         critic.clear();
         for e in 0..self.slots.len() {
-            self.observe_one(e, actor, critic);
+            self.observe_one(self.actor_layout, e, actor, critic);
         }
     }
 
