@@ -70,7 +70,7 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
     let wild = corpus.wild_split()?;
     let header = format!(
         "The Wild split (the paper's Wild-G1 analogue): {} motions of compositions the generator's corpus\n\
-         holds out, one per composition. Evaluation-only: the tracker never trains on the corpus.\n\
+         holds out, one per composition. Evaluation-only: no training pool holds these motions or their compositions.\n\
          Made by `gentrack corpus build` (seed {}, {} procedural motions); the motions are the corpus's,\n\
          so `gentrack eval tracker` needs that corpus built. Hashes: see crates/motion/splits.",
         wild.corpus.len(),
@@ -79,6 +79,23 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
     );
     gentrack_atomic::write_bytes(&wild_path, wild.to_manifest(&header).as_bytes())
         .with_context(|| format!("writing {}", wild_path.display()))?;
+    let pool_path =
+        wild_path.with_file_name(format!("{}.toml", gentrack_corpus::TRACKER_POOL_SPLIT));
+    let base = gentrack_splits::SplitSet::committed()?;
+    let pool = corpus.tracker_pool(base.training_pool("base")?)?;
+    let header = format!(
+        "The tracker's wider training pool: the base pool's {} clips and {} procedural training motions of\n\
+         the generator's corpus (the first by index; weight {} each), as references only. No motion's\n\
+         composition is held out (the Wild split's compositions are), nor its phrasing. Made by\n\
+         `gentrack corpus build` (seed {}, {} procedural motions); training on it needs that corpus built.",
+        pool.clips.len(),
+        pool.corpus.len(),
+        gentrack_corpus::TRACKER_POOL_WEIGHT,
+        args.seed,
+        args.procedural
+    );
+    gentrack_atomic::write_bytes(&pool_path, pool.to_manifest(&header).as_bytes())
+        .with_context(|| format!("writing {}", pool_path.display()))?;
     let stats = corpus.stats();
     if args.json {
         let mut v = serde_json::to_value(&stats)?;
@@ -87,17 +104,19 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
         v["suite_prompts"] = serde_json::json!(suite.len());
         v["wild_split"] = serde_json::json!(wild_path.display().to_string());
         v["wild_clips"] = serde_json::json!(wild.corpus.len());
+        v["tracker_pool"] = serde_json::json!(pool_path.display().to_string());
         v["build_s"] = serde_json::json!(build_s);
         println!("{v}");
     } else {
         print_stats(&stats);
         println!(
-            "wrote {}, {} prompts to {} and the Wild split ({} motions) to {} in {build_s:.0} s",
+            "wrote {}, {} prompts to {}, the Wild split ({} motions) to {} and the tracker's wider pool to {} in {build_s:.0} s",
             out.display(),
             suite.len(),
             suite_path.display(),
             wild.corpus.len(),
-            wild_path.display()
+            wild_path.display(),
+            pool_path.display()
         );
     }
     Ok(())

@@ -50,8 +50,28 @@ pub(crate) fn training_setup(
     let kind: EngineKind = engine.parse()?;
     let threads =
         threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let (env, engine) =
-        gentrack_tracking::pool_env(&pool_split, &library, robots, kind, threads, &model, seed)?;
+    // A pool with corpus motions (the wider pool) reads them from the built corpus.
+    let corpus = if pool_split.corpus.is_empty() {
+        None
+    } else {
+        let dir = super::corpus::default_dir()?;
+        Some(gentrack_corpus::Corpus::load(&dir).with_context(|| {
+            format!(
+                "pool `{pool}` names corpus motions: reading the corpus at {} (run `gentrack corpus build`)",
+                dir.display()
+            )
+        })?)
+    };
+    let (env, engine) = gentrack_tracking::pool_env(
+        &pool_split,
+        &library,
+        corpus.as_ref(),
+        robots,
+        kind,
+        threads,
+        &model,
+        seed,
+    )?;
     Ok(TrainingSetup {
         env,
         pool: pool_split,

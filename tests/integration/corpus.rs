@@ -277,6 +277,12 @@ fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
         built == committed,
         "assets/splits/wild.toml is not what `gentrack corpus build` makes"
     );
+    let committed = std::fs::read_to_string(root.join("assets/splits/base-corpus.toml")).unwrap();
+    let built = std::fs::read_to_string(out.join("base-corpus.toml")).unwrap();
+    assert!(
+        built == committed,
+        "assets/splits/base-corpus.toml is not what `gentrack corpus build` makes"
+    );
     // The shipped T_0 runs the Wild split from that corpus; without a corpus it is refused.
     let ckpt = root.join("assets/tracker/t0.safetensors");
     let eval = |corpus: &std::path::Path| {

@@ -65,6 +65,13 @@ pub const SUITE_PROMPTS: usize = 1024;
 pub const WILD_CLIPS: usize = 32;
 /// The Wild split's name in the tracker's split manifests.
 pub const WILD_SPLIT: &str = "wild";
+/// The tracker's wider training pool ([`Corpus::tracker_pool`]): its name, how many of the
+/// corpus's procedural training motions join the base clips, and each one's sampling weight (a
+/// clip's is 1; starts are drawn by weight times length, so at 0.25 the 256 motions, 9.3 times
+/// the base pool's frames at the default build, take 70 % of the starts).
+pub const TRACKER_POOL_SPLIT: &str = "base-corpus";
+pub const TRACKER_POOL_MOTIONS: usize = 256;
+pub const TRACKER_POOL_WEIGHT: f64 = 0.25;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -338,7 +345,8 @@ impl Corpus {
 
     /// The tracker's Wild split, the paper's Wild-G1 analogue: [`WILD_CLIPS`] procedural motions of
     /// held-out compositions (so of no training item's composition), the first by index of each
-    /// distinct composition. Evaluation-only: the tracker never trains on the corpus.
+    /// distinct composition. Evaluation-only: no training pool holds
+    /// these motions or their compositions ([`gentrack_splits::SplitSet::check`]).
     pub fn wild_split(&self) -> Result<gentrack_splits::Split> {
         let mut seen = BTreeSet::new();
         let mut entries = Vec::new();
@@ -349,11 +357,7 @@ impl Corpus {
             let held = matches!(item.origin, Origin::Procedural { .. })
                 && held_out_composition(&item.composition);
             if held && seen.insert(item.composition.as_str()) {
-                entries.push(gentrack_splits::CorpusRef {
-                    id: item.id.clone(),
-                    frames: item.frames,
-                    hash: gentrack_library::content_hash(&self.clip(item)?),
-                });
+                entries.push(self.reference(item, 1.0)?);
             }
         }
         Ok(gentrack_splits::Split {
@@ -364,6 +368,83 @@ impl Corpus {
             corpus: entries,
             path: PathBuf::new(),
         })
+    }
+
+    /// The tracker's wider training pool ([`TRACKER_POOL_SPLIT`]): the clips of `base` (the
+    /// tracker's base pool) and the first [`TRACKER_POOL_MOTIONS`] procedural training motions by
+    /// index, each at weight [`TRACKER_POOL_WEIGHT`]: references only, their compositions none
+    /// that any test item has (the Wild split's among them), their phrasings none held out.
+    pub fn tracker_pool(&self, base: &gentrack_splits::Split) -> Result<gentrack_splits::Split> {
+        let corpus = self
+            .items_of(Role::Train)
+            .filter(|i| matches!(i.origin, Origin::Procedural { .. }))
+            .take(TRACKER_POOL_MOTIONS)
+            .map(|i| self.reference(i, TRACKER_POOL_WEIGHT))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(gentrack_splits::Split {
+            name: TRACKER_POOL_SPLIT.into(),
+            role: gentrack_splits::Role::Train,
+            clips: base.clips.clone(),
+            externals: vec![],
+            corpus,
+            path: PathBuf::new(),
+        })
+    }
+
+    /// A split's entry for `item`, hashed as decoded.
+    fn reference(&self, item: &Item, weight: f64) -> Result<gentrack_splits::CorpusRef> {
+        Ok(gentrack_splits::CorpusRef {
+            id: item.id.clone(),
+            frames: item.frames,
+            hash: gentrack_library::content_hash(&self.clip(item)?),
+            composition: Some(item.composition.clone()),
+            weight,
+        })
+    }
+
+    /// The training item `id` as a tracker reference's clip, refused (naming `field` of the
+    /// manifest `path`) unless the corpus holds it as a procedural training motion of
+    /// `composition` with the manifest's `hash`: what a training pool's corpus entry must be.
+    pub fn training_clip(
+        &self,
+        entry: &gentrack_splits::CorpusRef,
+        path: &Path,
+        field: &str,
+    ) -> Result<gentrack_motion::Clip> {
+        let bad = |reason: String| CorpusError::Field {
+            path: path.to_owned(),
+            field: field.to_owned(),
+            reason,
+        };
+        let item = self.get(&entry.id).ok_or_else(|| {
+            bad(format!(
+                "`{}` is not in the corpus (built with other settings?)",
+                entry.id
+            ))
+        })?;
+        if item.role != Role::Train || !matches!(item.origin, Origin::Procedural { .. }) {
+            return Err(bad(format!(
+                "`{}` is not a procedural training motion of the corpus: a training pool takes no test item",
+                entry.id
+            )));
+        }
+        if held_out_composition(&item.composition)
+            || entry.composition.as_deref() != Some(item.composition.as_str())
+        {
+            return Err(bad(format!(
+                "`{}`: the manifest's composition {:?} is not the corpus's training composition `{}`",
+                entry.id, entry.composition, item.composition
+            )));
+        }
+        let clip = self.clip(item)?;
+        let hash = gentrack_library::content_hash(&clip);
+        if hash != entry.hash {
+            return Err(bad(format!(
+                "`{}` hashes to {hash} in the corpus, the manifest says {}",
+                entry.id, entry.hash
+            )));
+        }
+        Ok(clip)
     }
 
     pub fn items_of(&self, role: Role) -> impl Iterator<Item = &Item> {

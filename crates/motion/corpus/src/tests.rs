@@ -191,3 +191,77 @@ fn a_saved_corpus_loads_back_and_a_damaged_one_is_refused() {
     let err = Corpus::load(dir.path()).unwrap_err().to_string();
     assert!(err.contains("motions.safetensors"), "{err}");
 }
+
+#[test]
+fn the_trackers_wider_pool_takes_training_motions_only_and_each_is_checked_against_the_corpus() {
+    let corpus = build(60, 2);
+    let set = SplitSet::committed().unwrap();
+    let base = set.training_pool("base").unwrap();
+    let pool = corpus.tracker_pool(base).unwrap();
+    assert_eq!(pool.role, gentrack_splits::Role::Train);
+    assert_eq!(pool.clips, base.clips);
+    assert!(!pool.corpus.is_empty());
+    let path = std::path::Path::new("pool.toml");
+    for (k, entry) in pool.corpus.iter().enumerate() {
+        let item = corpus.get(&entry.id).unwrap();
+        assert_eq!(item.role, Role::Train, "{}", item.id);
+        assert!(!held_out_composition(&item.composition), "{}", item.id);
+        assert_eq!(entry.weight, crate::TRACKER_POOL_WEIGHT);
+        let clip = corpus
+            .training_clip(entry, path, &format!("corpus[{k}]"))
+            .unwrap();
+        assert_eq!(clip.frames(), item.frames);
+    }
+    // What a pool may not hold: a test item, a composition other than the corpus's, another hash.
+    let test_item = corpus
+        .items_of(Role::Test)
+        .find(|i| matches!(i.origin, Origin::Procedural { .. }))
+        .unwrap();
+    let entry = &pool.corpus[0];
+    let refused = |e: gentrack_splits::CorpusRef, what: &str| {
+        let err = corpus
+            .training_clip(&e, path, "corpus[3]")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("pool.toml") && err.contains("corpus[3]") && err.contains(what),
+            "{err}"
+        );
+    };
+    refused(
+        gentrack_splits::CorpusRef {
+            id: test_item.id.clone(),
+            composition: Some(test_item.composition.clone()),
+            ..entry.clone()
+        },
+        "takes no test item",
+    );
+    refused(
+        gentrack_splits::CorpusRef {
+            composition: Some("walk | wave".into()),
+            ..entry.clone()
+        },
+        "composition",
+    );
+    refused(
+        gentrack_splits::CorpusRef {
+            hash: "0".repeat(64),
+            ..entry.clone()
+        },
+        "hashes to",
+    );
+    // Written and read back, the manifest passes the split checks beside the committed splits.
+    let dir = tempfile::tempdir().unwrap();
+    for s in &set.splits {
+        if s.name != pool.name {
+            std::fs::write(
+                dir.path().join(format!("{}.toml", s.name)),
+                s.to_manifest(""),
+            )
+            .unwrap();
+        }
+    }
+    std::fs::write(dir.path().join("pool.toml"), pool.to_manifest("")).unwrap();
+    let back = SplitSet::load_dir(dir.path()).unwrap();
+    assert_eq!(back.training_pool(&pool.name).unwrap().corpus, pool.corpus);
+}

@@ -99,6 +99,12 @@ pub struct CorpusRef {
     pub frames: usize,
     /// Content hash of the decoded motion as a library clip would be hashed.
     pub hash: String,
+    /// The motion's composition (what the corpus holds out whole); absent in older manifests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub composition: Option<String>,
+    /// Relative sampling weight in a training pool, as [`ClipRef::weight`].
+    #[serde(default = "unit_weight", skip_serializing_if = "is_unit_weight")]
+    pub weight: f64,
 }
 
 /// One manifest.
@@ -139,20 +145,26 @@ impl Split {
         if split.clips.is_empty() && split.externals.is_empty() && split.corpus.is_empty() {
             return Err(field("clip".into(), "a split needs at least one entry"));
         }
-        // The tracker learns the corpus only through what the generator makes of it (the loop's
-        // generated pool), never from its motions directly: they are evaluation-only.
-        if split.role == Role::Train && !split.corpus.is_empty() {
-            return Err(field(
-                "corpus[0]".into(),
-                "corpus motions may only be in test splits (the tracker never trains on the generator's corpus)",
-            ));
-        }
-        for (k, c) in split.clips.iter().enumerate() {
-            if !(c.weight.is_finite() && c.weight > 0.0) {
+        // A training pool may hold corpus motions as references only (their captions never
+        // reach the tracker), and only with the composition they are held out by, so that
+        // [`SplitSet::check`] can refuse one a test split holds.
+        for (k, c) in split.corpus.iter().enumerate() {
+            if split.role == Role::Train && c.composition.is_none() {
                 return Err(field(
-                    format!("clip[{k}].weight"),
-                    "must be a positive number",
+                    format!("corpus[{k}].composition"),
+                    "a training pool's corpus motion must name its composition",
                 ));
+            }
+        }
+        let weights = (split.clips.iter().enumerate())
+            .map(|(k, c)| (format!("clip[{k}].weight"), c.weight))
+            .chain(
+                (split.corpus.iter().enumerate())
+                    .map(|(k, c)| (format!("corpus[{k}].weight"), c.weight)),
+            );
+        for (at, w) in weights {
+            if !(w.is_finite() && w > 0.0) {
+                return Err(field(at, "must be a positive number"));
             }
         }
         let mut seen = BTreeSet::new();
@@ -261,7 +273,8 @@ impl SplitSet {
         Ok(set)
     }
 
-    /// Unique names; no clip id or recording in both a train and a test split.
+    /// Unique names; no clip id, recording or corpus composition in both a train and a test
+    /// split.
     pub fn check(&self) -> Result<(), SplitError> {
         let mut names = BTreeSet::new();
         for s in &self.splits {
@@ -271,12 +284,18 @@ impl SplitSet {
         }
         let mut test_ids = BTreeMap::new();
         let mut test_recordings = BTreeMap::new();
+        let mut test_compositions = BTreeMap::new();
         for s in self.splits.iter().filter(|s| s.role == Role::Test) {
             for id in s.ids() {
                 test_ids.insert(id, s.name.as_str());
             }
             for c in &s.clips {
                 test_recordings.insert(c.recording.as_str(), s.name.as_str());
+            }
+            for c in &s.corpus {
+                if let Some(k) = &c.composition {
+                    test_compositions.insert(k.as_str(), s.name.as_str());
+                }
             }
         }
         for s in self.splits.iter().filter(|s| s.role == Role::Train) {
@@ -295,6 +314,16 @@ impl SplitSet {
                     return Err(SplitError::Leak {
                         what: "recording",
                         id: c.recording.clone(),
+                        train: s.name.clone(),
+                        test: (*test).to_owned(),
+                    });
+                }
+            }
+            for k in s.corpus.iter().filter_map(|c| c.composition.as_deref()) {
+                if let Some(test) = test_compositions.get(k) {
+                    return Err(SplitError::Leak {
+                        what: "composition",
+                        id: k.to_owned(),
                         train: s.name.clone(),
                         test: (*test).to_owned(),
                     });

@@ -135,33 +135,53 @@ fn clip_weights_default_to_one_and_must_be_positive() {
 }
 
 #[test]
-fn corpus_entries_are_test_only_and_checked_like_the_others() {
+fn a_training_pool_takes_corpus_motions_only_of_compositions_no_test_split_holds() {
     let dir = tempfile::tempdir().unwrap();
-    let entry = |id: &str, hash: &str| {
-        format!("[[corpus]]\nid = \"{id}\"\nframes = 90\nhash = \"{hash}\"\n")
+    let entry = |id: &str, hash: &str, composition: Option<&str>| {
+        let mut e = format!("[[corpus]]\nid = \"{id}\"\nframes = 90\nhash = \"{hash}\"\n");
+        if let Some(k) = composition {
+            e += &format!("composition = \"{k}\"\nweight = 0.5\n");
+        }
+        e
     };
-    let wild = write(
-        dir.path(),
-        "wild.toml",
-        &("name = \"wild\"\nrole = \"test\"\n".to_string() + &entry("procedural/0/000001", H1)),
-    );
-    let split = Split::load(&wild).unwrap();
-    assert_eq!(split.corpus.len(), 1);
+    let header = |name: &str, role: &str| format!("name = \"{name}\"\nrole = \"{role}\"\n");
+    let wild = header("wild", "test") + &entry("procedural/0/000001", H1, Some("walk | wave"));
+    write(dir.path(), "wild.toml", &wild);
+    let split = Split::load(&dir.path().join("wild.toml")).unwrap();
     assert_eq!(split.ids().collect::<Vec<_>>(), ["procedural/0/000001"]);
-    let train = write(
+    // A pool motion must say its composition, so that the check can compare it.
+    let unnamed = write(
         dir.path(),
-        "train.toml",
-        &("name = \"t\"\nrole = \"train\"\n".to_string() + &entry("procedural/0/000001", H1)),
+        "unnamed.toml",
+        &(header("u", "train") + &entry("procedural/0/000002", H2, None)),
     );
-    let err = Split::load(&train).unwrap_err().to_string();
+    let err = Split::load(&unnamed).unwrap_err().to_string();
     assert!(
-        err.contains("train.toml") && err.contains("corpus[0]"),
+        err.contains("unnamed.toml") && err.contains("corpus[0].composition"),
         "{err}"
     );
+    std::fs::remove_file(&unnamed).unwrap();
+    // Another composition is a training reference with its weight.
+    let pool = header("pool", "train") + &entry("procedural/0/000002", H2, Some("jog | turn"));
+    write(dir.path(), "pool.toml", &pool);
+    let set = SplitSet::load_dir(dir.path()).unwrap();
+    let pool = set.training_pool("pool").unwrap();
+    assert_eq!(pool.corpus[0].weight, 0.5);
+    // The test split's composition under another motion id, or its motion itself, is a leak.
+    for (name, id) in [
+        ("same-composition", "procedural/0/000003"),
+        ("same-motion", "procedural/0/000001"),
+    ] {
+        let leak = header(name, "train") + &entry(id, H2, Some("walk | wave"));
+        let path = write(dir.path(), &format!("{name}.toml"), &leak);
+        let err = SplitSet::load_dir(dir.path()).unwrap_err().to_string();
+        assert!(err.contains(name) && err.contains("wild"), "{err}");
+        std::fs::remove_file(path).unwrap();
+    }
     let bad = write(
         dir.path(),
         "bad.toml",
-        &("name = \"b\"\nrole = \"test\"\n".to_string() + &entry("a", H1) + &entry("b", "12")),
+        &(header("b", "test") + &entry("a", H1, None) + &entry("b", "12", None)),
     );
     let err = Split::load(&bad).unwrap_err().to_string();
     assert!(err.contains("corpus[1].hash"), "{err}");

@@ -51,6 +51,10 @@ pub enum NodeError {
     Eval(Box<gentrack_eval::EvalError>),
     #[error(transparent)]
     Record(Box<gentrack_records::RecordError>),
+    /// A training pool's corpus motions: the corpus missing, or a motion it does not hold as a
+    /// training motion.
+    #[error(transparent)]
+    Pool(Box<gentrack_tracking::PoolEnvError>),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,
@@ -97,6 +101,7 @@ impl From<gentrack_tracking::PoolEnvError> for NodeError {
             P::Library(e) => e.into(),
             P::Engine(e) => e.into(),
             P::Sim(e) => e.into(),
+            e @ (P::Corpus(_) | P::NoCorpus { .. }) => NodeError::Pool(Box::new(e)),
         }
     }
 }

@@ -19,13 +19,23 @@ pub enum PoolEnvError {
     Engine(#[from] gentrack_engines::EngineError),
     #[error(transparent)]
     Sim(#[from] gentrack_sim::SimError),
+    #[error(transparent)]
+    Corpus(Box<gentrack_corpus::CorpusError>),
+    /// The pool names corpus motions and no corpus was given.
+    #[error(
+        "{path}: corpus[0]: the pool names corpus motions, and no corpus is loaded (run `gentrack corpus build`)"
+    )]
+    NoCorpus { path: std::path::PathBuf },
 }
 
-/// The tracking environments of a training pool (checked against the library) on `robots` robots
-/// of an engine with `threads` physics threads, and the engine's description.
+/// The tracking environments of a training pool (checked against the library, and its corpus
+/// motions against `corpus`, [`gentrack_corpus::Corpus::training_clip`]) on `robots` robots of
+/// an engine with `threads` physics threads, and the engine's description.
+#[allow(clippy::too_many_arguments)]
 pub fn pool_env(
     pool: &gentrack_splits::Split,
     library: &gentrack_library::Library,
+    corpus: Option<&gentrack_corpus::Corpus>,
     robots: usize,
     kind: EngineKind,
     threads: usize,
@@ -39,7 +49,7 @@ pub fn pool_env(
         ..SimConfig::default()
     };
     let control_hz = 1.0 / sim.control_dt();
-    let references = pool
+    let mut references = pool
         .clips
         .iter()
         .map(|c| {
@@ -51,12 +61,25 @@ pub fn pool_env(
             ))
         })
         .collect::<Result<Vec<_>, PoolEnvError>>()?;
+    let mut weights: Vec<f64> = pool.clips.iter().map(|c| c.weight).collect();
+    if !pool.corpus.is_empty() {
+        let corpus = corpus.ok_or_else(|| PoolEnvError::NoCorpus {
+            path: pool.path.clone(),
+        })?;
+        for (k, c) in pool.corpus.iter().enumerate() {
+            let clip = corpus
+                .training_clip(c, &pool.path, &format!("corpus[{k}]"))
+                .map_err(|e| PoolEnvError::Corpus(Box::new(e)))?;
+            references.push(Reference::new(&c.id, &clip, control_hz, &kin));
+            weights.push(c.weight);
+        }
+    }
     let mut spec = EngineSpec::new(kind, sim);
     spec.rapier.threads = threads.max(1);
     let env = TrackingEnv::new(
         spec.build(model)?,
         model,
-        Pool::weighted(references, pool.clips.iter().map(|c| c.weight).collect()),
+        Pool::weighted(references, weights),
         crate::task::RANDOMIZATION,
         seed,
     )?;
