@@ -96,6 +96,21 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
     );
     gentrack_atomic::write_bytes(&pool_path, pool.to_manifest(&header).as_bytes())
         .with_context(|| format!("writing {}", pool_path.display()))?;
+    // Beside the corpus only: a manifest of assets/splits would be a training pool.
+    let validation_path = out.join(format!(
+        "{}.toml",
+        gentrack_corpus::TRACKER_VALIDATION_SPLIT
+    ));
+    let validation = corpus.tracker_validation()?;
+    let header = format!(
+        "The tracker's validation references: {} procedural training motions of the corpus after the wider\n\
+         pool's, in no training pool and no test split; where trackers are compared and chosen\n\
+         (`gentrack eval tracker --split {}`). Made by `gentrack corpus build`.",
+        validation.corpus.len(),
+        validation_path.display()
+    );
+    gentrack_atomic::write_bytes(&validation_path, validation.to_manifest(&header).as_bytes())
+        .with_context(|| format!("writing {}", validation_path.display()))?;
     let stats = corpus.stats();
     if args.json {
         let mut v = serde_json::to_value(&stats)?;
@@ -105,6 +120,7 @@ pub fn build(args: CorpusBuildArgs) -> anyhow::Result<()> {
         v["wild_split"] = serde_json::json!(wild_path.display().to_string());
         v["wild_clips"] = serde_json::json!(wild.corpus.len());
         v["tracker_pool"] = serde_json::json!(pool_path.display().to_string());
+        v["tracker_validation"] = serde_json::json!(validation_path.display().to_string());
         v["build_s"] = serde_json::json!(build_s);
         println!("{v}");
     } else {

@@ -72,6 +72,9 @@ pub const WILD_SPLIT: &str = "wild";
 pub const TRACKER_POOL_SPLIT: &str = "base-corpus";
 pub const TRACKER_POOL_MOTIONS: usize = 256;
 pub const TRACKER_POOL_WEIGHT: f64 = 0.25;
+/// The tracker's validation references ([`Corpus::tracker_validation`]): name and size.
+pub const TRACKER_VALIDATION_SPLIT: &str = "tracker-validation";
+pub const TRACKER_VALIDATION_MOTIONS: usize = 64;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -385,6 +388,28 @@ impl Corpus {
             name: TRACKER_POOL_SPLIT.into(),
             role: gentrack_splits::Role::Train,
             clips: base.clips.clone(),
+            externals: vec![],
+            corpus,
+            path: PathBuf::new(),
+        })
+    }
+
+    /// The tracker's validation references ([`TRACKER_VALIDATION_SPLIT`]): the
+    /// [`TRACKER_VALIDATION_MOTIONS`] procedural training motions after the wider pool's, so in
+    /// no training pool and no test split, like the Wild split's motions but of training
+    /// compositions: where a tracker is chosen (never on a test split).
+    pub fn tracker_validation(&self) -> Result<gentrack_splits::Split> {
+        let corpus = self
+            .items_of(Role::Train)
+            .filter(|i| matches!(i.origin, Origin::Procedural { .. }))
+            .skip(TRACKER_POOL_MOTIONS)
+            .take(TRACKER_VALIDATION_MOTIONS)
+            .map(|i| self.reference(i, 1.0))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(gentrack_splits::Split {
+            name: TRACKER_VALIDATION_SPLIT.into(),
+            role: gentrack_splits::Role::Train,
+            clips: vec![],
             externals: vec![],
             corpus,
             path: PathBuf::new(),

@@ -250,6 +250,12 @@ fn the_trackers_wider_pool_takes_training_motions_only_and_each_is_checked_again
         },
         "hashes to",
     );
+    // The validation references come after the pool's: no motion in both.
+    let validation = corpus.tracker_validation().unwrap();
+    for v in &validation.corpus {
+        assert!(pool.corpus.iter().all(|p| p.id != v.id), "{}", v.id);
+        corpus.training_clip(v, path, "corpus[0]").unwrap();
+    }
     // Written and read back, the manifest passes the split checks beside the committed splits.
     let dir = tempfile::tempdir().unwrap();
     for s in &set.splits {
