@@ -12,6 +12,7 @@ if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run
 out=runs/tracker-table
 splits=(--split base --split registry-heldout --split dance --split wild)
 rows=(
+  "T_0 v2 (distilled from the released policy, wider pool)|--ckpt assets/tracker/t0v2.safetensors"
   "T_0|--ckpt assets/tracker/t0.safetensors"
   "untrained (seed 0)|--controller untrained"
   "PD holding the reference joints|--controller pd"

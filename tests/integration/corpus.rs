@@ -277,10 +277,11 @@ fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
         built == committed,
         "assets/splits/wild.toml is not what `gentrack corpus build` makes"
     );
-    let committed = std::fs::read_to_string(root.join("assets/splits/base-corpus.toml")).unwrap();
-    let built = std::fs::read_to_string(out.join("base-corpus.toml")).unwrap();
+    let committed_pool =
+        std::fs::read_to_string(root.join("assets/splits/base-corpus.toml")).unwrap();
+    let built_pool = std::fs::read_to_string(out.join("base-corpus.toml")).unwrap();
     assert!(
-        built == committed,
+        built_pool == committed_pool,
         "assets/splits/base-corpus.toml is not what `gentrack corpus build` makes"
     );
     // The shipped T_0 runs the Wild split from that corpus; without a corpus it is refused.

@@ -155,35 +155,45 @@ fn an_untrained_policy_is_a_baseline_that_falls() {
 fn the_shipped_t0_reproduces_its_committed_table() {
     let (_dir, library) = registry_library();
     let root = env!("CARGO_MANIFEST_DIR");
-    let ckpt = format!("{root}/assets/tracker/t0.safetensors");
-    let committed: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(format!("{root}/assets/tracker/t0.eval.json")).unwrap(),
+    // T_0 and T_0 v2 (distilled), each against its committed evaluation.
+    for name in ["t0", "t0v2"] {
+        let ckpt = format!("{root}/assets/tracker/{name}.safetensors");
+        let committed: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(format!("{root}/assets/tracker/{name}.eval.json")).unwrap(),
+        )
+        .unwrap();
+        let report = json(
+            &[
+                "eval",
+                "tracker",
+                "--ckpt",
+                &ckpt,
+                "--split",
+                "registry-heldout",
+                "--json",
+            ],
+            Some(&library),
+        );
+        let split = "registry-heldout";
+        let (got, want) = (&report["splits"][split], &committed["splits"][split]);
+        for key in ["cases", "frames", "sr_percent"] {
+            assert_eq!(got[key], want[key], "{name}: {key}: {got} vs committed {want}");
+        }
+        for key in ["mpjpe_mm", "e_g_mm", "mpjve_mps", "root_vel_err_mps"] {
+            let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
+            assert!(
+                (g - w).abs() <= 0.05 * w.abs(),
+                "{name}: {key}: {g} vs committed {w}"
+            );
+        }
+    }
+    // What T_0 v2 was made for: it completes held-out references, which T_0 does not.
+    let v2: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{root}/assets/tracker/t0v2.eval.json")).unwrap(),
     )
     .unwrap();
-    let report = json(
-        &[
-            "eval",
-            "tracker",
-            "--ckpt",
-            &ckpt,
-            "--split",
-            "registry-heldout",
-            "--json",
-        ],
-        Some(&library),
-    );
-    let split = "registry-heldout";
-    let (got, want) = (&report["splits"][split], &committed["splits"][split]);
-    for key in ["cases", "frames", "sr_percent"] {
-        assert_eq!(got[key], want[key], "{key}: {got} vs committed {want}");
-    }
-    for key in ["mpjpe_mm", "e_g_mm", "mpjve_mps", "root_vel_err_mps"] {
-        let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
-        assert!(
-            (g - w).abs() <= 0.05 * w.abs(),
-            "{key}: {g} vs committed {w}"
-        );
-    }
+    assert!(v2["splits"]["registry-heldout"]["sr_percent"].as_f64().unwrap() > 0.0);
+    assert!(v2["splits"]["wild"]["sr_percent"].as_f64().unwrap() > 50.0);
 }
 
 /// The released-tracker issue end to end: holosoma's policy runs on held-out references in the
