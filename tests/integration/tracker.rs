@@ -177,7 +177,10 @@ fn the_shipped_t0_reproduces_its_committed_table() {
         let split = "registry-heldout";
         let (got, want) = (&report["splits"][split], &committed["splits"][split]);
         for key in ["cases", "frames", "sr_percent"] {
-            assert_eq!(got[key], want[key], "{name}: {key}: {got} vs committed {want}");
+            assert_eq!(
+                got[key], want[key],
+                "{name}: {key}: {got} vs committed {want}"
+            );
         }
         for key in ["mpjpe_mm", "e_g_mm", "mpjve_mps", "root_vel_err_mps"] {
             let (g, w) = (got[key].as_f64().unwrap(), want[key].as_f64().unwrap());
@@ -192,7 +195,12 @@ fn the_shipped_t0_reproduces_its_committed_table() {
         &std::fs::read_to_string(format!("{root}/assets/tracker/t0v2.eval.json")).unwrap(),
     )
     .unwrap();
-    assert!(v2["splits"]["registry-heldout"]["sr_percent"].as_f64().unwrap() > 0.0);
+    assert!(
+        v2["splits"]["registry-heldout"]["sr_percent"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
     assert!(v2["splits"]["wild"]["sr_percent"].as_f64().unwrap() > 50.0);
 }
 
