@@ -482,6 +482,10 @@ pub struct TrainTrackerArgs {
     /// log-std, bounds 1e-5 and 1e-2), instead of refitting them to it.
     #[arg(long)]
     pub rates_at_spec_std: bool,
+    /// With `--init`: refit the rates to the starting checkpoint's std as well (off by default,
+    /// so the released post-training's recorded recipe, SPEC bounds at std 0.1, stays as it was).
+    #[arg(long)]
+    pub fit_init_rates_to_std: bool,
     /// PPO's recipe: `spec` (SPEC.md's 5 epochs x 4 minibatches) or `cpu` (3 x 2, measured to
     /// learn as fast per CPU-second on the base pool).
     #[arg(long, default_value = "spec")]

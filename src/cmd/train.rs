@@ -139,6 +139,7 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         actor_output_gain: args.actor_output_gain,
         ppo,
         fit_rates_to_std: !args.rates_at_spec_std,
+        fit_init_rates_to_std: args.fit_init_rates_to_std,
         backend: args.update,
         init: args.init.clone(),
         critic_warmup: args.critic_warmup.then(CriticWarmup::default),

@@ -285,6 +285,7 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
         actor_layout: ActorLayout::Lookahead,
         actor_output_gain: train::ACTOR_OUTPUT_GAIN,
         fit_rates_to_std: true,
+        fit_init_rates_to_std: false,
         backend: None,
         init: None,
         critic_warmup: None,
@@ -512,6 +513,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
         actor_layout: ActorLayout::Lookahead,
         actor_output_gain: train::ACTOR_OUTPUT_GAIN,
         fit_rates_to_std: true,
+        fit_init_rates_to_std: false,
         backend: None,
         init: Some(init.clone()),
         critic_warmup: Some(warmup),
@@ -554,10 +556,36 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     assert_eq!(ck.provenance[WARMUP_KEY], "3");
     assert_eq!(ck.provenance["init"], init.display().to_string());
     // A resumed run does not warm up again.
-    let resumed =
-        Trainer::new_or_resume(&out, env(&model, 4, 2.0, 1), settings, Default::default()).unwrap();
+    let resumed = Trainer::new_or_resume(
+        &out,
+        env(&model, 4, 2.0, 1),
+        settings.clone(),
+        Default::default(),
+    )
+    .unwrap();
     assert!(!resumed.warming_up());
     assert_eq!(resumed.env.actor_layout(), ActorLayout::Holosoma);
+    assert_eq!(
+        resumed.ppo.config.learning_rate, 1e-4,
+        "an init run keeps its rates"
+    );
+    // Asked to, a run from `init` refits them to the checkpoint's std (0.1 here).
+    let refit = Trainer::new_or_resume(
+        &dir.path().join("refit.safetensors"),
+        env(&model, 4, 2.0, 1),
+        TrainSettings {
+            fit_init_rates_to_std: true,
+            ..settings
+        },
+        Default::default(),
+    )
+    .unwrap();
+    let c = &refit.ppo.config;
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+    assert!(
+        close(c.learning_rate, 1e-5) && close(c.learning_rate_bounds.0, 1e-6),
+        "{c:?}"
+    );
 }
 
 #[test]
@@ -727,6 +755,7 @@ fn a_fresh_run_starts_at_the_default_pose_with_rates_fitted_to_its_std() {
         actor_output_gain: gain,
         ppo: PpoConfig::default(),
         fit_rates_to_std: true,
+        fit_init_rates_to_std: false,
         backend: None,
         init: None,
         critic_warmup: None,

@@ -44,8 +44,12 @@ pub struct TrainSettings {
     /// PPO's settings, its rates for the SPEC's initial std.
     pub ppo: PpoConfig,
     /// Refit the rates to the policy's initial std ([`PpoConfig::fitted_to_std`]) in a run of
-    /// fresh networks (not one from `init`, whose rates are its own).
+    /// fresh networks (not one from `init`, whose rates are its own unless
+    /// `fit_init_rates_to_std`).
     pub fit_rates_to_std: bool,
+    /// Refit them to the starting checkpoint's std in a run from `init` too (a small std makes
+    /// the SPEC's floor of 1e-5 too large a step for the KL target).
+    pub fit_init_rates_to_std: bool,
     /// The update path; `None`: the policy's device's ([`gentrack_ppo::Backend::for_device`]).
     pub backend: Option<gentrack_ppo::Backend>,
     /// A tracker checkpoint to start a fresh run from (either layout), instead of fresh networks.
@@ -216,7 +220,7 @@ impl Trainer {
             (policy, 0, 0, Vec::new())
         };
         let from_init = provenance.contains_key("init");
-        if settings.fit_rates_to_std && !from_init {
+        if settings.fit_rates_to_std && (!from_init || settings.fit_init_rates_to_std) {
             settings.ppo = settings.ppo.clone().fitted_to_std(policy.config.init_std);
         }
         if settings.critic_warmup.is_none() && warmup_iterations.is_none() {
