@@ -4,8 +4,9 @@
 # when missing), on the wider training pool (base clips and 256 corpus training motions; needs
 # `gentrack corpus build`), 256 robots, seed 0. Resumable: run it again with a larger BUDGET to go
 # on from the checkpoint. OUT, POOL and BUDGET override the defaults; GENTRACK=PATH runs a
-# prebuilt gentrack instead of `cargo run`. The shipped assets/tracker/t0v2.safetensors was made
-# by this command (its provenance holds the command, revision, budget and wall time).
+# prebuilt gentrack instead of `cargo run`. The shipped assets/tracker/t0v2.safetensors is this
+# run stopped at 2,334,720 steps (BUDGET=2334720 reproduces it; assets/tracker/README.md has the
+# stretch, and its provenance the command, revision, budget and wall time).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run --quiet --); fi
