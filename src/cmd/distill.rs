@@ -1,8 +1,6 @@
 //! `gentrack train distill`: a tracker learned from a teacher by DAgger, resumable, with metrics
 //! and curves (`gentrack_distill`).
 
-use std::collections::BTreeMap;
-
 use anyhow::Context;
 use gentrack_distill::{DistillSettings, Distiller};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -70,28 +68,7 @@ pub fn run(args: TrainDistillArgs) -> anyhow::Result<()> {
         student_std: args.student_std,
         ..DistillSettings::default()
     };
-    let command: Vec<String> = std::env::args().collect();
-    let provenance = BTreeMap::from([
-        ("command".to_owned(), command.join(" ")),
-        ("pool".to_owned(), setup.pool.name.clone()),
-        (
-            "pool_hashes".to_owned(),
-            setup
-                .pool
-                .clips
-                .iter()
-                .map(|c| format!("{}={}", c.id, &c.hash[..16]))
-                .collect::<Vec<_>>()
-                .join(","),
-        ),
-        ("git_revision".to_owned(), super::train::git_revision()),
-        ("engine".to_owned(), setup.engine.clone()),
-        ("robots".to_owned(), args.robots.to_string()),
-        (
-            "randomization".to_owned(),
-            serde_json::to_string(&gentrack_tracking::task::RANDOMIZATION)?,
-        ),
-    ]);
+    let provenance = setup.provenance(args.robots)?;
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;

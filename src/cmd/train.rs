@@ -31,6 +31,31 @@ pub(crate) struct TrainingSetup {
     pub engine: String,
 }
 
+impl TrainingSetup {
+    /// What every checkpoint of a run on these environments records: the command, the pool
+    /// and its entries' hashes (clips and corpus motions), the revision, the engine, the robots
+    /// and the randomisation.
+    pub(crate) fn provenance(&self, robots: usize) -> anyhow::Result<BTreeMap<String, String>> {
+        let command: Vec<String> = std::env::args().collect();
+        let hashes: Vec<String> = (self.pool.clips.iter().map(|c| (&c.id, &c.hash)))
+            .chain(self.pool.corpus.iter().map(|c| (&c.id, &c.hash)))
+            .map(|(id, hash)| format!("{id}={}", &hash[..16]))
+            .collect();
+        Ok(BTreeMap::from([
+            ("command".to_owned(), command.join(" ")),
+            ("pool".to_owned(), self.pool.name.clone()),
+            ("pool_hashes".to_owned(), hashes.join(",")),
+            ("git_revision".to_owned(), git_revision()),
+            ("engine".to_owned(), self.engine.clone()),
+            ("robots".to_owned(), robots.to_string()),
+            (
+                "randomization".to_owned(),
+                serde_json::to_string(&gentrack_tracking::task::RANDOMIZATION)?,
+            ),
+        ]))
+    }
+}
+
 pub(crate) fn training_setup(
     pool: &str,
     library: &crate::cli::LibraryArg,
@@ -92,7 +117,7 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         &args.engine,
         args.threads,
     )?;
-    let pool_split = &setup.pool;
+    let provenance = setup.provenance(args.robots)?;
     let env = setup.env;
 
     let mut net = args.actor_layout.spec_net();
@@ -144,27 +169,6 @@ pub fn tracker(args: TrainTrackerArgs) -> anyhow::Result<()> {
         init: args.init.clone(),
         critic_warmup: args.critic_warmup.then(CriticWarmup::default),
     };
-    let command: Vec<String> = std::env::args().collect();
-    let provenance = BTreeMap::from([
-        ("command".to_owned(), command.join(" ")),
-        ("pool".to_owned(), pool_split.name.clone()),
-        (
-            "pool_hashes".to_owned(),
-            pool_split
-                .clips
-                .iter()
-                .map(|c| format!("{}={}", c.id, &c.hash[..16]))
-                .collect::<Vec<_>>()
-                .join(","),
-        ),
-        ("git_revision".to_owned(), git_revision()),
-        ("engine".to_owned(), setup.engine.clone()),
-        ("robots".to_owned(), args.robots.to_string()),
-        (
-            "randomization".to_owned(),
-            serde_json::to_string(&gentrack_tracking::task::RANDOMIZATION)?,
-        ),
-    ]);
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;

@@ -29,8 +29,8 @@ use std::path::{Path, PathBuf};
 
 use faer::{Mat, MatRef};
 use gentrack_mlp::{Grads, Mlp, Tape, column, column_mut, row_major};
-use gentrack_policy::{ActorCritic, Dense, NetConfig, Noise, Normalizer, PolicyError};
-use gentrack_ppo::VecEnv;
+use gentrack_policy::{ActorCritic, NetConfig, Noise, Normalizer, PolicyError};
+use gentrack_ppo::{VecEnv, dense_of, mlp_of};
 use gentrack_records::DistillIteration;
 use gentrack_tracking::{ActorLayout, TrackingEnv};
 
@@ -128,28 +128,6 @@ impl FrozenActor {
         );
         row_major(y)
     }
-}
-
-fn mlp_of(layers: &[Dense]) -> Mlp {
-    Mlp::from_rows(
-        &layers
-            .iter()
-            .map(|l| (l.outputs, l.inputs, l.weight.clone(), l.bias.clone()))
-            .collect::<Vec<_>>(),
-    )
-}
-
-fn dense_of(net: &Mlp) -> Vec<Dense> {
-    net.layers
-        .iter()
-        .enumerate()
-        .map(|(k, l)| Dense {
-            inputs: l.w.ncols(),
-            outputs: l.w.nrows(),
-            weight: net.weight_rows(k),
-            bias: l.b.clone(),
-        })
-        .collect()
 }
 
 /// One iteration's labelled states.
@@ -334,12 +312,19 @@ impl Distiller {
             labels: Vec::new(),
         };
         let (mut reward, mut episodes, mut falls, mut ended_steps) = (0.0f64, 0, 0, 0usize);
+        // The student's error on this iteration's states, from the actions it computed to act.
+        let mut fresh_se = 0.0f64;
         for _ in 0..self.settings.steps_per_env {
             self.env.observe(&mut obs, &mut critic);
             self.env
                 .observe_actor_in(self.teacher_layout, &mut teacher_obs);
             let labels = self.teacher.act(&teacher_obs);
             let mut actions = self.student_actions(&obs);
+            fresh_se += actions
+                .iter()
+                .zip(&labels)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>();
             for e in 0..robots {
                 if beta > 0.0 && self.noise.unit() < beta {
                     actions[e * du..(e + 1) * du].copy_from_slice(&labels[e * du..(e + 1) * du]);
@@ -360,7 +345,7 @@ impl Distiller {
             }
         }
         let rows = robots * self.settings.steps_per_env;
-        let fresh_loss = self.loss_on(&batch.obs, &batch.labels);
+        let fresh_loss = fresh_se / batch.labels.len().max(1) as f64;
         self.norm.update(&batch.obs);
         self.buffer.push_back(batch);
         while self.buffer.len() > self.settings.buffer_iterations.max(1) {
@@ -402,17 +387,6 @@ impl Distiller {
             self.save()?;
         }
         Ok(self.history.last().expect("just pushed"))
-    }
-
-    /// The mean squared error per action of the student on raw observations and their labels.
-    fn loss_on(&mut self, obs: &[f32], labels: &[f32]) -> f64 {
-        let y = self.student_actions(obs);
-        let se: f64 = y
-            .iter()
-            .zip(labels)
-            .map(|(a, b)| ((a - b) as f64).powi(2))
-            .sum();
-        se / labels.len().max(1) as f64
     }
 
     /// One Adam step on a minibatch drawn from the buffer; returns its loss.

@@ -101,7 +101,8 @@ impl std::fmt::Debug for CpuLearner {
     }
 }
 
-fn mlp_of(layers: &[Dense]) -> Mlp {
+/// Checkpoint layers as a CPU network.
+pub fn mlp_of(layers: &[Dense]) -> Mlp {
     Mlp::from_rows(
         &layers
             .iter()
@@ -110,7 +111,8 @@ fn mlp_of(layers: &[Dense]) -> Mlp {
     )
 }
 
-fn dense_of(net: &Mlp) -> Vec<Dense> {
+/// A CPU network's layers as a checkpoint stores them.
+pub fn dense_of(net: &Mlp) -> Vec<Dense> {
     net.layers
         .iter()
         .enumerate()

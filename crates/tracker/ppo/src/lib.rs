@@ -30,6 +30,8 @@ pub use gentrack_optim::Adam;
 
 mod cpu;
 
+pub use cpu::{dense_of, mlp_of};
+
 pub type Result<T> = std::result::Result<T, PolicyError>;
 
 /// PPO's settings. Defaults are SPEC.md section 4 (BeyondMimic's rsl_rl configuration).

@@ -92,7 +92,7 @@ impl ActorLayout {
             critic_obs: CRITIC_OBS,
             actions: NUM_JOINTS,
             hidden: vec![512, 256, 128],
-            init_std: 1.0,
+            init_std: gentrack_ppo::SPEC_INIT_STD,
         }
     }
 
