@@ -219,6 +219,11 @@ pub struct TrainDistillArgs {
     /// What the student observes: `lookahead` or `lookahead-lin-vel` (a fresh run's).
     #[arg(long, default_value = "lookahead")]
     pub actor_layout: gentrack_tracking::ActorLayout,
+    /// What the student's actions mean (a fresh run's): `default-offset` (PD target = default
+    /// pose + scaled action, SPEC.md's) or `reference-residual` (the reference's next joint
+    /// positions + scaled action); the teacher's labels are rewritten into it.
+    #[arg(long, default_value = "default-offset")]
+    pub action_mode: gentrack_tracking::ActionMode,
     /// Hidden layer widths of the student (default SPEC.md's 512,256,128).
     #[arg(long, value_delimiter = ',')]
     pub hidden: Option<Vec<usize>>,
@@ -259,7 +264,9 @@ pub enum CompareAxis {
 
 #[derive(Debug, Args)]
 pub struct CompareArgs {
-    /// A run as `NAME=PATH` to a `train tracker` metrics file (`<ckpt>.metrics.jsonl`); repeat.
+    /// A run as `NAME=PATH` to a `train tracker` or `train distill` metrics file
+    /// (`<ckpt>.metrics.jsonl`); repeat. Runs recorded before CPU seconds were counted compare
+    /// only against `--x steps`.
     #[arg(long, required = true)]
     pub run: Vec<String>,
     #[arg(long, value_enum, default_value = "cpu")]
@@ -457,6 +464,11 @@ pub struct TrainTrackerArgs {
     /// `lookahead-lin-vel` (and the pelvis's linear velocity). Ignored on resume and with `--init`.
     #[arg(long, default_value = "lookahead")]
     pub actor_layout: gentrack_tracking::ActorLayout,
+    /// What a fresh run's actions mean: `default-offset` (PD target = default pose + scaled
+    /// action, SPEC.md's) or `reference-residual` (the reference's next joint positions + scaled
+    /// action). Ignored on resume and with `--init`.
+    #[arg(long, default_value = "default-offset")]
+    pub action_mode: gentrack_tracking::ActionMode,
     /// A fresh actor's output layer is multiplied by this (default 0.01: the first actions sit
     /// at the default pose; 1 keeps PyTorch's init). Ignored on resume and with `--init`.
     #[arg(long, default_value_t = gentrack_tracking::train::ACTOR_OUTPUT_GAIN)]

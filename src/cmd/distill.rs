@@ -58,7 +58,10 @@ pub fn run(args: TrainDistillArgs) -> anyhow::Result<()> {
         seed: args.seed,
         save_every: args.save_every,
         net,
-        actor_layout: args.actor_layout,
+        layout: gentrack_tracking::TrackerLayout {
+            actor: args.actor_layout,
+            action: args.action_mode,
+        },
         steps_per_env: args.steps_per_env,
         learning_rate: args.learning_rate,
         updates: args.updates,
@@ -120,7 +123,8 @@ pub fn run(args: TrainDistillArgs) -> anyhow::Result<()> {
         "resumed_at_iteration": resumed,
         "iterations": run.iterations,
         "env_steps": run.env_steps,
-        "actor_layout": run.env.actor_layout(),
+        "actor_layout": run.env.layout().actor,
+        "action_mode": run.env.layout().action,
         "last": run.history.last(),
     });
     if args.json {

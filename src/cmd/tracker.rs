@@ -67,7 +67,7 @@ pub fn import_onnx(args: TrackerImportArgs) -> anyhow::Result<()> {
 
 pub fn export_onnx(args: TrackerExportArgs) -> anyhow::Result<()> {
     let model = Model::load_g1()?;
-    let (checkpoint, actor_layout) = gentrack_tracking::load_tracker(&args.ckpt)?;
+    let (checkpoint, layout) = gentrack_tracking::load_tracker(&args.ckpt)?;
     let clip = match &args.clip {
         None => None,
         Some(id) if id == gentrack_eval::cases::DANCE_ID => {
@@ -95,14 +95,14 @@ pub fn export_onnx(args: TrackerExportArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
-    let exported = export(&checkpoint, actor_layout, &options, &model, &args.out)?;
+    let exported = export(&checkpoint, layout, &options, &model, &args.out)?;
     if args.json {
         super::print_json(&serde_json::to_value(&exported)?);
     } else {
         println!(
             "exported {} ({} layout; inputs {:?}, outputs {:?}{}) to {} ({} bytes)",
             args.ckpt.display(),
-            actor_layout.name(),
+            layout.name(),
             exported.inputs,
             exported.outputs,
             if exported.reference_frames > 0 {

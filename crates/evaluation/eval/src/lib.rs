@@ -33,7 +33,7 @@ use gentrack_motion::Clip;
 use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{BodyState, Engine, RobotState};
-use gentrack_tracking::{ActorLayout, MotionCommand, holosoma_observation};
+use gentrack_tracking::{MotionCommand, TrackerLayout, holosoma_observation};
 use nalgebra::Vector3;
 
 pub use cases::{Case, load_cases};
@@ -211,7 +211,7 @@ impl Controller for External<'_> {
 /// its means: no exploration noise in evaluation.
 pub struct Tracker {
     pub policy: gentrack_policy::ActorCritic,
-    pub layout: ActorLayout,
+    pub layout: TrackerLayout,
     pub label: String,
     follow: Following,
     actor: Vec<f32>,
@@ -229,7 +229,7 @@ impl std::fmt::Debug for Tracker {
 impl Tracker {
     pub fn new(
         policy: gentrack_policy::ActorCritic,
-        layout: ActorLayout,
+        layout: TrackerLayout,
         label: &str,
         model: &Model,
     ) -> Tracker {
@@ -243,8 +243,8 @@ impl Tracker {
         }
     }
 
-    /// Loads a checkpoint of either actor layout, refusing one made for another observation or
-    /// action layout.
+    /// Loads a checkpoint of any layout, refusing one made for another observation or action
+    /// layout.
     pub fn load(path: &Path, model: &Model) -> Result<Tracker, EvalError> {
         let (ck, layout) = gentrack_tracking::load_tracker(path)
             .map_err(|e| EvalError::Controller(e.to_string()))?;
@@ -274,7 +274,7 @@ impl Controller for Tracker {
         self.actor.clear();
         self.critic.clear();
         gentrack_tracking::observe(
-            self.layout,
+            self.layout.actor,
             self.follow.reference(),
             t,
             &self.follow.last,
@@ -293,7 +293,10 @@ impl Controller for Tracker {
                 gentrack_tracking::ACTION_CLIP,
             );
         }
-        Ok(gentrack_tracking::action_targets(&a))
+        Ok(self
+            .layout
+            .action
+            .targets(self.follow.reference().next_joints(t), &a))
     }
 }
 

@@ -222,7 +222,7 @@ pub fn evaluate_tracker(run: &TrackerRun) -> Result<Report, RunError> {
             )?;
             tracker = Tracker::new(
                 policy,
-                gentrack_tracking::ActorLayout::Lookahead,
+                gentrack_tracking::ActorLayout::Lookahead.into(),
                 &format!("untrained (seed {seed})"),
                 &model,
             );

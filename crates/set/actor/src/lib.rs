@@ -83,7 +83,7 @@ pub fn training_env_on(
 /// own layout of fresh networks.
 pub fn actor_layout(config: &SetConfig) -> Result<ActorLayout, NodeError> {
     match &config.tracker.init {
-        Some(init) => Ok(gentrack_tracking::load_tracker(init)?.1),
+        Some(init) => Ok(gentrack_tracking::load_tracker(init)?.1.actor),
         None => Ok(ActorLayout::Lookahead),
     }
 }
@@ -175,8 +175,8 @@ impl Actor {
     }
 
     fn load_policy(&mut self, announcement: &gentrack_proto::Checkpoint) -> Result<(), NodeError> {
-        let (policy, actor_layout) = load_verified(announcement)?;
-        self.env.set_actor_layout(actor_layout);
+        let (policy, layout) = load_verified(announcement)?;
+        self.env.set_layout(layout);
         let seed =
             self.config.tracker.seed ^ 0xAC70 ^ (u64::from(self.id) << 20) ^ announcement.version;
         match &mut self.ppo {
@@ -247,12 +247,12 @@ impl Actor {
             if !self.frozen.contains_key(&key) {
                 // A frozen judge is a sealed file of the run: its sidecar digest vouches for it.
                 let sealed = self.store.sealed(kind, v)?;
-                let (policy, actor_layout) = load_verified(&sealed)?;
+                let (policy, layout) = load_verified(&sealed)?;
                 self.frozen.insert(
                     key,
                     Tracker::new(
                         policy,
-                        actor_layout,
+                        layout,
                         &format!("{} v{v}", kind.name()),
                         &self.model,
                     ),

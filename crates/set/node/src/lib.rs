@@ -123,11 +123,17 @@ pub fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> NodeError + 
     }
 }
 
-/// Loads a tracker checkpoint (either actor layout) after checking the bytes against their
+/// Loads a tracker checkpoint (any layout) after checking the bytes against their
 /// announcement.
 pub fn load_verified(
     announcement: &gentrack_proto::Checkpoint,
-) -> Result<(gentrack_policy::ActorCritic, gentrack_tracking::ActorLayout), NodeError> {
+) -> Result<
+    (
+        gentrack_policy::ActorCritic,
+        gentrack_tracking::TrackerLayout,
+    ),
+    NodeError,
+> {
     gentrack_transport::checkpoint::verified_bytes(announcement)?;
     let (ck, layout) =
         gentrack_tracking::load_tracker(std::path::Path::new(announcement.path.as_str()))?;

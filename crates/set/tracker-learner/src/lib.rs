@@ -21,7 +21,7 @@ use gentrack_proto::{
     CheckpointKind, Heartbeat, LearnerStatus, MAX_ACTORS, PROTOCOL_VERSION, Role, TrackerVersion,
 };
 use gentrack_records::LearnerIteration;
-use gentrack_tracking::ActorLayout;
+use gentrack_tracking::{ActorLayout, TrackerLayout};
 use gentrack_transport::{CheckpointStore, Ports};
 
 use gentrack_node::node_loop::NodeLoop;
@@ -38,8 +38,9 @@ pub struct TrackerLearner {
     ports: Ports,
     store: CheckpointStore,
     pub ppo: Ppo,
-    /// What the tracker's actor observes (its starting checkpoint's layout).
-    pub actor_layout: ActorLayout,
+    /// What the tracker's actor observes and what its actions mean (its starting checkpoint's
+    /// layout).
+    pub layout: TrackerLayout,
     pub status: LearnerStatus,
     announcement: gentrack_proto::Checkpoint,
     last_sequence: [u64; MAX_ACTORS],
@@ -95,7 +96,7 @@ impl TrackerLearner {
         };
         let resumed = store.latest(CheckpointKind::Tracker)?;
         let mut history = Vec::new();
-        let (policy, actor_layout) = match &resumed {
+        let (policy, layout) = match &resumed {
             Some(latest) => {
                 let loaded = load_verified(latest)?;
                 status.policy_version = TrackerVersion(latest.version);
@@ -109,23 +110,24 @@ impl TrackerLearner {
             }
             None => match &config.tracker.init {
                 Some(init) => {
-                    let (ck, actor_layout) = gentrack_tracking::load_tracker(init)?;
-                    (ck.policy, actor_layout)
+                    let (ck, layout) = gentrack_tracking::load_tracker(init)?;
+                    (ck.policy, layout)
                 }
                 None => {
                     let net = config.tracker.net();
                     (
                         ActorCritic::new(net, &device, config.tracker.seed)?,
-                        ActorLayout::Lookahead,
+                        ActorLayout::Lookahead.into(),
                     )
                 }
             },
         };
         let checkpoint = store.path(CheckpointKind::Tracker, status.policy_version.0);
         let tag = status.policy_version.to_string();
+        let ppo_config = config.tracker.ppo_config_for(policy.config.init_std);
         let ppo = gentrack_tracking::start_ppo(
             policy,
-            config.tracker.ppo_config(),
+            ppo_config,
             config.tracker.seed,
             config.tracker.update,
             resumed.is_some().then(|| gentrack_tracking::Resume {
@@ -141,7 +143,7 @@ impl TrackerLearner {
             ports,
             store,
             ppo,
-            actor_layout,
+            layout,
             status,
             announcement: Default::default(),
             last_sequence: [0; MAX_ACTORS],
@@ -174,7 +176,7 @@ impl TrackerLearner {
         );
         gentrack_tracking::save_tracker(
             &self.ppo,
-            self.actor_layout,
+            self.layout,
             &provenance,
             &path,
             &v.to_string(),

@@ -11,7 +11,9 @@
 //!   (`beta` falls linearly from 1 to 0 over `beta_iterations`: the first rounds are behaviour
 //!   cloning on the teacher's own states, the later ones pure DAgger on the student's);
 //! - labels every visited state with the teacher's mean action in the teacher's layout (the
-//!   same robot, the same reference frame, each seen through its own observation);
+//!   same robot, the same reference frame, each seen through its own observation), rewritten
+//!   into the student's action mode where the two differ (the same PD targets: a residual
+//!   student learns `a_teacher + (default - q_ref(t + 1)) / action_scale`);
 //! - folds the student's observations into its normaliser and keeps the iteration's states and
 //!   labels in a buffer of the last `buffer_iterations` iterations (DAgger's aggregate, bounded);
 //! - takes `updates` Adam steps on minibatches drawn from the buffer, the loss the mean squared
@@ -32,7 +34,7 @@ use gentrack_mlp::{Grads, Mlp, Tape, column, column_mut, row_major};
 use gentrack_policy::{ActorCritic, NetConfig, Noise, Normalizer, PolicyError};
 use gentrack_ppo::{VecEnv, dense_of, mlp_of};
 use gentrack_records::DistillIteration;
-use gentrack_tracking::{ActorLayout, TrackingEnv};
+use gentrack_tracking::{ActorLayout, TrackerLayout, TrackingEnv};
 
 /// Provenance key that marks a distilled tracker and says how.
 pub const DISTILLED_KEY: &str = "distilled";
@@ -45,10 +47,11 @@ pub struct DistillSettings {
     pub seed: u64,
     /// Iterations between checkpoints.
     pub save_every: usize,
-    /// The student's networks (a fresh run's); its actor width must be `actor_layout`'s.
+    /// The student's networks (a fresh run's); its actor width must be `layout`'s.
     pub net: NetConfig,
-    /// What the student observes.
-    pub actor_layout: ActorLayout,
+    /// What the student observes and what its actions mean (the teacher's labels are rewritten
+    /// into its action mode: [`TrackingEnv::actions_from`]).
+    pub layout: TrackerLayout,
     pub steps_per_env: usize,
     pub learning_rate: f64,
     /// Adam steps per iteration, and rows per step.
@@ -70,7 +73,7 @@ impl Default for DistillSettings {
             seed: 0,
             save_every: 10,
             net: ActorLayout::Lookahead.spec_net(),
-            actor_layout: ActorLayout::Lookahead,
+            layout: ActorLayout::Lookahead.into(),
             steps_per_env: 24,
             learning_rate: 5e-4,
             updates: 8,
@@ -146,7 +149,7 @@ pub struct Distiller {
     pub env_steps: usize,
     pub history: Vec<DistillIteration>,
     teacher: FrozenActor,
-    teacher_layout: ActorLayout,
+    teacher_layout: TrackerLayout,
     student: Mlp,
     norm: Normalizer,
     act_tape: Tape,
@@ -197,7 +200,7 @@ impl Distiller {
         mut provenance: BTreeMap<String, String>,
     ) -> Result<Distiller, PolicyError> {
         let (teacher_ck, teacher_layout) = gentrack_tracking::load_tracker(teacher)?;
-        let (student, norm, iterations, env_steps, history, actor_layout) = if out.exists() {
+        let (student, norm, iterations, env_steps, history, layout) = if out.exists() {
             let (ck, layout) = gentrack_tracking::load_tracker(out)?;
             if ck.provenance.get(DISTILLED_KEY).map(String::as_str) != Some("dagger") {
                 return Err(refused(
@@ -218,14 +221,14 @@ impl Distiller {
             let student = mlp_of(&ck.policy.actor_layers()?);
             (student, ck.policy.actor_norm, it, steps, history, layout)
         } else {
-            if settings.net.actor_obs != settings.actor_layout.actor_obs() {
+            if settings.net.actor_obs != settings.layout.actor.actor_obs() {
                 return Err(refused(
                     out,
                     format!(
                         "the student's network reads {} numbers, the {} layout {}",
                         settings.net.actor_obs,
-                        settings.actor_layout.name(),
-                        settings.actor_layout.actor_obs()
+                        settings.layout.actor.name(),
+                        settings.layout.actor.actor_obs()
                     ),
                 ));
             }
@@ -233,9 +236,9 @@ impl Distiller {
             let fresh = ActorCritic::new(settings.net.clone(), &device, settings.seed)?;
             let student = mlp_of(&fresh.actor_layers()?);
             let norm = Normalizer::new(settings.net.actor_obs);
-            (student, norm, 0, 0, Vec::new(), settings.actor_layout)
+            (student, norm, 0, 0, Vec::new(), settings.layout)
         };
-        env.set_actor_layout(actor_layout);
+        env.set_layout(layout);
         provenance.insert(DISTILLED_KEY.into(), "dagger".into());
         provenance.insert("teacher".into(), teacher.display().to_string());
         provenance.insert(
@@ -302,6 +305,7 @@ impl Distiller {
 
     /// One DAgger iteration (the crate docs); saves when due. Returns its record.
     pub fn iterate(&mut self) -> Result<&DistillIteration, PolicyError> {
+        let cpu_before = gentrack_tracking::train::process_cpu_s();
         let clock = std::time::Instant::now();
         let beta = self.settings.beta(self.iterations);
         let robots = self.env.num_envs();
@@ -318,7 +322,9 @@ impl Distiller {
             self.env.observe(&mut obs, &mut critic);
             self.env
                 .observe_actor_in(self.teacher_layout, &mut teacher_obs);
-            let labels = self.teacher.act(&teacher_obs);
+            let mut labels = self.teacher.act(&teacher_obs);
+            self.env
+                .actions_from(self.teacher_layout.action, &mut labels);
             let mut actions = self.student_actions(&obs);
             fresh_se += actions
                 .iter()
@@ -378,6 +384,9 @@ impl Distiller {
             collect_s,
             update_s,
             env_steps_per_s: rows as f64 / (collect_s + update_s).max(1e-9),
+            cpu_s: gentrack_tracking::train::process_cpu_s()
+                .zip(cpu_before)
+                .map(|(after, before)| after - before),
         });
         if self
             .iterations
@@ -455,9 +464,8 @@ impl Distiller {
     /// the run's seed, the action std of the settings.
     pub fn policy(&self) -> Result<ActorCritic, PolicyError> {
         let device = gentrack_policy::candle_device();
-        let layout = self.env.actor_layout();
         let net = NetConfig {
-            actor_obs: layout.actor_obs(),
+            actor_obs: self.env.layout().actor.actor_obs(),
             critic_obs: gentrack_tracking::CRITIC_OBS,
             actions: self.student.outputs(),
             hidden: self.student.layers[..self.student.layers.len() - 1]
@@ -486,7 +494,7 @@ impl Distiller {
         provenance.insert("train_wall_s".into(), format!("{wall:.1}"));
         gentrack_policy::save_policy(
             &self.policy()?,
-            &self.env.actor_layout().layout(),
+            &self.env.layout().layout(),
             &provenance,
             &self.out,
         )?;

@@ -48,7 +48,7 @@ fn teacher(model: &Model, dir: &Path) -> PathBuf {
     let mut policy = ActorCritic::new(net, &gentrack_policy::candle_device(), 7).unwrap();
     let seen = env(model, 4, 3);
     let mut obs = Vec::new();
-    seen.observe_actor_in(ActorLayout::Holosoma, &mut obs);
+    seen.observe_actor_in(ActorLayout::Holosoma.into(), &mut obs);
     policy.actor_norm.update(&obs);
     let path = dir.join("teacher.safetensors");
     gentrack_policy::save_policy(
@@ -127,7 +127,7 @@ fn the_student_learns_the_teachers_actions_and_the_run_resumes() {
     );
     // The checkpoint is a tracker in the student's layout that acts as the student does.
     let (ck, layout) = gentrack_tracking::load_tracker(&out).unwrap();
-    assert_eq!(layout, ActorLayout::Lookahead);
+    assert_eq!(layout, ActorLayout::Lookahead.into());
     assert_eq!(ck.provenance[DISTILLED_KEY], "dagger");
     assert_eq!(ck.provenance["iterations"], "8");
     let (mut obs, mut critic) = (Vec::new(), Vec::new());

@@ -21,7 +21,7 @@ use std::path::Path;
 use gentrack_policy::{Checkpoint, STD_EPS};
 use gentrack_robot::constants::{ANCHOR_BODY, BODY_NAMES, JOINTS, NUM_JOINTS, TRACKED_BODIES};
 use gentrack_robot::{Kinematics, Model};
-use gentrack_tracking::{ActorLayout, Reference};
+use gentrack_tracking::{ActionMode, ActorLayout, Reference, TrackerLayout};
 use tract_onnx::pb;
 
 use crate::import::COUNT_KEY;
@@ -57,10 +57,11 @@ fn csv(values: impl IntoIterator<Item = String>) -> String {
     values.into_iter().collect::<Vec<_>>().join(",")
 }
 
-/// Writes `checkpoint` (a tracker in `actor_layout`) to `out` as ONNX, atomically.
+/// Writes `checkpoint` (a tracker in `layout`) to `out` as ONNX, atomically. Only default-pose
+/// offsets are exported: the graph's actions are what holosoma-inference turns into targets.
 pub fn export(
     checkpoint: &Checkpoint,
-    actor_layout: ActorLayout,
+    layout: TrackerLayout,
     options: &ExportOptions,
     model: &Model,
     out: &Path,
@@ -69,6 +70,14 @@ pub fn export(
         path: out.to_owned(),
         reason,
     };
+    if layout.action != ActionMode::DefaultOffset {
+        return Err(refuse(format!(
+            "the tracker's actions are {} (`{}`); an exported graph's are offsets from the default pose, which a deployment would misread",
+            layout.action.name(),
+            layout.name()
+        )));
+    }
+    let actor_layout = layout.actor;
     let policy = &checkpoint.policy;
     let width = policy.config.actor_obs;
     if width != actor_layout.actor_obs() {

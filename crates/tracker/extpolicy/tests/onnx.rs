@@ -12,7 +12,7 @@ use gentrack_robot::constants::{ANCHOR_BODY, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::{Engine, SimConfig};
 use gentrack_sim_rapier::RapierEngine;
-use gentrack_tracking::ActorLayout;
+use gentrack_tracking::{ActionMode, ActorLayout, TrackerLayout};
 use prost::Message;
 use tract_onnx::pb;
 use tract_onnx::prelude::*;
@@ -96,7 +96,7 @@ fn the_imported_policy_acts_as_the_onnx_file_on_a_recorded_rollout() {
     let path = dir.path().join("released.safetensors");
     imported.save(&path).unwrap();
     let (back, layout) = gentrack_tracking::load_tracker(&path).unwrap();
-    assert_eq!(layout, ActorLayout::Holosoma);
+    assert_eq!(layout, ActorLayout::Holosoma.into());
     assert_eq!(
         back.policy.act_mean(&obs[500]).unwrap(),
         p.act_mean(&obs[500]).unwrap()
@@ -242,7 +242,7 @@ fn exports_round_trip_and_run_in_tract_and_sim2sim() {
     let path = dir.path().join("released-dance.onnx");
     let exported = export(
         &imported.checkpoint,
-        ActorLayout::Holosoma,
+        ActorLayout::Holosoma.into(),
         &ExportOptions {
             clip: Some(("holosoma-inference/dance", &clip)),
             robot_urdf: Some(urdf),
@@ -336,7 +336,7 @@ fn exports_round_trip_and_run_in_tract_and_sim2sim() {
     let path = dir.path().join("own.onnx");
     let exported = export(
         &own,
-        ActorLayout::Lookahead,
+        ActorLayout::Lookahead.into(),
         &ExportOptions::default(),
         &model,
         &path,
@@ -399,7 +399,7 @@ fn exports_round_trip_and_run_in_tract_and_sim2sim() {
     // A clip cannot be baked into the own layout's graph.
     let err = export(
         &own,
-        ActorLayout::Lookahead,
+        ActorLayout::Lookahead.into(),
         &ExportOptions {
             clip: Some(("dance", &clip)),
             robot_urdf: None,
@@ -413,4 +413,22 @@ fn exports_round_trip_and_run_in_tract_and_sim2sim() {
         err.contains("x.onnx") && err.contains("holosoma layout"),
         "{err}"
     );
+    // Nor a tracker whose actions are residuals to the reference.
+    let err = export(
+        &own,
+        TrackerLayout {
+            actor: ActorLayout::Lookahead,
+            action: ActionMode::ReferenceResidual,
+        },
+        &ExportOptions::default(),
+        &model,
+        &dir.path().join("r.onnx"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("r.onnx") && err.contains("reference-residual"),
+        "{err}"
+    );
+    assert!(!dir.path().join("r.onnx").exists());
 }

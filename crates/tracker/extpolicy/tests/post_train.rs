@@ -67,9 +67,9 @@ fn a_short_fine_tune_on_one_base_clip_raises_its_return() {
     let model = Model::load_g1().unwrap();
     let imported = import_released(DANCE_MEMBER, &ImportOptions::default()).unwrap();
     let mut train = env(&model, 32, 1);
-    train.set_actor_layout(imported.actor_layout);
+    train.set_layout(imported.actor_layout.into());
     let mut probe = env(&model, 1, 2);
-    probe.set_actor_layout(imported.actor_layout);
+    probe.set_layout(imported.actor_layout.into());
     let config = PpoConfig {
         learning_rate: 1e-5,
         ..PpoConfig::default()

@@ -7,13 +7,13 @@ use std::path::Path;
 use gentrack_policy::{ActorCritic, PolicyError};
 use gentrack_ppo::{Backend, Ppo, PpoConfig, PpoIteration};
 
-use crate::ActorLayout;
+use crate::TrackerLayout;
 
 /// Writes `ppo`'s policy, observing in `layout`, with `provenance` to `path`, and its optimiser
 /// state beside it under `tag`, each atomically.
 pub fn save_tracker(
     ppo: &Ppo,
-    layout: ActorLayout,
+    layout: TrackerLayout,
     provenance: &BTreeMap<String, String>,
     path: &Path,
     tag: &str,

@@ -4,7 +4,13 @@
 //! frame's command, 154 numbers), so that a tracker trained elsewhere in that layout runs, trains
 //! and is judged here like one of ours. The critic observes the same privileged 490 numbers in
 //! all (the own actor observation, the 14 tracked bodies in the anchor frame, the pelvis's linear
-//! velocity); the actions, PD targets `default + 0.25 effort / kp * a`, are the same too.
+//! velocity).
+//!
+//! What an action means is the layout's other half ([`ActionMode`], [`TrackerLayout`]): a PD
+//! target offset from the default pose, `default + 0.25 effort / kp * a` (SPEC.md section 2,
+//! every checkpoint that names no action target), or from the reference's next joint positions,
+//! `q_ref(t + 1) + 0.25 effort / kp * a` (residual to the reference: zero actions hold the
+//! reference's joints, so a fresh policy starts by replaying the motion open-loop).
 //!
 //! Checkpoints from before the critic saw the pelvis's velocity (a 487-number critic) still load:
 //! [`load_tracker`] widens their critic's first layer by zero columns, which leaves every value
@@ -211,6 +217,138 @@ impl ActorLayout {
     }
 }
 
+/// How raw actions become PD targets: an offset, `action_scale * clip(a, +-100)`, from a base
+/// pose.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionMode {
+    /// From the default pose (SPEC.md section 2).
+    #[default]
+    DefaultOffset,
+    /// From the reference's joint positions at the frame the step goes into.
+    ReferenceResidual,
+}
+
+impl ActionMode {
+    pub const ALL: [ActionMode; 2] = [ActionMode::DefaultOffset, ActionMode::ReferenceResidual];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionMode::DefaultOffset => "default-offset",
+            ActionMode::ReferenceResidual => "reference-residual",
+        }
+    }
+
+    /// The mode a name ([`ActionMode::name`]) stands for.
+    pub fn named(name: &str) -> Option<ActionMode> {
+        ActionMode::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Joint `j`'s base pose, given the reference's joint positions `next` at the frame the
+    /// step goes into.
+    fn base(self, next: &[f64; NUM_JOINTS], j: usize) -> f64 {
+        match self {
+            ActionMode::DefaultOffset => JOINTS[j].default,
+            ActionMode::ReferenceResidual => next[j],
+        }
+    }
+
+    /// PD targets of the raw `action` for the step into the reference frame whose joint
+    /// positions are `next`.
+    pub fn targets(self, next: &[f64; NUM_JOINTS], action: &[f32]) -> [f64; NUM_JOINTS] {
+        std::array::from_fn(|j| {
+            self.base(next, j)
+                + JOINTS[j].motor.action_scale() * action[j].clamp(-ACTION_CLIP, ACTION_CLIP) as f64
+        })
+    }
+
+    /// Rewrites `action`, a raw action in this mode for the step into `next`, as the raw
+    /// action in `to` with the same PD targets (before clipping): how a teacher in one mode
+    /// labels, and is shown, a student's actions in another.
+    pub fn convert(self, to: ActionMode, next: &[f64; NUM_JOINTS], action: &mut [f32]) {
+        if self == to {
+            return;
+        }
+        for (j, a) in action.iter_mut().enumerate() {
+            let shift = (self.base(next, j) - to.base(next, j)) / JOINTS[j].motor.action_scale();
+            *a = (f64::from(*a) + shift) as f32;
+        }
+    }
+
+    /// What a checkpoint's layout says of its actions; `None` for the default offset, which
+    /// every checkpoint from before the option means without saying it.
+    fn described(self) -> Option<String> {
+        match self {
+            ActionMode::DefaultOffset => None,
+            ActionMode::ReferenceResidual => Some(format!(
+                "reference joint positions at t+1 + action_scale * clip(a, +-{ACTION_CLIP})"
+            )),
+        }
+    }
+}
+
+impl std::str::FromStr for ActionMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<ActionMode, String> {
+        ActionMode::named(s).ok_or_else(|| {
+            let names: Vec<&str> = ActionMode::ALL.iter().map(|m| m.name()).collect();
+            format!("`{s}`: one of {}", names.join(", "))
+        })
+    }
+}
+
+/// A tracker's interface: what its actor observes and what its actions mean. A checkpoint's
+/// layout description ([`TrackerLayout::layout`]) says both, so a loader knows both.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+pub struct TrackerLayout {
+    pub actor: ActorLayout,
+    pub action: ActionMode,
+}
+
+impl From<ActorLayout> for TrackerLayout {
+    fn from(actor: ActorLayout) -> TrackerLayout {
+        TrackerLayout {
+            actor,
+            action: ActionMode::default(),
+        }
+    }
+}
+
+impl TrackerLayout {
+    /// Every layout a checkpoint of this build may have, actor layouts varying fastest.
+    pub fn all() -> Vec<TrackerLayout> {
+        ActionMode::ALL
+            .into_iter()
+            .flat_map(|action| {
+                ActorLayout::ALL
+                    .into_iter()
+                    .map(move |actor| TrackerLayout { actor, action })
+            })
+            .collect()
+    }
+
+    /// `actor-layout` for the default offset, `actor-layout+action-mode` otherwise.
+    pub fn name(self) -> String {
+        match self.action {
+            ActionMode::DefaultOffset => self.actor.name().to_owned(),
+            action => format!("{}+{}", self.actor.name(), action.name()),
+        }
+    }
+
+    /// What a tracker checkpoint for this layout says its numbers mean (a loader compares it).
+    pub fn layout(self) -> Layout {
+        let mut layout = self.actor.layout();
+        if let Some(action) = self.action.described() {
+            layout.insert("action_target".to_owned(), action);
+        }
+        layout
+    }
+}
+
 /// The critic observation's length before the pelvis's velocity joined it.
 const LEGACY_CRITIC_OBS: usize = CRITIC_OBS - 3;
 
@@ -227,26 +365,27 @@ impl std::str::FromStr for ActorLayout {
     }
 }
 
-/// The layouts' checkpoint descriptions, in [`ActorLayout::ALL`]'s order.
+/// The layouts' checkpoint descriptions, in [`TrackerLayout::all`]'s order.
 pub fn layouts() -> Vec<Layout> {
-    ActorLayout::ALL.iter().map(|l| l.layout()).collect()
+    TrackerLayout::all().iter().map(|l| l.layout()).collect()
 }
 
 /// Loads a tracker checkpoint of any layout and says which. A checkpoint with the legacy
 /// critic (the module docs) comes back with its critic widened and this build's layout.
 pub fn load_tracker(
     path: &std::path::Path,
-) -> Result<(gentrack_policy::Checkpoint, ActorLayout), gentrack_policy::PolicyError> {
+) -> Result<(gentrack_policy::Checkpoint, TrackerLayout), gentrack_policy::PolicyError> {
     let device = gentrack_policy::candle_device();
+    let all = TrackerLayout::all();
     let mut candidates = layouts();
     candidates.extend(LEGACY.iter().map(|l| l.legacy_layout()));
     let (mut ck, i) = gentrack_policy::Checkpoint::load_any(path, &candidates, &device)?;
-    let Some(&legacy) = i.checked_sub(ActorLayout::ALL.len()).map(|k| &LEGACY[k]) else {
-        return Ok((ck, ActorLayout::ALL[i]));
+    let Some(&legacy) = i.checked_sub(all.len()).map(|k| &LEGACY[k]) else {
+        return Ok((ck, all[i]));
     };
     ck.policy = ck.policy.with_critic_inputs(CRITIC_OBS)?;
     ck.layout = legacy.layout();
-    Ok((ck, legacy))
+    Ok((ck, legacy.into()))
 }
 
 /// One reference frame as holosoma's command carries it.

@@ -16,7 +16,8 @@
 //! - Rewards, terminations, reset noise and adaptive start sampling: [`task`], one table. Rewards
 //!   are summed as IsaacLab's manager does, each term times the control step (0.02 s).
 //! - Actions: PD targets `default + action_scale * a` (SPEC.md section 2), raw actions clipped to
-//!   +-100.
+//!   +-100; or, as a layout option ([`ActionMode`]), `q_ref(t + 1) + action_scale * a`, residual
+//!   to the reference's next joint positions.
 //!
 //! - Domain randomisation ([`task::Randomization`]): per-robot friction, joint calibration offsets
 //!   and torso centre of mass drawn when the batch is built, and pushes on a per-robot timer.
@@ -49,7 +50,9 @@ const CONTACT_ALLOWED: [usize; 4] = [6, 12, 22, 29];
 /// Bodies whose height error ends an episode (the same end effectors).
 const END_EFFECTORS: [usize; 4] = [6, 12, 22, 29];
 
-pub use layout::{ActorLayout, MotionCommand, holosoma_observation, load_tracker};
+pub use layout::{
+    ActionMode, ActorLayout, MotionCommand, TrackerLayout, holosoma_observation, load_tracker,
+};
 
 /// The own (lookahead) actor observation's length.
 pub const ACTOR_OBS: usize = layout::LOOKAHEAD_OBS;
@@ -107,6 +110,12 @@ impl Reference {
 
     pub fn frames(&self) -> usize {
         self.clip.frames()
+    }
+
+    /// The joint positions of the frame a step from `frame` goes into (the last frame's at the
+    /// end): the base of a residual action ([`ActionMode::ReferenceResidual`]).
+    pub fn next_joints(&self, frame: usize) -> &[f64; NUM_JOINTS] {
+        &self.clip.joints[(frame + 1).min(self.frames() - 1)]
     }
 }
 
@@ -325,14 +334,6 @@ fn lookahead(
     debug_assert_eq!(out.len() - start, ACTOR_OBS);
 }
 
-/// PD targets for raw actions: `default + action_scale * clip(a, +-100)`.
-pub fn action_targets(action: &[f32]) -> [f64; NUM_JOINTS] {
-    std::array::from_fn(|j| {
-        JOINTS[j].default
-            + JOINTS[j].motor.action_scale() * action[j].clamp(-ACTION_CLIP, ACTION_CLIP) as f64
-    })
-}
-
 /// Uniform in `[lo, hi]` (exactly `lo` for an empty or infinite range).
 fn between(noise: &mut Noise, (lo, hi): (f64, f64)) -> f64 {
     if hi > lo && (hi - lo).is_finite() {
@@ -377,8 +378,8 @@ pub struct TrackingEnv {
     joint_offset: Vec<[f64; NUM_JOINTS]>,
     /// Seconds until each robot's next push.
     next_push: Vec<f64>,
-    /// What the actor observes.
-    actor_layout: ActorLayout,
+    /// What the actor observes and what its actions mean.
+    layout: TrackerLayout,
     /// Control steps after which an episode is cut ([`task::EPISODE_S`]).
     episode_steps: usize,
 }
@@ -434,7 +435,7 @@ impl TrackingEnv {
             randomization,
             joint_offset,
             next_push,
-            actor_layout: ActorLayout::default(),
+            layout: TrackerLayout::default(),
             episode_steps: (task::EPISODE_S / dt).round() as usize,
         };
         for e in 0..n {
@@ -465,14 +466,25 @@ impl TrackingEnv {
         }
     }
 
-    /// Observes in `layout` from now on (the episodes go on: the layout is only what the actor
-    /// reads of them).
-    pub fn set_actor_layout(&mut self, layout: ActorLayout) {
-        self.actor_layout = layout;
+    /// Observes and acts in `layout` from now on (the episodes go on: the layout is only what
+    /// the actor reads of them and how its actions become targets).
+    pub fn set_layout(&mut self, layout: TrackerLayout) {
+        self.layout = layout;
     }
 
-    pub fn actor_layout(&self) -> ActorLayout {
-        self.actor_layout
+    pub fn layout(&self) -> TrackerLayout {
+        self.layout
+    }
+
+    /// Rewrites every robot's raw action in `from`'s action mode (one row of
+    /// [`NUM_JOINTS`] per robot, for the step each takes now) as the action in the batch's own
+    /// mode with the same PD targets: a teacher's actions, for a student acting another way.
+    pub fn actions_from(&self, from: ActionMode, actions: &mut [f32]) {
+        for (e, row) in actions.chunks_exact_mut(NUM_JOINTS).enumerate() {
+            let slot = &self.slots[e];
+            let next = self.reference_of(slot).next_joints(slot.frame);
+            from.convert(self.layout.action, next, row);
+        }
     }
 
     /// The generated pool, if the loop has given one.
@@ -586,9 +598,29 @@ impl TrackingEnv {
         }
     }
 
-    /// Every robot's actor observation in `layout`, whatever the layout the batch observes in
-    /// (a teacher's, beside its student's).
-    pub fn observe_actor_in(&self, layout: ActorLayout, actor: &mut Vec<f32>) {
+    /// The PD targets every robot's raw action (one row of [`NUM_JOINTS`] per robot) sets for
+    /// the step each takes now: the batch's action mode, then the robot's joint calibration
+    /// offset (its encoders' zero is not the joint's).
+    pub fn pd_targets(&self, actions: &[f32]) -> Vec<[f64; NUM_JOINTS]> {
+        actions
+            .chunks_exact(NUM_JOINTS)
+            .zip(&self.slots)
+            .zip(&self.joint_offset)
+            .map(|((action, slot), offset)| {
+                let next = self.reference_of(slot).next_joints(slot.frame);
+                let mut targets = self.layout.action.targets(next, action);
+                for (t, o) in targets.iter_mut().zip(offset) {
+                    *t += o;
+                }
+                targets
+            })
+            .collect()
+    }
+
+    /// Every robot's actor observation in `layout`, whatever the layout the batch observes and
+    /// acts in (a teacher's, beside its student's): the last action as `layout`'s action mode
+    /// would have said it.
+    pub fn observe_actor_in(&self, layout: TrackerLayout, actor: &mut Vec<f32>) {
         actor.clear();
         let mut critic = Vec::with_capacity(CRITIC_OBS);
         for e in 0..self.slots.len() {
@@ -599,22 +631,31 @@ impl TrackingEnv {
 
     fn observe_one(
         &self,
-        layout: ActorLayout,
+        layout: TrackerLayout,
         e: usize,
         actor: &mut Vec<f32>,
         critic: &mut Vec<f32>,
     ) {
         let slot = &self.slots[e];
+        let reference = self.reference_of(slot);
         // What the encoders read.
         let mut robot = self.engine.robot_state(e);
         for (q, offset) in robot.q.iter_mut().zip(&self.joint_offset[e]) {
             *q -= offset;
         }
+        let mut last_action = slot.last_action;
+        // The last action went into this frame; an episode's first has none in any mode.
+        if slot.steps > 0 {
+            let into = reference.next_joints(slot.frame.saturating_sub(1));
+            self.layout
+                .action
+                .convert(layout.action, into, &mut last_action);
+        }
         observe(
-            layout,
-            self.reference_of(slot),
+            layout.actor,
+            reference,
             slot.frame,
-            &slot.last_action,
+            &last_action,
             &robot,
             &self.engine.body_states(e),
             actor,
@@ -709,7 +750,7 @@ impl VecEnv for TrackingEnv {
         self.slots.len()
     }
     fn actor_obs_dim(&self) -> usize {
-        self.actor_layout.actor_obs()
+        self.layout.actor.actor_obs()
     }
     fn critic_obs_dim(&self) -> usize {
         CRITIC_OBS
@@ -722,7 +763,7 @@ impl VecEnv for TrackingEnv {
         actor.clear();
         critic.clear();
         for e in 0..self.slots.len() {
-            self.observe_one(self.actor_layout, e, actor, critic);
+            self.observe_one(self.layout, e, actor, critic);
         }
     }
 
@@ -732,12 +773,8 @@ impl VecEnv for TrackingEnv {
 
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let n = self.slots.len();
-        for e in 0..n {
-            let mut targets = action_targets(&actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
-            for (t, offset) in targets.iter_mut().zip(&self.joint_offset[e]) {
-                *t += offset;
-            }
-            self.engine.set_targets(e, &targets);
+        for (e, targets) in self.pd_targets(actions).iter().enumerate() {
+            self.engine.set_targets(e, targets);
         }
         self.push_due();
         let clock = std::time::Instant::now();

@@ -282,7 +282,7 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
             minibatches: 1,
             ..PpoConfig::default()
         },
-        actor_layout: ActorLayout::Lookahead,
+        layout: ActorLayout::Lookahead.into(),
         actor_output_gain: train::ACTOR_OUTPUT_GAIN,
         fit_rates_to_std: true,
         fit_init_rates_to_std: false,
@@ -356,8 +356,8 @@ fn a_run_resumes_from_its_checkpoint_and_keeps_one_metrics_line_per_iteration() 
         gentrack_records::read_lines(&resumed.metrics_path()).unwrap();
     let iterations: Vec<usize> = records.iter().map(|r| r.iteration).collect();
     assert_eq!(iterations, vec![1, 2, 3, 4, 5]);
-    let (ck, actor_layout) = crate::load_tracker(&out).unwrap();
-    assert_eq!(actor_layout, ActorLayout::Lookahead);
+    let (ck, layout) = crate::load_tracker(&out).unwrap();
+    assert_eq!(layout, ActorLayout::Lookahead.into());
     assert_eq!(ck.provenance["iterations"], "5");
     assert_eq!(ck.provenance["command"], "test");
 }
@@ -413,7 +413,7 @@ fn the_holosoma_layout_observes_the_current_frame_and_the_same_critic() {
     let mut e = env(&model, 2, 2.0, 4);
     let (mut a, mut c) = (Vec::new(), Vec::new());
     e.observe(&mut a, &mut c);
-    e.set_actor_layout(ActorLayout::Holosoma);
+    e.set_layout(ActorLayout::Holosoma.into());
     assert_eq!(e.actor_obs_dim(), layout::HOLOSOMA_OBS);
     let (mut ha, mut hc) = (Vec::new(), Vec::new());
     e.observe(&mut ha, &mut hc);
@@ -464,7 +464,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     let mut policy = ActorCritic::new(net, &gentrack_policy::candle_device(), 11).unwrap();
     // Observations of the task, so that the actor's actions are of a trained policy's size.
     let mut seen = env(&model, 4, 2.0, 3);
-    seen.set_actor_layout(ActorLayout::Holosoma);
+    seen.set_layout(ActorLayout::Holosoma.into());
     let (mut a, mut c) = (Vec::new(), Vec::new());
     seen.observe(&mut a, &mut c);
     policy.actor_norm.update(&a);
@@ -510,7 +510,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
             learning_rate: 1e-4,
             ..PpoConfig::default()
         },
-        actor_layout: ActorLayout::Lookahead,
+        layout: ActorLayout::Lookahead.into(),
         actor_output_gain: train::ACTOR_OUTPUT_GAIN,
         fit_rates_to_std: true,
         fit_init_rates_to_std: false,
@@ -526,7 +526,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
         Default::default(),
     )
     .unwrap();
-    assert_eq!(trainer.env.actor_layout(), ActorLayout::Holosoma);
+    assert_eq!(trainer.env.layout(), ActorLayout::Holosoma.into());
     assert!(trainer.warming_up());
     let mut value_losses = Vec::new();
     while trainer.warming_up() {
@@ -552,7 +552,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     trainer.save().unwrap();
     drop(trainer);
     let (ck, layout) = crate::load_tracker(&out).unwrap();
-    assert_eq!(layout, ActorLayout::Holosoma);
+    assert_eq!(layout, ActorLayout::Holosoma.into());
     assert_eq!(ck.provenance[WARMUP_KEY], "3");
     assert_eq!(ck.provenance["init"], init.display().to_string());
     // A resumed run does not warm up again.
@@ -564,7 +564,7 @@ fn a_critic_warm_up_leaves_the_actor_bit_identical_and_fits_the_critic() {
     )
     .unwrap();
     assert!(!resumed.warming_up());
-    assert_eq!(resumed.env.actor_layout(), ActorLayout::Holosoma);
+    assert_eq!(resumed.env.layout(), ActorLayout::Holosoma.into());
     assert_eq!(
         resumed.ppo.config.learning_rate, 1e-4,
         "an init run keeps its rates"
@@ -658,7 +658,7 @@ fn the_critic_and_the_lin_vel_layout_see_the_pelvis_velocity() {
     let mut e = env(&model, robots, 2.0, 4);
     let (mut a, mut c) = (Vec::new(), Vec::new());
     e.observe(&mut a, &mut c);
-    e.set_actor_layout(ActorLayout::LookaheadLinVel);
+    e.set_layout(ActorLayout::LookaheadLinVel.into());
     assert_eq!(e.actor_obs_dim(), layout::LOOKAHEAD_LIN_VEL_OBS);
     let (mut la, mut lc) = (Vec::new(), Vec::new());
     e.observe(&mut la, &mut lc);
@@ -724,7 +724,7 @@ fn a_checkpoint_with_the_legacy_critic_loads_widened_with_the_same_values() {
     .save(&path)
     .unwrap();
     let (ck, layout) = load_tracker(&path).unwrap();
-    assert_eq!(layout, ActorLayout::Holosoma);
+    assert_eq!(layout, ActorLayout::Holosoma.into());
     assert_eq!(ck.layout, ActorLayout::Holosoma.layout());
     assert_eq!(ck.policy.config.critic_obs, CRITIC_OBS);
     // Whatever the pelvis's velocity, the widened critic values a state as the old one did.
@@ -751,7 +751,7 @@ fn a_fresh_run_starts_at_the_default_pose_with_rates_fitted_to_its_std() {
             init_std: 0.3,
             ..train::spec_net()
         },
-        actor_layout: ActorLayout::Lookahead,
+        layout: ActorLayout::Lookahead.into(),
         actor_output_gain: gain,
         ppo: PpoConfig::default(),
         fit_rates_to_std: true,
@@ -778,4 +778,134 @@ fn a_fresh_run_starts_at_the_default_pose_with_rates_fitted_to_its_std() {
     };
     let (small, default) = (widest_mean(train::ACTOR_OUTPUT_GAIN), widest_mean(1.0));
     assert!(small < 0.02 && default > 0.1, "{small} vs {default}");
+}
+
+/// The default pose with the shoulders swinging (pitch `0.3 sin(t / 0.4 s)`), on the floor.
+fn swinging_arms(model: &Model, seconds: f64) -> Reference {
+    let kin = Kinematics::new(model);
+    let shoulders: Vec<usize> = (0..NUM_JOINTS)
+        .filter(|j| JOINTS[*j].name.contains("shoulder_pitch"))
+        .collect();
+    assert_eq!(shoulders.len(), 2);
+    let frames = (seconds * 50.0) as usize + 1;
+    let joints: Vec<[f64; NUM_JOINTS]> = (0..frames)
+        .map(|t| {
+            let mut q = default_pose();
+            for j in &shoulders {
+                q[*j] += 0.3 * (t as f64 / 20.0).sin();
+            }
+            q
+        })
+        .collect();
+    let lowest = model.lowest_collider_z(&kin.body_poses(&Isometry3::identity(), &joints[0]));
+    let clip = Clip {
+        fps: 50.0,
+        root_pos: vec![Vector3::new(0.0, 0.0, -lowest); frames],
+        root_rot: vec![UnitQuaternion::identity(); frames],
+        joints,
+        scene: Vec::new(),
+    };
+    Reference::new("swing", &clip, 50.0, &kin)
+}
+
+#[test]
+fn residual_actions_add_to_the_references_next_joints_and_convert_to_the_default_offset() {
+    let model = model();
+    let reference = swinging_arms(&model, 2.0);
+    assert_eq!(reference.next_joints(3), &reference.clip.joints[4]);
+    let last = reference.frames() - 1;
+    assert_eq!(reference.next_joints(last), &reference.clip.joints[last]);
+    let next = reference.next_joints(10);
+    assert_eq!(
+        &ActionMode::ReferenceResidual.targets(next, &[0.0; NUM_JOINTS]),
+        next
+    );
+    assert_eq!(
+        ActionMode::DefaultOffset.targets(next, &[0.0; NUM_JOINTS]),
+        default_pose()
+    );
+    let env_in = |action: ActionMode| {
+        let cfg = SimConfig {
+            num_envs: 2,
+            ..SimConfig::default()
+        };
+        let engine = Box::new(RapierEngine::new(&model, cfg).unwrap());
+        let pool = Pool::new(vec![reference.clone()]);
+        let mut e = TrackingEnv::new(engine, &model, pool, Randomization::NONE, 6).unwrap();
+        e.set_layout(TrackerLayout {
+            actor: ActorLayout::Lookahead,
+            action,
+        });
+        e
+    };
+    let (mut residual, mut offset) = (
+        env_in(ActionMode::ReferenceResidual),
+        env_in(ActionMode::DefaultOffset),
+    );
+    let zeros = vec![0.0f32; 2 * NUM_JOINTS];
+    let (mut seen, mut a, mut c) = (Vec::new(), Vec::new(), Vec::new());
+    let mut moved = 0.0f64;
+    let last_action = ACTOR_OBS - NUM_JOINTS..ACTOR_OBS;
+    for _ in 0..30 {
+        // Zero residuals replay the reference's joints: the same targets as these offsets.
+        let mut same = zeros.clone();
+        offset.actions_from(ActionMode::ReferenceResidual, &mut same);
+        moved = moved.max(same.iter().fold(0.0, |m, x| m.max(x.abs() as f64)));
+        let (want, got) = (residual.pd_targets(&zeros), offset.pd_targets(&same));
+        for (w, g) in want.iter().zip(&got) {
+            for j in 0..NUM_JOINTS {
+                // Up to the converted action's f32 rounding.
+                assert!(
+                    (w[j] - g[j]).abs() < 1e-6,
+                    "joint {j}: {} vs {}",
+                    w[j],
+                    g[j]
+                );
+            }
+        }
+        residual.step(&zeros);
+        offset.step(&same);
+        // A teacher acting by default offsets is shown the last action as its own.
+        residual.observe_actor_in(ActorLayout::Lookahead.into(), &mut seen);
+        offset.observe(&mut a, &mut c);
+        for r in 0..2 {
+            let (x, y) = (&seen[r * ACTOR_OBS..], &a[r * ACTOR_OBS..]);
+            for k in last_action.clone() {
+                assert!((x[k] - y[k]).abs() < 1e-5, "{} vs {}", x[k], y[k]);
+            }
+        }
+    }
+    assert!(
+        moved > 0.5,
+        "the swing is worth half an action unit and more: {moved}"
+    );
+}
+
+#[test]
+fn a_checkpoint_says_its_action_mode_and_loads_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    for layout in TrackerLayout::all() {
+        let policy = ActorCritic::new(
+            layout.actor.spec_net(),
+            &gentrack_policy::candle_device(),
+            1,
+        )
+        .unwrap();
+        let path = dir.path().join(format!("{}.safetensors", layout.name()));
+        gentrack_policy::save_policy(&policy, &layout.layout(), &BTreeMap::new(), &path).unwrap();
+        assert_eq!(load_tracker(&path).unwrap().1, layout);
+    }
+    // Every checkpoint from before the option offsets the default pose and says nothing of it.
+    assert_eq!(
+        TrackerLayout::from(ActorLayout::Holosoma).layout(),
+        ActorLayout::Holosoma.layout()
+    );
+    assert!(
+        TrackerLayout {
+            actor: ActorLayout::Lookahead,
+            action: ActionMode::ReferenceResidual
+        }
+        .layout()
+        .contains_key("action_target")
+    );
 }

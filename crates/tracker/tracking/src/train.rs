@@ -23,7 +23,7 @@ use gentrack_policy::{ActorCritic, NetConfig, PolicyError};
 use gentrack_ppo::{Ppo, PpoConfig, VecEnv};
 use gentrack_records::TrackerIteration;
 
-use crate::{ActorLayout, TrackingEnv};
+use crate::{ActorLayout, TrackerLayout, TrackingEnv};
 
 /// What a run is asked to do.
 #[derive(Debug, Clone)]
@@ -34,10 +34,11 @@ pub struct TrainSettings {
     /// Iterations between checkpoints.
     pub save_every: usize,
     /// The networks of a fresh run (ignored with `init` and on resume); their observation
-    /// widths must be `actor_layout`'s.
+    /// widths must be `layout`'s.
     pub net: NetConfig,
-    /// What a fresh run's actor observes (ignored with `init` and on resume).
-    pub actor_layout: ActorLayout,
+    /// What a fresh run's actor observes and what its actions mean (ignored with `init` and on
+    /// resume).
+    pub layout: TrackerLayout,
     /// A fresh run's actor output layer is multiplied by this
     /// ([`ActorCritic::scale_actor_output`]; 1 keeps the default init).
     pub actor_output_gain: f32,
@@ -176,8 +177,8 @@ impl Trainer {
         let device = gentrack_policy::candle_device();
         let mut warmup_iterations = None;
         let (policy, iterations, env_steps, history) = if out.exists() {
-            let (ck, actor_layout) = crate::load_tracker(out)?;
-            env.set_actor_layout(actor_layout);
+            let (ck, layout) = crate::load_tracker(out)?;
+            env.set_layout(layout);
             warmup_iterations = ck.provenance.get(WARMUP_KEY).and_then(|v| v.parse().ok());
             for key in ["init", "init_provenance"] {
                 if let Some(v) = ck.provenance.get(key) {
@@ -201,8 +202,8 @@ impl Trainer {
             history.truncate(it);
             (ck.policy, it, steps, history)
         } else if let Some(init) = &settings.init {
-            let (ck, actor_layout) = crate::load_tracker(init)?;
-            env.set_actor_layout(actor_layout);
+            let (ck, layout) = crate::load_tracker(init)?;
+            env.set_layout(layout);
             provenance.insert("init".into(), init.display().to_string());
             provenance.insert(
                 "init_provenance".into(),
@@ -210,7 +211,7 @@ impl Trainer {
             );
             (ck.policy, 0, 0, Vec::new())
         } else {
-            env.set_actor_layout(settings.actor_layout);
+            env.set_layout(settings.layout);
             let mut policy = ActorCritic::new(settings.net.clone(), &device, settings.seed)?;
             policy.scale_actor_output(settings.actor_output_gain)?;
             provenance.insert(
@@ -332,7 +333,7 @@ impl Trainer {
         provenance.insert("train_wall_s".into(), format!("{wall:.1}"));
         crate::save_tracker(
             &self.ppo,
-            self.env.actor_layout(),
+            self.env.layout(),
             &provenance,
             &self.out,
             &self.iterations.to_string(),
