@@ -1,10 +1,10 @@
-//! `gentrack train compare`: several tracker runs' learning curves in one PNG, compared where
-//! all of them reached (`gentrack_report::training` compares them).
+//! `gentrack train compare`: several tracker runs' learning curves (PPO or distillation) in one
+//! PNG, compared where all of them reached (`gentrack_report::training` compares them).
 
 use std::path::Path;
 
 use anyhow::Context;
-use gentrack_report::training::{Axis, compare};
+use gentrack_report::training::{Axis, compare, read_curve};
 
 use crate::cli::{CompareArgs, CompareAxis};
 
@@ -14,10 +14,7 @@ pub fn run(args: CompareArgs) -> anyhow::Result<()> {
         let (name, path) = spec
             .split_once('=')
             .with_context(|| format!("--run `{spec}`: expected NAME=PATH"))?;
-        runs.push((
-            name.to_owned(),
-            gentrack_records::read_lines(Path::new(path))?,
-        ));
+        runs.push((name.to_owned(), read_curve(Path::new(path))?));
     }
     let axis = match args.x {
         CompareAxis::Cpu => Axis::Cpu,

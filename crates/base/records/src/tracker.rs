@@ -102,4 +102,8 @@ pub struct DistillIteration {
     pub collect_s: f64,
     pub update_s: f64,
     pub env_steps_per_s: f64,
+    /// CPU seconds of the whole process over the iteration, as [`TrackerIteration::cpu_s`];
+    /// absent in runs recorded before distillation counted them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu_s: Option<f64>,
 }

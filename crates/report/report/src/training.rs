@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use gentrack_plot::{Chart, Figure, Layer, Mark, Panel, Series};
-use gentrack_records::TrackerIteration;
+use gentrack_records::{DistillIteration, TrackerIteration};
 
 use crate::{ReportError, Result};
 
@@ -162,8 +162,65 @@ const COLORS: [(u8, u8, u8); 4] = [
     (148, 103, 189),
 ];
 
+/// What a comparison reads of one iteration of any training run: a PPO run's
+/// ([`TrackerIteration`]) or a distillation's ([`DistillIteration`], which has no episode
+/// return), so that runs of either kind share one chart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvePoint {
+    pub iteration: usize,
+    pub total_env_steps: usize,
+    pub cpu_s: Option<f64>,
+    pub mean_episode_length: Option<f64>,
+    pub mean_episode_return: Option<f64>,
+    pub mean_step_reward: f64,
+}
+
+impl From<&TrackerIteration> for CurvePoint {
+    fn from(r: &TrackerIteration) -> CurvePoint {
+        CurvePoint {
+            iteration: r.iteration,
+            total_env_steps: r.total_env_steps,
+            cpu_s: r.cpu_s,
+            mean_episode_length: r.ppo.mean_episode_length,
+            mean_episode_return: r.ppo.mean_episode_return,
+            mean_step_reward: r.ppo.mean_step_reward,
+        }
+    }
+}
+
+impl From<&DistillIteration> for CurvePoint {
+    fn from(r: &DistillIteration) -> CurvePoint {
+        CurvePoint {
+            iteration: r.iteration,
+            total_env_steps: r.total_env_steps,
+            cpu_s: r.cpu_s,
+            mean_episode_length: r.mean_episode_length,
+            mean_episode_return: None,
+            mean_step_reward: r.mean_step_reward,
+        }
+    }
+}
+
+/// A training run's metrics file as curve points: `train tracker`'s records, else `train
+/// distill`'s; neither, the error says what each reading found.
+pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
+    let ppo = match gentrack_records::read_lines::<TrackerIteration>(path) {
+        Ok(records) => return Ok(records.iter().map(CurvePoint::from).collect()),
+        Err(e) => e,
+    };
+    match gentrack_records::read_lines::<DistillIteration>(path) {
+        Ok(records) => Ok(records.iter().map(CurvePoint::from).collect()),
+        Err(distill) => Err(ReportError::Input {
+            path: path.to_owned(),
+            reason: format!(
+                "neither a `train tracker` metrics file ({ppo}) nor a `train distill` one ({distill})"
+            ),
+        }),
+    }
+}
+
 /// Each iteration's x: cumulative CPU seconds or environment steps.
-fn xs(name: &str, records: &[TrackerIteration], axis: Axis) -> Result<Vec<f64>> {
+fn xs(name: &str, records: &[CurvePoint], axis: Axis) -> Result<Vec<f64>> {
     match axis {
         Axis::Steps => Ok(records.iter().map(|r| r.total_env_steps as f64).collect()),
         Axis::Cpu => {
@@ -185,7 +242,7 @@ fn xs(name: &str, records: &[TrackerIteration], axis: Axis) -> Result<Vec<f64>> 
 /// Compares `runs` (name, records) against `axis`, the curves smoothed over `window`
 /// iterations, and draws them into `png`.
 pub fn compare(
-    runs: &[(String, Vec<TrackerIteration>)],
+    runs: &[(String, Vec<CurvePoint>)],
     axis: Axis,
     window: usize,
     png: &Path,
@@ -205,11 +262,11 @@ pub fn compare(
         .iter()
         .map(|x| x.last().copied().unwrap_or(0.0))
         .fold(f64::INFINITY, f64::min);
-    type Field = fn(&TrackerIteration) -> Option<f64>;
+    type Field = fn(&CurvePoint) -> Option<f64>;
     let fields: [(&str, Field); 3] = [
-        ("mean episode length (steps)", |r| r.ppo.mean_episode_length),
-        ("mean episode return", |r| r.ppo.mean_episode_return),
-        ("mean reward per step", |r| Some(r.ppo.mean_step_reward)),
+        ("mean episode length (steps)", |r| r.mean_episode_length),
+        ("mean episode return", |r| r.mean_episode_return),
+        ("mean reward per step", |r| Some(r.mean_step_reward)),
     ];
     // Per run and field: the smoothed curve's level at the common x and at its end.
     let mut levels = vec![[(None, None); 3]; runs.len()];
@@ -291,7 +348,7 @@ mod tests {
     fn runs_are_compared_where_the_shorter_ended() {
         let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../../assets/tracker/t0.safetensors.metrics.jsonl");
-        let t0: Vec<TrackerIteration> = gentrack_records::read_lines(&shipped).unwrap();
+        let t0 = read_curve(&shipped).unwrap();
         let half = t0[..t0.len() / 2].to_vec();
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("compare.png");
@@ -310,5 +367,31 @@ mod tests {
         // A run with nothing in it is refused by name.
         let err = compare(&[("empty".to_owned(), Vec::new())], Axis::Cpu, 3, &png).unwrap_err();
         assert!(err.to_string().contains("empty"), "{err}");
+    }
+
+    #[test]
+    fn a_distillation_and_a_ppo_run_share_a_chart_against_steps() {
+        let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../assets/tracker");
+        let ppo = read_curve(&assets.join("t0.safetensors.metrics.jsonl")).unwrap();
+        let distill = read_curve(&assets.join("t0v2.safetensors.metrics.jsonl")).unwrap();
+        assert!(ppo[0].mean_episode_return.is_some() && ppo[0].cpu_s.is_none());
+        assert!(distill[0].mean_episode_return.is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("both.png");
+        let runs = [("ppo".to_owned(), ppo), ("distill".to_owned(), distill)];
+        let c = compare(&runs, Axis::Steps, 5, &png).unwrap();
+        assert!(c.runs[1].step_reward_at_common_x.is_some());
+        assert_eq!(c.runs[1].episode_return_final, None);
+        // Against CPU seconds a run without them is refused by name.
+        let err = compare(&runs, Axis::Cpu, 5, &png).unwrap_err().to_string();
+        assert!(err.contains("ppo") || err.contains("distill"), "{err}");
+        // A file that is neither kind says so, naming it.
+        let bad = dir.path().join("bad.jsonl");
+        std::fs::write(&bad, "{\"iteration\": 1}\n").unwrap();
+        let err = read_curve(&bad).unwrap_err().to_string();
+        assert!(
+            err.contains("bad.jsonl") && err.contains("train distill"),
+            "{err}"
+        );
     }
 }
