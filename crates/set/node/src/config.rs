@@ -21,6 +21,7 @@
 //! init = "assets/tracker/t0.safetensors"   # optional: start from a checkpoint (either layout)
 //! init_std = 0.3
 //! learning_rate = 1e-3        # PPO's initial learning rate
+//! rates_fitted_to_std = false # refit the rate and its bounds to the starting tracker's std
 //! recipe = "spec"             # PPO's: "spec" (5 epochs x 4 minibatches) or "cpu" (3 x 2)
 //! epochs = 5                  # optional: the recipe's passes over each batch, overridden
 //! minibatches = 4             # optional: its minibatches per pass, overridden
@@ -128,6 +129,12 @@ pub struct TrackerSection {
     /// near the target instead of undoing it.
     #[serde(default = "default_tracker_lr")]
     pub learning_rate: f64,
+    /// Refit the rate, its adaptive bounds and the log-std's rate to the starting tracker's
+    /// action std ([`gentrack_ppo::PpoConfig::fitted_to_std`]): at a std of 0.1 the SPEC's
+    /// floor of 1e-5 moves a trained policy by several KL targets an iteration and undoes it
+    /// (measured on T_0 v2, assets/tracker/README.md); fitted, the floor is 1e-6.
+    #[serde(default)]
+    pub rates_fitted_to_std: bool,
     /// PPO's recipe (`spec`: SPEC.md section 4's 5 epochs x 4 minibatches; `cpu`: 3 x 2, the
     /// cheaper one measured to learn as fast per CPU-second).
     #[serde(default)]
@@ -179,6 +186,17 @@ impl TrackerSection {
             epochs: self.epochs.unwrap_or(recipe.epochs),
             minibatches: self.minibatches.unwrap_or(recipe.minibatches),
             ..recipe
+        }
+    }
+
+    /// PPO's settings for a tracker whose initial action std is `init_std`: [`Self::ppo_config`],
+    /// its rates refitted to that std where `rates_fitted_to_std` says so.
+    pub fn ppo_config_for(&self, init_std: f64) -> gentrack_ppo::PpoConfig {
+        let config = self.ppo_config();
+        if self.rates_fitted_to_std {
+            config.fitted_to_std(init_std)
+        } else {
+            config
         }
     }
 

@@ -66,6 +66,11 @@ fn a_config_is_refused_naming_the_key() {
         gentrack_ppo::PpoConfig::default()
     );
     assert_eq!(
+        config.tracker.ppo_config_for(0.1),
+        gentrack_ppo::PpoConfig::default(),
+        "the rates stay the SPEC's unless refitting is asked for"
+    );
+    assert_eq!(
         config.tracker.net(),
         gentrack_policy::NetConfig {
             init_std: 0.3,
@@ -78,7 +83,7 @@ fn a_config_is_refused_naming_the_key() {
         &recipe,
         text.replace(
             "[tracker]",
-            "[tracker]\nrecipe = \"cpu\"\nminibatches = 3\nhidden = [64, 32]\nupdate = \"candle\"",
+            "[tracker]\nrecipe = \"cpu\"\nminibatches = 3\nhidden = [64, 32]\nupdate = \"candle\"\nrates_fitted_to_std = true",
         ),
     )
     .unwrap();
@@ -92,6 +97,10 @@ fn a_config_is_refused_naming_the_key() {
         (gentrack_ppo::CPU_RECIPE_EPOCHS, 3, vec![64, 32])
     );
     assert_eq!(t.update, Some(gentrack_ppo::Backend::Candle));
+    // A tracker of std 0.1 learns at a tenth of the rate, within a tenth of the bounds.
+    let (spec, fitted) = (t.ppo_config(), t.ppo_config_for(0.1));
+    assert!((fitted.learning_rate - 0.1 * spec.learning_rate).abs() < 1e-12);
+    assert!((fitted.learning_rate_bounds.0 - 0.1 * spec.learning_rate_bounds.0).abs() < 1e-15);
     let cases = [
         (text.replace("robots = 2", "robots = 2\nrobts = 3"), "robts"),
         (text.replace("robots = 2", "robots = 0"), "actors.robots"),
