@@ -5,7 +5,8 @@
 # library, the corpus (the Wild split) and, for MuJoCo, a build with `--features mujoco`
 # (GENTRACK=PATH: that binary; ENGINES="rapier mujoco" by default). Rows whose checkpoint is
 # missing are skipped with a note (the released ones come from deploy/released.sh and the
-# post-training run the README describes).
+# post-training run the README describes, the ablations from deploy/experiments/tracker-ablations.sh,
+# T_0 v2's PPO stage from the command in assets/tracker/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run --quiet --features mujoco --); fi
@@ -13,6 +14,12 @@ out=runs/tracker-table
 splits=(--split base --split registry-heldout --split dance --split wild)
 rows=(
   "T_0 v2 (distilled from the released policy, wider pool)|--ckpt assets/tracker/t0v2.safetensors"
+  "T_0 v2 then PPO (300 actor iterations, not kept)|--ckpt data/trackers/t0v2-ppo.safetensors"
+  "ablation, 1.23 M steps: DAgger (T_0 v2's recipe)|--ckpt data/ablation/distill-default.safetensors"
+  "ablation, 1.23 M steps: DAgger, residual actions|--ckpt data/ablation/distill-residual.safetensors"
+  "ablation, 1.23 M steps: DAgger, base pool only|--ckpt data/ablation/distill-base.safetensors"
+  "ablation, 1.23 M steps: PPO, mended recipe|--ckpt data/ablation/ppo-mended.safetensors"
+  "ablation, 1.23 M steps: PPO, T_0's rates and init|--ckpt data/ablation/ppo-old.safetensors"
   "T_0|--ckpt assets/tracker/t0.safetensors"
   "untrained (seed 0)|--controller untrained"
   "PD holding the reference joints|--controller pd"
