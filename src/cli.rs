@@ -308,6 +308,11 @@ pub struct TrainGeneratorArgs {
     /// Steps between checkpoints and log records.
     #[arg(long, default_value_t = 50)]
     pub save_every: usize,
+    /// Keep a moving average of the weights with this decay (e.g. 0.999) and save it as the
+    /// generator, what sampling uses; the raw weights train on from the optimiser file. A fresh
+    /// run's choice: a resumed run keeps its own. Absent: no average (G_0's recipe).
+    #[arg(long)]
+    pub ema_decay: Option<f64>,
     /// Where the update runs: `cpu` (the hand-written passes on faer's GEMM, the default on
     /// a CPU) or `candle` (its autograd; the default on CUDA). Both read and write the same
     /// checkpoints and optimiser state.

@@ -34,7 +34,16 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         .update
         .unwrap_or_else(|| gentrack_policy::Backend::for_device(&device));
     let mut trainer = if args.out.exists() {
-        FlowTrainer::resume_with(&args.out, &device, backend)?
+        let trainer = FlowTrainer::resume_with(&args.out, &device, backend)?;
+        let kept = trainer.average().map(|a| a.decay);
+        anyhow::ensure!(
+            args.ema_decay.is_none() || args.ema_decay == kept,
+            "--ema-decay {}: the run at {} keeps {}; a resumed run keeps its own",
+            args.ema_decay.unwrap_or_default(),
+            args.out.display(),
+            kept.map_or_else(|| "no average".to_owned(), |d| format!("a decay of {d}"))
+        );
+        trainer
     } else {
         let config = FlowConfig {
             d_model: args.d_model,
@@ -43,12 +52,16 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         };
         let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
         let stats = FrameStats::from_motions(&motions);
-        FlowTrainer::with_backend(
+        let mut trainer = FlowTrainer::with_backend(
             Generator::new(config, stats, &device, args.seed)?,
             args.learning_rate,
             args.seed,
             backend,
-        )?
+        )?;
+        if let Some(decay) = args.ema_decay {
+            trainer.average_weights(decay)?;
+        }
+        trainer
     };
     let max_frames = trainer.generator().config().max_frames;
     // Normalised once; a window longer than the model's is cut to its first `max_frames` frames.

@@ -291,13 +291,19 @@ impl Generator {
 
     /// Writes the generator to `path` atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let shown = path.display().to_string();
         let tensors: Vec<(String, Tensor)> = self
             .model
             .vars()
             .iter()
             .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
             .collect();
+        self.save_weights(path, &tensors)
+    }
+
+    /// Writes the generator to `path` atomically with `tensors` (named as the model's
+    /// variables) as its weights instead of the model's own: a trainer's averaged weights.
+    pub(crate) fn save_weights(&self, path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
+        let shown = path.display().to_string();
         let p = &self.provenance;
         let mut meta = HashMap::from([
             ("format".to_owned(), FORMAT.to_owned()),
@@ -316,7 +322,7 @@ impl Generator {
         if let Some(rev) = &p.git_revision {
             meta.insert("git_revision".to_owned(), rev.clone());
         }
-        write_safetensors(path, &tensors, meta).map_err(|reason| FlowError::Checkpoint {
+        write_safetensors(path, tensors, meta).map_err(|reason| FlowError::Checkpoint {
             path: shown,
             reason,
         })

@@ -7,7 +7,7 @@
 //! - [`FlowModel`]: the velocity network `v(x_s, s, text)`, adaLN-conditioned on the flow time and
 //!   a 384-d sentence embedding, with a learned null embedding for classifier-free guidance.
 //! - [`train`]: the masked flow-matching loss and [`FlowTrainer`], which saves and resumes
-//!   exactly.
+//!   exactly, optionally sampling from a moving average of its weights ([`WeightAverage`]).
 //! - [`sample`]: Euler and Heun ODE samplers and the FlowGRPO SDE with per-step
 //!   log-probabilities, generic over a [`VelocityField`].
 //! - [`Generator`]: configuration, statistics and weights in one self-describing safetensors
@@ -30,6 +30,7 @@
 //! assert_eq!(motions[0].fps, 30.0);
 //! ```
 
+mod average;
 mod config;
 pub mod cpu;
 mod generator;
@@ -38,6 +39,7 @@ pub mod sample;
 mod stats;
 pub mod train;
 
+pub use average::WeightAverage;
 pub use config::{FlowConfig, TEXT_DIM, TIME_FREQ_DIM, TimeSampling};
 
 /// The classifier-free guidance weight `gentrack generate` and `gentrack eval generator` sample

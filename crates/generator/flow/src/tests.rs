@@ -911,3 +911,97 @@ fn print_the_speed_of_a_4_second_sample() {
         2.0 * macs as f64 / forward / 1e6
     );
 }
+
+#[test]
+fn a_weight_average_is_what_the_file_holds_and_a_resumed_run_continues_it() {
+    use gentrack_device::Backend;
+    let clips = four_clips();
+    let flat = |model: &FlowModel| -> Vec<Vec<f32>> {
+        model
+            .vars()
+            .iter()
+            .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+            .collect()
+    };
+    let fresh = || {
+        let g = Generator::new(tiny(), FrameStats::identity(), &Device::Cpu, 4).unwrap();
+        let mut t = FlowTrainer::with_backend(g, 2e-3, 5, Backend::Cpu).unwrap();
+        t.average_weights(0.9).unwrap();
+        t
+    };
+    // The average by hand, from the raw weights after each step.
+    let mut straight = fresh();
+    let mut want = flat(&straight.generator().model);
+    for n in 0..6 {
+        straight.train_step(&clips).unwrap();
+        let r = 0.9f64.min((1.0 + n as f64) / (10.0 + n as f64)) as f32;
+        for (a, w) in want.iter_mut().zip(flat(&straight.generator().model)) {
+            for (x, y) in a.iter_mut().zip(w) {
+                *x = r * *x + (1.0 - r) * y;
+            }
+        }
+    }
+    let average = straight.average().unwrap();
+    assert_eq!(average.updates, 6);
+    let got: Vec<Vec<f32>> = average
+        .named(&straight.generator().model)
+        .iter()
+        .map(|(_, t)| t.flatten_all().unwrap().to_vec1().unwrap())
+        .collect();
+    let mut moved = 0f32;
+    for ((g, w), raw) in got.iter().zip(&want).zip(flat(&straight.generator().model)) {
+        for ((x, y), z) in g.iter().zip(w).zip(raw) {
+            assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+            moved = moved.max((x - z).abs());
+        }
+    }
+    assert!(moved > 1e-5, "the average lags the raw weights");
+
+    // Saved after 3 steps: the file holds the average; resumed, the raw weights train on and
+    // the average continues, both as if never stopped.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gen.safetensors");
+    let mut first = fresh();
+    for _ in 0..3 {
+        first.train_step(&clips).unwrap();
+    }
+    first.save(&path, "gentrack train generator", None).unwrap();
+    let saved = Generator::load(&path, &Device::Cpu).unwrap();
+    let named = first.average().unwrap().named(&first.generator().model);
+    for ((_, var), (_, avg)) in saved.model.vars().iter().zip(&named) {
+        let (a, b): (Vec<f32>, Vec<f32>) = (
+            var.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+            avg.flatten_all().unwrap().to_vec1().unwrap(),
+        );
+        assert_eq!(a, b);
+    }
+    let mut resumed = FlowTrainer::resume_with(&path, &Device::Cpu, Backend::Cpu).unwrap();
+    assert_eq!(resumed.average().unwrap().updates, 3);
+    assert_eq!(
+        vars_bits(&resumed.generator().model),
+        vars_bits(&first.generator().model)
+    );
+    for _ in 0..3 {
+        resumed.train_step(&clips).unwrap();
+    }
+    assert_eq!(
+        vars_bits(&resumed.generator().model),
+        vars_bits(&straight.generator().model)
+    );
+    let bits = |t: &FlowTrainer| -> Vec<Vec<u32>> {
+        t.average()
+            .unwrap()
+            .named(&t.generator().model)
+            .iter()
+            .map(|(_, w)| {
+                let v: Vec<f32> = w.flatten_all().unwrap().to_vec1().unwrap();
+                v.iter().map(|x| x.to_bits()).collect()
+            })
+            .collect()
+    };
+    assert_eq!(bits(&resumed), bits(&straight));
+    // A decay outside [0, 1) is refused.
+    let g = Generator::new(tiny(), FrameStats::identity(), &Device::Cpu, 4).unwrap();
+    let mut t = FlowTrainer::with_backend(g, 2e-3, 5, Backend::Cpu).unwrap();
+    assert!(t.average_weights(1.0).is_err());
+}

@@ -25,6 +25,7 @@ use gentrack_device::Backend;
 use gentrack_optim::Adam;
 use gentrack_rng::Noise;
 
+use crate::average::WeightAverage;
 use crate::config::{FlowConfig, TimeSampling};
 use crate::cpu::learner::CpuLearner;
 use crate::generator::{Generator, read_metadata, write_safetensors};
@@ -35,6 +36,10 @@ use crate::{FlowError, Result};
 
 /// Format tag of the optimiser sidecar.
 pub const OPTIMISER_FORMAT: &str = "gentrack-flow-adam-v1";
+
+/// Name prefix of the raw training weights in the optimiser sidecar of a run that averages its
+/// weights (its generator file holds the average, what sampling uses).
+pub const RAW_WEIGHTS_PREFIX: &str = "weights.";
 
 /// One training pair: normalised frames and their text embedding.
 #[derive(Debug, Clone, PartialEq)]
@@ -202,12 +207,14 @@ enum Learner {
     Cpu(Box<CpuLearner>),
 }
 
-/// The generator with its optimiser, step counter and seed.
+/// The generator with its optimiser, step counter and seed, and the average of its weights
+/// where the run keeps one.
 #[derive(Debug)]
 pub struct FlowTrainer {
     generator: Generator,
     learner: Learner,
     seed: u64,
+    average: Option<WeightAverage>,
 }
 
 impl FlowTrainer {
@@ -237,7 +244,21 @@ impl FlowTrainer {
             generator,
             learner,
             seed,
+            average: None,
         })
+    }
+
+    /// Keeps a moving average of the weights from now on ([`WeightAverage`], updated after each
+    /// [`FlowTrainer::train_step`]); the saved generator then holds the average and the optimiser
+    /// sidecar the raw weights training goes on from.
+    pub fn average_weights(&mut self, decay: f64) -> Result<()> {
+        self.average = Some(WeightAverage::new(&self.generator.model, decay)?);
+        Ok(())
+    }
+
+    /// The average of the weights, where the run keeps one.
+    pub fn average(&self) -> Option<&WeightAverage> {
+        self.average.as_ref()
     }
 
     pub fn generator(&self) -> &Generator {
@@ -337,13 +358,18 @@ impl FlowTrainer {
             }
             Learner::Cpu(cpu) => cpu.flow_matching_step(batch, seed, 1.0, &self.generator.model)?,
         };
+        if let Some(average) = &mut self.average {
+            average.update(&self.generator.model)?;
+        }
         self.generator.provenance.steps = self.steps();
         Ok(loss)
     }
 
     /// Writes the generator to `path` and the optimiser moments beside it
     /// ([`optimiser_path`]), each atomically; the moments first, so a crash between the two
-    /// leaves a pair whose step counts disagree, which [`FlowTrainer::resume`] refuses.
+    /// leaves a pair whose step counts disagree, which [`FlowTrainer::resume`] refuses. A run
+    /// that averages its weights writes the average as the generator and the raw weights, the
+    /// decay and the updates into the sidecar.
     pub fn save(&mut self, path: &Path, command: &str, git_revision: Option<&str>) -> Result<()> {
         let steps = self.steps();
         let learning_rate = self.learning_rate();
@@ -353,7 +379,7 @@ impl FlowTrainer {
         p.steps = steps;
         p.git_revision = git_revision.map(str::to_owned);
         let side = optimiser_path(path);
-        let meta = HashMap::from([
+        let mut meta = HashMap::from([
             ("format".to_owned(), OPTIMISER_FORMAT.to_owned()),
             ("steps".to_owned(), steps.to_string()),
             ("seed".to_owned(), self.seed.to_string()),
@@ -362,15 +388,34 @@ impl FlowTrainer {
                 serde_json::to_string(&learning_rate).expect("a float serialises"),
             ),
         ]);
-        let state = match &self.learner {
+        let mut state = match &self.learner {
             Learner::Candle(adam) => adam.state(),
             Learner::Cpu(cpu) => cpu.state(self.generator.model.device())?,
         };
+        if let Some(average) = &self.average {
+            meta.insert(
+                "average_decay".to_owned(),
+                serde_json::to_string(&average.decay).expect("a float serialises"),
+            );
+            meta.insert("average_updates".to_owned(), average.updates.to_string());
+            state.extend(
+                self.generator
+                    .model
+                    .vars()
+                    .iter()
+                    .map(|(k, v)| (format!("{RAW_WEIGHTS_PREFIX}{k}"), v.as_tensor().clone())),
+            );
+        }
         write_safetensors(&side, &state, meta).map_err(|reason| FlowError::Checkpoint {
             path: side.display().to_string(),
             reason,
         })?;
-        self.generator.save(path)
+        match &self.average {
+            Some(average) => self
+                .generator
+                .save_weights(path, &average.named(&self.generator.model)),
+            None => self.generator.save(path),
+        }
     }
 
     /// Continues a run saved by [`FlowTrainer::save`] on candle's path.
@@ -419,7 +464,39 @@ impl FlowTrainer {
         let learning_rate: f64 = serde_json::from_str(&field("learning_rate")?)
             .map_err(|e| bad(format!("metadata `learning_rate`: {e}")))?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device)?;
+        // A run that averages: the file is the average, the sidecar the weights to train on.
+        let average = match meta.get("average_decay") {
+            None => None,
+            Some(decay) => {
+                let decay: f64 = serde_json::from_str(decay)
+                    .map_err(|e| bad(format!("metadata `average_decay`: {e}")))?;
+                let updates: usize = field("average_updates")?
+                    .parse()
+                    .map_err(|e| bad(format!("metadata `average_updates`: {e}")))?;
+                let averaged = generator
+                    .model
+                    .vars()
+                    .iter()
+                    .map(|(_, v)| v.as_tensor().copy())
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let raw: HashMap<String, Tensor> = tensors
+                    .iter()
+                    .filter_map(|(k, t)| {
+                        k.strip_prefix(RAW_WEIGHTS_PREFIX)
+                            .map(|name| (name.to_owned(), t.clone()))
+                    })
+                    .collect();
+                generator
+                    .model
+                    .set_vars(&raw, &|reason| bad(format!("raw weights: {reason}")))?;
+                Some(
+                    WeightAverage::from_parts(&generator.model, decay, updates, averaged)
+                        .map_err(|e| bad(e.to_string()))?,
+                )
+            }
+        };
         let mut trainer = FlowTrainer::with_backend(generator, learning_rate, seed, backend)?;
+        trainer.average = average;
         match &mut trainer.learner {
             Learner::Candle(adam) => adam.load_state(&tensors, steps, &shown)?,
             Learner::Cpu(cpu) => cpu.load_state(&tensors, steps, &shown)?,
