@@ -604,17 +604,20 @@ impl TrackingEnv {
     pub fn pd_targets(&self, actions: &[f32]) -> Vec<[f64; NUM_JOINTS]> {
         actions
             .chunks_exact(NUM_JOINTS)
-            .zip(&self.slots)
-            .zip(&self.joint_offset)
-            .map(|((action, slot), offset)| {
-                let next = self.reference_of(slot).next_joints(slot.frame);
-                let mut targets = self.layout.action.targets(next, action);
-                for (t, o) in targets.iter_mut().zip(offset) {
-                    *t += o;
-                }
-                targets
-            })
+            .enumerate()
+            .map(|(e, action)| self.pd_target(e, action))
             .collect()
+    }
+
+    /// Robot `e`'s PD targets for its raw `action` ([`TrackingEnv::pd_targets`]).
+    fn pd_target(&self, e: usize, action: &[f32]) -> [f64; NUM_JOINTS] {
+        let slot = &self.slots[e];
+        let next = self.reference_of(slot).next_joints(slot.frame);
+        let mut targets = self.layout.action.targets(next, action);
+        for (t, o) in targets.iter_mut().zip(&self.joint_offset[e]) {
+            *t += o;
+        }
+        targets
     }
 
     /// Every robot's actor observation in `layout`, whatever the layout the batch observes and
@@ -773,8 +776,10 @@ impl VecEnv for TrackingEnv {
 
     fn step(&mut self, actions: &[f32]) -> StepResult {
         let n = self.slots.len();
-        for (e, targets) in self.pd_targets(actions).iter().enumerate() {
-            self.engine.set_targets(e, targets);
+        // Per robot, without collecting the batch's targets on the control loop.
+        for e in 0..n {
+            let targets = self.pd_target(e, &actions[e * NUM_JOINTS..(e + 1) * NUM_JOINTS]);
+            self.engine.set_targets(e, &targets);
         }
         self.push_due();
         let clock = std::time::Instant::now();
