@@ -28,7 +28,7 @@ impl WeightAverage {
         let weights = model
             .vars()
             .iter()
-            .map(|(_, v)| v.as_tensor().copy())
+            .map(|(_, v)| v.as_tensor().detach().copy())
             .collect::<candle_core::Result<Vec<_>>>()?;
         WeightAverage::from_parts(model, decay, 0, weights)
     }
@@ -78,7 +78,10 @@ impl WeightAverage {
     pub fn update(&mut self, model: &FlowModel) -> Result<()> {
         let r = self.rate();
         for (a, (_, var)) in self.weights.iter_mut().zip(model.vars()) {
-            *a = (a.affine(r, 0.0)? + var.as_tensor().affine(1.0 - r, 0.0)?)?;
+            // Detached: an op on a variable records the op, so each average would keep every
+            // earlier one alive through its graph (5 GB in 300 steps).
+            let w = var.as_tensor().detach();
+            *a = (a.affine(r, 0.0)? + w.affine(1.0 - r, 0.0)?)?;
         }
         self.updates += 1;
         Ok(())

@@ -943,6 +943,10 @@ fn a_weight_average_is_what_the_file_holds_and_a_resumed_run_continues_it() {
     }
     let average = straight.average().unwrap();
     assert_eq!(average.updates, 6);
+    // Plain values: an average that recorded its ops would hold every earlier one alive.
+    for (name, t) in average.named(&straight.generator().model) {
+        assert!(!t.track_op(), "`{name}` of the average records its graph");
+    }
     let got: Vec<Vec<f32>> = average
         .named(&straight.generator().model)
         .iter()
