@@ -327,10 +327,18 @@ pub struct EvalGeneratorArgs {
     /// Generator checkpoint (default: the shipped G_0).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
-    /// Prompts, one a line (default: the shipped suite, assets/generator/suite.txt).
+    /// `test`: the suite's prompts against the test motions (the tables); `validation`: the
+    /// corpus's generator-validation prompts (training motions no generator trains on), where
+    /// recipes and sampling settings are chosen; `fresh`: hand-written prompts of test motions
+    /// (assets/generator/fresh.toml).
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Prompts of the test split, one a line (default: the shipped suite,
+    /// assets/generator/suite.txt), or of the fresh split (TOML, default
+    /// assets/generator/fresh.toml).
     #[arg(long)]
     pub suite: Option<PathBuf>,
-    /// Only the suite's first N prompts (default: all).
+    /// Only the first N prompts (default: all).
     #[arg(long)]
     pub prompts: Option<usize>,
     /// TMR-G1 checkpoint (default: the shipped one, assets/generator/tmr.safetensors).
@@ -355,7 +363,8 @@ pub struct EvalGeneratorArgs {
     /// Motions per row executed by the tracker (0: none), the first of the suite.
     #[arg(long, default_value_t = 64)]
     pub execute: usize,
-    /// Tracker that executes them (default: the shipped T_0).
+    /// Tracker that executes them (default: T_0 v2, assets/tracker/t0v2.safetensors, the judge
+    /// `deploy/judge.sh` chose).
     #[arg(long)]
     pub tracker: Option<PathBuf>,
     /// rapier or mujoco.

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use gentrack_eval::generator::{
-    GeneratorEvaluation, GeneratorReport, SUITE, TMR, evaluate_generator,
+    FRESH, GeneratorEvaluation, GeneratorReport, PromptSplit, SUITE, TMR, evaluate_generator,
 };
 use gentrack_flow::SampleOptions;
 
@@ -12,6 +12,9 @@ use crate::cli::EvalGeneratorArgs;
 
 /// The shipped tracker, as the project's files name it.
 pub(crate) const T0: &str = "assets/tracker/t0.safetensors";
+/// The judge that executes (`deploy/judge.sh`: T_0 v2 over the released T_0 on tracker
+/// validation), what `eval generator` executes with by default.
+pub(crate) const JUDGE: &str = "assets/tracker/t0v2.safetensors";
 
 /// A file of the project (`rel` from its root).
 pub(crate) fn asset(rel: &str) -> anyhow::Result<PathBuf> {
@@ -35,6 +38,14 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
         args.prompts != Some(0),
         "--prompts: at least 1 (or leave it out for every prompt of the suite)"
     );
+    let split: PromptSplit = args
+        .split
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--split {e}"))?;
+    anyhow::ensure!(
+        split != PromptSplit::Validation || args.suite.is_none(),
+        "--suite: the validation split's prompts are the corpus's own; leave --suite out"
+    );
     let or_asset = |flag: &Option<PathBuf>, rel: &str| match flag {
         Some(p) => Ok(p.clone()),
         None => asset(rel),
@@ -44,7 +55,15 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             Some(p) => p.clone(),
             None => super::generator::default_generator()?,
         },
-        suite: or_asset(&args.suite, SUITE)?,
+        split,
+        suite: or_asset(
+            &args.suite,
+            if split == PromptSplit::Fresh {
+                FRESH
+            } else {
+                SUITE
+            },
+        )?,
         prompts: args.prompts,
         tmr: or_asset(&args.tmr, TMR)?,
         corpus: match &args.corpus {
@@ -59,7 +78,7 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             seed: args.seed,
         },
         execute: args.execute,
-        tracker: or_asset(&args.tracker, T0)?,
+        tracker: or_asset(&args.tracker, JUDGE)?,
         engine: args.engine.parse()?,
         progress: !args.json,
     })

@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 
-use gentrack_corpus::Role;
 use gentrack_flow::{
     FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, SampleOptions, Solver,
 };
@@ -25,8 +24,13 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.batch >= 1, "--batch: must be positive");
     anyhow::ensure!(args.save_every > 0, "--save-every: must be positive");
     let (dir, corpus) = super::loss_log::load_corpus(&args.corpus)?;
-    let train: Vec<&gentrack_corpus::Item> = corpus.items_of(Role::Train).collect();
+    // Less the validation items, where recipes and sampling settings are chosen.
+    let train = corpus.generator_training();
     anyhow::ensure!(!train.is_empty(), "{}: no training items", dir.display());
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
     let captions = CaptionRows::embed(&dir, &train)?;
 
     let device = gentrack_policy::candle_device();

@@ -242,6 +242,47 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     // A 3-step evaluator ranks nothing yet: the numbers only have to be there.
     assert!(rows[1]["r_precision_top1"].as_f64().unwrap().is_finite());
     assert!(report_dir.join("report.md").exists() && report_dir.join("report.json").exists());
+
+    // Forty motions leave no generator-validation item (they follow the tracker's 320), and
+    // none of the fresh prompts' test motions: both are refused, naming what is missing.
+    let refused = |args: &[&str], want: &[&str]| {
+        let mut a = vec![
+            "eval",
+            "generator",
+            "--ckpt",
+            gs,
+            "--tmr",
+            tmr,
+            "--corpus",
+            corpus,
+        ];
+        a.extend_from_slice(args);
+        let out = gentrack(&a, None);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(want.iter().all(|w| err.contains(w)), "{args:?}: {err}");
+    };
+    refused(
+        &["--split", "validation"],
+        &[corpus, "no validation prompts"],
+    );
+    refused(
+        &[
+            "--split",
+            "validation",
+            "--suite",
+            suite_path.to_str().unwrap(),
+        ],
+        &["--suite", "the corpus's own"],
+    );
+    refused(
+        &["--split", "fresh"],
+        &["fresh.toml", "prompt[0].item", "not in the corpus"],
+    );
+    refused(
+        &["--split", "train"],
+        &["--split", "expected test, validation or fresh"],
+    );
 }
 
 #[test]
@@ -373,6 +414,34 @@ fn the_shipped_g0_reproduces_its_committed_table() {
             "--json",
         ],
         None,
+    );
+    // The validation split of the same corpus: its own prompts and motions, none of them
+    // retrievable by the baseline, whose clips are what generators train on.
+    let validation = json(
+        &[
+            "eval",
+            "generator",
+            "--corpus",
+            c,
+            "--split",
+            "validation",
+            "--prompts",
+            "64",
+            "--execute",
+            "0",
+            "--json",
+        ],
+        None,
+    );
+    assert_eq!(validation["split"], "validation");
+    let rows = validation["rows"].as_array().unwrap();
+    assert_eq!(rows[0]["row"], "ground truth (validation motions)");
+    let r1 = |k: usize| rows[k]["r_precision_top1"].as_f64().unwrap();
+    assert!(rows.iter().all(|r| r["motions"] == 64), "{validation}");
+    assert!(r1(0) > r1(1) && r1(1) > 1.0 / 32.0, "{validation}");
+    assert!(
+        rows[2]["fid"].as_f64().unwrap() > 0.0,
+        "the baseline found the motions themselves"
     );
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed: serde_json::Value = serde_json::from_str(

@@ -167,6 +167,7 @@ pub fn generator_row(
 ) -> Result<GeneratorRow, RunError> {
     let evaluation = GeneratorEvaluation {
         generator: ckpt.to_owned(),
+        split: crate::generator::PromptSplit::Test,
         suite: sources.suite.clone(),
         prompts: Some(protocol.prompts),
         tmr: sources.tmr.clone(),

@@ -35,12 +35,107 @@ pub const PROMPT_SECONDS: f64 = 4.0;
 /// The shipped prompt suite and TMR-G1 evaluator, relative to the project's root.
 pub const SUITE: &str = "assets/generator/suite.txt";
 pub const TMR: &str = "assets/generator/tmr.safetensors";
+/// The hand-written prompts of the fresh split, relative to the project's root.
+pub const FRESH: &str = "assets/generator/fresh.toml";
+
+/// A hand-written prompt and the test item it describes (a `[[prompt]]` of [`FRESH`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FreshPrompt {
+    pub item: String,
+    pub text: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FreshFile {
+    prompt: Vec<FreshPrompt>,
+}
+
+/// Reads a fresh-prompt file, each prompt checked to describe a test item of `corpus`.
+pub fn read_fresh(path: &Path, corpus: &Corpus) -> Result<Vec<FreshPrompt>, RunError> {
+    let input = |reason: String| RunError::Input {
+        path: path.to_owned(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|source| RunError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let file: FreshFile = toml::from_str(&text).map_err(|e| input(e.to_string()))?;
+    if file.prompt.is_empty() {
+        return Err(input("no [[prompt]] entries".into()));
+    }
+    for (k, p) in file.prompt.iter().enumerate() {
+        match corpus.get(&p.item) {
+            None => {
+                return Err(input(format!(
+                    "prompt[{k}].item: `{}` is not in the corpus",
+                    p.item
+                )));
+            }
+            Some(i) if i.role != Role::Test => {
+                return Err(input(format!(
+                    "prompt[{k}].item: `{}` is a training item; fresh prompts describe test motions",
+                    p.item
+                )));
+            }
+            Some(_) if p.text.trim().is_empty() => {
+                return Err(input(format!("prompt[{k}].text: empty")));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(file.prompt)
+}
+
+/// Where the prompts and their ground truth come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PromptSplit {
+    /// The suite file's prompts against the corpus's test motions (the tables).
+    #[default]
+    Test,
+    /// The corpus's generator-validation prompts against their motions
+    /// ([`Corpus::generator_validation`]), the baseline drawn from what generators train on:
+    /// where recipes and sampling settings are chosen.
+    Validation,
+    /// Prompts written by hand for test motions ([`FRESH`]), phrased like none of the templates:
+    /// what a new user types. FID's reference and the baseline as for the test split.
+    Fresh,
+}
+
+impl PromptSplit {
+    pub fn name(self) -> &'static str {
+        match self {
+            PromptSplit::Test => "test",
+            PromptSplit::Validation => "validation",
+            PromptSplit::Fresh => "fresh",
+        }
+    }
+}
+
+impl std::str::FromStr for PromptSplit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [
+            PromptSplit::Test,
+            PromptSplit::Validation,
+            PromptSplit::Fresh,
+        ]
+        .into_iter()
+        .find(|p| p.name() == s)
+        .ok_or_else(|| format!("`{s}`: expected test, validation or fresh"))
+    }
+}
 
 /// What to evaluate and how.
 #[derive(Debug, Clone)]
 pub struct GeneratorEvaluation {
     pub generator: PathBuf,
-    /// Prompts, one a line; only the first `prompts` with `Some`.
+    pub split: PromptSplit,
+    /// The test split's prompts (one a line) or the fresh split's file ([`read_fresh`]); unread
+    /// for validation. Only the first `prompts` with `Some`.
     pub suite: PathBuf,
     pub prompts: Option<usize>,
     pub tmr: PathBuf,
@@ -99,6 +194,10 @@ pub struct SourceRow {
 pub struct GeneratorReport {
     pub generator: PathBuf,
     pub tmr: PathBuf,
+    /// Reports from before validation existed are of the test split.
+    #[serde(default)]
+    pub split: PromptSplit,
+    /// The prompts' file (test, fresh) or the corpus folder (validation).
     pub suite: PathBuf,
     pub prompts: usize,
     pub steps: usize,
@@ -159,22 +258,72 @@ fn load_error(path: &Path) -> impl FnOnce(gentrack_flow::FlowError) -> RunError 
     }
 }
 
+/// Each prompt's ground truth: the first of `items` that has it as a caption.
+fn truth_by_caption<'c>(items: &[&'c Item], prompts: &[String]) -> Vec<Option<&'c Item>> {
+    let mut index: HashMap<&str, &'c Item> = HashMap::new();
+    for item in items {
+        for c in &item.captions {
+            index.entry(c.as_str()).or_insert(item);
+        }
+    }
+    prompts
+        .iter()
+        .map(|p| index.get(p.as_str()).copied())
+        .collect()
+}
+
 /// Measures the generator of `e`.
 pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, RunError> {
-    let mut prompts = read_suite(&e.suite)?;
-    if let Some(n) = e.prompts {
-        if n == 0 {
-            return Err(RunError::Input {
-                path: e.suite.clone(),
-                reason: "asked for 0 prompts (at least 1)".into(),
-            });
-        }
-        prompts.truncate(n);
-    }
     let corpus = Corpus::load(&e.corpus).map_err(|source| RunError::Input {
         path: e.corpus.clone(),
         reason: format!("{source} (build it with `gentrack corpus build`)"),
     })?;
+    // The prompts, the ground truth of each (if it has one), FID's reference motions and the items
+    // the nearest-clip baseline retrieves from.
+    let test_items: Vec<&Item> = corpus.items_of(Role::Test).collect();
+    let (source_path, mut prompts, mut truth_of, reference_items, baseline_items) = match e.split {
+        PromptSplit::Test => {
+            let prompts = read_suite(&e.suite)?;
+            let truth = truth_by_caption(&test_items, &prompts);
+            let train = corpus.items_of(Role::Train).collect();
+            (e.suite.clone(), prompts, truth, test_items, train)
+        }
+        PromptSplit::Validation => {
+            let items: Vec<&Item> = corpus.generator_validation().collect();
+            let prompts = corpus.generator_validation_prompts();
+            let truth = truth_by_caption(&items, &prompts);
+            (
+                e.corpus.clone(),
+                prompts,
+                truth,
+                items,
+                corpus.generator_training(),
+            )
+        }
+        PromptSplit::Fresh => {
+            let fresh = read_fresh(&e.suite, &corpus)?;
+            let truth = fresh.iter().map(|p| corpus.get(&p.item)).collect();
+            let prompts = fresh.into_iter().map(|p| p.text).collect();
+            let train = corpus.items_of(Role::Train).collect();
+            (e.suite.clone(), prompts, truth, test_items, train)
+        }
+    };
+    if prompts.is_empty() {
+        return Err(RunError::Input {
+            path: source_path,
+            reason: format!("no {} prompts", e.split.name()),
+        });
+    }
+    if let Some(n) = e.prompts {
+        if n == 0 {
+            return Err(RunError::Input {
+                path: source_path,
+                reason: "asked for 0 prompts (at least 1)".into(),
+            });
+        }
+        prompts.truncate(n);
+        truth_of.truncate(n);
+    }
     let device = gentrack_policy::candle_device();
     let generator = Generator::load(&e.generator, &device).map_err(load_error(&e.generator))?;
     let tmr = Tmr::load(&e.tmr, &device).map_err(|source| RunError::Load {
@@ -199,22 +348,11 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         }
     };
 
-    // A prompt that is a test caption has that item's motion as ground truth and its length.
-    let mut by_caption: HashMap<&str, &Item> = HashMap::new();
-    for item in corpus.items_of(Role::Test) {
-        for c in &item.captions {
-            by_caption.entry(c.as_str()).or_insert(item);
-        }
-    }
+    // A prompt with ground truth has that item's length.
     let fallback = (e.seconds * MOTION_FPS).round() as usize + 1;
-    let lengths: Vec<usize> = prompts
+    let lengths: Vec<usize> = truth_of
         .iter()
-        .map(|p| {
-            by_caption
-                .get(p.as_str())
-                .map_or(fallback, |i| i.frames)
-                .min(max_frames)
-        })
+        .map(|t| t.map_or(fallback, |i| i.frames).min(max_frames))
         .collect();
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
     let prompt_emb = embed(&refs)?;
@@ -236,7 +374,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
     let generate_ms = clock.elapsed().as_secs_f64() * 1e3 / prompts.len() as f64;
 
     // The nearest training clip by caption embedding: retrieval, not generation.
-    let train: Vec<&Item> = corpus.items_of(Role::Train).collect();
+    let train = baseline_items;
     let train_texts: Vec<&str> = train
         .iter()
         .flat_map(|i| i.captions.iter().map(String::as_str))
@@ -268,16 +406,22 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             (p, truncated(train[owner[best]]))
         })
         .collect();
-    let truth: Vec<(usize, Motion38)> = prompts
+    let truth: Vec<(usize, Motion38)> = truth_of
         .iter()
         .enumerate()
-        .filter_map(|(p, text)| by_caption.get(text.as_str()).map(|i| (p, truncated(i))))
+        .filter_map(|(p, t)| t.map(|i| (p, truncated(i))))
         .collect();
     let name = generator_label(&e.generator);
     let mut sources = Vec::new();
     if !truth.is_empty() {
         sources.push(Source {
-            label: "ground truth (test motions)".into(),
+            label: format!(
+                "ground truth ({} motions)",
+                match e.split {
+                    PromptSplit::Validation => "validation",
+                    PromptSplit::Test | PromptSplit::Fresh => "test",
+                }
+            ),
             motions: truth,
         });
     }
@@ -290,8 +434,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         motions: nearest,
     });
 
-    // FID's reference: every ground-truth test motion of the corpus.
-    let test_motions: Vec<Motion38> = corpus.items_of(Role::Test).map(truncated).collect();
+    // FID's reference: every ground-truth motion of the split.
+    let test_motions: Vec<Motion38> = reference_items.iter().map(|i| truncated(i)).collect();
     let reference_latents = tmr.encode_motions(&test_motions)?;
     let text_refs: Vec<&[f32]> = prompt_emb.iter().map(Vec::as_slice).collect();
     let text_latents = tmr.encode_texts(&text_refs)?;
@@ -391,7 +535,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
     Ok(GeneratorReport {
         generator: e.generator.clone(),
         tmr: e.tmr.clone(),
-        suite: e.suite.clone(),
+        split: e.split,
+        suite: source_path,
         prompts: prompts.len(),
         steps: e.sample.steps,
         solver: e.sample.solver,
@@ -425,11 +570,16 @@ impl GeneratorReport {
     /// diagnostics.
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "{} on {} ({} prompts; {} {} steps, w = {}; TMR-G1 {})\n\n\
+            "{} on {}{} ({} prompts; {} {} steps, w = {}; TMR-G1 {})\n\n\
              | source | motions | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity | Succ (%) | E_joint (rad) | E_key (m) |\n\
              |---|---|---|---|---|---|---|---|---|---|---|\n",
             self.generator.display(),
             self.suite.display(),
+            match self.split {
+                PromptSplit::Test => "",
+                PromptSplit::Validation => "'s generator-validation prompts",
+                PromptSplit::Fresh => " (hand-written prompts of test motions)",
+            },
             self.prompts,
             match self.solver {
                 gentrack_flow::Solver::Euler => "euler",
@@ -493,12 +643,90 @@ mod tests {
         assert_eq!(report.prompts, 1024);
         let g0 = report.generator_row().expect("G_0's own row");
         assert_eq!(g0.row, "g0");
-        let x = g0.execution.as_ref().expect("executed by T_0");
-        assert_eq!(x.cases, 64);
+        let x = g0.execution.as_ref().expect("executed by the judge");
+        assert_eq!(x.cases, 256);
         assert!((0.0..=100.0).contains(&x.succ_percent));
         let md = report.markdown();
         assert!(md.contains("| g0 | 1024 |"), "{md}");
         assert!(md.contains("Reference-only diagnostics"));
+    }
+
+    #[test]
+    fn fresh_prompts_must_describe_test_items_and_are_refused_naming_the_field() {
+        let item = |id: &str, role: Role| Item {
+            id: id.into(),
+            origin: gentrack_corpus::Origin::Registry {
+                clip: "c".into(),
+                start_s: 0.0,
+                end_s: 1.0,
+            },
+            role,
+            composition: "wave".into(),
+            actions: vec!["wave".into()],
+            captions: vec!["A person waves.".into()],
+            written: "hand".into(),
+            offset: 0,
+            frames: 1,
+        };
+        let corpus = Corpus {
+            config: gentrack_corpus::CorpusConfig::default(),
+            items: vec![item("held", Role::Test), item("seen", Role::Train)],
+            frames: vec![[0.0; gentrack_motion::rep38::FRAME_DIM]],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("fresh.toml");
+        let read = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            read_fresh(&path, &corpus)
+        };
+        let ok = read("[[prompt]]\nitem = \"held\"\ntext = \"say hi with one hand\"\n").unwrap();
+        assert_eq!(ok[0].text, "say hi with one hand");
+        for (text, want) in [
+            (
+                "[[prompt]]\nitem = \"seen\"\ntext = \"hi\"\n",
+                "prompt[0].item: `seen` is a training item",
+            ),
+            (
+                "[[prompt]]\nitem = \"none\"\ntext = \"hi\"\n",
+                "prompt[0].item: `none` is not in the corpus",
+            ),
+            (
+                "[[prompt]]\nitem = \"held\"\ntext = \" \"\n",
+                "prompt[0].text: empty",
+            ),
+            (
+                "[[prompt]]\nitem = \"held\"\ntext = \"hi\"\nlength = 3\n",
+                "unknown field",
+            ),
+            ("prompt = []\n", "no [[prompt]]"),
+        ] {
+            let e = read(text).unwrap_err().to_string();
+            assert!(e.contains("fresh.toml") && e.contains(want), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_shipped_fresh_prompts_are_distinct_and_phrased_unlike_the_templates() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../")
+            .join(FRESH);
+        let file: FreshFile = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(file.prompt.len(), 64);
+        let items: std::collections::BTreeSet<&str> =
+            file.prompt.iter().map(|p| p.item.as_str()).collect();
+        assert_eq!(items.len(), 64, "one prompt per test motion");
+        // None opens as a template's caption does (a subject of theirs and a capital).
+        for p in &file.prompt {
+            for subject in [
+                "A person ",
+                "The robot ",
+                "Someone ",
+                "A humanoid robot ",
+                "The humanoid ",
+            ] {
+                assert!(!p.text.starts_with(subject), "{}", p.text);
+            }
+        }
     }
 
     #[test]

@@ -9,6 +9,8 @@
 //!   or swinging between footholds) and the legs follow by inverse kinematics ([`ik`]), so planted
 //!   feet do not skate. Joints stay inside their limits.
 //! - [`caption`]: captions from varied phrasings, with a held-out set of phrasings for test prompts.
+//! - [`widen`]: training captions rewritten as people type them (subjects, requests, connectors,
+//!   digits, dropped articles), never in a held-out phrasing.
 //!
 //! The motions are kinematically plausible, not dynamically feasible: nothing here balances the
 //! robot. Closing that gap is what GenTrack's loop is for.
@@ -27,6 +29,7 @@ pub mod caption;
 pub mod ik;
 pub mod program;
 pub mod render;
+pub mod widen;
 
 pub use program::{Base, Program, Segment, Upper};
 pub use render::{Composer, Rendered};

@@ -366,3 +366,101 @@ fn captions_conjugate_and_name_what_the_program_does() {
     );
     assert_eq!(p.key(), "walk forward + wave left | turn right 90");
 }
+
+fn words(s: &str) -> impl Iterator<Item = String> + '_ {
+    s.split(|c: char| !c.is_alphanumeric())
+        .filter(|w| !w.is_empty())
+        .map(str::to_lowercase)
+}
+
+#[test]
+fn widened_captions_keep_what_they_say_and_use_no_held_out_phrasing() {
+    use crate::widen::{widen, widened};
+    use std::collections::BTreeSet;
+    let mut n = Noise::new(3);
+    let mut train: Vec<String> = Vec::new();
+    let mut held_out = BTreeSet::new();
+    for _ in 0..400 {
+        let prog = draw_program(&mut n);
+        train.extend(captions(&prog, &mut n, Phrasing::Train, 3));
+        held_out.extend(words(&caption(&prog, &mut n, Phrasing::HeldOut)));
+    }
+    let train_words: BTreeSet<String> = train.iter().flat_map(|c| words(c)).collect();
+    let held_only: BTreeSet<&String> = held_out.difference(&train_words).collect();
+    assert!(
+        held_only.contains(&"afterwards".to_owned())
+            && held_only.contains(&"unhurriedly".to_owned()),
+        "{held_only:?}"
+    );
+    // Words a rewriting may replace: subjects, connectors, articles, number words, pace adverbs.
+    let replaceable: BTreeSet<&str> = [
+        "a",
+        "the",
+        "person",
+        "robot",
+        "someone",
+        "humanoid",
+        "then",
+        "after",
+        "that",
+        "and",
+        "three",
+        "two",
+        "twice",
+        "ninety",
+        "full",
+        "circle",
+        "slowly",
+        "quickly",
+        "briskly",
+        "leisurely",
+    ]
+    .into();
+    let mut changed = 0;
+    let mut seen = BTreeSet::new();
+    for c in &train {
+        let w = widen(c, &mut n);
+        if std::env::var("SHOW").is_ok() {
+            eprintln!("{c}  =>  {w}");
+        }
+        changed += usize::from(&w != c);
+        seen.insert(w.clone());
+        let new: BTreeSet<String> = words(&w).collect();
+        for word in words(&w) {
+            assert!(
+                !held_only.contains(&word),
+                "`{word}` of the held-out phrasings in {w:?}"
+            );
+        }
+        for word in words(c).filter(|x| !replaceable.contains(x.as_str())) {
+            assert!(new.contains(&word), "{c:?} -> {w:?} lost `{word}`");
+        }
+        let sides = |s: &str| words(s).filter(|x| x == "left" || x == "right").count();
+        assert_eq!(sides(c), sides(&w), "{c:?} -> {w:?}");
+        assert!(
+            !w.contains("  ") && !w.contains(",,") && !w.contains(". ."),
+            "{w:?}"
+        );
+    }
+    assert!(
+        changed * 10 >= train.len() * 9,
+        "{changed} of {} rewritten",
+        train.len()
+    );
+    assert!(
+        seen.len() * 10 >= train.len() * 9,
+        "{} distinct of {}",
+        seen.len(),
+        train.len()
+    );
+    // What people type: other subjects, requests, digits, lower case, no full stop.
+    let all = seen.iter().cloned().collect::<Vec<_>>().join("\n");
+    for form in ["A man ", "Please ", "3 ", "\n", "First, ", ". Then "] {
+        assert!(all.contains(form), "no `{form}` in the rewritings");
+    }
+    assert!(seen.iter().any(|w| !w.ends_with('.')));
+    // Several rewritings of one motion's captions: distinct, none a template's.
+    let extra = widened(&train[..3], &mut n, 2);
+    assert_eq!(extra.len(), 2);
+    assert!(extra[0] != extra[1] && extra.iter().all(|e| !train[..3].contains(e)));
+}

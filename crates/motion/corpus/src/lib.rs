@@ -51,14 +51,17 @@ pub enum CorpusError {
 
 pub type Result<T> = std::result::Result<T, CorpusError>;
 
-/// Version of the stored layout.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the stored layout; 2 since training motions carry widened captions (a corpus
+/// built before would train generators on the templates alone).
+pub const FORMAT_VERSION: u32 = 2;
 /// One composition in this many is held out.
 pub const HELD_OUT_COMPOSITION_EVERY: u64 = 8;
 /// One remaining procedural motion in this many gets held-out phrasings and is a test item.
 pub const HELD_OUT_PHRASING_EVERY: u64 = 8;
-/// Captions per training motion.
+/// Captions per training motion from the templates, and rewritings of them as people type them
+/// ([`gentrack_compose::widen`]) after those.
 pub const CAPTIONS_PER_MOTION: usize = 3;
+pub const WIDENED_CAPTIONS_PER_MOTION: usize = 2;
 /// Prompts in the evaluation suite (the paper's held-out suite size).
 pub const SUITE_PROMPTS: usize = 1024;
 /// Motions in the tracker's Wild split ([`Corpus::wild_split`]).
@@ -75,6 +78,10 @@ pub const TRACKER_POOL_WEIGHT: f64 = 0.25;
 /// The tracker's validation references ([`Corpus::tracker_validation`]): name and size.
 pub const TRACKER_VALIDATION_SPLIT: &str = "tracker-validation";
 pub const TRACKER_VALIDATION_MOTIONS: usize = 64;
+/// The generator's validation items ([`Corpus::generator_validation`]): name and size (12 batches
+/// of R-precision's 32).
+pub const GENERATOR_VALIDATION_SPLIT: &str = "generator-validation";
+pub const GENERATOR_VALIDATION_MOTIONS: usize = 384;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -193,6 +200,12 @@ fn procedural_item(composer: &Composer, seed: u64, index: u64) -> (Item, Vec<[f3
         let mut c = compose_captions(&prog, &mut n, Phrasing::Train, CAPTIONS_PER_MOTION);
         if held_comp {
             c.push(caption(&prog, &mut n, Phrasing::HeldOut));
+        } else {
+            // From a stream of their own, so the templates' draws, and every test item, stay
+            // what they were before captions were widened.
+            let mut w = Noise::fork(seed ^ 0x51DE, index);
+            let wide = gentrack_compose::widen::widened(&c, &mut w, WIDENED_CAPTIONS_PER_MOTION);
+            c.extend(wide);
         }
         c
     };
@@ -414,6 +427,33 @@ impl Corpus {
             corpus,
             path: PathBuf::new(),
         })
+    }
+
+    /// The generator's validation items ([`GENERATOR_VALIDATION_SPLIT`]): the
+    /// [`GENERATOR_VALIDATION_MOTIONS`] procedural training motions after the tracker's
+    /// validation references, of training compositions and phrasings. No generator trains on them
+    /// ([`Corpus::generator_training`]); its recipes and sampling settings are chosen on them,
+    /// never on the test suite.
+    pub fn generator_validation(&self) -> impl Iterator<Item = &Item> {
+        self.items_of(Role::Train)
+            .filter(|i| matches!(i.origin, Origin::Procedural { .. }))
+            .skip(TRACKER_POOL_MOTIONS + TRACKER_VALIDATION_MOTIONS)
+            .take(GENERATOR_VALIDATION_MOTIONS)
+    }
+
+    /// What a generator trains on: the training items less [`Corpus::generator_validation`].
+    pub fn generator_training(&self) -> Vec<&Item> {
+        let held: BTreeSet<&str> = self.generator_validation().map(|i| i.id.as_str()).collect();
+        self.items_of(Role::Train)
+            .filter(|i| !held.contains(i.id.as_str()))
+            .collect()
+    }
+
+    /// The generator's validation prompts: each validation item's first caption, in index order.
+    pub fn generator_validation_prompts(&self) -> Vec<String> {
+        self.generator_validation()
+            .filter_map(|i| i.captions.first().cloned())
+            .collect()
     }
 
     /// A split's entry for `item`, hashed as decoded.

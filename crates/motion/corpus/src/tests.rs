@@ -271,3 +271,56 @@ fn the_trackers_wider_pool_takes_training_motions_only_and_each_is_checked_again
     let back = SplitSet::load_dir(dir.path()).unwrap();
     assert_eq!(back.training_pool(&pool.name).unwrap().corpus, pool.corpus);
 }
+
+#[test]
+fn the_generators_validation_items_are_training_motions_no_generator_or_tracker_pool_trains_on() {
+    let corpus = build(600, 2);
+    let validation: Vec<&crate::Item> = corpus.generator_validation().collect();
+    let training = corpus.generator_training();
+    assert!(!validation.is_empty() && validation.len() <= crate::GENERATOR_VALIDATION_MOTIONS);
+    let base = SplitSet::committed().unwrap();
+    let pool = corpus
+        .tracker_pool(base.training_pool("base").unwrap())
+        .unwrap();
+    let tracker_validation = corpus.tracker_validation().unwrap();
+    for item in &validation {
+        assert_eq!(item.role, Role::Train, "{}", item.id);
+        assert!(matches!(item.origin, Origin::Procedural { .. }));
+        assert!(training.iter().all(|t| t.id != item.id), "{}", item.id);
+        let in_split = |s: &gentrack_splits::Split| s.corpus.iter().any(|r| r.id == item.id);
+        assert!(
+            !in_split(&pool) && !in_split(&tracker_validation),
+            "{}",
+            item.id
+        );
+    }
+    // Together they are the training items, each once.
+    assert_eq!(
+        validation.len() + training.len(),
+        corpus.items_of(Role::Train).count()
+    );
+    // Training motions carry rewritten captions after the templates'; test motions none.
+    let mean_captions = |role: Role| {
+        let items: Vec<&crate::Item> = corpus
+            .items_of(role)
+            .filter(|i| matches!(i.origin, Origin::Procedural { .. }))
+            .collect();
+        items.iter().map(|i| i.captions.len()).sum::<usize>() as f64 / items.len() as f64
+    };
+    let templates = crate::CAPTIONS_PER_MOTION as f64;
+    assert!(
+        mean_captions(Role::Train) > templates + 1.5,
+        "{}",
+        mean_captions(Role::Train)
+    );
+    assert!(
+        mean_captions(Role::Test) <= templates + 1.0,
+        "{}",
+        mean_captions(Role::Test)
+    );
+    let prompts = corpus.generator_validation_prompts();
+    assert_eq!(prompts.len(), validation.len());
+    for (p, item) in prompts.iter().zip(&validation) {
+        assert_eq!(p, &item.captions[0]);
+    }
+}

@@ -195,8 +195,8 @@ impl GeneratorLearner {
         };
         let corpus = gentrack_corpus::Corpus::load(&lp.corpus)
             .map_err(|e| NodeError::Job(format!("{}: {e}", lp.corpus.display())))?;
-        let train: Vec<&gentrack_corpus::Item> =
-            corpus.items_of(gentrack_corpus::Role::Train).collect();
+        // The generator's validation items stay out of its prompts and rehearsal as out of G_0's.
+        let train = corpus.generator_training();
         if train.is_empty() {
             return Err(NodeError::Job(format!(
                 "{}: the corpus has no training items",
