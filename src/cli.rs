@@ -587,6 +587,22 @@ pub enum EvalCommand {
     /// physical diagnostics; executability under a frozen tracker (Succ, E_joint, E_key); beside
     /// the ground-truth test motions and the nearest training clip by text.
     Generator(EvalGeneratorArgs),
+    /// Generators' evaluations along their runs in one PNG, a panel a metric (R@1, R@3, FID,
+    /// validity, jerk) against optimiser steps.
+    GeneratorCurves(GeneratorCurvesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct GeneratorCurvesArgs {
+    /// `RUN@STEPS=REPORT`: `eval generator --json` (or its report.json) of run RUN's checkpoint
+    /// after STEPS optimiser steps; repeat for every point of every run.
+    #[arg(long, required = true)]
+    pub point: Vec<String>,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

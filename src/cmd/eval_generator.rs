@@ -8,7 +8,7 @@ use gentrack_eval::generator::{
 };
 use gentrack_flow::SampleOptions;
 
-use crate::cli::EvalGeneratorArgs;
+use crate::cli::{EvalGeneratorArgs, GeneratorCurvesArgs};
 
 /// The shipped tracker, as the project's files name it.
 pub(crate) const T0: &str = "assets/tracker/t0.safetensors";
@@ -92,4 +92,36 @@ pub fn evaluate(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorReport> {
         report.write(out)?;
     }
     Ok(report)
+}
+
+/// `gentrack eval generator-curves`: the points, grouped by run in the order first named.
+pub fn curves(args: GeneratorCurvesArgs) -> anyhow::Result<()> {
+    use gentrack_report::training::{GeneratorPoint, generator_curves};
+    let mut runs: Vec<(String, Vec<GeneratorPoint>)> = Vec::new();
+    for spec in &args.point {
+        let parsed = spec.split_once('=').and_then(|(head, path)| {
+            let (run, steps) = head.rsplit_once('@')?;
+            Some((run, steps.parse::<usize>().ok()?, PathBuf::from(path)))
+        });
+        let Some((run, steps, path)) = parsed else {
+            anyhow::bail!("--point `{spec}`: expected RUN@STEPS=REPORT");
+        };
+        let report: GeneratorReport = gentrack_records::read_json(&path)?;
+        let point = GeneratorPoint::from_report(steps, &report, &path)?;
+        match runs.iter_mut().find(|(name, _)| name == run) {
+            Some((_, points)) => points.push(point),
+            None => runs.push((run.to_owned(), vec![point])),
+        }
+    }
+    let with_text = generator_curves(&runs, &args.out)?;
+    if args.json {
+        super::print_json(&serde_json::json!({
+            "png": args.out.display().to_string(),
+            "text_drawn": with_text,
+            "runs": runs.iter().map(|(name, points)| serde_json::json!({"run": name, "points": points})).collect::<Vec<_>>(),
+        }));
+    } else {
+        println!("{} runs drawn into {}", runs.len(), args.out.display());
+    }
+    Ok(())
 }

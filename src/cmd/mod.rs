@@ -36,6 +36,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(crate::cli::BenchCommand::Loop(args)) => bench_loop::run(args),
         Command::Eval(crate::cli::EvalCommand::Tracker(args)) => eval::tracker(args),
         Command::Eval(crate::cli::EvalCommand::Generator(args)) => eval_generator::run(args),
+        Command::Eval(crate::cli::EvalCommand::GeneratorCurves(args)) => {
+            eval_generator::curves(args)
+        }
         Command::Train(crate::cli::TrainCommand::Tracker(args)) => train::tracker(args),
         Command::Train(crate::cli::TrainCommand::Tmr(args)) => train_tmr::run(args),
         Command::Train(crate::cli::TrainCommand::Generator(args)) => generator::train(args),

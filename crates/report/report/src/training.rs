@@ -329,6 +329,93 @@ pub fn compare(
     })
 }
 
+/// One generator's evaluation along its run (`eval generator --json` of a checkpoint).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GeneratorPoint {
+    pub steps: usize,
+    pub r_precision_top1: Option<f64>,
+    pub r_precision_top3: Option<f64>,
+    pub fid: Option<f64>,
+    pub valid_percent: f64,
+    pub jerk_mps3: f64,
+}
+
+impl GeneratorPoint {
+    /// The generator's own row of `report`, at `steps`; refused (naming `path`) without one.
+    pub fn from_report(
+        steps: usize,
+        report: &gentrack_eval::generator::GeneratorReport,
+        path: &Path,
+    ) -> Result<GeneratorPoint> {
+        let row = report.generator_row().ok_or_else(|| ReportError::Input {
+            path: path.to_owned(),
+            reason: "no generator row".into(),
+        })?;
+        Ok(GeneratorPoint {
+            steps,
+            r_precision_top1: row.r_precision_top1,
+            r_precision_top3: row.r_precision_top3,
+            fid: row.fid,
+            valid_percent: 100.0 * row.valid_frac,
+            jerk_mps3: row.jerk_mps3,
+        })
+    }
+}
+
+/// Several generator runs' evaluations against their optimiser steps, one panel a metric, drawn
+/// into `png`; says whether the text was drawn. Each run's points are drawn in step order.
+pub fn generator_curves(runs: &[(String, Vec<GeneratorPoint>)], png: &Path) -> Result<bool> {
+    type Field = fn(&GeneratorPoint) -> Option<f64>;
+    let fields: [(&str, Field); 5] = [
+        ("R@1 (TMR-G1, among 32)", |p| p.r_precision_top1),
+        ("R@3", |p| p.r_precision_top3),
+        ("FID", |p| p.fid),
+        ("structurally valid (%)", |p| Some(p.valid_percent)),
+        ("jerk (m/s^3)", |p| Some(p.jerk_mps3)),
+    ];
+    let panels = fields
+        .iter()
+        .map(|(title, field)| Panel {
+            title: (*title).to_owned(),
+            x_label: "optimiser steps".into(),
+            equal_aspect: false,
+            layers: runs
+                .iter()
+                .enumerate()
+                .flat_map(|(k, (name, points))| {
+                    let mut points: Vec<(f64, f64)> = points
+                        .iter()
+                        .filter_map(|p| Some((p.steps as f64, field(p)?)))
+                        .collect();
+                    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    let color = COLORS[k % COLORS.len()];
+                    [
+                        Layer {
+                            label: name.clone(),
+                            color,
+                            mark: Mark::Line,
+                            points: points.clone(),
+                        },
+                        Layer {
+                            label: String::new(),
+                            color,
+                            mark: Mark::Dots,
+                            points,
+                        },
+                    ]
+                })
+                .collect(),
+        })
+        .collect();
+    Ok(Figure {
+        title: "generator runs on validation".into(),
+        columns: fields.len(),
+        panel_size: (340, 280),
+        panels,
+    }
+    .write_png(png)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -391,6 +478,34 @@ mod tests {
         let err = read_curve(&bad).unwrap_err().to_string();
         assert!(
             err.contains("bad.jsonl") && err.contains("train distill"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_generators_evaluations_are_drawn_against_steps_and_a_report_without_its_row_refused() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../assets/generator/g0.eval/report.json");
+        let mut report: gentrack_eval::generator::GeneratorReport =
+            gentrack_records::read_json(&path).unwrap();
+        let point = GeneratorPoint::from_report(4500, &report, &path).unwrap();
+        let row = report.generator_row().unwrap();
+        assert_eq!(point.r_precision_top1, row.r_precision_top1);
+        assert_eq!(point.valid_percent, 100.0 * row.valid_frac);
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("g.png");
+        let early = GeneratorPoint {
+            steps: 900,
+            ..point.clone()
+        };
+        generator_curves(&[("g0".to_owned(), vec![point, early])], &png).unwrap();
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+        report.generator = PathBuf::from("renamed.safetensors");
+        let err = GeneratorPoint::from_report(1, &report, &path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("report.json") && err.contains("no generator row"),
             "{err}"
         );
     }
