@@ -209,26 +209,27 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     let suite_path = dir.join("suite.txt");
     std::fs::write(&suite_path, suite.join("\n")).unwrap();
     let report_dir = dir.join("eval");
-    let report = json(
-        &[
-            "eval",
-            "generator",
-            "--ckpt",
-            gs,
-            "--tmr",
-            tmr,
-            "--corpus",
-            corpus,
-            "--suite",
-            suite_path.to_str().unwrap(),
-            "--execute",
-            "2",
-            "--out",
-            report_dir.to_str().unwrap(),
-            "--json",
-        ],
-        None,
-    );
+    let common = [
+        "eval",
+        "generator",
+        "--ckpt",
+        gs,
+        "--tmr",
+        tmr,
+        "--corpus",
+        corpus,
+    ];
+    let mut args = common.to_vec();
+    args.extend([
+        "--suite",
+        suite_path.to_str().unwrap(),
+        "--execute",
+        "2",
+        "--out",
+        report_dir.to_str().unwrap(),
+        "--json",
+    ]);
+    let report = json(&args, None);
     let rows = report["rows"].as_array().unwrap();
     assert_eq!(
         rows.len(),
@@ -246,16 +247,7 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     // Forty motions leave no generator-validation item (they follow the tracker's 320), and
     // none of the fresh prompts' test motions: both are refused, naming what is missing.
     let refused = |args: &[&str], want: &[&str]| {
-        let mut a = vec![
-            "eval",
-            "generator",
-            "--ckpt",
-            gs,
-            "--tmr",
-            tmr,
-            "--corpus",
-            corpus,
-        ];
+        let mut a = common.to_vec();
         a.extend_from_slice(args);
         let out = gentrack(&a, None);
         assert!(!out.status.success(), "{args:?}");
