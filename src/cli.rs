@@ -324,7 +324,7 @@ pub struct TrainGeneratorArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalGeneratorArgs {
-    /// Generator checkpoint (default: the shipped G_0).
+    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// `test`: the suite's prompts against the test motions (the tables); `validation`: the
@@ -389,7 +389,7 @@ pub struct GenerateArgs {
     /// Output files: `.npz` (mjlab layout), `.csv` (LAFAN1-G1) or `.mcap`; repeat for several.
     #[arg(long, required = true)]
     pub out: Vec<PathBuf>,
-    /// Generator checkpoint (default: the shipped G_0, assets/generator/g0.safetensors).
+    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// ODE steps.
@@ -733,7 +733,7 @@ pub struct BenchServicesArgs {
 
 #[derive(Debug, Args)]
 pub struct BenchGeneratorArgs {
-    /// Generator checkpoint (default: the shipped G_0).
+    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// Tracker that executes the motion for the side-by-side (default: the shipped T_0).

@@ -378,7 +378,7 @@ fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
 }
 
 #[test]
-fn the_shipped_g0_reproduces_its_committed_table() {
+fn the_shipped_generator_reproduces_its_committed_table() {
     // The corpus the table was made on: the default build (ground truth, lengths, the baseline).
     let (dir, library) = registry_library();
     let corpus = dir.path().join("corpus");
@@ -437,7 +437,8 @@ fn the_shipped_g0_reproduces_its_committed_table() {
     );
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(root.join("assets/generator/g0.eval/report.json")).unwrap(),
+        // `eval generator`'s default generator is G_0 v2.
+        &std::fs::read_to_string(root.join("assets/generator/g0v2.eval/report.json")).unwrap(),
     )
     .unwrap();
     for (now, then) in report["rows"]
