@@ -477,7 +477,7 @@ fn segment_phrase(s: &Segment, n: &mut Noise, p: Phrasing, form: Form) -> String
     }
 }
 
-fn capitalise(s: &str) -> String {
+pub(crate) fn capitalise(s: &str) -> String {
     let mut c = s.chars();
     match c.next() {
         Some(f) => f.to_uppercase().collect::<String>() + c.as_str(),

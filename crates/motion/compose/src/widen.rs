@@ -10,6 +10,8 @@
 
 use gentrack_rng::Noise;
 
+use crate::caption::capitalise;
+
 /// Subjects of third-person captions that [`crate::caption`]'s training phrasings use.
 const TRAIN_SUBJECTS: [&str; 4] = ["A person ", "The robot ", "Someone ", "A humanoid robot "];
 
@@ -88,14 +90,6 @@ fn decapitalise(s: &str) -> String {
     let mut c = s.chars();
     match c.next() {
         Some(f) => f.to_lowercase().collect::<String>() + c.as_str(),
-        None => String::new(),
-    }
-}
-
-fn capitalise(s: &str) -> String {
-    let mut c = s.chars();
-    match c.next() {
-        Some(f) => f.to_uppercase().collect::<String>() + c.as_str(),
         None => String::new(),
     }
 }
