@@ -318,6 +318,23 @@ pub struct TrainGeneratorArgs {
     /// checkpoints and optimiser state.
     #[arg(long)]
     pub update: Option<gentrack_ppo::Backend>,
+    /// Start a new run from this generator's weights, frame statistics and shape (fresh Adam
+    /// moments, step 0; recorded in the command) instead of from random weights. An --out that
+    /// exists resumes as it is, whatever --init says.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Weight of the joint-velocity term on the clean motion the velocity implies (a new run's
+    /// choice; absent: 0, or the --init generator's own).
+    #[arg(long)]
+    pub joint_velocity_weight: Option<f64>,
+    /// Weight of the joint-acceleration term (as --joint-velocity-weight).
+    #[arg(long)]
+    pub joint_acceleration_weight: Option<f64>,
+    /// Where both terms measure the error: `motion` (the implied clean motion, weighted by the
+    /// flow time squared) or `velocity` (the velocity's error, alike at every flow time); a new
+    /// run's choice, as the weights.
+    #[arg(long)]
+    pub smoothness_space: Option<gentrack_flow::SmoothnessSpace>,
     #[arg(long)]
     pub json: bool,
 }

@@ -5,6 +5,11 @@
 # prompts (`eval generator --split validation`, w = 2.5, no execution), never on the suite:
 #   base   today's recipe (G_0's)
 #   ema    the same with a moving average of the weights (decay 0.999) as the sampled generator
+#   vel    joint-velocity and -acceleration terms on the implied clean motion (weights 1 and 1)
+#   vspace the same terms on the velocity's error, alike at every flow time
+# Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments):
+#   g0v2-base  G_0 v2 trained on by today's recipe      g0v2-vel  the same with vel's terms
+#   g0v2-vspace  the same with vspace's terms
 # STAGES lists the cumulative steps of the stages (default "1000 2000"); ROWS picks rows, so two
 # run side by side on 2 cores (RAYON_NUM_THREADS=1 each). A stage already trained resumes
 # (bit-exact). Writes data/generator-recipes/<row>.safetensors (+ optimiser file, metrics, curves)
@@ -16,7 +21,12 @@ mkdir -p data/generator-recipes runs/generator-recipes
 declare -A flags=(
   [base]=""
   [ema]="--ema-decay 0.999"
+  [vel]="--joint-velocity-weight 1 --joint-acceleration-weight 1"
+  [vspace]="--joint-velocity-weight 1 --joint-acceleration-weight 1 --smoothness-space velocity"
 )
+for row in "${!flags[@]}"; do
+  flags[g0v2-$row]="--init assets/generator/g0v2.safetensors ${flags[$row]}"
+done
 for row in ${ROWS:-base ema}; do
   out=data/generator-recipes/$row.safetensors
   for steps in ${STAGES:-1000 2000}; do

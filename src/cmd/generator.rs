@@ -48,21 +48,68 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
             args.out.display(),
             kept.map_or_else(|| "no average".to_owned(), |d| format!("a decay of {d}"))
         );
+        let c = trainer.generator().config();
+        for (flag, asked, kept) in [
+            (
+                "--joint-velocity-weight",
+                args.joint_velocity_weight,
+                c.joint_velocity_weight,
+            ),
+            (
+                "--joint-acceleration-weight",
+                args.joint_acceleration_weight,
+                c.joint_acceleration_weight,
+            ),
+        ] {
+            anyhow::ensure!(
+                asked.is_none_or(|w| w == kept),
+                "{flag} {}: the run at {} trains with {kept}; a resumed run keeps its own",
+                asked.unwrap_or_default(),
+                args.out.display()
+            );
+        }
+        anyhow::ensure!(
+            args.smoothness_space
+                .is_none_or(|space| space == c.smoothness_space),
+            "--smoothness-space: the run at {} measures smoothness on the {:?}; a resumed run \
+             keeps its own",
+            args.out.display(),
+            c.smoothness_space
+        );
         trainer
     } else {
-        let config = FlowConfig {
-            d_model: args.d_model,
-            layers: args.layers,
-            ..FlowConfig::default()
+        let mut generator = match &args.init {
+            Some(init) => Generator::load(init, &device)
+                .with_context(|| format!("--init {}", init.display()))?,
+            None => {
+                let config = FlowConfig {
+                    d_model: args.d_model,
+                    layers: args.layers,
+                    ..FlowConfig::default()
+                };
+                let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
+                let stats = FrameStats::from_motions(&motions);
+                Generator::new(config, stats, &device, args.seed)?
+            }
         };
-        let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
-        let stats = FrameStats::from_motions(&motions);
-        let mut trainer = FlowTrainer::with_backend(
-            Generator::new(config, stats, &device, args.seed)?,
-            args.learning_rate,
-            args.seed,
-            backend,
-        )?;
+        generator
+            .model
+            .set_training_choices(|c| {
+                if let Some(space) = args.smoothness_space {
+                    c.smoothness_space = space;
+                }
+                if let Some(w) = args.joint_velocity_weight {
+                    c.joint_velocity_weight = w;
+                }
+                if let Some(w) = args.joint_acceleration_weight {
+                    c.joint_acceleration_weight = w;
+                }
+            })
+            .context(
+                "--joint-velocity-weight / --joint-acceleration-weight / --smoothness-space",
+            )?;
+        let mut trainer =
+            FlowTrainer::with_backend(generator, args.learning_rate, args.seed, backend)?;
         if let Some(decay) = args.ema_decay {
             trainer.average_weights(decay)?;
         }

@@ -136,6 +136,59 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     assert_eq!(train("3")["steps"], 3);
     assert!(dir.join("g.safetensors.curves.png").exists());
 
+    // A new run from those weights with the joint-smoothness terms, which then travel with it.
+    let warm = dir.join("warm.safetensors");
+    let warm_run = |extra: &[&str]| {
+        let mut a = vec![
+            "train",
+            "generator",
+            "--corpus",
+            corpus,
+            "--steps",
+            "2",
+            "--out",
+            warm.to_str().unwrap(),
+            "--batch",
+            "4",
+            "--save-every",
+            "1",
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        gentrack(&a, None)
+    };
+    let negative = warm_run(&["--init", gs, "--joint-velocity-weight=-1"]);
+    assert!(!negative.status.success());
+    let err = String::from_utf8_lossy(&negative.stderr);
+    assert!(err.contains("joint_velocity_weight"), "{err}");
+    assert!(!warm.exists(), "a refused run wrote {}", warm.display());
+    let smooth = [
+        "--init",
+        gs,
+        "--joint-velocity-weight",
+        "0.5",
+        "--smoothness-space",
+        "velocity",
+    ];
+    assert!(warm_run(&smooth).status.success());
+    let config = gentrack_flow::Generator::load(&warm, &gentrack_policy::candle_device())
+        .unwrap()
+        .config()
+        .clone();
+    assert_eq!(config.joint_velocity_weight, 0.5);
+    assert_eq!(
+        config.smoothness_space,
+        gentrack_flow::SmoothnessSpace::Velocity
+    );
+    assert_eq!(config.d_model, 80, "the --init generator's shape");
+    let changed = warm_run(&["--joint-velocity-weight", "2"]);
+    assert!(!changed.status.success());
+    let err = String::from_utf8_lossy(&changed.stderr);
+    assert!(
+        err.contains("--joint-velocity-weight 2") && err.contains("keeps its own"),
+        "{err}"
+    );
+
     let generate = |stem: &str, seed: &str| {
         let outs: Vec<String> = ["npz", "csv", "mcap"]
             .iter()

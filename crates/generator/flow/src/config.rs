@@ -39,6 +39,28 @@ pub enum TimeSampling {
     LogitNormal { mean: f64, std: f64 },
 }
 
+/// Where the joint-smoothness terms measure the error (see [`crate::train`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SmoothnessSpace {
+    /// On the clean motion the velocity implies, `x0_hat = x_s - s v`: the error is
+    /// `s (v - target)`, so the terms weigh a clip by `s^2` and vanish near the data.
+    #[default]
+    Motion,
+    /// On the velocity's error itself, alike at every flow time: the last steps of a sampler,
+    /// near the data, are where a motion's frame-to-frame noise must be removed.
+    Velocity,
+}
+
+impl std::str::FromStr for SmoothnessSpace {
+    type Err = String;
+    /// Its serde name, as configs and flags give it.
+    fn from_str(s: &str) -> Result<SmoothnessSpace, String> {
+        serde_json::from_value(serde_json::Value::String(s.to_owned()))
+            .map_err(|_| format!("`{s}`: motion or velocity"))
+    }
+}
+
 /// The network's sizes and the training choices that travel with its weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -66,6 +88,16 @@ pub struct FlowConfig {
     /// samplers (10 steps in FlowGRPO) visit `s` near 1 and near 0 as often as the middle, and the
     /// first steps from pure noise decide the coarse motion: logit-normal would starve them.
     pub time_sampling: TimeSampling,
+    /// Weight of the joint-velocity term of the training loss (see [`crate::train`]): the
+    /// squared first difference over frames of the clean motion the velocity implies,
+    /// `x0_hat = x_s - s v`, against the clip's, on the 29 joint channels; 0 (G_0's and G_0 v2's
+    /// recipe). Jerk is a third difference of the joints' positions, so the high frequencies of
+    /// `x0_hat`'s error are what it measures.
+    pub joint_velocity_weight: f64,
+    /// Weight of the joint-acceleration term: the same with second differences; 0.
+    pub joint_acceleration_weight: f64,
+    /// Where both terms measure the error; on the clean motion.
+    pub smoothness_space: SmoothnessSpace,
 }
 
 impl Default for FlowConfig {
@@ -81,6 +113,9 @@ impl Default for FlowConfig {
             max_frames: 300,
             cond_dropout: 0.1,
             time_sampling: TimeSampling::Uniform,
+            joint_velocity_weight: 0.0,
+            joint_acceleration_weight: 0.0,
+            smoothness_space: SmoothnessSpace::Motion,
         }
     }
 }
@@ -138,6 +173,22 @@ impl FlowConfig {
             return Err(format!(
                 "`cond_dropout` must lie in [0, 1), got {}",
                 self.cond_dropout
+            ));
+        }
+        for (name, w) in [
+            ("joint_velocity_weight", self.joint_velocity_weight),
+            ("joint_acceleration_weight", self.joint_acceleration_weight),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(format!("`{name}` must be finite and at least 0, got {w}"));
+            }
+        }
+        if (self.joint_velocity_weight > 0.0 || self.joint_acceleration_weight > 0.0)
+            && self.frame_dim != FRAME_DIM
+        {
+            return Err(format!(
+                "the joint-smoothness weights need {FRAME_DIM}-number frames, not {}",
+                self.frame_dim
             ));
         }
         if let TimeSampling::LogitNormal { std, .. } = self.time_sampling

@@ -40,7 +40,7 @@ mod stats;
 pub mod train;
 
 pub use average::WeightAverage;
-pub use config::{FlowConfig, TEXT_DIM, TIME_FREQ_DIM, TimeSampling};
+pub use config::{FlowConfig, SmoothnessSpace, TEXT_DIM, TIME_FREQ_DIM, TimeSampling};
 
 /// The classifier-free guidance weight `gentrack generate` and `gentrack eval generator` sample
 /// with: 2.5, MDM's default (Tevet et al. 2023), fixed before measuring. Measured afterwards on the

@@ -309,6 +309,35 @@ impl FlowModel {
         &self.config
     }
 
+    /// Changes the training choices that leave the network's shape alone (condition dropout,
+    /// flow-time sampling, the joint-smoothness weights), for a run that starts from these
+    /// weights; refuses a change of shape or an invalid choice.
+    pub fn set_training_choices(&mut self, change: impl FnOnce(&mut FlowConfig)) -> Result<()> {
+        let mut next = self.config.clone();
+        change(&mut next);
+        let shape = |c: &FlowConfig| {
+            [
+                c.frame_dim,
+                c.text_dim,
+                c.d_model,
+                c.layers,
+                c.heads,
+                c.ff_mult,
+                c.patch,
+                c.max_frames,
+            ]
+        };
+        if shape(&next) != shape(&self.config) {
+            return Err(FlowError::Input(
+                "a training choice may not change the network's shape".into(),
+            ));
+        }
+        next.check()
+            .map_err(|e| FlowError::Input(format!("flow config: {e}")))?;
+        self.config = next;
+        Ok(())
+    }
+
     pub fn device(&self) -> &Device {
         &self.device
     }

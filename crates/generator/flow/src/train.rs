@@ -10,6 +10,20 @@
 //! a mean over valid frames only, so padding changes nothing. With probability `cond_dropout`, `y`
 //! is replaced by the learned null embedding (the unconditional branch of guidance).
 //!
+//! Where the config weights them, each clip's error gains joint-smoothness terms on the clean
+//! motion the velocity implies, `x0_hat = x_s - s v`, whose error against `x0` is `-s (v - target)`:
+//! with `D_1 r_t = r_{t+1} - r_t` and `D_2 r_t = r_{t+2} - 2 r_{t+1} + r_t` over the joint channels
+//! `Q` (29 of the 38),
+//!
+//! ```text
+//! e_b += sum_o w_o s_b^2 sum_{t < len_b - o, k in Q} (D_o (v - target))_{tk}^2 / (29 (len_b - o))
+//! ```
+//!
+//! (`w_1` the velocity weight, `w_2` the acceleration weight; without the `s_b^2` where the
+//! config's [`crate::SmoothnessSpace`] is the velocity's), and the batch's loss stays
+//! `sum_b e_b len_b / sum_b len_b`. A residual constant over a clip's frames costs these terms
+//! nothing: they charge only the frame-to-frame wobble that jerk measures.
+//!
 //! Randomness: clip `b` of a batch draws, from its own stream `Noise::fork(seed, b)`, whether its
 //! text is dropped, its `s`, the start of its window when it is longer than `max_frames`, then its
 //! noise for its valid frames: its loss does not depend on the rest of the batch. The trainer's
@@ -22,11 +36,12 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 
 use gentrack_device::Backend;
+use gentrack_motion::rep38;
 use gentrack_optim::Adam;
 use gentrack_rng::Noise;
 
 use crate::average::WeightAverage;
-use crate::config::{FlowConfig, TimeSampling};
+use crate::config::{FlowConfig, SmoothnessSpace, TimeSampling};
 use crate::cpu::learner::CpuLearner;
 use crate::generator::{Generator, read_metadata, write_safetensors};
 use crate::model::FlowModel;
@@ -153,6 +168,65 @@ impl Draws {
     pub(crate) fn elements(&self, dim: usize) -> usize {
         self.lengths.iter().sum::<usize>() * dim
     }
+
+    /// The joint-smoothness terms `c` weights (see the module docs), each with its stencil and
+    /// its coefficient a clip, `w_o s_b^2 / (29 (len_b - o))` (`w_o / (29 (len_b - o))` on the
+    /// velocity; 0 for a clip too short for it).
+    pub(crate) fn smoothness(&self, c: &FlowConfig) -> Vec<SmoothnessTerm> {
+        [
+            (c.joint_velocity_weight, VELOCITY_STENCIL),
+            (c.joint_acceleration_weight, ACCELERATION_STENCIL),
+        ]
+        .into_iter()
+        .filter(|(w, _)| *w > 0.0)
+        .map(|(w, stencil)| {
+            let order = stencil.len() - 1;
+            let coefficients = self
+                .lengths
+                .iter()
+                .zip(&self.times)
+                .map(|(&len, &s)| {
+                    if len > order {
+                        let time = match c.smoothness_space {
+                            SmoothnessSpace::Motion => f64::from(s).powi(2),
+                            SmoothnessSpace::Velocity => 1.0,
+                        };
+                        (w * time / (JOINTS * (len - order)) as f64) as f32
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            SmoothnessTerm {
+                stencil,
+                coefficients,
+            }
+        })
+        .collect()
+    }
+}
+
+/// The joint channels the smoothness terms cover: `q29`, after `[dx, dy, z, r6]`.
+pub(crate) const JOINTS: usize = rep38::FRAME_DIM - rep38::Q;
+
+/// `D_1 r_t = r_{t+1} - r_t`.
+const VELOCITY_STENCIL: &[f32] = &[-1.0, 1.0];
+/// `D_2 r_t = r_{t+2} - 2 r_{t+1} + r_t`.
+const ACCELERATION_STENCIL: &[f32] = &[1.0, -2.0, 1.0];
+
+/// One weighted joint-smoothness term of a batch: `sum_j stencil[j] r_{t+j}` over the joint
+/// channels, its square summed over a clip's frames and scaled by the clip's coefficient.
+#[derive(Debug, Clone)]
+pub(crate) struct SmoothnessTerm {
+    pub stencil: &'static [f32],
+    pub coefficients: Vec<f32>,
+}
+
+impl SmoothnessTerm {
+    /// Frames the difference spans beyond its first.
+    pub(crate) fn order(&self) -> usize {
+        self.stencil.len() - 1
+    }
 }
 
 /// The flow-matching loss of `batch` under `model`, with the draws of `seed` (see the module
@@ -169,18 +243,53 @@ pub fn flow_matching_loss(model: &FlowModel, batch: &[FlowExample], seed: u64) -
     let text = Tensor::from_slice(&draws.text, (n, c.text_dim), device)?;
     let proj = model.project_text(&text, &draws.drop)?;
     let v = model.forward(&xs, &s, &proj, padding.mask())?;
-    let err = padding.apply(&(v - target)?.sqr()?)?;
+    let residual = padding.apply(&(v - target)?)?;
+    let err = residual.sqr()?;
     let per_elem: Vec<f32> = draws
         .lengths
         .iter()
         .map(|&l| 1.0 / (l * dim) as f32)
         .collect();
-    let per_clip = err
+    let mut per_clip = err
         .sum((1, 2))?
         .mul(&Tensor::from_vec(per_elem, n, device)?)?;
-    let total = err
+    let mut total = err
         .sum_all()?
         .affine(1.0 / draws.elements(dim) as f64, 0.0)?;
+    let joints = residual.narrow(2, rep38::Q, JOINTS)?;
+    let valid: usize = draws.lengths.iter().sum();
+    let share: Vec<f32> = draws
+        .lengths
+        .iter()
+        .map(|&l| l as f32 / valid as f32)
+        .collect();
+    let share = Tensor::from_vec(share, n, device)?;
+    for term in draws.smoothness(c) {
+        let order = term.order();
+        if t <= order {
+            continue;
+        }
+        let span = t - order;
+        let mut d = joints
+            .narrow(1, 0, span)?
+            .affine(f64::from(term.stencil[0]), 0.0)?;
+        for (j, &a) in term.stencil.iter().enumerate().skip(1) {
+            d = (d + joints.narrow(1, j, span)?.affine(f64::from(a), 0.0)?)?;
+        }
+        // A difference counts where every frame it spans is valid.
+        let mut m = vec![0f32; n * span];
+        for (b, &len) in draws.lengths.iter().enumerate() {
+            m[b * span..b * span + len.saturating_sub(order)].fill(1.0);
+        }
+        let m = Tensor::from_vec(m, (n, span, 1), device)?;
+        let clip = d
+            .sqr()?
+            .broadcast_mul(&m)?
+            .sum((1, 2))?
+            .mul(&Tensor::from_vec(term.coefficients, n, device)?)?;
+        total = (total + clip.mul(&share)?.sum_all()?)?;
+        per_clip = (per_clip + clip)?;
+    }
     Ok(FlowLoss { total, per_clip })
 }
 

@@ -7,17 +7,19 @@
 //!
 //! ```text
 //! e_b = sum_valid (v - (eps - x0))^2 / (38 len_b)            de_b / dv = 2 (v - target) / (38 len_b)
+//! smoothness: e_b += c_b sum_t (sum_j a_j r_{t+j})^2        de_b / dr_{t+j} += 2 c_b a_j (sum_j a_j r_{t+j})
 //! mean = c_x x + c_v v,  c_x = 1 + sigma^2 dt / (2 s),  c_v = (1 + sigma^2 (1 - s) / (2 s)) dt
 //! log p_b = -sum_valid (x' - mean)^2 / (2 std^2) - n_b (ln std + ln(2 pi) / 2)
 //! guided v = v_u + w (v_c - v_u):  dv_c = w dv,  dv_u = (1 - w) dv
 //! ```
 
 use candle_core::Tensor;
+use gentrack_motion::rep38;
 
 use super::{CpuFlow, CpuTape};
 use crate::generator::SdeSample;
 use crate::sample::{HALF_LN_2PI, sde_diffusion};
-use crate::train::{Draws, FlowExample};
+use crate::train::{Draws, FlowExample, JOINTS, SmoothnessTerm};
 use crate::{FlowError, Result};
 
 /// A flow-matching pass: each clip's mean squared velocity error and what its gradient needs.
@@ -30,6 +32,7 @@ pub struct FlowMatchingPass {
     /// `(v - target)` on valid frames, 0 on padding, `[B, T, 38]`.
     diff: Vec<f32>,
     frames: usize,
+    smoothness: Vec<SmoothnessTerm>,
 }
 
 impl FlowMatchingPass {
@@ -90,6 +93,32 @@ impl SdeStepPass {
     }
 }
 
+/// Calls `visit(at, d)` for every joint element of clip `b` (`len` valid frames of `frames`)
+/// where `term`'s difference spans valid frames only: `at` indexes its first frame's element in
+/// `[B, T, 38]`, `d = sum_j stencil[j] r[at + j 38]`.
+pub(super) fn stencil_walk(
+    r: &[f32],
+    frames: usize,
+    dim: usize,
+    b: usize,
+    len: usize,
+    term: &SmoothnessTerm,
+    mut visit: impl FnMut(usize, f32),
+) {
+    for t in 0..len.saturating_sub(term.order()) {
+        for k in rep38::Q..rep38::Q + JOINTS {
+            let at = (b * frames + t) * dim + k;
+            let d = term
+                .stencil
+                .iter()
+                .enumerate()
+                .map(|(j, a)| a * r[at + j * dim])
+                .sum::<f32>();
+            visit(at, d);
+        }
+    }
+}
+
 fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_vec1()?)
 }
@@ -119,11 +148,20 @@ impl CpuFlow {
         for (e, &l) in per_clip.iter_mut().zip(&draws.lengths) {
             *e /= (l * dim) as f32;
         }
+        let smoothness = draws.smoothness(&self.config);
+        for term in &smoothness {
+            for (b, e) in per_clip.iter_mut().enumerate() {
+                let mut sq = 0f32;
+                stencil_walk(&diff, t, dim, b, draws.lengths[b], term, |_, d| sq += d * d);
+                *e += term.coefficients[b] * sq;
+            }
+        }
         Ok(FlowMatchingPass {
             per_clip,
             lengths: draws.lengths,
             diff,
             frames: t,
+            smoothness,
         })
     }
 
@@ -131,14 +169,26 @@ impl CpuFlow {
     pub fn flow_matching_gradient(&self, pass: &FlowMatchingPass, weights: &[f32]) -> Vec<f32> {
         let dim = self.config.frame_dim;
         let per = pass.frames * dim;
-        pass.diff
+        let mut dv: Vec<f32> = pass
+            .diff
             .iter()
             .enumerate()
             .map(|(i, d)| {
                 let b = i / per;
                 2.0 * d * weights[b] / (pass.lengths[b] * dim) as f32
             })
-            .collect()
+            .collect();
+        for term in &pass.smoothness {
+            for (b, &len) in pass.lengths.iter().enumerate() {
+                let scale = 2.0 * weights[b] * term.coefficients[b];
+                stencil_walk(&pass.diff, pass.frames, dim, b, len, term, |at, d| {
+                    for (j, a) in term.stencil.iter().enumerate() {
+                        dv[at + j * dim] += scale * a * d;
+                    }
+                });
+            }
+        }
+        dv
     }
 
     /// Step `k` of `sample` recomputed under these weights (the candle path's

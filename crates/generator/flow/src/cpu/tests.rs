@@ -231,11 +231,17 @@ fn examples() -> Vec<crate::FlowExample> {
 }
 
 fn trainer(backend: gentrack_device::Backend) -> crate::FlowTrainer {
-    let config = FlowConfig {
-        // Half the texts dropped: the null embedding trains on some steps and not others.
-        cond_dropout: 0.5,
-        ..config()
-    };
+    trainer_with(
+        backend,
+        FlowConfig {
+            // Half the texts dropped: the null embedding trains on some steps and not others.
+            cond_dropout: 0.5,
+            ..config()
+        },
+    )
+}
+
+fn trainer_with(backend: gentrack_device::Backend, config: FlowConfig) -> crate::FlowTrainer {
     let g = crate::Generator::new(config, crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
     randomise(&g.model, 0.1, &mut Noise::new(3));
     crate::FlowTrainer::with_backend(g, 2e-3, 5, backend).unwrap()
@@ -294,6 +300,98 @@ fn a_cpu_training_step_is_the_candle_trainers() {
     assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
     assert_ne!(weights(&cpu), before, "the weights moved");
     assert_weights_close(&weights(&cpu), &weights(&candle), &names);
+}
+
+#[test]
+fn the_smoothness_stencils_charge_wobble_not_offset() {
+    use crate::train::SmoothnessTerm;
+    let (frames, len) = (6, 5);
+    let energy = |stencil: &'static [f32], r: &dyn Fn(usize, usize) -> f32| {
+        let mut x = vec![0f32; frames * DIM];
+        for t in 0..frames {
+            for k in 0..DIM {
+                // Garbage on the padded frame, which no difference may span.
+                x[t * DIM + k] = if t < len { r(t, k) } else { 100.0 };
+            }
+        }
+        let term = SmoothnessTerm {
+            stencil,
+            coefficients: vec![1.0],
+        };
+        let mut sq = 0f32;
+        super::objectives::stencil_walk(&x, frames, DIM, 0, len, &term, |_, d| sq += d * d);
+        sq
+    };
+    let (vel, acc): (&'static [f32], &'static [f32]) = (&[-1.0, 1.0], &[1.0, -2.0, 1.0]);
+    let offset = |_: usize, k: usize| k as f32;
+    let ramp = |t: usize, _: usize| t as f32;
+    // The root channels (dx, dy, z, r6) are left to the flow-matching term alone.
+    let root_only = |t: usize, k: usize| if k < 9 { (t % 2) as f32 } else { 0.0 };
+    let zigzag = |t: usize, _: usize| (t % 2) as f32;
+    assert_eq!(energy(vel, &offset), 0.0);
+    assert_eq!(energy(acc, &offset), 0.0);
+    assert_eq!(energy(vel, &root_only), 0.0);
+    // A ramp: a unit step on each of 4 pairs and 29 joints; no curvature.
+    assert_eq!(energy(vel, &ramp), 4.0 * 29.0);
+    assert_eq!(energy(acc, &ramp), 0.0);
+    // 0 1 0 1 0: second differences of +-2 on 3 triples.
+    assert_eq!(energy(acc, &zigzag), 3.0 * 4.0 * 29.0);
+}
+
+#[test]
+fn the_joint_smoothness_terms_train_alike_on_both_paths() {
+    use gentrack_device::Backend;
+    let batch = examples();
+    let plain = trainer_with(Backend::Candle, config());
+    let seed = crate::train::step_seed(5, 0);
+    let loss = |t: &crate::FlowTrainer| {
+        crate::flow_matching_loss(&t.generator().model, &batch, seed)
+            .unwrap()
+            .total
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    let without = loss(&plain);
+    let mut added = Vec::new();
+    for space in [
+        crate::SmoothnessSpace::Motion,
+        crate::SmoothnessSpace::Velocity,
+    ] {
+        let smooth = FlowConfig {
+            joint_velocity_weight: 1.5,
+            joint_acceleration_weight: 0.75,
+            smoothness_space: space,
+            ..config()
+        };
+        let (mut cpu, mut candle) = (
+            trainer_with(Backend::Cpu, smooth.clone()),
+            trainer_with(Backend::Candle, smooth),
+        );
+        // The same draws: the terms only add, so the smooth loss is above the plain one.
+        let with = loss(&candle);
+        assert!(
+            with > without * 1.01,
+            "{space:?}: the smoothness terms add to the loss: {with} against {without}"
+        );
+        added.push(with - without);
+        let names = CpuFlow::from_model(&cpu.generator().model)
+            .unwrap()
+            .names()
+            .to_vec();
+        for step in 0..3 {
+            let (a, b) = (
+                cpu.train_step(&batch).unwrap(),
+                candle.train_step(&batch).unwrap(),
+            );
+            assert!(
+                (a - b).abs() < 1e-4 * b.abs(),
+                "{space:?}, step {step}: loss {a} against {b}"
+            );
+        }
+        assert_weights_close(&weights(&cpu), &weights(&candle), &names);
+    }
+    // On the clean motion a clip is weighed by s^2 <= 1: less than on the velocity.
+    assert!(added[0] < added[1], "{added:?}");
 }
 
 #[test]
