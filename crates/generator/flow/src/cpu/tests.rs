@@ -282,24 +282,34 @@ fn a_cpu_training_step_is_the_candle_trainers() {
     let (mut cpu, mut candle) = (trainer(Backend::Cpu), trainer(Backend::Candle));
     assert_eq!(cpu.backend(), Backend::Cpu);
     assert!(cpu.optimiser().is_err());
+    let before = weights(&cpu);
+    three_steps_agree(&mut cpu, &mut candle, &batch, "");
+    assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
+    assert_ne!(weights(&cpu), before, "the weights moved");
+}
+
+/// Three training steps of `cpu` and `candle` on `batch`: the same losses, then the same weights.
+fn three_steps_agree(
+    cpu: &mut crate::FlowTrainer,
+    candle: &mut crate::FlowTrainer,
+    batch: &[crate::FlowExample],
+    label: &str,
+) {
     let names = CpuFlow::from_model(&cpu.generator().model)
         .unwrap()
         .names()
         .to_vec();
-    let before = weights(&cpu);
     for step in 0..3 {
         let (a, b) = (
-            cpu.train_step(&batch).unwrap(),
-            candle.train_step(&batch).unwrap(),
+            cpu.train_step(batch).unwrap(),
+            candle.train_step(batch).unwrap(),
         );
         assert!(
             (a - b).abs() < 1e-4 * b.abs(),
-            "step {step}: loss {a} against {b}"
+            "{label}step {step}: loss {a} against {b}"
         );
     }
-    assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
-    assert_ne!(weights(&cpu), before, "the weights moved");
-    assert_weights_close(&weights(&cpu), &weights(&candle), &names);
+    assert_weights_close(&weights(cpu), &weights(candle), &names);
 }
 
 #[test]
@@ -374,21 +384,7 @@ fn the_joint_smoothness_terms_train_alike_on_both_paths() {
             "{space:?}: the smoothness terms add to the loss: {with} against {without}"
         );
         added.push(with - without);
-        let names = CpuFlow::from_model(&cpu.generator().model)
-            .unwrap()
-            .names()
-            .to_vec();
-        for step in 0..3 {
-            let (a, b) = (
-                cpu.train_step(&batch).unwrap(),
-                candle.train_step(&batch).unwrap(),
-            );
-            assert!(
-                (a - b).abs() < 1e-4 * b.abs(),
-                "{space:?}, step {step}: loss {a} against {b}"
-            );
-        }
-        assert_weights_close(&weights(&cpu), &weights(&candle), &names);
+        three_steps_agree(&mut cpu, &mut candle, &batch, &format!("{space:?}, "));
     }
     // On the clean motion a clip is weighed by s^2 <= 1: less than on the velocity.
     assert!(added[0] < added[1], "{added:?}");
