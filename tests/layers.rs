@@ -52,9 +52,8 @@ fn layer_of(root: &Path, manifest: &Path) -> String {
     }
 }
 
-#[test]
-fn no_crate_depends_on_a_later_layer_or_a_sibling() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+/// `cargo metadata` of the workspace, without its dependencies.
+fn workspace_metadata(root: &Path) -> serde_json::Value {
     let out = std::process::Command::new(env!("CARGO"))
         .args([
             "metadata",
@@ -71,7 +70,13 @@ fn no_crate_depends_on_a_later_layer_or_a_sibling() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
+    serde_json::from_slice(&out.stdout).expect("metadata JSON")
+}
+
+#[test]
+fn no_crate_depends_on_a_later_layer_or_a_sibling() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let meta = workspace_metadata(root);
     let packages = meta["packages"].as_array().expect("packages");
     let layers: BTreeMap<String, String> = packages
         .iter()
@@ -113,4 +118,47 @@ fn no_crate_depends_on_a_later_layer_or_a_sibling() {
             "no crate in layer `{layer}`"
         );
     }
+}
+
+/// Cargo unifies features over the packages a command selects, so `cargo run` of the root
+/// package alone (set-up, the README's `cargo run -- ...`) and `cargo build --workspace` (launch,
+/// the tests) would compile tract, candle and their dependencies once each: zenoh's dependencies
+/// turn on features the binary's own graph does not. With every member a default member and
+/// `default-run` naming the binary, a plain `cargo run` selects the workspace and shares its build.
+#[test]
+fn every_member_is_a_default_member_so_one_feature_set_serves_run_build_and_test() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let meta = workspace_metadata(root);
+    let ids = |key: &str| -> Vec<String> {
+        let mut v: Vec<String> = meta[key]
+            .as_array()
+            .unwrap_or_else(|| panic!("cargo metadata has no `{key}`"))
+            .iter()
+            .map(|id| id.as_str().expect("package id").to_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    let (members, defaults) = (ids("workspace_members"), ids("workspace_default_members"));
+    let missing: Vec<&str> = members
+        .iter()
+        .filter(|m| !defaults.contains(m))
+        .map(|id| id.rsplit('#').next().unwrap_or(id))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "Cargo.toml [workspace] default-members leaves out {missing:?}: `cargo run` would build \
+         the heavy dependencies with another feature set than `cargo build --workspace`"
+    );
+    let binary = meta["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .find(|p| p["manifest_path"].as_str() == root.join("Cargo.toml").to_str())
+        .expect("the root package");
+    assert_eq!(
+        binary["default_run"].as_str(),
+        Some("gentrack"),
+        "Cargo.toml [package] default-run must name `gentrack`, or a plain `cargo run` is ambiguous"
+    );
 }
