@@ -30,6 +30,8 @@
 //! | `heartbeats` | [`Heartbeat`] | every node | coordinator, monitor |
 //! | `learner` | [`LearnerStatus`] | tracker-learner | actors (credits), coordinator, monitor |
 //! | `evaluations` | [`Evaluation`] | coordinator | monitor |
+//! | `progress` | [`Progress`] | coordinator | monitor |
+//! | `generator` | [`GeneratorStatus`] | generator-learner | monitor |
 //!
 //! Names are `gentrack/<set>/<service>`: a [`SetName`] keeps two sets (two runs, two tests) on
 //! one machine apart.
@@ -46,7 +48,7 @@
 use iceoryx2::prelude::*;
 
 /// The version of this contract; every service carries it as an attribute.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 /// The attribute key that carries [`PROTOCOL_VERSION`].
 pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
 /// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
@@ -145,10 +147,12 @@ pub enum Service {
     Heartbeats,
     Learner,
     Evaluations,
+    Progress,
+    Generator,
 }
 
 impl Service {
-    pub const ALL: [Service; 8] = [
+    pub const ALL: [Service; 10] = [
         Service::Transitions,
         Service::Jobs,
         Service::Results,
@@ -157,6 +161,8 @@ impl Service {
         Service::Heartbeats,
         Service::Learner,
         Service::Evaluations,
+        Service::Progress,
+        Service::Generator,
     ];
 
     pub fn name(self) -> &'static str {
@@ -169,6 +175,8 @@ impl Service {
             Service::Heartbeats => "heartbeats",
             Service::Learner => "learner",
             Service::Evaluations => "evaluations",
+            Service::Progress => "progress",
+            Service::Generator => "generator",
         }
     }
 }
@@ -710,6 +718,58 @@ pub struct Evaluation {
     pub completion: f64,
     /// Jobs reassigned because their actor died.
     pub reassigned: u32,
+    pub pad: u32,
+}
+
+/// Where the set is, as the coordinator sees it, with each of its heartbeats: the round (of
+/// `rounds`; 0 of 0 for a tracker-only set), its phase, and how far the phase's own work has come,
+/// `done` of `total` (environment steps while the tracker trains, finished jobs while a frozen
+/// evaluation or the candidates run; 0 of 0 while the round waits on the generator-learner, whose
+/// work has no count the coordinator sees); and the restarts of the set's nodes so far.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
+#[repr(C)]
+pub struct Progress {
+    pub protocol: u32,
+    pub round: Round,
+    pub rounds: u32,
+    pub phase: PhaseCode,
+    pub done: u64,
+    pub total: u64,
+    /// Every restart the coordinator's supervision made (actors, learners, bridge).
+    pub restarts: u32,
+    pub pad: u32,
+}
+
+impl Progress {
+    /// The phase the set is in.
+    pub fn round_phase(&self) -> Option<Phase> {
+        self.phase.get()
+    }
+}
+
+/// The generator-learner's last finished round, with each of its heartbeats (all zero before the
+/// first): the candidates and their rewards, and what the update did.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
+#[repr(C)]
+pub struct GeneratorStatus {
+    pub protocol: u32,
+    pub round: Round,
+    pub candidates: u32,
+    /// Candidates that passed the validity check and joined the pool.
+    pub accepted: u32,
+    pub reward_mean: f64,
+    pub s_exec_mean: f64,
+    pub succ_percent: f64,
+    /// Mean per-element KL to the reference generator (FlowGRPO; 0 for the other objectives).
+    pub kl: f64,
+    /// FlowGRPO's policy loss, or the SFT / DPO objective's loss.
+    pub loss: f64,
+    pub rehearsal_loss: f64,
+    pub pool_size: u32,
     pub pad: u32,
 }
 

@@ -7,6 +7,7 @@
 //! replay bank as a two-round one.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use gentrack_records::{GeneratorRound, RoundRecord};
 
@@ -105,11 +106,46 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
 
     let set = format!("loop-{}", std::process::id());
     let path = loop_config(dir.path(), &library, &corpus, &set, (2, 384), "");
+    // A person's monitor, opened before the set starts and left open after it ends.
+    let monitor = format!("{} monitor --set {set}", env!("CARGO_BIN_EXE_gentrack"));
+    let view = crate::terminal::Tmux::start("loop", 110, 40, &monitor);
     let summary = json(
         &["launch", "--config", path.to_str().unwrap(), "--json"],
         None,
     );
     assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let screen = view
+        .wait_for("set shut down", Duration::from_secs(30))
+        .join("\n");
+    for needle in [
+        "round 2 of 2",
+        "coordinator-0",
+        "tracker-learner-0",
+        "generator-learner-0",
+        "actor-0",
+        "tracker-learner · iteration",
+        "generator-learner · round",
+        "reward ",
+        "evaluation round 2",
+    ] {
+        assert!(screen.contains(needle), "{needle} missing:\n{screen}");
+    }
+    // Resized, the view is laid out again for the new width (the gauge's frame closes at it).
+    view.resize(80, 30);
+    view.wait_until(
+        |s| {
+            s.get(1)
+                .is_some_and(|l| l.chars().count() == 80 && l.ends_with('┐'))
+        },
+        "the view redrawn at 80 columns",
+        Duration::from_secs(10),
+    );
+    // q quits, cleanly, leaving the last table in the terminal.
+    view.keys("q");
+    let screen = view.wait_for("exited ", Duration::from_secs(10)).join("\n");
+    assert!(screen.contains("exited 0"), "{screen}");
+    assert!(screen.contains("GenTrack set monitor"), "{screen}");
+    drop(view);
     let run = dir.path().join(&set);
     let rounds: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
     assert_eq!(rounds.len(), 3, "round 0 and two rounds: {rounds:?}");

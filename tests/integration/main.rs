@@ -8,4 +8,5 @@ mod hosts;
 mod motions;
 mod physics;
 mod services;
+mod terminal;
 mod tracker;

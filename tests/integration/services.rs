@@ -109,6 +109,11 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
         view["learner"]["policy_version"].as_u64().unwrap() >= 3,
         "{view}"
     );
+    // A tracker-only set's progress is its budget of environment steps.
+    assert_eq!(view["progress"]["rounds"], 0, "{view}");
+    assert_eq!(view["progress"]["total"], 2880, "{view}");
+    assert_eq!(view["progress"]["unit"], "env steps", "{view}");
+    assert!(view["learner_history"].as_array().is_some(), "{view}");
     // SIGKILL actor 1 mid-rollout, then the learner.
     kill9(nodes["actor-1"]["pid"].as_u64().unwrap());
     let before = versions();

@@ -158,6 +158,13 @@ impl<S: JobSink> Jobs<S> {
         }
     }
 
+    /// The jobs in flight that answered, and how many there are; `None` with none in flight.
+    pub(crate) fn answered(&self) -> Option<(usize, usize)> {
+        self.pending
+            .as_ref()
+            .map(|pe| (pe.results.len(), pe.cases.len()))
+    }
+
     /// The set in flight, once every job of it answered.
     pub(crate) fn take_finished(&mut self) -> Option<PendingJobs> {
         self.pending

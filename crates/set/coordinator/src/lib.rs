@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 
 use gentrack_proto::{
     CheckpointKind, Evaluation, Event, EventKind, ExecResult, Heartbeat, JOB_FRAME, JobHeader,
-    LearnerStatus, PROTOCOL_VERSION, Phase, Role, Round, TrackerVersion,
+    LearnerStatus, PROTOCOL_VERSION, Phase, Progress, Role, Round, TrackerVersion,
 };
 use gentrack_records::{EvaluationRecord, FinalCheckpoint, FinalRecord, RoundRecord, StopReason};
 use gentrack_transport::{Ports, Pub, SlicePub, Sub, liveness};
@@ -30,7 +30,7 @@ use gentrack_node::run_dir::{FINAL_DIR, RoundBoundary, rounds_path};
 use gentrack_node::{NodeError, SetConfig, heartbeat_every, io};
 
 use crate::jobs::{Jobs, PendingJobs};
-use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState};
+use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState, Step};
 use crate::supervision::{Action, Limits, Supervision};
 
 pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES};
@@ -597,6 +597,46 @@ impl Coordinator {
             (Some(_), None) => (Phase::Done, 0, version),
         };
         wires.event(EventKind::Phase, round, phase, value)?;
+        let steps = run.status.env_steps;
+        let (done, total) = match (&run.cotrain, &run.round) {
+            (None, _) => (steps, self.config.tracker.budget_env_steps as u64),
+            (Some(lp), Some(r)) => match r.step {
+                // Targets are cumulative: the round's share is the last `per_round` steps.
+                Step::TrackerTraining { target } => {
+                    let per_round = lp.tracker_env_steps_per_round as u64;
+                    let start = target.saturating_sub(per_round);
+                    (steps.saturating_sub(start).min(per_round), per_round)
+                }
+                _ => run
+                    .jobs
+                    .answered()
+                    .map_or((0, 0), |(d, t)| (d as u64, t as u64)),
+            },
+            (Some(_), None) => (0, 0),
+        };
+        let s = &self.summary;
+        let restarts = s.actor_restarts.values().sum::<u32>()
+            + s.learner_restarts
+            + s.generator_restarts
+            + s.bridge_restarts;
+        // Between rounds, the round is the last one finished.
+        let round = match (&run.cotrain, &run.round) {
+            (Some(_), None) => s.rounds.last().map_or(0, |r| r.round),
+            _ => round,
+        };
+        wires
+            .progress
+            .send_copy(Progress {
+                protocol: PROTOCOL_VERSION,
+                round: Round(round),
+                rounds: run.cotrain.as_ref().map_or(0, |lp| lp.rounds),
+                phase: phase.code(),
+                done,
+                total,
+                restarts,
+                pad: 0,
+            })
+            .map_err(send_err)?;
         wires
             .beat
             .send_copy(Heartbeat {
@@ -667,6 +707,7 @@ struct Wires {
     learner: Sub<LearnerStatus>,
     results: Sub<ExecResult>,
     evaluations: Pub<Evaluation>,
+    progress: Pub<Progress>,
     checkpoints: Sub<gentrack_proto::Checkpoint>,
     /// The coordinator announces the one file it seals, the round's scores, the way the
     /// learners announce theirs: at once and again with every heartbeat.
@@ -683,6 +724,7 @@ impl Wires {
             learner: ports.learner_subscriber()?,
             results: ports.result_subscriber()?,
             evaluations: ports.evaluation_publisher()?,
+            progress: ports.progress_publisher()?,
             checkpoints: ports.checkpoint_subscriber()?,
             announcer: ports.checkpoint_publisher()?,
             sequence: 0,

@@ -37,7 +37,9 @@ use gentrack_genpool::{GeneratedPool, PoolEntry, SampleKey};
 use gentrack_grpo::{FlowGrpo, group_advantages};
 use gentrack_motion::validity::{ValidityConfig, check_motion38};
 use gentrack_motion::{Clip, rep38};
-use gentrack_proto::{CheckpointKind, ExecResult, Heartbeat, PROTOCOL_VERSION, Role};
+use gentrack_proto::{
+    CheckpointKind, ExecResult, GeneratorStatus, Heartbeat, PROTOCOL_VERSION, Role,
+};
 use gentrack_records::{GeneratorRound, GeneratorValidation};
 use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
@@ -56,6 +58,31 @@ fn flow(e: gentrack_flow::FlowError) -> NodeError {
 
 fn grpo(e: gentrack_grpo::GrpoError) -> NodeError {
     NodeError::Job(format!("FlowGRPO: {e}"))
+}
+
+/// What the monitor shows of a finished round.
+fn generator_status(r: &GeneratorRound) -> GeneratorStatus {
+    let loss = r
+        .grpo
+        .as_ref()
+        .map(|g| g.policy_loss)
+        .or(r.sft.as_ref().map(|s| s.loss))
+        .or(r.dpo.as_ref().map(|d| d.loss))
+        .unwrap_or(0.0);
+    GeneratorStatus {
+        protocol: PROTOCOL_VERSION,
+        round: gentrack_proto::Round(r.round),
+        candidates: r.candidates as u32,
+        accepted: r.accepted as u32,
+        reward_mean: r.reward_mean,
+        s_exec_mean: r.s_exec_mean,
+        succ_percent: r.succ_percent,
+        kl: r.grpo.as_ref().map_or(0.0, |g| g.kl),
+        loss,
+        rehearsal_loss: r.rehearsal_loss.unwrap_or(0.0),
+        pool_size: r.pool_size as u32,
+        pad: 0,
+    }
 }
 
 /// Diffusion-DPO's pairs: in each group, the candidate with the highest reward and the one with
@@ -694,6 +721,7 @@ impl GeneratorLearner {
         // so a restarted learner hears of scores sealed while it was down).
         let announcements = self.ports.checkpoint_subscriber()?;
         let heartbeats = self.ports.heartbeat_publisher()?;
+        let status = self.ports.generator_status_publisher()?;
         let send = |e: &dyn std::fmt::Debug| NodeError::Job(format!("generator-learner: {e:?}"));
         // Sealed files are announced at once (the coordinator waits on them) and again with
         // every heartbeat, so a node that (re)starts later catches up.
@@ -763,6 +791,11 @@ impl GeneratorLearner {
                         ..Default::default()
                     })
                     .map_err(|e| send(&e))?;
+                if let Some(r) = self.history.last() {
+                    status
+                        .send_copy(generator_status(r))
+                        .map_err(|e| send(&e))?;
+                }
             }
             std::thread::sleep(Duration::from_millis(5));
         }

@@ -23,8 +23,9 @@ pub mod liveness;
 use std::fmt::Debug;
 
 use gentrack_proto::{
-    BatchHeader, Checkpoint, Evaluation, Event, ExecResult, Heartbeat, JobHeader, LearnerStatus,
-    MAX_ACTORS, PROTOCOL_ATTRIBUTE, PROTOCOL_VERSION, ProtoError, Role, Service, SetName,
+    BatchHeader, Checkpoint, Evaluation, Event, ExecResult, GeneratorStatus, Heartbeat, JobHeader,
+    LearnerStatus, MAX_ACTORS, PROTOCOL_ATTRIBUTE, PROTOCOL_VERSION, Progress, ProtoError, Role,
+    Service, SetName,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -252,6 +253,8 @@ fixed_ports! {
     Heartbeats, Heartbeat, heartbeat_publisher, heartbeat_subscriber, 256, "Every node's heartbeat.";
     Learner, LearnerStatus, learner_publisher, learner_subscriber, STATUS_QUEUE, "The tracker-learner's status and per-actor consumption.";
     Evaluations, Evaluation, evaluation_publisher, evaluation_subscriber, STATUS_QUEUE, "Finished frozen evaluations.";
+    Progress, Progress, progress_publisher, progress_subscriber, STATUS_QUEUE, "The coordinator's round, phase and phase progress.";
+    Generator, GeneratorStatus, generator_status_publisher, generator_status_subscriber, STATUS_QUEUE, "The generator-learner's last finished round.";
 }
 
 /// Drains a subscriber, keeping the newest message (status messages supersede each other).
