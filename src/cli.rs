@@ -403,7 +403,8 @@ pub struct GenerateArgs {
     pub seconds: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output files: `.npz` (mjlab layout), `.csv` (LAFAN1-G1) or `.mcap`; repeat for several.
+    /// Output files: `.npz` (mjlab layout), `.csv` (LAFAN1-G1), `.mcap`, or the G1 rendered:
+    /// `.png` (six phases) or `.apng` (animated); repeat for several.
     #[arg(long, required = true)]
     pub out: Vec<PathBuf>,
     /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
@@ -912,7 +913,8 @@ pub struct InspectArgs {
 pub struct ExportArgs {
     /// Clip id.
     pub id: String,
-    /// Output file; the format follows its extension (.npz, .csv, .mcap).
+    /// Output file; the format follows its extension: .npz, .csv, .mcap, or pictures of the G1
+    /// rendered: .png (six phases) or .apng (the clip animated).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]

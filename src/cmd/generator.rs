@@ -186,12 +186,8 @@ pub(crate) fn write_motion(
     meta: &[(&str, String)],
 ) -> anyhow::Result<()> {
     let clip = rep38::decode(motion)?;
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    match ext.as_str() {
+    super::pictures::check_motion_out(path)?;
+    match super::pictures::extension(path).as_str() {
         "npz" => formats::write_mjlab_npz(&clip, path)?,
         "csv" => formats::write_lafan1_csv(&clip, path)?,
         "mcap" => {
@@ -201,10 +197,13 @@ pub(crate) fn write_motion(
                 .collect();
             formats::write_mcap(&clip, path, "generated", &meta)?;
         }
-        _ => bail!(
-            "--out {}: extension must be .npz, .csv or .mcap",
-            path.display()
-        ),
+        _ => {
+            let text = meta
+                .iter()
+                .find(|(k, _)| *k == "text")
+                .map_or("generated", |(_, v)| v.as_str());
+            super::pictures::write_pictures(&clip, &format!("\"{text}\""), path, true)?;
+        }
     }
     Ok(())
 }
@@ -214,13 +213,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.steps >= 1, "--steps: must be positive");
     anyhow::ensure!(!args.text.trim().is_empty(), "the text is empty");
     for out in &args.out {
-        let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("");
-        if !["npz", "csv", "mcap"].contains(&ext.to_ascii_lowercase().as_str()) {
-            bail!(
-                "--out {}: extension must be .npz, .csv or .mcap",
-                out.display()
-            );
-        }
+        super::pictures::check_motion_out(out)?;
     }
     let ckpt = match &args.ckpt {
         Some(p) => p.clone(),

@@ -14,6 +14,7 @@ mod launch;
 mod loss_log;
 mod motions;
 mod physics;
+mod pictures;
 mod report;
 mod robot;
 mod setup;

@@ -187,15 +187,10 @@ fn inspect(args: InspectArgs) -> anyhow::Result<()> {
 }
 
 fn export(args: ExportArgs) -> anyhow::Result<()> {
+    super::pictures::check_motion_out(&args.out)?;
     let library = open(&args.library)?;
     let clip = library.load(&args.id)?;
-    let ext = args
-        .out
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    match ext.as_str() {
+    match super::pictures::extension(&args.out).as_str() {
         "npz" => formats::write_mjlab_npz(&clip, &args.out)?,
         "csv" => formats::write_lafan1_csv(&clip, &args.out)?,
         "mcap" => {
@@ -206,10 +201,16 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
             .into();
             formats::write_mcap(&clip, &args.out, "reference", &meta)?;
         }
-        _ => bail!(
-            "--out {}: extension must be .npz, .csv or .mcap",
-            args.out.display()
-        ),
+        _ => {
+            let title = format!(
+                "{}: {} frames at {} FPS ({:.1} s)",
+                args.id,
+                clip.frames(),
+                clip.fps,
+                clip.frames() as f64 / clip.fps
+            );
+            super::pictures::write_pictures(&clip, &title, &args.out, false)?;
+        }
     }
     eprintln!("wrote {}", args.out.display());
     Ok(())

@@ -453,10 +453,22 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
     assert!(f["baselines"]["g0"]["fid"].is_number(), "{f}");
     assert_eq!(f["protocol"]["executor_sha256"].as_str().unwrap().len(), 64);
     let figures = &f["figures"];
-    for key in ["qualitative_png", "gap_png"] {
+    for key in ["qualitative_png", "qualitative_apng", "gap_png"] {
         let png = std::fs::read(figures[key].as_str().unwrap()).unwrap();
         assert_eq!(&png[..4], b"\x89PNG", "{key}");
     }
+    // The animation is one: its animation-control chunk counts the frames the report says.
+    let apng = std::fs::read(figures["qualitative_apng"].as_str().unwrap()).unwrap();
+    let actl = apng
+        .windows(4)
+        .position(|w| w == b"acTL")
+        .expect("an acTL chunk");
+    let frames = u32::from_be_bytes(apng[actl + 4..actl + 8].try_into().unwrap());
+    assert_eq!(
+        u64::from(frames),
+        figures["qualitative_apng_frames"].as_u64().unwrap()
+    );
+    assert!(frames > 1, "{figures}");
     assert!(figures["gap"]["windows"].as_u64().unwrap() > 0, "{figures}");
     let md = std::fs::read_to_string(report["report_md"].as_str().unwrap()).unwrap();
     for heading in [

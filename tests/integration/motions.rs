@@ -61,6 +61,32 @@ fn registry_import_list_inspect_export_round_trip() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert!(out.metadata().unwrap().len() > 1000);
     }
+    // Pictures: six phases of the rendered G1, and the walk animated at 15 FPS (every other
+    // frame of the 30 FPS clip); an unknown extension is refused naming every format.
+    let frames = inspect["entry"]["frames"].as_u64().unwrap();
+    for ext in ["png", "apng"] {
+        let out = dir.path().join(format!("walk.{ext}"));
+        let o = gentrack(
+            &["motions", "export", id, "--out", out.to_str().unwrap()],
+            Some(&lib),
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let bytes = std::fs::read(&out).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{ext}");
+        let actl = bytes.windows(4).position(|w| w == b"acTL");
+        match ext {
+            "png" => assert!(actl.is_none(), "a still"),
+            _ => {
+                let at = actl.expect("an animation") + 4;
+                let n = u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap());
+                assert_eq!(u64::from(n), frames.div_ceil(2));
+            }
+        }
+    }
+    let o = gentrack(&["motions", "export", id, "--out", "walk.gif"], Some(&lib));
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("walk.gif") && err.contains(".apng"), "{err}");
     // The exported npz and CSV import back to the very same content hash.
     let files = [dir.path().join("walk.npz"), dir.path().join("walk.csv")];
     for f in &files {

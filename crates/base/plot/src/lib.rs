@@ -1,6 +1,7 @@
 //! PNG line charts: a grid of panels, one series each, over a shared x axis (learning curves
 //! against environment steps); and [`Figure`]s of several layers a panel (curves to compare,
-//! point clouds, line segments for pictures of poses).
+//! point clouds, line segments for pictures of poses); and [`Mosaic`]s of rendered pictures
+//! with captions.
 //!
 //! Text needs a TrueType font; plotters is built without system font discovery (it would need
 //! fontconfig at build time), so the first of [`FONT_CANDIDATES`] that exists is registered at run
@@ -12,7 +13,9 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 
 mod figure;
+mod mosaic;
 pub use figure::{Figure, Layer, Mark, Panel};
+pub use mosaic::{Mosaic, Tile};
 
 /// Where the DejaVu Sans font of Debian's fonts-dejavu-core (and most Linux systems) lives.
 pub const FONT_CANDIDATES: [&str; 3] = [

@@ -29,6 +29,8 @@ pub enum ReportError {
     Gap(Box<gentrack_gap::GapError>),
     #[error(transparent)]
     Asset(Box<gentrack_assets::AssetError>),
+    #[error(transparent)]
+    Render(Box<gentrack_render::RenderError>),
 }
 
 // Boxed: some of the crates' errors are large, and a report's error path is cold.
@@ -50,6 +52,7 @@ boxed_from!(
     Plot(gentrack_plot::PlotError),
     Gap(gentrack_gap::GapError),
     Asset(gentrack_assets::AssetError),
+    Render(gentrack_render::RenderError),
 );
 
 /// An I/O error's mapping into [`ReportError`], naming the file.

@@ -4,10 +4,12 @@
 //!
 //! Qualitative figure, four rows: the same held-out prompt and seed from G_0 and from the
 //! aligned (final) generator, both executed by the fixed frozen executor; one held-out registry
-//! reference under T_0 and under the run's final tracker. A pose is the robot's links (parent to
-//! child body origins, forward kinematics) seen from its side at that frame: the reference in
-//! blue on the left, the execution in red on the right, each about its own pelvis so posture is
-//! compared, not drift (the gap diagnostic and the tracker table measure drift).
+//! reference under T_0 and under the run's final tracker. A panel is the G1 rendered at that
+//! frame (`gentrack_render`: its collision primitives and links, in perspective over a ground
+//! grid): the reference in blue on the left, the execution in red on the right, each about its
+//! own pelvis and turned alike so posture is compared, not drift (the gap diagnostic and the
+//! tracker table measure drift). Beside it, `qualitative.apng` animates the last row: the
+//! held-out reference and its execution by the run's final tracker, side by side.
 
 use std::path::{Path, PathBuf};
 
@@ -15,7 +17,8 @@ use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, CaseResult, Tracker};
 use gentrack_flow::{Generator, SampleOptions};
 use gentrack_motion::{Clip, rep38};
-use gentrack_plot::{Figure, Layer, Mark, Panel};
+use gentrack_plot::{Figure, Layer, Mark, Mosaic, Panel, Tile};
+use gentrack_render::{Mannequin, Posed};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
 use nalgebra::{Isometry3, Translation3};
@@ -32,6 +35,19 @@ pub const GAP_PROMPTS: usize = 16;
 
 const REFERENCE_COLOR: (u8, u8, u8) = (40, 90, 200);
 const EXECUTION_COLOR: (u8, u8, u8) = (210, 50, 40);
+/// A qualitative panel's size, pixels.
+const PANEL: (u32, u32) = (260, 240);
+/// The animation's frame size, pixels, its rate (every other frame of a 30 FPS clip) and its
+/// longest stretch, seconds.
+const PREVIEW: (u32, u32) = (360, 270);
+const PREVIEW_FPS: f64 = 15.0;
+const PREVIEW_SECONDS: f64 = 10.0;
+/// Metres between the reference and its execution in a picture.
+const SPACING: f64 = 0.9;
+
+fn linear((r, g, b): (u8, u8, u8)) -> [f64; 3] {
+    [r, g, b].map(|c| f64::from(c) / 255.0)
+}
 
 /// What the pictures compare.
 #[derive(Debug, Clone)]
@@ -50,6 +66,7 @@ pub struct Inputs {
 struct World {
     model: Model,
     kin: Kinematics,
+    mannequin: Mannequin,
     engine: Box<dyn gentrack_sim::Engine>,
 }
 
@@ -59,6 +76,7 @@ impl World {
         let engine = EngineSpec::new(EngineKind::Rapier, SimConfig::default()).build(&model)?;
         Ok(World {
             kin: Kinematics::new(&model),
+            mannequin: Mannequin::new(&model),
             model,
             engine,
         })
@@ -113,25 +131,29 @@ fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>,
         .collect()
 }
 
-/// The robot's links at frame `t` of `clip`, seen from the side (the pelvis heading's
-/// left-to-right axis, and height), about the pelvis, shifted by `dx`.
-fn pose(clip: &Clip, t: usize, model: &Model, kin: &Kinematics, dx: f64) -> Vec<(f64, f64)> {
+/// Frame `t` of `clip` (its last, past its end) in `color`.
+fn posed(clip: &Clip, t: usize, color: (u8, u8, u8)) -> Posed {
     let t = t.min(clip.frames() - 1);
-    let root = Isometry3::from_parts(Translation3::from(clip.root_pos[t]), clip.root_rot[t]);
-    let bodies = kin.body_positions(&root, &clip.joints[t]);
-    let forward = clip.root_rot[t] * nalgebra::Vector3::x();
-    let heading = nalgebra::Vector2::new(forward.x, forward.y)
-        .try_normalize(1e-9)
-        .unwrap_or_else(nalgebra::Vector2::x);
-    let side = |p: &nalgebra::Point3<f64>| {
-        let d = nalgebra::Vector2::new(p.x - clip.root_pos[t].x, p.y - clip.root_pos[t].y);
-        (d.dot(&heading) + dx, p.z)
-    };
-    model
-        .joints
-        .iter()
-        .flat_map(|j| [side(&bodies[j.parent]), side(&bodies[j.child])])
-        .collect()
+    Posed {
+        root: Isometry3::from_parts(Translation3::from(clip.root_pos[t]), clip.root_rot[t]),
+        q: clip.joints[t],
+        color: linear(color),
+    }
+}
+
+/// Frame `t` of a reference beside the same frame of its execution.
+fn pair_at(r: &CaseResult, t: usize, world: &World, (w, h): (u32, u32)) -> gentrack_render::Image {
+    gentrack_render::side_by_side(
+        &world.mannequin,
+        &world.kin,
+        &[
+            posed(&r.reference, t, REFERENCE_COLOR),
+            posed(&r.execution, t, EXECUTION_COLOR),
+        ],
+        SPACING,
+        w,
+        h,
+    )
 }
 
 /// A reference's layer and its execution's, in the figures' two colours (`labelled`: in the
@@ -160,7 +182,7 @@ fn reference_and_execution(
 }
 
 /// One row of the qualitative figure: `PHASES` panels of the pair.
-fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
+fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Tile> {
     let n = r.reference.frames();
     let fell = r
         .metrics
@@ -169,8 +191,9 @@ fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
     (0..PHASES)
         .map(|k| {
             let t = k * (n - 1) / (PHASES - 1);
-            Panel {
-                title: format!(
+            let image = pair_at(r, t, world, PANEL);
+            Tile {
+                caption: format!(
                     "{name} {:.2}{}",
                     k as f64 / (PHASES - 1) as f64,
                     if k == 0 {
@@ -179,17 +202,25 @@ fn row(name: &str, r: &CaseResult, world: &World) -> Vec<Panel> {
                         String::new()
                     }
                 ),
-                x_label: "m (side view)".into(),
-                equal_aspect: true,
-                layers: reference_and_execution(
-                    Mark::Segments,
-                    k == 0,
-                    pose(&r.reference, t, &world.model, &world.kin, -0.45),
-                    pose(&r.execution, t, &world.model, &world.kin, 0.45),
-                ),
+                width: image.width,
+                height: image.height,
+                rgb: image.rgb,
             }
         })
         .collect()
+}
+
+/// The pair animated, from frame 0 for at most [`PREVIEW_SECONDS`].
+fn preview(r: &CaseResult, world: &World, path: &Path) -> crate::Result<usize> {
+    let fps = r.reference.fps;
+    let step = (fps / PREVIEW_FPS).round().max(1.0) as usize;
+    let last = r.reference.frames().min((PREVIEW_SECONDS * fps) as usize);
+    let frames: Vec<gentrack_render::Image> = (0..last)
+        .step_by(step)
+        .map(|t| pair_at(r, t, world, PREVIEW))
+        .collect();
+    gentrack_render::write_apng(path, &frames, fps / step as f64)?;
+    Ok(frames.len())
 }
 
 /// `text` cut to `n` characters.
@@ -206,6 +237,9 @@ fn short(text: &str, n: usize) -> String {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Drawn {
     pub qualitative_png: PathBuf,
+    /// The last qualitative row animated (APNG).
+    pub qualitative_apng: PathBuf,
+    pub qualitative_apng_frames: usize,
     pub gap_png: PathBuf,
     pub prompt: String,
     pub heldout_clip: String,
@@ -302,17 +336,22 @@ pub fn draw(inputs: &Inputs, out: &Path) -> crate::Result<Drawn> {
             world.run(&mut trained, &clip_id, heldout_clip)?,
         ),
     ];
-    let figure = Figure {
+    let mosaic = Mosaic {
         title: format!(
-            "\"{}\" (seed 0); held-out {clip_id}; phase 0-1, reference blue, execution red",
+            "\"{}\" (seed 0); held-out {clip_id}; phase 0-1",
             short(&texts[0], 70)
         ),
         columns: PHASES,
-        panel_size: (260, 260),
-        panels: rows.iter().flat_map(|(n, r)| row(n, r, &world)).collect(),
+        tiles: rows.iter().flat_map(|(n, r)| row(n, r, &world)).collect(),
+        legend: vec![
+            ("reference".into(), REFERENCE_COLOR),
+            ("execution".into(), EXECUTION_COLOR),
+        ],
     };
     let qualitative = out.join("qualitative.png");
-    figure.write_png(&qualitative)?;
+    mosaic.write_png(&qualitative)?;
+    let qualitative_apng = out.join("qualitative.apng");
+    let qualitative_apng_frames = preview(&rows[3].1, &world, &qualitative_apng)?;
     // The gap: the aligned generator's references and the fixed executor's executions.
     let mut pairs = Vec::new();
     for (k, clip) in aligned_all.into_iter().enumerate() {
@@ -370,6 +409,8 @@ pub fn draw(inputs: &Inputs, out: &Path) -> crate::Result<Drawn> {
     .write_png(&gap_png)?;
     Ok(Drawn {
         qualitative_png: qualitative,
+        qualitative_apng,
+        qualitative_apng_frames,
         gap_png,
         prompt: texts[0].clone(),
         heldout_clip: clip_id,

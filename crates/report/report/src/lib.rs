@@ -366,6 +366,10 @@ pub fn build(dirs: &[PathBuf], out: Option<PathBuf>, evaluate: bool) -> Result<(
             .join("\n")
             .replace("](rounds.png)", &format!("]({name}/rounds.png)"))
             .replace("](qualitative.png)", &format!("]({name}/qualitative.png)"))
+            .replace(
+                "](qualitative.apng)",
+                &format!("]({name}/qualitative.apng)"),
+            )
             .replace("](gap.png)", &format!("]({name}/gap.png)"));
         reports
             .push(json!({ "branch": name, "init": init.display().to_string(), "report": report }));
@@ -942,8 +946,9 @@ fn tables(runs: &[Run], finals: &Finals) -> String {
         s += &format!(
             "\n### Figures ({})\n\nQualitative: \"{}\" (seed 0) from G_0 and from the run's final generator, \
              both executed by the fixed executor; the held-out reference {} under T_0 and under \
-             the run's final tracker; five uniformly spaced phases, reference (blue) beside \
-             execution (red).\n\n![qualitative](qualitative.png)\n\n",
+             the run's final tracker; five uniformly spaced phases, the G1 rendered, reference \
+             (blue) beside execution (red). The last row animated: \
+             [qualitative.apng](qualitative.apng).\n\n![qualitative](qualitative.png)\n\n",
             shown.run, f.prompt, f.heldout_clip,
         );
         let g = &f.gap;
