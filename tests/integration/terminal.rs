@@ -100,10 +100,59 @@ impl Tmux {
     }
 }
 
+impl Tmux {
+    /// The pid of the pane's command (the `sh` that runs it).
+    pub fn pane_pid(&self) -> u32 {
+        self.run(&["list-panes", "-t", "view", "-F", "#{pane_pid}"])
+            .trim()
+            .parse()
+            .expect("a pid")
+    }
+
+    /// Closes the terminal: the server goes, and with it the pane's pty.
+    pub fn close(&self) {
+        self.run(&["kill-server"]);
+    }
+}
+
 impl Drop for Tmux {
     fn drop(&mut self) {
         let _ = Command::new("tmux")
             .args(["-L", &self.socket, "kill-server"])
             .output();
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    std::path::Path::new(&format!("/proc/{pid}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .is_ok_and(|s| s.split_whitespace().nth(2) == Some("Z"))
+}
+
+/// A monitor whose terminal is closed under it ends, rather than spinning on the dead terminal
+/// (a hung-up pty reads as an endless end-of-file).
+#[test]
+fn a_monitor_ends_when_its_terminal_closes() {
+    let set = format!("hangup-{}", std::process::id());
+    let monitor = format!("{} monitor --set {set}", env!("CARGO_BIN_EXE_gentrack"));
+    let view = Tmux::start("hangup", 100, 30, &monitor);
+    view.wait_for("no coordinator heard yet", Duration::from_secs(20));
+    let sh = view.pane_pid();
+    let children = std::fs::read_to_string(format!("/proc/{sh}/task/{sh}/children")).unwrap();
+    let pid: u32 = children
+        .split_whitespace()
+        .next()
+        .expect("the monitor under the pane's sh")
+        .parse()
+        .unwrap();
+    assert!(alive(pid));
+    view.close();
+    let start = Instant::now();
+    while alive(pid) {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the monitor (pid {pid}) outlived its terminal"
+        );
+        std::thread::sleep(Duration::from_millis(100));
     }
 }

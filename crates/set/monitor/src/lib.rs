@@ -23,6 +23,8 @@ pub mod tui;
 
 /// A node is reported stale when its last heartbeat is older than this.
 pub const STALE_AFTER: Duration = Duration::from_secs(2);
+/// Rates and busy shares are taken over this much of a node's latest heartbeats.
+pub const RATE_WINDOW: Duration = Duration::from_secs(5);
 /// Learner updates kept for the curves (the newest; a sparkline shows what fits its width).
 pub const HISTORY: usize = 1024;
 
@@ -50,8 +52,10 @@ pub struct NodeRow {
     pub pid: u32,
     pub policy_version: u64,
     pub env_steps: u64,
+    /// Over the last [`RATE_WINDOW`] of its heartbeats.
     pub steps_per_s: f64,
     pub queue_depth: u32,
+    /// Share of the last [`RATE_WINDOW`] the node spent working.
     pub busy_percent: f64,
     pub jobs_done: u32,
     /// Times this node came back under a new pid while the monitor watched.
@@ -59,6 +63,9 @@ pub struct NodeRow {
     pub healthy: bool,
     #[serde(skip)]
     seen: Option<Instant>,
+    /// This process's recent heartbeats: when, env steps, busy seconds.
+    #[serde(skip)]
+    samples: Vec<(Instant, u64, f64)>,
 }
 
 /// One tracker-learner update, for the curves.
@@ -156,10 +163,27 @@ impl MonitorView {
         self.heartbeats += 1;
         let role = b.node_role().map_or("unknown", |r| r.name());
         let name = format!("{role}-{}", b.id);
-        let restarts = self
-            .nodes
-            .get(&name)
-            .map_or(0, |n| n.restarts + u32::from(n.pid != b.pid));
+        let now = Instant::now();
+        let (restarts, mut samples) = match self.nodes.remove(&name) {
+            // A new pid is a new process: its counters start again.
+            Some(n) if n.pid != b.pid => (n.restarts + 1, Vec::new()),
+            Some(n) => (n.restarts, n.samples),
+            None => (0, Vec::new()),
+        };
+        samples.retain(|(t, ..)| now.duration_since(*t) <= RATE_WINDOW);
+        samples.push((now, b.env_steps, b.busy_s));
+        // Over the window where it spans long enough; a heartbeat's own figures cover its last
+        // quarter second only, which is all waiting or all work.
+        let (steps_per_s, busy_percent) = match samples.first() {
+            Some((t0, steps0, busy0)) if now.duration_since(*t0) >= RATE_WINDOW / 4 => {
+                let span = now.duration_since(*t0).as_secs_f64();
+                (
+                    b.env_steps.saturating_sub(*steps0) as f64 / span,
+                    (100.0 * (b.busy_s - busy0) / span).clamp(0.0, 100.0),
+                )
+            }
+            _ => (b.steps_per_s, 100.0 * b.busy),
+        };
         self.nodes.insert(
             name,
             NodeRow {
@@ -168,13 +192,14 @@ impl MonitorView {
                 pid: b.pid,
                 policy_version: b.policy_version,
                 env_steps: b.env_steps,
-                steps_per_s: b.steps_per_s,
+                steps_per_s,
                 queue_depth: b.queue_depth,
-                busy_percent: 100.0 * b.busy,
+                busy_percent,
                 jobs_done: b.jobs_done,
                 restarts,
                 healthy: true,
-                seen: Some(Instant::now()),
+                seen: Some(now),
+                samples,
             },
         );
     }

@@ -38,6 +38,42 @@ impl Drop for Restore {
     }
 }
 
+/// Ends the process once `stop` has been set (SIGHUP, SIGTERM, SIGINT) and the view has not
+/// returned within [`HANG_UP_GRACE`]: a closed terminal reads as an endless end-of-file, on
+/// which crossterm's event reader spins without returning, so the view's own loop would never
+/// see the flag.
+struct HangUp {
+    done: Arc<AtomicBool>,
+}
+
+/// How long the view has to return after a signal before the process ends.
+const HANG_UP_GRACE: Duration = Duration::from_secs(1);
+
+impl HangUp {
+    fn watch(stop: &Arc<AtomicBool>) -> HangUp {
+        let done = Arc::new(AtomicBool::new(false));
+        let (stop, finished) = (stop.clone(), done.clone());
+        std::thread::spawn(move || {
+            while !finished.load(Ordering::Relaxed) {
+                if stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(HANG_UP_GRACE);
+                    if !finished.load(Ordering::Relaxed) {
+                        std::process::exit(0);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        });
+        HangUp { done }
+    }
+}
+
+impl Drop for HangUp {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Relaxed);
+    }
+}
+
 /// Shows `set` until q, `stop` or `duration`; returns what it saw.
 pub fn run(
     set: &SetName,
@@ -49,6 +85,7 @@ pub fn run(
     let subs = Subscriptions::open(set, id)?;
     let mut terminal = ratatui::try_init().map_err(io)?;
     let _restore = Restore;
+    let _hang_up = HangUp::watch(stop);
     let started = Instant::now();
     let mut view = MonitorView::attached();
     let mut drawn = None::<Instant>;
@@ -209,7 +246,7 @@ fn draw(f: &mut Frame, view: &MonitorView, set: &str) {
         ])
     });
     let widths = [
-        Constraint::Min(20),
+        Constraint::Length(20),
         Constraint::Length(8),
         Constraint::Length(7),
         Constraint::Length(10),
