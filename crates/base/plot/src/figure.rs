@@ -6,7 +6,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::{PlotError, bounds, font, image_png, tick};
+use crate::{PlotError, bounds, font, tick, write_rgb_png};
 
 /// How a layer's points are drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,11 +156,7 @@ impl Figure {
             }
             root.present().map_err(|e| draw(e.to_string()))?;
         }
-        let image = image_png(w, h, &pixels).map_err(draw)?;
-        gentrack_atomic::write_bytes(path, &image).map_err(|source| PlotError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        write_rgb_png(path, w, h, &pixels)?;
         Ok(with_text)
     }
 }

@@ -126,11 +126,7 @@ impl Chart {
             }
             root.present().map_err(|e| draw(e.to_string()))?;
         }
-        let image = image_png(w, h, &pixels).map_err(draw)?;
-        gentrack_atomic::write_bytes(path, &image).map_err(|source| PlotError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        write_rgb_png(path, w, h, &pixels)?;
         Ok(with_text)
     }
 }
@@ -164,6 +160,19 @@ fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// RGB pixels as PNG bytes.
+/// Encodes `rgb` (`w` x `h`, rows top to bottom) as a PNG at `path`, written atomically.
+fn write_rgb_png(path: &Path, w: u32, h: u32, rgb: &[u8]) -> Result<(), PlotError> {
+    let shown = path.display().to_string();
+    let image = image_png(w, h, rgb).map_err(|reason| PlotError::Draw {
+        path: shown.clone(),
+        reason,
+    })?;
+    gentrack_atomic::write_bytes(path, &image).map_err(|source| PlotError::Io {
+        path: shown,
+        source,
+    })
+}
+
 fn image_png(w: u32, h: u32, rgb: &[u8]) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     {

@@ -6,7 +6,7 @@ use std::path::Path;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::{PlotError, font, image_png};
+use crate::{PlotError, font, write_rgb_png};
 
 /// One picture: RGB rows top to bottom.
 #[derive(Debug, Clone, PartialEq)]
@@ -118,11 +118,7 @@ impl Mosaic {
             }
             root.present().map_err(|e| draw(e.to_string()))?;
         }
-        let image = image_png(w, h, &pixels).map_err(draw)?;
-        gentrack_atomic::write_bytes(path, &image).map_err(|source| PlotError::Io {
-            path: shown.clone(),
-            source,
-        })?;
+        write_rgb_png(path, w, h, &pixels)?;
         Ok(with_text)
     }
 }

@@ -42,10 +42,8 @@ enum Part {
         origin: Isometry3<f64>,
         half_extents: nalgebra::Vector3<f64>,
     },
-    /// Between the origins of two bodies.
-    Link { from: usize, to: usize },
-    /// Between the origins of two bodies, with its own radius.
-    Girdle { from: usize, to: usize },
+    /// A capsule between the origins of two bodies.
+    Between { from: usize, to: usize, radius: f64 },
 }
 
 /// The G1's solids, resolved once from its model.
@@ -90,9 +88,10 @@ impl Mannequin {
             let length =
                 (poses[j.child].translation.vector - poses[j.parent].translation.vector).norm();
             if length >= SHORTEST_LINK {
-                parts.push(Part::Link {
+                parts.push(Part::Between {
                     from: j.parent,
                     to: j.child,
+                    radius: LINK_RADIUS,
                 });
             }
         }
@@ -115,7 +114,11 @@ impl Mannequin {
             ("left_hip_pitch_link", "right_hip_pitch_link"),
         ] {
             if let (Some(from), Some(to)) = (body(left), body(right)) {
-                parts.push(Part::Girdle { from, to });
+                parts.push(Part::Between {
+                    from,
+                    to,
+                    radius: GIRDLE_RADIUS,
+                });
             }
         }
         Mannequin { parts }
@@ -156,15 +159,10 @@ impl Mannequin {
                         pose: poses[body] * origin,
                         half_extents,
                     },
-                    Part::Link { from, to } => Solid::Capsule {
+                    Part::Between { from, to, radius } => Solid::Capsule {
                         a: origin(from),
                         b: origin(to),
-                        radius: LINK_RADIUS,
-                    },
-                    Part::Girdle { from, to } => Solid::Capsule {
-                        a: origin(from),
-                        b: origin(to),
-                        radius: GIRDLE_RADIUS,
+                        radius,
                     },
                 };
                 Primitive { solid, color }
