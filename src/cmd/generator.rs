@@ -21,6 +21,36 @@ pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join("assets/generator/g0v2.safetensors"))
 }
 
+/// How a config reads one of its training choices, as the flag writes it.
+type ReadChoice = fn(&FlowConfig) -> String;
+
+/// The loss's choices `train generator` sets by flag, each with how a config reads it: a new run
+/// takes them, a resumed one must ask for its own or nothing.
+const TRAINING_CHOICES: [(&str, ReadChoice); 3] = [
+    ("--joint-velocity-weight", |c| {
+        c.joint_velocity_weight.to_string()
+    }),
+    ("--joint-acceleration-weight", |c| {
+        c.joint_acceleration_weight.to_string()
+    }),
+    ("--smoothness-space", |c| {
+        format!("{:?}", c.smoothness_space).to_lowercase()
+    }),
+];
+
+/// The choices the flags name, over `c`.
+fn apply_training_choices(args: &TrainGeneratorArgs, c: &mut FlowConfig) {
+    if let Some(space) = args.smoothness_space {
+        c.smoothness_space = space;
+    }
+    if let Some(w) = args.joint_velocity_weight {
+        c.joint_velocity_weight = w;
+    }
+    if let Some(w) = args.joint_acceleration_weight {
+        c.joint_acceleration_weight = w;
+    }
+}
+
 pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.batch >= 1, "--batch: must be positive");
     anyhow::ensure!(args.save_every > 0, "--save-every: must be positive");
@@ -48,34 +78,19 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
             args.out.display(),
             kept.map_or_else(|| "no average".to_owned(), |d| format!("a decay of {d}"))
         );
-        let c = trainer.generator().config();
-        for (flag, asked, kept) in [
-            (
-                "--joint-velocity-weight",
-                args.joint_velocity_weight,
-                c.joint_velocity_weight,
-            ),
-            (
-                "--joint-acceleration-weight",
-                args.joint_acceleration_weight,
-                c.joint_acceleration_weight,
-            ),
-        ] {
+        // The flags' choices over the run's own: any that differ are refused, by flag.
+        let kept = trainer.generator().config().clone();
+        let mut asked = kept.clone();
+        apply_training_choices(&args, &mut asked);
+        for (flag, value) in TRAINING_CHOICES {
             anyhow::ensure!(
-                asked.is_none_or(|w| w == kept),
-                "{flag} {}: the run at {} trains with {kept}; a resumed run keeps its own",
-                asked.unwrap_or_default(),
-                args.out.display()
+                value(&asked) == value(&kept),
+                "{flag} {}: the run at {} trains with {}; a resumed run keeps its own",
+                value(&asked),
+                args.out.display(),
+                value(&kept)
             );
         }
-        anyhow::ensure!(
-            args.smoothness_space
-                .is_none_or(|space| space == c.smoothness_space),
-            "--smoothness-space: the run at {} measures smoothness on the {:?}; a resumed run \
-             keeps its own",
-            args.out.display(),
-            c.smoothness_space
-        );
         trainer
     } else {
         let mut generator = match &args.init {
@@ -94,17 +109,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         };
         generator
             .model
-            .set_training_choices(|c| {
-                if let Some(space) = args.smoothness_space {
-                    c.smoothness_space = space;
-                }
-                if let Some(w) = args.joint_velocity_weight {
-                    c.joint_velocity_weight = w;
-                }
-                if let Some(w) = args.joint_acceleration_weight {
-                    c.joint_acceleration_weight = w;
-                }
-            })
+            .set_training_choices(|c| apply_training_choices(&args, c))
             .context(
                 "--joint-velocity-weight / --joint-acceleration-weight / --smoothness-space",
             )?;

@@ -188,6 +188,15 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
         err.contains("--joint-velocity-weight 2") && err.contains("keeps its own"),
         "{err}"
     );
+    let other_space = warm_run(&["--smoothness-space", "motion"]);
+    assert!(!other_space.status.success());
+    let err = String::from_utf8_lossy(&other_space.stderr);
+    assert!(
+        err.contains("--smoothness-space motion") && err.contains("trains with velocity"),
+        "{err}"
+    );
+    // Asking for the run's own choices resumes it.
+    assert!(warm_run(&smooth[2..]).status.success());
 
     let generate = |stem: &str, seed: &str| {
         let outs: Vec<String> = ["npz", "csv", "mcap"]
