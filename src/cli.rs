@@ -335,6 +335,14 @@ pub struct TrainGeneratorArgs {
     /// run's choice, as the weights.
     #[arg(long)]
     pub smoothness_space: Option<gentrack_flow::SmoothnessSpace>,
+    /// Probability that a clip's text is dropped for the null embedding (what classifier-free
+    /// guidance samples against); a new run's choice (absent: 0.1, or the --init generator's).
+    #[arg(long)]
+    pub cond_dropout: Option<f64>,
+    /// Flow-time distribution of the training clips: `uniform` or `logit-normal:MEAN,STD`; a new
+    /// run's choice (absent: uniform, or the --init generator's).
+    #[arg(long)]
+    pub time_sampling: Option<gentrack_flow::TimeSampling>,
     #[arg(long)]
     pub json: bool,
 }

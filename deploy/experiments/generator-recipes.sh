@@ -7,6 +7,8 @@
 #   ema    the same with a moving average of the weights (decay 0.999) as the sampled generator
 #   vel    joint-velocity and -acceleration terms on the implied clean motion (weights 1 and 1)
 #   vspace the same terms on the velocity's error, alike at every flow time
+#   drop2  condition dropout 0.2 (G_0's 0.1): more training of the unconditional branch guidance uses
+#   lognorm flow times drawn logit-normal (0, 1) instead of uniform: more weight mid-path
 # Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments):
 #   g0v2-base  G_0 v2 trained on by today's recipe      g0v2-vel  the same with vel's terms
 #   g0v2-vspace  the same with vspace's terms
@@ -23,6 +25,8 @@ declare -A flags=(
   [ema]="--ema-decay 0.999"
   [vel]="--joint-velocity-weight 1 --joint-acceleration-weight 1"
   [vspace]="--joint-velocity-weight 1 --joint-acceleration-weight 1 --smoothness-space velocity"
+  [drop2]="--cond-dropout 0.2"
+  [lognorm]="--time-sampling logit-normal:0,1"
 )
 for row in "${!flags[@]}"; do
   flags[g0v2-$row]="--init assets/generator/g0v2.safetensors ${flags[$row]}"

@@ -26,7 +26,7 @@ type ReadChoice = fn(&FlowConfig) -> String;
 
 /// The loss's choices `train generator` sets by flag, each with how a config reads it: a new run
 /// takes them, a resumed one must ask for its own or nothing.
-const TRAINING_CHOICES: [(&str, ReadChoice); 3] = [
+const TRAINING_CHOICES: [(&str, ReadChoice); 5] = [
     ("--joint-velocity-weight", |c| {
         c.joint_velocity_weight.to_string()
     }),
@@ -36,6 +36,8 @@ const TRAINING_CHOICES: [(&str, ReadChoice); 3] = [
     ("--smoothness-space", |c| {
         format!("{:?}", c.smoothness_space).to_lowercase()
     }),
+    ("--cond-dropout", |c| c.cond_dropout.to_string()),
+    ("--time-sampling", |c| c.time_sampling.to_string()),
 ];
 
 /// The choices the flags name, over `c`.
@@ -48,6 +50,12 @@ fn apply_training_choices(args: &TrainGeneratorArgs, c: &mut FlowConfig) {
     }
     if let Some(w) = args.joint_acceleration_weight {
         c.joint_acceleration_weight = w;
+    }
+    if let Some(p) = args.cond_dropout {
+        c.cond_dropout = p;
+    }
+    if let Some(t) = args.time_sampling {
+        c.time_sampling = t;
     }
 }
 
@@ -111,7 +119,8 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
             .model
             .set_training_choices(|c| apply_training_choices(&args, c))
             .context(
-                "--joint-velocity-weight / --joint-acceleration-weight / --smoothness-space",
+                "--joint-velocity-weight / --joint-acceleration-weight / --smoothness-space / \
+                 --cond-dropout / --time-sampling",
             )?;
         let mut trainer =
             FlowTrainer::with_backend(generator, args.learning_rate, args.seed, backend)?;

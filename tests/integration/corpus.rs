@@ -157,6 +157,10 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
         a.extend_from_slice(extra);
         gentrack(&a, None)
     };
+    let certain = warm_run(&["--init", gs, "--cond-dropout", "1"]);
+    assert!(!certain.status.success());
+    let err = String::from_utf8_lossy(&certain.stderr);
+    assert!(err.contains("cond_dropout"), "{err}");
     let negative = warm_run(&["--init", gs, "--joint-velocity-weight=-1"]);
     assert!(!negative.status.success());
     let err = String::from_utf8_lossy(&negative.stderr);
@@ -197,6 +201,13 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     );
     // Asking for the run's own choices resumes it.
     assert!(warm_run(&smooth[2..]).status.success());
+    let other_time = warm_run(&["--time-sampling", "logit-normal:0,1"]);
+    assert!(!other_time.status.success());
+    let err = String::from_utf8_lossy(&other_time.stderr);
+    assert!(
+        err.contains("--time-sampling logit-normal:0,1") && err.contains("trains with uniform"),
+        "{err}"
+    );
 
     let generate = |stem: &str, seed: &str| {
         let outs: Vec<String> = ["npz", "csv", "mcap"]

@@ -61,6 +61,37 @@ impl std::str::FromStr for SmoothnessSpace {
     }
 }
 
+impl std::str::FromStr for TimeSampling {
+    type Err = String;
+    /// `uniform`, or `logit-normal:MEAN,STD`, as a flag gives it.
+    fn from_str(s: &str) -> Result<TimeSampling, String> {
+        let expected =
+            || format!("`{s}`: uniform or logit-normal:MEAN,STD (e.g. logit-normal:0,1)");
+        if s == "uniform" {
+            return Ok(TimeSampling::Uniform);
+        }
+        let (mean, std) = s
+            .strip_prefix("logit-normal:")
+            .and_then(|rest| rest.split_once(','))
+            .ok_or_else(expected)?;
+        let number = |v: &str| v.trim().parse::<f64>().map_err(|_| expected());
+        Ok(TimeSampling::LogitNormal {
+            mean: number(mean)?,
+            std: number(std)?,
+        })
+    }
+}
+
+impl std::fmt::Display for TimeSampling {
+    /// As [`TimeSampling::from_str`] reads it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TimeSampling::Uniform => write!(f, "uniform"),
+            TimeSampling::LogitNormal { mean, std } => write!(f, "logit-normal:{mean},{std}"),
+        }
+    }
+}
+
 /// The network's sizes and the training choices that travel with its weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

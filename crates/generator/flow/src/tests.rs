@@ -1009,3 +1009,36 @@ fn a_weight_average_is_what_the_file_holds_and_a_resumed_run_continues_it() {
     let mut t = FlowTrainer::with_backend(g, 2e-3, 5, Backend::Cpu).unwrap();
     assert!(t.average_weights(1.0).is_err());
 }
+
+#[test]
+fn a_time_sampling_flag_reads_back_as_it_is_written() {
+    use crate::TimeSampling;
+    for t in [
+        TimeSampling::Uniform,
+        TimeSampling::LogitNormal {
+            mean: -0.5,
+            std: 1.25,
+        },
+    ] {
+        assert_eq!(t.to_string().parse::<TimeSampling>(), Ok(t));
+    }
+    assert_eq!(
+        "logit-normal:0,1".parse::<TimeSampling>(),
+        Ok(TimeSampling::LogitNormal {
+            mean: 0.0,
+            std: 1.0
+        })
+    );
+    for bad in [
+        "logit-normal",
+        "logit-normal:0",
+        "logit-normal:a,1",
+        "normal",
+    ] {
+        let err = bad.parse::<TimeSampling>().unwrap_err();
+        assert!(
+            err.contains(bad) && err.contains("logit-normal:MEAN,STD"),
+            "{err}"
+        );
+    }
+}
