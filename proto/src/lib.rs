@@ -749,8 +749,8 @@ impl Progress {
     }
 }
 
-/// The generator-learner's last finished round, with each of its heartbeats (all zero before the
-/// first): the candidates and their rewards, and what the update did.
+/// The generator-learner's last finished round, with each of its heartbeats once it has finished
+/// one: the candidates and their rewards, and what the update did.
 #[derive(
     Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
 )]

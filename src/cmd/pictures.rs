@@ -9,7 +9,7 @@ use gentrack_motion::Clip;
 use gentrack_plot::{Mosaic, Tile};
 use gentrack_render::{Image, Mannequin, Posed};
 use gentrack_robot::{Kinematics, Model};
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 /// The data and picture formats a motion can be written as, by the file's extension.
 pub(crate) const MOTION_EXTENSIONS: [&str; 5] = ["npz", "csv", "mcap", "png", "apng"];
@@ -55,7 +55,7 @@ struct Follow {
 impl Follow {
     fn new(clip: &Clip) -> anyhow::Result<Follow> {
         let model = Model::load_g1()?;
-        let first = root(clip, 0);
+        let first = clip.root_pose(0);
         Ok(Follow {
             model_kin: Kinematics::new(&model),
             mannequin: Mannequin::new(&model),
@@ -66,16 +66,12 @@ impl Follow {
     fn frame(&self, clip: &Clip, t: usize, (w, h): (u32, u32)) -> Image {
         let camera = gentrack_render::following(&smoothed(clip, t), self.azimuth, w, h);
         let pose = Posed {
-            root: root(clip, t),
+            root: clip.root_pose(t),
             q: clip.joints[t],
             color: COLOR,
         };
         gentrack_render::single(&self.mannequin, &self.model_kin, &pose, &camera)
     }
-}
-
-fn root(clip: &Clip, t: usize) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::from(clip.root_pos[t]), clip.root_rot[t])
 }
 
 /// The pelvis position averaged over [`SMOOTHING_S`] about frame `t`.
@@ -86,14 +82,13 @@ fn smoothed(clip: &Clip, t: usize) -> Isometry3<f64> {
     Isometry3::translation(mean.x, mean.y, mean.z)
 }
 
-/// Writes `clip` as the pictures `path`'s extension asks for; `title` heads the PNG. Returns the
-/// frames drawn.
+/// Writes `clip` as the pictures `path`'s extension asks for; `title` heads the PNG.
 pub(crate) fn write_pictures(
     clip: &Clip,
     title: &str,
     path: &Path,
     quiet: bool,
-) -> anyhow::Result<usize> {
+) -> anyhow::Result<()> {
     anyhow::ensure!(
         clip.frames() > 0,
         "{}: the motion has no frames",
@@ -114,7 +109,7 @@ pub(crate) fn write_pictures(
             .collect();
         bar.finish_and_clear();
         gentrack_render::write_apng(path, &frames, clip.fps / step as f64)?;
-        return Ok(frames.len());
+        return Ok(());
     }
     let tiles: Vec<Tile> = (0..PHASES)
         .map(|k| {
@@ -135,5 +130,5 @@ pub(crate) fn write_pictures(
         legend: Vec::new(),
     }
     .write_png(path)?;
-    Ok(PHASES)
+    Ok(())
 }

@@ -21,7 +21,6 @@ use gentrack_plot::{Figure, Layer, Mark, Mosaic, Panel, Tile};
 use gentrack_render::{Mannequin, Posed};
 use gentrack_robot::{Kinematics, Model};
 use gentrack_sim::SimConfig;
-use nalgebra::{Isometry3, Translation3};
 use serde::{Deserialize, Serialize};
 
 use gentrack_eval::final_eval::Sources;
@@ -135,7 +134,7 @@ fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>,
 fn posed(clip: &Clip, t: usize, color: (u8, u8, u8)) -> Posed {
     let t = t.min(clip.frames() - 1);
     Posed {
-        root: Isometry3::from_parts(Translation3::from(clip.root_pos[t]), clip.root_rot[t]),
+        root: clip.root_pose(t),
         q: clip.joints[t],
         color: linear(color),
     }

@@ -44,35 +44,6 @@ impl Image {
         [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
     }
 
-    /// Copies `other` in with its top-left corner at (`x`, `y`), clipped to this image.
-    pub fn blit(&mut self, other: &Image, x: u32, y: u32) {
-        for row in 0..other.height {
-            let ty = y + row;
-            if ty >= self.height || x >= self.width {
-                continue;
-            }
-            let n = other.width.min(self.width - x) as usize;
-            let src = 3 * (row * other.width) as usize;
-            let dst = 3 * (ty * self.width + x) as usize;
-            self.rgb[dst..dst + 3 * n].copy_from_slice(&other.rgb[src..src + 3 * n]);
-        }
-    }
-
-    /// Images side by side in `columns` columns (rows as needed), each cell the size of the
-    /// largest, on `background`.
-    pub fn grid(images: &[Image], columns: usize, background: [u8; 3]) -> Image {
-        let columns = columns.max(1);
-        let cw = images.iter().map(|i| i.width).max().unwrap_or(1);
-        let ch = images.iter().map(|i| i.height).max().unwrap_or(1);
-        let rows = images.len().div_ceil(columns).max(1);
-        let mut out = Image::filled(cw * columns as u32, ch * rows as u32, background);
-        for (k, image) in images.iter().enumerate() {
-            let (c, r) = ((k % columns) as u32, (k / columns) as u32);
-            out.blit(image, c * cw, r * ch);
-        }
-        out
-    }
-
     pub fn png_bytes(&self) -> Result<Vec<u8>, String> {
         let mut out = Vec::new();
         {
@@ -151,23 +122,6 @@ pub fn write_apng(path: &Path, frames: &[Image], fps: f64) -> Result<(), RenderE
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_grid_places_each_image_in_its_cell() {
-        let a = Image::filled(2, 2, [255, 0, 0]);
-        let b = Image::filled(1, 1, [0, 255, 0]);
-        let g = Image::grid(&[a.clone(), b, a], 2, [0, 0, 0]);
-        assert_eq!((g.width, g.height), (4, 4));
-        assert_eq!(g.pixel(0, 0), [255, 0, 0]);
-        assert_eq!(g.pixel(2, 0), [0, 255, 0]);
-        assert_eq!(
-            g.pixel(3, 1),
-            [0, 0, 0],
-            "the smaller image leaves its cell's rest"
-        );
-        assert_eq!(g.pixel(1, 3), [255, 0, 0]);
-        assert_eq!(g.pixel(3, 3), [0, 0, 0], "no third cell in the second row");
-    }
 
     #[test]
     fn an_animation_reads_back_frame_by_frame() {

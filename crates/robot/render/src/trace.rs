@@ -164,17 +164,10 @@ const AMBIENT: f64 = 0.35;
 /// The nearest positive hit of the ray `o + t d` (`d` unit) with `solid`: distance and normal.
 fn hit(solid: &Solid, o: &Point3<f64>, d: &Vector3<f64>) -> Option<(f64, Vector3<f64>)> {
     match *solid {
-        Solid::Sphere { centre, radius } => {
-            let oc = o - centre;
-            let b = oc.dot(d);
-            let c = oc.norm_squared() - radius * radius;
-            let h = b * b - c;
-            if h < 0.0 {
-                return None;
-            }
-            let t = -b - h.sqrt();
-            (t > 1e-9).then(|| (t, (o + t * d - centre) / radius))
-        }
+        // From inside (entry 0) or behind, no hit.
+        Solid::Sphere { centre, radius } => sphere_entry(&centre, radius, o, d)
+            .filter(|t| *t > 1e-9)
+            .map(|t| (t, (o + t * d - centre) / radius)),
         Solid::Capsule { a, b, radius } => {
             let ba = b - a;
             let oa = o - a;

@@ -607,7 +607,7 @@ pub fn attach(args: &MonitorArgs) -> Result<(), NodeError> {
     }
     let duration = args.seconds.map(Duration::from_secs_f64);
     let view = if display == Display::Terminal {
-        tui::run(&set, &args.set, args.id, duration, &stop)?
+        tui::run(&set, args.id, duration, &stop)?
     } else {
         watch(
             &set,

@@ -77,7 +77,6 @@ impl Drop for HangUp {
 /// Shows `set` until q, `stop` or `duration`; returns what it saw.
 pub fn run(
     set: &SetName,
-    set_label: &str,
     id: u32,
     duration: Option<Duration>,
     stop: &Arc<AtomicBool>,
@@ -107,7 +106,9 @@ pub fn run(
             }
         }
         if redraw {
-            terminal.draw(|f| draw(f, &view, set_label)).map_err(io)?;
+            terminal
+                .draw(|f| draw(f, &view, set.as_str()))
+                .map_err(io)?;
             drawn = Some(Instant::now());
         }
     }
