@@ -98,6 +98,13 @@ pub struct ReportArgs {
     /// the external policy) that the paper tables need; results are cached and reused.
     #[arg(long)]
     pub evaluate: bool,
+    /// With --evaluate: the held-out suite's first N prompts each generator row is measured on
+    /// (each round's generator on at most 256 of them).
+    #[arg(long, default_value_t = gentrack_eval::final_eval::PROMPTS)]
+    pub prompts: usize,
+    /// With --evaluate: of those, how many the fixed executor runs in physics.
+    #[arg(long, default_value_t = gentrack_eval::final_eval::EXECUTE)]
+    pub execute: usize,
     /// Print one JSON object (the rows and the runs' variants) instead of the Markdown.
     #[arg(long)]
     pub json: bool,
@@ -376,7 +383,7 @@ pub struct EvalGeneratorArgs {
     #[arg(long, default_value_t = gentrack_eval::generator::PROMPT_SECONDS)]
     pub seconds: f64,
     /// ODE steps.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = gentrack_flow::EVALUATION_STEPS)]
     pub steps: usize,
     #[arg(long, default_value = "euler")]
     pub solver: String,
@@ -419,7 +426,7 @@ pub struct GenerateArgs {
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// ODE steps.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = gentrack_flow::EVALUATION_STEPS)]
     pub steps: usize,
     /// euler or heun.
     #[arg(long, default_value = "euler")]

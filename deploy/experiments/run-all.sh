@@ -2,13 +2,15 @@
 # Every row of the paper's tables, from the same T_0 and G_0 with matched budgets, then one report
 # over all of them (runs/experiments-report/report.md). The released-* rows are the released
 # branch (T_0: holosoma's released policy, made by deploy/released.sh); the report gives each
-# branch its own tables. The GenTrack row runs first: final-g-replay
-# and strong-judge start from its final generator and tracker. SEEDS="0 1 2" runs every row with
+# branch its own tables. The GenTrack row runs first: final-g-replay starts from its final
+# generator. SEEDS="0 1 2" runs every row with
 # each seed (seed 0: the config's own folder; seed N: runs/experiments/<row>-sN), and the report
 # shows their spread. A row whose final evaluation exists is not run again (RERUN=1 runs every
 # row afresh; delete its folder to redo one). About 5 minutes a row and seed on 2 cores.
 # ROWS="gentrack no-update ..." runs only those rows (in that order), REPORT=DIR writes the
-# report elsewhere, and GENTRACK=PATH uses a gentrack binary (with its service binaries beside
+# report elsewhere, PROMPTS and EXECUTE set how much of the held-out suite each generator row is
+# measured on and executed (default all 1,024 prompts, all executed by the fixed executor), and
+# GENTRACK=PATH uses a gentrack binary (with its service binaries beside
 # it) instead of building one, so a long run is not disturbed by rebuilds of the checkout.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -26,8 +28,15 @@ all_rows="gentrack no-update tracker-only generator-only reference-only frozen-g
 read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"
 for row in "${rows[@]}"; do
   [ -f "deploy/experiments/$row.toml" ] || { echo "run-all: ROWS names $row, but deploy/experiments/$row.toml does not exist" >&2; exit 2; }
-  # The released branch starts from holosoma's released policy, made here once.
-  case "$row" in released-*) GENTRACK="$gentrack" bash deploy/released.sh ;; esac
+  # The released branch starts from holosoma's released policy, made here once; the strong-judge
+  # row is judged by that policy imported, the generator tables' fixed executor.
+  case "$row" in
+    released-*) GENTRACK="$gentrack" bash deploy/released.sh ;;
+    strong-judge)
+      [ -f data/trackers/released.safetensors ] ||
+        "$gentrack" tracker import --out data/trackers/released.safetensors >/dev/null
+      ;;
+  esac
 done
 dirs=()
 for seed in ${SEEDS:-0}; do
@@ -45,4 +54,5 @@ for seed in ${SEEDS:-0}; do
     "$gentrack" experiment "deploy/experiments/$row.toml" "${seed_args[@]+"${seed_args[@]}"}" >/dev/null
   done
 done
-"$gentrack" report --evaluate --out "${REPORT:-runs/experiments-report}" "${dirs[@]}"
+"$gentrack" report --evaluate --prompts "${PROMPTS:-1024}" --execute "${EXECUTE:-1024}" \
+  --out "${REPORT:-runs/experiments-report}" "${dirs[@]}"

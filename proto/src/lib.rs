@@ -48,7 +48,7 @@
 use iceoryx2::prelude::*;
 
 /// The version of this contract; every service carries it as an attribute.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 /// The attribute key that carries [`PROTOCOL_VERSION`].
 pub const PROTOCOL_ATTRIBUTE: &str = "gentrack.protocol";
 /// Most actors a set holds (per-actor tables in [`LearnerStatus`] have this many slots).
@@ -484,14 +484,15 @@ pub struct ExecResult {
     /// 0 ran, 1 the reference could not be run (see the actor's log).
     pub status: u32,
     pub frames: u32,
-    /// The first frame at which the robot fell (`u32::MAX`: it never fell).
+    /// The first frame at which the fall-only rule failed the execution (`u32::MAX`: never).
     pub first_fall_frame: u32,
+    /// The executed-frame ratio (`gentrack_metrics::clips`).
     pub completion: f64,
     pub mpjpe_mm: f64,
     pub e_g_mm: f64,
     pub mpjve_mps: f64,
     pub root_vel_err_mps: f64,
-    /// Mean absolute joint error over the 29 joints and all frames (rad, diagnostic).
+    /// The wrapped joint error over the 29 joints, mean over the 30 FPS frames (rad).
     pub joint_error_rad: f64,
     /// The execution score's terms (SPEC.md section 5; `gentrack-execscore` defines them):
     /// completion is `completion` above, then e_j, e_t, e_d and the score itself.
@@ -499,8 +500,12 @@ pub struct ExecResult {
     pub root_traj_error_m: f64,
     pub root_disp_error_m: f64,
     pub s_exec: f64,
-    /// 1 when the execution fell (the fall-only rule), else 0.
+    /// 1 when the execution fell by the fall-only rule (Succ's), else 0.
     pub fell: u32,
+    /// 1 when it fell by the Unexpected-Fall rule (the score's indicator), else 0.
+    pub unexpected_fall: u32,
+    /// Zero: keeps the record free of implicit padding (plain old data).
+    pub reserved: u32,
     pub case: Label,
 }
 

@@ -29,7 +29,7 @@ pub fn tracker(args: EvalTrackerArgs) -> anyhow::Result<()> {
             c.metrics.mpjpe_mm(),
             c.metrics.e_g_mm(),
             100.0 * c.completion,
-            c.joint_error_rad
+            c.joint_error_rad()
         );
     }
     Ok(())

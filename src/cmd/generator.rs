@@ -280,6 +280,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         "steps": args.steps,
         "generate_ms": generate_ms,
         "valid": reasons.is_empty(),
+        "admitted": gentrack_motion::validity::admits(&reasons),
         "reasons": reasons.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
         "out": args.out.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
     });
@@ -293,7 +294,12 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             "{} frames in {generate_ms:.0} ms; {}",
             motion.data.len(),
             if reasons.is_empty() {
-                "structurally valid".to_owned()
+                "valid".to_owned()
+            } else if gentrack_motion::validity::admits(&reasons) {
+                format!(
+                    "admissible to the tracker's pool, but implausible: {}",
+                    report["reasons"]
+                )
             } else {
                 format!("invalid: {}", report["reasons"])
             }

@@ -112,8 +112,11 @@ pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
         Some(seed) => seeded(&args.config, seed)?,
     };
     let (config, summary) = run_loop_set(&path, args.actors)?;
-    let (report, md) =
-        gentrack_report::build(std::slice::from_ref(&config.set.run_dir), None, true)?;
+    let (report, md) = gentrack_report::build(
+        std::slice::from_ref(&config.set.run_dir),
+        None,
+        Some(gentrack_report::Scale::default()),
+    )?;
     if args.json {
         println!(
             "{}",

@@ -3,7 +3,10 @@
 use crate::cli::ReportArgs;
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
-    let (report, md) = gentrack_report::build(&args.runs, args.out.clone(), args.evaluate)?;
+    let scale =
+        gentrack_report::Scale::new(args.prompts, args.execute).map_err(anyhow::Error::msg)?;
+    let (report, md) =
+        gentrack_report::build(&args.runs, args.out.clone(), args.evaluate.then_some(scale))?;
     if args.json {
         println!("{report}");
     } else {

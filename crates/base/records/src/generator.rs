@@ -48,6 +48,7 @@ pub struct GeneratorValidation {
     pub valid: usize,
     pub succ_percent: f64,
     pub s_exec_mean: f64,
+    /// Frame-micro over the samples' 30 FPS frames, as the generator tables' E_joint.
     pub e_joint_rad: f64,
     pub e_g_mm: f64,
 }
@@ -62,8 +63,15 @@ pub struct GeneratorRound {
     pub candidates: usize,
     pub accepted: usize,
     pub rejected: usize,
-    /// Rejected candidates by the validity rule that rejected them.
+    /// Rejected candidates by the kind of structural check (the paper's admission rule) that
+    /// rejected them.
     pub rejected_reasons: BTreeMap<String, usize>,
+    /// Admitted candidates that fail a plausibility check (joint limits, pelvis height,
+    /// speeds): what a stricter rule than the paper's would have rejected; by kind below.
+    #[serde(default)]
+    pub flagged: usize,
+    #[serde(default)]
+    pub flagged_reasons: BTreeMap<String, usize>,
     /// Candidates with a reward.
     pub scored: usize,
     pub reward_mean: f64,
@@ -75,6 +83,9 @@ pub struct GeneratorRound {
     /// Over the accepted candidates that ran.
     pub s_exec_mean: f64,
     pub succ_percent: f64,
+    /// Executions with an unexpected fall (the score's indicator), %.
+    #[serde(default)]
+    pub unexpected_fall_percent: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub validation: Option<GeneratorValidation>,
     /// The objective that updated the generator, and on which path; absent when the loop does

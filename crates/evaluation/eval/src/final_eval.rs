@@ -21,15 +21,64 @@ use crate::generator::{GeneratorEvaluation, PROMPT_SECONDS, evaluate_generator};
 use crate::run::{RunError, TrackerChoice, TrackerRun, evaluate_tracker, write_report};
 use gentrack_flow::SampleOptions;
 
-/// Held-out prompts each generator is measured on (the suite's first; R-precision needs
-/// batches of 32).
+/// Held-out prompts each generator is measured on by default (the suite's first; R-precision
+/// needs batches of 32): the main job's quick look. The experiments measure the whole suite
+/// ([`Scale`]).
 pub const PROMPTS: usize = 64;
-/// Of those, how many the fixed executor runs in physics.
+/// Of those, how many the fixed executor runs in physics by default.
 pub const EXECUTE: usize = 32;
+/// The most prompts each round's generator is measured on (the per-round curves, without
+/// execution): a loop of many rounds would otherwise sample the whole suite every round.
+pub const ROUND_PROMPTS: usize = 256;
+
+/// How much of the held-out suite a generator row is measured on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Scale {
+    /// The suite's first prompts (at least one R-precision batch).
+    pub prompts: usize,
+    /// Of those, how many the fixed executor runs.
+    pub execute: usize,
+}
+
+impl Default for Scale {
+    fn default() -> Scale {
+        Scale {
+            prompts: PROMPTS,
+            execute: EXECUTE,
+        }
+    }
+}
+
+impl Scale {
+    /// A scale, refused (naming the flag) below one R-precision batch or executing more than it
+    /// measures.
+    pub fn new(prompts: usize, execute: usize) -> Result<Scale, String> {
+        let batch = gentrack_tmr::metrics::R_PRECISION_BATCH;
+        if prompts < batch {
+            return Err(format!(
+                "--prompts: {prompts} is below one R-precision batch ({batch})"
+            ));
+        }
+        if execute > prompts {
+            return Err(format!(
+                "--execute: {execute} is more than the {prompts} prompts measured"
+            ));
+        }
+        Ok(Scale { prompts, execute })
+    }
+}
+
+/// What a row's numbers mean, as the caches key them: raised whenever a measure changes, so a
+/// cached row of an older meaning is measured again. 2: E_joint wrapped at 30 FPS and pooled
+/// frame-micro, the admitted share, the Unexpected-Fall share, 20 ODE steps.
+pub const MEASURES: u32 = 2;
 
 /// How every row of the paper tables is measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Protocol {
+    /// [`MEASURES`] when measured (older caches have none).
+    #[serde(default)]
+    pub measures: u32,
     pub prompts: usize,
     pub execute: usize,
     /// The one frozen tracker that executes every generator's motions.
@@ -41,10 +90,11 @@ pub struct Protocol {
 }
 
 impl Protocol {
-    pub fn new(executor: &Path, guidance: f64) -> Result<Protocol, RunError> {
+    pub fn new(executor: &Path, guidance: f64, scale: Scale) -> Result<Protocol, RunError> {
         Ok(Protocol {
-            prompts: PROMPTS,
-            execute: EXECUTE,
+            measures: MEASURES,
+            prompts: scale.prompts,
+            execute: scale.execute,
             executor: executor.to_owned(),
             executor_sha256: digest(executor)?,
             engine: "rapier".into(),
@@ -52,6 +102,39 @@ impl Protocol {
             seed: 0,
         })
     }
+}
+
+/// The generator tables' fixed executor (the paper's frozen SONIC), relative to the project's
+/// root: holosoma's released tracker imported into the project's networks from the pinned wheel,
+/// never trained, one file for every branch and row, named in each table by its sha256. It is
+/// what `deploy/released.sh` imports before warming the released branch's critic (execution acts
+/// on the actor's means, so the critic never matters) and what the strong-judge row judges with.
+pub const EXECUTOR: &str = "data/trackers/released.safetensors";
+
+/// The fixed executor at `path`, imported from the pinned wheel first when it is missing.
+pub fn fixed_executor(path: &Path) -> Result<PathBuf, RunError> {
+    if !path.is_file() {
+        let options = gentrack_extpolicy::import::ImportOptions {
+            origin: [(
+                "made_by".to_owned(),
+                "the generator tables' fixed executor".to_owned(),
+            )]
+            .into(),
+            ..Default::default()
+        };
+        let imported = gentrack_extpolicy::import::import_released(
+            gentrack_extpolicy::DANCE_MEMBER,
+            &options,
+        )?;
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|source| RunError::Io {
+                path: parent.to_owned(),
+                source,
+            })?;
+        }
+        imported.save(path)?;
+    }
+    Ok(path.to_owned())
 }
 
 /// The sha256 of a measured file, as the caches key it.
@@ -95,6 +178,11 @@ pub struct GeneratorRow {
     pub fid: Option<f64>,
     pub diversity: Option<f64>,
     pub valid_frac: f64,
+    /// The paper's admission rule's share ([`crate::generator::SourceRow::admitted_frac`]).
+    #[serde(default)]
+    pub admitted_frac: Option<f64>,
+    #[serde(default)]
+    pub unexpected_fall_percent: Option<f64>,
 }
 
 /// A finished run's final tracker and generator, measured.
@@ -173,7 +261,7 @@ pub fn generator_row(
         tmr: sources.tmr.clone(),
         corpus: sources.corpus.clone(),
         seconds: PROMPT_SECONDS,
-        // The ODE with the sampler's defaults (10 Euler steps).
+        // The ODE with the sampler's defaults (`gentrack_flow::EVALUATION_STEPS` Euler steps).
         sample: SampleOptions {
             guidance: protocol.guidance,
             seed: protocol.seed,
@@ -202,6 +290,8 @@ pub fn generator_row(
         fid: row.fid,
         diversity: row.diversity,
         valid_frac: row.valid_frac,
+        admitted_frac: row.admitted_frac,
+        unexpected_fall_percent: e.and_then(|e| e.unexpected_fall_percent),
     })
 }
 
@@ -299,6 +389,7 @@ pub fn evaluate_rounds(
         .map(|(_, f)| digest(f))
         .collect::<Result<Vec<_>, _>>()?;
     let semantic = Protocol {
+        prompts: protocol.prompts.min(ROUND_PROMPTS),
         execute: 0,
         ..protocol.clone()
     };
@@ -365,6 +456,46 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_fixed_executor_is_the_released_policy_imported_once_and_the_same_everywhere() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (
+            dir.path().join("a/x.safetensors"),
+            dir.path().join("b.safetensors"),
+        );
+        let made = fixed_executor(&a).unwrap();
+        assert_eq!(made, a);
+        fixed_executor(&b).unwrap();
+        // Deterministic weights: the tensors after the header (whose metadata order may vary)
+        // are the same bytes on every import.
+        let tensors = |p: &Path| {
+            let bytes = std::fs::read(p).unwrap();
+            let header = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+            bytes[8 + header..].to_vec()
+        };
+        assert_eq!(tensors(&a), tensors(&b));
+        // An existing file is used as it is, never re-imported.
+        std::fs::write(&b, b"not a tracker").unwrap();
+        fixed_executor(&b).unwrap();
+        assert_eq!(std::fs::read(&b).unwrap(), b"not a tracker");
+        let model = gentrack_robot::Model::load_g1().unwrap();
+        crate::Tracker::load(&a, &model).unwrap();
+    }
+
+    #[test]
+    fn a_scale_below_one_batch_or_executing_more_than_it_measures_is_refused_by_flag() {
+        assert_eq!(
+            Scale::new(1024, 1024),
+            Ok(Scale {
+                prompts: 1024,
+                execute: 1024
+            })
+        );
+        assert_eq!(Scale::new(PROMPTS, EXECUTE), Ok(Scale::default()));
+        assert!(Scale::new(31, 0).unwrap_err().starts_with("--prompts: 31"));
+        assert!(Scale::new(64, 65).unwrap_err().starts_with("--execute: 65"));
+    }
+
+    #[test]
     fn a_cached_result_is_reused_for_its_key_and_measured_again_for_another() {
         let dir = tempfile::tempdir().unwrap();
         let cache = dir.path().join("nested").join("g0.json");
@@ -382,6 +513,8 @@ mod tests {
                 fid: Some(fid),
                 diversity: None,
                 valid_frac: 1.0,
+                admitted_frac: Some(1.0),
+                unexpected_fall_percent: None,
             })
         };
         let key = json!({ "sha256": "a" });

@@ -160,12 +160,16 @@ pub struct GeneratorEvaluation {
 pub struct Execution {
     pub tracker: PathBuf,
     pub cases: usize,
-    /// Executions that never fell (%).
+    /// Executions that never fell by the fall-only rule (%).
     pub succ_percent: f64,
-    /// Mean absolute joint error (rad), mean over the cases.
+    /// The wrapped joint error over the 29 joints (rad), every 30 FPS frame of every case
+    /// weighing the same.
     pub e_joint_rad: f64,
     /// Key-body error (m), frame-weighted over the cases.
     pub e_key_m: f64,
+    /// Executions with an unexpected fall (%, a diagnostic; reports from before it have none).
+    #[serde(default)]
+    pub unexpected_fall_percent: Option<f64>,
 }
 
 /// One source of motions and what was measured on them.
@@ -180,7 +184,12 @@ pub struct SourceRow {
     pub mm_dist: Option<f64>,
     pub fid: Option<f64>,
     pub diversity: Option<f64>,
+    /// Share passing every structural and plausibility check (`gentrack_motion::validity`).
     pub valid_frac: f64,
+    /// Share the paper's admission rule lets in (well formed, no scene geometry needed; amplitude
+    /// and speed ungated); reports from before it have none.
+    #[serde(default)]
+    pub admitted_frac: Option<f64>,
     pub foot_skate_mps: f64,
     pub penetration_mm: f64,
     pub jerk_mps3: f64,
@@ -468,7 +477,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         } else {
             None
         };
-        let mut valid = 0usize;
+        let (mut valid, mut admitted) = (0usize, 0usize);
         let mut quality = Vec::with_capacity(motions.len());
         for m in &motions {
             let problems = gentrack_motion::validity::check_motion38(
@@ -477,6 +486,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
                 &gentrack_motion::ValidityConfig::default(),
             );
             valid += usize::from(problems.is_empty());
+            admitted += usize::from(gentrack_motion::validity::admits(&problems));
             let clip = rep38::decode(m)?;
             quality.push(reference_quality(
                 &clip,
@@ -489,8 +499,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             Some(t) => {
                 let n = e.execute.min(motions.len());
                 let b = bar(n, &format!("executing {}", source.label));
-                let (mut succ, mut frames, mut e_key_sum, mut e_joint) =
-                    (0usize, 0usize, 0.0, Vec::new());
+                let (mut succ, mut falls, mut frames, mut e_key_sum, mut e_joint_sum) =
+                    (0usize, 0usize, 0usize, 0.0, 0.0);
                 for (k, (p, m)) in source.motions.iter().take(n).enumerate() {
                     let case = Case {
                         split: source.label.clone(),
@@ -499,9 +509,10 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
                     };
                     let r = rollout(engine.as_mut(), &model, &kin, t, &case)?;
                     succ += usize::from(!r.metrics.fell);
+                    falls += usize::from(r.unexpected_fall.is_some());
                     frames += r.metrics.frames;
                     e_key_sum += r.metrics.e_g_sum_m;
-                    e_joint.push(r.joint_error_rad);
+                    e_joint_sum += r.joint_error_sum_rad;
                     b.set_position(k as u64 + 1);
                 }
                 b.finish_and_clear();
@@ -509,8 +520,9 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
                     tracker: e.tracker.clone(),
                     cases: n,
                     succ_percent: 100.0 * succ as f64 / n.max(1) as f64,
-                    e_joint_rad: mean(e_joint.iter().copied()),
+                    e_joint_rad: e_joint_sum / frames.max(1) as f64,
                     e_key_m: e_key_sum / frames.max(1) as f64,
+                    unexpected_fall_percent: Some(100.0 * falls as f64 / n.max(1) as f64),
                 })
             }
         };
@@ -524,6 +536,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             fid: semantic.map(|s| s.fid),
             diversity: semantic.map(|s| s.diversity),
             valid_frac: valid as f64 / motions.len().max(1) as f64,
+            admitted_frac: Some(admitted as f64 / motions.len().max(1) as f64),
             foot_skate_mps: mean(quality.iter().map(|q| q.foot_skate_mps)),
             penetration_mm: mean(quality.iter().map(|q| q.penetration_mm)),
             jerk_mps3: mean(quality.iter().map(|q| q.jerk_mps3)),
@@ -608,14 +621,15 @@ impl GeneratorReport {
         }
         s.push_str(
             "\nReference-only diagnostics (no physics)\n\n\
-             | source | valid (%) | foot skate (m/s) | penetration (mm) | jerk (m/s^3) | limit saturation (%) | root speed (m/s) |\n\
-             |---|---|---|---|---|---|---|\n",
+             | source | valid (%) | admitted (%) | foot skate (m/s) | penetration (mm) | jerk (m/s^3) | limit saturation (%) | root speed (m/s) |\n\
+             |---|---|---|---|---|---|---|---|\n",
         );
         for r in &self.rows {
             s.push_str(&format!(
-                "| {} | {:.1} | {} | {} | {} | {:.2} | {} |\n",
+                "| {} | {:.1} | {} | {} | {} | {} | {:.2} | {} |\n",
                 r.row,
                 100.0 * r.valid_frac,
+                cell(r.admitted_frac.map(|f| 100.0 * f), 1),
                 cell(Some(r.foot_skate_mps), 3),
                 cell(Some(r.penetration_mm), 1),
                 cell(Some(r.jerk_mps3), 1),

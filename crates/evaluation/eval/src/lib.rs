@@ -28,7 +28,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use gentrack_extpolicy::ExternalPolicy;
-use gentrack_metrics::{CaseMetrics, Pooled, Summary, Trajectory, protocol};
+use gentrack_metrics::{CaseMetrics, Pooled, Summary, Trajectory, clips, protocol};
 use gentrack_motion::Clip;
 use gentrack_robot::constants::{ANCHOR_BODY, NUM_BODIES, NUM_JOINTS};
 use gentrack_robot::{Kinematics, Model};
@@ -306,10 +306,14 @@ pub struct CaseResult {
     pub split: String,
     pub id: String,
     pub metrics: CaseMetrics,
-    /// Share of the reference tracked before the first fall (a diagnostic, not in the main table).
+    /// The first frame of the Unexpected-Fall rule's persistent collapse (`gentrack_metrics::clips`;
+    /// a diagnostic, not in the main table, whose success is the fall-only rule's).
+    pub unexpected_fall: Option<usize>,
+    /// The executed-frame ratio: frames before the unexpected fall over all (a diagnostic).
     pub completion: f64,
-    /// Mean absolute joint error over the 29 joints and all frames (rad, diagnostic).
-    pub joint_error_rad: f64,
+    /// The per-frame mean wrapped error over the 29 joints, summed over the 30 FPS frames (rad;
+    /// over `metrics.frames` frames, so that cases pool frame-micro into E_joint).
+    pub joint_error_sum_rad: f64,
     #[serde(skip)]
     pub reference: Clip,
     #[serde(skip)]
@@ -344,7 +348,6 @@ pub fn rollout(
         scene: Vec::new(),
     };
     let (mut ref_traj, mut exec_traj) = (Trajectory::new(control_hz), Trajectory::new(control_hz));
-    let mut joint_error = 0.0;
     for (t, ref_poses) in reference.body_poses(kin).iter().enumerate() {
         let robot = engine.robot_state(0);
         let bodies = engine.body_states(0);
@@ -353,10 +356,6 @@ pub fn rollout(
         exec.root_pos.push(robot.root_pos);
         exec.root_rot.push(robot.root_rot);
         exec.joints.push(robot.q);
-        joint_error += (0..NUM_JOINTS)
-            .map(|j| (robot.q[j] - reference.joints[t][j]).abs())
-            .sum::<f64>()
-            / NUM_JOINTS as f64;
         if t + 1 < frames {
             let targets = controller.act(t, &robot, &bodies)?;
             engine.set_targets(0, &targets);
@@ -371,18 +370,27 @@ pub fn rollout(
         case: case.id.clone(),
         source,
     })?;
-    let completion = metrics
-        .first_fall_frame
-        .map_or(1.0, |f| f as f64 / metrics.frames.max(1) as f64);
+    let reference = reference.resample(protocol::EXPORT_FPS);
+    let execution = exec.resample(protocol::EXPORT_FPS);
+    let unexpected_fall = clips::unexpected_fall(&reference, &execution);
+    let (joint_error_sum_rad, _) = clips::joint_error_sum_rad(&reference, &execution);
     Ok(CaseResult {
         split: case.split.clone(),
         id: case.id.clone(),
+        completion: clips::completion(unexpected_fall, metrics.frames),
+        unexpected_fall,
         metrics,
-        completion,
-        joint_error_rad: joint_error / frames.max(1) as f64,
-        reference: reference.resample(protocol::EXPORT_FPS),
-        execution: exec.resample(protocol::EXPORT_FPS),
+        joint_error_sum_rad,
+        reference,
+        execution,
     })
+}
+
+impl CaseResult {
+    /// The case's mean wrapped joint error (rad).
+    pub fn joint_error_rad(&self) -> f64 {
+        self.joint_error_sum_rad / self.metrics.frames.max(1) as f64
+    }
 }
 
 /// Every case a controller accepts, pooled per split and over all.

@@ -40,6 +40,13 @@ pub struct Provenance {
     pub git_revision: Option<String>,
 }
 
+/// ODE steps of evaluation and generation, more than the FlowGRPO SDE trains with (its 10,
+/// SPEC.md section 7). Chosen on the generator-validation prompts (G_0 v2, w = 2.5, Euler): 10,
+/// 20 and 40 steps gave R@1 0.414, 0.411 and 0.401, FID 0.350, 0.326 and 0.317, jerk 542, 544
+/// and 569 m/s^3, every motion admitted by the paper's rule; 20 keeps retrieval and smoothness
+/// and gains FID, at 1.6 times the time of 10.
+pub const EVALUATION_STEPS: usize = 20;
+
 /// Options of [`Generator::sample`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampleOptions {
@@ -53,7 +60,7 @@ pub struct SampleOptions {
 impl Default for SampleOptions {
     fn default() -> SampleOptions {
         SampleOptions {
-            steps: 10,
+            steps: EVALUATION_STEPS,
             solver: Solver::Euler,
             guidance: 1.0,
             seed: 0,

@@ -48,7 +48,8 @@ pub use config::{FlowConfig, SmoothnessSpace, TEXT_DIM, TIME_FREQ_DIM, TimeSampl
 /// 0.49, structurally valid 75 / 75 / 69 %; stronger guidance buys retrieval with validity.
 pub const DEFAULT_GUIDANCE: f64 = 2.5;
 pub use generator::{
-    FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample, TEXT_ENCODER,
+    EVALUATION_STEPS, FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample,
+    TEXT_ENCODER,
 };
 pub use model::{FlowModel, TextCond};
 pub use sample::{Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField};

@@ -7,25 +7,30 @@
 //!
 //! The paper names the terms without pinning every choice; these are decided here, once:
 //!
-//! - Both clips are the evaluation protocol's 30 FPS exports of the same rollout (the reference
-//!   as placed on the floor, the execution as simulated); `n` is the shorter length (the export
-//!   may miss the reference's last frame, SPEC.md section 6).
-//! - `fall` is the fall-only rule's verdict (pelvis-height error above 0.25 m, `gentrack-metrics`),
-//!   and `f` its first frame. The **executed span** is frames `0..f` (all `n` without a fall; at
-//!   least frame 0): the error terms measure how the robot tracked while it was still tracking,
-//!   since what a fallen robot does is already charged by `1 - c` and the fall term.
-//! - `c`, completion: `f / n` (1 without a fall).
+//! - Both clips are the evaluation protocol's complete 30 FPS exports of the same rollout (the
+//!   reference as placed on the floor, the execution as simulated, termination off, so every
+//!   frame runs); `n` is the shorter length (the export may miss the reference's last frame,
+//!   SPEC.md section 6).
+//! - `fall` is the paper's Unexpected-Fall rule (`gentrack_metrics::clips`): a collapse of the
+//!   pelvis relative to the reference's that lasts, counted only where the reference is upright.
+//!   It is not Succ's fall-only rule: a dip the robot recovers from is no fall here, and a
+//!   reference that lies down asks for a low pelvis.
+//! - `c`, completion: the executed-frame ratio, the fall's first frame over `n` (1 without one).
+//! - The error terms are charged over all `n` frames, after a fall as before it: the fallen
+//!   robot still is not where the reference is, so every frame spent down grows the terms
+//!   towards their caps, and a fall can only cost a rollout, never spare it the error of the
+//!   frames it did not track.
 //! - `e_j`, maximum joint error (rad): per frame the mean over the 29 joints of the wrapped
-//!   absolute angle error, then the maximum over the executed span. The per-frame mean keeps one
+//!   absolute angle error, then the maximum over the frames. The per-frame mean keeps one
 //!   saturated wrist from deciding the term; the maximum over frames is the paper's "maximum".
 //! - `e_t`, mean root-trajectory error (m): the pelvis position error after start-XY alignment
 //!   (the execution shifted in x, y so that its first pelvis position lies over the
-//!   reference's; height is absolute), averaged over the executed span.
+//!   reference's; height is absolute), averaged over the frames.
 //! - `e_d`, root-displacement error (m): the horizontal distance between the pelvis's
-//!   displacement over the executed span in the execution and in the reference.
+//!   displacement from the first frame to the last in the execution and in the reference.
 
+use gentrack_metrics::clips;
 use gentrack_motion::Clip;
-use gentrack_robot::constants::NUM_JOINTS;
 use nalgebra::Vector3;
 
 /// The numbers of SPEC.md section 5, cited once.
@@ -53,7 +58,7 @@ pub enum ExecScoreError {
 /// One execution's score and its terms.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ExecScore {
-    /// `c`: share of the reference executed before the fall (1 without one).
+    /// `c`: the executed-frame ratio (1 without a fall).
     pub completion: f64,
     /// `e_j` (rad).
     pub max_joint_error_rad: f64,
@@ -61,21 +66,10 @@ pub struct ExecScore {
     pub root_traj_error_m: f64,
     /// `e_d` (m).
     pub root_disp_error_m: f64,
-    pub fell: bool,
+    /// The unexpected fall's first frame (`None`: it never fell).
+    pub fall_frame: Option<usize>,
     /// `S_exec`; lower is better, 0 is a perfect execution.
     pub s_exec: f64,
-}
-
-/// The mean over the 29 joints of the absolute angle error, wrapped into `[0, pi]`.
-pub fn mean_wrapped_joint_error(a: &[f64; NUM_JOINTS], b: &[f64; NUM_JOINTS]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| {
-            let d = (x - y).rem_euclid(std::f64::consts::TAU);
-            d.min(std::f64::consts::TAU - d)
-        })
-        .sum::<f64>()
-        / NUM_JOINTS as f64
 }
 
 fn check(what: &'static str, clip: &Clip) -> Result<(), ExecScoreError> {
@@ -93,13 +87,8 @@ fn check(what: &'static str, clip: &Clip) -> Result<(), ExecScoreError> {
 }
 
 impl ExecScore {
-    /// Scores an execution of `reference`; `first_fall_frame` is the fall-only rule's first
-    /// failing frame (`None`: it never fell).
-    pub fn new(
-        reference: &Clip,
-        execution: &Clip,
-        first_fall_frame: Option<usize>,
-    ) -> Result<ExecScore, ExecScoreError> {
+    /// Scores an execution of `reference`.
+    pub fn new(reference: &Clip, execution: &Clip) -> Result<ExecScore, ExecScoreError> {
         check("reference", reference)?;
         check("execution", execution)?;
         if (reference.fps - execution.fps).abs() > 1e-9 {
@@ -109,36 +98,42 @@ impl ExecScore {
             });
         }
         let n = reference.frames().min(execution.frames());
-        let fall = first_fall_frame.map(|f| f.min(n));
-        let completion = fall.map_or(1.0, |f| f as f64 / n as f64);
-        let span = fall.unwrap_or(n).max(1);
-        let max_joint_error_rad = (0..span)
-            .map(|t| mean_wrapped_joint_error(&execution.joints[t], &reference.joints[t]))
+        let fall_frame = clips::unexpected_fall(reference, execution);
+        let completion = clips::completion(fall_frame, n);
+        let max_joint_error_rad = (0..n)
+            .map(|t| clips::mean_wrapped_joint_error(&execution.joints[t], &reference.joints[t]))
             .fold(0.0, f64::max);
         let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
         let align = flat(reference.root_pos[0] - execution.root_pos[0]);
-        let root_traj_error_m = (0..span)
+        let root_traj_error_m = (0..n)
             .map(|t| (execution.root_pos[t] + align - reference.root_pos[t]).norm())
             .sum::<f64>()
-            / span as f64;
-        let last = span - 1;
-        let moved = |c: &Clip| flat(c.root_pos[last] - c.root_pos[0]);
+            / n as f64;
+        let moved = |c: &Clip| flat(c.root_pos[n - 1] - c.root_pos[0]);
         let root_disp_error_m = (moved(execution) - moved(reference)).norm();
         let cap = |x: f64| x.min(weights::CAP);
-        let fell = fall.is_some();
         let s_exec = (1.0 - completion)
             + cap(max_joint_error_rad)
             + cap(root_traj_error_m / weights::ROOT_SCALE_M)
             + weights::DISPLACEMENT * cap(root_disp_error_m / weights::ROOT_SCALE_M)
-            + if fell { weights::FALL } else { 0.0 };
+            + if fall_frame.is_some() {
+                weights::FALL
+            } else {
+                0.0
+            };
         Ok(ExecScore {
             completion,
             max_joint_error_rad,
             root_traj_error_m,
             root_disp_error_m,
-            fell,
+            fall_frame,
             s_exec,
         })
+    }
+
+    /// Whether the execution fell (the indicator of the score).
+    pub fn fell(&self) -> bool {
+        self.fall_frame.is_some()
     }
 
     /// The generator's reward, `-S_exec`.

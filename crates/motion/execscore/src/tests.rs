@@ -1,6 +1,7 @@
 //! Every term on constructed executions whose answers are known by hand.
 
 use super::*;
+use gentrack_robot::constants::NUM_JOINTS;
 use nalgebra::UnitQuaternion;
 
 /// A reference walking along x at 0.6 m/s for `n` frames at 30 FPS, joints on a slow sine.
@@ -25,7 +26,7 @@ fn close(a: f64, b: f64) -> bool {
 #[test]
 fn a_perfect_execution_scores_zero() {
     let r = walk(40);
-    let s = ExecScore::new(&r, &r, None).unwrap();
+    let s = ExecScore::new(&r, &r).unwrap();
     assert_eq!(
         s,
         ExecScore {
@@ -33,7 +34,7 @@ fn a_perfect_execution_scores_zero() {
             max_joint_error_rad: 0.0,
             root_traj_error_m: 0.0,
             root_disp_error_m: 0.0,
-            fell: false,
+            fall_frame: None,
             s_exec: 0.0
         }
     );
@@ -49,19 +50,32 @@ fn the_joint_term_is_the_worst_frames_mean_and_wraps() {
         q.iter_mut().for_each(|v| *v += 0.1);
     }
     e.joints[7][3] += 1.45;
-    let s = ExecScore::new(&r, &e, None).unwrap();
+    let s = ExecScore::new(&r, &e).unwrap();
     assert!(close(s.max_joint_error_rad, 0.1 + 1.45 / 29.0), "{s:?}");
     assert!(close(s.s_exec, s.max_joint_error_rad));
     // An angle just past +pi against one just past -pi is 0.1 rad apart, not 2 pi - 0.1.
-    let a = [std::f64::consts::PI - 0.05; NUM_JOINTS];
-    let b = [-std::f64::consts::PI + 0.05; NUM_JOINTS];
-    assert!(close(mean_wrapped_joint_error(&a, &b), 0.1));
+    let mut wrapped = r.clone();
+    let mut across = r.clone();
+    wrapped
+        .joints
+        .iter_mut()
+        .for_each(|q| *q = [std::f64::consts::PI - 0.05; NUM_JOINTS]);
+    across
+        .joints
+        .iter_mut()
+        .for_each(|q| *q = [-std::f64::consts::PI + 0.05; NUM_JOINTS]);
+    assert!(close(
+        ExecScore::new(&wrapped, &across)
+            .unwrap()
+            .max_joint_error_rad,
+        0.1
+    ));
     // Saturation: 3 rad everywhere costs the cap, 2.
     let mut far = r.clone();
     far.joints.iter_mut().for_each(|q| *q = [3.0; NUM_JOINTS]);
     let mut zero = r.clone();
     zero.joints.iter_mut().for_each(|q| *q = [0.0; NUM_JOINTS]);
-    let s = ExecScore::new(&zero, &far, None).unwrap();
+    let s = ExecScore::new(&zero, &far).unwrap();
     assert!(
         close(s.max_joint_error_rad, 3.0) && close(s.s_exec, 2.0),
         "{s:?}"
@@ -77,7 +91,7 @@ fn the_root_terms_align_the_start_and_measure_drift() {
         .root_pos
         .iter_mut()
         .for_each(|p| *p += Vector3::new(-3.0, 1.0, 0.0));
-    let s = ExecScore::new(&r, &shifted, None).unwrap();
+    let s = ExecScore::new(&r, &shifted).unwrap();
     assert!(
         close(s.root_traj_error_m, 0.0) && close(s.root_disp_error_m, 0.0),
         "{s:?}"
@@ -85,7 +99,7 @@ fn the_root_terms_align_the_start_and_measure_drift() {
     // Height is absolute: 5 cm lower throughout is 5 cm of trajectory error, no displacement.
     let mut low = r.clone();
     low.root_pos.iter_mut().for_each(|p| p.z -= 0.05);
-    let s = ExecScore::new(&r, &low, None).unwrap();
+    let s = ExecScore::new(&r, &low).unwrap();
     assert!(close(s.root_traj_error_m, 0.05) && close(s.root_disp_error_m, 0.0));
     // Walking at half speed: at frame t it is 0.01 t m short; over frames 0..=10 the mean is
     // 0.05 m and the displacement 0.1 m short.
@@ -93,7 +107,7 @@ fn the_root_terms_align_the_start_and_measure_drift() {
     for (t, p) in slow.root_pos.iter_mut().enumerate() {
         p.x = 0.01 * t as f64;
     }
-    let s = ExecScore::new(&r, &slow, None).unwrap();
+    let s = ExecScore::new(&r, &slow).unwrap();
     assert!(close(s.root_traj_error_m, 0.05), "{s:?}");
     assert!(close(s.root_disp_error_m, 0.1), "{s:?}");
     assert!(close(s.s_exec, 0.05 / 0.5 + 0.5 * 0.1 / 0.5), "{s:?}");
@@ -101,41 +115,68 @@ fn the_root_terms_align_the_start_and_measure_drift() {
     let long = walk(1001);
     let mut still = long.clone();
     still.root_pos.iter_mut().for_each(|p| p.x = 0.0);
-    let s = ExecScore::new(&long, &still, None).unwrap();
+    let s = ExecScore::new(&long, &still).unwrap();
     assert!(close(s.root_disp_error_m, 20.0), "{s:?}");
     assert!(close(s.s_exec, 2.0 + 0.5 * 2.0), "{s:?}");
 }
 
-#[test]
-fn a_fall_charges_completion_and_the_indicator_and_ends_the_span() {
-    let r = walk(10);
+/// `r` with the pelvis 0.5 m low and every joint 0.4 rad off from frame `from` on: a fall.
+fn fallen_from(r: &Clip, from: usize) -> Clip {
     let mut e = r.clone();
-    // Tracked perfectly for 5 frames, then wildly wrong: only frames 0..5 are the span.
-    for t in 5..10 {
-        e.joints[t] = [2.5; NUM_JOINTS];
-        e.root_pos[t] = Vector3::new(0.0, 0.0, 0.1);
+    for t in from..e.frames() {
+        e.root_pos[t].z -= 0.5;
+        e.joints[t].iter_mut().for_each(|q| *q += 0.4);
     }
-    let s = ExecScore::new(&r, &e, Some(5)).unwrap();
-    assert!(close(s.completion, 0.5) && s.fell, "{s:?}");
-    assert_eq!(
-        (
-            s.max_joint_error_rad,
-            s.root_traj_error_m,
-            s.root_disp_error_m
-        ),
-        (0.0, 0.0, 0.0)
-    );
-    assert!(close(s.s_exec, 0.5 + 2.0), "{s:?}");
-    // A fall on the very first frame: nothing completed, frame 0 still measured.
-    let s = ExecScore::new(&r, &e, Some(0)).unwrap();
-    assert!(close(s.s_exec, 1.0 + 2.0) && s.completion == 0.0, "{s:?}");
+    e
+}
+
+#[test]
+fn a_fall_charges_completion_the_indicator_and_the_frames_after_it() {
+    let r = walk(60);
+    // Tracked perfectly for 45 frames, then down for the last 15 (half a second, to the end).
+    let s = ExecScore::new(&r, &fallen_from(&r, 45)).unwrap();
+    assert_eq!(s.fall_frame, Some(45));
+    assert!(s.fell() && close(s.completion, 0.75), "{s:?}");
+    // The frames after the fall are charged: the joints' worst frame and a quarter of the
+    // frames 0.5 m low.
+    assert!(close(s.max_joint_error_rad, 0.4), "{s:?}");
+    assert!(close(s.root_traj_error_m, 0.125), "{s:?}");
+    assert!(close(s.root_disp_error_m, 0.0), "{s:?}");
+    assert!(close(s.s_exec, 0.25 + 0.4 + 0.125 / 0.5 + 2.0), "{s:?}");
+    // The earlier the fall, the worse the score; a fall on the first frame completes nothing.
+    let early = ExecScore::new(&r, &fallen_from(&r, 15)).unwrap();
+    assert!(early.s_exec > s.s_exec, "{early:?}");
+    let at_once = ExecScore::new(&r, &fallen_from(&r, 0)).unwrap();
+    assert!(at_once.completion == 0.0 && at_once.s_exec > early.s_exec);
     // The export may miss the reference's last frame: the shorter length counts.
     let mut short = r.clone();
     short.root_pos.pop();
     short.root_rot.pop();
     short.joints.pop();
-    let s = ExecScore::new(&r, &short, None).unwrap();
+    let s = ExecScore::new(&r, &short).unwrap();
     assert_eq!(s.s_exec, 0.0);
+}
+
+#[test]
+fn a_stumble_the_robot_recovers_from_is_charged_as_error_not_as_a_fall() {
+    let r = walk(90);
+    // 0.4 s half a metre low, then tracking again: the fall-only rule of Succ would fail it at
+    // frame 30 and, measuring only up to there, score it 1 + 2 + 0; here it completed.
+    let mut e = r.clone();
+    for t in 30..42 {
+        e.root_pos[t].z -= 0.5;
+    }
+    let s = ExecScore::new(&r, &e).unwrap();
+    assert!(!s.fell() && s.completion == 1.0, "{s:?}");
+    assert!(close(s.root_traj_error_m, 12.0 * 0.5 / 90.0), "{s:?}");
+    assert!(close(s.s_exec, s.root_traj_error_m / 0.5), "{s:?}");
+    // A reference that lies down asks for the low pelvis: following it down is no fall.
+    let mut lying = r.clone();
+    lying.root_pos[30..].iter_mut().for_each(|p| p.z = 0.2);
+    let s = ExecScore::new(&lying, &lying).unwrap();
+    assert_eq!(s.s_exec, 0.0);
+    let s = ExecScore::new(&lying, &fallen_from(&lying, 30)).unwrap();
+    assert!(!s.fell() && s.completion == 1.0, "{s:?}");
 }
 
 #[test]
@@ -144,7 +185,7 @@ fn malformed_clips_are_refused() {
     let mut bad = r.clone();
     bad.joints[3][0] = f64::NAN;
     assert_eq!(
-        ExecScore::new(&r, &bad, None),
+        ExecScore::new(&r, &bad),
         Err(ExecScoreError::NonFinite {
             what: "execution",
             frame: 3
@@ -153,7 +194,7 @@ fn malformed_clips_are_refused() {
     let mut fast = r.clone();
     fast.fps = 50.0;
     assert!(matches!(
-        ExecScore::new(&r, &fast, None),
+        ExecScore::new(&r, &fast),
         Err(ExecScoreError::FrameRate { .. })
     ));
     let empty = Clip {
@@ -163,7 +204,7 @@ fn malformed_clips_are_refused() {
         ..r.clone()
     };
     assert_eq!(
-        ExecScore::new(&empty, &r, None),
+        ExecScore::new(&empty, &r),
         Err(ExecScoreError::Empty { what: "reference" })
     );
 }

@@ -49,7 +49,8 @@ pub enum GapError {
 pub struct Pair {
     pub reference: Clip,
     pub execution: Clip,
-    /// Frames before the first fall (all of them when the execution did not fall).
+    /// Frames executed: before an unexpected fall (`gentrack_metrics::clips`), all of them
+    /// without one.
     pub executed_frames: usize,
 }
 

@@ -13,10 +13,14 @@
 //! - MPJVE: finite-difference velocities of the pelvis-relative bodies, mean error norm.
 //! - RootVelErr: finite-difference pelvis linear velocity, mean error norm.
 //!
+//! [`clips`] measures what the body positions cannot: the wrapped joint error (E_joint, S_exec's
+//! `e_j`) and the Unexpected-Fall rule with the completion it implies.
+//!
 //! The resampled execution may miss the reference's last frame (a rollout stopped at the last
 //! control step before the clip's end lands between 30 FPS samples): one missing endpoint is
 //! tolerated, more is an error.
 
+pub mod clips;
 pub mod reference;
 
 use gentrack_robot::constants::{NUM_BODIES, TRACKED_BODIES};

@@ -6,6 +6,12 @@
 //! before execution and before they join the tracker's pool; it deliberately says nothing about
 //! whether a tracker can execute the motion.
 //!
+//! The paper's admission rule (its Eq. 2) is narrower than that: a generated reference joins the
+//! tracker's pool when its decoding is finite and well formed and it needs no scene geometry, and
+//! the pool is not gated by velocity or amplitude. [`Reason::gate`] says which rule a reason
+//! belongs to and [`admits`] applies the paper's; the joint-limit, pelvis-height and speed checks
+//! ([`Gate::Plausibility`]) still run, so what a stricter rule would have rejected is reported.
+//!
 //! [`check_clip`] and [`check_motion38`] return every reason a motion fails, one [`Reason`] per kind
 //! and joint (with the first offending frame, the worst value and how many frames offend), never just
 //! the first.
@@ -113,6 +119,57 @@ pub enum Reason {
     SceneObject {
         name: String,
     },
+}
+
+/// The rule a [`Reason`] belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Gate {
+    /// The paper's admission rule: malformed or non-finite decoding, or scene geometry the
+    /// simulator lacks.
+    Structural,
+    /// Amplitudes and speeds beyond what the robot or the data plausibly do: reported, never a
+    /// reason to keep a generated reference out of the pool.
+    Plausibility,
+}
+
+impl Reason {
+    /// The rule this reason belongs to.
+    pub fn gate(&self) -> Gate {
+        match self {
+            Reason::TooShort { .. }
+            | Reason::NonFinite { .. }
+            | Reason::DegenerateRotation { .. }
+            | Reason::GroundPenetration { .. }
+            | Reason::Unsupported { .. }
+            | Reason::SceneObject { .. } => Gate::Structural,
+            Reason::JointLimit { .. }
+            | Reason::RootHeight { .. }
+            | Reason::RootJump { .. }
+            | Reason::JointJump { .. } => Gate::Plausibility,
+        }
+    }
+
+    /// The reason's kind, as records count it (`joint_limit`, `ground_penetration`, ...).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Reason::TooShort { .. } => "too_short",
+            Reason::NonFinite { .. } => "non_finite",
+            Reason::DegenerateRotation { .. } => "degenerate_rotation",
+            Reason::JointLimit { .. } => "joint_limit",
+            Reason::RootHeight { .. } => "root_height",
+            Reason::RootJump { .. } => "root_jump",
+            Reason::JointJump { .. } => "joint_jump",
+            Reason::GroundPenetration { .. } => "ground_penetration",
+            Reason::Unsupported { .. } => "unsupported",
+            Reason::SceneObject { .. } => "scene_object",
+        }
+    }
+}
+
+/// Whether the paper's admission rule lets a motion with these reasons in: none of them is
+/// [`Gate::Structural`].
+pub fn admits(reasons: &[Reason]) -> bool {
+    reasons.iter().all(|r| r.gate() == Gate::Plausibility)
 }
 
 impl std::fmt::Display for Reason {

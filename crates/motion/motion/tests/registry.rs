@@ -522,3 +522,42 @@ fn an_isaaclab_ordered_file_is_detected_as_beyondmimic_and_reordered() {
     let wrong = formats::fk_agreement(&path, Format::Mjlab, g1().unwrap()).unwrap();
     assert!(wrong.worst_position_m > 0.05, "{}", wrong.worst_position_m);
 }
+
+#[test]
+fn the_papers_admission_rule_ignores_amplitude_and_speed_but_not_scene_geometry() {
+    let kin = g1().unwrap();
+    let walk = formats::import(&walk_clip(), Format::Auto)
+        .unwrap()
+        .resample(30.0);
+    let cfg = ValidityConfig::default();
+    // A knee beyond its limit and a waist that whips: implausible, yet admitted.
+    let mut wild = walk.clone();
+    for t in 10..20 {
+        wild.joints[t][3] = 3.2;
+        wild.joints[t][14] = if t % 2 == 0 { -0.9 } else { 0.5 };
+    }
+    let reasons = validity::check_clip(&wild, kin, &cfg);
+    assert!(!reasons.is_empty());
+    assert!(
+        reasons
+            .iter()
+            .all(|r| r.gate() == validity::Gate::Plausibility),
+        "{reasons:?}"
+    );
+    assert!(validity::admits(&reasons));
+    // Sunk into the floor: needs terrain, refused.
+    let mut sunk = walk.clone();
+    for t in 60..70 {
+        sunk.root_pos[t].z -= 0.8;
+    }
+    let reasons = validity::check_clip(&sunk, kin, &cfg);
+    assert!(!validity::admits(&reasons), "{reasons:?}");
+    // The kinds are the records' names, as the reasons serialise.
+    for r in reasons
+        .iter()
+        .chain(&validity::check_clip(&wild, kin, &cfg))
+    {
+        let json = serde_json::to_value(r).unwrap();
+        assert_eq!(json["kind"], r.kind(), "{json}");
+    }
+}

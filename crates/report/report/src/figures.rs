@@ -356,7 +356,7 @@ pub fn draw(inputs: &Inputs, out: &Path) -> crate::Result<Drawn> {
     for (k, clip) in aligned_all.into_iter().enumerate() {
         let r = world.run(&mut executor, &format!("prompt {k}"), clip)?;
         pairs.push(gentrack_gap::Pair {
-            executed_frames: r.metrics.first_fall_frame.unwrap_or(r.reference.frames()),
+            executed_frames: r.unexpected_fall.unwrap_or(r.reference.frames()),
             reference: r.reference,
             execution: r.execution,
         });

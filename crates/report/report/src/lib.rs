@@ -15,10 +15,11 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+pub use gentrack_eval::final_eval::Scale;
 use gentrack_eval::final_eval::{
-    EXTERNAL_CACHE, FINAL_EVALUATION, FinalRow, G0_CACHE, GeneratorRow, PROTOCOL, Protocol,
-    ROUND_GENERATORS, Sources, T0_CACHE, TrackerRow, baselines, evaluate_final, evaluate_rounds,
-    read_cached,
+    EXECUTOR, EXTERNAL_CACHE, FINAL_EVALUATION, FinalRow, G0_CACHE, GeneratorRow, PROTOCOL,
+    Protocol, ROUND_GENERATORS, Sources, T0_CACHE, TrackerRow, baselines, evaluate_final,
+    evaluate_rounds, fixed_executor, read_cached,
 };
 use gentrack_node::SetConfig;
 use gentrack_node::run_dir::{CHECKPOINTS, FINAL_DIR};
@@ -259,7 +260,7 @@ fn markdown(runs: &[Run], rows: &[Value], variants: &[Value]) -> String {
 
 /// The tracker a run starts from (`tracker.init`): runs that share it form one branch of the
 /// tables (the paper's own-tracker and released-tracker branches), compared against their own
-/// T_0 and executor.
+/// T_0 (the generators of every branch are executed by the one fixed executor).
 fn branch_of(run: &Run) -> PathBuf {
     run.config.tracker.init.clone().unwrap_or_default()
 }
@@ -317,9 +318,15 @@ fn branch_line(init: &Path) -> String {
 
 /// Writes the report of `dirs` into `out` (default `<first run>/report`); returns its JSON
 /// object and its Markdown. Runs that start from different trackers are reported branch by
-/// branch (each in `out/<branch>/`, with its own T_0, executor and baselines), and `out` gets
+/// branch (each in `out/<branch>/`, with its own T_0 and baselines), and `out` gets
 /// the branches' reports one after the other.
-pub fn build(dirs: &[PathBuf], out: Option<PathBuf>, evaluate: bool) -> Result<(Value, String)> {
+/// With `evaluate`, the final evaluations are measured first (at that scale) where no cache
+/// holds them.
+pub fn build(
+    dirs: &[PathBuf],
+    out: Option<PathBuf>,
+    evaluate: Option<Scale>,
+) -> Result<(Value, String)> {
     if dirs.is_empty() {
         return Err(ReportError::Input {
             path: PathBuf::from("<runs>"),
@@ -343,7 +350,7 @@ pub fn build(dirs: &[PathBuf], out: Option<PathBuf>, evaluate: bool) -> Result<(
     std::fs::create_dir_all(&out).map_err(io(&out))?;
     let mut md = format!(
         "# GenTrack loop report: {} branches\n\nThe runs start from {} different trackers; each \
-         branch is reported on its own, against its own T_0 and fixed executor.\n",
+         branch is reported on its own, against its own T_0; one fixed executor serves all.\n",
         branches.len(),
         branches.len()
     );
@@ -383,7 +390,7 @@ pub fn build(dirs: &[PathBuf], out: Option<PathBuf>, evaluate: bool) -> Result<(
 }
 
 /// The report of one branch's runs (see [`build`]).
-fn build_branch(runs: Vec<Run>, out: &Path, evaluate: bool) -> Result<(Value, String)> {
+fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(Value, String)> {
     let out = out.to_owned();
     std::fs::create_dir_all(&out).map_err(io(&out))?;
     let finals = final_results(&runs, &out, evaluate)?;
@@ -422,8 +429,17 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: bool) -> Result<(Value, St
             1,
         );
     }
-    if evaluate {
-        md = md.replacen("`gentrack report", "`gentrack report --evaluate", 1);
+    if let Some(scale) = evaluate {
+        let flags = if scale == Scale::default() {
+            String::new()
+        } else {
+            format!(" --prompts {} --execute {}", scale.prompts, scale.execute)
+        };
+        md = md.replacen(
+            "`gentrack report",
+            &format!("`gentrack report --evaluate{flags}"),
+            1,
+        );
     }
     md += &tables(&runs, &finals);
     let md_path = out.join("report.md");
@@ -523,7 +539,7 @@ const FIGURES: &str = "figures.json";
 
 /// The final evaluations of the runs (`<run>/final/evaluation.json`) and the baselines
 /// (`<out>/baselines`): measured first with `evaluate`, else read where they exist.
-fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
+fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Finals> {
     let first = &runs[0];
     let lp = first.config.cotrain.as_ref().expect("checked at load");
     let t0 = first
@@ -533,8 +549,9 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
         .clone()
         .ok_or_else(|| ReportError::Input {
             path: first.dir.join("config.toml"),
-            reason: "no tracker.init: the runs' starting tracker (T_0) is the fixed executor"
-                .into(),
+            reason:
+                "no tracker.init: the runs' starting tracker (T_0) is the tracker table's baseline"
+                    .into(),
         })?;
     let g0 = start_generator(runs);
     // Shared by every run folder beside the first (runs/experiments/*), so each experiment's
@@ -546,7 +563,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
         .map_or_else(|| out.join(".baselines"), |p| p.join(".baselines"))
         .join(branch_name(&t0));
     let mut result = Finals::default();
-    if !evaluate {
+    let Some(scale) = evaluate else {
         result.protocol = gentrack_records::read_json(&base_dir.join(PROTOCOL)).ok();
         result.baselines = BaselineRows {
             t0: read_cached(&base_dir.join(T0_CACHE)),
@@ -562,8 +579,9 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
         }
         result.figures = gentrack_records::read_json(&out.join(FIGURES)).ok();
         return Ok(result);
-    }
-    let protocol = Protocol::new(&t0, lp.guidance)?;
+    };
+    let executor = fixed_executor(Path::new(EXECUTOR))?;
+    let protocol = Protocol::new(&executor, lp.guidance, scale)?;
     let sources = sources(first.config.set.library.clone(), lp.corpus.clone())?;
     let b = baselines(&t0, &g0, &sources, &protocol, &base_dir)?;
     result.baselines = BaselineRows {
@@ -596,7 +614,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: bool) -> Result<Finals> {
         let fin = r.dir.join(FINAL_DIR);
         let drawn = figures::draw(
             &figures::Inputs {
-                executor: t0.clone(),
+                executor: executor.clone(),
                 tracker: fin.join("tracker.safetensors"),
                 g0: g0.clone(),
                 aligned: fin.join("generator.safetensors"),
@@ -811,11 +829,13 @@ fn tables(runs: &[Run], finals: &Finals) -> String {
     };
     s += &format!(
         "Protocol (every row): trackers on every test split, rapier; generators on the first {} \
-         prompts of assets/generator/suite.txt (ODE, 10 Euler steps, guidance {}), {} of them \
-         executed by one fixed frozen executor, {} (sha256 {}), seed {}. Budgets and seeds of \
+         prompts of assets/generator/suite.txt (ODE, {} Euler steps, guidance {}), {} of them \
+         executed by one fixed frozen executor that judges no run, holosoma's released tracker \
+         imported, {} (sha256 {}), seed {}. Budgets and seeds of \
          each run: the Runs table above; rows run with several seeds have their spread in the \
          Seeds table.\n\n",
         protocol.prompts,
+        gentrack_flow::EVALUATION_STEPS,
         protocol.guidance,
         protocol.execute,
         protocol.executor.display(),

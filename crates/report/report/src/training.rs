@@ -370,7 +370,7 @@ pub fn generator_curves(runs: &[(String, Vec<GeneratorPoint>)], png: &Path) -> R
         ("R@1 (TMR-G1, among 32)", |p| p.r_precision_top1),
         ("R@3", |p| p.r_precision_top3),
         ("FID", |p| p.fid),
-        ("structurally valid (%)", |p| Some(p.valid_percent)),
+        ("valid, every check (%)", |p| Some(p.valid_percent)),
         ("jerk (m/s^3)", |p| Some(p.jerk_mps3)),
     ];
     let panels = fields

@@ -268,7 +268,7 @@ impl Actor {
                 clip,
             };
             let r = gentrack_eval::rollout(engine.as_mut(), &self.model, &kin, tracker, &case)?;
-            let score = ExecScore::new(&r.reference, &r.execution, r.metrics.first_fall_frame)
+            let score = ExecScore::new(&r.reference, &r.execution)
                 .map_err(|e| NodeError::Job(format!("job {}: {e}", header.job)))?;
             Ok((r, score))
         })();
@@ -279,17 +279,18 @@ impl Actor {
                 result.frames = m.frames as u32;
                 result.first_fall_frame =
                     ExecResult::fall_code(m.first_fall_frame.map(|f| f as u32));
-                result.completion = r.completion;
+                result.completion = score.completion;
                 result.mpjpe_mm = m.mpjpe_mm();
                 result.e_g_mm = m.e_g_mm();
                 result.mpjve_mps = m.mpjve_mps();
                 result.root_vel_err_mps = m.root_vel_err_mps();
-                result.joint_error_rad = r.joint_error_rad;
+                result.joint_error_rad = r.joint_error_rad();
                 result.max_joint_error_rad = score.max_joint_error_rad;
                 result.root_traj_error_m = score.root_traj_error_m;
                 result.root_disp_error_m = score.root_disp_error_m;
                 result.s_exec = score.s_exec;
-                result.fell = u32::from(score.fell);
+                result.fell = u32::from(m.fell);
+                result.unexpected_fall = u32::from(score.fell());
             }
             Err(e) => eprintln!(
                 "actor {}: job {} ({}): {e}",

@@ -35,7 +35,7 @@ use std::time::{Duration, Instant};
 use gentrack_flow::{FlowExample, FlowTrainer, Frame, Generator, SampleOptions, SdeConfig};
 use gentrack_genpool::{GeneratedPool, PoolEntry, SampleKey};
 use gentrack_grpo::{FlowGrpo, group_advantages};
-use gentrack_motion::validity::{ValidityConfig, check_motion38};
+use gentrack_motion::validity::{Gate, Reason, ValidityConfig, admits, check_motion38};
 use gentrack_motion::{Clip, rep38};
 use gentrack_proto::{
     CheckpointKind, ExecResult, GeneratorStatus, Heartbeat, PROTOCOL_VERSION, Role,
@@ -114,7 +114,11 @@ struct RoundWork {
     prompts: Vec<usize>,
     /// Per SDE row: its pool entry and motion, for a structurally valid one.
     clips: Vec<Option<(PoolEntry, Clip)>>,
+    /// Candidates refused by the paper's admission rule, by the kind of check that refused them.
     rejected: BTreeMap<String, usize>,
+    /// Admitted candidates by the kind of plausibility check they fail, and how many fail one.
+    flagged: BTreeMap<String, usize>,
+    flagged_candidates: usize,
     /// The validation samples that passed the structural check.
     validation: Vec<SampleKey>,
     results: HashMap<SampleKey, ExecResult>,
@@ -298,21 +302,26 @@ impl GeneratorLearner {
         order
     }
 
-    fn decode(&self, motion: &gentrack_motion::Motion38) -> Result<Clip, Vec<String>> {
+    /// The motion's clip when the paper's admission rule lets it in, with the kinds of the
+    /// plausibility checks it fails (what a stricter rule would have rejected it for); else the
+    /// kinds of the structural checks it fails.
+    fn decode(
+        &self,
+        motion: &gentrack_motion::Motion38,
+    ) -> Result<(Clip, Vec<&'static str>), Vec<&'static str>> {
         let reasons = check_motion38(motion, &self.kin, &self.validity);
-        if !reasons.is_empty() {
-            return Err(reasons
+        let kinds = |gate: Gate| {
+            reasons
                 .iter()
-                .map(|r| {
-                    format!("{r:?}")
-                        .split([' ', '{', '('])
-                        .next()
-                        .unwrap_or("invalid")
-                        .to_owned()
-                })
-                .collect());
+                .filter(|r| r.gate() == gate)
+                .map(Reason::kind)
+                .collect::<Vec<_>>()
+        };
+        if !admits(&reasons) {
+            return Err(kinds(Gate::Structural));
         }
-        rep38::decode(motion).map_err(|e| vec![format!("decode: {e}")])
+        let clip = rep38::decode(motion).map_err(|_| vec!["non_finite"])?;
+        Ok((clip, kinds(Gate::Plausibility)))
     }
 
     /// Draws round `round`'s training candidates with the SDE (the seed and prompts are the
@@ -351,6 +360,7 @@ impl GeneratorLearner {
             .map_err(flow)?;
         let (mut ids, mut valid, mut clips) = (Vec::new(), Vec::new(), Vec::new());
         let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+        let (mut flagged, mut flagged_candidates) = (BTreeMap::new(), 0);
         for (b, motion) in sample.motions.iter().enumerate() {
             let (p, c) = (b / k, b % k);
             let key = SampleKey::Candidate {
@@ -359,7 +369,11 @@ impl GeneratorLearner {
                 candidate: c as u32,
             };
             match self.decode(motion) {
-                Ok(clip) => {
+                Ok((clip, implausible)) => {
+                    flagged_candidates += usize::from(!implausible.is_empty());
+                    for r in implausible {
+                        *flagged.entry(r.to_owned()).or_insert(0) += 1;
+                    }
                     let entry = PoolEntry {
                         id: key.label(),
                         prompt: self.prompts[rows[b]].clone(),
@@ -374,7 +388,7 @@ impl GeneratorLearner {
                 }
                 Err(reasons) => {
                     for r in reasons {
-                        *rejected.entry(r).or_insert(0) += 1;
+                        *rejected.entry(r.to_owned()).or_insert(0) += 1;
                     }
                     valid.push(false);
                     clips.push(None);
@@ -390,6 +404,8 @@ impl GeneratorLearner {
             prompts: rows,
             clips,
             rejected,
+            flagged,
+            flagged_candidates,
             validation: Vec::new(),
             results: HashMap::new(),
             sampling_s: clock.elapsed().as_secs_f64(),
@@ -432,7 +448,7 @@ impl GeneratorLearner {
                     round,
                     prompt: j as u32,
                 };
-                if let Ok(clip) = self.decode(m) {
+                if let Ok((clip, _)) = self.decode(m) {
                     candidates
                         .push(
                             PoolEntry {
@@ -576,6 +592,8 @@ impl GeneratorLearner {
             accepted: work.valid.iter().filter(|v| **v).count(),
             rejected: work.valid.iter().filter(|v| !**v).count(),
             rejected_reasons: work.rejected.clone(),
+            flagged: work.flagged_candidates,
+            flagged_reasons: work.flagged.clone(),
             scored: adv.accepted,
             reward_mean: adv.reward_mean,
             reward_var: adv.reward_var,
@@ -594,6 +612,8 @@ impl GeneratorLearner {
         let n = scored.len().max(1) as f64;
         record.s_exec_mean = scored.iter().map(|r| r.s_exec).sum::<f64>() / n;
         record.succ_percent = 100.0 * scored.iter().filter(|r| r.fell == 0).count() as f64 / n;
+        record.unexpected_fall_percent =
+            100.0 * scored.iter().filter(|r| r.unexpected_fall != 0).count() as f64 / n;
         let val: Vec<&ExecResult> = work
             .validation
             .iter()
@@ -607,7 +627,15 @@ impl GeneratorLearner {
                 valid: work.validation.len(),
                 succ_percent: 100.0 * val.iter().filter(|r| r.fell == 0).count() as f64 / n,
                 s_exec_mean: val.iter().map(|r| r.s_exec).sum::<f64>() / n,
-                e_joint_rad: val.iter().map(|r| r.joint_error_rad).sum::<f64>() / n,
+                e_joint_rad: val
+                    .iter()
+                    .map(|r| r.joint_error_rad * f64::from(r.frames))
+                    .sum::<f64>()
+                    / val
+                        .iter()
+                        .map(|r| f64::from(r.frames))
+                        .sum::<f64>()
+                        .max(1.0),
                 e_g_mm: val.iter().map(|r| r.e_g_mm).sum::<f64>() / n,
             });
         }
