@@ -9,9 +9,9 @@
 #      and -acceleration terms on the velocity's error (weights 1 and 1, the recipe row `vspace`),
 #      STEPS steps -> OUT (default data/train/g0v2.safetensors).
 # Resumable: run it again with larger step counts to go on from the checkpoints (bit-exact). The
-# shipped assets/generator/g0v2.safetensors is stretch 2 stopped where the 12-23 sitting ended
-# (assets/generator/README.md has the stretches; each checkpoint records its command and
-# revision). GENTRACK=PATH runs a prebuilt gentrack.
+# shipped assets/generator/g0v2.safetensors is stretch 2 at 16,400 steps, the 12-23 checkpoint
+# best on validation (assets/generator/README.md has the stretches; each checkpoint records its
+# command and revision). GENTRACK=PATH runs a prebuilt gentrack.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run --quiet --); fi
