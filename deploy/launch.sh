@@ -23,7 +23,7 @@ set_pid=$!
 trap 'kill -TERM "$set_pid" 2>/dev/null || true' INT TERM
 # The monitor attaches once the set is up, prints a line every few seconds to stderr, and
 # detaches when the set shuts down.
-(sleep 2 && "$gentrack" monitor --set "$set_name" --log >&2) &
+(sleep 2 && exec "$gentrack" monitor --set "$set_name" --log >&2) &
 monitor_pid=$!
 status=0
 wait "$set_pid" || status=$?
