@@ -15,6 +15,10 @@ if ! printf '%s\n' "${args[@]+"${args[@]}"}" | grep -qx -- --config; then args+=
 cargo build --workspace --bins --quiet
 target_dir="${CARGO_TARGET_DIR:-target}"
 gentrack="$target_dir/debug/gentrack"
+# The loops' fixed executor of the generator's validation samples (loop.validation_tracker), the
+# report's too: holosoma's released policy, imported from the set-up's wheel.
+executor=data/trackers/released.safetensors
+if [ ! -f "$executor" ]; then "$gentrack" tracker import --out "$executor" >&2; fi
 check="$("$gentrack" launch --config "$config" --check)"
 field() { python3 -c "import json,sys; v=json.loads(sys.argv[1])[sys.argv[2]]; print('' if v is None else v)" "$check" "$1"; }
 set_name="$(field set)" run_dir="$(field run_dir)" is_loop="$(field loop)"

@@ -99,7 +99,7 @@ pub struct ReportArgs {
     #[arg(long)]
     pub evaluate: bool,
     /// With --evaluate: the held-out suite's first N prompts each generator row is measured on
-    /// (each round's generator on at most 256 of them).
+    /// (each round's generator on at most `gentrack_eval::final_eval::ROUND_PROMPTS` of them).
     #[arg(long, default_value_t = gentrack_eval::final_eval::PROMPTS)]
     pub prompts: usize,
     /// With --evaluate: of those, how many the fixed executor runs in physics.

@@ -521,14 +521,22 @@ pub enum CheckpointKind {
     Pool = 3,
     /// A round's structurally valid candidates, to be executed (version: the round).
     Candidates = 4,
-    /// A frozen tracker from outside the run (a strong judge), imported by the coordinator
-    /// (version 0).
+    /// A frozen tracker from outside the run, imported by the coordinator: the strong judge of
+    /// a `judge = "frozen"` loop ([`FROZEN_JUDGE`]) or the fixed executor of the generator's
+    /// validation samples ([`VALIDATION_EXECUTOR`]).
     Judge = 5,
     /// A round's execution results, sealed by the coordinator once every candidate is back
     /// (version: the round): what the generator's update reads, and what a restarted
     /// generator-learner reads again.
     Scores = 6,
 }
+
+/// The `Judge` version of a `judge = "frozen"` loop's judge.
+pub const FROZEN_JUDGE: u64 = 0;
+
+/// The `Judge` version of a loop's fixed executor of the generator's validation samples
+/// (`loop.validation_tracker`).
+pub const VALIDATION_EXECUTOR: u64 = 1;
 
 impl CheckpointKind {
     pub const ALL: [CheckpointKind; 6] = [

@@ -280,6 +280,28 @@ fn the_controls_run_as_loops_from_their_settings() {
         g.dpo.as_ref().is_some_and(|d| d.replays == 4) || g.update_skipped.is_some(),
         "{g:?}"
     );
+    // Its pool was sealed as the candidates were, and the tracker trained on it before the
+    // judge ran (a one-round run: nothing else could have reached the actor).
+    let ckpt = |file: &str| run.join("checkpoints").join(file);
+    let pool = gentrack_genpool::GeneratedPool::load(&ckpt("pool-v000001.safetensors")).unwrap();
+    let drawn =
+        gentrack_genpool::GeneratedPool::load(&ckpt("candidates-v000001.safetensors")).unwrap();
+    let training: Vec<&str> = drawn
+        .entries
+        .iter()
+        .map(|e| e.id.as_str())
+        .filter(|id| !id.starts_with(gentrack_generator_learner::VALIDATION))
+        .collect();
+    let pooled: Vec<&str> = pool.entries.iter().map(|e| e.id.as_str()).collect();
+    assert_eq!(pooled, training);
+    assert!(
+        pool.entries.iter().all(|e| e.s_exec.is_none()),
+        "sealed before any score"
+    );
+    if !pooled.is_empty() {
+        let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
+        assert!(actor["pools_loaded"].as_u64().unwrap() >= 1, "{actor}");
+    }
     let strong = run.join("final/tracker.safetensors");
     assert!(strong.is_file() && run.join("final/generator.safetensors").is_file());
     let fin: gentrack_records::FinalRecord =
@@ -289,16 +311,41 @@ fn the_controls_run_as_loops_from_their_settings() {
     assert_eq!(fin.generator.version, 1, "{fin:?}");
 
     // One way: run a's final tracker, imported and frozen, judges; tracker-filtered SFT; the
-    // run's own tracker never trains.
+    // run's own tracker never trains. T_0 v2, imported too, executes the generator's validation
+    // samples, and the tracker's validation runs two corpus motions no pool trains on.
+    let wider = std::fs::read_to_string(corpus.join("base-corpus.toml")).unwrap();
+    let motions: String = wider
+        .split("[[corpus]]")
+        .skip(1)
+        .take(2)
+        .map(|m| format!("[[corpus]]{m}"))
+        .collect();
+    let manifest = dir.path().join("loop-validation.toml");
+    std::fs::write(
+        &manifest,
+        format!("name = \"loop-validation\"\nrole = \"train\"\n{motions}"),
+    )
+    .unwrap();
+    let executor = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/tracker/t0v2.safetensors");
     let b = format!("ctl-{pid}-b");
     let (rounds, generator, run) = launch(
         &b,
         384,
         &format!(
-            "updates = \"generator\"\nobjective = \"filtered-sft\"\njudge = \"frozen\"\njudge_tracker = \"{}\"",
-            strong.display()
+            "updates = \"generator\"\nobjective = \"filtered-sft\"\njudge = \"frozen\"\njudge_tracker = \"{}\"\nvalidation_tracker = \"{}\"\n[evaluation]\nsplit = \"{}\"",
+            strong.display(),
+            executor.display(),
+            manifest.display()
         ),
     );
+    for r in &rounds {
+        let e = r.tracker_evaluation.as_ref().unwrap();
+        assert_eq!(
+            (e.split.as_str(), e.cases_run),
+            ("loop-validation", 2),
+            "{r:?}"
+        );
+    }
     assert_eq!(
         rounds[1].judge_kind.as_deref(),
         Some("judge"),
@@ -317,6 +364,38 @@ fn the_controls_run_as_loops_from_their_settings() {
         gentrack_transport::checkpoint::verified_bytes(&judge).unwrap(),
         std::fs::read(&strong).unwrap()
     );
+    let fixed = store
+        .sealed(gentrack_proto::CheckpointKind::Judge, 1)
+        .unwrap();
+    assert_eq!(
+        gentrack_transport::checkpoint::verified_bytes(&fixed).unwrap(),
+        std::fs::read(&executor).unwrap()
+    );
+    // Who ran what: the candidates on the judge (v0), the validation samples on the fixed
+    // executor (v1).
+    let scores = store
+        .sealed(gentrack_proto::CheckpointKind::Scores, 1)
+        .unwrap();
+    let results = gentrack_node::scores::from_bytes(
+        &gentrack_transport::checkpoint::verified_bytes(&scores).unwrap(),
+        Path::new(scores.path.as_str()),
+    )
+    .unwrap();
+    let by_executor = |validation: bool| -> Vec<u64> {
+        results
+            .iter()
+            .filter(|r| {
+                r.case
+                    .as_str()
+                    .starts_with(gentrack_generator_learner::VALIDATION)
+                    == validation
+            })
+            .map(|r| r.tracker_version.0)
+            .collect()
+    };
+    assert!(by_executor(true).iter().all(|v| *v == 1) && !by_executor(true).is_empty());
+    assert!(by_executor(false).iter().all(|v| *v == 0) && !by_executor(false).is_empty());
+    assert!(generator[0].validation.is_some(), "{:?}", generator[0]);
     let g = &generator[0];
     assert_eq!(g.objective.as_deref(), Some("filtered-sft"));
     assert!(g.sft.is_some() || g.update_skipped.is_some(), "{g:?}");

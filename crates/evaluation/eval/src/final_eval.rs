@@ -70,8 +70,13 @@ impl Scale {
 
 /// What a row's numbers mean, as the caches key them: raised whenever a measure changes, so a
 /// cached row of an older meaning is measured again. 2: E_joint wrapped at 30 FPS and pooled
-/// frame-micro, the admitted share, the Unexpected-Fall share, 20 ODE steps.
+/// frame-micro, the admitted share, the Unexpected-Fall share (the ODE steps are keyed apart,
+/// [`Protocol::ode_steps`]).
 pub const MEASURES: u32 = 2;
+
+fn evaluation_steps() -> usize {
+    gentrack_flow::EVALUATION_STEPS
+}
 
 /// How every row of the paper tables is measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -79,6 +84,10 @@ pub struct Protocol {
     /// [`MEASURES`] when measured (older caches have none).
     #[serde(default)]
     pub measures: u32,
+    /// Euler steps of every generator's ODE sampling (caches of measures 2 used the current
+    /// [`gentrack_flow::EVALUATION_STEPS`] before it was recorded).
+    #[serde(default = "evaluation_steps")]
+    pub ode_steps: usize,
     pub prompts: usize,
     pub execute: usize,
     /// The one frozen tracker that executes every generator's motions.
@@ -93,6 +102,7 @@ impl Protocol {
     pub fn new(executor: &Path, guidance: f64, scale: Scale) -> Result<Protocol, RunError> {
         Ok(Protocol {
             measures: MEASURES,
+            ode_steps: gentrack_flow::EVALUATION_STEPS,
             prompts: scale.prompts,
             execute: scale.execute,
             executor: executor.to_owned(),
@@ -261,8 +271,9 @@ pub fn generator_row(
         tmr: sources.tmr.clone(),
         corpus: sources.corpus.clone(),
         seconds: PROMPT_SECONDS,
-        // The ODE with the sampler's defaults (`gentrack_flow::EVALUATION_STEPS` Euler steps).
+        // The ODE with the sampler's Euler solver.
         sample: SampleOptions {
+            steps: protocol.ode_steps,
             guidance: protocol.guidance,
             seed: protocol.seed,
             ..SampleOptions::default()

@@ -124,6 +124,16 @@ pub struct Split {
 }
 
 impl Split {
+    /// The ids of every reference the split names: library clips, external references and
+    /// corpus motions.
+    pub fn reference_ids(&self) -> impl Iterator<Item = &str> {
+        let clips = self.clips.iter().map(|c| c.id.as_str());
+        let externals = self.externals.iter().map(|e| e.id.as_str());
+        clips
+            .chain(externals)
+            .chain(self.corpus.iter().map(|c| c.id.as_str()))
+    }
+
     pub fn load(path: &Path) -> Result<Split, SplitError> {
         let text = std::fs::read_to_string(path).map_err(|source| SplitError::Io {
             path: path.to_owned(),

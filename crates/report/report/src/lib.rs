@@ -835,7 +835,7 @@ fn tables(runs: &[Run], finals: &Finals) -> String {
          each run: the Runs table above; rows run with several seeds have their spread in the \
          Seeds table.\n\n",
         protocol.prompts,
-        gentrack_flow::EVALUATION_STEPS,
+        protocol.ode_steps,
         protocol.guidance,
         protocol.execute,
         protocol.executor.display(),

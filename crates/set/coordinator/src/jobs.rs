@@ -64,14 +64,16 @@ fn publish(sink: &impl JobSink, pe: &PendingJobs, job: u64, actor: u32) -> Resul
         payload,
         frames,
         fps,
+        executor,
     } = &pe.cases[&job];
     debug_assert_eq!(payload.len(), frames * JOB_FRAME);
+    let (kind, version) = executor.unwrap_or((pe.kind, pe.version));
     let header = JobHeader {
         protocol: PROTOCOL_VERSION,
         actor,
         job,
-        tracker_version: gentrack_proto::TrackerVersion(pe.version),
-        tracker_kind: pe.kind.code(),
+        tracker_version: gentrack_proto::TrackerVersion(version),
+        tracker_kind: kind.code(),
         round: gentrack_proto::Round(pe.round),
         frames: *frames as u32,
         fps: *fps,
@@ -237,6 +239,7 @@ mod tests {
                     payload: vec![k as f32; 2 * JOB_FRAME],
                     frames: 2,
                     fps: 50.0,
+                    executor: None,
                 })
                 .collect(),
         }
@@ -280,6 +283,29 @@ mod tests {
         assert!(jobs.take_finished().is_some());
         jobs.open(opening(1), &[1]).unwrap();
         assert_eq!(sent.take(), [(6, 1)]);
+    }
+
+    #[test]
+    fn a_case_that_names_its_executor_runs_on_it() {
+        let sent = Sent::default();
+        let mut jobs = Jobs::new(&sent);
+        let mut o = opening(2);
+        o.kind = CheckpointKind::Tracker;
+        o.cases[1].executor = Some((CheckpointKind::Judge, 1));
+        jobs.open(o, &[0]).unwrap();
+        let trackers: Vec<_> = sent
+            .0
+            .borrow()
+            .iter()
+            .map(|(h, _)| (h.tracker_kind, h.tracker_version.0))
+            .collect();
+        assert_eq!(
+            trackers,
+            [
+                (CheckpointKind::Tracker.code(), 3),
+                (CheckpointKind::Judge.code(), 1)
+            ]
+        );
     }
 
     #[test]

@@ -33,7 +33,7 @@ use crate::jobs::{Jobs, PendingJobs};
 use crate::round::{Announced, JobCase, Next, Opening, Purpose, RoundState, Step};
 use crate::supervision::{Action, Limits, Supervision};
 
-pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES};
+pub use crate::round::{FROZEN_JUDGE, GENERATOR_PHASES, ROUND_PHASES, VALIDATION_EXECUTOR};
 
 mod jobs;
 pub mod join;
@@ -211,24 +211,20 @@ impl Coordinator {
         })
     }
 
-    fn evaluation_cases(&self) -> Result<Vec<JobCase>, NodeError> {
-        let splits = gentrack_splits::SplitSet::committed()?;
-        let split = splits.get(&self.config.evaluation.split)?;
-        let library = gentrack_library::Library::open(&self.config.library_dir()?)?;
-        split.verify(&library)?;
-        split
-            .clips
+    /// The evaluation split's name and its references as jobs (run by the learner's tracker).
+    fn evaluation_cases(&self) -> Result<(String, Vec<JobCase>), NodeError> {
+        let (split, cases) = gentrack_node::job::evaluation_references(&self.config)?;
+        let jobs = cases
             .iter()
-            .map(|c| {
-                let clip = library.load(&c.id)?;
-                Ok(JobCase {
-                    id: c.id.clone(),
-                    payload: gentrack_node::job::clip_payload(&clip),
-                    frames: clip.frames(),
-                    fps: clip.fps,
-                })
+            .map(|c| JobCase {
+                id: c.id.clone(),
+                payload: gentrack_node::job::clip_payload(&c.clip),
+                frames: c.clip.frames(),
+                fps: c.clip.fps,
+                executor: None,
             })
-            .collect()
+            .collect();
+        Ok((split.name, jobs))
     }
 
     fn write_summary(&mut self) -> Result<(), NodeError> {
@@ -237,25 +233,36 @@ impl Coordinator {
         Ok(gentrack_records::write_json(&path, &self.summary)?)
     }
 
-    /// A `judge = "frozen"` loop's judge, copied into the run's store and sealed once (a resumed
-    /// run keeps the copy it judged with, and refuses a changed file).
-    fn import_judge(&self, path: &std::path::Path) -> Result<(), NodeError> {
+    /// A frozen tracker from outside the run (the key naming it: `loop.judge_tracker` as
+    /// [`FROZEN_JUDGE`], `loop.validation_tracker` as [`VALIDATION_EXECUTOR`]), copied into the
+    /// run's store and sealed once: a resumed run keeps the copy it ran with, and refuses a
+    /// changed file.
+    fn import_frozen(
+        &self,
+        key: &str,
+        path: &std::path::Path,
+        version: u64,
+    ) -> Result<(), NodeError> {
         let store = gentrack_transport::CheckpointStore::new(&self.config.checkpoint_dir())?;
         let bytes = std::fs::read(path).map_err(io(path))?;
-        if let Ok(sealed) = store.sealed(CheckpointKind::Judge, FROZEN_JUDGE) {
+        if let Ok(sealed) = store.sealed(CheckpointKind::Judge, version) {
             if sealed.sha256 == gentrack_transport::checkpoint::sha256(&bytes) {
                 return Ok(());
             }
             return Err(NodeError::Job(format!(
-                "loop.judge_tracker {}: differs from the judge this run already used ({})",
+                "{key} {}: differs from the tracker this run already used ({})",
                 path.display(),
                 sealed.path.as_str()
             )));
         }
-        let to = store.path(CheckpointKind::Judge, FROZEN_JUDGE);
+        let to = store.path(CheckpointKind::Judge, version);
         gentrack_atomic::write_bytes(&to, &bytes).map_err(io(&to))?;
-        store.seal(CheckpointKind::Judge, FROZEN_JUDGE)?;
-        eprintln!("coordinator: the frozen judge is {}", path.display());
+        let sealed = store.seal(CheckpointKind::Judge, version)?;
+        eprintln!(
+            "coordinator: {key} is {} (sha256 {})",
+            path.display(),
+            gentrack_transport::checkpoint::hex(&sealed.sha256)
+        );
         Ok(())
     }
 
@@ -364,7 +371,7 @@ impl Coordinator {
     /// the rounds a resumed loop already recorded, and the config it runs with copied into the
     /// run folder (the report reads it).
     fn prepare(&mut self) -> Result<Run, NodeError> {
-        let cases = self.evaluation_cases()?;
+        let (split, cases) = self.evaluation_cases()?;
         let loop_frames = self.config.loop_frames().unwrap_or(0) * JOB_FRAME;
         let max_len = cases
             .iter()
@@ -374,7 +381,10 @@ impl Coordinator {
             .max(loop_frames);
         let cotrain = self.config.cotrain.clone();
         if let Some(path) = cotrain.as_ref().and_then(|l| l.judge_tracker.as_ref()) {
-            self.import_judge(path)?;
+            self.import_frozen("loop.judge_tracker", path, FROZEN_JUDGE)?;
+        }
+        if let Some(path) = cotrain.as_ref().and_then(|l| l.validation_tracker.as_ref()) {
+            self.import_frozen("loop.validation_tracker", path, VALIDATION_EXECUTOR)?;
         }
         let done_rounds: Vec<RoundRecord> =
             gentrack_records::read_lines_if_present(&rounds_path(&self.config))?;
@@ -391,6 +401,7 @@ impl Coordinator {
         let text = self.config.to_toml()?;
         gentrack_atomic::write_bytes(&copy, text.as_bytes()).map_err(io(&copy))?;
         Ok(Run {
+            split,
             cases,
             cotrain,
             round: None,
@@ -570,7 +581,7 @@ impl Coordinator {
                 }
             }
             Purpose::Evaluation => {
-                let (eval, record) = evaluation_of(&pe, &self.config.evaluation.split);
+                let (eval, record) = evaluation_of(&pe, &run.split);
                 wires.evaluations.send_copy(eval).map_err(send_err)?;
                 self.summary.evaluations.push(record.clone());
                 if let Some(r) = &mut run.round
@@ -755,7 +766,8 @@ impl Wires {
 
 /// What one run has heard and is doing, beside its supervision.
 struct Run {
-    /// The evaluation split's references, as jobs.
+    /// The evaluation split's name and its references, as jobs.
+    split: String,
     cases: Vec<JobCase>,
     /// The config's loop section, copied once: the schedule reads it while the coordinator
     /// records rounds.
@@ -861,6 +873,7 @@ mod tests {
                 payload: vec![0.0; r.frames as usize * JOB_FRAME],
                 frames: r.frames as usize,
                 fps: 30.0,
+                executor: None,
             })
             .collect();
         let mut jobs = Jobs::new(Unheard);

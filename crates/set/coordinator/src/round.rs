@@ -21,6 +21,9 @@ pub(crate) struct JobCase {
     pub payload: Vec<f32>,
     pub frames: usize,
     pub fps: f64,
+    /// The tracker file that runs this case where it is not its set's (kind, version): the
+    /// generator's validation samples on the loop's fixed executor.
+    pub executor: Option<(CheckpointKind, u64)>,
 }
 
 /// What a set of jobs is for.
@@ -73,7 +76,9 @@ impl Opening {
 /// soon as its update is done, and it updates while the actors train the tracker, so a round
 /// waits on the generator only where nothing else can run. The order of the results is the
 /// sequential one: the candidates of round `r` come from the generator of round `r - 1`, its
-/// rewards from the judge, and the tracker of round `r` trains on the pool that holds them.
+/// rewards from the judge, and the tracker of round `r` trains on the pool that holds them. A
+/// current-judge round seals its pool at sampling and trains before it executes: sampling,
+/// tracker training, execution by the fresh export, validation, generator update.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Step {
     /// Waiting for the round's sealed candidates (sampled while the round before ran).
@@ -134,8 +139,18 @@ pub const GENERATOR_PHASES: [&str; 3] = [
     Step::GeneratorUpdate.name(),
 ];
 
-/// The version under which a `judge = "frozen"` loop imports its judge (`CheckpointKind::Judge`).
-pub const FROZEN_JUDGE: u64 = 0;
+pub use gentrack_proto::{FROZEN_JUDGE, VALIDATION_EXECUTOR};
+
+/// Who runs a case of a round's candidates file: the loop's fixed executor for the generator's
+/// validation samples where the loop names one, else the round's judge (`None`).
+fn validation_executor(lp: &LoopSection, id: &str) -> Option<(CheckpointKind, u64)> {
+    let validation = matches!(
+        gentrack_genpool::SampleKey::parse(id),
+        Some(gentrack_genpool::SampleKey::Validation { .. })
+    );
+    (validation && lp.validation_tracker.is_some())
+        .then_some((CheckpointKind::Judge, VALIDATION_EXECUTOR))
+}
 
 /// Round `round`'s tracker training: cumulative targets, so what a phase change lets actors
 /// collect past one round's target comes off the next round's.
@@ -193,6 +208,9 @@ pub(crate) struct RoundState {
     judge_kind: CheckpointKind,
     /// The tracker this round exports.
     export: u64,
+    /// A current-judge round's candidates, held while the tracker trains on the pool they
+    /// joined at sampling (its fresh export judges them).
+    held: Vec<JobCase>,
     started: Instant,
     step_started: Instant,
     record: RoundRecord,
@@ -210,6 +228,7 @@ impl RoundState {
             judge,
             judge_kind: CheckpointKind::Tracker,
             export,
+            held: Vec::new(),
             started: Instant::now(),
             step_started: Instant::now(),
             record: RoundRecord {
@@ -239,9 +258,8 @@ impl RoundState {
         };
         let mut r = RoundState::new(round, export, export, Step::Sampling);
         match lp.judge {
-            Judge::Lagged => {}
-            // The round trains first; its export is the judge (see `poll`).
-            Judge::Current => r.step = tracker_target(lp, round),
+            // A current judge is the round's own export (see `poll`).
+            Judge::Lagged | Judge::Current => {}
             Judge::Frozen => {
                 r.judge_kind = CheckpointKind::Judge;
                 r.judge = FROZEN_JUDGE;
@@ -280,6 +298,16 @@ impl RoundState {
                 else {
                     return Ok(Next::Wait);
                 };
+                // A current-judge round's candidates join the pool as they are sampled, so the
+                // tracker trains on them before its export judges them.
+                let current = lp.judge == Judge::Current;
+                if current
+                    && now
+                        .file(CheckpointKind::Pool)
+                        .is_none_or(|p| p.version != round)
+                {
+                    return Ok(Next::Wait);
+                }
                 let bytes = gentrack_transport::checkpoint::verified_bytes(c)?;
                 let pool = gentrack_genpool::GeneratedPool::from_bytes(&bytes)
                     .map_err(|e| NodeError::Job(format!("{}: {e}", c.path.as_str())))?;
@@ -292,17 +320,17 @@ impl RoundState {
                         payload: gentrack_genpool::rows(m),
                         frames: m.frames(),
                         fps: m.fps,
+                        executor: validation_executor(lp, &e.id),
                     })
                     .collect();
                 self.record.candidates_executed = Some(jobs.len());
+                if current {
+                    self.held = jobs;
+                    self.advance(tracker_target(lp, self.round));
+                    return Ok(Next::Wait);
+                }
                 self.advance(Step::Execution);
-                Ok(Next::Open(Opening {
-                    purpose: Purpose::Candidates,
-                    kind: self.judge_kind,
-                    version: self.judge,
-                    round: self.round,
-                    cases: jobs,
-                }))
+                Ok(Next::Open(self.judging(jobs)))
             }
             Step::Pooling => {
                 if now
@@ -311,7 +339,7 @@ impl RoundState {
                 {
                     return Ok(Next::Wait);
                 }
-                // A current-judge round trained before it sampled.
+                // A current-judge round trained before its judge ran.
                 if lp.updates.tracker() && lp.judge != Judge::Current {
                     self.advance(tracker_target(lp, self.round));
                     Ok(Next::Wait)
@@ -329,8 +357,9 @@ impl RoundState {
                     // The trainee just exported judges this round's candidates.
                     self.judge = self.export;
                     self.record.judge_tracker_version = self.judge;
-                    self.advance(Step::Sampling);
-                    Ok(Next::Wait)
+                    self.advance(Step::Execution);
+                    let jobs = std::mem::take(&mut self.held);
+                    Ok(Next::Open(self.judging(jobs)))
                 } else {
                     Ok(self.validate(cases))
                 }
@@ -347,6 +376,17 @@ impl RoundState {
             ),
             // The jobs the step opened are running; the coordinator reports their end.
             Step::Execution | Step::Validation => Ok(Next::Wait),
+        }
+    }
+
+    /// The round's candidates (and the generator's validation samples) for its judge.
+    fn judging(&self, cases: Vec<JobCase>) -> Opening {
+        Opening {
+            purpose: Purpose::Candidates,
+            kind: self.judge_kind,
+            version: self.judge,
+            round: self.round,
+            cases,
         }
     }
 
@@ -535,6 +575,7 @@ mod tests {
             payload: vec![0.0; gentrack_proto::JOB_FRAME],
             frames: 1,
             fps: 30.0,
+            executor: None,
         }]
     }
 
@@ -662,23 +703,37 @@ mod tests {
     }
 
     #[test]
-    fn a_current_judge_round_trains_first_and_its_export_judges_it() {
+    fn a_current_judge_round_trains_on_its_sealed_pool_and_its_export_judges_it() {
         let mut lp = loop_section();
         lp.judge = Judge::Current;
         let mut set = Set::new();
         let (mut r, _) = RoundState::begin(&lp, 1, Some(10), 10, &cases());
+        assert_eq!(r.step, Step::Sampling);
+        set.candidates(1, 2, 4);
+        // The round's pool (its candidates in it) is sealed before the tracker trains.
+        waits(r.poll(&lp, &set.now(), &cases()).unwrap());
+        assert_eq!(r.step, Step::Sampling);
+        set.seal(CheckpointKind::Pool, 1, b"pool with round 1's candidates");
+        waits(r.poll(&lp, &set.now(), &cases()).unwrap());
         let target = lp.tracker_env_steps_per_round as u64;
         assert_eq!(r.step, Step::TrackerTraining { target });
-        set.candidates(1, 2, 4);
+        set.status.env_steps = target - 1;
+        waits(r.poll(&lp, &set.now(), &cases()).unwrap());
         set.status.env_steps = target;
         set.status.policy_version = gentrack_proto::TrackerVersion(12);
-        waits(r.poll(&lp, &set.now(), &cases()).unwrap());
-        assert_eq!((r.step, r.judge), (Step::Sampling, 12));
         let o = opened(r.poll(&lp, &set.now(), &cases()).unwrap());
-        assert_eq!((o.purpose, o.version), (Purpose::Candidates, 12));
+        assert_eq!(
+            (o.purpose, o.kind, o.version, o.cases.len(), r.step),
+            (
+                Purpose::Candidates,
+                CheckpointKind::Tracker,
+                12,
+                2,
+                Step::Execution
+            )
+        );
         r.executed(2, 0);
-        set.seal(CheckpointKind::Pool, 1, b"pool");
-        // Trained already: the grown pool goes straight to validation of the same export.
+        // Trained already: the sealed pool goes straight to validation of the same export.
         let o = opened(r.poll(&lp, &set.now(), &cases()).unwrap());
         assert_eq!(
             (o.purpose, o.version, r.step),
@@ -692,6 +747,55 @@ mod tests {
         ));
         let (record, export) = r.close();
         assert_eq!((record.judge_tracker_version, export), (12, 12));
+        assert_eq!(record.tracker_env_steps, Some(target));
+    }
+
+    #[test]
+    fn validation_samples_run_on_the_fixed_executor_where_the_loop_names_one() {
+        let mut lp = loop_section();
+        let mut set = Set::new();
+        let mut pool = GeneratedPool::default();
+        let rows = vec![0.5f32; 3 * gentrack_proto::JOB_FRAME];
+        for key in [
+            gentrack_genpool::SampleKey::Candidate {
+                round: 1,
+                prompt: 0,
+                candidate: 0,
+            },
+            gentrack_genpool::SampleKey::Validation {
+                round: 1,
+                prompt: 0,
+            },
+        ] {
+            let entry = PoolEntry {
+                id: key.label(),
+                prompt: "a person waves".into(),
+                round: 1,
+                candidate: 0,
+                fps: 30.0,
+                frames: 3,
+                s_exec: None,
+            };
+            pool.push(entry, gentrack_genpool::clip_of(&rows, 30.0))
+                .unwrap();
+        }
+        set.seal(CheckpointKind::Candidates, 1, &pool.to_bytes().unwrap());
+        let executors = |lp: &LoopSection| {
+            let (mut r, _) = RoundState::begin(lp, 1, Some(5), 5, &cases());
+            let o = opened(r.poll(lp, &set.now(), &cases()).unwrap());
+            assert_eq!((o.kind, o.version), (CheckpointKind::Tracker, 5));
+            o.cases.iter().map(|c| c.executor).collect::<Vec<_>>()
+        };
+        assert!(
+            lp.validation_tracker.is_some(),
+            "deploy/loop.toml names one"
+        );
+        assert_eq!(
+            executors(&lp),
+            [None, Some((CheckpointKind::Judge, VALIDATION_EXECUTOR))]
+        );
+        lp.validation_tracker = None;
+        assert_eq!(executors(&lp), [None, None], "the round's judge runs both");
     }
 
     #[test]

@@ -13,13 +13,17 @@
 //! FlowGRPO update (4 replays, KL to G_0) and, every `rehearse_every` rounds, the rehearsal
 //! update on the corpus's pairs; then it seals the generator of the round and samples the next.
 //! The static replay controls (`generated_pool = "bank"`, a frozen generator) put every round's
-//! candidates into the pool at round 1 instead, so the tracker replays one fixed bank.
+//! candidates into the pool at round 1 instead, so the tracker replays one fixed bank. With a
+//! current judge (`judge = "current"`) the pool is sealed as soon as the candidates are, before
+//! any score: the tracker trains on them first, and its fresh export judges them.
 //! One line per round goes to `generator.metrics.jsonl`.
 //!
 //! The objective ablation swaps FlowGRPO for reward-weighted SFT (the positive-advantage
 //! candidates), tracker-filtered SFT (the candidates the judge executed without a fall) or
-//! Diffusion-DPO (each group's best and worst), with the same samples, optimiser steps and
-//! rehearsal (`[loop] objective`).
+//! Diffusion-DPO (each group's best and worst), with the same prompts, optimiser steps and
+//! rehearsal (`[loop] objective`). Tracker-filtered SFT draws its candidates from G_0 in every
+//! round, not from the trainee: the paper's one bank sampled from G_0, here drawn and
+//! fine-tuned on a round's share at a time, each candidate once.
 //!
 //! Resuming: the newest sealed generator in the run says which round was finished last; the
 //! generator resumes from it with its optimiser moments, the pool from the same round's file.
@@ -45,7 +49,7 @@ use gentrack_rng::Noise;
 use gentrack_robot::{Kinematics, Model};
 use gentrack_transport::{CheckpointStore, Ports};
 
-use gentrack_node::config::{LoopSection, Objective, Reward};
+use gentrack_node::config::{Judge, LoopSection, Objective, Reward};
 use gentrack_node::node_loop::NodeLoop;
 use gentrack_node::run_dir::{RoundBoundary, roll_back};
 use gentrack_node::{NodeError, SetConfig};
@@ -132,6 +136,9 @@ pub struct GeneratorLearner {
     ports: Ports,
     store: CheckpointStore,
     trainer: FlowTrainer,
+    /// The generator that draws the training candidates where it is not the trainee: G_0 for
+    /// tracker-filtered SFT, whose bank is sampled from G_0 alone.
+    sampler: Option<Generator>,
     grpo: FlowGrpo,
     kin: Kinematics,
     validity: ValidityConfig,
@@ -272,12 +279,17 @@ impl GeneratorLearner {
                 announced.insert(kind.code(), c);
             }
         }
+        let sampler = (lp.objective == Objective::FilteredSft)
+            .then(|| Generator::load(&lp.generator, &device))
+            .transpose()
+            .map_err(flow)?;
         Ok(GeneratorLearner {
             config: config.clone(),
             lp,
             ports: Ports::new(&config.set_name(), Role::GeneratorLearner, 0)?,
             store,
             trainer,
+            sampler,
             grpo,
             kin: Kinematics::new(&model),
             validity: ValidityConfig::default(),
@@ -320,7 +332,15 @@ impl GeneratorLearner {
         if !admits(&reasons) {
             return Err(kinds(Gate::Structural));
         }
-        let clip = rep38::decode(motion).map_err(|_| vec!["non_finite"])?;
+        let clip = rep38::decode(motion).map_err(|_| {
+            vec![
+                Reason::NonFinite {
+                    first_frame: 0,
+                    frames: motion.data.len(),
+                }
+                .kind(),
+            ]
+        })?;
         Ok((clip, kinds(Gate::Plausibility)))
     }
 
@@ -347,8 +367,9 @@ impl GeneratorLearner {
         };
         // On the update's own path: a CPU update then recomputes the very numbers it sampled.
         let sample = self
-            .trainer
-            .generator()
+            .sampler
+            .as_ref()
+            .unwrap_or(self.trainer.generator())
             .sample_sde_on(
                 self.trainer.backend(),
                 &texts,
@@ -531,7 +552,7 @@ impl GeneratorLearner {
 
     /// Every structurally valid training candidate of the round joins the pool, whatever its
     /// score; the grown pool is sealed as the round's (the tracker trains on it while the
-    /// generator updates). A replay bank (`generated_pool = "bank"`) is filled at round 1 with
+    /// generator updates; with a current judge, before the judge runs, so no score is there). A replay bank (`generated_pool = "bank"`) is filled at round 1 with
     /// every round's candidates of the frozen generator; a later round's candidates are the
     /// bank's already, and only their scores are recorded.
     fn grow_pool(&mut self, work: &mut RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
@@ -769,11 +790,16 @@ impl GeneratorLearner {
             let mut worked = false;
             // The next round is sampled as soon as the generator that draws it exists.
             if work.is_none() && self.round_done < self.lp.rounds {
-                let w = self.sample(self.round_done + 1)?;
+                let mut w = self.sample(self.round_done + 1)?;
                 let sealed = self
                     .store
                     .seal(CheckpointKind::Candidates, u64::from(w.round))?;
                 announce(&mut self.announced, sealed)?;
+                // A current judge is trained on the pool the round's candidates joined.
+                if self.lp.judge == Judge::Current {
+                    let pool = self.grow_pool(&mut w)?;
+                    announce(&mut self.announced, pool)?;
+                }
                 work = Some(w);
                 worked = true;
             }
@@ -792,8 +818,10 @@ impl GeneratorLearner {
             if let Some(results) = due {
                 let mut w = work.take().expect("checked");
                 w.results = results;
-                let pool = self.grow_pool(&mut w)?;
-                announce(&mut self.announced, pool)?;
+                if self.lp.judge != Judge::Current {
+                    let pool = self.grow_pool(&mut w)?;
+                    announce(&mut self.announced, pool)?;
+                }
                 let generator = self.update(w)?;
                 announce(&mut self.announced, generator)?;
                 worked = true;

@@ -224,6 +224,21 @@ pub struct EvaluationSection {
     pub split: String,
 }
 
+impl EvaluationSection {
+    /// The split the frozen evaluations run: a committed split by name, or a manifest by path
+    /// (a name ending in `.toml`, such as the corpus's `tracker-validation.toml`).
+    pub fn load(
+        &self,
+        committed: &gentrack_splits::SplitSet,
+    ) -> Result<gentrack_splits::Split, gentrack_splits::SplitError> {
+        if self.split.ends_with(".toml") {
+            gentrack_splits::Split::load(Path::new(&self.split))
+        } else {
+            committed.get(&self.split).cloned()
+        }
+    }
+}
+
 fn default_every() -> u64 {
     10
 }
@@ -376,6 +391,12 @@ pub struct LoopSection {
     /// The frozen judge's file (a tracker checkpoint) with `judge = "frozen"`.
     #[serde(default)]
     pub judge_tracker: Option<PathBuf>,
+    /// The fixed executor of the generator's validation samples: one frozen tracker from
+    /// outside the run, imported once, for every round of every arm (the paper scores every
+    /// generator with one independent frozen tracker that judges none of them). Absent: each
+    /// round's judge executes them too.
+    #[serde(default)]
+    pub validation_tracker: Option<PathBuf>,
     #[serde(default = "default_objective")]
     pub objective: Objective,
     #[serde(default = "default_tracker_references")]
@@ -653,28 +674,55 @@ impl SetConfig {
         }
         let splits = gentrack_splits::SplitSet::committed()
             .map_err(|e| self.key("tracker.pool", e.to_string()))?;
-        splits
+        let pool = splits
             .training_pool(&t.pool)
             .map_err(|e| self.key("tracker.pool", e.to_string()))?;
-        let eval = splits
-            .get(&self.evaluation.split)
+        let eval = self
+            .evaluation
+            .load(&splits)
             .map_err(|e| self.key("evaluation.split", e.to_string()))?;
-        if eval.role != gentrack_splits::Role::Test {
+        let trained: std::collections::HashSet<&str> = pool.reference_ids().collect();
+        if let Some(id) = eval.reference_ids().find(|id| trained.contains(id)) {
             return Err(self.key(
                 "evaluation.split",
                 format!(
-                    "`{}` is a training split: frozen validation uses held-out clips only",
+                    "`{}` holds {id}, which tracker.pool `{}` trains on",
+                    eval.name, pool.name
+                ),
+            ));
+        }
+        if !self.evaluation.split.ends_with(".toml") && eval.role != gentrack_splits::Role::Test {
+            return Err(self.key(
+                "evaluation.split",
+                format!(
+                    "`{}` is a training split: frozen validation uses references no pool trains on \
+                     (a test split, or a validation manifest such as data/corpus/tracker-validation.toml)",
                     eval.name
                 ),
             ));
         }
-        if eval.clips.is_empty() {
+        if !eval.externals.is_empty() {
             return Err(self.key(
                 "evaluation.split",
                 format!(
-                    "`{}` names no library clips (jobs carry library clips)",
+                    "`{}` names an external reference (jobs carry library clips and corpus motions)",
                     eval.name
                 ),
+            ));
+        }
+        if !eval.corpus.is_empty() && self.cotrain.is_none() {
+            return Err(self.key(
+                "evaluation.split",
+                format!(
+                    "`{}` names corpus motions, which a set reads from its loop's corpus (this one has no [loop])",
+                    eval.name
+                ),
+            ));
+        }
+        if eval.clips.is_empty() && eval.corpus.is_empty() {
+            return Err(self.key(
+                "evaluation.split",
+                format!("`{}` names no references", eval.name),
             ));
         }
         if let Some(l) = &self.cotrain {
@@ -735,6 +783,18 @@ impl SetConfig {
                 format!(
                     "{} where the loop trains {} rounds x {} = {trained} (budgets are matched: set it to {trained})",
                     self.tracker.budget_env_steps, l.rounds, l.tracker_env_steps_per_round
+                ),
+            ));
+        }
+        if let Some(p) = &l.validation_tracker
+            && !p.is_file()
+        {
+            return Err(self.key(
+                "loop.validation_tracker",
+                format!(
+                    "{} does not exist (`gentrack tracker import --out {}` writes the released policy)",
+                    p.display(),
+                    p.display()
                 ),
             ));
         }

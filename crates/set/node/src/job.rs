@@ -4,7 +4,7 @@
 use gentrack_motion::Clip;
 use gentrack_proto::{JOB_FRAME, JobHeader};
 
-use crate::NodeError;
+use crate::{NodeError, SetConfig};
 
 // A job carries a reference in the generated pool's row layout.
 const _: () = assert!(gentrack_genpool::FRAME == JOB_FRAME);
@@ -25,4 +25,32 @@ pub fn job_clip(header: &JobHeader, payload: &[f32]) -> Result<Clip, NodeError> 
 /// A clip as a job's payload rows.
 pub fn clip_payload(clip: &Clip) -> Vec<f32> {
     gentrack_genpool::rows(clip)
+}
+
+/// The references of the set's frozen evaluations (`evaluation.split`), checked against the
+/// manifest's hashes: library clips, and corpus motions from the loop's corpus.
+pub fn evaluation_references(
+    config: &SetConfig,
+) -> Result<(gentrack_splits::Split, Vec<gentrack_eval::cases::Case>), NodeError> {
+    let split = config
+        .evaluation
+        .load(&gentrack_splits::SplitSet::committed()?)?;
+    let library = gentrack_library::Library::open(&config.library_dir()?)?;
+    let corpus = match (&config.cotrain, split.corpus.is_empty()) {
+        (_, true) => None,
+        (Some(l), false) => Some(
+            gentrack_corpus::Corpus::load(&l.corpus)
+                .map_err(|e| NodeError::Job(format!("{}: {e}", l.corpus.display())))?,
+        ),
+        (None, false) => {
+            return Err(NodeError::Job(format!(
+                "evaluation.split {}: corpus motions are read from the loop's corpus, and this set has no [loop]",
+                split.path.display()
+            )));
+        }
+    };
+    let kin = gentrack_robot::Kinematics::new(&gentrack_robot::Model::load_g1()?);
+    let cases =
+        gentrack_eval::cases::load_cases(&[&split], &library, &mut None, corpus.as_ref(), &kin)?;
+    Ok((split, cases))
 }

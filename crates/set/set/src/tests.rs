@@ -162,6 +162,51 @@ fn a_config_is_refused_naming_the_key() {
             "{key}: {err}"
         );
     }
+
+    // A validation manifest by path: refused where the tracker trains on one of its references,
+    // or where it names corpus motions and the set has no loop to read them from.
+    let base = std::fs::read_to_string(deploy().join("../assets/splits/base.toml")).unwrap();
+    let first_clip = base.split("[[clip]]").nth(1).unwrap();
+    let held = std::fs::read_to_string(deploy().join("../assets/splits/registry-heldout.toml"))
+        .unwrap()
+        .replace("name = \"registry-heldout\"", "name = \"my-validation\"")
+        .replace("role = \"test\"", "role = \"train\"");
+    let manifests = [
+        (
+            "trained.toml",
+            format!("{held}\n[[clip]]{first_clip}"),
+            "which tracker.pool `base` trains on",
+        ),
+        (
+            "motions.toml",
+            format!(
+                "name = \"m\"\nrole = \"train\"\n[[corpus]]\nid = \"procedural/0/000001\"\nframes = 9\nhash = \"{}\"\ncomposition = \"walk forward\"\n",
+                "0".repeat(64)
+            ),
+            "has no [loop]",
+        ),
+    ];
+    for (file, manifest, reason) in manifests {
+        let path = dir.path().join(file);
+        std::fs::write(&path, manifest).unwrap();
+        let config = dir.path().join(format!("set-{file}"));
+        let split = format!("every_versions = 2\nsplit = \"{}\"", path.display());
+        std::fs::write(&config, text.replace("every_versions = 2", &split)).unwrap();
+        let err = SetConfig::load(&config).unwrap_err().to_string();
+        assert!(
+            err.contains("evaluation.split") && err.contains(reason),
+            "{file}: {err}"
+        );
+    }
+    // A held-out manifest of a training role is the frozen validation's.
+    let path = dir.path().join("validation.toml");
+    std::fs::write(&path, &held).unwrap();
+    let config = dir.path().join("set-validation.toml");
+    let split = format!("every_versions = 2\nsplit = \"{}\"", path.display());
+    std::fs::write(&config, text.replace("every_versions = 2", &split)).unwrap();
+    let (split, cases) =
+        gentrack_node::job::evaluation_references(&SetConfig::load(&config).unwrap()).unwrap();
+    assert_eq!((split.name.as_str(), cases.len()), ("my-validation", 5));
 }
 
 /// Kills actor 1 once, as a dying process would, after the set has run a while.
@@ -400,15 +445,26 @@ fn a_loop_judge_is_checked_against_the_loop_it_judges() {
             "does not train the tracker",
         ),
         ("objective = \"ppo\"\n", "objective", "unknown variant"),
+        (
+            "validation_tracker = \"/no/such.safetensors\"\n",
+            "loop.validation_tracker",
+            "does not exist",
+        ),
     ] {
+        let t0 = deploy().join("../assets/tracker/t0.safetensors");
         let path = dir.path().join("judge.toml");
         std::fs::write(
             &path,
             // The test runs in the crate's folder: T_0's path made absolute.
             format!(
-                "extends = \"{}\"\n[tracker]\ninit = \"{}\"\n[loop]\n{extra}",
+                "extends = \"{}\"\n[tracker]\ninit = \"{t0}\"\n[evaluation]\nsplit = \"registry-heldout\"\n[loop]\n{executor}{extra}",
                 base.display(),
-                deploy().join("../assets/tracker/t0.safetensors").display()
+                t0 = t0.display(),
+                executor = if extra.contains("validation_tracker") {
+                    String::new()
+                } else {
+                    format!("validation_tracker = \"{}\"\n", t0.display())
+                },
             ),
         )
         .unwrap();
