@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # FlowGRPO's update on every denoising step against Flow-GRPO-Fast's window of 2, on the same
 # prompts, seeds and frozen judge (the released branch, generator alone updated:
-# released-grpo-{full,fast}.toml), then one line per run and round: the update's seconds, the
+# released-generator-only.toml and released-grpo-fast.toml), then one line per run and round: the update's seconds, the
 # round's reward mean over its candidates, and the frozen validation prompts' S_exec (the same
 # prompts and seed every round, so its change is the generator's). Writes
 # runs/experiments/grpo-fast.csv. GENTRACK=PATH runs a prebuilt gentrack (its service binaries
@@ -18,7 +18,7 @@ GENTRACK="$gentrack" bash deploy/released.sh
 csv=runs/experiments/grpo-fast.csv
 mkdir -p runs/experiments
 echo "update,round,update_s,sde_steps_trained,reward_mean,reward_var,zero_variance_group_share,validation_s_exec_mean,validation_succ_percent,kl" > "$csv"
-for row in released-grpo-full released-grpo-fast; do
+for row in released-generator-only released-grpo-fast; do
   dir="runs/experiments/$row"
   [ -f "$dir/summary.json" ] || "$gentrack" launch --config "deploy/experiments/$row.toml" --json > /dev/null
   python3 - "$row" "$dir/generator.metrics.jsonl" >> "$csv" <<'PY'

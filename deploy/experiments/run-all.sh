@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Every row of the paper's tables, from the same T_0 and G_0 with matched budgets, then one report
-# over all of them (runs/experiments-report/report.md). The released-* rows are the released
-# branch (T_0: holosoma's released policy, made by deploy/released.sh); the report gives each
-# branch its own tables. The GenTrack row runs first: final-g-replay starts from its final
-# generator. SEEDS="0 1 2" runs every row with
+# over all of them (runs/experiments-report/report.md). Every row runs in both branches: the
+# own-T_0 branch (T_0 v2) and, as released-<row>, the released branch (T_0: holosoma's released
+# policy, made by deploy/released.sh); the report gives each branch its own tables. Each
+# branch's GenTrack row runs first: its final-g-replay starts from its final generator. SEEDS="0 1 2" runs every row with
 # each seed (seed 0: the config's own folder; seed N: runs/experiments/<row>-sN), and the report
 # shows their spread. A row whose final evaluation exists is not run again (RERUN=1 runs every
 # row afresh; delete its folder to redo one). About 5 minutes a row and seed on 2 cores.
@@ -23,8 +23,11 @@ fi
 all_rows="gentrack no-update tracker-only generator-only reference-only frozen-g0-replay final-g-replay
   no-exec-reward success-reward current-judge rw-sft dpo filtered-sft strong-judge
   no-kl no-rehearsal no-anchors
-  released-gentrack released-no-update released-reference-only released-frozen-g0-replay
-  released-no-exec-reward"
+  released-gentrack released-no-update released-tracker-only released-generator-only
+  released-reference-only released-frozen-g0-replay released-final-g-replay
+  released-no-exec-reward released-success-reward released-current-judge released-rw-sft
+  released-dpo released-filtered-sft released-strong-judge
+  released-no-kl released-no-rehearsal released-no-anchors"
 read -r -a rows <<<"$(echo ${ROWS:-$all_rows})"
 for row in "${rows[@]}"; do
   [ -f "deploy/experiments/$row.toml" ] || { echo "run-all: ROWS names $row, but deploy/experiments/$row.toml does not exist" >&2; exit 2; }

@@ -549,8 +549,38 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
     );
     assert!(frames > 1, "{figures}");
     assert!(figures["gap"]["windows"].as_u64().unwrap() > 0, "{figures}");
+    // Every round's exported tracker on the test splits, a row's curve beside T_0's.
+    let rounds = f["round_trackers"][set.as_str()]
+        .as_object()
+        .expect("measured");
+    assert!(rounds["1"]["all"]["cases"].as_u64().unwrap() > 0, "{f}");
+    let rows = report["rows"].as_array().unwrap();
+    assert!(
+        rows.iter().all(|r| r["test_sr_percent"].is_number()),
+        "{rows:?}"
+    );
+    // The claims put to the run: GenTrack against the baselines is measured, controls that
+    // did not run are not.
+    let verdicts = report["verdicts"].as_array().unwrap();
+    assert_eq!(verdicts.len(), gentrack_report::verdicts::CLAIMS.len());
+    let outcome = |claim: &str| {
+        verdicts
+            .iter()
+            .find(|v| v["claim"] == claim)
+            .map(|v| v["outcome"].as_str().unwrap().to_owned())
+            .unwrap()
+    };
+    assert_ne!(
+        outcome("GenTrack raises the generator's execution success"),
+        "not-measurable"
+    );
+    assert_eq!(
+        outcome("generator-only alignment raises execution success"),
+        "not-measurable"
+    );
     let md = std::fs::read_to_string(report["report_md"].as_str().unwrap()).unwrap();
     for heading in [
+        "### The paper's claims",
         "### Tracker",
         "### Generator",
         "### Figures",

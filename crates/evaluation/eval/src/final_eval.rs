@@ -377,14 +377,48 @@ pub fn evaluate_final(
     )
 }
 
-/// The cache files of a run's `final/` folder: its final evaluation, every round's generator.
+/// The cache files of a run's `final/` folder: its final evaluation, every round's generator
+/// and every round's exported tracker.
 pub const FINAL_EVALUATION: &str = "evaluation.json";
 pub const ROUND_GENERATORS: &str = "rounds.json";
+pub const ROUND_TRACKERS: &str = "round-trackers.json";
 /// The baselines' cache files (in the report's baseline folder) and the protocol beside them.
 pub const T0_CACHE: &str = "t0.json";
 pub const G0_CACHE: &str = "g0.json";
 pub const EXTERNAL_CACHE: &str = "external.json";
 pub const PROTOCOL: &str = "protocol.json";
+
+/// Each round's exported tracker (`trackers`: round and file) on every test split, as the
+/// tracker table measures the final one (the per-round tracker curves), keyed by round; cached
+/// in `dir/round-trackers.json`.
+pub fn evaluate_round_trackers(
+    trackers: &[(u64, PathBuf)],
+    dir: &Path,
+    sources: &Sources,
+    protocol: &Protocol,
+) -> Result<BTreeMap<u64, TrackerRow>, RunError> {
+    let digests = trackers
+        .iter()
+        .map(|(_, f)| digest(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    cached(
+        &dir.join(ROUND_TRACKERS),
+        &json!({ "protocol": protocol, "trackers": digests }),
+        &format!("every round's tracker ({})", dir.display()),
+        || {
+            trackers
+                .iter()
+                .map(|(round, file)| {
+                    let out = dir.join(format!("rounds/tracker-r{round}"));
+                    Ok((
+                        *round,
+                        tracker_row(Some(file), "pd", sources, protocol, &out)?,
+                    ))
+                })
+                .collect()
+        },
+    )
+}
 
 /// Each round's generator (`generators`: round and file) on the protocol's prompts, without
 /// execution (the per-round semantic curves: R@k, MM-Dist, FID, diversity), keyed by round;

@@ -18,12 +18,11 @@ use std::path::{Path, PathBuf};
 pub use gentrack_eval::final_eval::Scale;
 use gentrack_eval::final_eval::{
     EXECUTOR, EXTERNAL_CACHE, FINAL_EVALUATION, FinalRow, G0_CACHE, GeneratorRow, PROTOCOL,
-    Protocol, ROUND_GENERATORS, Sources, T0_CACHE, TrackerRow, baselines, evaluate_final,
-    evaluate_rounds, fixed_executor, read_cached,
+    Protocol, ROUND_GENERATORS, ROUND_TRACKERS, Sources, T0_CACHE, TrackerRow, baselines,
+    evaluate_final, evaluate_round_trackers, evaluate_rounds, fixed_executor, read_cached,
 };
 use gentrack_node::SetConfig;
 use gentrack_node::run_dir::{CHECKPOINTS, FINAL_DIR};
-use gentrack_plot::{Chart, Series};
 use gentrack_records::{GeneratorRound, RoundRecord};
 use serde_json::{Value, json};
 
@@ -34,6 +33,7 @@ use error::io;
 mod error;
 pub mod figures;
 pub mod training;
+pub mod verdicts;
 
 type Result<T> = std::result::Result<T, ReportError>;
 
@@ -48,6 +48,20 @@ pub fn sources(library: Option<PathBuf>, corpus: PathBuf) -> Result<Sources> {
         tmr: root.join(gentrack_eval::generator::TMR),
     })
 }
+
+/// Line colours of the figures that compare runs, in order (a run's colour is its place).
+pub(crate) const PALETTE: [(u8, u8, u8); 10] = [
+    (31, 119, 180),
+    (214, 39, 40),
+    (44, 160, 44),
+    (148, 103, 189),
+    (255, 127, 14),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+];
 
 /// One run's records.
 struct Run {
@@ -112,11 +126,13 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 }
 
 /// What a row of the per-round table reads: the coordinator's round, the generator-learner's
-/// (none for round 0), and the round's generator on the held-out prompts (when measured).
+/// (none for round 0), the round's generator on the held-out prompts and its exported tracker
+/// on the test splits (when measured).
 struct RoundRow<'a> {
     round: &'a RoundRecord,
     generator: Option<&'a GeneratorRound>,
     tmr: Option<&'a GeneratorRow>,
+    tests: Option<&'a TrackerRow>,
 }
 
 impl RoundRow<'_> {
@@ -128,7 +144,7 @@ impl RoundRow<'_> {
 /// The columns of the per-round table: header, unit-named key, and how to read it.
 type Column = (&'static str, &'static str, fn(&RoundRow) -> Value);
 
-const COLUMNS: [Column; 18] = [
+const COLUMNS: [Column; 21] = [
     ("judge", "judge_tracker_version", |r| {
         json!(r.round.judge_tracker_version)
     }),
@@ -146,6 +162,12 @@ const COLUMNS: [Column; 18] = [
     }),
     ("rejected", "rejected", |r| {
         json!(r.generator.map(|g| g.rejected))
+    }),
+    ("accepted share", "accepted_share", |r| {
+        json!(
+            r.generator
+                .map(|g| g.accepted as f64 / (g.accepted + g.rejected).max(1) as f64)
+        )
     }),
     ("reward var", "reward_var", |r| {
         json!(r.generator.map(|g| g.reward_var))
@@ -170,11 +192,17 @@ const COLUMNS: [Column; 18] = [
                 .map(|v| v.succ_percent)
         )
     }),
-    ("SR (%)", "tracker_sr_percent", |r| {
+    ("val SR (%)", "tracker_sr_percent", |r| {
         json!(r.round.tracker_evaluation.as_ref().map(|e| e.sr_percent))
     }),
-    ("MPJPE (mm)", "tracker_mpjpe_mm", |r| {
+    ("val MPJPE (mm)", "tracker_mpjpe_mm", |r| {
         json!(r.round.tracker_evaluation.as_ref().map(|e| e.mpjpe_mm))
+    }),
+    ("test SR (%)", "test_sr_percent", |r| {
+        json!(r.tests.map(|t| t.all.sr_percent))
+    }),
+    ("test MPJPE (mm)", "test_mpjpe_mm", |r| {
+        json!(r.tests.map(|t| t.all.mpjpe_mm))
     }),
     ("R@1", "r_precision_top1", |r| {
         json!(r.tmr.and_then(|g| g.r_precision_top1))
@@ -231,8 +259,11 @@ fn markdown(runs: &[Run], rows: &[Value], variants: &[Value]) -> String {
     }
     s += "\n## Per round\n\nRound 0 is the starting tracker's frozen evaluation; a round's candidates \
           are sampled before its update (round 1's are G_0's). S_exec and Succ are over the \
-          round's executed training candidates, val Succ over its held-out validation samples, \
-          SR and MPJPE the exported tracker's on the evaluation split, R@1 and FID the round's generator's on the held-out prompts (with `--evaluate`; round 0: G_0).\n\n| run | round |";
+          round's executed training candidates (the round's judge), val Succ over its held-out \
+          validation samples (the loop's fixed executor where it names one), val SR and MPJPE the \
+          exported tracker's on the evaluation split (validation references), test SR and MPJPE \
+          its on every test split pooled, R@1 and FID the round's generator's on the held-out \
+          prompts (both with `--evaluate`; round 0: T_0 and G_0).\n\n| run | round |";
     for (h, _, _) in COLUMNS {
         s += &format!(" {h} |");
     }
@@ -407,10 +438,28 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
                     .and_then(Option::as_ref)
                     .and_then(|rounds| rounds.get(&u64::from(r.round)))
             };
+            // The round's exported tracker on the test splits: T_0 where the run never trains it.
+            let trains = run
+                .config
+                .cotrain
+                .as_ref()
+                .expect("checked")
+                .updates
+                .tracker();
+            let tests = if r.round == 0 || !trains {
+                finals.baselines.t0.as_ref()
+            } else {
+                finals
+                    .round_trackers
+                    .get(&run.name)
+                    .and_then(Option::as_ref)
+                    .and_then(|rounds| rounds.get(&u64::from(r.round)))
+            };
             let source = RoundRow {
                 round: r,
                 generator: run.generator.get(&r.round),
                 tmr,
+                tests,
             };
             let mut row = json!({ "run": run.name, "round": r.round });
             for (_, key, read) in COLUMNS {
@@ -441,7 +490,8 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
             1,
         );
     }
-    md += &tables(&runs, &finals);
+    let verdicts = verdicts::verdicts(&runs, &finals, &start_generator(&runs));
+    md += &tables(&runs, &finals, &verdicts);
     let md_path = out.join("report.md");
     gentrack_atomic::write_bytes(&md_path, md.as_bytes()).map_err(io(&md_path))?;
     let mut csv = String::from("run,round");
@@ -461,40 +511,57 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
     }
     let csv_path = out.join("rounds.csv");
     gentrack_atomic::write_bytes(&csv_path, csv.as_bytes()).map_err(io(&csv_path))?;
-    // One panel per (run, curve): reward, Succ, validation Succ, tracker SR, tracker MPJPE.
+    // One panel per curve, a line per run: GenTrack beside its controls.
     let curves = [
-        ("reward mean (-S_exec)", "s_exec_mean", -1.0),
+        ("reward mean of candidates (-S_exec)", "s_exec_mean", -1.0),
         ("Succ of candidates (%)", "succ_percent", 1.0),
+        ("accepted share of candidates", "accepted_share", 1.0),
         (
             "Succ on held-out prompts (%)",
             "validation_succ_percent",
             1.0,
         ),
-        ("tracker SR (%)", "tracker_sr_percent", 1.0),
-        ("tracker MPJPE (mm)", "tracker_mpjpe_mm", 1.0),
         ("R@1 on held-out prompts", "r_precision_top1", 1.0),
         ("FID on held-out prompts", "fid", 1.0),
+        ("tracker SR, test splits (%)", "test_sr_percent", 1.0),
+        ("tracker MPJPE, test splits (mm)", "test_mpjpe_mm", 1.0),
+        ("tracker SR, validation (%)", "tracker_sr_percent", 1.0),
+        ("tracker MPJPE, validation (mm)", "tracker_mpjpe_mm", 1.0),
     ];
-    let mut series = Vec::new();
-    for run in &runs {
-        for (title, key, sign) in curves {
-            let points: Vec<(f64, f64)> = rows
+    let panels = curves
+        .iter()
+        .map(|(title, key, sign)| gentrack_plot::Panel {
+            title: (*title).into(),
+            x_label: "round".into(),
+            equal_aspect: false,
+            layers: runs
                 .iter()
-                .filter(|r| r["run"] == run.name.as_str())
-                .filter_map(|r| Some((r["round"].as_f64()?, sign * r[key].as_f64()?)))
-                .collect();
-            series.push(Series {
-                title: format!("{}: {title}", run.name),
-                points,
-            });
-        }
-    }
+                .enumerate()
+                .map(|(k, run)| gentrack_plot::Layer {
+                    label: run.name.clone(),
+                    color: PALETTE[k % PALETTE.len()],
+                    mark: gentrack_plot::Mark::Line,
+                    points: rows
+                        .iter()
+                        .filter(|r| r["run"] == run.name.as_str())
+                        .filter_map(|r| Some((r["round"].as_f64()?, sign * r[*key].as_f64()?)))
+                        .collect(),
+                })
+                .collect(),
+        })
+        .collect();
     let png = out.join("rounds.png");
-    Chart {
-        title: "GenTrack loop: per-round curves".into(),
-        x_label: "round".into(),
-        columns: curves.len(),
-        series,
+    gentrack_plot::Figure {
+        title: format!(
+            "GenTrack loop, per round: {}",
+            runs.iter()
+                .map(|r| r.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        columns: 5,
+        panel_size: (360, 260),
+        panels,
     }
     .write_png(&png)?;
     let report = json!({
@@ -504,6 +571,7 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
         "runs": variants,
         "rows": rows,
         "final": finals,
+        "verdicts": verdicts,
     });
     Ok((report, md))
 }
@@ -517,6 +585,8 @@ struct Finals {
     baselines: BaselineRows,
     runs: BTreeMap<String, Option<FinalRow>>,
     rounds: BTreeMap<String, Option<BTreeMap<u64, GeneratorRow>>>,
+    /// Every round's exported tracker on the test splits, of the runs that train it.
+    round_trackers: BTreeMap<String, Option<BTreeMap<u64, TrackerRow>>>,
     figures: Option<figures::Shown>,
 }
 
@@ -576,6 +646,8 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
             result.runs.insert(r.name.clone(), row);
             let rounds = read_cached(&fin.join(ROUND_GENERATORS));
             result.rounds.insert(r.name.clone(), rounds);
+            let trackers = read_cached(&fin.join(ROUND_TRACKERS));
+            result.round_trackers.insert(r.name.clone(), trackers);
         }
         result.figures = gentrack_records::read_json(&out.join(FIGURES)).ok();
         return Ok(result);
@@ -600,6 +672,23 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
             .inspect_err(|e| eprintln!("report: {}: the rounds' generators: {e}", r.name))
             .ok();
         result.rounds.insert(r.name.clone(), rounds);
+        let trains = r
+            .config
+            .cotrain
+            .as_ref()
+            .expect("checked")
+            .updates
+            .tracker();
+        let trackers = round_trackers(r)
+            .filter(|_| trains)
+            .map(|t| Ok(evaluate_round_trackers(&t, &fin, &sources, &protocol)?))
+            .transpose()
+            .inspect_err(|e: &ReportError| {
+                eprintln!("report: {}: the rounds' trackers: {e}", r.name)
+            })
+            .ok()
+            .flatten();
+        result.round_trackers.insert(r.name.clone(), trackers);
     }
     gentrack_records::write_json(&base_dir.join(PROTOCOL), &protocol)?;
     // The pictures show the GenTrack run (or the first run measured) against the baselines.
@@ -643,6 +732,21 @@ fn round_generators(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
         .into_iter()
         .map(|v| (v, store.path(kind, v)))
         .collect())
+}
+
+/// Each finished round's exported tracker in a run's checkpoint store, by round; `None` while a
+/// round's export is missing (the run has not finished).
+fn round_trackers(run: &Run) -> Option<Vec<(u64, PathBuf)>> {
+    let store = gentrack_transport::CheckpointStore::new(&run.dir.join(CHECKPOINTS)).ok()?;
+    let kind = gentrack_proto::CheckpointKind::Tracker;
+    run.rounds
+        .iter()
+        .filter(|r| r.round > 0)
+        .map(|r| {
+            let path = store.path(kind, r.export_tracker_version);
+            path.is_file().then_some((u64::from(r.round), path))
+        })
+        .collect()
 }
 
 /// G_0: the generator most runs start from (final-G replay starts from another).
@@ -819,8 +923,9 @@ fn pct(v: Option<f64>) -> String {
     v.map_or("-".into(), |x| format!("{x:.1}"))
 }
 
-/// The paper's tables from the final evaluations: tracker, generator, three ablation panels.
-fn tables(runs: &[Run], finals: &Finals) -> String {
+/// The paper's tables from the final evaluations: the claims' verdicts, tracker, generator,
+/// three ablation panels.
+fn tables(runs: &[Run], finals: &Finals, verdicts: &[verdicts::Verdict]) -> String {
     let mut s = String::from("\n## Final evaluation (the paper's tables)\n\n");
     let Some(protocol) = &finals.protocol else {
         s += "Not measured yet: `gentrack report --evaluate <runs...>` runs the final evaluation \
@@ -842,6 +947,7 @@ fn tables(runs: &[Run], finals: &Finals) -> String {
         &protocol.executor_sha256[..12.min(protocol.executor_sha256.len())],
         protocol.seed,
     );
+    s += &verdicts::markdown(verdicts);
     let b = &finals.baselines;
     let splits: Vec<String> =
         b.t0.as_ref()

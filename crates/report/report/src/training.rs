@@ -155,13 +155,6 @@ fn at(points: &[(f64, f64)], x: f64) -> Option<f64> {
     Some(a.1 + (b.1 - a.1) * (x - a.0) / (b.0 - a.0).max(1e-12))
 }
 
-const COLORS: [(u8, u8, u8); 4] = [
-    (31, 119, 180),
-    (214, 39, 40),
-    (44, 160, 44),
-    (148, 103, 189),
-];
-
 /// What a comparison reads of one iteration of any training run: a PPO run's
 /// ([`TrackerIteration`]) or a distillation's ([`DistillIteration`], which has no episode
 /// return), so that runs of either kind share one chart.
@@ -283,7 +276,7 @@ pub fn compare(
             levels[k][f] = (at(&curve, common_x), curve.last().map(|p| p.1));
             layers.push(Layer {
                 label: name.clone(),
-                color: COLORS[k % COLORS.len()],
+                color: super::PALETTE[k % super::PALETTE.len()],
                 mark: Mark::Line,
                 points: curve,
             });
@@ -388,7 +381,7 @@ pub fn generator_curves(runs: &[(String, Vec<GeneratorPoint>)], png: &Path) -> R
                         .filter_map(|p| Some((p.steps as f64, field(p)?)))
                         .collect();
                     points.sort_by(|a, b| a.0.total_cmp(&b.0));
-                    let color = COLORS[k % COLORS.len()];
+                    let color = super::PALETTE[k % super::PALETTE.len()];
                     [
                         Layer {
                             label: name.clone(),

@@ -342,7 +342,7 @@ fn every_experiment_extends_the_loop_and_keeps_its_budgets() {
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "toml"))
         .collect();
-    assert!(files.len() >= 21, "{files:?}");
+    assert!(files.len() >= 34, "every row in both branches: {files:?}");
     for f in &files {
         let c = SetConfig::read_recorded(f).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(budgets(&c), budgets(&base), "{}", f.display());
