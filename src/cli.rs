@@ -99,12 +99,16 @@ pub struct ReportArgs {
     #[arg(long)]
     pub evaluate: bool,
     /// With --evaluate: the held-out suite's first N prompts each generator row is measured on
-    /// (each round's generator on at most `gentrack_eval::final_eval::ROUND_PROMPTS` of them).
+    /// (each round's generator on at most --round-prompts of them).
     #[arg(long, default_value_t = gentrack_eval::final_eval::PROMPTS)]
     pub prompts: usize,
     /// With --evaluate: of those, how many the fixed executor runs in physics.
     #[arg(long, default_value_t = gentrack_eval::final_eval::EXECUTE)]
     pub execute: usize,
+    /// With --evaluate: each round's generator on at most the first N of those prompts, for
+    /// the per-round curves (0: no round's generator is measured).
+    #[arg(long, default_value_t = gentrack_eval::final_eval::ROUND_PROMPTS)]
+    pub round_prompts: usize,
     /// Print one JSON object (the rows and the runs' variants) instead of the Markdown.
     #[arg(long)]
     pub json: bool,

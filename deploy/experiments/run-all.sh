@@ -9,7 +9,9 @@
 # row afresh; delete its folder to redo one). About 5 minutes a row and seed on 2 cores.
 # ROWS="gentrack no-update ..." runs only those rows (in that order), REPORT=DIR writes the
 # report elsewhere, PROMPTS and EXECUTE set how much of the held-out suite each generator row is
-# measured on and executed (default all 1,024 prompts, all executed by the fixed executor), and
+# measured on and executed (default all 1,024 prompts, all executed by the fixed executor),
+# ROUND_PROMPTS how many each round's generator is measured on for the curves (default 256; 0
+# none), and
 # GENTRACK=PATH uses a gentrack binary (with its service binaries beside
 # it) instead of building one, so a long run is not disturbed by rebuilds of the checkout.
 set -euo pipefail
@@ -58,4 +60,4 @@ for seed in ${SEEDS:-0}; do
   done
 done
 "$gentrack" report --evaluate --prompts "${PROMPTS:-1024}" --execute "${EXECUTE:-1024}" \
-  --out "${REPORT:-runs/experiments-report}" "${dirs[@]}"
+  --round-prompts "${ROUND_PROMPTS:-256}" --out "${REPORT:-runs/experiments-report}" "${dirs[@]}"

@@ -3,8 +3,8 @@
 use crate::cli::ReportArgs;
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
-    let scale =
-        gentrack_report::Scale::new(args.prompts, args.execute).map_err(anyhow::Error::msg)?;
+    let scale = gentrack_report::Scale::new(args.prompts, args.execute, args.round_prompts)
+        .map_err(anyhow::Error::msg)?;
     let (report, md) =
         gentrack_report::build(&args.runs, args.out.clone(), args.evaluate.then_some(scale))?;
     if args.json {

@@ -38,6 +38,9 @@ pub struct Scale {
     pub prompts: usize,
     /// Of those, how many the fixed executor runs.
     pub execute: usize,
+    /// How many each round's generator is measured on, at most (0: none; the per-round semantic
+    /// curves cost a generator evaluation a round).
+    pub round_prompts: usize,
 }
 
 impl Default for Scale {
@@ -45,14 +48,15 @@ impl Default for Scale {
         Scale {
             prompts: PROMPTS,
             execute: EXECUTE,
+            round_prompts: ROUND_PROMPTS,
         }
     }
 }
 
 impl Scale {
     /// A scale, refused (naming the flag) below one R-precision batch or executing more than it
-    /// measures.
-    pub fn new(prompts: usize, execute: usize) -> Result<Scale, String> {
+    /// measures; each round's generator on the first `round_prompts` of the prompts (0: none).
+    pub fn new(prompts: usize, execute: usize, round_prompts: usize) -> Result<Scale, String> {
         let batch = gentrack_tmr::metrics::R_PRECISION_BATCH;
         if prompts < batch {
             return Err(format!(
@@ -64,7 +68,16 @@ impl Scale {
                 "--execute: {execute} is more than the {prompts} prompts measured"
             ));
         }
-        Ok(Scale { prompts, execute })
+        if round_prompts != 0 && round_prompts < batch {
+            return Err(format!(
+                "--round-prompts: {round_prompts} is below one R-precision batch ({batch}); 0 measures no round"
+            ));
+        }
+        Ok(Scale {
+            prompts,
+            execute,
+            round_prompts,
+        })
     }
 }
 
@@ -420,21 +433,22 @@ pub fn evaluate_round_trackers(
     )
 }
 
-/// Each round's generator (`generators`: round and file) on the protocol's prompts, without
-/// execution (the per-round semantic curves: R@k, MM-Dist, FID, diversity), keyed by round;
-/// cached in `dir/rounds.json`.
+/// Each round's generator (`generators`: round and file) on the protocol's first `prompts`
+/// prompts, without execution (the per-round semantic curves: R@k, MM-Dist, FID, diversity),
+/// keyed by round; cached in `dir/rounds.json`.
 pub fn evaluate_rounds(
     generators: &[(u64, PathBuf)],
     dir: &Path,
     sources: &Sources,
     protocol: &Protocol,
+    prompts: usize,
 ) -> Result<BTreeMap<u64, GeneratorRow>, RunError> {
     let digests = generators
         .iter()
         .map(|(_, f)| digest(f))
         .collect::<Result<Vec<_>, _>>()?;
     let semantic = Protocol {
-        prompts: protocol.prompts.min(ROUND_PROMPTS),
+        prompts: protocol.prompts.min(prompts),
         execute: 0,
         ..protocol.clone()
     };
@@ -529,15 +543,32 @@ mod tests {
     #[test]
     fn a_scale_below_one_batch_or_executing_more_than_it_measures_is_refused_by_flag() {
         assert_eq!(
-            Scale::new(1024, 1024),
+            Scale::new(1024, 1024, 0),
             Ok(Scale {
                 prompts: 1024,
-                execute: 1024
+                execute: 1024,
+                round_prompts: 0
             })
         );
-        assert_eq!(Scale::new(PROMPTS, EXECUTE), Ok(Scale::default()));
-        assert!(Scale::new(31, 0).unwrap_err().starts_with("--prompts: 31"));
-        assert!(Scale::new(64, 65).unwrap_err().starts_with("--execute: 65"));
+        assert_eq!(
+            Scale::new(PROMPTS, EXECUTE, ROUND_PROMPTS),
+            Ok(Scale::default())
+        );
+        assert!(
+            Scale::new(31, 0, 0)
+                .unwrap_err()
+                .starts_with("--prompts: 31")
+        );
+        assert!(
+            Scale::new(64, 65, 0)
+                .unwrap_err()
+                .starts_with("--execute: 65")
+        );
+        assert!(
+            Scale::new(64, 0, 16)
+                .unwrap_err()
+                .starts_with("--round-prompts: 16")
+        );
     }
 
     #[test]

@@ -482,7 +482,10 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
         let flags = if scale == Scale::default() {
             String::new()
         } else {
-            format!(" --prompts {} --execute {}", scale.prompts, scale.execute)
+            format!(
+                " --prompts {} --execute {} --round-prompts {}",
+                scale.prompts, scale.execute, scale.round_prompts
+            )
         };
         md = md.replacen(
             "`gentrack report",
@@ -667,10 +670,22 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
             .inspect_err(|e| eprintln!("report: {}: {e}", r.name))
             .ok();
         result.runs.insert(r.name.clone(), row);
-        let rounds = round_generators(&r.dir)
-            .and_then(|g| Ok(evaluate_rounds(&g, &fin, &sources, &protocol)?))
+        let rounds = (scale.round_prompts > 0)
+            .then(|| {
+                round_generators(&r.dir).and_then(|g| {
+                    Ok(evaluate_rounds(
+                        &g,
+                        &fin,
+                        &sources,
+                        &protocol,
+                        scale.round_prompts,
+                    )?)
+                })
+            })
+            .transpose()
             .inspect_err(|e| eprintln!("report: {}: the rounds' generators: {e}", r.name))
-            .ok();
+            .ok()
+            .flatten();
         result.rounds.insert(r.name.clone(), rounds);
         let trains = r
             .config
