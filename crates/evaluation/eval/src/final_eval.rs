@@ -346,12 +346,21 @@ pub fn cached<T: Serialize + DeserializeOwned>(
     Ok(record.result)
 }
 
+/// Rows a run shares with its start, given instead of measured: the tracker of a run that never
+/// trains it is T_0's, the generator of one that never updates it its starting generator's.
+#[derive(Debug, Clone, Default)]
+pub struct Unchanged {
+    pub tracker: Option<TrackerRow>,
+    pub generator: Option<GeneratorRow>,
+}
+
 /// The final evaluation of a finished run: the tracker and generator it left in `dir` (its
-/// `final/` folder), cached there.
+/// `final/` folder), cached there; what `unchanged` gives is taken as it is.
 pub fn evaluate_final(
     dir: &Path,
     sources: &Sources,
     protocol: &Protocol,
+    unchanged: &Unchanged,
 ) -> Result<FinalRow, RunError> {
     let tracker = dir.join("tracker.safetensors");
     let generator = dir.join("generator.safetensors");
@@ -365,6 +374,8 @@ pub fn evaluate_final(
         "protocol": protocol,
         "tracker_sha256": digest(&tracker)?,
         "generator_sha256": digest(&generator)?,
+        "tracker_given": unchanged.tracker,
+        "generator_given": unchanged.generator,
     });
     cached(
         &dir.join(FINAL_EVALUATION),
@@ -372,19 +383,22 @@ pub fn evaluate_final(
         &format!("the final tracker and generator in {}", dir.display()),
         || {
             Ok(FinalRow {
-                tracker: tracker_row(
-                    Some(&tracker),
-                    "pd",
-                    sources,
-                    protocol,
-                    &dir.join("tracker.eval"),
-                )?,
-                generator: generator_row(
-                    &generator,
-                    sources,
-                    protocol,
-                    &dir.join("generator.eval"),
-                )?,
+                tracker: match &unchanged.tracker {
+                    Some(row) => row.clone(),
+                    None => tracker_row(
+                        Some(&tracker),
+                        "pd",
+                        sources,
+                        protocol,
+                        &dir.join("tracker.eval"),
+                    )?,
+                },
+                generator: match &unchanged.generator {
+                    Some(row) => row.clone(),
+                    None => {
+                        generator_row(&generator, sources, protocol, &dir.join("generator.eval"))?
+                    }
+                },
             })
         },
     )

@@ -18,8 +18,9 @@ use std::path::{Path, PathBuf};
 pub use gentrack_eval::final_eval::Scale;
 use gentrack_eval::final_eval::{
     EXECUTOR, EXTERNAL_CACHE, FINAL_EVALUATION, FinalRow, G0_CACHE, GeneratorRow, PROTOCOL,
-    Protocol, ROUND_GENERATORS, ROUND_TRACKERS, Sources, T0_CACHE, TrackerRow, baselines,
-    evaluate_final, evaluate_round_trackers, evaluate_rounds, fixed_executor, read_cached,
+    Protocol, ROUND_GENERATORS, ROUND_TRACKERS, Sources, T0_CACHE, TrackerRow, Unchanged,
+    baselines, evaluate_final, evaluate_round_trackers, evaluate_rounds, fixed_executor,
+    read_cached,
 };
 use gentrack_node::SetConfig;
 use gentrack_node::run_dir::{CHECKPOINTS, FINAL_DIR};
@@ -428,8 +429,10 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
     let mut rows = Vec::new();
     for run in &runs {
         for r in &run.rounds {
-            // The round's generator on the held-out prompts (round 0: G_0), when measured.
-            let tmr = if r.round == 0 {
+            // The round's generator on the held-out prompts (round 0: G_0, and every round
+            // where the run never updates it), when measured.
+            let updates = run.config.cotrain.as_ref().expect("checked").updates;
+            let tmr = if r.round == 0 || !updates.generator() {
                 finals.baselines.g0.as_ref()
             } else {
                 finals
@@ -439,14 +442,7 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
                     .and_then(|rounds| rounds.get(&u64::from(r.round)))
             };
             // The round's exported tracker on the test splits: T_0 where the run never trains it.
-            let trains = run
-                .config
-                .cotrain
-                .as_ref()
-                .expect("checked")
-                .updates
-                .tracker();
-            let tests = if r.round == 0 || !trains {
+            let tests = if r.round == 0 || !updates.tracker() {
                 finals.baselines.t0.as_ref()
             } else {
                 finals
@@ -666,11 +662,29 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
     };
     for r in runs {
         let fin = r.dir.join(FINAL_DIR);
-        let row = evaluate_final(&fin, &sources, &protocol)
+        // Unchanged networks are their start's: T_0's row, G_0's (or the starting generator's,
+        // final-G replay's, once its run is measured).
+        let l = r.config.cotrain.as_ref().expect("checked at load");
+        let unchanged = Unchanged {
+            tracker: (!l.updates.tracker())
+                .then(|| result.baselines.t0.clone())
+                .flatten(),
+            generator: if l.updates.generator() {
+                None
+            } else if l.generator == g0 {
+                result.baselines.g0.clone()
+            } else {
+                runs.iter()
+                    .find(|o| o.dir.join(FINAL_DIR).join("generator.safetensors") == l.generator)
+                    .and_then(|o| result.run(&o.name))
+                    .map(|f| f.generator.clone())
+            },
+        };
+        let row = evaluate_final(&fin, &sources, &protocol, &unchanged)
             .inspect_err(|e| eprintln!("report: {}: {e}", r.name))
             .ok();
         result.runs.insert(r.name.clone(), row);
-        let rounds = (scale.round_prompts > 0)
+        let rounds = (scale.round_prompts > 0 && l.updates.generator())
             .then(|| {
                 round_generators(&r.dir).and_then(|g| {
                     Ok(evaluate_rounds(
