@@ -442,8 +442,12 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
                     .and_then(|rounds| rounds.get(&u64::from(r.round)))
             };
             // The round's exported tracker on the test splits: T_0 where the run never trains it.
+            // The last round's export is the final tracker, measured in the final evaluation.
+            let last = r.round == lp_rounds(run);
             let tests = if r.round == 0 || !updates.tracker() {
                 finals.baselines.t0.as_ref()
+            } else if last {
+                finals.run(&run.name).map(|f| &f.tracker)
             } else {
                 finals
                     .round_trackers
@@ -763,14 +767,19 @@ fn round_generators(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
         .collect())
 }
 
-/// Each finished round's exported tracker in a run's checkpoint store, by round; `None` while a
-/// round's export is missing (the run has not finished).
+/// The rounds a run's loop plans.
+fn lp_rounds(run: &Run) -> u32 {
+    run.config.cotrain.as_ref().expect("checked at load").rounds
+}
+
+/// Each finished round's exported tracker in a run's checkpoint store before the last (whose
+/// export is the final tracker), by round; `None` while a round's export is missing.
 fn round_trackers(run: &Run) -> Option<Vec<(u64, PathBuf)>> {
     let store = gentrack_transport::CheckpointStore::new(&run.dir.join(CHECKPOINTS)).ok()?;
     let kind = gentrack_proto::CheckpointKind::Tracker;
     run.rounds
         .iter()
-        .filter(|r| r.round > 0)
+        .filter(|r| r.round > 0 && r.round < lp_rounds(run))
         .map(|r| {
             let path = store.path(kind, r.export_tracker_version);
             path.is_file().then_some((u64::from(r.round), path))
