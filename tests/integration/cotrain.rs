@@ -302,6 +302,27 @@ fn the_controls_run_as_loops_from_their_settings() {
         let actor = crate::cli::last_json_line(&run.join("logs/actor-0.log"));
         assert!(actor["pools_loaded"].as_u64().unwrap() >= 1, "{actor}");
     }
+    // Launched again, the finished run starts nothing and keeps its records.
+    let before = std::fs::read_to_string(run.join(gentrack_records::SUMMARY)).unwrap();
+    let rounds_before = std::fs::read_to_string(run.join(gentrack_records::ROUNDS)).unwrap();
+    let path = loop_config(
+        dir.path(),
+        &library,
+        &corpus,
+        &a,
+        (1, 192),
+        "judge = \"current\"\nobjective = \"dpo\"",
+    );
+    let again = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    let kept: serde_json::Value = serde_json::from_str(&before).unwrap();
+    assert_eq!(again, kept);
+    assert_eq!(
+        std::fs::read_to_string(run.join(gentrack_records::ROUNDS)).unwrap(),
+        rounds_before
+    );
     let strong = run.join("final/tracker.safetensors");
     assert!(strong.is_file() && run.join("final/generator.safetensors").is_file());
     let fin: gentrack_records::FinalRecord =

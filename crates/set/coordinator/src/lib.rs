@@ -315,6 +315,26 @@ impl Coordinator {
     ) -> Result<RunSummary, NodeError> {
         let mut wires = Wires::open(&self.ports)?;
         let mut run = self.prepare()?;
+        // A loop that already ran its rounds has nothing to start: its records stay as they are.
+        if let (Some(lp), Some((round, Some(export)))) = (&run.cotrain, run.next_round)
+            && round > lp.rounds
+        {
+            eprintln!(
+                "coordinator: {} ran its {} rounds already",
+                self.config.set.run_dir.display(),
+                lp.rounds
+            );
+            self.export_final(export, lp.rounds)?;
+            let path = self.config.set.run_dir.join(gentrack_records::SUMMARY);
+            return match gentrack_records::read_json::<RunSummary>(&path) {
+                Ok(summary) => Ok(summary),
+                Err(_) => {
+                    self.summary.stopped_by = Some(StopReason::Rounds);
+                    self.write_summary()?;
+                    Ok(self.summary.clone())
+                }
+            };
+        }
         let mut supervision = Supervision::new(
             Limits {
                 max_restarts: self.config.actors.max_restarts as u32,
