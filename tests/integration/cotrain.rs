@@ -417,6 +417,11 @@ fn the_controls_run_as_loops_from_their_settings() {
     assert!(by_executor(true).iter().all(|v| *v == 1) && !by_executor(true).is_empty());
     assert!(by_executor(false).iter().all(|v| *v == 0) && !by_executor(false).is_empty());
     assert!(generator[0].validation.is_some(), "{:?}", generator[0]);
+    assert_eq!(
+        generator[0].judge_tracker_version,
+        Some(0),
+        "the judge, not the executor"
+    );
     let g = &generator[0];
     assert_eq!(g.objective.as_deref(), Some("filtered-sft"));
     assert!(g.sft.is_some() || g.update_skipped.is_some(), "{g:?}");

@@ -595,7 +595,13 @@ impl GeneratorLearner {
     /// metrics, the sealed generator.
     fn update(&mut self, work: RoundWork) -> Result<gentrack_proto::Checkpoint, NodeError> {
         let clock = Instant::now();
-        let judge = work.results.values().next().map(|r| r.tracker_version);
+        // A training candidate's result names the judge (the validation samples' may name the
+        // loop's fixed executor).
+        let judge = work
+            .ids
+            .iter()
+            .find_map(|id| work.results.get(id))
+            .map(|r| r.tracker_version);
         let rewards: Vec<Option<f64>> = (0..work.ids.len())
             .map(|b| {
                 let r = work.results.get(&work.ids[b])?;
