@@ -515,7 +515,8 @@ pub enum Outcome {
     Reproduced,
     /// The other direction, by more than the noise.
     NotReproduced,
-    /// A difference within twice its standard error over the seeds.
+    /// A difference within twice its standard error over the seeds (of the sides that ran
+    /// several).
     WithinNoise,
     /// Both arms measured the same.
     NoDifference,
@@ -582,12 +583,13 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
     };
     let advantage = sign * (v.better.mean() - v.worse.mean());
     v.advantage = Some(advantage);
-    let se = match (v.better.sd(), v.worse.sd()) {
-        (Some(a), Some(b)) => Some(
-            (a * a / v.better.values.len() as f64 + b * b / v.worse.values.len() as f64).sqrt(),
-        ),
-        _ => None,
-    };
+    // The standard error of the difference from the sides that ran several seeds (a side of
+    // one is taken as fixed: T_0 and G_0 measure the same for every seed).
+    let variances: Vec<f64> = [&v.better, &v.worse]
+        .iter()
+        .filter_map(|s| Some(s.sd()?.powi(2) / s.values.len() as f64))
+        .collect();
+    let se = (!variances.is_empty()).then(|| variances.iter().sum::<f64>().sqrt());
     (v.outcome, v.why) = if advantage == 0.0 {
         (Outcome::NoDifference, "equal means".to_owned())
     } else if let Some(se) = se.filter(|se| advantage.abs() <= 2.0 * se) {
@@ -606,7 +608,7 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
 fn noise_words(se: Option<f64>) -> String {
     match se {
         Some(se) => format!("beyond 2 standard errors ({:.4})", 2.0 * se),
-        None => "one seed on a side: the seeds' noise is not measured".into(),
+        None => "one seed a side: the seeds' noise is not measured".into(),
     }
 }
 
@@ -655,9 +657,10 @@ pub fn markdown(verdicts: &[Verdict]) -> String {
          between two rows on one measure of the final evaluation: the paper's numbers (its main \
          rows SONIC's, its ablation panels ProtoMotions'), ours as mean ± sample sd over the \
          seeds each row ran, the claimed row's advantage (positive: the claimed direction), and \
-         the verdict. A difference within twice its standard error over the seeds is called \
-         within seed noise; with one seed on a side the noise is not measured and the verdict is \
-         the direction alone.\n\n| claim | measure | paper | claimed better | claimed worse | advantage | verdict |\n|---|---|---|---|---|---|---|\n",
+         the verdict. A difference within twice its standard error over the seeds (of the sides \
+         that ran several; a side of one seed is taken as fixed) is called within seed noise; \
+         with one seed a side the noise is not measured and the verdict is the direction \
+         alone.\n\n| claim | measure | paper | claimed better | claimed worse | advantage | verdict |\n|---|---|---|---|---|---|---|\n",
     );
     for v in verdicts {
         let d = v.measure.digits();
@@ -729,6 +732,13 @@ mod tests {
         );
         assert_eq!(clear.outcome, Outcome::Reproduced);
         assert!(clear.why.contains("beyond"), "{}", clear.why);
+        // Seeds on one side only: its standard error is the noise.
+        let one_sided = judge(
+            &higher,
+            side(GenTrack, &[90.0, 92.0, 94.0]),
+            side(NoUpdate, &[91.0]),
+        );
+        assert_eq!(one_sided.outcome, Outcome::WithinNoise, "{one_sided:?}");
         let same = judge(&higher, side(GenTrack, &[0.0]), side(NoUpdate, &[0.0]));
         assert_eq!(same.outcome, Outcome::NoDifference);
         let missing = judge(&higher, side(GenTrack, &[1.0]), side(NoUpdate, &[]));
