@@ -15,7 +15,9 @@ if [ -f "$out/released-t0.safetensors" ]; then
 fi
 if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run --quiet --); fi
 mkdir -p "$out"
-"${gentrack[@]}" tracker import --out "$out/released.safetensors"
+# The import is also the generator tables' fixed executor, named by its digest in every table and
+# the key of every cached evaluation: made once, never made again over an existing file.
+[ -f "$out/released.safetensors" ] || "${gentrack[@]}" tracker import --out "$out/released.safetensors"
 "${gentrack[@]}" train tracker --pool base --init "$out/released.safetensors" \
   --critic-warmup --stop-after-warmup --budget 1000000 --robots 64 --seed 0 \
   --out "$out/released-t0.safetensors"

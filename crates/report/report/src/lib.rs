@@ -50,8 +50,9 @@ pub fn sources(library: Option<PathBuf>, corpus: PathBuf) -> Result<Sources> {
     })
 }
 
-/// Line colours of the figures that compare runs, in order (a run's colour is its place).
-pub(crate) const PALETTE: [(u8, u8, u8); 10] = [
+/// Line colours of the figures that compare runs, in order (a run's colour is its place): one
+/// for each row of the tables.
+pub(crate) const PALETTE: [(u8, u8, u8); 18] = [
     (31, 119, 180),
     (214, 39, 40),
     (44, 160, 44),
@@ -62,6 +63,14 @@ pub(crate) const PALETTE: [(u8, u8, u8); 10] = [
     (127, 127, 127),
     (188, 189, 34),
     (23, 190, 207),
+    (0, 0, 0),
+    (174, 199, 232),
+    (255, 152, 150),
+    (152, 223, 138),
+    (197, 176, 213),
+    (255, 187, 120),
+    (196, 156, 148),
+    (219, 219, 141),
 ];
 
 /// One run's records.
@@ -531,39 +540,66 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
         ("tracker SR, validation (%)", "tracker_sr_percent", 1.0),
         ("tracker MPJPE, validation (mm)", "tracker_mpjpe_mm", 1.0),
     ];
+    // A line per row of the tables (the mean over its seeds), named once, in the first panel.
+    let g0 = start_generator(&runs);
+    let mut lines: Vec<(String, Vec<&str>)> = Vec::new();
+    for run in &runs {
+        let name =
+            verdicts::Arm::of(run, &g0).map_or_else(|| run.name.clone(), |a| a.name().to_owned());
+        match lines.iter_mut().find(|(n, _)| *n == name) {
+            Some((_, members)) => members.push(&run.name),
+            None => lines.push((name, vec![&run.name])),
+        }
+    }
     let panels = curves
         .iter()
-        .map(|(title, key, sign)| gentrack_plot::Panel {
+        .enumerate()
+        .map(|(p, (title, key, sign))| gentrack_plot::Panel {
             title: (*title).into(),
             x_label: "round".into(),
             equal_aspect: false,
-            layers: runs
+            layers: lines
                 .iter()
                 .enumerate()
-                .map(|(k, run)| gentrack_plot::Layer {
-                    label: run.name.clone(),
-                    color: PALETTE[k % PALETTE.len()],
-                    mark: gentrack_plot::Mark::Line,
-                    points: rows
+                .map(|(k, (name, members))| {
+                    let mut by_round: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+                    for r in rows
                         .iter()
-                        .filter(|r| r["run"] == run.name.as_str())
-                        .filter_map(|r| Some((r["round"].as_f64()?, sign * r[*key].as_f64()?)))
-                        .collect(),
+                        .filter(|r| r["run"].as_str().is_some_and(|n| members.contains(&n)))
+                    {
+                        if let (Some(round), Some(v)) = (r["round"].as_u64(), r[*key].as_f64()) {
+                            by_round.entry(round).or_default().push(sign * v);
+                        }
+                    }
+                    let seeds = members.len();
+                    gentrack_plot::Layer {
+                        label: match (p, seeds) {
+                            (0, 1) => name.clone(),
+                            (0, n) => format!("{name} ({n} seeds)"),
+                            _ => String::new(),
+                        },
+                        color: PALETTE[k % PALETTE.len()],
+                        mark: gentrack_plot::Mark::Line,
+                        points: by_round
+                            .into_iter()
+                            .map(|(round, v)| {
+                                (round as f64, v.iter().sum::<f64>() / v.len() as f64)
+                            })
+                            .collect(),
+                    }
                 })
                 .collect(),
         })
         .collect();
     let png = out.join("rounds.png");
+    let branch = branch_of(&runs[0]);
     gentrack_plot::Figure {
         title: format!(
-            "GenTrack loop, per round: {}",
-            runs.iter()
-                .map(|r| r.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            "GenTrack loop per round, branch {}: a line per row (mean over its seeds)",
+            branch_name(&branch)
         ),
         columns: 5,
-        panel_size: (360, 260),
+        panel_size: (420, 420),
         panels,
     }
     .write_png(&png)?;
@@ -992,7 +1028,7 @@ fn tables(runs: &[Run], finals: &Finals, verdicts: &[verdicts::Verdict]) -> Stri
             .map(|t| t.splits.keys().cloned().collect())
             .unwrap_or_default();
     // Tracker table.
-    s += "### Tracker\n\n| tracker |";
+    s += "\n### Tracker\n\n| tracker |";
     for sp in &splits {
         s += &format!(" SR {sp} (%) |");
     }

@@ -595,7 +595,7 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
     } else if let Some(se) = se.filter(|se| advantage.abs() <= 2.0 * se) {
         (
             Outcome::WithinNoise,
-            format!("|difference| <= 2 standard errors ({:.4})", 2.0 * se),
+            format!("difference within 2 standard errors ({:.4})", 2.0 * se),
         )
     } else if advantage > 0.0 {
         (Outcome::Reproduced, noise_words(se))
