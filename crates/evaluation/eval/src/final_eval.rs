@@ -424,25 +424,15 @@ pub fn evaluate_round_trackers(
     sources: &Sources,
     protocol: &Protocol,
 ) -> Result<BTreeMap<u64, TrackerRow>, RunError> {
-    let digests = trackers
-        .iter()
-        .map(|(_, f)| digest(f))
-        .collect::<Result<Vec<_>, _>>()?;
-    cached(
+    per_round(
+        trackers,
         &dir.join(ROUND_TRACKERS),
-        &json!({ "protocol": protocol, "trackers": digests }),
+        protocol,
+        "trackers",
         &format!("every round's tracker ({})", dir.display()),
-        || {
-            trackers
-                .iter()
-                .map(|(round, file)| {
-                    let out = dir.join(format!("rounds/tracker-r{round}"));
-                    Ok((
-                        *round,
-                        tracker_row(Some(file), "pd", sources, protocol, &out)?,
-                    ))
-                })
-                .collect()
+        |round, file| {
+            let out = dir.join(format!("rounds/tracker-r{round}"));
+            tracker_row(Some(file), "pd", sources, protocol, &out)
         },
     )
 }
@@ -457,29 +447,44 @@ pub fn evaluate_rounds(
     protocol: &Protocol,
     prompts: usize,
 ) -> Result<BTreeMap<u64, GeneratorRow>, RunError> {
-    let digests = generators
-        .iter()
-        .map(|(_, f)| digest(f))
-        .collect::<Result<Vec<_>, _>>()?;
     let semantic = Protocol {
         prompts: protocol.prompts.min(prompts),
         execute: 0,
         ..protocol.clone()
     };
-    cached(
+    per_round(
+        generators,
         &dir.join(ROUND_GENERATORS),
-        &json!({ "protocol": semantic, "generators": digests }),
+        &semantic,
+        "generators",
         &format!("every round's generator ({})", dir.display()),
-        || {
-            generators
-                .iter()
-                .map(|(v, file)| {
-                    let out = dir.join(format!("rounds/v{v}"));
-                    Ok((*v, generator_row(file, sources, &semantic, &out)?))
-                })
-                .collect()
-        },
+        |v, file| generator_row(file, sources, &semantic, &dir.join(format!("rounds/v{v}"))),
     )
+}
+
+/// `row` of every round's file, cached in `cache` under the protocol and the files' digests
+/// (`files_key` names them in the key).
+fn per_round<T: Serialize + DeserializeOwned>(
+    files: &[(u64, PathBuf)],
+    cache: &Path,
+    protocol: &Protocol,
+    files_key: &str,
+    what: &str,
+    row: impl Fn(u64, &Path) -> Result<T, RunError>,
+) -> Result<BTreeMap<u64, T>, RunError> {
+    let digests = files
+        .iter()
+        .map(|(_, f)| digest(f))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut key = serde_json::Map::new();
+    key.insert("protocol".into(), json!(protocol));
+    key.insert(files_key.into(), json!(digests));
+    cached(cache, &Value::Object(key), what, || {
+        files
+            .iter()
+            .map(|(round, file)| Ok((*round, row(*round, file)?)))
+            .collect()
+    })
 }
 
 /// The baselines every table starts from, measured by the same protocol and cached in `out`.

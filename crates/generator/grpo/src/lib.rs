@@ -26,7 +26,7 @@
 
 use candle_core::{Tensor, backprop::GradStore};
 use gentrack_flow::cpu::{CpuFlow, CpuTape};
-use gentrack_flow::{FlowExample, FlowModel, FlowTrainer, SdeSample, sample};
+use gentrack_flow::{FlowExample, FlowModel, FlowTrainer, Generator, SdeSample, sample};
 
 pub type Result<T> = std::result::Result<T, GrpoError>;
 
@@ -210,7 +210,7 @@ fn add_step(
 #[derive(Debug)]
 pub struct FlowGrpo {
     pub config: GrpoConfig,
-    reference: FlowModel,
+    reference: Generator,
     /// The reference on the CPU path, made when a CPU trainer first needs it.
     reference_cpu: Option<CpuFlow>,
     /// GRPO iterations done (updates of fresh groups).
@@ -238,13 +238,19 @@ fn accumulate(acc: &mut Option<GradStore>, grads: GradStore, model: &FlowModel) 
 
 impl FlowGrpo {
     /// `reference` is the frozen anchor (G_0); it never changes.
-    pub fn new(config: GrpoConfig, reference: FlowModel) -> FlowGrpo {
+    pub fn new(config: GrpoConfig, reference: Generator) -> FlowGrpo {
         FlowGrpo {
             config,
             reference,
             reference_cpu: None,
             iterations: 0,
         }
+    }
+
+    /// The frozen reference, which also samples where the candidates come from G_0 alone
+    /// (tracker-filtered SFT).
+    pub fn reference(&self) -> &Generator {
+        &self.reference
     }
 
     /// Replays one freshly sampled batch `config.replays` times, one optimiser step each.
@@ -282,7 +288,7 @@ impl FlowGrpo {
         // The reference's step means do not change: computed once for every replay.
         let reference_means: Vec<Tensor> = stochastic
             .iter()
-            .map(|&k| Ok(sample.recompute(&self.reference, k)?.0.detach()))
+            .map(|&k| Ok(sample.recompute(&self.reference.model, k)?.0.detach()))
             .collect::<Result<_>>()?;
         let eps = self.config.clip_range;
         let per_step = 1.0 / stochastic.len() as f64;
@@ -339,7 +345,7 @@ impl FlowGrpo {
     /// The frozen reference on the CPU path (made once).
     fn reference_cpu(&mut self) -> Result<&CpuFlow> {
         if self.reference_cpu.is_none() {
-            self.reference_cpu = Some(CpuFlow::from_model(&self.reference)?);
+            self.reference_cpu = Some(CpuFlow::from_model(&self.reference.model)?);
         }
         Ok(self.reference_cpu.as_ref().expect("made above"))
     }

@@ -133,10 +133,10 @@ impl FlowGrpo {
             let model = &trainer.generator().model;
             let e_w = flow_matching_loss(model, &winners, s)?.per_clip;
             let e_l = flow_matching_loss(model, &losers, s)?.per_clip;
-            let r_w = flow_matching_loss(&self.reference, &winners, s)?
+            let r_w = flow_matching_loss(&self.reference.model, &winners, s)?
                 .per_clip
                 .detach();
-            let r_l = flow_matching_loss(&self.reference, &losers, s)?
+            let r_l = flow_matching_loss(&self.reference.model, &losers, s)?
                 .per_clip
                 .detach();
             let gap = ((e_w - r_w)? - (e_l - r_l)?)?;

@@ -68,7 +68,7 @@ fn tiny() -> FlowConfig {
 
 /// A generator with small non-zero weights (a fresh one's zero-initialised head gives a zero
 /// velocity), and an independent copy of it as the frozen reference.
-fn generator_and_reference() -> (Generator, FlowModel) {
+fn generator_and_reference() -> (Generator, Generator) {
     let g = Generator::new(tiny(), FrameStats::identity(), &Device::Cpu, 3).unwrap();
     for (n, (_, var)) in g.model.vars().iter().enumerate() {
         let v: Vec<f32> = (0..var.elem_count())
@@ -80,7 +80,7 @@ fn generator_and_reference() -> (Generator, FlowModel) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("g.safetensors");
     g.save(&path).unwrap();
-    let reference = Generator::load(&path, &Device::Cpu).unwrap().model;
+    let reference = Generator::load(&path, &Device::Cpu).unwrap();
     (g, reference)
 }
 
@@ -281,7 +281,7 @@ fn dpo_prefers_the_winner_relative_to_the_reference() {
     let pairs = vec![(clip(0, 12), clip(40, 12)), (clip(7, 12), clip(90, 12))];
     let (w, l): (Vec<FlowExample>, Vec<FlowExample>) = pairs.iter().cloned().unzip();
     // The implicit reward gap (e_w - e_w^ref) - (e_l - e_l^ref) starts at 0 (model = reference).
-    let (rw, rl) = (errors(&reference, &w), errors(&reference, &l));
+    let (rw, rl) = (errors(&reference.model, &w), errors(&reference.model, &l));
     let gap = |m: &FlowModel| -> Vec<f32> {
         let (ew, el) = (errors(m, &w), errors(m, &l));
         (0..ew.len())

@@ -83,6 +83,13 @@ struct Run {
     generator: BTreeMap<u32, GeneratorRound>,
 }
 
+impl Run {
+    /// The run's `[loop]` section (every run the report loads has one).
+    fn loop_settings(&self) -> &gentrack_node::config::LoopSection {
+        self.config.cotrain.as_ref().expect("checked at load")
+    }
+}
+
 fn load(dir: &Path) -> Result<Run> {
     let config_path = dir.join("config.toml");
     if !config_path.is_file() {
@@ -222,7 +229,7 @@ const COLUMNS: [Column; 21] = [
 ];
 
 fn variant(run: &Run) -> Value {
-    let l = run.config.cotrain.as_ref().expect("checked at load");
+    let l = run.loop_settings();
     let rounds = run.rounds.iter().filter(|r| r.round > 0).count();
     let accepted: usize = run.generator.values().map(|g| g.accepted).sum();
     json!({
@@ -438,31 +445,26 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
     let mut rows = Vec::new();
     for run in &runs {
         for r in &run.rounds {
-            // The round's generator on the held-out prompts (round 0: G_0, and every round
-            // where the run never updates it), when measured.
-            let updates = run.config.cotrain.as_ref().expect("checked").updates;
-            let tmr = if r.round == 0 || !updates.generator() {
-                finals.baselines.g0.as_ref()
-            } else {
-                finals
-                    .rounds
-                    .get(&run.name)
-                    .and_then(Option::as_ref)
-                    .and_then(|rounds| rounds.get(&u64::from(r.round)))
-            };
-            // The round's exported tracker on the test splits: T_0 where the run never trains it.
-            // The last round's export is the final tracker, measured in the final evaluation.
-            let last = r.round == lp_rounds(run);
-            let tests = if r.round == 0 || !updates.tracker() {
-                finals.baselines.t0.as_ref()
-            } else if last {
+            // Each network's row for the round: its start's at round 0 and wherever the run never
+            // updates it. The last round's exported tracker is the final tracker, measured in
+            // the final evaluation.
+            let updates = run.loop_settings().updates;
+            let tmr = round_row(
+                r.round,
+                updates.generator(),
+                finals.baselines.g0.as_ref(),
+                finals.rounds.get(&run.name),
+            );
+            let tests = if r.round > 0 && updates.tracker() && r.round == run.loop_settings().rounds
+            {
                 finals.run(&run.name).map(|f| &f.tracker)
             } else {
-                finals
-                    .round_trackers
-                    .get(&run.name)
-                    .and_then(Option::as_ref)
-                    .and_then(|rounds| rounds.get(&u64::from(r.round)))
+                round_row(
+                    r.round,
+                    updates.tracker(),
+                    finals.baselines.t0.as_ref(),
+                    finals.round_trackers.get(&run.name),
+                )
             };
             let source = RoundRow {
                 round: r,
@@ -650,7 +652,7 @@ const FIGURES: &str = "figures.json";
 /// (`<out>/baselines`): measured first with `evaluate`, else read where they exist.
 fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Finals> {
     let first = &runs[0];
-    let lp = first.config.cotrain.as_ref().expect("checked at load");
+    let lp = first.loop_settings();
     let t0 = first
         .config
         .tracker
@@ -704,7 +706,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
         let fin = r.dir.join(FINAL_DIR);
         // Unchanged networks are their start's: T_0's row, G_0's (or the starting generator's,
         // final-G replay's, once its run is measured).
-        let l = r.config.cotrain.as_ref().expect("checked at load");
+        let l = r.loop_settings();
         let unchanged = Unchanged {
             tracker: (!l.updates.tracker())
                 .then(|| result.baselines.t0.clone())
@@ -741,13 +743,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
             .ok()
             .flatten();
         result.rounds.insert(r.name.clone(), rounds);
-        let trains = r
-            .config
-            .cotrain
-            .as_ref()
-            .expect("checked")
-            .updates
-            .tracker();
+        let trains = r.loop_settings().updates.tracker();
         let trackers = round_trackers(r)
             .filter(|_| trains)
             .map(|t| Ok(evaluate_round_trackers(&t, &fin, &sources, &protocol)?))
@@ -803,9 +799,19 @@ fn round_generators(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
         .collect())
 }
 
-/// The rounds a run's loop plans.
-fn lp_rounds(run: &Run) -> u32 {
-    run.config.cotrain.as_ref().expect("checked at load").rounds
+/// A network's row for a round: `start`'s at round 0 or where the run never `updates` it, else
+/// the round's measured row, when measured.
+fn round_row<'a, T>(
+    round: u32,
+    updates: bool,
+    start: Option<&'a T>,
+    measured: Option<&'a Option<BTreeMap<u64, T>>>,
+) -> Option<&'a T> {
+    if round == 0 || !updates {
+        start
+    } else {
+        measured?.as_ref()?.get(&u64::from(round))
+    }
 }
 
 /// Each finished round's exported tracker in a run's checkpoint store before the last (whose
@@ -815,7 +821,7 @@ fn round_trackers(run: &Run) -> Option<Vec<(u64, PathBuf)>> {
     let kind = gentrack_proto::CheckpointKind::Tracker;
     run.rounds
         .iter()
-        .filter(|r| r.round > 0 && r.round < lp_rounds(run))
+        .filter(|r| r.round > 0 && r.round < run.loop_settings().rounds)
         .map(|r| {
             let path = store.path(kind, r.export_tracker_version);
             path.is_file().then_some((u64::from(r.round), path))
@@ -827,15 +833,7 @@ fn round_trackers(run: &Run) -> Option<Vec<(u64, PathBuf)>> {
 fn start_generator(runs: &[Run]) -> PathBuf {
     let mut starts: BTreeMap<&Path, usize> = BTreeMap::new();
     for r in runs {
-        *starts
-            .entry(
-                &r.config
-                    .cotrain
-                    .as_ref()
-                    .expect("checked at load")
-                    .generator,
-            )
-            .or_insert(0) += 1;
+        *starts.entry(&r.loop_settings().generator).or_insert(0) += 1;
     }
     starts
         .into_iter()
@@ -844,39 +842,13 @@ fn start_generator(runs: &[Run]) -> PathBuf {
         .unwrap_or_default()
 }
 
-/// Which ablation panel a run belongs to (the paper's three), or none for a tracker control.
-fn panel(run: &Run, g0: &Path) -> Option<&'static str> {
-    use gentrack_node::config::{Judge, Objective, PoolSource, Reward, TrackerReferences};
-    let l = run.config.cotrain.as_ref().expect("checked at load");
-    if l.grpo.kl_weight == 0.0 || l.grpo.rehearse_every == 0 {
-        Some("retention")
-    } else if l.reward != Reward::Exec
-        || l.judge != Judge::Lagged
-        || l.objective != Objective::FlowGrpo
-    {
-        Some("feedback and objective")
-    } else if l.tracker_references == TrackerReferences::Base
-        || l.generated_pool == PoolSource::Bank
-        || l.generator != g0
-    {
-        None
-    } else {
-        Some("update directions")
-    }
-}
-
 fn is_gentrack(run: &Run, g0: &Path) -> bool {
-    let l = run.config.cotrain.as_ref().expect("checked at load");
-    panel(run, g0) == Some("update directions") && l.updates == gentrack_node::config::Updates::Both
+    verdicts::Arm::of(run, g0) == Some(verdicts::Arm::GenTrack)
 }
 
 /// What a run changes from GenTrack, in words.
 fn label(run: &Run) -> String {
-    format!(
-        "{} ({})",
-        run.name,
-        describe(run.config.cotrain.as_ref().expect("checked at load"))
-    )
+    format!("{} ({})", run.name, describe(run.loop_settings()))
 }
 
 /// A loop's variant in words: every setting a row of the tables differs by, not its seeds.
@@ -937,7 +909,7 @@ fn split_sr(t: &TrackerRow, split: &str) -> Option<f64> {
 fn seed_table(runs: &[Run], finals: &Finals, splits: &[String]) -> String {
     let mut groups: BTreeMap<String, Vec<&Run>> = BTreeMap::new();
     for r in runs.iter().filter(|r| finals.run(&r.name).is_some()) {
-        let l = r.config.cotrain.as_ref().expect("checked at load");
+        let l = r.loop_settings();
         let key = format!(
             "{} [{}{}]",
             describe(l),
@@ -969,13 +941,7 @@ fn seed_table(runs: &[Run], finals: &Finals, splits: &[String]) -> String {
         let f: Vec<&FinalRow> = members.iter().filter_map(|r| finals.run(&r.name)).collect();
         let names: Vec<String> = members
             .iter()
-            .map(|r| {
-                format!(
-                    "{} ({})",
-                    r.name,
-                    r.config.cotrain.as_ref().expect("checked").seed
-                )
-            })
+            .map(|r| format!("{} ({})", r.name, r.loop_settings().seed))
             .collect();
         s += &format!("| {key} | {} |", names.join(", "));
         for sp in splits {
@@ -1069,7 +1035,7 @@ fn tables(runs: &[Run], finals: &Finals, verdicts: &[verdicts::Verdict]) -> Stri
         let Some(f) = finals.run(&r.name) else {
             continue;
         };
-        let l = r.config.cotrain.as_ref().expect("checked");
+        let l = r.loop_settings();
         if l.updates.tracker() {
             s += &tracker_line(&label(r), &f.tracker);
         }
@@ -1095,21 +1061,20 @@ fn tables(runs: &[Run], finals: &Finals, verdicts: &[verdicts::Verdict]) -> Stri
     }
     for r in runs {
         if let Some(f) = finals.run(&r.name)
-            && r.config
-                .cotrain
-                .as_ref()
-                .expect("checked")
-                .updates
-                .generator()
+            && r.loop_settings().updates.generator()
         {
             s += &generator_line(&label(r), &f.generator);
         }
     }
     // Ablation panels: the GenTrack row in each, for reference.
-    for name in ["update directions", "feedback and objective", "retention"] {
+    for panel in verdicts::Panel::ALL {
+        let name = panel.name();
         let members: Vec<(&Run, &FinalRow)> = runs
             .iter()
-            .filter(|r| panel(r, &g0) == Some(name) || is_gentrack(r, &g0))
+            .filter(|r| {
+                verdicts::Arm::of(r, &g0)
+                    .is_some_and(|a| a == verdicts::Arm::GenTrack || a.panel() == Some(panel))
+            })
             .filter_map(|r| Some((r, finals.run(&r.name)?)))
             .collect();
         if members.len() < 2 {

@@ -66,9 +66,14 @@ impl Arm {
 
     /// The arm of a run, from its loop's settings (`g0`: the branch's starting generator);
     /// `None` for a variant no claim is about (a FlowGRPO window of steps).
+    /// A run that starts from another generator is a row only as final-G replay.
     pub(crate) fn of(run: &Run, g0: &Path) -> Option<Arm> {
-        let l = run.config.cotrain.as_ref().expect("checked at load");
+        let l = run.loop_settings();
         if l.grpo.sde_window != 0 {
+            return None;
+        }
+        let replays_bank = l.updates == Updates::Tracker && l.generated_pool == PoolSource::Bank;
+        if l.generator != g0 && !replays_bank {
             return None;
         }
         let (kl, rehearsal) = (l.grpo.kl_weight > 0.0, l.grpo.rehearse_every > 0);
@@ -98,6 +103,41 @@ impl Arm {
                 _ => Arm::GenTrack,
             },
         })
+    }
+
+    /// The paper's ablation panel the arm is a row of; `None` for the tracker controls.
+    pub fn panel(self) -> Option<Panel> {
+        Some(match self {
+            NoUpdate | TrackerOnly | GeneratorOnly | GenTrack => Panel::UpdateDirections,
+            NoExecReward | SuccessReward | CurrentJudge | RwSft | Dpo | FilteredSft
+            | StrongJudge => Panel::FeedbackAndObjective,
+            NoKl | NoRehearsal | NoAnchors => Panel::Retention,
+            ReferenceOnly | FrozenG0Replay | FinalGReplay => return None,
+        })
+    }
+}
+
+/// The paper's three ablation panels, each with GenTrack's row for reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Panel {
+    UpdateDirections,
+    FeedbackAndObjective,
+    Retention,
+}
+
+impl Panel {
+    pub const ALL: [Panel; 3] = [
+        Panel::UpdateDirections,
+        Panel::FeedbackAndObjective,
+        Panel::Retention,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Panel::UpdateDirections => "update directions",
+            Panel::FeedbackAndObjective => "feedback and objective",
+            Panel::Retention => "retention",
+        }
     }
 }
 
@@ -694,6 +734,7 @@ pub fn markdown(verdicts: &[Verdict]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::PathBuf;
 
     fn side(arm: Arm, values: &[f64]) -> Side {
         Side {
@@ -746,14 +787,62 @@ mod tests {
         assert!(missing.why.contains("T_0 / G_0"), "{}", missing.why);
         let table = markdown(&[v, noisy, missing]);
         assert!(table.contains("| generator E_key (m) |"), "{table}");
+        // Each side's cell: the mean ± sample sd over its seeds, or its one seed's number.
         assert!(
-            table.contains("89.0") || table.contains("91.0 ± 2.0 (n = 3)"),
+            table.contains("| GenTrack: 91.0 ± 2.0 (n = 3) | T_0 / G_0: 90.0 ± 2.0 (n = 3) |"),
+            "{table}"
+        );
+        assert!(
+            table.contains("| GenTrack: 0.500 (one seed) | T_0 / G_0: 0.400 (one seed) |"),
             "{table}"
         );
         assert!(
             table.contains("1 not reproduced, 1 within seed noise"),
             "{table}"
         );
+    }
+
+    #[test]
+    fn every_experiment_row_is_the_arm_it_is_named_for_in_both_branches() {
+        use gentrack_node::config::SetConfig;
+        let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../deploy");
+        let main = SetConfig::read_recorded(&deploy.join("loop.toml")).unwrap();
+        let g0 = main.cotrain.as_ref().unwrap().generator.clone();
+        let rows = [
+            ("no-update", NoUpdate),
+            ("tracker-only", TrackerOnly),
+            ("generator-only", GeneratorOnly),
+            ("gentrack", GenTrack),
+            ("reference-only", ReferenceOnly),
+            ("frozen-g0-replay", FrozenG0Replay),
+            ("final-g-replay", FinalGReplay),
+            ("no-exec-reward", NoExecReward),
+            ("success-reward", SuccessReward),
+            ("current-judge", CurrentJudge),
+            ("rw-sft", RwSft),
+            ("dpo", Dpo),
+            ("filtered-sft", FilteredSft),
+            ("strong-judge", StrongJudge),
+            ("no-kl", NoKl),
+            ("no-rehearsal", NoRehearsal),
+            ("no-anchors", NoAnchors),
+        ];
+        for (file, arm) in rows {
+            for branch in ["", "released-"] {
+                let path = deploy.join(format!("experiments/{branch}{file}.toml"));
+                let run = Run {
+                    name: format!("{branch}{file}"),
+                    dir: PathBuf::new(),
+                    config: SetConfig::read_recorded(&path).unwrap(),
+                    rounds: Vec::new(),
+                    generator: BTreeMap::new(),
+                };
+                assert_eq!(Arm::of(&run, &g0), Some(arm), "{}", path.display());
+            }
+        }
+        // Filtered SFT rehearses nothing, yet is an objective control, not a retention ablation.
+        assert_eq!(FilteredSft.panel(), Some(Panel::FeedbackAndObjective));
+        assert_eq!(FrozenG0Replay.panel(), None);
     }
 
     #[test]

@@ -52,20 +52,7 @@ pub fn training_env_on(
     let pool = splits.training_pool(&config.tracker.pool)?;
     let library = gentrack_library::Library::open(&config.library_dir()?)?;
     let kind: EngineKind = config.actors.engine.parse()?;
-    // A pool with corpus motions reads them from the loop's corpus.
-    let corpus =
-        match (&config.cotrain, pool.corpus.is_empty()) {
-            (_, true) => None,
-            (Some(l), false) => Some(gentrack_corpus::Corpus::load(&l.corpus).map_err(|e| {
-                NodeError::from(gentrack_tracking::PoolEnvError::Corpus(Box::new(e)))
-            })?),
-            (None, false) => {
-                return Err(gentrack_tracking::PoolEnvError::NoCorpus {
-                    path: pool.path.clone(),
-                }
-                .into());
-            }
-        };
+    let corpus = gentrack_node::split_corpus(config, pool)?;
     Ok(gentrack_tracking::pool_env(
         pool,
         &library,

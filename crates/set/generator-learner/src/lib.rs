@@ -136,9 +136,6 @@ pub struct GeneratorLearner {
     ports: Ports,
     store: CheckpointStore,
     trainer: FlowTrainer,
-    /// The generator that draws the training candidates where it is not the trainee: G_0 for
-    /// tracker-filtered SFT, whose bank is sampled from G_0 alone.
-    sampler: Option<Generator>,
     grpo: FlowGrpo,
     kin: Kinematics,
     validity: ValidityConfig,
@@ -265,7 +262,7 @@ impl GeneratorLearner {
         let mut text = gentrack_text::embed_cached(&cache, &all)
             .map_err(|e| NodeError::Job(format!("embedding prompts: {e}")))?;
         let validation_text = text.split_off(prompts.len());
-        let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference.model);
+        let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference);
         grpo.iterations = round_done as usize;
         let mut history: Vec<GeneratorRound> =
             gentrack_records::read_lines_if_present(&metrics_path(config))?;
@@ -279,17 +276,12 @@ impl GeneratorLearner {
                 announced.insert(kind.code(), c);
             }
         }
-        let sampler = (lp.objective == Objective::FilteredSft)
-            .then(|| Generator::load(&lp.generator, &device))
-            .transpose()
-            .map_err(flow)?;
         Ok(GeneratorLearner {
             config: config.clone(),
             lp,
             ports: Ports::new(&config.set_name(), Role::GeneratorLearner, 0)?,
             store,
             trainer,
-            sampler,
             grpo,
             kin: Kinematics::new(&model),
             validity: ValidityConfig::default(),
@@ -366,10 +358,13 @@ impl GeneratorLearner {
             ..SdeConfig::default()
         };
         // On the update's own path: a CPU update then recomputes the very numbers it sampled.
-        let sample = self
-            .sampler
-            .as_ref()
-            .unwrap_or(self.trainer.generator())
+        // Tracker-filtered SFT's bank is sampled from G_0 alone, the frozen reference.
+        let sampler = if self.lp.objective == Objective::FilteredSft {
+            self.grpo.reference()
+        } else {
+            self.trainer.generator()
+        };
+        let sample = sampler
             .sample_sde_on(
                 self.trainer.backend(),
                 &texts,

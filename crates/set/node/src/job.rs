@@ -36,19 +36,7 @@ pub fn evaluation_references(
         .evaluation
         .load(&gentrack_splits::SplitSet::committed()?)?;
     let library = gentrack_library::Library::open(&config.library_dir()?)?;
-    let corpus = match (&config.cotrain, split.corpus.is_empty()) {
-        (_, true) => None,
-        (Some(l), false) => Some(
-            gentrack_corpus::Corpus::load(&l.corpus)
-                .map_err(|e| NodeError::Job(format!("{}: {e}", l.corpus.display())))?,
-        ),
-        (None, false) => {
-            return Err(NodeError::Job(format!(
-                "evaluation.split {}: corpus motions are read from the loop's corpus, and this set has no [loop]",
-                split.path.display()
-            )));
-        }
-    };
+    let corpus = crate::split_corpus(config, &split)?;
     let kin = gentrack_robot::Kinematics::new(&gentrack_robot::Model::load_g1()?);
     let cases =
         gentrack_eval::cases::load_cases(&[&split], &library, &mut None, corpus.as_ref(), &kin)?;

@@ -106,6 +106,24 @@ impl From<gentrack_tracking::PoolEnvError> for NodeError {
     }
 }
 
+/// The corpus a split's corpus motions are read from: the set's loop corpus; `None` where the
+/// split names none, an error naming the split where it names some and the set has no [loop].
+pub fn split_corpus(
+    config: &config::SetConfig,
+    split: &gentrack_splits::Split,
+) -> Result<Option<gentrack_corpus::Corpus>, NodeError> {
+    use gentrack_tracking::PoolEnvError as P;
+    if split.corpus.is_empty() {
+        return Ok(None);
+    }
+    let l = config.cotrain.as_ref().ok_or_else(|| P::NoCorpus {
+        path: split.path.clone(),
+    })?;
+    Ok(Some(
+        gentrack_corpus::Corpus::load(&l.corpus).map_err(|e| P::Corpus(Box::new(e)))?,
+    ))
+}
+
 /// A flag that SIGINT or SIGTERM sets: every process of the set stops cleanly on either.
 pub fn stop_on_signal() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, NodeError> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
