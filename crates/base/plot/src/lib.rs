@@ -155,7 +155,11 @@ fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9 + lo.abs() * 1e-3);
+    // A flat or nearly flat curve (a share that stays 1, a metric no round moves) still needs a
+    // span wide enough that its ticks read as different numbers at tick()'s three decimals.
+    let pad = ((hi - lo) * 0.05)
+        .max(lo.abs().max(hi.abs()) * 0.02)
+        .max(1e-9);
     (lo - pad, hi + pad)
 }
 
@@ -194,6 +198,21 @@ mod tick_tests {
         assert_eq!(super::tick(&0.0123), "0.012");
         assert_eq!(super::tick(&1e-5), "1.0e-5");
         assert_eq!(super::tick(&0.0), "0");
+    }
+
+    #[test]
+    fn a_flat_curve_gets_ticks_that_differ() {
+        for v in [1.0, 0.34, 0.418, 100.0, -2.0] {
+            let (lo, hi) = super::bounds([v, v].into_iter());
+            assert!(lo < v && v < hi, "{v}: {lo}..{hi}");
+            let labels: Vec<String> = (0..=4)
+                .map(|i| super::tick(&(lo + (hi - lo) * i as f64 / 4.0)))
+                .collect();
+            for pair in labels.windows(2) {
+                assert_ne!(pair[0], pair[1], "{v}: {labels:?}");
+            }
+        }
+        assert_eq!(super::bounds(std::iter::empty()), (0.0, 1.0));
     }
 }
 

@@ -888,16 +888,17 @@ fn describe(l: &gentrack_node::config::LoopSection) -> String {
     parts.join(", ")
 }
 
-/// `mean ± sd` (population) of the numbers `read` finds, or `-`.
+/// `mean ± sample sd` of the numbers `read` finds (the mean alone for one), or `-`.
 fn spread(rows: &[&FinalRow], read: impl Fn(&FinalRow) -> Option<f64>, digits: usize) -> String {
     let xs: Vec<f64> = rows.iter().filter_map(|v| read(v)).collect();
     if xs.is_empty() {
         return "-".into();
     }
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-    format!("{mean:.digits$} ± {sd:.digits$}")
+    let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+    match verdicts::sample_sd(&xs) {
+        Some(sd) => format!("{mean:.digits$} ± {sd:.digits$}"),
+        None => format!("{mean:.digits$}"),
+    }
 }
 
 /// A split's SR in a tracker row.
@@ -926,7 +927,7 @@ fn seed_table(runs: &[Run], finals: &Finals, splits: &[String]) -> String {
         return String::new();
     }
     let mut s = String::from(
-        "\n### Seeds\n\nRows that differ only in their seeds (`gentrack experiment --seed N`): mean ± \
+        "\n### Seeds\n\nRows that differ only in their seeds (`gentrack experiment --seed N`): mean ± sample \
          standard deviation over them.\n\n| variant | runs (loop seeds) |",
     );
     for sp in splits {

@@ -523,13 +523,8 @@ impl Side {
         self.values.iter().sum::<f64>() / self.values.len().max(1) as f64
     }
 
-    /// The sample standard deviation over seeds (none with one seed).
     fn sd(&self) -> Option<f64> {
-        let n = self.values.len();
-        (n >= 2).then(|| {
-            let m = self.mean();
-            (self.values.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-        })
+        sample_sd(&self.values)
     }
 
     fn cell(&self, digits: usize) -> String {
@@ -632,7 +627,9 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
     let se = (!variances.is_empty()).then(|| variances.iter().sum::<f64>().sqrt());
     (v.outcome, v.why) = if advantage == 0.0 {
         (Outcome::NoDifference, "equal means".to_owned())
-    } else if let Some(se) = se.filter(|se| advantage.abs() <= 2.0 * se) {
+    // Success rates are counts over the same prompts, so a difference can equal twice its
+    // standard error exactly (one seed of three a case apart); rounding must not tip it over.
+    } else if let Some(se) = se.filter(|se| advantage.abs() <= 2.0 * se * (1.0 + 1e-9)) {
         (
             Outcome::WithinNoise,
             format!("difference within 2 standard errors ({:.4})", 2.0 * se),
@@ -643,6 +640,16 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
         (Outcome::NotReproduced, noise_words(se))
     };
     v
+}
+
+/// The sample standard deviation (none under two values): the spread of seeds wherever the
+/// report gives one, so the verdicts and the seeds table agree.
+pub(crate) fn sample_sd(xs: &[f64]) -> Option<f64> {
+    let n = xs.len();
+    (n >= 2).then(|| {
+        let m = xs.iter().sum::<f64>() / n as f64;
+        (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+    })
 }
 
 fn noise_words(se: Option<f64>) -> String {
@@ -780,6 +787,15 @@ mod tests {
             side(NoUpdate, &[91.0]),
         );
         assert_eq!(one_sided.outcome, Outcome::WithinNoise, "{one_sided:?}");
+        // A case of 256 apart on two seeds of three: the difference is exactly twice its
+        // standard error, which is within the noise, whatever the rounding.
+        let case = 100.0 / 256.0;
+        let tie = judge(
+            &higher,
+            side(NoUpdate, &[98.046875, 98.046875 - case, 98.046875 - case]),
+            side(GenTrack, &[98.046875]),
+        );
+        assert_eq!(tie.outcome, Outcome::WithinNoise, "{tie:?}");
         let same = judge(&higher, side(GenTrack, &[0.0]), side(NoUpdate, &[0.0]));
         assert_eq!(same.outcome, Outcome::NoDifference);
         let missing = judge(&higher, side(GenTrack, &[1.0]), side(NoUpdate, &[]));
