@@ -82,6 +82,10 @@ pub struct ExperimentArgs {
     /// and folder (`<run_dir>-s<N>`, whose `experiment.toml` extends the config).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Run the loop only and print its summary: for a script that reports many rows at once
+    /// (`deploy/experiments/run-all.sh`), which would otherwise evaluate every row twice.
+    #[arg(long)]
+    pub no_report: bool,
     /// Print one JSON object: the run's summary and its report.
     #[arg(long)]
     pub json: bool,

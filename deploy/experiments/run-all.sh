@@ -5,8 +5,10 @@
 # policy, made by deploy/released.sh); the report gives each branch its own tables. Each
 # branch's GenTrack row runs first: its final-g-replay starts from its final generator. SEEDS="0 1 2" runs every row with
 # each seed (seed 0: the config's own folder; seed N: runs/experiments/<row>-sN), and the report
-# shows their spread. A row whose final evaluation exists is not run again (RERUN=1 runs every
-# row afresh; delete its folder to redo one). About 5 minutes a row and seed on 2 cores.
+# shows their spread. A row whose loop finished (`final/final.json`) is not run again (RERUN=1
+# runs every row afresh; delete its folder to redo one). The loops run without their own
+# reports (`--no-report`): the one report at the end measures every row at its scale. About
+# 40 s a row and seed on 2 cores (12-24), and about 2 minutes a row for the report at 256 prompts.
 # ROWS="gentrack no-update ..." runs only those rows (in that order), REPORT=DIR writes the
 # report elsewhere, PROMPTS and EXECUTE set how much of the held-out suite each generator row is
 # measured on and executed (default all 1,024 prompts, all executed by the fixed executor),
@@ -49,14 +51,14 @@ for seed in ${SEEDS:-0}; do
     dir="runs/experiments/$row" seed_args=()
     if [ "$seed" != 0 ]; then dir="$dir-s$seed" seed_args=(--seed "$seed"); fi
     dirs+=("$dir")
-    if [ -z "${RERUN:-}" ] && [ -f "$dir/final/evaluation.json" ]; then
+    if [ -z "${RERUN:-}" ] && [ -f "$dir/final/final.json" ]; then
       echo "run-all: $dir done before" >&2
       continue
     fi
     echo "run-all: $dir" >&2
     # A finished run folder would only resume past its last round: start the row afresh.
     rm -rf "$dir"
-    "$gentrack" experiment "deploy/experiments/$row.toml" "${seed_args[@]+"${seed_args[@]}"}" >/dev/null
+    "$gentrack" experiment --no-report "deploy/experiments/$row.toml" "${seed_args[@]+"${seed_args[@]}"}" >/dev/null
   done
 done
 "$gentrack" report --evaluate --prompts "${PROMPTS:-1024}" --execute "${EXECUTE:-1024}" \

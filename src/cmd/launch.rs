@@ -112,6 +112,18 @@ pub fn experiment(args: crate::cli::ExperimentArgs) -> anyhow::Result<()> {
         Some(seed) => seeded(&args.config, seed)?,
     };
     let (config, summary) = run_loop_set(&path, args.actors)?;
+    if args.no_report {
+        if args.json {
+            println!("{}", serde_json::json!({ "summary": summary }));
+        } else {
+            println!(
+                "{}: finished; its last tracker and generator are in {}",
+                config.set.run_dir.display(),
+                config.set.run_dir.join("final").display()
+            );
+        }
+        return Ok(());
+    }
     let (report, md) = gentrack_report::build(
         std::slice::from_ref(&config.set.run_dir),
         None,

@@ -245,6 +245,45 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     assert!(dir.path().join("bench/loop.md").is_file());
 }
 
+/// `gentrack experiment --seed N` runs the row with loop and tracker seed N in a folder of its
+/// own, whose config extends the row's; `--no-report` leaves the report to the caller.
+#[test]
+fn an_experiment_runs_its_row_with_another_seed_in_a_folder_of_its_own() {
+    let (dir, library, corpus) = library_and_corpus(40);
+    let set = format!("exp-{}", std::process::id());
+    let path = loop_config(dir.path(), &library, &corpus, &set, (1, 192), "");
+    let out = json(
+        &[
+            "experiment",
+            "--seed",
+            "3",
+            "--no-report",
+            "--json",
+            path.to_str().unwrap(),
+        ],
+        None,
+    );
+    assert_eq!(out["summary"]["stopped_by"], "rounds", "{out}");
+    assert!(out.get("report").is_none(), "--no-report: {out}");
+    let run = dir.path().join(format!("{set}-s3"));
+    assert!(
+        !dir.path().join(&set).exists(),
+        "the seed-0 folder is not touched"
+    );
+    let seeded = std::fs::read_to_string(run.join("experiment.toml")).unwrap();
+    assert!(
+        seeded.contains("extends = \"") && seeded.contains(&format!("{set}.toml\"")),
+        "{seeded}"
+    );
+    let recorded: gentrack_records::FinalRecord = serde_json::from_str(
+        &std::fs::read_to_string(run.join("final").join(gentrack_records::FINAL_RECORD)).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(recorded.seed, Some(3));
+    let rounds: Vec<RoundRecord> = records(&run.join(gentrack_records::ROUNDS));
+    assert_eq!(rounds.len(), 2, "round 0 and the one round");
+}
+
 #[test]
 fn the_controls_run_as_loops_from_their_settings() {
     let (dir, library, corpus) = library_and_corpus(40);
