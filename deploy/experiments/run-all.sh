@@ -51,6 +51,7 @@ for seed in ${SEEDS:-0}; do
     dir="runs/experiments/$row" seed_args=()
     if [ "$seed" != 0 ]; then dir="$dir-s$seed" seed_args=(--seed "$seed"); fi
     dirs+=("$dir")
+    # final/final.json: gentrack_node::run_dir::FINAL_DIR / gentrack_records::FINAL_RECORD.
     if [ -z "${RERUN:-}" ] && [ -f "$dir/final/final.json" ]; then
       echo "run-all: $dir done before" >&2
       continue

@@ -445,27 +445,23 @@ fn build_branch(runs: Vec<Run>, out: &Path, evaluate: Option<Scale>) -> Result<(
     let mut rows = Vec::new();
     for run in &runs {
         for r in &run.rounds {
-            // Each network's row for the round: its start's at round 0 and wherever the run never
-            // updates it. The last round's exported tracker is the final tracker, measured in
-            // the final evaluation.
             let updates = run.loop_settings().updates;
             let tmr = round_row(
                 r.round,
                 updates.generator(),
                 finals.baselines.g0.as_ref(),
                 finals.rounds.get(&run.name),
+                None,
             );
-            let tests = if r.round > 0 && updates.tracker() && r.round == run.loop_settings().rounds
-            {
-                finals.run(&run.name).map(|f| &f.tracker)
-            } else {
-                round_row(
-                    r.round,
-                    updates.tracker(),
-                    finals.baselines.t0.as_ref(),
-                    finals.round_trackers.get(&run.name),
-                )
-            };
+            // The last round's exported tracker is the final tracker.
+            let final_tracker = finals.run(&run.name).map(|f| &f.tracker);
+            let tests = round_row(
+                r.round,
+                updates.tracker(),
+                finals.baselines.t0.as_ref(),
+                finals.round_trackers.get(&run.name),
+                Some((run.loop_settings().rounds, final_tracker)),
+            );
             let source = RoundRow {
                 round: r,
                 generator: run.generator.get(&r.round),
@@ -761,7 +757,7 @@ fn final_results(runs: &[Run], out: &Path, evaluate: Option<Scale>) -> Result<Fi
     let shown = runs
         .iter()
         .filter(measured)
-        .find(|r| is_gentrack(r, &g0))
+        .find(|r| verdicts::Arm::of(r, &g0) == Some(verdicts::Arm::GenTrack))
         .or_else(|| runs.iter().find(measured));
     if let Some(r) = shown {
         eprintln!("report: drawing the figures of {}", r.name);
@@ -799,18 +795,20 @@ fn round_generators(run: &Path) -> Result<Vec<(u64, PathBuf)>> {
         .collect())
 }
 
-/// A network's row for a round: `start`'s at round 0 or where the run never `updates` it, else
-/// the round's measured row, when measured.
+/// A network's row for a round: `start`'s at round 0 or where the run never `updates` it; the
+/// final evaluation's at the `last` round where the network's last round is measured there;
+/// else the round's measured row, when measured.
 fn round_row<'a, T>(
     round: u32,
     updates: bool,
     start: Option<&'a T>,
     measured: Option<&'a Option<BTreeMap<u64, T>>>,
+    last: Option<(u32, Option<&'a T>)>,
 ) -> Option<&'a T> {
-    if round == 0 || !updates {
-        start
-    } else {
-        measured?.as_ref()?.get(&u64::from(round))
+    match last {
+        _ if round == 0 || !updates => start,
+        Some((last_round, final_row)) if round == last_round => final_row,
+        _ => measured?.as_ref()?.get(&u64::from(round)),
     }
 }
 
@@ -840,10 +838,6 @@ fn start_generator(runs: &[Run]) -> PathBuf {
         .max_by_key(|(_, n)| *n)
         .map(|(p, _)| p.to_path_buf())
         .unwrap_or_default()
-}
-
-fn is_gentrack(run: &Run, g0: &Path) -> bool {
-    verdicts::Arm::of(run, g0) == Some(verdicts::Arm::GenTrack)
 }
 
 /// What a run changes from GenTrack, in words.
@@ -894,7 +888,7 @@ fn spread(rows: &[&FinalRow], read: impl Fn(&FinalRow) -> Option<f64>, digits: u
     if xs.is_empty() {
         return "-".into();
     }
-    let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+    let mean = verdicts::mean(&xs);
     match verdicts::sample_sd(&xs) {
         Some(sd) => format!("{mean:.digits$} ± {sd:.digits$}"),
         None => format!("{mean:.digits$}"),

@@ -520,7 +520,7 @@ pub struct Side {
 
 impl Side {
     fn mean(&self) -> f64 {
-        self.values.iter().sum::<f64>() / self.values.len().max(1) as f64
+        mean(&self.values)
     }
 
     fn sd(&self) -> Option<f64> {
@@ -642,12 +642,17 @@ pub fn judge(claim: &Claim, better: Side, worse: Side) -> Verdict {
     v
 }
 
+/// The mean of the seeds' values (0 for none, where the tables print `-` instead).
+pub(crate) fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len().max(1) as f64
+}
+
 /// The sample standard deviation (none under two values): the spread of seeds wherever the
 /// report gives one, so the verdicts and the seeds table agree.
 pub(crate) fn sample_sd(xs: &[f64]) -> Option<f64> {
     let n = xs.len();
     (n >= 2).then(|| {
-        let m = xs.iter().sum::<f64>() / n as f64;
+        let m = mean(xs);
         (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
     })
 }

@@ -677,6 +677,15 @@ impl SetConfig {
         let pool = splits
             .training_pool(&t.pool)
             .map_err(|e| self.key("tracker.pool", e.to_string()))?;
+        if !pool.corpus.is_empty() && self.cotrain.is_none() {
+            return Err(self.key(
+                "tracker.pool",
+                format!(
+                    "`{}` names corpus motions, which a set reads from its loop's corpus (this one has no [loop])",
+                    pool.name
+                ),
+            ));
+        }
         let eval = self
             .evaluation
             .load(&splits)

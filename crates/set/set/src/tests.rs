@@ -163,6 +163,21 @@ fn a_config_is_refused_naming_the_key() {
         );
     }
 
+    // A pool of corpus motions, likewise, needs the loop's corpus.
+    let path = dir.path().join("corpus-pool.toml");
+    std::fs::write(
+        &path,
+        text.replace("[tracker]", "[tracker]\npool = \"base-corpus\""),
+    )
+    .unwrap();
+    let err = SetConfig::load(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("tracker.pool")
+            && err.contains("base-corpus")
+            && err.contains("has no [loop]"),
+        "{err}"
+    );
+
     // A validation manifest by path: refused where the tracker trains on one of its references,
     // or where it names corpus motions and the set has no loop to read them from.
     let base = std::fs::read_to_string(deploy().join("../assets/splits/base.toml")).unwrap();
