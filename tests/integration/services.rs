@@ -11,7 +11,23 @@ use std::time::{Duration, Instant};
 
 use crate::cli::{gentrack, registry_library};
 
-fn config(dir: &Path, library: &Path, set: &str) -> std::path::PathBuf {
+/// Reads a child's pipe to its end as the child runs: a full pipe would block the child's
+/// writes and stall the set.
+fn read_in_background(
+    mut pipe: impl std::io::Read + Send + 'static,
+) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut text = Vec::new();
+        pipe.read_to_end(&mut text).unwrap();
+        text
+    })
+}
+
+/// The budget of the sets that run to their end (30 versions of 96 steps).
+const BUDGET_ENV_STEPS: u64 = 2880;
+
+/// A tracker-only set of two actors training for `budget` environment steps, evaluated six times.
+fn config(dir: &Path, library: &Path, set: &str, budget: u64) -> std::path::PathBuf {
     let path = dir.join("set.toml");
     std::fs::write(
         &path,
@@ -26,13 +42,14 @@ count = 2
 robots = 2
 
 [tracker]
-budget_env_steps = 2880
+budget_env_steps = {budget}
 batch_env_steps = 96
 on_learner_exit = "resume"
 
 [evaluation]
-every_versions = 5
+every_versions = {every}
 "#,
+            every = budget / 96 / 6,
             run = dir.join("run").display(),
             lib = library.display()
         ),
@@ -73,7 +90,10 @@ fn kill9(pid: u64) {
 fn launch_trains_with_two_actors_and_survives_killed_processes() {
     let (dir, library) = registry_library();
     let set = format!("it-{}", std::process::id());
-    let path = config(dir.path(), &library, &set);
+    // Long enough that the set is still training after the monitor's window and the kills, however
+    // fast the machine (the kills come at version 3 and 6 s later).
+    let budget = 4 * BUDGET_ENV_STEPS;
+    let path = config(dir.path(), &library, &set, budget);
     let run = dir.path().join("run");
     let mut set_process = Command::new(env!("CARGO_BIN_EXE_gentrack"))
         .args(["launch", "--config", path.to_str().unwrap(), "--json"])
@@ -81,6 +101,18 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let stdout = read_in_background(set_process.stdout.take().unwrap());
+    let mut stderr = Some(read_in_background(set_process.stderr.take().unwrap()));
+    // The set ended before its budget: what it said, as the failure.
+    let mut ended = |set: &mut std::process::Child, when: &str| {
+        if let Some(status) = set.try_wait().unwrap() {
+            let said = stderr.take().map(|t| t.join().unwrap()).unwrap_or_default();
+            panic!(
+                "the set ended {when} ({status}): {}",
+                String::from_utf8_lossy(&said)
+            );
+        }
+    };
     // A watchdog: the set must finish; a hung set fails the test instead of hanging CI.
     let started = Instant::now();
     let deadline = Duration::from_secs(900);
@@ -91,10 +123,7 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
             started.elapsed() < deadline,
             "no tracker version 3 in {deadline:?}"
         );
-        assert!(
-            set_process.try_wait().unwrap().is_none(),
-            "the set ended early"
-        );
+        ended(&mut set_process, "early");
         std::thread::sleep(Duration::from_millis(200));
     }
     // The monitor attaches to the running set, sees every node, and detaches. It hears a node
@@ -111,7 +140,7 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
     );
     // A tracker-only set's progress is its budget of environment steps.
     assert_eq!(view["progress"]["rounds"], 0, "{view}");
-    assert_eq!(view["progress"]["total"], 2880, "{view}");
+    assert_eq!(view["progress"]["total"], budget, "{view}");
     assert_eq!(view["progress"]["unit"], "env steps", "{view}");
     assert!(view["learner_history"].as_array().is_some(), "{view}");
     // SIGKILL actor 1 mid-rollout, then the learner.
@@ -122,29 +151,31 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
             started.elapsed() < deadline,
             "training stopped after the actor kill"
         );
+        ended(&mut set_process, "after the actor kill");
         std::thread::sleep(Duration::from_millis(200));
     }
     kill9(nodes["tracker-learner-0"]["pid"].as_u64().unwrap());
-    let out = set_process.wait_with_output().unwrap();
+    let status = set_process.wait().unwrap();
+    let stdout = stdout.join().unwrap();
+    let stderr = stderr.take().unwrap().join().unwrap();
     assert!(
         started.elapsed() < deadline,
         "the set took longer than {deadline:?}"
     );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(status.success(), "{}", String::from_utf8_lossy(&stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&stdout).unwrap();
     assert_eq!(summary["stopped_by"], "budget", "{summary}");
-    assert!(summary["env_steps"].as_u64().unwrap() >= 2880, "{summary}");
+    assert!(
+        summary["env_steps"].as_u64().unwrap() >= budget,
+        "{summary}"
+    );
     assert_eq!(summary["actor_restarts"]["1"], 1, "{summary}");
     assert_eq!(summary["learner_restarts"], 1, "{summary}");
     assert!(
         summary["dead_nodes_cleaned"].as_u64().unwrap() >= 2,
         "{summary}"
     );
-    // Evaluations: every 5 versions up to 30 (the last is the final one), all five cases each.
+    // Evaluations: six, the last the final one, all five cases each.
     let evals = summary["evaluations"].as_array().unwrap();
     assert!(evals.len() >= 3, "{summary}");
     for e in evals {
@@ -181,7 +212,7 @@ fn launch_trains_with_two_actors_and_survives_killed_processes() {
 fn a_killed_coordinator_takes_its_nodes_with_it_and_the_run_resumes() {
     let (dir, library) = registry_library();
     let set = format!("headless-{}", std::process::id());
-    let path = config(dir.path(), &library, &set);
+    let path = config(dir.path(), &library, &set, BUDGET_ENV_STEPS);
     let run = dir.path().join("run");
     let metrics = run.join(gentrack_records::TRACKER_ITERATIONS);
     let versions = || std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count());
@@ -263,13 +294,13 @@ fn a_killed_coordinator_takes_its_nodes_with_it_and_the_run_resumes() {
             "one record a version: {r:?}"
         );
     }
-    assert!(records.last().unwrap().total_env_steps >= 2880);
+    assert!(records.last().unwrap().total_env_steps >= BUDGET_ENV_STEPS);
 }
 
 #[test]
 fn launch_refuses_a_bad_config_before_starting_anything() {
     let (dir, library) = registry_library();
-    let path = config(dir.path(), &library, "refused");
+    let path = config(dir.path(), &library, "refused", BUDGET_ENV_STEPS);
     let text = std::fs::read_to_string(&path).unwrap();
     std::fs::write(&path, text.replace("robots = 2", "robots = 2\nrobts = 2")).unwrap();
     let out = gentrack(&["launch", "--config", path.to_str().unwrap()], None);

@@ -352,7 +352,7 @@ impl Actor {
                 consumed = status.consumed[self.id as usize];
             }
             let clock = Instant::now();
-            let mut worked = false;
+            let mut answers = Vec::new();
             while let Some(job) = jobs
                 .receive()
                 .map_err(|e| NodeError::Job(format!("{e:?}")))?
@@ -371,12 +371,10 @@ impl Actor {
                         r
                     }
                 };
-                results
-                    .send_copy(result)
-                    .map_err(|e| NodeError::Job(format!("sending a result: {e:?}")))?;
-                worked = true;
+                answers.push(result);
             }
             let in_flight = self.summary.batches.saturating_sub(consumed.max(baseline));
+            let mut segment = None;
             if let (Some(ppo), Some(version)) = (&mut self.ppo, self.version)
                 && instance != 0
                 && phase == Some(Phase::TrackerTraining)
@@ -389,26 +387,17 @@ impl Actor {
                         segment::layout(&seg)
                     )));
                 }
-                let sample = transitions
-                    .loan_slice_uninit(layout.len())
-                    .map_err(|e| NodeError::Job(format!("loaning a transition batch: {e:?}")))?;
-                let mut sample = sample.write_from_fn(|_| 0.0);
-                segment::write(&seg, sample.payload_mut())?;
                 self.summary.batches += 1;
-                *sample.user_header_mut() =
-                    segment::header(&seg, self.id, TrackerVersion(version), self.summary.batches);
-                sample
-                    .send()
-                    .map_err(|e| NodeError::Job(format!("sending a transition batch: {e:?}")))?;
                 self.summary.env_steps += seg.stats.env_steps as u64;
-                worked = true;
+                segment = Some((seg, version));
             }
+            let worked = !answers.is_empty() || segment.is_some();
             if worked {
                 node.worked(clock);
-            } else {
-                std::thread::sleep(Duration::from_millis(2));
             }
-            if node.beat_due() {
+            // The coordinator counts a round's work from heartbeats, and a result or a batch can
+            // end the round's step: the beat that carries this work goes out before them.
+            if worked || node.beat_due() {
                 let busy = node.beat();
                 heartbeats
                     .send_copy(Heartbeat {
@@ -429,6 +418,26 @@ impl Actor {
                     })
                     .map_err(|e| NodeError::Job(format!("heartbeat: {e:?}")))?;
                 steps_at_beat = self.summary.env_steps;
+            }
+            for result in answers {
+                results
+                    .send_copy(result)
+                    .map_err(|e| NodeError::Job(format!("sending a result: {e:?}")))?;
+            }
+            if let Some((seg, version)) = segment {
+                let sample = transitions
+                    .loan_slice_uninit(layout.len())
+                    .map_err(|e| NodeError::Job(format!("loaning a transition batch: {e:?}")))?;
+                let mut sample = sample.write_from_fn(|_| 0.0);
+                segment::write(&seg, sample.payload_mut())?;
+                *sample.user_header_mut() =
+                    segment::header(&seg, self.id, TrackerVersion(version), self.summary.batches);
+                sample
+                    .send()
+                    .map_err(|e| NodeError::Job(format!("sending a transition batch: {e:?}")))?;
+            }
+            if !worked {
+                std::thread::sleep(Duration::from_millis(2));
             }
         }
         Ok(self.summary.clone())

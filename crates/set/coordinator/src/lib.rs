@@ -13,7 +13,7 @@
 //! while their heartbeats arrive, and an actor silent for [`REMOTE_SILENCE`] counts as dead (its
 //! jobs are reassigned; its own host restarts it).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -431,6 +431,7 @@ impl Coordinator {
             schedule: EvaluationSchedule::new(self.config.evaluation.every_versions),
             scores: None,
             jobs: Jobs::new(self.ports.job_publisher(max_len)?),
+            actor_beats: BTreeMap::new(),
         })
     }
 
@@ -514,6 +515,7 @@ impl Coordinator {
                 if let Some(r) = &mut run.round {
                     r.heard(&b);
                 }
+                run.actor_beats.insert(b.id, b);
                 supervision.heard(b.id, Instant::now(), &mut self.summary);
             }
         }
@@ -557,7 +559,8 @@ impl Coordinator {
                 return Ok(Scheduled::Stop(StopReason::Rounds));
             }
             let trainee = run.status.policy_version.0;
-            let (r, opening) = RoundState::begin(lp, round, export, trainee, &run.cases);
+            let (mut r, opening) = RoundState::begin(lp, round, export, trainee, &run.cases);
+            r.count_from(run.actor_beats.values());
             opened = opening;
             run.round = Some(r);
             run.next_round = None;
@@ -803,6 +806,8 @@ struct Run {
     /// The round's sealed scores, once announced.
     scores: Option<gentrack_proto::Checkpoint>,
     jobs: Jobs<SlicePub<JobHeader>>,
+    /// Each actor's newest heartbeat: where a round's count of its work starts.
+    actor_beats: BTreeMap<u32, Heartbeat>,
 }
 
 /// What the schedule does this pass.

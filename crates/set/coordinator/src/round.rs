@@ -424,6 +424,23 @@ impl RoundState {
         (self.record, self.export)
     }
 
+    /// Counts each actor's work from its newest heartbeat before the round, so the work its
+    /// first beat in the round carries belongs to the round (a round shorter than a heartbeat
+    /// period hears one beat an actor).
+    pub(crate) fn count_from<'a>(&mut self, beats: impl IntoIterator<Item = &'a Heartbeat>) {
+        for b in beats {
+            self.busy.insert(
+                b.id,
+                BusySpan {
+                    pid: b.pid,
+                    first: b.busy_s,
+                    last: b.busy_s,
+                    earlier: 0.0,
+                },
+            );
+        }
+    }
+
     pub(crate) fn heard(&mut self, actor: &Heartbeat) {
         let span = self.busy.entry(actor.id).or_insert(BusySpan {
             pid: actor.pid,
@@ -432,9 +449,10 @@ impl RoundState {
             earlier: 0.0,
         });
         if span.pid != actor.pid {
+            // A restarted actor: the new process counts from its own start, within the round.
             span.earlier += span.last - span.first;
             span.pid = actor.pid;
-            span.first = actor.busy_s;
+            span.first = 0.0;
         }
         span.last = actor.busy_s;
     }
@@ -856,6 +874,8 @@ mod tests {
             busy_s,
             ..Default::default()
         };
+        // Actor 0 was last heard before the round at 4 s of work; actor 1 not at all.
+        r.count_from(&[beat(0, 100, 4.0)]);
         r.heard(&beat(0, 100, 5.0));
         r.heard(&beat(0, 100, 7.0));
         // Restarted: a new process counts from its own start.
@@ -863,8 +883,13 @@ mod tests {
         r.heard(&beat(0, 101, 1.5));
         r.heard(&beat(1, 200, 3.0));
         r.heard(&beat(1, 200, 4.0));
-        assert!((r.worked() - 4.0).abs() < 1e-12, "{}", r.worked());
+        assert!((r.worked() - 5.5).abs() < 1e-12, "{}", r.worked());
         assert!((r.share(4.0, 4.0) - 0.5).abs() < 1e-12);
         assert_eq!(r.share(100.0, 1.0), 1.0);
+        // One beat in a round is enough where the actor was heard before it.
+        let (mut short, _) = RoundState::begin(&lp, 2, Some(0), 0, &cases());
+        short.count_from(&[beat(0, 101, 1.5)]);
+        short.heard(&beat(0, 101, 1.75));
+        assert!((short.worked() - 0.25).abs() < 1e-12, "{}", short.worked());
     }
 }
