@@ -189,7 +189,7 @@ impl Controller for External<'_> {
         let command = MotionCommand {
             joint_pos: &r.clip.joints[f],
             joint_vel: &r.qd[f],
-            anchor_rot: r.poses[f][ANCHOR_BODY].rotation,
+            anchor_rot: r.pose(f, ANCHOR_BODY).rotation,
         };
         self.obs.clear();
         holosoma_observation(

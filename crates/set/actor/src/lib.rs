@@ -191,13 +191,27 @@ impl Actor {
         if !pool.is_empty() {
             let kin = Kinematics::new(&self.model);
             let control_hz = 1.0 / SimConfig::default().control_dt();
-            let references = pool
-                .entries
-                .iter()
-                .zip(&pool.motions)
-                .map(|(e, m)| Reference::new(&e.id, m, control_hz, &kin))
-                .collect();
-            self.env.set_generated(Some(Pool::new(references)));
+            // A pool version holds the last one's motions (an id names one motion in a run):
+            // their references move over, so the actor never holds two copies of the pool.
+            self.env.replace_generated(|old| {
+                let mut known: HashMap<String, Reference> = old
+                    .map(Pool::into_references)
+                    .unwrap_or_default()
+                    .into_iter()
+                    .map(|r| (r.id.clone(), r))
+                    .collect();
+                let references = pool
+                    .entries
+                    .iter()
+                    .zip(&pool.motions)
+                    .map(|(e, m)| {
+                        known
+                            .remove(&e.id)
+                            .unwrap_or_else(|| Reference::new(&e.id, m, control_hz, &kin))
+                    })
+                    .collect();
+                Pool::new(references)
+            });
         }
         self.pool_version = Some(announcement.version);
         self.summary.pools_loaded += 1;

@@ -280,7 +280,7 @@ fn bake(r: &Reference, nodes: &mut Vec<pb::NodeProto>, outputs: &mut Vec<pb::Val
         "time_step.last",
         onnx::int_tensor("", &[], &[frames as i64 - 1]),
     );
-    let anchor = |t: usize| r.poses[t][ANCHOR_BODY];
+    let anchor = |t: usize| *r.pose(t, ANCHOR_BODY);
     let tables: [(&str, usize, Vec<f32>); 4] = [
         (
             "joint_pos",

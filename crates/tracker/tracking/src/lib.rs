@@ -69,43 +69,67 @@ pub struct Reference {
     pub id: String,
     pub fps: f64,
     pub qd: Vec<[f64; NUM_JOINTS]>,
-    pub poses: Vec<[Isometry3<f64>; NUM_BODIES]>,
-    pub lin_vel: Vec<[Vector3<f64>; NUM_BODIES]>,
-    pub ang_vel: Vec<[Vector3<f64>; NUM_BODIES]>,
+    /// Per frame, the poses of the bodies rewards and observations read ([`TRACKED_BODIES`], in
+    /// its order): an actor holds every reference of the loop's growing generated pool, and the
+    /// other bodies' poses and every velocity would more than double its memory.
+    tracked: Vec<[Isometry3<f64>; TRACKED]>,
     pub clip: Clip,
 }
+
+const TRACKED: usize = TRACKED_BODIES.len();
+
+/// Each body's place in [`TRACKED_BODIES`]; `usize::MAX` for a body no reward reads.
+const TRACKED_SLOT: [usize; NUM_BODIES] = {
+    let mut slots = [usize::MAX; NUM_BODIES];
+    let mut k = 0;
+    while k < TRACKED {
+        slots[TRACKED_BODIES[k]] = k;
+        k += 1;
+    }
+    slots
+};
 
 impl Reference {
     pub fn new(id: &str, clip: &Clip, control_hz: f64, kin: &Kinematics) -> Reference {
         let clip = clip.resample(control_hz);
+        let tracked = clip
+            .body_poses(kin)
+            .iter()
+            .map(|poses| TRACKED_BODIES.map(|b| poses[b]))
+            .collect();
         let n = clip.frames();
-        let poses = clip.body_poses(kin);
-        let span = |t: usize| ((t.saturating_sub(1)), (t + 1).min(n - 1));
-        let mut lin_vel = Vec::with_capacity(n);
-        let mut ang_vel = Vec::with_capacity(n);
-        let mut qd = Vec::with_capacity(n);
-        for t in 0..n {
-            let (a, b) = span(t);
-            let dt = ((b - a) as f64 / control_hz).max(1e-9);
-            lin_vel.push(std::array::from_fn(|k| {
-                (poses[b][k].translation.vector - poses[a][k].translation.vector) / dt
-            }));
-            ang_vel.push(std::array::from_fn(|k| {
-                (poses[b][k].rotation * poses[a][k].rotation.inverse()).scaled_axis() / dt
-            }));
-            qd.push(std::array::from_fn(|j| {
-                (clip.joints[b][j] - clip.joints[a][j]) / dt
-            }));
-        }
+        let qd = (0..n)
+            .map(|t| {
+                let (a, b, dt) = span(t, n, control_hz);
+                std::array::from_fn(|j| (clip.joints[b][j] - clip.joints[a][j]) / dt)
+            })
+            .collect();
         Reference {
             id: id.to_owned(),
             fps: control_hz,
             qd,
-            poses,
-            lin_vel,
-            ang_vel,
+            tracked,
             clip,
         }
+    }
+
+    /// Tracked `body`'s pose at `frame`. Panics for a body outside [`TRACKED_BODIES`].
+    pub fn pose(&self, frame: usize, body: usize) -> &Isometry3<f64> {
+        let slot = TRACKED_SLOT[body];
+        assert!(slot < TRACKED, "body {body} is not a tracked body");
+        &self.tracked[frame][slot]
+    }
+
+    /// Tracked `body`'s linear velocity at `frame` (central differences, one-sided at the ends).
+    pub fn lin_vel(&self, frame: usize, body: usize) -> Vector3<f64> {
+        let (a, b, dt) = span(frame, self.frames(), self.fps);
+        (self.pose(b, body).translation.vector - self.pose(a, body).translation.vector) / dt
+    }
+
+    /// Tracked `body`'s angular velocity at `frame`, as [`Reference::lin_vel`].
+    pub fn ang_vel(&self, frame: usize, body: usize) -> Vector3<f64> {
+        let (a, b, dt) = span(frame, self.frames(), self.fps);
+        (self.pose(b, body).rotation * self.pose(a, body).rotation.inverse()).scaled_axis() / dt
     }
 
     pub fn frames(&self) -> usize {
@@ -117,6 +141,12 @@ impl Reference {
     pub fn next_joints(&self, frame: usize) -> &[f64; NUM_JOINTS] {
         &self.clip.joints[(frame + 1).min(self.frames() - 1)]
     }
+}
+
+/// The frames a difference at frame `t` of `n` spans, and their time apart at `fps`.
+fn span(t: usize, n: usize, fps: f64) -> (usize, usize, f64) {
+    let (a, b) = (t.saturating_sub(1), (t + 1).min(n - 1));
+    (a, b, ((b - a) as f64 / fps).max(1e-9))
 }
 
 /// The references a tracker trains on, with the adaptive start sampler's bins over them.
@@ -134,6 +164,11 @@ pub struct Pool {
 }
 
 impl Pool {
+    /// The pool's references, given back (its sampler's state is dropped).
+    pub fn into_references(self) -> Vec<Reference> {
+        self.references
+    }
+
     /// Every reference weighted alike: starts in proportion to length (and failures).
     pub fn new(references: Vec<Reference>) -> Pool {
         let weights = vec![1.0; references.len()];
@@ -285,7 +320,7 @@ pub fn observe(
             let command = MotionCommand {
                 joint_pos: &reference.clip.joints[f],
                 joint_vel: &reference.qd[f],
-                anchor_rot: reference.poses[f][ANCHOR_BODY].rotation,
+                anchor_rot: reference.pose(f, ANCHOR_BODY).rotation,
             };
             holosoma_observation(robot, &anchor.rotation, last_action, &command, actor);
         }
@@ -318,7 +353,7 @@ fn lookahead(
         let f = (frame + k).min(last);
         out.extend(reference.clip.joints[f].iter().map(|x| *x as f32));
         out.extend(reference.qd[f].iter().map(|x| *x as f32));
-        let ref_anchor = reference.poses[f][ANCHOR_BODY];
+        let ref_anchor = *reference.pose(f, ANCHOR_BODY);
         let d = anchor_yaw_inv * (ref_anchor.translation.vector - anchor.translation.vector);
         out.extend([d.x as f32, d.y as f32, d.z as f32]);
         rot6(&(anchor.rotation.inverse() * ref_anchor.rotation), out);
@@ -474,6 +509,13 @@ impl TrackingEnv {
 
     pub fn layout(&self) -> TrackerLayout {
         self.layout
+    }
+
+    /// [`TrackingEnv::set_generated`] with the pool `make` builds from the one it replaces, whose
+    /// references it may take over (a new version of the loop's pool holds the old one's).
+    pub fn replace_generated(&mut self, make: impl FnOnce(Option<Pool>) -> Pool) {
+        let old = self.generated.take();
+        self.set_generated(Some(make(old)));
     }
 
     /// Rewrites every robot's raw action in `from`'s action mode (one row of
@@ -674,8 +716,8 @@ impl TrackingEnv {
         let robot = self.engine.robot_state(e);
         let bodies = self.engine.body_states(e);
         let contacts = self.engine.contacts(e);
-        let ref_poses = &reference.poses[f];
-        let (ra, aa) = (&ref_poses[ANCHOR_BODY], &bodies[ANCHOR_BODY].pose);
+        let ref_pose = |b: usize| reference.pose(f, b);
+        let (ra, aa) = (ref_pose(ANCHOR_BODY), &bodies[ANCHOR_BODY].pose);
         // BeyondMimic's relative reference: the reference turned by the anchors' yaw difference
         // and moved onto the robot's anchor in x, y (keeping its own height).
         let delta = yaw(&(aa.rotation * ra.rotation.inverse()));
@@ -684,14 +726,14 @@ impl TrackingEnv {
         let n = TRACKED_BODIES.len() as f64;
         let (mut pos, mut ori, mut lin, mut ang) = (0.0, 0.0, 0.0, 0.0);
         for b in TRACKED_BODIES {
-            let rel = base + delta * (ref_poses[b].translation.vector - ra.translation.vector);
+            let rel = base + delta * (ref_pose(b).translation.vector - ra.translation.vector);
             pos += (rel - bodies[b].pose.translation.vector).norm_squared() / n;
-            ori += (delta * ref_poses[b].rotation)
+            ori += (delta * ref_pose(b).rotation)
                 .angle_to(&bodies[b].pose.rotation)
                 .powi(2)
                 / n;
-            lin += (reference.lin_vel[f][b] - bodies[b].lin_vel).norm_squared() / n;
-            ang += (reference.ang_vel[f][b] - bodies[b].ang_vel).norm_squared() / n;
+            lin += (reference.lin_vel(f, b) - bodies[b].lin_vel).norm_squared() / n;
+            ang += (reference.ang_vel(f, b) - bodies[b].ang_vel).norm_squared() / n;
         }
         let rate: f64 = action
             .iter()
@@ -741,7 +783,7 @@ impl TrackingEnv {
         let fell = (ra.translation.z - aa.translation.z).abs() > task::ANCHOR_HEIGHT_ERROR_M
             || (gz(&ra.rotation) - gz(&aa.rotation)).abs() > task::GRAVITY_Z_ERROR
             || END_EFFECTORS.iter().any(|b| {
-                (ref_poses[*b].translation.z - bodies[*b].pose.translation.z).abs()
+                (ref_pose(*b).translation.z - bodies[*b].pose.translation.z).abs()
                     > task::END_EFFECTOR_HEIGHT_ERROR_M
             });
         (reward, fell)

@@ -909,3 +909,57 @@ fn a_checkpoint_says_its_action_mode_and_loads_with_it() {
         .contains_key("action_target")
     );
 }
+
+#[test]
+fn a_reference_keeps_the_tracked_bodies_poses_and_differences_them_at_the_control_rate() {
+    let model = model();
+    let kin = Kinematics::new(&model);
+    let reference = swinging_arms(&model, 1.0);
+    let full = reference.clip.body_poses(&kin);
+    let n = reference.frames();
+    for f in [0, 1, n / 2, n - 1] {
+        let (a, b) = (f.saturating_sub(1), (f + 1).min(n - 1));
+        let dt = (b - a) as f64 / 50.0;
+        for body in TRACKED_BODIES {
+            assert_eq!(reference.pose(f, body), &full[f][body], "{f} {body}");
+            let lin = (full[b][body].translation.vector - full[a][body].translation.vector) / dt;
+            let ang =
+                (full[b][body].rotation * full[a][body].rotation.inverse()).scaled_axis() / dt;
+            assert_eq!(reference.lin_vel(f, body), lin, "{f} {body}");
+            assert_eq!(reference.ang_vel(f, body), ang, "{f} {body}");
+        }
+    }
+    // The swinging shoulders carry the arms: a wrist moves, the pelvis does not.
+    assert!(reference.ang_vel(n / 2, 22).norm() > 0.01);
+    assert_eq!(reference.lin_vel(n / 2, 0).norm(), 0.0);
+    let untracked = (0..NUM_BODIES)
+        .find(|b| !TRACKED_BODIES.contains(b))
+        .unwrap();
+    let outside = std::panic::catch_unwind(|| *reference.pose(0, untracked));
+    assert!(outside.is_err(), "body {untracked} is not tracked");
+}
+
+#[test]
+fn a_replaced_generated_pool_hands_its_references_to_the_new_one() {
+    let model = model();
+    let mut e = env(&model, 4, 0.5, 3);
+    let short = standing(&model, 0.3);
+    let generated = |id: &str| Reference {
+        id: id.into(),
+        ..short.clone()
+    };
+    e.set_generated(Some(Pool::new(vec![generated("g-0")])));
+    let mut handed = Vec::new();
+    e.replace_generated(|old| {
+        handed = old
+            .map(Pool::into_references)
+            .unwrap_or_default()
+            .iter()
+            .map(|r| r.id.clone())
+            .collect();
+        Pool::new(vec![generated("g-0"), generated("g-1")])
+    });
+    assert_eq!(handed, ["g-0"]);
+    assert_eq!(e.generated().unwrap().references.len(), 2);
+    assert!((2..4).all(|r| e.slots[r].generated) && !e.slots[0].generated);
+}
