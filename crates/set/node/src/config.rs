@@ -589,6 +589,25 @@ impl SetConfig {
         Ok(config)
     }
 
+    /// Refuses `split` (named by `key`) where it names corpus motions and the set has no loop,
+    /// whose corpus they are read from.
+    fn corpus_readable(
+        &self,
+        key: &str,
+        split: &gentrack_splits::Split,
+    ) -> Result<(), ConfigError> {
+        if split.corpus.is_empty() || self.cotrain.is_some() {
+            return Ok(());
+        }
+        Err(self.key(
+            key,
+            format!(
+                "`{}` names corpus motions, which a set reads from its loop's corpus (this one has no [loop])",
+                split.name
+            ),
+        ))
+    }
+
     fn key(&self, key: &str, reason: impl Into<String>) -> ConfigError {
         ConfigError::Key {
             path: self.path.clone(),
@@ -677,15 +696,7 @@ impl SetConfig {
         let pool = splits
             .training_pool(&t.pool)
             .map_err(|e| self.key("tracker.pool", e.to_string()))?;
-        if !pool.corpus.is_empty() && self.cotrain.is_none() {
-            return Err(self.key(
-                "tracker.pool",
-                format!(
-                    "`{}` names corpus motions, which a set reads from its loop's corpus (this one has no [loop])",
-                    pool.name
-                ),
-            ));
-        }
+        self.corpus_readable("tracker.pool", pool)?;
         let eval = self
             .evaluation
             .load(&splits)
@@ -719,15 +730,7 @@ impl SetConfig {
                 ),
             ));
         }
-        if !eval.corpus.is_empty() && self.cotrain.is_none() {
-            return Err(self.key(
-                "evaluation.split",
-                format!(
-                    "`{}` names corpus motions, which a set reads from its loop's corpus (this one has no [loop])",
-                    eval.name
-                ),
-            ));
-        }
+        self.corpus_readable("evaluation.split", &eval)?;
         if eval.clips.is_empty() && eval.corpus.is_empty() {
             return Err(self.key(
                 "evaluation.split",
