@@ -9,9 +9,11 @@
 #   vspace the same terms on the velocity's error, alike at every flow time
 #   drop2  condition dropout 0.2 (G_0's 0.1): more training of the unconditional branch guidance uses
 #   lognorm flow times drawn logit-normal (0, 1) instead of uniform: more weight mid-path
-# Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments):
-#   g0v2-base  G_0 v2 trained on by today's recipe      g0v2-vel  the same with vel's terms
-#   g0v2-vspace  the same with vspace's terms
+# Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments) and
+# keep its loss's choices (vspace's terms since 12-23) but for the row's own: g0v2-base is G_0 v2's
+# recipe continued, the control of g0v2-drop2 and g0v2-lognorm (on 12-23 they started from the
+# 9,300-step checkpoint, G_0's loss: g0v2-base was today's recipe, g0v2-vel and g0v2-vspace
+# added the terms).
 # STAGES lists the cumulative steps of the stages (default "1000 2000"); ROWS picks rows, so two
 # run side by side on 2 cores (RAYON_NUM_THREADS=1 each). A stage already trained resumes
 # (bit-exact). Writes data/generator-recipes/<row>.safetensors (+ optimiser file, metrics, curves)
