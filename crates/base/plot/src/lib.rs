@@ -157,9 +157,9 @@ fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
     }
     // A flat or nearly flat curve (a share that stays 1, a metric no round moves) still needs a
     // span wide enough that its ticks read as different numbers at tick()'s three decimals.
-    let pad = ((hi - lo) * 0.05)
-        .max(lo.abs().max(hi.abs()) * 0.02)
-        .max(1e-9);
+    let pad = ((hi - lo) * 0.05).max(lo.abs().max(hi.abs()) * 0.02);
+    // All at zero (a panel's one point at round 0): a unit either side.
+    let pad = if pad > 1e-9 { pad } else { 1.0 };
     (lo - pad, hi + pad)
 }
 
@@ -202,7 +202,7 @@ mod tick_tests {
 
     #[test]
     fn a_flat_curve_gets_ticks_that_differ() {
-        for v in [1.0, 0.34, 0.418, 100.0, -2.0] {
+        for v in [1.0, 0.34, 0.418, 100.0, -2.0, 0.0] {
             let (lo, hi) = super::bounds([v, v].into_iter());
             assert!(lo < v && v < hi, "{v}: {lo}..{hi}");
             let labels: Vec<String> = (0..=4)
@@ -213,6 +213,7 @@ mod tick_tests {
             }
         }
         assert_eq!(super::bounds(std::iter::empty()), (0.0, 1.0));
+        assert_eq!(super::bounds([0.0].into_iter()), (-1.0, 1.0));
     }
 }
 
