@@ -23,8 +23,11 @@ fn read_in_background(
     })
 }
 
-/// The budget of the sets that run to their end (30 versions of 96 steps).
-const BUDGET_ENV_STEPS: u64 = 2880;
+/// The environment steps of one tracker version.
+const BATCH_ENV_STEPS: u64 = 96;
+
+/// The budget of the sets that run to their end (30 versions).
+const BUDGET_ENV_STEPS: u64 = 30 * BATCH_ENV_STEPS;
 
 /// A tracker-only set of two actors training for `budget` environment steps, evaluated six times.
 fn config(dir: &Path, library: &Path, set: &str, budget: u64) -> std::path::PathBuf {
@@ -43,13 +46,13 @@ robots = 2
 
 [tracker]
 budget_env_steps = {budget}
-batch_env_steps = 96
+batch_env_steps = {BATCH_ENV_STEPS}
 on_learner_exit = "resume"
 
 [evaluation]
 every_versions = {every}
 "#,
-            every = budget / 96 / 6,
+            every = budget / BATCH_ENV_STEPS / 6,
             run = dir.join("run").display(),
             lib = library.display()
         ),

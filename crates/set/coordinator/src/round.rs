@@ -197,6 +197,18 @@ struct BusySpan {
     earlier: f64,
 }
 
+impl BusySpan {
+    /// Counting from `beat`, none of its work yet in the span.
+    fn from_beat(beat: &Heartbeat) -> BusySpan {
+        BusySpan {
+            pid: beat.pid,
+            first: beat.busy_s,
+            last: beat.busy_s,
+            earlier: 0.0,
+        }
+    }
+}
+
 /// A loop round in progress.
 #[derive(Debug)]
 pub(crate) struct RoundState {
@@ -429,25 +441,15 @@ impl RoundState {
     /// period hears one beat an actor).
     pub(crate) fn count_from<'a>(&mut self, beats: impl IntoIterator<Item = &'a Heartbeat>) {
         for b in beats {
-            self.busy.insert(
-                b.id,
-                BusySpan {
-                    pid: b.pid,
-                    first: b.busy_s,
-                    last: b.busy_s,
-                    earlier: 0.0,
-                },
-            );
+            self.busy.insert(b.id, BusySpan::from_beat(b));
         }
     }
 
     pub(crate) fn heard(&mut self, actor: &Heartbeat) {
-        let span = self.busy.entry(actor.id).or_insert(BusySpan {
-            pid: actor.pid,
-            first: actor.busy_s,
-            last: actor.busy_s,
-            earlier: 0.0,
-        });
+        let span = self
+            .busy
+            .entry(actor.id)
+            .or_insert_with(|| BusySpan::from_beat(actor));
         if span.pid != actor.pid {
             // A restarted actor: the new process counts from its own start, within the round.
             span.earlier += span.last - span.first;
