@@ -358,6 +358,12 @@ pub struct TrainGeneratorArgs {
     /// run's choice (absent: uniform, or the --init generator's).
     #[arg(long)]
     pub time_sampling: Option<gentrack_flow::TimeSampling>,
+    /// Most encoder tokens of a caption the network reads beside its pooled embedding (0: the
+    /// pooled one only); a new run's choice (absent: 0, or the --init generator's). With --init
+    /// of a generator that reads fewer, its weights start the wider network and the token
+    /// projection starts fresh.
+    #[arg(long)]
+    pub text_tokens: Option<usize>,
     #[arg(long)]
     pub json: bool,
 }

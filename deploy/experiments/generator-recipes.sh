@@ -9,6 +9,8 @@
 #   vspace the same terms on the velocity's error, alike at every flow time
 #   drop2  condition dropout 0.2 (G_0's 0.1): more training of the unconditional branch guidance uses
 #   lognorm flow times drawn logit-normal (0, 1) instead of uniform: more weight mid-path
+#   tok    the caption's first 32 encoder tokens as tokens of the sequence beside the pooled
+#          embedding (`--text-tokens 32`); from G_0 v2, its weights start the wider network
 # Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments) and
 # keep its loss's choices (vspace's terms since 12-23) but for the row's own: g0v2-base is G_0 v2's
 # recipe continued, the control of g0v2-drop2 and g0v2-lognorm (on 12-23 they started from the
@@ -29,6 +31,7 @@ declare -A flags=(
   [vspace]="--joint-velocity-weight 1 --joint-acceleration-weight 1 --smoothness-space velocity"
   [drop2]="--cond-dropout 0.2"
   [lognorm]="--time-sampling logit-normal:0,1"
+  [tok]="--text-tokens 32"
 )
 for row in "${!flags[@]}"; do
   flags[g0v2-$row]="--init assets/generator/g0v2.safetensors ${flags[$row]}"

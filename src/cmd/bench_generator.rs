@@ -100,6 +100,7 @@ fn worker(args: &BenchGeneratorArgs) -> anyhow::Result<Value> {
                 .map(|_| std::array::from_fn(|_| noise.normal() as f32))
                 .collect(),
             text: texts[k].clone(),
+            tokens: Vec::new(),
         })
         .collect();
     // Forward, backward (about twice the forward) and no input gradient at the first layer.

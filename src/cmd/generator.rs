@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 
 use gentrack_flow::{
-    FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, SampleOptions, Solver,
+    FlowConfig, FlowExample, FlowTrainer, Frame, FrameStats, Generator, PromptEmbedding,
+    SampleOptions, Solver,
 };
 use gentrack_motion::{Motion38, formats, rep38};
 use gentrack_rng::Noise;
@@ -70,8 +71,6 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
     }
-    let captions = CaptionRows::embed(&dir, &train)?;
-
     let device = gentrack_policy::candle_device();
     let backend = args
         .update
@@ -99,6 +98,14 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
                 value(&kept)
             );
         }
+        if let Some(n) = args.text_tokens {
+            anyhow::ensure!(
+                n == kept.text_tokens,
+                "--text-tokens {n}: the run at {} reads {}; a resumed run keeps its network",
+                args.out.display(),
+                kept.text_tokens
+            );
+        }
         trainer
     } else {
         let mut generator = match &args.init {
@@ -108,6 +115,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
                 let config = FlowConfig {
                     d_model: args.d_model,
                     layers: args.layers,
+                    text_tokens: args.text_tokens.unwrap_or(0),
                     ..FlowConfig::default()
                 };
                 let motions: Vec<Motion38> = train.iter().map(|i| corpus.motion(i)).collect();
@@ -115,6 +123,13 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
                 Generator::new(config, stats, &device, args.seed)?
             }
         };
+        if let Some(n) = args.text_tokens
+            && n != generator.config().text_tokens
+        {
+            generator = generator
+                .with_text_tokens(n, args.seed)
+                .context("--text-tokens")?;
+        }
         generator
             .model
             .set_training_choices(|c| apply_training_choices(&args, c))
@@ -129,6 +144,8 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         }
         trainer
     };
+    let reads_tokens = trainer.generator().config().text_tokens > 0;
+    let captions = CaptionRows::embed_with(&dir, &train, reads_tokens)?;
     let max_frames = trainer.generator().config().max_frames;
     // Normalised once; a window longer than the model's is cut to its first `max_frames` frames.
     let frames: Vec<Vec<Frame>> = train
@@ -152,9 +169,11 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         let batch: Vec<FlowExample> = (0..args.batch)
             .map(|_| {
                 let k = noise.below(train.len());
+                let row = captions.pick(k, &mut noise);
                 FlowExample {
                     frames: frames[k].clone(),
-                    text: captions.pick(k, &mut noise).to_vec(),
+                    text: captions.pooled(row).to_vec(),
+                    tokens: captions.tokens(row).to_vec(),
                 }
             })
             .collect();
@@ -246,7 +265,14 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         );
     }
     let encoder = gentrack_text::SentenceEncoder::load()?;
-    let text = encoder.encode(&[args.text.as_str()])?;
+    let text = [PromptEmbedding {
+        pooled: encoder.encode(&[args.text.as_str()])?.remove(0),
+        tokens: if generator.config().text_tokens > 0 {
+            encoder.encode_tokens(&[args.text.as_str()])?.remove(0)
+        } else {
+            Vec::new()
+        },
+    }];
     let clock = std::time::Instant::now();
     let options = SampleOptions {
         steps: args.steps,

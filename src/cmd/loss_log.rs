@@ -19,14 +19,26 @@ pub(crate) fn embed_captions(corpus_dir: &Path, texts: &[&str]) -> anyhow::Resul
     )?)
 }
 
-/// The caption embeddings of a list of items: item `k` owns rows `first[k]..first[k + 1]`.
+/// The caption embeddings of a list of items: item `k` owns rows `first[k]..first[k + 1]`; the
+/// encoder's per-token outputs beside them where asked for.
 pub(crate) struct CaptionRows {
     embeddings: Vec<Vec<f32>>,
+    tokens: Vec<Vec<f32>>,
     first: Vec<usize>,
 }
 
 impl CaptionRows {
+    /// Pooled embeddings only.
     pub fn embed(corpus_dir: &Path, items: &[&Item]) -> anyhow::Result<CaptionRows> {
+        CaptionRows::embed_with(corpus_dir, items, false)
+    }
+
+    /// With each caption's token outputs too where `tokens` (through the corpus's token cache).
+    pub fn embed_with(
+        corpus_dir: &Path,
+        items: &[&Item],
+        tokens: bool,
+    ) -> anyhow::Result<CaptionRows> {
         let texts: Vec<&str> = items
             .iter()
             .flat_map(|i| i.captions.iter().map(String::as_str))
@@ -38,16 +50,37 @@ impl CaptionRows {
             row += item.captions.len();
         }
         first.push(row);
+        let (embeddings, tokens) = if tokens {
+            gentrack_text::embed_cached_with_tokens(
+                &corpus_dir.join(gentrack_corpus::EMBEDDINGS),
+                &texts,
+            )?
+            .into_iter()
+            .unzip()
+        } else {
+            (embed_captions(corpus_dir, &texts)?, Vec::new())
+        };
         Ok(CaptionRows {
-            embeddings: embed_captions(corpus_dir, &texts)?,
+            embeddings,
+            tokens,
             first,
         })
     }
 
-    /// One of item `k`'s captions, drawn from `noise`.
-    pub fn pick(&self, k: usize, noise: &mut Noise) -> &[f32] {
+    /// One of item `k`'s captions, drawn from `noise`: its row.
+    pub fn pick(&self, k: usize, noise: &mut Noise) -> usize {
         let (a, b) = (self.first[k], self.first[k + 1]);
-        &self.embeddings[a + noise.below(b - a)]
+        a + noise.below(b - a)
+    }
+
+    /// Row `r`'s pooled embedding.
+    pub fn pooled(&self, r: usize) -> &[f32] {
+        &self.embeddings[r]
+    }
+
+    /// Row `r`'s token outputs (empty unless embedded with them).
+    pub fn tokens(&self, r: usize) -> &[f32] {
+        self.tokens.get(r).map_or(&[], |t| &t[..])
     }
 }
 

@@ -62,7 +62,10 @@ pub fn run(args: TrainTmrArgs) -> anyhow::Result<()> {
         noise.shuffle(&mut idx);
         idx.truncate(args.batch);
         let batch_motions: Vec<Motion38> = idx.iter().map(|&k| motions[k].clone()).collect();
-        let batch_texts: Vec<&[f32]> = idx.iter().map(|&k| captions.pick(k, &mut noise)).collect();
+        let batch_texts: Vec<&[f32]> = idx
+            .iter()
+            .map(|&k| captions.pooled(captions.pick(k, &mut noise)))
+            .collect();
         log.add(step, trainer.train_step(&batch_motions, &batch_texts)?)?;
         let done = step + 1;
         if done % args.save_every == 0 || done == args.steps {

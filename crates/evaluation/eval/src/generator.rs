@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use gentrack_corpus::{Corpus, Item, Role};
 use gentrack_engines::{EngineKind, EngineSpec};
-use gentrack_flow::{Generator, SampleOptions};
+use gentrack_flow::{Generator, PromptEmbedding, SampleOptions};
 use gentrack_metrics::reference::{ReferenceConfig, reference_quality};
 use gentrack_motion::{Motion38, rep38};
 use gentrack_robot::constants::MOTION_FPS;
@@ -365,6 +365,22 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         .collect();
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
     let prompt_emb = embed(&refs)?;
+    // A generator that reads text tokens gets each prompt's encoder outputs beside the pooled
+    // embedding (through the corpus's token cache); retrieval and the metrics use the pooled one.
+    let prompt_input: Vec<PromptEmbedding> = if generator.config().text_tokens > 0 {
+        gentrack_text::embed_cached_with_tokens(&e.corpus.join(gentrack_corpus::EMBEDDINGS), &refs)?
+            .into_iter()
+            .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
+            .collect()
+    } else {
+        prompt_emb
+            .iter()
+            .map(|pooled| PromptEmbedding {
+                pooled: pooled.clone(),
+                tokens: Vec::new(),
+            })
+            .collect()
+    };
 
     let b = bar(prompts.len(), "generating");
     let clock = std::time::Instant::now();
@@ -375,7 +391,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             seed: e.sample.seed.wrapping_add(start as u64),
             ..e.sample
         };
-        let out = generator.sample(&prompt_emb[start..end], &lengths[start..end], &opts)?;
+        let out = generator.sample(&prompt_input[start..end], &lengths[start..end], &opts)?;
         generated.extend(out.into_iter().enumerate().map(|(k, m)| (start + k, m)));
         b.set_position(end as u64);
     }

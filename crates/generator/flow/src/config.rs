@@ -129,6 +129,11 @@ pub struct FlowConfig {
     pub joint_acceleration_weight: f64,
     /// Where both terms measure the error; on the clean motion.
     pub smoothness_space: SmoothnessSpace,
+    /// Most of the sentence encoder's per-token outputs a prompt contributes as tokens of the
+    /// sequence, beside the pooled embedding's adaLN condition; 0 (G_0's and G_0 v2's network:
+    /// the pooled embedding only). A pooled vector averages "left" and "right", "fast" and "slow"
+    /// into one direction; tokens let every block's attention read the words it needs.
+    pub text_tokens: usize,
 }
 
 impl Default for FlowConfig {
@@ -147,6 +152,7 @@ impl Default for FlowConfig {
             joint_velocity_weight: 0.0,
             joint_acceleration_weight: 0.0,
             smoothness_space: SmoothnessSpace::Motion,
+            text_tokens: 0,
         }
     }
 }
@@ -234,11 +240,13 @@ impl FlowConfig {
     /// docs), excluding the text projection, which a sample call computes once.
     pub fn macs_per_forward(&self, frames: usize) -> u64 {
         let n = self.tokens(frames) as u64;
+        // The blocks see the text's tokens beside the motion's (at most `text_tokens` of them).
+        let seq = n + self.text_tokens as u64;
         let d = self.d_model as u64;
         let ff = self.ff_mult as u64 * d;
         let tok = self.token_dim() as u64;
         let embed = n * tok * d;
-        let block = n * (4 * d * d + 2 * d * ff) + 2 * n * n * d + d * 6 * d;
+        let block = seq * (4 * d * d + 2 * d * ff) + 2 * seq * seq * d + d * 6 * d;
         let head = n * d * tok + d * 2 * d;
         let cond = TIME_FREQ_DIM as u64 * d + d * d;
         embed + self.layers as u64 * block + head + cond
@@ -251,7 +259,7 @@ impl FlowConfig {
 
     /// Multiply-accumulates of sampling one clip: `passes_per_step` network passes per step (1 for
     /// Euler, 2 for Heun), doubled when guidance needs the unconditional branch, plus the text
-    /// projection once.
+    /// projections (pooled and tokens) once.
     pub fn macs_per_sample(
         &self,
         frames: usize,
@@ -260,7 +268,7 @@ impl FlowConfig {
         guided: bool,
     ) -> u64 {
         let branches = if guided { 2 } else { 1 };
-        let text = (self.text_dim * self.d_model) as u64;
+        let text = ((1 + self.text_tokens) * self.text_dim * self.d_model) as u64;
         (steps * passes_per_step * branches) as u64 * self.macs_per_forward(frames) + text
     }
 }

@@ -17,7 +17,8 @@ use gentrack_motion::Motion38;
 
 use crate::config::FlowConfig;
 use crate::cpu::{CpuCond, CpuFlow};
-use crate::model::FlowModel;
+use crate::model::{FlowModel, TextBatch};
+use crate::prompt::{Prompt, TokenRows};
 use crate::sample::{self, Padding, SdeConfig, SdeTrajectory, Solver};
 use crate::stats::{FPS, Frame, FrameStats};
 use crate::{FlowError, Result};
@@ -74,8 +75,8 @@ pub struct SdeSample {
     pub motions: Vec<Motion38>,
     pub trajectory: SdeTrajectory,
     pub padding: Padding,
-    /// `[B, text_dim]`, the texts sampled from.
-    pub text: Tensor,
+    /// The texts sampled from.
+    pub text: TextBatch,
     pub guidance: f64,
     pub config: SdeConfig,
 }
@@ -141,25 +142,43 @@ impl Generator {
         self.model.config()
     }
 
-    /// Texts as a `[B, text_dim]` tensor on the model's device.
-    pub fn text_tensor<T: AsRef<[f32]>>(&self, texts: &[T]) -> Result<Tensor> {
-        let k = self.config().text_dim;
-        let mut flat = Vec::with_capacity(texts.len() * k);
-        for (i, t) in texts.iter().enumerate() {
-            let t = t.as_ref();
-            if t.len() != k {
-                return Err(FlowError::Input(format!(
-                    "text {i} has {} numbers, the model takes {k}",
-                    t.len()
-                )));
-            }
-            flat.extend_from_slice(t);
+    /// This generator's network widened to read up to `tokens` text tokens: every variable it
+    /// has keeps its value, the token projection and the null token are drawn from `seed`. The
+    /// velocity changes (the blocks attend over the new tokens too), so it is a start for
+    /// training, not a drop-in.
+    pub fn with_text_tokens(self, tokens: usize, seed: u64) -> Result<Generator> {
+        if tokens < self.config().text_tokens {
+            return Err(FlowError::Input(format!(
+                "a generator reading {} text tokens cannot be narrowed to {tokens}",
+                self.config().text_tokens
+            )));
         }
-        Ok(Tensor::from_vec(
-            flat,
-            (texts.len(), k),
-            self.model.device(),
-        )?)
+        let config = FlowConfig {
+            text_tokens: tokens,
+            ..self.config().clone()
+        };
+        let model = FlowModel::new(config, self.model.device(), seed)?;
+        let old: HashMap<&str, &candle_core::Var> = self
+            .model
+            .vars()
+            .iter()
+            .map(|(n, v)| (n.as_str(), v))
+            .collect();
+        for (name, var) in model.vars() {
+            if let Some(v) = old.get(name.as_str()) {
+                var.set(v.as_tensor())?;
+            }
+        }
+        Ok(Generator {
+            model,
+            stats: self.stats,
+            provenance: self.provenance,
+        })
+    }
+
+    /// Prompts as tensors on the model's device (token rows where the network reads them).
+    pub fn text_batch<P: Prompt>(&self, texts: &[P]) -> Result<TextBatch> {
+        TextBatch::of(self.config(), texts, self.model.device())
     }
 
     /// The padding of clips of `frames` frames each; refuses empty and over-long clips.
@@ -174,9 +193,9 @@ impl Generator {
     }
 
     /// The padding, the initial noise and the per-clip streams of a sampling call.
-    fn start<T: AsRef<[f32]>>(
+    fn start<P: Prompt>(
         &self,
-        texts: &[T],
+        texts: &[P],
         frames: &[usize],
         seed: u64,
     ) -> Result<(Padding, Tensor, Vec<gentrack_rng::Noise>)> {
@@ -194,17 +213,21 @@ impl Generator {
     }
 
     /// The network on the CPU path with its condition for `text` at `guidance`.
-    fn cpu_field(&self, text: &Tensor, guidance: f64) -> Result<(CpuFlow, CpuCond)> {
+    fn cpu_field(&self, text: &TextBatch, guidance: f64) -> Result<(CpuFlow, CpuCond)> {
         let net = CpuFlow::from_model(&self.model)?;
-        let cond = net.prepare(&text.flatten_all()?.to_vec1()?, guidance)?;
+        let tokens = match &text.tokens {
+            Some((rows, mask)) => TokenRows::from_tensors(rows, mask)?,
+            None => TokenRows::default(),
+        };
+        let cond = net.prepare(&text.pooled.flatten_all()?.to_vec1()?, &tokens, guidance)?;
         Ok((net, cond))
     }
 
     /// Samples one motion per text (`frames[b]` frames each) with the flow ODE; the same seed
     /// gives the same bits.
-    pub fn sample<T: AsRef<[f32]>>(
+    pub fn sample<P: Prompt>(
         &self,
-        texts: &[T],
+        texts: &[P],
         frames: &[usize],
         options: &SampleOptions,
     ) -> Result<Vec<Motion38>> {
@@ -213,15 +236,15 @@ impl Generator {
 
     /// [`Generator::sample`] with the network's passes on `backend` (the CPU path's numbers
     /// agree with candle's to float tolerance, not to the bit).
-    pub fn sample_on<T: AsRef<[f32]>>(
+    pub fn sample_on<P: Prompt>(
         &self,
         backend: Backend,
-        texts: &[T],
+        texts: &[P],
         frames: &[usize],
         options: &SampleOptions,
     ) -> Result<Vec<Motion38>> {
         let (padding, x1, _) = self.start(texts, frames, options.seed)?;
-        let text = self.text_tensor(texts)?;
+        let text = self.text_batch(texts)?;
         let (steps, solver) = (options.steps, options.solver);
         let x0 = match backend {
             Backend::Candle => {
@@ -237,9 +260,9 @@ impl Generator {
     }
 
     /// Samples one motion per text with the FlowGRPO SDE, keeping every step.
-    pub fn sample_sde<T: AsRef<[f32]>>(
+    pub fn sample_sde<P: Prompt>(
         &self,
-        texts: &[T],
+        texts: &[P],
         frames: &[usize],
         config: &SdeConfig,
         guidance: f64,
@@ -249,17 +272,17 @@ impl Generator {
     }
 
     /// [`Generator::sample_sde`] with the network's passes on `backend`.
-    pub fn sample_sde_on<T: AsRef<[f32]>>(
+    pub fn sample_sde_on<P: Prompt>(
         &self,
         backend: Backend,
-        texts: &[T],
+        texts: &[P],
         frames: &[usize],
         config: &SdeConfig,
         guidance: f64,
         seed: u64,
     ) -> Result<SdeSample> {
         let (padding, x1, mut streams) = self.start(texts, frames, seed)?;
-        let text = self.text_tensor(texts)?;
+        let text = self.text_batch(texts)?;
         let trajectory = match backend {
             Backend::Candle => {
                 let cond = self.model.prepare(&text, guidance)?;

@@ -35,6 +35,7 @@ mod config;
 pub mod cpu;
 mod generator;
 mod model;
+mod prompt;
 pub mod sample;
 mod stats;
 pub mod train;
@@ -51,7 +52,8 @@ pub use generator::{
     EVALUATION_STEPS, FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample,
     TEXT_ENCODER,
 };
-pub use model::{FlowModel, TextCond};
+pub use model::{FlowModel, ProjectedText, TextBatch, TextCond};
+pub use prompt::{Prompt, PromptEmbedding, TokenRows};
 pub use sample::{Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField};
 pub use stats::{FPS, Frame, FrameStats, STD_FLOOR};
 pub use train::{FlowExample, FlowLoss, FlowTrainer, flow_matching_loss};

@@ -11,6 +11,13 @@
 //! head:     LN(h) (1 + a) + b ──linear──▶ [B,N,patch*38] ──unpatch──▶ [B,T,38] * mask = v
 //! ```
 //!
+//! A network with `text_tokens = L > 0` also reads the prompt's first `L` encoder outputs: each
+//! projected to `d` (`[B,L,384] ──linear──▶ [B,L,d]`) and placed before the motion's tokens, so
+//! every block attends over `L + N` tokens (padded text rows masked as keys, like padded frames),
+//! and the head reads the motion's `N` only. A dropped text (guidance's unconditional branch)
+//! becomes one learned null token. The pooled embedding still conditions every adaLN: the
+//! tokens add the words, the pooled vector keeps the sentence's gist.
+//!
 //! Why adaLN rather than a condition token or a vector added to the tokens: the condition is one
 //! vector per clip (a sentence embedding and a scalar time), so scaling and shifting every block's
 //! normalised activations lets it steer each layer at a cost per clip, not per token, and the
@@ -35,6 +42,7 @@ use candle_core::{D, DType, Device, Tensor, Var};
 use gentrack_rng::Noise;
 
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
+use crate::prompt::{Prompt, TokenRows};
 use crate::sample::VelocityField;
 use crate::{FlowError, Result};
 
@@ -180,11 +188,112 @@ fn softmax_last(x: &Tensor) -> Result<Tensor> {
     Ok(e.broadcast_div(&e.sum_keepdim(D::Minus1)?)?)
 }
 
+/// A batch's prompts as tensors: the pooled embeddings `[B, text_dim]` and, for a network that
+/// reads tokens, the token rows `[B, L, text_dim]` with their mask `[B, L]` (1 real, 0 padding).
+#[derive(Debug, Clone)]
+pub struct TextBatch {
+    pub pooled: Tensor,
+    pub tokens: Option<(Tensor, Tensor)>,
+}
+
+impl TextBatch {
+    /// Pooled embeddings only (a network without text tokens).
+    pub fn pooled(pooled: Tensor) -> TextBatch {
+        TextBatch {
+            pooled,
+            tokens: None,
+        }
+    }
+
+    /// The embeddings of `prompts` for a network configured by `config`, on `device`.
+    pub fn of<P: Prompt>(config: &FlowConfig, prompts: &[P], device: &Device) -> Result<TextBatch> {
+        let k = config.text_dim;
+        let mut flat = Vec::with_capacity(prompts.len() * k);
+        for (i, p) in prompts.iter().enumerate() {
+            let t = p.pooled();
+            if t.len() != k {
+                return Err(FlowError::Input(format!(
+                    "text {i} has {} numbers, the model takes {k}",
+                    t.len()
+                )));
+            }
+            flat.extend_from_slice(t);
+        }
+        let pooled = Tensor::from_vec(flat, (prompts.len(), k), device)?;
+        let rows = TokenRows::of(config, prompts)?;
+        Ok(TextBatch {
+            pooled,
+            tokens: rows.tensors(k, device)?,
+        })
+    }
+
+    /// Clips in the batch.
+    pub fn batch(&self) -> Result<usize> {
+        Ok(self.pooled.dim(0)?)
+    }
+}
+
+impl TokenRows {
+    /// The rows of `[B, L, k]` token tensors and their `[B, L]` mask.
+    pub fn from_tensors(rows: &Tensor, mask: &Tensor) -> Result<TokenRows> {
+        let (_, len, _) = rows.dims3()?;
+        Ok(TokenRows {
+            rows: rows.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?,
+            valid: mask
+                .flatten_all()?
+                .to_dtype(DType::F32)?
+                .to_vec1::<f32>()?
+                .iter()
+                .map(|&m| m > 0.0)
+                .collect(),
+            len,
+        })
+    }
+
+    /// `[B, L, k]` rows and their `[B, L]` mask; `None` without tokens.
+    pub fn tensors(&self, k: usize, device: &Device) -> Result<Option<(Tensor, Tensor)>> {
+        if self.len == 0 {
+            return Ok(None);
+        }
+        let b = self.batch();
+        let mask: Vec<f32> = self.valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+        Ok(Some((
+            Tensor::from_slice(&self.rows, (b, self.len, k), device)?,
+            Tensor::from_vec(mask, (b, self.len), device)?,
+        )))
+    }
+}
+
+/// A batch's text condition at the network's width: the pooled projection `[B, d]` and, for a
+/// network that reads tokens, the projected token rows `[B, L, d]` with their attention bias
+/// `[B, 1, 1, L]` (0 on real rows, a large negative number on padding).
+#[derive(Debug, Clone)]
+pub struct ProjectedText {
+    pub pooled: Tensor,
+    pub tokens: Option<(Tensor, Tensor)>,
+}
+
+impl ProjectedText {
+    /// Two batches as one: `self`'s clips, then `other`'s.
+    fn cat(&self, other: &ProjectedText) -> Result<ProjectedText> {
+        let tokens = match (&self.tokens, &other.tokens) {
+            (Some((a, ab)), Some((b, bb))) => {
+                Some((Tensor::cat(&[a, b], 0)?, Tensor::cat(&[ab, bb], 0)?))
+            }
+            _ => None,
+        };
+        Ok(ProjectedText {
+            pooled: Tensor::cat(&[&self.pooled, &other.pooled], 0)?,
+            tokens,
+        })
+    }
+}
+
 /// The text condition of a batch, projected once for a whole sampling call.
 #[derive(Debug, Clone)]
 pub struct TextCond {
-    /// `[B, d]`, or `[2B, d]` (conditional rows, then the null embedding's) when guided.
-    proj: Tensor,
+    /// `B` clips, or `2B` (conditional rows, then the null embedding's) when guided.
+    proj: ProjectedText,
     guidance: f64,
     batch: usize,
 }
@@ -219,6 +328,8 @@ pub struct FlowModel {
     blocks: Vec<Block>,
     final_ada: Linear,
     head: Linear,
+    /// The token projection and the learned null token `[1, text_dim]` (`text_tokens > 0`).
+    text_tokens: Option<(Linear, Tensor)>,
     /// `[max_tokens, d]`, constant.
     positions: Tensor,
     /// `[1, TIME_FREQ_DIM / 2]`, constant.
@@ -274,6 +385,17 @@ impl FlowModel {
         }
         let final_ada = b.linear("final.ada", d, 2 * d, Init::Zero)?;
         let head = b.linear("final.head", d, config.token_dim(), Init::Zero)?;
+        // Created after every other variable, so a pooled-only network's draws are unchanged.
+        let text_tokens = if config.text_tokens > 0 {
+            let proj = b.linear("text_tokens", config.text_dim, d, Init::Xavier)?;
+            let null: Vec<f32> = (0..config.text_dim)
+                .map(|_| b.noise.normal() as f32)
+                .collect();
+            let null = b.var("null_tokens".into(), null, &[1, config.text_dim])?;
+            Some((proj, null))
+        } else {
+            None
+        };
 
         let max_tokens = config.tokens(config.max_frames);
         let mut pos = vec![0f32; max_tokens * d];
@@ -302,6 +424,7 @@ impl FlowModel {
             blocks,
             final_ada,
             head,
+            text_tokens,
         })
     }
 
@@ -325,6 +448,7 @@ impl FlowModel {
                 c.ff_mult,
                 c.patch,
                 c.max_frames,
+                c.text_tokens,
             ]
         };
         if shape(&next) != shape(&self.config) {
@@ -375,16 +499,105 @@ impl FlowModel {
         self.text.forward(&text)
     }
 
+    /// A batch's prompts at the network's width; rows with `drop[b]` take the null embedding
+    /// and the null token instead. Refuses token rows this network does not read, or their
+    /// absence where it does.
+    pub fn project(&self, text: &TextBatch, drop: &[bool]) -> Result<ProjectedText> {
+        let pooled = self.project_text(&text.pooled, drop)?;
+        let tokens = match (&self.text_tokens, &text.tokens) {
+            (None, None) => None,
+            (Some((proj, _)), Some((rows, valid))) => {
+                let (b, l, k) = rows.dims3()?;
+                if k != self.config.text_dim || valid.dims() != [b, l] || b != pooled.dim(0)? {
+                    return Err(FlowError::Input(format!(
+                        "token rows {:?} with mask {:?} for {} texts of {} numbers",
+                        rows.dims(),
+                        valid.dims(),
+                        pooled.dim(0)?,
+                        self.config.text_dim
+                    )));
+                }
+                let (rows, valid) = if drop.iter().any(|&d| d) {
+                    let keep: Vec<f32> = (0..b)
+                        .map(|i| if drop.get(i) == Some(&true) { 0.0 } else { 1.0 })
+                        .collect();
+                    let keep = Tensor::from_vec(keep, (b, 1), &self.device)?;
+                    let (seq, first) = self.null_sequence(l)?;
+                    let mix = |x: &Tensor, null: &Tensor, keep: &Tensor| -> Result<Tensor> {
+                        Ok((x.broadcast_mul(keep)?
+                            + null.broadcast_mul(&keep.affine(-1.0, 1.0)?)?)?)
+                    };
+                    let keep3 = keep.unsqueeze(2)?;
+                    (mix(rows, &seq, &keep3)?, mix(valid, &first, &keep)?)
+                } else {
+                    (rows.clone(), valid.clone())
+                };
+                let bias = valid.affine(-MASKED, MASKED)?.reshape((b, 1, 1, l))?;
+                Some((proj.forward(&rows)?, bias))
+            }
+            (None, Some(_)) => {
+                return Err(FlowError::Input(
+                    "token rows given to a generator that reads the pooled embedding only".into(),
+                ));
+            }
+            (Some(_), None) => {
+                return Err(FlowError::Input(format!(
+                    "the generator reads up to {} text tokens; none were given",
+                    self.config.text_tokens
+                )));
+            }
+        };
+        Ok(ProjectedText { pooled, tokens })
+    }
+
+    /// The null token followed by `len - 1` zero rows `[1, len, text_dim]`, and its mask
+    /// `[1, len]` (the null token alone is real).
+    fn null_sequence(&self, len: usize) -> Result<(Tensor, Tensor)> {
+        let (_, null) = self
+            .text_tokens
+            .as_ref()
+            .expect("a network that reads tokens");
+        let k = self.config.text_dim;
+        let mut seq = null.reshape((1, 1, k))?;
+        if len > 1 {
+            seq = Tensor::cat(
+                &[
+                    &seq,
+                    &Tensor::zeros((1, len - 1, k), DType::F32, &self.device)?,
+                ],
+                1,
+            )?;
+        }
+        let mut first = vec![0f32; len];
+        first[0] = 1.0;
+        Ok((seq, Tensor::from_vec(first, (1, len), &self.device)?))
+    }
+
     /// The condition for sampling a batch with guidance `w` (`w = 1`: conditional only).
-    pub fn prepare(&self, text: &Tensor, guidance: f64) -> Result<TextCond> {
-        let batch = text.dim(0)?;
-        let cond = self.project_text(text, &[])?;
+    pub fn prepare(&self, text: &TextBatch, guidance: f64) -> Result<TextCond> {
+        let batch = text.batch()?;
+        let cond = self.project(text, &[])?;
         let proj = if guidance != 1.0 {
-            let null = self
+            let pooled = self
                 .text
                 .forward(&self.null_text)?
-                .broadcast_as((batch, self.config.d_model))?;
-            Tensor::cat(&[&cond, &null], 0)?
+                .broadcast_as((batch, self.config.d_model))?
+                .contiguous()?;
+            let tokens = match (&self.text_tokens, &cond.tokens) {
+                (Some((proj, _)), Some((rows, _))) => {
+                    let (seq, first) = self.null_sequence(rows.dim(1)?)?;
+                    let (l, d) = (rows.dim(1)?, self.config.d_model);
+                    let bias = first.affine(-MASKED, MASKED)?.reshape((1, 1, 1, l))?;
+                    Some((
+                        proj.forward(&seq)?
+                            .broadcast_as((batch, l, d))?
+                            .contiguous()?,
+                        bias.broadcast_as((batch, 1, 1, l))?.contiguous()?,
+                    ))
+                }
+                _ => None,
+            };
+            cond.cat(&ProjectedText { pooled, tokens })?
         } else {
             cond
         };
@@ -405,9 +618,15 @@ impl FlowModel {
     }
 
     /// The conditional velocity `[B,T,38]` at normalised frames `x [B,T,38]`, flow times
-    /// `s [B]`, texts `[B, text_dim]` and frame mask `[B,T]` (1 valid, 0 padding).
-    pub fn velocity(&self, x: &Tensor, s: &Tensor, text: &Tensor, mask: &Tensor) -> Result<Tensor> {
-        let proj = self.project_text(text, &[])?;
+    /// `s [B]`, texts and frame mask `[B,T]` (1 valid, 0 padding).
+    pub fn velocity(
+        &self,
+        x: &Tensor,
+        s: &Tensor,
+        text: &TextBatch,
+        mask: &Tensor,
+    ) -> Result<Tensor> {
+        let proj = self.project(text, &[])?;
         self.forward(x, s, &proj, mask)
     }
 
@@ -434,14 +653,15 @@ impl FlowModel {
         Ok(((vc - &vu)?.affine(cond.guidance, 0.0)? + vu)?)
     }
 
-    /// The network on projected texts `[B, d]` (from [`FlowModel::project_text`]).
+    /// The network on projected texts (from [`FlowModel::project`]).
     pub fn forward(
         &self,
         x: &Tensor,
         s: &Tensor,
-        text_proj: &Tensor,
+        text: &ProjectedText,
         mask: &Tensor,
     ) -> Result<Tensor> {
+        let text_proj = &text.pooled;
         let c = &self.config;
         let (b, t, f) = x.dims3()?;
         if f != c.frame_dim {
@@ -474,7 +694,7 @@ impl FlowModel {
             m = m.pad_with_zeros(1, 0, tp - t)?;
         }
         let tokens = x.reshape((b, n, c.token_dim()))?;
-        let mut h = self
+        let h = self
             .embed
             .forward(&tokens)?
             .broadcast_add(&self.positions.narrow(0, 0, n)?)?;
@@ -485,8 +705,35 @@ impl FlowModel {
             .affine(-MASKED, MASKED)?
             .reshape((b, 1, 1, n))?;
         let cond = (self.time_embedding(s)? + text_proj)?.silu()?;
+        let (mut h, bias, words) = match &text.tokens {
+            Some((rows, row_bias)) if rows.dims3()? == (b, rows.dim(1)?, c.d_model) => {
+                let words = rows.dim(1)?;
+                (
+                    Tensor::cat(&[rows, &h], 1)?,
+                    Tensor::cat(&[row_bias, &bias], 3)?,
+                    words,
+                )
+            }
+            Some((rows, _)) => {
+                return Err(FlowError::Input(format!(
+                    "token rows {:?} for {b} clips of width {}",
+                    rows.dims(),
+                    c.d_model
+                )));
+            }
+            None if self.text_tokens.is_some() => {
+                return Err(FlowError::Input(format!(
+                    "the generator reads up to {} text tokens; none were given",
+                    c.text_tokens
+                )));
+            }
+            None => (h, bias, 0),
+        };
         for block in &self.blocks {
             h = block.forward(&h, &cond, &bias, c.heads)?;
+        }
+        if words > 0 {
+            h = h.narrow(1, words, n)?;
         }
         let m = self.final_ada.forward(&cond)?.unsqueeze(1)?.chunk(2, 2)?;
         let h = modulate(&layer_norm(&h)?, &m[0], &m[1])?;

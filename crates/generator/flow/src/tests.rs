@@ -11,8 +11,8 @@ use gentrack_rng::Noise;
 use crate::sample::{self, HALF_LN_2PI, Padding, SdeConfig, Solver, VelocityField};
 use crate::train::optimiser_path;
 use crate::{
-    FlowConfig, FlowExample, FlowModel, FlowTrainer, FrameStats, Generator, Result, SampleOptions,
-    flow_matching_loss,
+    FlowConfig, FlowExample, FlowModel, FlowTrainer, FrameStats, Generator, PromptEmbedding,
+    Result, SampleOptions, TextBatch, flow_matching_loss,
 };
 
 const DIM: usize = 38;
@@ -232,7 +232,7 @@ fn samples_carry_no_autograd_graph() {
     let padding = g.padding(&[9, 14]).unwrap();
     let cond = g
         .model
-        .prepare(&g.text_tensor(&texts).unwrap(), 2.0)
+        .prepare(&g.text_batch(&texts).unwrap(), 2.0)
         .unwrap();
     let x1 = padding.gaussian(&mut sample::streams(1, 2), DIM).unwrap();
     let first = &g.model.vars()[0].1;
@@ -398,7 +398,7 @@ fn the_velocity_of_valid_frames_ignores_padding() {
         .velocity(
             &frames_tensor(std::slice::from_ref(&a), &alone, 0.0),
             &Tensor::new(&[0.4f32], &Device::Cpu).unwrap(),
-            &text.narrow(0, 0, 1).unwrap(),
+            &TextBatch::pooled(text.narrow(0, 0, 1).unwrap()),
             alone.mask(),
         )
         .unwrap()
@@ -410,7 +410,7 @@ fn the_velocity_of_valid_frames_ignores_padding() {
         .velocity(
             &frames_tensor(&[a, b], &both, 50.0),
             &Tensor::new(&[0.4f32, 0.9], &Device::Cpu).unwrap(),
-            &text,
+            &TextBatch::pooled(text.clone()),
             both.mask(),
         )
         .unwrap()
@@ -439,10 +439,12 @@ fn the_loss_of_a_clip_ignores_padding_and_the_rest_of_the_batch() {
     let a = FlowExample {
         frames: random_frames(9, 7),
         text: unit_text(7),
+        tokens: Vec::new(),
     };
     let b = FlowExample {
         frames: random_frames(24, 8),
         text: unit_text(8),
+        tokens: Vec::new(),
     };
     let alone = flow_matching_loss(&model, std::slice::from_ref(&a), 42).unwrap();
     let both = flow_matching_loss(&model, &[a, b], 42).unwrap();
@@ -471,12 +473,13 @@ fn guided_velocity_combines_the_two_branches_of_one_batched_pass() {
         &Device::Cpu,
     )
     .unwrap();
+    let text = TextBatch::pooled(text);
     let w = 2.5;
     let guided = model
         .guided_velocity(&x, &s, &model.prepare(&text, w).unwrap(), padding.mask())
         .unwrap();
     let vc = model.velocity(&x, &s, &text, padding.mask()).unwrap();
-    let null = model.project_text(&text, &[true, true]).unwrap();
+    let null = model.project(&text, &[true, true]).unwrap();
     let vu = model.forward(&x, &s, &null, padding.mask()).unwrap();
     let want = ((&vc - &vu).unwrap().affine(w, 0.0).unwrap() + &vu).unwrap();
     let diff = max_abs_diff(&guided, &want);
@@ -511,6 +514,7 @@ fn four_clips() -> Vec<FlowExample> {
             FlowExample {
                 frames,
                 text: unit_text(20 + c as u64),
+                tokens: Vec::new(),
             }
         })
         .collect()
@@ -534,7 +538,7 @@ fn a_tiny_model_overfits_four_clips_and_samples_each_from_its_text() {
     let texts: Vec<&[f32]> = clips.iter().map(|c| &c.text[..]).collect();
     let cond = g
         .model
-        .prepare(&g.text_tensor(&texts).unwrap(), 1.0)
+        .prepare(&g.text_batch(&texts).unwrap(), 1.0)
         .unwrap();
     let padding = g.padding(&lengths).unwrap();
     let x1 = padding.gaussian(&mut sample::streams(3, 4), DIM).unwrap();
@@ -865,7 +869,7 @@ fn print_the_speed_of_a_4_second_sample() {
     let padding = g.padding(&[120]).unwrap();
     let x = padding.gaussian(&mut sample::streams(1, 1), DIM).unwrap();
     let s = Tensor::new(&[0.5f32], &Device::Cpu).unwrap();
-    let text = g.text_tensor(&texts).unwrap();
+    let text = g.text_batch(&texts).unwrap();
     let cond = g.model.prepare(&text, 1.0).unwrap();
     // The fastest of several runs: the machine is shared, and other work only adds time.
     let time = |f: &mut dyn FnMut()| {
@@ -1041,4 +1045,63 @@ fn a_time_sampling_flag_reads_back_as_it_is_written() {
             "{err}"
         );
     }
+}
+
+#[test]
+fn a_generator_widened_to_read_text_tokens_keeps_its_weights() {
+    let g = randomised_generator(12);
+    let before: HashMap<String, Vec<f32>> = g
+        .model
+        .vars()
+        .iter()
+        .map(|(n, v)| (n.clone(), v.flatten_all().unwrap().to_vec1().unwrap()))
+        .collect();
+    let wide = g.with_text_tokens(6, 3).unwrap();
+    assert_eq!(wide.config().text_tokens, 6);
+    let names: Vec<&str> = wide.model.vars().iter().map(|(n, _)| n.as_str()).collect();
+    assert!(names.contains(&"text_tokens.weight") && names.contains(&"null_tokens"));
+    for (name, var) in wide.model.vars() {
+        if let Some(old) = before.get(name) {
+            let now: Vec<f32> = var.flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(&now, old, "`{name}` kept");
+        }
+    }
+    assert_eq!(
+        names.len(),
+        before.len() + 3,
+        "a projection (weight, bias) and a null token"
+    );
+    // It samples from prompts with tokens and refuses prompts without.
+    let prompt = PromptEmbedding {
+        pooled: unit_text(1),
+        tokens: (0..4 * 384)
+            .map(|i| ((i % 7) as f32 - 3.0) / 30.0)
+            .collect(),
+    };
+    let opts = SampleOptions {
+        steps: 2,
+        guidance: 2.0,
+        ..SampleOptions::default()
+    };
+    assert_eq!(
+        wide.sample(&[&prompt], &[9], &opts).unwrap()[0].data.len(),
+        9
+    );
+    let err = wide
+        .sample(&[unit_text(1)], &[9], &opts)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("token"), "{err}");
+    // And a saved one loads as what it is.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("wide.safetensors");
+    wide.save(&path).unwrap();
+    let back = Generator::load(&path, &Device::Cpu).unwrap();
+    assert_eq!(back.config().text_tokens, 6);
+    assert_eq!(
+        back.sample(&[&prompt], &[9], &opts).unwrap(),
+        wide.sample(&[&prompt], &[9], &opts).unwrap()
+    );
+    let narrow = back.with_text_tokens(2, 0).unwrap_err().to_string();
+    assert!(narrow.contains("narrowed"), "{narrow}");
 }

@@ -44,7 +44,8 @@ use crate::average::WeightAverage;
 use crate::config::{FlowConfig, SmoothnessSpace, TimeSampling};
 use crate::cpu::learner::CpuLearner;
 use crate::generator::{Generator, read_metadata, write_safetensors};
-use crate::model::FlowModel;
+use crate::model::{FlowModel, TextBatch};
+use crate::prompt::TokenRows;
 use crate::sample::Padding;
 use crate::stats::Frame;
 use crate::{FlowError, Result};
@@ -60,7 +61,19 @@ pub const RAW_WEIGHTS_PREFIX: &str = "weights.";
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlowExample {
     pub frames: Vec<Frame>,
+    /// The pooled embedding.
     pub text: Vec<f32>,
+    /// The encoder's per-token outputs `[L, text_dim]`; empty for a network without text tokens.
+    pub tokens: Vec<f32>,
+}
+
+impl crate::prompt::Prompt for FlowExample {
+    fn pooled(&self) -> &[f32] {
+        &self.text
+    }
+    fn tokens(&self) -> &[f32] {
+        &self.tokens
+    }
 }
 
 /// The loss of a batch.
@@ -95,6 +108,8 @@ pub(crate) struct Draws {
     pub frames: usize,
     /// `[B, text_dim]`.
     pub text: Vec<f32>,
+    /// The batch's token rows (none for a network without text tokens).
+    pub tokens: TokenRows,
 }
 
 impl Draws {
@@ -151,6 +166,7 @@ impl Draws {
             lengths,
             frames: t,
             text: batch.iter().flat_map(|e| e.text.iter().copied()).collect(),
+            tokens: TokenRows::of(c, batch)?,
         })
     }
 
@@ -240,8 +256,11 @@ pub fn flow_matching_loss(model: &FlowModel, batch: &[FlowExample], seed: u64) -
     let xs = Tensor::from_slice(&draws.xs, (n, t, dim), device)?;
     let target = Tensor::from_slice(&draws.target, (n, t, dim), device)?;
     let s = Tensor::from_slice(&draws.times, n, device)?;
-    let text = Tensor::from_slice(&draws.text, (n, c.text_dim), device)?;
-    let proj = model.project_text(&text, &draws.drop)?;
+    let text = TextBatch {
+        pooled: Tensor::from_slice(&draws.text, (n, c.text_dim), device)?,
+        tokens: draws.tokens.tensors(c.text_dim, device)?,
+    };
+    let proj = model.project(&text, &draws.drop)?;
     let v = model.forward(&xs, &s, &proj, padding.mask())?;
     let residual = padding.apply(&(v - target)?)?;
     let err = residual.sqr()?;

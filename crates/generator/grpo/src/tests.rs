@@ -221,6 +221,7 @@ fn rehearsal_lowers_the_flow_matching_loss_on_its_pairs() {
                 .map(|t| std::array::from_fn(|k| ((t * 3 + k + b) as f32 * 0.2).sin()))
                 .collect(),
             text: text(),
+            tokens: Vec::new(),
         })
         .collect();
     let mut trainer = FlowTrainer::new(g, 1e-3, 0).unwrap();
@@ -239,6 +240,7 @@ fn clip(offset: usize, frames: usize) -> FlowExample {
             .map(|t| std::array::from_fn(|k| ((t * 5 + k * 3 + offset) as f32 * 0.21).sin()))
             .collect(),
         text: text(),
+        tokens: Vec::new(),
     }
 }
 

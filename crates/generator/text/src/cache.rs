@@ -1,5 +1,8 @@
-//! Embeddings on disk: one safetensors file holding an `(n, DIM)` matrix, with the texts and the
-//! model's hash in its metadata. A cache made by another model is not used (it starts empty and is
+//! Embeddings on disk: one safetensors file holding an `(rows, DIM)` matrix, with the texts and the
+//! model's hash in its metadata: a pooled cache has one row a text; a token cache
+//! ([`EmbeddingCache::open_tokens`], its own file beside the pooled one, so a reader of pooled
+//! embeddings never loads the tokens) has each text's encoder outputs, their counts in the
+//! metadata's `token_counts`. A cache made by another model is not used (it starts empty and is
 //! rewritten); a damaged one is an error naming the file. Writes are atomic.
 
 use std::collections::HashMap;
@@ -9,12 +12,23 @@ use candle_core::{Device, Tensor};
 
 use crate::{DIM, Embedding, Result, SentenceEncoder, TextError};
 
+/// What a cache keeps of each text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Rows {
+    /// The pooled embedding: one row.
+    Pooled,
+    /// The encoder's per-token outputs: as many rows as the text has tokens.
+    Tokens,
+}
+
 /// Cached embeddings of one model.
 #[derive(Debug)]
 pub struct EmbeddingCache {
     path: PathBuf,
     model: String,
+    kind: Rows,
     texts: Vec<String>,
+    /// Each text's rows, `DIM` numbers each, row-major.
     rows: Vec<Embedding>,
     index: HashMap<String, usize>,
 }
@@ -36,13 +50,40 @@ pub fn embed_cached(path: &Path, texts: &[&str]) -> Result<Vec<Embedding>> {
     Ok(out)
 }
 
+/// The token cache beside a pooled cache file: `embeddings.safetensors` ->
+/// `embeddings.tokens.safetensors`.
+pub fn tokens_path(pooled: &Path) -> PathBuf {
+    pooled.with_extension("tokens.safetensors")
+}
+
+/// [`embed_cached`] with each text's per-token outputs too (`[tokens, DIM]` row-major), the
+/// tokens cached at [`tokens_path`] of `path`.
+pub fn embed_cached_with_tokens(path: &Path, texts: &[&str]) -> Result<Vec<(Embedding, Vec<f32>)>> {
+    let encoder = SentenceEncoder::load()?;
+    let mut pooled = EmbeddingCache::open(path, encoder.model_hash())?;
+    let mut tokens = EmbeddingCache::open_tokens(&tokens_path(path), encoder.model_hash())?;
+    let a = pooled.embed(&encoder, texts)?;
+    let b = tokens.embed(&encoder, texts)?;
+    Ok(a.into_iter().zip(b).collect())
+}
+
 impl EmbeddingCache {
     /// The cache at `path` for the model whose weights hash to `model_sha256`; empty when the
     /// file does not exist or belongs to another model.
     pub fn open(path: &Path, model_sha256: &str) -> Result<EmbeddingCache> {
+        EmbeddingCache::open_kind(path, model_sha256, Rows::Pooled)
+    }
+
+    /// The token cache at `path` (each text's encoder outputs `[tokens, DIM]`, row-major).
+    pub fn open_tokens(path: &Path, model_sha256: &str) -> Result<EmbeddingCache> {
+        EmbeddingCache::open_kind(path, model_sha256, Rows::Tokens)
+    }
+
+    fn open_kind(path: &Path, model_sha256: &str, kind: Rows) -> Result<EmbeddingCache> {
         let mut cache = EmbeddingCache {
             path: path.to_owned(),
             model: model_sha256.to_owned(),
+            kind,
             texts: Vec::new(),
             rows: Vec::new(),
             index: HashMap::new(),
@@ -68,21 +109,39 @@ impl EmbeddingCache {
                 .ok_or_else(|| damaged(path, "metadata `texts` missing"))?,
         )
         .map_err(|e| damaged(path, format!("metadata `texts`: {e}")))?;
+        let counts: Vec<usize> = match kind {
+            Rows::Pooled => vec![1; texts.len()],
+            Rows::Tokens => serde_json::from_str(
+                meta.get("token_counts")
+                    .ok_or_else(|| damaged(path, "metadata `token_counts` missing"))?,
+            )
+            .map_err(|e| damaged(path, format!("metadata `token_counts`: {e}")))?,
+        };
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
         let matrix = tensors
             .get("embeddings")
             .ok_or_else(|| damaged(path, "tensor `embeddings` missing"))?;
-        if matrix.dims() != [texts.len(), DIM] {
+        let total: usize = counts.iter().sum();
+        if counts.len() != texts.len() || matrix.dims() != [total, DIM] {
             return Err(damaged(
                 path,
                 format!(
-                    "tensor `embeddings` has shape {:?} for {} texts of {DIM}",
+                    "tensor `embeddings` has shape {:?} for {} texts of {total} rows of {DIM}",
                     matrix.dims(),
                     texts.len()
                 ),
             ));
         }
-        cache.rows = matrix.to_vec2()?;
+        let flat: Vec<f32> = matrix.flatten_all()?.to_vec1()?;
+        let mut at = 0;
+        cache.rows = counts
+            .iter()
+            .map(|&c| {
+                let rows = flat[at * DIM..(at + c) * DIM].to_vec();
+                at += c;
+                rows
+            })
+            .collect();
         for (i, t) in texts.iter().enumerate() {
             cache.index.insert(t.clone(), i);
         }
@@ -122,7 +181,11 @@ impl EmbeddingCache {
         missing.sort_unstable();
         missing.dedup();
         if !missing.is_empty() {
-            for (text, row) in missing.iter().zip(encoder.encode(&missing)?) {
+            let encoded = match self.kind {
+                Rows::Pooled => encoder.encode(&missing)?,
+                Rows::Tokens => encoder.encode_tokens(&missing)?,
+            };
+            for (text, row) in missing.iter().zip(encoded) {
                 self.index.insert((*text).to_owned(), self.rows.len());
                 self.texts.push((*text).to_owned());
                 self.rows.push(row);
@@ -138,14 +201,22 @@ impl EmbeddingCache {
     /// Writes the cache (atomically).
     pub fn save(&self) -> Result<()> {
         let flat: Vec<f32> = self.rows.iter().flatten().copied().collect();
-        let matrix = Tensor::from_vec(flat, (self.rows.len(), DIM), &Device::Cpu)?;
-        let metadata = HashMap::from([
+        let total = flat.len() / DIM;
+        let matrix = Tensor::from_vec(flat, (total, DIM), &Device::Cpu)?;
+        let mut metadata = HashMap::from([
             ("model_sha256".to_owned(), self.model.clone()),
             (
                 "texts".to_owned(),
                 serde_json::to_string(&self.texts).expect("strings serialise"),
             ),
         ]);
+        if self.kind == Rows::Tokens {
+            let counts: Vec<usize> = self.rows.iter().map(|r| r.len() / DIM).collect();
+            metadata.insert(
+                "token_counts".to_owned(),
+                serde_json::to_string(&counts).expect("numbers serialise"),
+            );
+        }
         let bytes = safetensors::serialize([("embeddings", &matrix)], Some(metadata))
             .map_err(|e| damaged(&self.path, e))?;
         if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {

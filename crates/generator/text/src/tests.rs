@@ -64,3 +64,52 @@ fn the_cache_encodes_each_text_once_and_is_keyed_by_model() {
     let err = EmbeddingCache::open(&path, enc.model_hash()).unwrap_err();
     assert!(err.to_string().contains("emb.safetensors"), "{err}");
 }
+
+#[test]
+fn the_token_outputs_average_to_the_pooled_embedding() {
+    let enc = encoder();
+    let texts = ["kick", "a person raises the left hand, then the right one"];
+    let pooled = enc.encode(&texts).unwrap();
+    let tokens = enc.encode_tokens(&texts).unwrap();
+    // `[CLS] kick [SEP]`: three rows; the long text has many more, none of them padding.
+    assert_eq!(tokens[0].len(), 3 * DIM);
+    assert!(tokens[1].len() > 10 * DIM && tokens[1].len().is_multiple_of(DIM));
+    for (p, t) in pooled.iter().zip(&tokens) {
+        let n = t.len() / DIM;
+        let mut mean = vec![0f32; DIM];
+        for row in t.chunks_exact(DIM) {
+            mean.iter_mut()
+                .zip(row)
+                .for_each(|(m, x)| *m += x / n as f32);
+        }
+        assert!(cosine(&mean, p) > 0.9999, "{}", cosine(&mean, p));
+    }
+    // Encoded alone, the short text's rows are the same: padding in its batch changed nothing.
+    let alone = enc.encode_tokens(&texts[..1]).unwrap();
+    let diff = alone[0]
+        .iter()
+        .zip(&tokens[0])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(diff < 1e-4, "{diff}");
+}
+
+#[test]
+fn the_token_cache_keeps_each_texts_rows() {
+    let enc = encoder();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("emb.tokens.safetensors");
+    let mut cache = EmbeddingCache::open_tokens(&path, enc.model_hash()).unwrap();
+    let first = cache.embed(&enc, &["squat", "bow low", "squat"]).unwrap();
+    assert_eq!((first[0].len(), first[1].len()), (3 * DIM, 4 * DIM));
+    let reopened = EmbeddingCache::open_tokens(&path, enc.model_hash()).unwrap();
+    assert_eq!(reopened.get("bow low").unwrap(), &first[1]);
+    assert_eq!(reopened.get("squat").unwrap(), &first[0]);
+    // Read as a pooled cache, its rows do not fit one a text: refused, naming the file.
+    let err = EmbeddingCache::open(&path, enc.model_hash()).unwrap_err();
+    assert!(err.to_string().contains("emb.tokens.safetensors"), "{err}");
+    assert_eq!(
+        tokens_path(std::path::Path::new("c/embeddings.safetensors")),
+        std::path::Path::new("c/embeddings.tokens.safetensors")
+    );
+}

@@ -198,6 +198,16 @@ impl GeneratorLearner {
         }
         let device = gentrack_policy::candle_device();
         let reference = Generator::load(&lp.generator, &device).map_err(flow)?;
+        // The loop's prompts travel as pooled embeddings (the prompt table and the rehearsal
+        // captions); a generator that also reads token outputs would need them beside.
+        if reference.config().text_tokens > 0 {
+            return Err(NodeError::Job(format!(
+                "{}: the generator reads {} text tokens; the loop conditions on pooled \
+                 embeddings only (loop.generator)",
+                lp.generator.display(),
+                reference.config().text_tokens
+            )));
+        }
         let resumed = store.latest(CheckpointKind::Generator)?;
         let backend = lp
             .update
@@ -672,6 +682,7 @@ impl GeneratorLearner {
                     .stats
                     .normalize(&work.sample.motions[b]),
                 text: self.prompt_text[work.prompts[b]].clone(),
+                tokens: Vec::new(),
             };
             let succeeded = |b: usize| {
                 work.valid[b]
@@ -732,6 +743,7 @@ impl GeneratorLearner {
                         FlowExample {
                             frames: frames.clone(),
                             text: self.prompt_text[rows[noise.below(rows.len())]].clone(),
+                            tokens: Vec::new(),
                         }
                     })
                     .collect();

@@ -85,11 +85,12 @@ impl CpuLearner {
     pub fn apply(&mut self, model: &FlowModel) -> Result<()> {
         // A variable outside the step's graph keeps its value and moments, as in candle.
         let (null, has_null) = (self.net.layout.null_text, self.acc.null_text);
+        let null_tokens = self.net.layout.text_tokens.map(|(_, k)| k);
         self.moments.step(
             self.learning_rate,
             &mut self.net.params,
             &self.acc.params,
-            |k| k == null && !has_null,
+            |k| (k == null || Some(k) == null_tokens) && !has_null,
         );
         for a in &mut self.acc.params {
             a.fill(0.0);

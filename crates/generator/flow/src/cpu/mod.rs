@@ -6,8 +6,10 @@
 //! gradient into the frames, and the products on faer's kernels, which pick AVX-512 at run time
 //! where candle's CPU matmul stays on AVX2.
 //!
-//! Activations are row-major `[rows, width]`: a row is a token (`R = B N` of them) or a clip (the
-//! condition, `B` rows), so every per-token pass reads contiguous numbers. A linear layer's
+//! Activations are row-major `[rows, width]`: a row is a token (`R = B (L + N)` of them: each
+//! clip's `L` text rows, none in a pooled-only network, then its `N` motion tokens) or a clip (the
+//! condition, `B` rows), so every per-token pass reads contiguous numbers. The embedding and the
+//! head see the motion rows only, gathered into `[B N, d]`. A linear layer's
 //! weight is candle's row-major `(out, in)` buffer, which is the column-major `(in, out)`
 //! transpose faer multiplies by; gradients and Adam's moments live in that same order, so a
 //! checkpoint and an optimiser state move between the two paths unchanged.
@@ -36,6 +38,7 @@ use candle_core::{DType, Tensor};
 
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
 use crate::model::FlowModel;
+use crate::prompt::TokenRows;
 use crate::{FlowError, Result};
 use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, ParamIndex, two_mut as two};
 pub use learner::CpuLearner;
@@ -86,6 +89,8 @@ struct Layout {
     blocks: Vec<BlockLayout>,
     final_ada: Lin,
     head: Lin,
+    /// The token projection and the null token, in a network that reads text tokens.
+    text_tokens: Option<(Lin, usize)>,
 }
 
 impl Layout {
@@ -113,6 +118,11 @@ impl Layout {
             blocks,
             final_ada: lin("final.ada")?,
             head: lin("final.head")?,
+            text_tokens: if index.contains("text_tokens.weight") {
+                Some((lin("text_tokens")?, find("null_tokens")?))
+            } else {
+                None
+            },
         })
     }
 }
@@ -150,6 +160,8 @@ pub struct CpuTape {
     batch: usize,
     frames: usize,
     tokens: usize,
+    /// Text rows before each clip's motion tokens.
+    words_len: usize,
     mask: Vec<f32>,
     valid: Vec<bool>,
     x0: Vec<f32>,
@@ -158,6 +170,14 @@ pub struct CpuTape {
     t1s: Vec<f32>,
     /// The texts the projection saw (nulls mixed in), when the pass projected them.
     text: Option<(Vec<f32>, Vec<bool>)>,
+    /// The token rows the projection saw `[B, L, text_dim]` (null tokens mixed in) and `L`.
+    words: Option<(Vec<f32>, usize)>,
+    /// The motion tokens' embeddings `[B N, d]` before they join the sequence; their hidden
+    /// states after the blocks; the head's and the embedding's gradients in that layout.
+    e: Vec<f32>,
+    hm: Vec<f32>,
+    dhm: Vec<f32>,
+    dwords: Vec<f32>,
     cpre: Vec<f32>,
     cond: Vec<f32>,
     h: Vec<f32>,
@@ -179,8 +199,41 @@ pub struct CpuTape {
     partial: Vec<Vec<faer::Mat<f32>>>,
 }
 
+/// A batch's text condition at the network's width on the CPU: the pooled projections `[B, d]`
+/// and, for a network that reads tokens, the projected token rows `[B, L, d]` with which of them
+/// are real (`[B, L]`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CpuText {
+    pub pooled: Vec<f32>,
+    pub tokens: Vec<f32>,
+    pub valid: Vec<bool>,
+    pub len: usize,
+}
+
+impl CpuText {
+    /// `other`'s clips after these (the same `L`).
+    pub fn extend(&mut self, other: &CpuText) {
+        debug_assert_eq!(self.len, other.len);
+        self.pooled.extend_from_slice(&other.pooled);
+        self.tokens.extend_from_slice(&other.tokens);
+        self.valid.extend_from_slice(&other.valid);
+    }
+
+    /// Clips `first..first + count` of a network of width `d`.
+    pub fn clips(&self, first: usize, count: usize, d: usize) -> CpuText {
+        let l = self.len;
+        CpuText {
+            pooled: self.pooled[first * d..][..count * d].to_vec(),
+            tokens: self.tokens[first * l * d..][..count * l * d].to_vec(),
+            valid: self.valid[first * l..][..count * l].to_vec(),
+            len: l,
+        }
+    }
+}
+
 /// Gradients of every variable, in the network's order and candle's layout; `null_text` has
-/// one only when some text of the batch was dropped for it (candle's graph has it then only).
+/// one only when some text of the batch was dropped for it (candle's graph has it then only);
+/// the null token likewise.
 #[derive(Debug, Clone)]
 pub struct CpuGrads {
     pub params: Vec<Vec<f32>>,
@@ -294,14 +347,65 @@ impl CpuFlow {
         Ok(text.len() / k)
     }
 
-    /// Rows of `[B, text_dim]` texts (the null embedding where `drop[b]`) projected to
-    /// `[B, d]`, kept in `tape` for the backward pass.
+    /// Rows of `[B, text_dim]` texts and, for a network that reads them, their token rows (the
+    /// null embedding and the null token where `drop[b]`) projected to the network's width, kept
+    /// in `tape` for the backward pass.
     pub fn project_text(
         &self,
         text: &[f32],
+        tokens: &TokenRows,
         drop: &[bool],
         tape: &mut CpuTape,
-    ) -> Result<Vec<f32>> {
+    ) -> Result<CpuText> {
+        let pooled = self.project_pooled(text, drop, tape)?;
+        let b = pooled.len() / self.config.d_model;
+        let Some((lin, null)) = self.layout.text_tokens else {
+            if tokens.len > 0 {
+                return Err(FlowError::Input(
+                    "token rows given to a generator that reads the pooled embedding only".into(),
+                ));
+            }
+            tape.words = None;
+            return Ok(CpuText {
+                pooled,
+                ..CpuText::default()
+            });
+        };
+        let (k, l) = (self.config.text_dim, tokens.len);
+        if l == 0 {
+            return Err(FlowError::Input(format!(
+                "the generator reads up to {} text tokens; none were given",
+                self.config.text_tokens
+            )));
+        }
+        if tokens.batch() != b || tokens.rows.len() != b * l * k {
+            return Err(FlowError::Input(format!(
+                "{} token numbers in rows of {l} for {b} texts of {k} numbers",
+                tokens.rows.len()
+            )));
+        }
+        let mut rows = tokens.rows.clone();
+        let mut valid = tokens.valid.clone();
+        for (c, _) in drop.iter().enumerate().filter(|(c, d)| **d && *c < b) {
+            let clip = &mut rows[c * l * k..][..l * k];
+            clip.fill(0.0);
+            clip[..k].copy_from_slice(&self.params[null]);
+            valid[c * l..][..l].fill(false);
+            valid[c * l] = true;
+        }
+        let mut proj = vec![0f32; b * l * self.config.d_model];
+        lin.forward(&self.params, &rows, &mut proj);
+        tape.words = Some((rows, l));
+        Ok(CpuText {
+            pooled,
+            tokens: proj,
+            valid,
+            len: l,
+        })
+    }
+
+    /// The pooled half of [`CpuFlow::project_text`].
+    fn project_pooled(&self, text: &[f32], drop: &[bool], tape: &mut CpuTape) -> Result<Vec<f32>> {
         let b = self.check_text(text)?;
         let k = self.config.text_dim;
         let null = &self.params[self.layout.null_text];
@@ -321,26 +425,46 @@ impl CpuFlow {
         Ok(proj)
     }
 
-    /// The null embedding's projection `[1, d]` (guidance's unconditional branch).
-    pub fn null_projection(&self) -> Vec<f32> {
-        let mut proj = vec![0f32; self.config.d_model];
-        self.layout
-            .text
-            .forward(&self.params, &self.params[self.layout.null_text], &mut proj);
-        proj
+    /// The unconditional branch's condition for one clip at `len` token rows: the null
+    /// embedding's projection and, where the network reads tokens, the null token's then zeros.
+    pub fn null_projection(&self, len: usize) -> CpuText {
+        let d = self.config.d_model;
+        let mut pooled = vec![0f32; d];
+        self.layout.text.forward(
+            &self.params,
+            &self.params[self.layout.null_text],
+            &mut pooled,
+        );
+        let Some((lin, null)) = self.layout.text_tokens.filter(|_| len > 0) else {
+            return CpuText {
+                pooled,
+                ..CpuText::default()
+            };
+        };
+        let mut tokens = vec![0f32; len * d];
+        lin.forward(&self.params, &self.params[null], &mut tokens[..d]);
+        let mut valid = vec![false; len];
+        valid[0] = true;
+        CpuText {
+            pooled,
+            tokens,
+            valid,
+            len,
+        }
     }
 
     /// The velocity `[B, T, 38]` (row-major) at frames `x [B, T, 38]`, flow times `s [B]`,
-    /// projected texts `[B, d]` and frame mask `[B, T]`, recorded in `tape`. A tape that
+    /// projected texts and frame mask `[B, T]`, recorded in `tape`. A tape that
     /// [`CpuFlow::project_text`] filled for this batch carries the projection's backward too.
     pub fn forward<'t>(
         &self,
         x: &[f32],
         s: &[f32],
-        text_proj: &[f32],
+        text: &CpuText,
         mask: &[f32],
         tape: &'t mut CpuTape,
     ) -> Result<&'t [f32]> {
+        let text_proj = &text.pooled[..];
         let c = &self.config;
         let (d, f, batch) = (c.d_model, c.frame_dim, s.len());
         if batch == 0 || !mask.len().is_multiple_of(batch) {
@@ -363,8 +487,23 @@ impl CpuFlow {
                 c.max_frames
             )));
         }
+        let words = text.len;
+        if self.layout.text_tokens.is_some() != (words > 0)
+            || text.valid.len() != batch * words
+            || text.tokens.len() != batch * words * d
+        {
+            return Err(FlowError::Input(format!(
+                "{} token rows of {} numbers for {batch} clips, a generator that reads {} text tokens",
+                text.valid.len(),
+                text.tokens.len(),
+                c.text_tokens
+            )));
+        }
         let (tp, n) = (c.padded_frames(t), c.tokens(t));
-        let rows = batch * n;
+        // Each clip's sequence: its text's `words` rows, then its motion's `n` tokens.
+        let seq = words + n;
+        let rows = batch * seq;
+        let motion_rows = batch * n;
         let td = c.token_dim();
         let ff = c.ff_mult * d;
         if let Some((text, _)) = &tape.text
@@ -372,11 +511,16 @@ impl CpuFlow {
         {
             tape.text = None;
         }
-        (tape.batch, tape.frames, tape.tokens) = (batch, t, n);
+        if let Some((rows, l)) = &tape.words
+            && (*l != words || rows.len() != batch * words * c.text_dim)
+        {
+            tape.words = None;
+        }
+        (tape.batch, tape.frames, tape.tokens, tape.words_len) = (batch, t, n, words);
         tape.mask.clear();
         tape.mask.extend_from_slice(mask);
         // Tokens: each clip's masked frames, zero-padded to whole tokens, are its rows already.
-        let x0 = fit(&mut tape.x0, rows * td);
+        let x0 = fit(&mut tape.x0, motion_rows * td);
         for b in 0..batch {
             for i in 0..t {
                 let m = mask[b * t + i];
@@ -389,16 +533,29 @@ impl CpuFlow {
         }
         tape.valid.clear();
         tape.valid.extend((0..rows).map(|r| {
-            let (b, k) = (r / n, r % n);
-            (k * c.patch..((k + 1) * c.patch).min(t)).any(|i| mask[b * t + i] > 0.0)
+            let (b, k) = (r / seq, r % seq);
+            match k.checked_sub(words) {
+                None => text.valid[b * words + k],
+                Some(k) => (k * c.patch..((k + 1) * c.patch).min(t)).any(|i| mask[b * t + i] > 0.0),
+            }
         }));
         let l = &self.layout;
         let p = &self.params;
+        l.embed
+            .forward(p, &tape.x0, fit(&mut tape.e, motion_rows * d));
         let h = fit(&mut tape.h, rows * d);
-        l.embed.forward(p, &tape.x0, h);
         for (row, hr) in h.chunks_exact_mut(d).enumerate() {
-            let pos = &self.positions[(row % n) * d..][..d];
-            hr.iter_mut().zip(pos).for_each(|(h, p)| *h += p);
+            let (b, k) = (row / seq, row % seq);
+            match k.checked_sub(words) {
+                None => hr.copy_from_slice(&text.tokens[(b * words + k) * d..][..d]),
+                Some(k) => {
+                    let pos = &self.positions[k * d..][..d];
+                    let e = &tape.e[(b * n + k) * d..][..d];
+                    hr.iter_mut()
+                        .zip(pos.iter().zip(e))
+                        .for_each(|(h, (p, e))| *h = e + p);
+                }
+            }
         }
 
         // The condition: SiLU(time MLP(sin/cos(1000 s)) + text).
@@ -421,7 +578,7 @@ impl CpuFlow {
 
         let heads = Heads {
             batch,
-            tokens: n,
+            tokens: seq,
             heads: c.heads,
             d,
         };
@@ -429,7 +586,7 @@ impl CpuFlow {
         for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter_mut()) {
             let mw = 6 * d;
             bl.ada.forward(p, &tape.cond, fit(&mut bt.m, batch * mw));
-            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, n, d);
+            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, seq, d);
             kernels::layer_norm(
                 &tape.h,
                 fit(&mut bt.xhat1, rows * d),
@@ -442,11 +599,11 @@ impl CpuFlow {
                 heads,
                 &bt.qkv,
                 &tape.valid,
-                fit(&mut bt.probs, batch * c.heads * n * n),
+                fit(&mut bt.probs, batch * c.heads * seq * seq),
                 fit(&mut bt.o, rows * d),
             );
             bl.out.forward(p, &bt.o, fit(&mut bt.att, rows * d));
-            kernels::gated_add(&mut tape.h, &bt.att, &bt.m, mw, 2, n, d);
+            kernels::gated_add(&mut tape.h, &bt.att, &bt.m, mw, 2, seq, d);
             kernels::layer_norm(
                 &tape.h,
                 fit(&mut bt.xhat2, rows * d),
@@ -457,18 +614,24 @@ impl CpuFlow {
             bl.fc1.forward(p, &bt.a2, fit(&mut bt.u, rows * ff));
             kernels::activate::<kernels::SigmoidGelu>(&bt.u, fit(&mut bt.g, rows * ff), ff);
             bl.fc2.forward(p, &bt.g, fit(&mut bt.y, rows * d));
-            kernels::gated_add(&mut tape.h, &bt.y, &bt.m, mw, 5, n, d);
+            kernels::gated_add(&mut tape.h, &bt.y, &bt.m, mw, 5, seq, d);
+        }
+        // The head reads the motion's tokens only.
+        let hm = fit(&mut tape.hm, motion_rows * d);
+        for (b, clip) in hm.chunks_exact_mut(n * d).enumerate() {
+            clip.copy_from_slice(&tape.h[(b * seq + words) * d..][..n * d]);
         }
         l.final_ada
             .forward(p, &tape.cond, fit(&mut tape.mf, batch * 2 * d));
         kernels::layer_norm(
-            &tape.h,
-            fit(&mut tape.xhatf, rows * d),
-            fit(&mut tape.rstdf, rows),
-            fit(&mut tape.af, rows * d),
+            &tape.hm,
+            fit(&mut tape.xhatf, motion_rows * d),
+            fit(&mut tape.rstdf, motion_rows),
+            fit(&mut tape.af, motion_rows * d),
             ada(&tape.mf, 2 * d, 0, 1, n, d),
         );
-        l.head.forward(p, &tape.af, fit(&mut tape.out, rows * td));
+        l.head
+            .forward(p, &tape.af, fit(&mut tape.out, motion_rows * td));
         let v = fit(&mut tape.v, batch * t * f);
         for b in 0..batch {
             for i in 0..t {
@@ -487,7 +650,7 @@ impl CpuFlow {
     /// embedding's) come only when that pass's texts were projected on the same tape.
     pub fn backward(&self, tape: &mut CpuTape, dv: &[f32], grads: &mut CpuGrads) -> Result<()> {
         let c = &self.config;
-        let (batch, t, n) = (tape.batch, tape.frames, tape.tokens);
+        let (batch, t, n, words) = (tape.batch, tape.frames, tape.tokens, tape.words_len);
         let (d, f) = (c.d_model, c.frame_dim);
         if dv.len() != batch * t * f || tape.v.len() != dv.len() {
             return Err(FlowError::Input(format!(
@@ -496,7 +659,14 @@ impl CpuFlow {
                 batch
             )));
         }
-        let (tp, rows, td, ff) = (c.padded_frames(t), batch * n, c.token_dim(), c.ff_mult * d);
+        let seq = words + n;
+        let (tp, rows, td, ff) = (
+            c.padded_frames(t),
+            batch * seq,
+            c.token_dim(),
+            c.ff_mult * d,
+        );
+        let motion_rows = batch * n;
         let l = &self.layout;
         let p = &self.params;
         let g = &mut grads.params;
@@ -505,7 +675,7 @@ impl CpuFlow {
 
         // The head: dout on valid frames only.
         let dout = fit(&mut tape.dwide, rows * td.max(ff).max(3 * d));
-        let dout = &mut dout[..rows * td];
+        let dout = &mut dout[..motion_rows * td];
         for b in 0..batch {
             for i in 0..t {
                 let m = tape.mask[b * t + i];
@@ -515,13 +685,18 @@ impl CpuFlow {
                     .for_each(|(o, g)| *o = g * m);
             }
         }
-        let da = fit(&mut tape.da, rows * d);
+        let da = fit(&mut tape.da, motion_rows * d);
         let (gw, gb) = two(g, l.head.w, l.head.b);
         l.head
             .backward(p, &tape.af, dout, gw, gb, Some(da), &mut partial[l.head.w]);
-        let dh = fit(&mut tape.dh, rows * d);
+        let dhm = fit(&mut tape.dhm, motion_rows * d);
         let fm = ada(&tape.mf, 2 * d, 0, 1, n, d);
-        kernels::layer_norm_backward(&tape.da, &tape.xhatf, &tape.rstdf, dh, fm);
+        kernels::layer_norm_backward(&tape.da, &tape.xhatf, &tape.rstdf, dhm, fm);
+        // The text rows feed the head nothing: their gradient starts at zero.
+        let dh = fit(&mut tape.dh, rows * d);
+        for (b, clip) in tape.dhm.chunks_exact(n * d).enumerate() {
+            dh[(b * seq + words) * d..][..n * d].copy_from_slice(clip);
+        }
         let dm = fit(&mut tape.dm, batch * 6 * d);
         let dmf = &mut dm[..batch * 2 * d];
         kernels::modulation_grads(&tape.da, &tape.xhatf, dmf, fm);
@@ -540,17 +715,17 @@ impl CpuFlow {
 
         let heads = Heads {
             batch,
-            tokens: n,
+            tokens: seq,
             heads: c.heads,
             d,
         };
         let mw = 6 * d;
         for (bl, bt) in l.blocks.iter().zip(tape.blocks.iter()).rev() {
             let dm = fit(&mut tape.dm, batch * mw);
-            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, n, d);
+            let modulation = |shift, scale| ada(&bt.m, mw, shift, scale, seq, d);
             // h' = h_mid + g5 y.
             let dy = fit(&mut tape.da, rows * d);
-            kernels::gated_backward(&tape.dh, &bt.y, &bt.m, dm, dy, mw, 5, n, d);
+            kernels::gated_backward(&tape.dh, &bt.y, &bt.m, dm, dy, mw, 5, seq, d);
             let dgelu = &mut tape.dwide[..rows * ff];
             let (gw, gb) = two(g, bl.fc2.w, bl.fc2.b);
             bl.fc2.backward(
@@ -577,7 +752,7 @@ impl CpuFlow {
             );
             // h_mid = h + g2 att.
             let datt = fit(&mut tape.da, rows * d);
-            kernels::gated_backward(&tape.dh, &bt.att, &bt.m, dm, datt, mw, 2, n, d);
+            kernels::gated_backward(&tape.dh, &bt.att, &bt.m, dm, datt, mw, 2, seq, d);
             let d_o = &mut tape.dwide[..rows * d];
             let (gw, gb) = two(g, bl.out.w, bl.out.b);
             bl.out.backward(
@@ -590,14 +765,14 @@ impl CpuFlow {
                 &mut partial[bl.out.w],
             );
             let dqkv = fit(&mut tape.dqkv, rows * 3 * d);
-            let scratch = fit(&mut tape.da, (batch * c.heads * n * n).max(rows * d));
+            let scratch = fit(&mut tape.da, (batch * c.heads * seq * seq).max(rows * d));
             kernels::attention_backward(
                 heads,
                 &bt.qkv,
                 &bt.probs,
                 &tape.dwide[..rows * d],
                 dqkv,
-                &mut scratch[..batch * c.heads * n * n],
+                &mut scratch[..batch * c.heads * seq * seq],
             );
             let da1 = fit(&mut tape.da, rows * d);
             let (gw, gb) = two(g, bl.qkv.w, bl.qkv.b);
@@ -679,9 +854,45 @@ impl CpuFlow {
                 grads.null_text = true;
             }
         }
+        if let (Some((lin, null)), Some((rows_in, _))) = (l.text_tokens, &tape.words) {
+            let dwords = fit(&mut tape.dwords, batch * words * d);
+            for (b, clip) in dwords.chunks_exact_mut(words * d).enumerate() {
+                clip.copy_from_slice(&tape.dh[b * seq * d..][..words * d]);
+            }
+            let drops = tape.text.as_ref().map(|(_, d)| &d[..]).unwrap_or(&[]);
+            let any = drops.iter().any(|&x| x);
+            let mut dx = vec![0f32; if any { batch * words * c.text_dim } else { 0 }];
+            let (gw, gb) = two(g, lin.w, lin.b);
+            lin.backward(
+                p,
+                rows_in,
+                &tape.dwords,
+                gw,
+                gb,
+                any.then_some(&mut dx[..]),
+                &mut partial[lin.w],
+            );
+            let dnull = &mut g[null];
+            dnull.fill(0.0);
+            for (b, _) in drops.iter().enumerate().filter(|(_, d)| **d) {
+                let row = &dx[b * words * c.text_dim..][..c.text_dim];
+                dnull.iter_mut().zip(row).for_each(|(o, x)| *o += x);
+            }
+        }
+        let dhm = fit(&mut tape.dhm, motion_rows * d);
+        for (b, clip) in dhm.chunks_exact_mut(n * d).enumerate() {
+            clip.copy_from_slice(&tape.dh[(b * seq + words) * d..][..n * d]);
+        }
         let (gw, gb) = two(g, l.embed.w, l.embed.b);
-        l.embed
-            .backward(p, &tape.x0, &tape.dh, gw, gb, None, &mut partial[l.embed.w]);
+        l.embed.backward(
+            p,
+            &tape.x0,
+            &tape.dhm,
+            gw,
+            gb,
+            None,
+            &mut partial[l.embed.w],
+        );
         Ok(())
     }
 
@@ -691,22 +902,22 @@ impl CpuFlow {
         &self,
         x: &[f32],
         s: &[f32],
-        proj: &[f32],
+        proj: &CpuText,
         mask: &[f32],
         guidance: f64,
     ) -> Result<Vec<f32>> {
         let mut tape = self.sampling.lock().unwrap_or_else(|e| e.into_inner());
-        tape.text = None;
+        (tape.text, tape.words) = (None, None);
         if guidance == 1.0 {
             return Ok(self.forward(x, s, proj, mask, &mut tape)?.to_vec());
         }
         let b = s.len();
-        let null = self.null_projection();
-        let both = |a: &[f32]| [a, a].concat();
-        let mut proj2 = proj.to_vec();
+        let null = self.null_projection(proj.len);
+        let mut proj2 = proj.clone();
         for _ in 0..b {
-            proj2.extend_from_slice(&null);
+            proj2.extend(&null);
         }
+        let both = |a: &[f32]| [a, a].concat();
         let v = self.forward(&both(x), &both(s), &proj2, &both(mask), &mut tape)?;
         let (vc, vu) = v.split_at(v.len() / 2);
         let w = guidance as f32;
@@ -717,15 +928,16 @@ impl CpuFlow {
 /// The condition of a sampling call on the CPU network: the projected texts and the guidance.
 #[derive(Debug, Clone)]
 pub struct CpuCond {
-    proj: Vec<f32>,
+    proj: CpuText,
     guidance: f64,
 }
 
 impl CpuFlow {
-    /// The condition for sampling `texts` (`[B, text_dim]`) with guidance `w`.
-    pub fn prepare(&self, texts: &[f32], guidance: f64) -> Result<CpuCond> {
+    /// The condition for sampling `texts` (`[B, text_dim]`, with their token rows where the
+    /// network reads them) with guidance `w`.
+    pub fn prepare(&self, texts: &[f32], tokens: &TokenRows, guidance: f64) -> Result<CpuCond> {
         Ok(CpuCond {
-            proj: self.project_text(texts, &[], &mut CpuTape::default())?,
+            proj: self.project_text(texts, tokens, &[], &mut CpuTape::default())?,
             guidance,
         })
     }

@@ -18,6 +18,7 @@ use gentrack_motion::rep38;
 
 use super::{CpuFlow, CpuTape};
 use crate::generator::SdeSample;
+use crate::prompt::TokenRows;
 use crate::sample::{HALF_LN_2PI, sde_diffusion};
 use crate::train::{Draws, FlowExample, JOINTS, SmoothnessTerm};
 use crate::{FlowError, Result};
@@ -135,7 +136,7 @@ impl CpuFlow {
         let draws = Draws::new(&self.config, batch, seed)?;
         let dim = self.config.frame_dim;
         let mask = draws.mask();
-        let proj = self.project_text(&draws.text, &draws.drop, tape)?;
+        let proj = self.project_text(&draws.text, &draws.tokens, &draws.drop, tape)?;
         let v = self.forward(&draws.xs, &draws.times, &proj, &mask, tape)?;
         let t = draws.frames;
         let mut diff = vec![0f32; v.len()];
@@ -217,14 +218,23 @@ impl CpuFlow {
         let x = to_vec(&step.x)?;
         let x_next = to_vec(&step.x_next)?;
         let mask = to_vec(sample.padding.mask())?;
-        let text = to_vec(&sample.text)?;
+        let text = to_vec(&sample.text.pooled)?;
+        let tokens = match &sample.text.tokens {
+            Some((rows, mask)) => TokenRows::from_tensors(rows, mask)?,
+            None => TokenRows::default(),
+        };
         let s = vec![step.s as f32; b];
         let guided = sample.guidance != 1.0;
         let v = if guided {
             let both = |a: &[f32]| [a, a].concat();
             let mut drop = vec![false; b];
             drop.resize(2 * b, true);
-            let proj = self.project_text(&both(&text), &drop, tape)?;
+            let tokens = TokenRows {
+                rows: both(&tokens.rows),
+                valid: [&tokens.valid[..], &tokens.valid].concat(),
+                len: tokens.len,
+            };
+            let proj = self.project_text(&both(&text), &tokens, &drop, tape)?;
             let v = self.forward(&both(&x), &both(&s), &proj, &both(&mask), tape)?;
             let (vc, vu) = v.split_at(v.len() / 2);
             let w = sample.guidance as f32;
@@ -233,7 +243,7 @@ impl CpuFlow {
                 .map(|(c, u)| u + w * (c - u))
                 .collect::<Vec<_>>()
         } else {
-            let proj = self.project_text(&text, &[], tape)?;
+            let proj = self.project_text(&text, &tokens, &[], tape)?;
             self.forward(&x, &s, &proj, &mask, tape)?.to_vec()
         };
         let sigma = sde_diffusion(sample.config.noise_level, step.s, step.dt);

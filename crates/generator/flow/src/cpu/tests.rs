@@ -7,7 +7,7 @@ use gentrack_rng::Noise;
 
 use super::{CpuFlow, CpuGrads, CpuTape};
 use crate::sample::Padding;
-use crate::{FlowConfig, FlowModel};
+use crate::{FlowConfig, FlowModel, PromptEmbedding, TextBatch, TokenRows};
 
 const DIM: usize = 38;
 
@@ -20,6 +20,14 @@ fn config() -> FlowConfig {
         patch: 2,
         max_frames: 40,
         ..FlowConfig::default()
+    }
+}
+
+/// The same network reading up to 5 text tokens.
+fn token_config() -> FlowConfig {
+    FlowConfig {
+        text_tokens: 5,
+        ..config()
     }
 }
 
@@ -36,23 +44,41 @@ fn randomise(model: &FlowModel, scale: f64, noise: &mut Noise) {
 }
 
 /// A model whose every variable is random.
-fn random_model(seed: u64) -> FlowModel {
-    let model = FlowModel::new(config(), &Device::Cpu, seed).unwrap();
+fn random_model(config: &FlowConfig, seed: u64) -> FlowModel {
+    let model = FlowModel::new(config.clone(), &Device::Cpu, seed).unwrap();
     randomise(&model, 0.2, &mut Noise::new(seed + 1));
     model
+}
+
+/// Prompts of 3, 5 and 7 token rows (the last past the network's 5) where `config` reads
+/// tokens; pooled embeddings alone where it does not.
+fn prompts(config: &FlowConfig, count: usize, noise: &mut Noise) -> Vec<PromptEmbedding> {
+    (0..count)
+        .map(|c| PromptEmbedding {
+            pooled: (0..384).map(|_| (noise.normal() / 20.0) as f32).collect(),
+            tokens: if config.text_tokens > 0 {
+                (0..(3 + 2 * (c % 3)) * 384)
+                    .map(|_| (noise.normal() / 20.0) as f32)
+                    .collect()
+            } else {
+                Vec::new()
+            },
+        })
+        .collect()
 }
 
 struct Batch {
     x: Vec<f32>,
     s: Vec<f32>,
     text: Vec<f32>,
+    tokens: TokenRows,
     mask: Vec<f32>,
     frames: usize,
 }
 
 /// Clips of 7, 12 and 10 frames (the first pads inside its last token) at the padding the
 /// samplers use, with a garbage fill on padded frames that the mask must remove.
-fn batch(seed: u64) -> Batch {
+fn batch(config: &FlowConfig, seed: u64) -> Batch {
     let lengths = [7, 12, 10];
     let padding = Padding::new(&lengths, 1, &Device::Cpu).unwrap();
     let frames = padding.frames();
@@ -67,24 +93,27 @@ fn batch(seed: u64) -> Batch {
             }
         })
         .collect();
+    let prompts = prompts(config, lengths.len(), &mut noise);
     Batch {
         x,
         s: vec![0.93, 0.4, 0.05],
-        text: (0..lengths.len() * 384)
-            .map(|_| (noise.normal() / 20.0) as f32)
-            .collect(),
+        text: prompts.iter().flat_map(|p| p.pooled.clone()).collect(),
+        tokens: TokenRows::of(config, &prompts).unwrap(),
         mask,
         frames,
     }
 }
 
-fn tensors(b: &Batch) -> (Tensor, Tensor, Tensor, Tensor) {
+fn tensors(b: &Batch) -> (Tensor, Tensor, TextBatch, Tensor) {
     let n = b.s.len();
     let dev = Device::Cpu;
     (
         Tensor::from_slice(&b.x, (n, b.frames, DIM), &dev).unwrap(),
         Tensor::from_slice(&b.s, n, &dev).unwrap(),
-        Tensor::from_slice(&b.text, (n, 384), &dev).unwrap(),
+        TextBatch {
+            pooled: Tensor::from_slice(&b.text, (n, 384), &dev).unwrap(),
+            tokens: b.tokens.tensors(384, &dev).unwrap(),
+        },
         Tensor::from_slice(&b.mask, (n, b.frames), &dev).unwrap(),
     )
 }
@@ -105,109 +134,181 @@ fn assert_close(name: &str, cpu: &[f32], candle: &[f32], tol: f32) {
 
 #[test]
 fn the_velocity_is_the_candle_models() {
-    let model = random_model(3);
-    let cpu = CpuFlow::from_model(&model).unwrap();
-    let b = batch(5);
-    let (x, s, text, mask) = tensors(&b);
-    let want: Vec<f32> = model
-        .velocity(&x, &s, &text, &mask)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    let mut tape = CpuTape::default();
-    let proj = cpu.project_text(&b.text, &[], &mut tape).unwrap();
-    let got = cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
-    assert_close("velocity", got, &want, 1e-4);
-    // Zero on padded frames, whatever they held.
-    assert!(
-        got.iter()
-            .enumerate()
-            .all(|(i, v)| b.mask[i / DIM] > 0.0 || *v == 0.0)
-    );
-    // A second pass on the same tape (a smaller batch first) gives the same numbers.
-    let one = cpu
-        .forward(
-            &b.x[..b.frames * DIM],
-            &b.s[..1],
-            &proj[..80],
-            &b.mask[..b.frames],
-            &mut tape,
-        )
-        .unwrap()
-        .to_vec();
-    assert_close("first clip alone", &one, &want[..b.frames * DIM], 1e-4);
-}
-
-#[test]
-fn the_guided_velocity_is_the_candle_models() {
-    let model = random_model(4);
-    let cpu = CpuFlow::from_model(&model).unwrap();
-    let b = batch(6);
-    let (x, s, text, mask) = tensors(&b);
-    let cond = model.prepare(&text, 2.5).unwrap();
-    let want: Vec<f32> = model
-        .guided_velocity(&x, &s, &cond, &mask)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap();
-    let proj = cpu
-        .project_text(&b.text, &[], &mut CpuTape::default())
-        .unwrap();
-    let got = cpu
-        .guided_velocity(&b.x, &b.s, &proj, &b.mask, 2.5)
-        .unwrap();
-    assert_close("guided velocity", &got, &want, 1e-4);
-}
-
-#[test]
-fn every_gradient_is_the_candle_models() {
-    let model = random_model(7);
-    let cpu = CpuFlow::from_model(&model).unwrap();
-    let b = batch(8);
-    let (x, s, text, mask) = tensors(&b);
-    let drop = [false, true, false];
-    // loss = sum(v * r) for a fixed random r: dv = r.
-    let mut noise = Noise::new(9);
-    let r: Vec<f32> = (0..b.x.len()).map(|_| noise.normal() as f32).collect();
-    let proj = model.project_text(&text, &drop).unwrap();
-    let v = model.forward(&x, &s, &proj, &mask).unwrap();
-    let rt = Tensor::from_slice(&r, v.dims(), &Device::Cpu).unwrap();
-    let grads = (v * rt).unwrap().sum_all().unwrap().backward().unwrap();
-
-    let mut tape = CpuTape::default();
-    let proj = cpu.project_text(&b.text, &drop, &mut tape).unwrap();
-    cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
-    let mut got: CpuGrads = cpu.zero_grads();
-    cpu.backward(&mut tape, &r, &mut got).unwrap();
-    assert!(
-        got.null_text,
-        "a dropped text gives the null embedding a gradient"
-    );
-    for ((name, var), g) in model.vars().iter().zip(&got.params) {
-        let want: Vec<f32> = grads
-            .get(var.as_tensor())
-            .unwrap_or_else(|| panic!("candle has no gradient for `{name}`"))
+    for config in [config(), token_config()] {
+        let label = format!("{} tokens", config.text_tokens);
+        let model = random_model(&config, 3);
+        let cpu = CpuFlow::from_model(&model).unwrap();
+        let b = batch(&config, 5);
+        let (x, s, text, mask) = tensors(&b);
+        let want: Vec<f32> = model
+            .velocity(&x, &s, &text, &mask)
+            .unwrap()
             .flatten_all()
             .unwrap()
             .to_vec1()
             .unwrap();
-        assert_close(name, g, &want, 2e-4);
+        let mut tape = CpuTape::default();
+        let proj = cpu
+            .project_text(&b.text, &b.tokens, &[], &mut tape)
+            .unwrap();
+        let got = cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+        assert_close(&format!("{label}: velocity"), got, &want, 1e-4);
+        // Zero on padded frames, whatever they held.
+        assert!(
+            got.iter()
+                .enumerate()
+                .all(|(i, v)| b.mask[i / DIM] > 0.0 || *v == 0.0)
+        );
+        // A second pass on the same tape (a smaller batch first) gives the same numbers.
+        let one = cpu
+            .forward(
+                &b.x[..b.frames * DIM],
+                &b.s[..1],
+                &proj.clips(0, 1, 80),
+                &b.mask[..b.frames],
+                &mut tape,
+            )
+            .unwrap()
+            .to_vec();
+        assert_close(
+            &format!("{label}: first clip alone"),
+            &one,
+            &want[..b.frames * DIM],
+            1e-4,
+        );
     }
+}
 
-    // Without a dropped text, the null embedding has none (as in candle's graph).
-    let proj = cpu.project_text(&b.text, &[], &mut tape).unwrap();
-    cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
-    cpu.backward(&mut tape, &r, &mut got).unwrap();
-    assert!(!got.null_text);
+#[test]
+fn the_text_tokens_steer_the_velocity_and_are_required() {
+    let config = token_config();
+    let model = random_model(&config, 3);
+    let cpu = CpuFlow::from_model(&model).unwrap();
+    let b = batch(&config, 5);
+    let mut tape = CpuTape::default();
+    let v = |tokens: &TokenRows, tape: &mut CpuTape| {
+        let proj = cpu.project_text(&b.text, tokens, &[], tape).unwrap();
+        cpu.forward(&b.x, &b.s, &proj, &b.mask, tape)
+            .unwrap()
+            .to_vec()
+    };
+    let base = v(&b.tokens, &mut tape);
+    // Another word in the second prompt's last real row moves that clip's velocity alone.
+    let mut other = b.tokens.clone();
+    let row = (b.tokens.len + 4) * 384;
+    other.rows[row..row + 384]
+        .iter_mut()
+        .for_each(|x| *x += 1.0);
+    let moved = v(&other, &mut tape);
+    let per = b.frames * DIM;
+    let change = |c: usize| {
+        (c * per..(c + 1) * per)
+            .map(|i| (moved[i] - base[i]).abs())
+            .fold(0f32, f32::max)
+    };
+    assert!(change(1) > 1e-3, "{}", change(1));
+    assert_eq!((change(0), change(2)), (0.0, 0.0));
+    // A padded row of the first prompt (it has 3 of 5) changes nothing.
+    let mut padded = b.tokens.clone();
+    assert!(!padded.valid[4]);
+    padded.rows[4 * 384] = 50.0;
+    assert_eq!(v(&padded, &mut tape), base);
+    // Without its tokens the network refuses, naming them; the pooled network refuses them.
+    let err = cpu
+        .project_text(&b.text, &TokenRows::default(), &[], &mut tape)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("text tokens"), "{err}");
+    let pooled = CpuFlow::from_model(&random_model(&crate::FlowConfig::default(), 1)).unwrap();
+    let err = pooled
+        .project_text(&b.text, &b.tokens, &[], &mut tape)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("pooled embedding only"), "{err}");
+}
+
+#[test]
+fn the_guided_velocity_is_the_candle_models() {
+    for config in [config(), token_config()] {
+        let model = random_model(&config, 4);
+        let cpu = CpuFlow::from_model(&model).unwrap();
+        let b = batch(&config, 6);
+        let (x, s, text, mask) = tensors(&b);
+        let cond = model.prepare(&text, 2.5).unwrap();
+        let want: Vec<f32> = model
+            .guided_velocity(&x, &s, &cond, &mask)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let proj = cpu
+            .project_text(&b.text, &b.tokens, &[], &mut CpuTape::default())
+            .unwrap();
+        let got = cpu
+            .guided_velocity(&b.x, &b.s, &proj, &b.mask, 2.5)
+            .unwrap();
+        assert_close(
+            &format!("{} tokens: guided velocity", config.text_tokens),
+            &got,
+            &want,
+            1e-4,
+        );
+    }
+}
+
+#[test]
+fn every_gradient_is_the_candle_models() {
+    for config in [config(), token_config()] {
+        let label = format!("{} tokens", config.text_tokens);
+        let model = random_model(&config, 7);
+        let cpu = CpuFlow::from_model(&model).unwrap();
+        let b = batch(&config, 8);
+        let (x, s, text, mask) = tensors(&b);
+        let drop = [false, true, false];
+        // loss = sum(v * r) for a fixed random r: dv = r.
+        let mut noise = Noise::new(9);
+        let r: Vec<f32> = (0..b.x.len()).map(|_| noise.normal() as f32).collect();
+        let proj = model.project(&text, &drop).unwrap();
+        let v = model.forward(&x, &s, &proj, &mask).unwrap();
+        let rt = Tensor::from_slice(&r, v.dims(), &Device::Cpu).unwrap();
+        let grads = (v * rt).unwrap().sum_all().unwrap().backward().unwrap();
+
+        let mut tape = CpuTape::default();
+        let proj = cpu
+            .project_text(&b.text, &b.tokens, &drop, &mut tape)
+            .unwrap();
+        cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+        let mut got: CpuGrads = cpu.zero_grads();
+        cpu.backward(&mut tape, &r, &mut got).unwrap();
+        assert!(
+            got.null_text,
+            "a dropped text gives the null embedding a gradient"
+        );
+        for ((name, var), g) in model.vars().iter().zip(&got.params) {
+            let want: Vec<f32> = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{label}: candle has no gradient for `{name}`"))
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            assert_close(&format!("{label}: {name}"), g, &want, 2e-4);
+        }
+
+        // Without a dropped text, the null embedding has none (as in candle's graph).
+        let proj = cpu
+            .project_text(&b.text, &b.tokens, &[], &mut tape)
+            .unwrap();
+        cpu.forward(&b.x, &b.s, &proj, &b.mask, &mut tape).unwrap();
+        cpu.backward(&mut tape, &r, &mut got).unwrap();
+        assert!(!got.null_text);
+    }
 }
 
 #[test]
 fn weights_written_back_are_the_models() {
-    let model = random_model(11);
+    let model = random_model(&config(), 11);
     let mut cpu = CpuFlow::from_model(&model).unwrap();
     cpu.params_mut()[0][0] = 0.125;
     let other = FlowModel::new(config(), &Device::Cpu, 1).unwrap();
@@ -217,26 +318,30 @@ fn weights_written_back_are_the_models() {
     assert_eq!(back.params()[0][0], 0.125);
 }
 
-fn examples() -> Vec<crate::FlowExample> {
+fn examples(config: &FlowConfig) -> Vec<crate::FlowExample> {
     let mut noise = Noise::new(21);
-    [9usize, 14, 31, 6]
+    let lengths = [9usize, 14, 31, 6];
+    let prompts = prompts(config, lengths.len(), &mut noise);
+    lengths
         .iter()
-        .map(|&len| crate::FlowExample {
+        .zip(prompts)
+        .map(|(&len, p)| crate::FlowExample {
             frames: (0..len)
                 .map(|_| std::array::from_fn(|_| noise.normal() as f32))
                 .collect(),
-            text: (0..384).map(|_| (noise.normal() / 20.0) as f32).collect(),
+            text: p.pooled,
+            tokens: p.tokens,
         })
         .collect()
 }
 
-fn trainer(backend: gentrack_device::Backend) -> crate::FlowTrainer {
+fn trainer(backend: gentrack_device::Backend, config: &FlowConfig) -> crate::FlowTrainer {
     trainer_with(
         backend,
         FlowConfig {
             // Half the texts dropped: the null embedding trains on some steps and not others.
             cond_dropout: 0.5,
-            ..config()
+            ..config.clone()
         },
     )
 }
@@ -278,14 +383,20 @@ fn assert_weights_close(a: &[Vec<f32>], b: &[Vec<f32>], names: &[String]) {
 #[test]
 fn a_cpu_training_step_is_the_candle_trainers() {
     use gentrack_device::Backend;
-    let batch = examples();
-    let (mut cpu, mut candle) = (trainer(Backend::Cpu), trainer(Backend::Candle));
-    assert_eq!(cpu.backend(), Backend::Cpu);
-    assert!(cpu.optimiser().is_err());
-    let before = weights(&cpu);
-    three_steps_agree(&mut cpu, &mut candle, &batch, "");
-    assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
-    assert_ne!(weights(&cpu), before, "the weights moved");
+    for config in [config(), token_config()] {
+        let batch = examples(&config);
+        let (mut cpu, mut candle) = (
+            trainer(Backend::Cpu, &config),
+            trainer(Backend::Candle, &config),
+        );
+        assert_eq!(cpu.backend(), Backend::Cpu);
+        assert!(cpu.optimiser().is_err());
+        let before = weights(&cpu);
+        let label = format!("{} tokens, ", config.text_tokens);
+        three_steps_agree(&mut cpu, &mut candle, &batch, &label);
+        assert_eq!((cpu.steps(), cpu.generator().provenance.steps), (3, 3));
+        assert_ne!(weights(&cpu), before, "the weights moved");
+    }
 }
 
 /// Three training steps of `cpu` and `candle` on `batch`: the same losses, then the same weights.
@@ -351,7 +462,7 @@ fn the_smoothness_stencils_charge_wobble_not_offset() {
 #[test]
 fn the_joint_smoothness_terms_train_alike_on_both_paths() {
     use gentrack_device::Backend;
-    let batch = examples();
+    let batch = examples(&config());
     let plain = trainer_with(Backend::Candle, config());
     let seed = crate::train::step_seed(5, 0);
     let loss = |t: &crate::FlowTrainer| {
@@ -394,9 +505,9 @@ fn the_joint_smoothness_terms_train_alike_on_both_paths() {
 fn a_run_saved_on_one_path_resumes_on_the_other() {
     use gentrack_device::Backend;
     let dir = tempfile::tempdir().unwrap();
-    let batch = examples();
-    let mut straight = trainer(Backend::Candle);
-    let mut cpu = trainer(Backend::Cpu);
+    let batch = examples(&token_config());
+    let mut straight = trainer(Backend::Candle, &token_config());
+    let mut cpu = trainer(Backend::Cpu, &token_config());
     let names = CpuFlow::from_model(&cpu.generator().model)
         .unwrap()
         .names()
@@ -424,14 +535,23 @@ fn a_run_saved_on_one_path_resumes_on_the_other() {
 
 #[test]
 fn sampling_on_the_cpu_path_gives_the_candle_paths_motions() {
+    for config in [config(), token_config()] {
+        sampling_agrees(config);
+    }
+}
+
+fn sampling_agrees(config: FlowConfig) {
     use gentrack_device::Backend;
-    let g =
-        crate::Generator::new(config(), crate::FrameStats::identity(), &Device::Cpu, 2).unwrap();
+    let g = crate::Generator::new(
+        config.clone(),
+        crate::FrameStats::identity(),
+        &Device::Cpu,
+        2,
+    )
+    .unwrap();
     let mut noise = Noise::new(4);
     randomise(&g.model, 0.1, &mut noise);
-    let texts: Vec<Vec<f32>> = (0..3)
-        .map(|_| (0..384).map(|_| (noise.normal() / 20.0) as f32).collect())
-        .collect();
+    let texts = prompts(&config, 3, &mut noise);
     let frames = [13, 20, 7];
     let flat = |m: &[gentrack_motion::Motion38]| -> Vec<f32> {
         m.iter()
