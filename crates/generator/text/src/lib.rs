@@ -137,27 +137,25 @@ impl SentenceEncoder {
 
     /// Embeddings of `texts`, in order.
     pub fn encode(&self, texts: &[&str]) -> Result<Vec<Embedding>> {
-        let mut out = Vec::with_capacity(texts.len());
-        for chunk in texts.chunks(BATCH) {
-            out.extend(
-                self.encode_batch(chunk)?
-                    .into_iter()
-                    .map(|(pooled, _)| pooled),
-            );
-        }
-        Ok(out)
+        self.encode_keeping(texts, |(pooled, _)| pooled)
     }
 
     /// Each text's per-token outputs, `[tokens, DIM]` row-major (its `[CLS]` and `[SEP]`
     /// included, padding not): what the pooled embedding averages.
     pub fn encode_tokens(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>> {
+        self.encode_keeping(texts, |(_, tokens)| tokens)
+    }
+
+    /// `keep` of each text's pooled embedding and token outputs, batch by batch, so a long list
+    /// holds only what is kept.
+    fn encode_keeping<T>(
+        &self,
+        texts: &[&str],
+        keep: impl Fn((Embedding, Vec<f32>)) -> T,
+    ) -> Result<Vec<T>> {
         let mut out = Vec::with_capacity(texts.len());
         for chunk in texts.chunks(BATCH) {
-            out.extend(
-                self.encode_batch(chunk)?
-                    .into_iter()
-                    .map(|(_, tokens)| tokens),
-            );
+            out.extend(self.encode_batch(chunk)?.into_iter().map(&keep));
         }
         Ok(out)
     }
