@@ -224,10 +224,12 @@ fn a_config_is_refused_naming_the_key() {
     assert_eq!((split.name.as_str(), cases.len()), ("my-validation", 5));
 }
 
-/// Kills actor 1 once, as a dying process would, after the set has run a while.
+/// Kills actor 1 once, as a dying process would, after the set has run a while: once the
+/// learner has sealed its first tracker version (so actor 1 has streamed), whatever the machine's
+/// speed (a fixed poll count let a fast run finish its budget first).
 struct KillOnce {
     inner: Threads,
-    polls: usize,
+    store: gentrack_transport::CheckpointStore,
     killed: bool,
 }
 
@@ -236,8 +238,12 @@ impl Supervisor for KillOnce {
         self.inner.start(role, id, incarnation)
     }
     fn exited(&mut self) -> Vec<(Role, u32, Exit)> {
-        self.polls += 1;
-        if !self.killed && self.polls == 300 {
+        if !self.killed
+            && self
+                .store
+                .versions(gentrack_proto::CheckpointKind::Tracker)
+                .is_ok_and(|v| v.iter().any(|&v| v >= 1))
+        {
             self.inner.kill(Role::Actor, 1);
             self.killed = true;
         }
@@ -255,7 +261,7 @@ fn an_in_process_set_trains_evaluates_and_restarts_a_dead_actor() {
     let config = SetConfig::load(&write_config(dir.path(), &set, "")).unwrap();
     let mut sup = KillOnce {
         inner: Threads::new(&config),
-        polls: 0,
+        store: gentrack_transport::CheckpointStore::new(&config.checkpoint_dir()).unwrap(),
         killed: false,
     };
     let stop = Arc::new(AtomicBool::new(false));
