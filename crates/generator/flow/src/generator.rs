@@ -18,7 +18,7 @@ use gentrack_motion::Motion38;
 use crate::config::FlowConfig;
 use crate::cpu::{CpuCond, CpuFlow};
 use crate::model::{FlowModel, TextBatch};
-use crate::prompt::{Prompt, TokenRows};
+use crate::prompt::Prompt;
 use crate::sample::{self, Padding, SdeConfig, SdeTrajectory, Solver};
 use crate::stats::{FPS, Frame, FrameStats};
 use crate::{FlowError, Result};
@@ -215,11 +215,11 @@ impl Generator {
     /// The network on the CPU path with its condition for `text` at `guidance`.
     fn cpu_field(&self, text: &TextBatch, guidance: f64) -> Result<(CpuFlow, CpuCond)> {
         let net = CpuFlow::from_model(&self.model)?;
-        let tokens = match &text.tokens {
-            Some((rows, mask)) => TokenRows::from_tensors(rows, mask)?,
-            None => TokenRows::default(),
-        };
-        let cond = net.prepare(&text.pooled.flatten_all()?.to_vec1()?, &tokens, guidance)?;
+        let cond = net.prepare(
+            &text.pooled.flatten_all()?.to_vec1()?,
+            &text.token_rows()?,
+            guidance,
+        )?;
         Ok((net, cond))
     }
 

@@ -42,7 +42,7 @@ use candle_core::{D, DType, Device, Tensor, Var};
 use gentrack_rng::Noise;
 
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
-use crate::prompt::{Prompt, TokenRows};
+use crate::prompt::{Prompt, TokenRows, missing_tokens, unexpected_tokens};
 use crate::sample::VelocityField;
 use crate::{FlowError, Result};
 
@@ -230,6 +230,14 @@ impl TextBatch {
     /// Clips in the batch.
     pub fn batch(&self) -> Result<usize> {
         Ok(self.pooled.dim(0)?)
+    }
+
+    /// The token rows as the CPU path takes them (none without tokens).
+    pub fn token_rows(&self) -> Result<TokenRows> {
+        match &self.tokens {
+            Some((rows, mask)) => TokenRows::from_tensors(rows, mask),
+            None => Ok(TokenRows::default()),
+        }
     }
 }
 
@@ -536,15 +544,10 @@ impl FlowModel {
                 Some((proj.forward(&rows)?, bias))
             }
             (None, Some(_)) => {
-                return Err(FlowError::Input(
-                    "token rows given to a generator that reads the pooled embedding only".into(),
-                ));
+                return Err(unexpected_tokens());
             }
             (Some(_), None) => {
-                return Err(FlowError::Input(format!(
-                    "the generator reads up to {} text tokens; none were given",
-                    self.config.text_tokens
-                )));
+                return Err(missing_tokens(&self.config));
             }
         };
         Ok(ProjectedText { pooled, tokens })
@@ -722,10 +725,7 @@ impl FlowModel {
                 )));
             }
             None if self.text_tokens.is_some() => {
-                return Err(FlowError::Input(format!(
-                    "the generator reads up to {} text tokens; none were given",
-                    c.text_tokens
-                )));
+                return Err(missing_tokens(c));
             }
             None => (h, bias, 0),
         };

@@ -5,6 +5,19 @@
 use crate::config::FlowConfig;
 use crate::{FlowError, Result};
 
+/// Why a network that reads `config.text_tokens` tokens refuses a batch without them.
+pub(crate) fn missing_tokens(config: &FlowConfig) -> FlowError {
+    FlowError::Input(format!(
+        "the generator reads up to {} text tokens; none were given",
+        config.text_tokens
+    ))
+}
+
+/// Why a pooled-only network refuses token rows.
+pub(crate) fn unexpected_tokens() -> FlowError {
+    FlowError::Input("token rows given to a generator that reads the pooled embedding only".into())
+}
+
 /// A prompt's embeddings: anything that has a pooled vector, and maybe token rows.
 pub trait Prompt {
     /// The pooled sentence embedding, `text_dim` numbers.

@@ -38,7 +38,7 @@ use candle_core::{DType, Tensor};
 
 use crate::config::{FlowConfig, TIME_FREQ_DIM};
 use crate::model::FlowModel;
-use crate::prompt::TokenRows;
+use crate::prompt::{TokenRows, missing_tokens, unexpected_tokens};
 use crate::{FlowError, Result};
 use gentrack_transformer::{self as kernels, Heads, Lin, Modulation, ParamIndex, two_mut as two};
 pub use learner::CpuLearner;
@@ -361,9 +361,7 @@ impl CpuFlow {
         let b = pooled.len() / self.config.d_model;
         let Some((lin, null)) = self.layout.text_tokens else {
             if tokens.len > 0 {
-                return Err(FlowError::Input(
-                    "token rows given to a generator that reads the pooled embedding only".into(),
-                ));
+                return Err(unexpected_tokens());
             }
             tape.words = None;
             return Ok(CpuText {
@@ -373,10 +371,7 @@ impl CpuFlow {
         };
         let (k, l) = (self.config.text_dim, tokens.len);
         if l == 0 {
-            return Err(FlowError::Input(format!(
-                "the generator reads up to {} text tokens; none were given",
-                self.config.text_tokens
-            )));
+            return Err(missing_tokens(&self.config));
         }
         if tokens.batch() != b || tokens.rows.len() != b * l * k {
             return Err(FlowError::Input(format!(

@@ -219,10 +219,7 @@ impl CpuFlow {
         let x_next = to_vec(&step.x_next)?;
         let mask = to_vec(sample.padding.mask())?;
         let text = to_vec(&sample.text.pooled)?;
-        let tokens = match &sample.text.tokens {
-            Some((rows, mask)) => TokenRows::from_tensors(rows, mask)?,
-            None => TokenRows::default(),
-        };
+        let tokens = sample.text.token_rows()?;
         let s = vec![step.s as f32; b];
         let guided = sample.guidance != 1.0;
         let v = if guided {
