@@ -245,6 +245,67 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     assert!(dir.path().join("bench/loop.md").is_file());
 }
 
+/// A generator that reads the caption's tokens (`train generator --text-tokens`) runs the loop:
+/// its candidates, validation samples and rehearsal pairs carry the encoder's token outputs (a
+/// batch without them is refused by the network), and FlowGRPO and the rehearsal update it.
+#[test]
+fn a_loop_aligns_a_generator_that_reads_text_tokens() {
+    let (dir, library, corpus) = library_and_corpus(40);
+    let g0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/generator/g0.safetensors");
+    let tokens = dir.path().join("g0-tokens.safetensors");
+    json(
+        &[
+            "train",
+            "generator",
+            "--steps",
+            "1",
+            "--batch",
+            "4",
+            "--init",
+            g0.to_str().unwrap(),
+            "--text-tokens",
+            "8",
+            "--corpus",
+            corpus.to_str().unwrap(),
+            "--out",
+            tokens.to_str().unwrap(),
+            "--json",
+        ],
+        None,
+    );
+    let set = format!("tokens-{}", std::process::id());
+    let path = loop_config(
+        dir.path(),
+        &library,
+        &corpus,
+        &set,
+        (1, 192),
+        "[loop.grpo]\nrehearse_every = 1",
+    );
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace(&g0.display().to_string(), &tokens.display().to_string());
+    std::fs::write(&path, text).unwrap();
+    let summary = json(
+        &["launch", "--config", path.to_str().unwrap(), "--json"],
+        None,
+    );
+    assert_eq!(summary["stopped_by"], "rounds", "{summary}");
+    let run = dir.path().join(&set);
+    let generator: Vec<GeneratorRound> = records(&run.join(gentrack_records::GENERATOR_ROUNDS));
+    let g = &generator[0];
+    assert_eq!(g.accepted + g.rejected, 6, "{g:?}");
+    assert_eq!(g.grpo.as_ref().map(|u| u.replays), Some(4), "{g:?}");
+    assert_eq!(g.validation.as_ref().map(|v| v.prompts), Some(2), "{g:?}");
+    assert!(g.rehearsal_loss.is_some_and(|l| l > 0.0), "{g:?}");
+    let updated = gentrack_flow::Generator::load(
+        &run.join("checkpoints/generator-v000001.safetensors"),
+        &gentrack_policy::candle_device(),
+    )
+    .unwrap();
+    assert_eq!(updated.config().text_tokens, 8);
+}
+
 /// `gentrack experiment --seed N` runs the row with loop and tracker seed N in a folder of its
 /// own, whose config extends the row's; `--no-report` leaves the report to the caller.
 #[test]

@@ -36,7 +36,9 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use gentrack_flow::{FlowExample, FlowTrainer, Frame, Generator, SampleOptions, SdeConfig};
+use gentrack_flow::{
+    FlowExample, FlowTrainer, Frame, Generator, PromptEmbedding, SampleOptions, SdeConfig,
+};
 use gentrack_genpool::{GeneratedPool, PoolEntry, SampleKey};
 use gentrack_grpo::{FlowGrpo, group_advantages};
 use gentrack_motion::validity::{Gate, Reason, ValidityConfig, admits, check_motion38};
@@ -139,11 +141,12 @@ pub struct GeneratorLearner {
     grpo: FlowGrpo,
     kin: Kinematics,
     validity: ValidityConfig,
-    /// Training prompts (every caption of every training item) and their embeddings.
+    /// Training prompts (every caption of every training item) and their embeddings (with the
+    /// encoder's token outputs for a generator that reads them).
     prompts: Vec<String>,
-    prompt_text: Vec<Vec<f32>>,
+    prompt_text: Vec<PromptEmbedding>,
     validation: Vec<String>,
-    validation_text: Vec<Vec<f32>>,
+    validation_text: Vec<PromptEmbedding>,
     /// Rehearsal pairs: normalised frames and the item's caption rows in `prompt_text`.
     rehearsal: Vec<(Vec<Frame>, Vec<usize>)>,
     pool: GeneratedPool,
@@ -161,6 +164,37 @@ impl std::fmt::Debug for GeneratorLearner {
             .field("round_done", &self.round_done)
             .finish_non_exhaustive()
     }
+}
+
+/// The embeddings of `texts` through the corpus's cache at `cache`: pooled, and for a generator
+/// that reads text tokens the encoder's outputs too, cut to the rows it reads (a caption has
+/// about 20, the cache keeps them all).
+fn embed_prompts(
+    cache: &std::path::Path,
+    texts: &[&str],
+    config: &gentrack_flow::FlowConfig,
+) -> Result<Vec<PromptEmbedding>, NodeError> {
+    let failed = |e: gentrack_text::TextError| NodeError::Job(format!("embedding prompts: {e}"));
+    if config.text_tokens == 0 {
+        return Ok(gentrack_text::embed_cached(cache, texts)
+            .map_err(failed)?
+            .into_iter()
+            .map(|pooled| PromptEmbedding {
+                pooled,
+                tokens: Vec::new(),
+            })
+            .collect());
+    }
+    let keep = config.text_tokens * config.text_dim;
+    Ok(gentrack_text::embed_cached_with_tokens(cache, texts)
+        .map_err(failed)?
+        .into_iter()
+        .map(|(pooled, mut tokens)| {
+            tokens.truncate(keep);
+            tokens.shrink_to_fit();
+            PromptEmbedding { pooled, tokens }
+        })
+        .collect())
 }
 
 /// The generator-learner's one-line-a-round record of a run.
@@ -198,16 +232,6 @@ impl GeneratorLearner {
         }
         let device = gentrack_policy::candle_device();
         let reference = Generator::load(&lp.generator, &device).map_err(flow)?;
-        // The loop's prompts travel as pooled embeddings (the prompt table and the rehearsal
-        // captions); a generator that also reads token outputs would need them beside.
-        if reference.config().text_tokens > 0 {
-            return Err(NodeError::Job(format!(
-                "{}: the generator reads {} text tokens; the loop conditions on pooled \
-                 embeddings only (loop.generator)",
-                lp.generator.display(),
-                reference.config().text_tokens
-            )));
-        }
         let resumed = store.latest(CheckpointKind::Generator)?;
         let backend = lp
             .update
@@ -269,8 +293,7 @@ impl GeneratorLearner {
             .chain(&validation)
             .map(String::as_str)
             .collect();
-        let mut text = gentrack_text::embed_cached(&cache, &all)
-            .map_err(|e| NodeError::Job(format!("embedding prompts: {e}")))?;
+        let mut text = embed_prompts(&cache, &all, trainer.generator().config())?;
         let validation_text = text.split_off(prompts.len());
         let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference);
         grpo.iterations = round_done as usize;
@@ -357,10 +380,7 @@ impl GeneratorLearner {
             .iter()
             .flat_map(|&p| std::iter::repeat_n(p, k))
             .collect();
-        let texts: Vec<&[f32]> = rows
-            .iter()
-            .map(|&p| self.prompt_text[p].as_slice())
-            .collect();
+        let texts: Vec<&PromptEmbedding> = rows.iter().map(|&p| &self.prompt_text[p]).collect();
         let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x5DE, round as usize);
         let steps = SdeConfig::default().steps;
         let sde = SdeConfig {
@@ -455,7 +475,7 @@ impl GeneratorLearner {
         // Frozen validation: one deterministic sample per held-out prompt, the same seed each
         // round, so rounds differ only by the generator.
         if !self.validation.is_empty() {
-            let texts: Vec<&[f32]> = self.validation_text.iter().map(Vec::as_slice).collect();
+            let texts = &self.validation_text;
             let options = SampleOptions {
                 guidance: self.lp.guidance,
                 seed: self.lp.seed ^ 0x7A1,
@@ -464,7 +484,7 @@ impl GeneratorLearner {
             let motions = g
                 .sample_on(
                     self.trainer.backend(),
-                    &texts,
+                    texts,
                     &vec![frames; texts.len()],
                     &options,
                 )
@@ -681,8 +701,8 @@ impl GeneratorLearner {
                     .generator()
                     .stats
                     .normalize(&work.sample.motions[b]),
-                text: self.prompt_text[work.prompts[b]].clone(),
-                tokens: Vec::new(),
+                text: self.prompt_text[work.prompts[b]].pooled.clone(),
+                tokens: self.prompt_text[work.prompts[b]].tokens.clone(),
             };
             let succeeded = |b: usize| {
                 work.valid[b]
@@ -740,10 +760,11 @@ impl GeneratorLearner {
                 let batch: Vec<FlowExample> = (0..self.lp.rehearsal_batch)
                     .map(|_| {
                         let (frames, rows) = &self.rehearsal[noise.below(self.rehearsal.len())];
+                        let text = &self.prompt_text[rows[noise.below(rows.len())]];
                         FlowExample {
                             frames: frames.clone(),
-                            text: self.prompt_text[rows[noise.below(rows.len())]].clone(),
-                            tokens: Vec::new(),
+                            text: text.pooled.clone(),
+                            tokens: text.tokens.clone(),
                         }
                     })
                     .collect();
