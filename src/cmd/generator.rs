@@ -144,8 +144,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
         }
         trainer
     };
-    let reads_tokens = trainer.generator().config().text_tokens > 0;
-    let captions = CaptionRows::embed_with(&dir, &train, reads_tokens)?;
+    let captions = CaptionRows::embed_with(&dir, &train, trainer.generator().config().text_tokens)?;
     let max_frames = trainer.generator().config().max_frames;
     // Normalised once; a window longer than the model's is cut to its first `max_frames` frames.
     let frames: Vec<Vec<Frame>> = train
@@ -264,15 +263,13 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             (max - 1) as f64 / gentrack_robot::constants::MOTION_FPS
         );
     }
-    let encoder = gentrack_text::SentenceEncoder::load()?;
-    let text = [PromptEmbedding {
-        pooled: encoder.encode(&[args.text.as_str()])?.remove(0),
-        tokens: if generator.config().text_tokens > 0 {
-            encoder.encode_tokens(&[args.text.as_str()])?.remove(0)
-        } else {
-            Vec::new()
-        },
-    }];
+    let (pooled, mut tokens) = gentrack_text::SentenceEncoder::load()?
+        .encode_with_tokens(&[args.text.as_str()])?
+        .remove(0);
+    if generator.config().text_tokens == 0 {
+        tokens.clear();
+    }
+    let text = [PromptEmbedding { pooled, tokens }];
     let clock = std::time::Instant::now();
     let options = SampleOptions {
         steps: args.steps,

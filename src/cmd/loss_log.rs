@@ -11,14 +11,6 @@ use gentrack_plot::{Chart, Series};
 use gentrack_records::{LossRecord, TrainRate};
 use gentrack_rng::Noise;
 
-/// Embeds `texts` once, through the corpus folder's cache.
-pub(crate) fn embed_captions(corpus_dir: &Path, texts: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
-    Ok(gentrack_text::embed_cached(
-        &corpus_dir.join(gentrack_corpus::EMBEDDINGS),
-        texts,
-    )?)
-}
-
 /// The caption embeddings of a list of items: item `k` owns rows `first[k]..first[k + 1]`; the
 /// encoder's per-token outputs beside them where asked for.
 pub(crate) struct CaptionRows {
@@ -30,14 +22,15 @@ pub(crate) struct CaptionRows {
 impl CaptionRows {
     /// Pooled embeddings only.
     pub fn embed(corpus_dir: &Path, items: &[&Item]) -> anyhow::Result<CaptionRows> {
-        CaptionRows::embed_with(corpus_dir, items, false)
+        CaptionRows::embed_with(corpus_dir, items, 0)
     }
 
-    /// With each caption's token outputs too where `tokens` (through the corpus's token cache).
+    /// With each caption's first `token_rows` token outputs too (through the corpus's token
+    /// cache; none for 0).
     pub fn embed_with(
         corpus_dir: &Path,
         items: &[&Item],
-        tokens: bool,
+        token_rows: usize,
     ) -> anyhow::Result<CaptionRows> {
         let texts: Vec<&str> = items
             .iter()
@@ -50,16 +43,13 @@ impl CaptionRows {
             row += item.captions.len();
         }
         first.push(row);
-        let (embeddings, tokens) = if tokens {
-            gentrack_text::embed_cached_with_tokens(
-                &corpus_dir.join(gentrack_corpus::EMBEDDINGS),
-                &texts,
-            )?
-            .into_iter()
-            .unzip()
-        } else {
-            (embed_captions(corpus_dir, &texts)?, Vec::new())
-        };
+        let (embeddings, tokens) = gentrack_text::embed_cached_rows(
+            &corpus_dir.join(gentrack_corpus::EMBEDDINGS),
+            &texts,
+            token_rows,
+        )?
+        .into_iter()
+        .unzip();
         Ok(CaptionRows {
             embeddings,
             tokens,

@@ -364,23 +364,17 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         .map(|t| t.map_or(fallback, |i| i.frames).min(max_frames))
         .collect();
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-    let prompt_emb = embed(&refs)?;
     // A generator that reads text tokens gets each prompt's encoder outputs beside the pooled
     // embedding (through the corpus's token cache); retrieval and the metrics use the pooled one.
-    let prompt_input: Vec<PromptEmbedding> = if generator.config().text_tokens > 0 {
-        gentrack_text::embed_cached_with_tokens(&e.corpus.join(gentrack_corpus::EMBEDDINGS), &refs)?
-            .into_iter()
-            .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
-            .collect()
-    } else {
-        prompt_emb
-            .iter()
-            .map(|pooled| PromptEmbedding {
-                pooled: pooled.clone(),
-                tokens: Vec::new(),
-            })
-            .collect()
-    };
+    let prompt_input: Vec<PromptEmbedding> = gentrack_text::embed_cached_rows(
+        &e.corpus.join(gentrack_corpus::EMBEDDINGS),
+        &refs,
+        generator.config().text_tokens,
+    )?
+    .into_iter()
+    .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
+    .collect();
+    let prompt_emb: Vec<Vec<f32>> = prompt_input.iter().map(|p| p.pooled.clone()).collect();
 
     let b = bar(prompts.len(), "generating");
     let clock = std::time::Instant::now();

@@ -67,6 +67,28 @@ pub fn embed_cached_with_tokens(path: &Path, texts: &[&str]) -> Result<Vec<(Embe
     Ok(a.into_iter().zip(b).collect())
 }
 
+/// What a generator reading `token_rows` text tokens is given for `texts`, through the caches of
+/// `path`: each pooled embedding, with its first `token_rows` token outputs (none, and the token
+/// cache unread, for 0; a caption has about 20, the cache keeps them all).
+pub fn embed_cached_rows(
+    path: &Path,
+    texts: &[&str],
+    token_rows: usize,
+) -> Result<Vec<(Embedding, Vec<f32>)>> {
+    if token_rows == 0 {
+        return Ok(embed_cached(path, texts)?
+            .into_iter()
+            .map(|pooled| (pooled, Vec::new()))
+            .collect());
+    }
+    let mut both = embed_cached_with_tokens(path, texts)?;
+    for (_, tokens) in &mut both {
+        tokens.truncate(token_rows * crate::DIM);
+        tokens.shrink_to_fit();
+    }
+    Ok(both)
+}
+
 impl EmbeddingCache {
     /// The cache at `path` for the model whose weights hash to `model_sha256`; empty when the
     /// file does not exist or belongs to another model.

@@ -92,6 +92,11 @@ fn the_token_outputs_average_to_the_pooled_embedding() {
         .map(|(a, b)| (a - b).abs())
         .fold(0f32, f32::max);
     assert!(diff < 1e-4, "{diff}");
+    // One pass gives both, as the two calls do.
+    let both = enc.encode_with_tokens(&texts).unwrap();
+    for ((p, t), (bp, bt)) in pooled.iter().zip(&tokens).zip(&both) {
+        assert_eq!((p, t), (bp, bt));
+    }
 }
 
 #[test]
@@ -112,4 +117,22 @@ fn the_token_cache_keeps_each_texts_rows() {
         tokens_path(std::path::Path::new("c/embeddings.safetensors")),
         std::path::Path::new("c/embeddings.tokens.safetensors")
     );
+    // What a network reading 3 token rows gets: the pooled embedding, each text's first 3 rows
+    // (a text with fewer keeps its own); one reading none leaves the token cache alone.
+    let pooled_path = dir.path().join("corpus.safetensors");
+    let rows = embed_cached_rows(&pooled_path, &["squat", "bow low"], 3).unwrap();
+    let pooled = enc.encode(&["squat", "bow low"]).unwrap();
+    let all = enc.encode_tokens(&["squat", "bow low"]).unwrap();
+    // (Batched differently, the numbers agree to the padding's rounding.)
+    let close = |a: &[f32], b: &[f32]| {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4)
+    };
+    for ((p, t), (want_p, want_t)) in rows.iter().zip(pooled.iter().zip(&all)) {
+        assert!(close(p, want_p));
+        assert!(close(t, &want_t[..3 * DIM]), "{} numbers", t.len());
+    }
+    let alone = dir.path().join("alone.safetensors");
+    let rows = embed_cached_rows(&alone, &["squat"], 0).unwrap();
+    assert!(rows[0].1.is_empty() && close(&rows[0].0, &pooled[0]));
+    assert!(alone.is_file() && !tokens_path(&alone).exists());
 }

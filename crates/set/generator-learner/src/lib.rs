@@ -166,37 +166,6 @@ impl std::fmt::Debug for GeneratorLearner {
     }
 }
 
-/// The embeddings of `texts` through the corpus's cache at `cache`: pooled, and for a generator
-/// that reads text tokens the encoder's outputs too, cut to the rows it reads (a caption has
-/// about 20, the cache keeps them all).
-fn embed_prompts(
-    cache: &std::path::Path,
-    texts: &[&str],
-    config: &gentrack_flow::FlowConfig,
-) -> Result<Vec<PromptEmbedding>, NodeError> {
-    let failed = |e: gentrack_text::TextError| NodeError::Job(format!("embedding prompts: {e}"));
-    if config.text_tokens == 0 {
-        return Ok(gentrack_text::embed_cached(cache, texts)
-            .map_err(failed)?
-            .into_iter()
-            .map(|pooled| PromptEmbedding {
-                pooled,
-                tokens: Vec::new(),
-            })
-            .collect());
-    }
-    let keep = config.text_tokens * config.text_dim;
-    Ok(gentrack_text::embed_cached_with_tokens(cache, texts)
-        .map_err(failed)?
-        .into_iter()
-        .map(|(pooled, mut tokens)| {
-            tokens.truncate(keep);
-            tokens.shrink_to_fit();
-            PromptEmbedding { pooled, tokens }
-        })
-        .collect())
-}
-
 /// The generator-learner's one-line-a-round record of a run.
 pub fn metrics_path(config: &SetConfig) -> PathBuf {
     config.set.run_dir.join(gentrack_records::GENERATOR_ROUNDS)
@@ -293,7 +262,15 @@ impl GeneratorLearner {
             .chain(&validation)
             .map(String::as_str)
             .collect();
-        let mut text = embed_prompts(&cache, &all, trainer.generator().config())?;
+        let mut text: Vec<PromptEmbedding> = gentrack_text::embed_cached_rows(
+            &cache,
+            &all,
+            trainer.generator().config().text_tokens,
+        )
+        .map_err(|e| NodeError::Job(format!("embedding prompts: {e}")))?
+        .into_iter()
+        .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
+        .collect();
         let validation_text = text.split_off(prompts.len());
         let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference);
         grpo.iterations = round_done as usize;
