@@ -1,4 +1,5 @@
 #!/usr/bin/env bash
+# shellcheck disable=SC2086 # FLAGS holds several flags
 # G_0 v2: the generator trained to competence (issue 22) by `gentrack train generator` on the
 # corpus's generator-training items (the widened captions; the 384 validation motions held out),
 # batch 32, seed 0, in two stretches, each the recipe that won at equal budget on validation
@@ -11,14 +12,15 @@
 # Resumable: run it again with larger step counts to go on from the checkpoints (bit-exact). The
 # shipped assets/generator/g0v2.safetensors is stretch 2 at 16,400 steps, the 12-23 checkpoint
 # best on validation (assets/generator/README.md has the stretches; each checkpoint records its
-# command and revision). GENTRACK=PATH runs a prebuilt gentrack.
+# command and revision). GENTRACK=PATH runs a prebuilt gentrack; FLAGS adds choices of the
+# network to both stretches (deploy/g0v3.sh: `--text-tokens 32`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ -n "${GENTRACK:-}" ]; then gentrack=("$GENTRACK"); else gentrack=(cargo run --quiet --); fi
 plain=${PLAIN:-data/train/g0v2-plain.safetensors}
 out=${OUT:-data/train/g0v2.safetensors}
 "${gentrack[@]}" train generator --steps "${PLAIN_STEPS:-9300}" --batch 32 --seed 0 --save-every 100 \
-  --out "$plain" --json
+  ${FLAGS:-} --out "$plain" --json
 "${gentrack[@]}" train generator --steps "${STEPS:-20000}" --batch 32 --seed 0 --save-every 100 \
-  --init "$plain" --joint-velocity-weight 1 --joint-acceleration-weight 1 \
+  --init "$plain" ${FLAGS:-} --joint-velocity-weight 1 --joint-acceleration-weight 1 \
   --smoothness-space velocity --out "$out" --json

@@ -370,7 +370,7 @@ pub struct TrainGeneratorArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalGeneratorArgs {
-    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
+    /// Generator checkpoint (default: the shipped G_0 v3, assets/generator/g0v3.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// `test`: the suite's prompts against the test motions (the tables); `validation`: the
@@ -436,7 +436,7 @@ pub struct GenerateArgs {
     /// `.png` (six phases) or `.apng` (animated); repeat for several.
     #[arg(long, required = true)]
     pub out: Vec<PathBuf>,
-    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
+    /// Generator checkpoint (default: the shipped G_0 v3, assets/generator/g0v3.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// ODE steps.
@@ -780,7 +780,7 @@ pub struct BenchServicesArgs {
 
 #[derive(Debug, Args)]
 pub struct BenchGeneratorArgs {
-    /// Generator checkpoint (default: the shipped G_0 v2, assets/generator/g0v2.safetensors).
+    /// Generator checkpoint (default: the shipped G_0 v3, assets/generator/g0v3.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
     /// Tracker that executes the motion for the side-by-side (default: the shipped T_0).

@@ -11,6 +11,9 @@
 #   lognorm flow times drawn logit-normal (0, 1) instead of uniform: more weight mid-path
 #   tok    the caption's first 32 encoder tokens as tokens of the sequence beside the pooled
 #          embedding (`--text-tokens 32`); from G_0 v2, its weights start the wider network
+#   tok-vspace a new run from `tok`'s checkpoint (`--init`, fresh Adam moments) with vspace's
+#          terms: G_0 v2's second stretch on the token network (run `tok` first)
+#   tok-vspace3 the same with both terms weighted 3: smoothness bought harder, at what retrieval
 # Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments) and
 # keep its loss's choices (vspace's terms since 12-23) but for the row's own: g0v2-base is G_0 v2's
 # recipe continued, the control of g0v2-drop2 and g0v2-lognorm (on 12-23 they started from the
@@ -36,6 +39,9 @@ declare -A flags=(
 for row in "${!flags[@]}"; do
   flags[g0v2-$row]="--init assets/generator/g0v2.safetensors ${flags[$row]}"
 done
+flags[tok-vspace]="--init data/generator-recipes/tok.safetensors ${flags[tok]} ${flags[vspace]}"
+flags[tok-vspace3]="--init data/generator-recipes/tok.safetensors ${flags[tok]} \
+  --joint-velocity-weight 3 --joint-acceleration-weight 3 --smoothness-space velocity"
 for row in ${ROWS:-base ema}; do
   out=data/generator-recipes/$row.safetensors
   for steps in ${STAGES:-1000 2000}; do

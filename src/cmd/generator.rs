@@ -16,10 +16,10 @@ use super::loss_log::{CaptionRows, LossLog, step_bar};
 use crate::cli::{GenerateArgs, TrainGeneratorArgs};
 use gentrack_records::TrainRate;
 
-/// The shipped generator `generate` and `eval generator` use: G_0 v2, better than G_0 on the
-/// generator-validation prompts (assets/generator/README.md).
+/// The shipped generator `generate` and `eval generator` use: G_0 v3, better than G_0 v2 and G_0
+/// on the generator-validation prompts (assets/generator/README.md).
 pub(crate) fn default_generator() -> anyhow::Result<PathBuf> {
-    Ok(gentrack_assets::project_root()?.join("assets/generator/g0v2.safetensors"))
+    Ok(gentrack_assets::project_root()?.join("assets/generator/g0v3.safetensors"))
 }
 
 /// How a config reads one of its training choices, as the flag writes it.

@@ -510,8 +510,8 @@ fn the_shipped_generator_reproduces_its_committed_table() {
     );
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed: serde_json::Value = serde_json::from_str(
-        // `eval generator`'s default generator is G_0 v2.
-        &std::fs::read_to_string(root.join("assets/generator/g0v2.eval/report.json")).unwrap(),
+        // `eval generator`'s default generator is G_0 v3.
+        &std::fs::read_to_string(root.join("assets/generator/g0v3.eval/report.json")).unwrap(),
     )
     .unwrap();
     for (now, then) in report["rows"]
