@@ -372,9 +372,9 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         generator.config().text_tokens,
     )?
     .into_iter()
-    .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
+    .map(PromptEmbedding::from)
     .collect();
-    let prompt_emb: Vec<Vec<f32>> = prompt_input.iter().map(|p| p.pooled.clone()).collect();
+    let prompt_emb: Vec<&[f32]> = prompt_input.iter().map(|p| p.pooled.as_slice()).collect();
 
     let b = bar(prompts.len(), "generating");
     let clock = std::time::Instant::now();
@@ -456,8 +456,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
     // FID's reference: every ground-truth motion of the split.
     let test_motions: Vec<Motion38> = reference_items.iter().map(|i| truncated(i)).collect();
     let reference_latents = tmr.encode_motions(&test_motions)?;
-    let text_refs: Vec<&[f32]> = prompt_emb.iter().map(Vec::as_slice).collect();
-    let text_latents = tmr.encode_texts(&text_refs)?;
+    let text_latents = tmr.encode_texts(&prompt_emb)?;
 
     let model = Model::load_g1()?;
     let kin = Kinematics::new(&model);

@@ -57,6 +57,13 @@ pub struct PromptEmbedding {
     pub tokens: Vec<f32>,
 }
 
+/// The sentence encoder's `(pooled, tokens)` pair, as `gentrack_text::embed_cached_rows` gives it.
+impl From<(Vec<f32>, Vec<f32>)> for PromptEmbedding {
+    fn from((pooled, tokens): (Vec<f32>, Vec<f32>)) -> PromptEmbedding {
+        PromptEmbedding { pooled, tokens }
+    }
+}
+
 impl Prompt for PromptEmbedding {
     fn pooled(&self) -> &[f32] {
         &self.pooled

@@ -67,6 +67,17 @@ pub struct FlowExample {
     pub tokens: Vec<f32>,
 }
 
+impl FlowExample {
+    /// `frames` (normalised) under `prompt`'s embeddings.
+    pub fn new(frames: Vec<Frame>, prompt: &impl crate::prompt::Prompt) -> FlowExample {
+        FlowExample {
+            frames,
+            text: prompt.pooled().to_vec(),
+            tokens: prompt.tokens().to_vec(),
+        }
+    }
+}
+
 impl crate::prompt::Prompt for FlowExample {
     fn pooled(&self) -> &[f32] {
         &self.text

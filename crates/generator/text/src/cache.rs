@@ -57,14 +57,37 @@ pub fn tokens_path(pooled: &Path) -> PathBuf {
 }
 
 /// [`embed_cached`] with each text's per-token outputs too (`[tokens, DIM]` row-major), the
-/// tokens cached at [`tokens_path`] of `path`.
+/// tokens cached at [`tokens_path`] of `path`. A text either cache lacks is encoded once, for both.
 pub fn embed_cached_with_tokens(path: &Path, texts: &[&str]) -> Result<Vec<(Embedding, Vec<f32>)>> {
     let encoder = SentenceEncoder::load()?;
     let mut pooled = EmbeddingCache::open(path, encoder.model_hash())?;
     let mut tokens = EmbeddingCache::open_tokens(&tokens_path(path), encoder.model_hash())?;
-    let a = pooled.embed(&encoder, texts)?;
-    let b = tokens.embed(&encoder, texts)?;
-    Ok(a.into_iter().zip(b).collect())
+    let mut missing = pooled.missing(texts);
+    missing.extend(tokens.missing(texts));
+    missing.sort_unstable();
+    missing.dedup();
+    if !missing.is_empty() {
+        let (mut new_pooled, mut new_tokens) = (false, false);
+        for (text, (p, t)) in missing.iter().zip(encoder.encode_with_tokens(&missing)?) {
+            new_pooled |= pooled.insert(text, p);
+            new_tokens |= tokens.insert(text, t);
+        }
+        if new_pooled {
+            pooled.save()?;
+        }
+        if new_tokens {
+            tokens.save()?;
+        }
+    }
+    Ok(texts
+        .iter()
+        .map(|t| {
+            (
+                pooled.rows[pooled.index[*t]].clone(),
+                tokens.rows[tokens.index[*t]].clone(),
+            )
+        })
+        .collect())
 }
 
 /// What a generator reading `token_rows` text tokens is given for `texts`, through the caches of
@@ -195,22 +218,14 @@ impl EmbeddingCache {
                 ),
             ));
         }
-        let mut missing: Vec<&str> = texts
-            .iter()
-            .copied()
-            .filter(|t| !self.index.contains_key(*t))
-            .collect();
-        missing.sort_unstable();
-        missing.dedup();
+        let missing = self.missing(texts);
         if !missing.is_empty() {
             let encoded = match self.kind {
                 Rows::Pooled => encoder.encode(&missing)?,
                 Rows::Tokens => encoder.encode_tokens(&missing)?,
             };
             for (text, row) in missing.iter().zip(encoded) {
-                self.index.insert((*text).to_owned(), self.rows.len());
-                self.texts.push((*text).to_owned());
-                self.rows.push(row);
+                self.insert(text, row);
             }
             self.save()?;
         }
@@ -218,6 +233,29 @@ impl EmbeddingCache {
             .iter()
             .map(|t| self.rows[self.index[*t]].clone())
             .collect())
+    }
+
+    /// The texts of `texts` not cached, each once, sorted.
+    fn missing<'a>(&self, texts: &[&'a str]) -> Vec<&'a str> {
+        let mut missing: Vec<&str> = texts
+            .iter()
+            .copied()
+            .filter(|t| !self.index.contains_key(*t))
+            .collect();
+        missing.sort_unstable();
+        missing.dedup();
+        missing
+    }
+
+    /// Caches `rows` for `text` unless it is cached already; whether it was new.
+    fn insert(&mut self, text: &str, rows: Embedding) -> bool {
+        if self.index.contains_key(text) {
+            return false;
+        }
+        self.index.insert(text.to_owned(), self.rows.len());
+        self.texts.push(text.to_owned());
+        self.rows.push(rows);
+        true
     }
 
     /// Writes the cache (atomically).

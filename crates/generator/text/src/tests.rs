@@ -131,6 +131,21 @@ fn the_token_cache_keeps_each_texts_rows() {
         assert!(close(p, want_p));
         assert!(close(t, &want_t[..3 * DIM]), "{} numbers", t.len());
     }
+    // Caches that each lack a different text: both are completed (and saved), the cached rows
+    // kept as they were.
+    let half = dir.path().join("half.safetensors");
+    let cached = embed_cached(&half, &["squat"]).unwrap();
+    let mut kept = EmbeddingCache::open_tokens(&tokens_path(&half), enc.model_hash()).unwrap();
+    let bow = kept.embed(&enc, &["bow low"]).unwrap();
+    let rows = embed_cached_rows(&half, &["bow low", "squat"], 8).unwrap();
+    assert_eq!(rows[1].0, cached[0]);
+    assert_eq!(rows[0].1, bow[0]);
+    assert!(close(&rows[0].0, &pooled[1]) && close(&rows[1].1, &all[0]));
+    let pooled_cache = EmbeddingCache::open(&half, enc.model_hash()).unwrap();
+    let token_cache = EmbeddingCache::open_tokens(&tokens_path(&half), enc.model_hash()).unwrap();
+    assert_eq!((pooled_cache.len(), token_cache.len()), (2, 2));
+    assert_eq!(pooled_cache.get("bow low").unwrap(), &rows[0].0);
+    assert_eq!(token_cache.get("squat").unwrap(), &rows[1].1);
     let alone = dir.path().join("alone.safetensors");
     let rows = embed_cached_rows(&alone, &["squat"], 0).unwrap();
     assert!(rows[0].1.is_empty() && close(&rows[0].0, &pooled[0]));

@@ -269,7 +269,7 @@ impl GeneratorLearner {
         )
         .map_err(|e| NodeError::Job(format!("embedding prompts: {e}")))?
         .into_iter()
-        .map(|(pooled, tokens)| PromptEmbedding { pooled, tokens })
+        .map(PromptEmbedding::from)
         .collect();
         let validation_text = text.split_off(prompts.len());
         let mut grpo = FlowGrpo::new(lp.grpo.clone(), reference);
@@ -672,14 +672,14 @@ impl GeneratorLearner {
             record.objective = Some(self.lp.objective.name().to_owned());
             record.update = Some(self.trainer.backend().name().to_owned());
             let seed = gentrack_flow::train::step_seed(self.lp.seed ^ 0x0B5, work.round as usize);
-            let example = |b: usize| FlowExample {
-                frames: self
-                    .trainer
-                    .generator()
-                    .stats
-                    .normalize(&work.sample.motions[b]),
-                text: self.prompt_text[work.prompts[b]].pooled.clone(),
-                tokens: self.prompt_text[work.prompts[b]].tokens.clone(),
+            let example = |b: usize| {
+                FlowExample::new(
+                    self.trainer
+                        .generator()
+                        .stats
+                        .normalize(&work.sample.motions[b]),
+                    &self.prompt_text[work.prompts[b]],
+                )
             };
             let succeeded = |b: usize| {
                 work.valid[b]
@@ -738,11 +738,7 @@ impl GeneratorLearner {
                     .map(|_| {
                         let (frames, rows) = &self.rehearsal[noise.below(self.rehearsal.len())];
                         let text = &self.prompt_text[rows[noise.below(rows.len())]];
-                        FlowExample {
-                            frames: frames.clone(),
-                            text: text.pooled.clone(),
-                            tokens: text.tokens.clone(),
-                        }
+                        FlowExample::new(frames.clone(), text)
                     })
                     .collect();
                 let seed =
