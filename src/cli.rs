@@ -404,6 +404,10 @@ pub struct EvalGeneratorArgs {
     /// Classifier-free guidance weight (1 = none).
     #[arg(long, default_value_t = gentrack_flow::DEFAULT_GUIDANCE)]
     pub guidance: f64,
+    /// Flow times guided, `LO,HI` (1 is noise): the conditional velocity alone outside
+    /// `(LO, HI]`.
+    #[arg(long, default_value = "0,1")]
+    pub guidance_interval: gentrack_flow::GuidanceInterval,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Motions per row executed by the tracker (0: none), the first of the suite.
@@ -448,6 +452,10 @@ pub struct GenerateArgs {
     /// Classifier-free guidance weight (1 = none).
     #[arg(long, default_value_t = gentrack_flow::DEFAULT_GUIDANCE)]
     pub guidance: f64,
+    /// Flow times guided, `LO,HI` (1 is noise): the conditional velocity alone outside
+    /// `(LO, HI]`.
+    #[arg(long, default_value = "0,1")]
+    pub guidance_interval: gentrack_flow::GuidanceInterval,
     #[arg(long)]
     pub json: bool,
 }

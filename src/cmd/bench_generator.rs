@@ -76,6 +76,7 @@ fn worker(args: &BenchGeneratorArgs) -> anyhow::Result<Value> {
             solver,
             guidance,
             seed: 0,
+            ..SampleOptions::default()
         };
         let lengths = vec![frames; batch];
         let (min, median) = time_ms(args.repeats, || {

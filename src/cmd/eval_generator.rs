@@ -75,6 +75,7 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             steps: args.steps,
             solver: super::generator::solver(&args.solver)?,
             guidance: args.guidance,
+            guidance_interval: args.guidance_interval,
             seed: args.seed,
         },
         execute: args.execute,

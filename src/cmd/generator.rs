@@ -275,6 +275,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         steps: args.steps,
         solver,
         guidance: args.guidance,
+        guidance_interval: args.guidance_interval,
         seed: args.seed,
     };
     let motion = generator

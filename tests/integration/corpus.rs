@@ -508,6 +508,22 @@ fn the_shipped_generator_reproduces_its_committed_table() {
         rows[2]["fid"].as_f64().unwrap() > 0.0,
         "the baseline found the motions themselves"
     );
+    // Each invalid motion fails at least one check, and no check more motions than are invalid.
+    for row in rows.iter().chain(report["rows"].as_array().unwrap()) {
+        let motions = row["motions"].as_f64().unwrap();
+        let invalid = ((1.0 - row["valid_frac"].as_f64().unwrap()) * motions).round() as u64;
+        let counts: Vec<u64> = row["failing"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|n| n.as_u64().unwrap())
+            .collect();
+        let (most, sum) = (
+            counts.iter().max().copied().unwrap_or(0),
+            counts.iter().sum(),
+        );
+        assert!(most <= invalid && invalid <= sum, "{row}");
+    }
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed: serde_json::Value = serde_json::from_str(
         // `eval generator`'s default generator is G_0 v3.

@@ -7,7 +7,7 @@
 //! diagnostics (validity, foot skate, penetration, jerk, limit saturation, root speed), and,
 //! with a tracker, its first `execute` motions executed in physics (Succ, E_joint, E_key).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use gentrack_corpus::{Corpus, Item, Role};
@@ -190,6 +190,10 @@ pub struct SourceRow {
     /// and speed ungated); reports from before it have none.
     #[serde(default)]
     pub admitted_frac: Option<f64>,
+    /// Motions failing each check (`Reason::kind`; a motion once a kind, however many joints or
+    /// frames offend): which checks the invalid share fails. Reports from before it have none.
+    #[serde(default)]
+    pub failing: BTreeMap<String, usize>,
     pub foot_skate_mps: f64,
     pub penetration_mm: f64,
     pub jerk_mps3: f64,
@@ -212,6 +216,9 @@ pub struct GeneratorReport {
     pub steps: usize,
     pub solver: gentrack_flow::Solver,
     pub guidance: f64,
+    /// Reports from before it guided every step.
+    #[serde(default)]
+    pub guidance_interval: gentrack_flow::GuidanceInterval,
     pub seed: u64,
     pub engine: String,
     pub generate_ms_per_motion: f64,
@@ -487,6 +494,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             None
         };
         let (mut valid, mut admitted) = (0usize, 0usize);
+        let mut failing = BTreeMap::<String, usize>::new();
         let mut quality = Vec::with_capacity(motions.len());
         for m in &motions {
             let problems = gentrack_motion::validity::check_motion38(
@@ -496,6 +504,10 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             );
             valid += usize::from(problems.is_empty());
             admitted += usize::from(gentrack_motion::validity::admits(&problems));
+            let kinds: BTreeSet<&str> = problems.iter().map(|r| r.kind()).collect();
+            for kind in kinds {
+                *failing.entry(kind.to_owned()).or_default() += 1;
+            }
             let clip = rep38::decode(m)?;
             quality.push(reference_quality(
                 &clip,
@@ -546,6 +558,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             diversity: semantic.map(|s| s.diversity),
             valid_frac: valid as f64 / motions.len().max(1) as f64,
             admitted_frac: Some(admitted as f64 / motions.len().max(1) as f64),
+            failing,
             foot_skate_mps: mean(quality.iter().map(|q| q.foot_skate_mps)),
             penetration_mm: mean(quality.iter().map(|q| q.penetration_mm)),
             jerk_mps3: mean(quality.iter().map(|q| q.jerk_mps3)),
@@ -563,6 +576,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         steps: e.sample.steps,
         solver: e.sample.solver,
         guidance: e.sample.guidance,
+        guidance_interval: e.sample.guidance_interval,
         seed: e.sample.seed,
         engine: e.engine.name().to_owned(),
         generate_ms_per_motion: generate_ms,
@@ -592,7 +606,7 @@ impl GeneratorReport {
     /// diagnostics.
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "{} on {}{} ({} prompts; {} {} steps, w = {}; TMR-G1 {})\n\n\
+            "{} on {}{} ({} prompts; {} {} steps, w = {}{}; TMR-G1 {})\n\n\
              | source | motions | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity | Succ (%) | E_joint (rad) | E_key (m) |\n\
              |---|---|---|---|---|---|---|---|---|---|---|\n",
             self.generator.display(),
@@ -609,6 +623,14 @@ impl GeneratorReport {
             },
             self.steps,
             self.guidance,
+            if self.guidance_interval.is_full() {
+                String::new()
+            } else {
+                format!(
+                    " on flow times ({}, {}]",
+                    self.guidance_interval.lo, self.guidance_interval.hi
+                )
+            },
             self.tmr.display(),
         );
         for r in &self.rows {
@@ -646,6 +668,28 @@ impl GeneratorReport {
                 cell(Some(r.root_speed_mps), 2),
             ));
         }
+        let failing: Vec<String> = self
+            .rows
+            .iter()
+            .filter(|r| !r.failing.is_empty())
+            .map(|r| {
+                let kinds: Vec<String> = r
+                    .failing
+                    .iter()
+                    .map(|(kind, n)| {
+                        format!(
+                            "{kind} {:.1} %",
+                            100.0 * *n as f64 / r.motions.max(1) as f64
+                        )
+                    })
+                    .collect();
+                format!("- {}: {}\n", r.row, kinds.join(", "))
+            })
+            .collect();
+        if !failing.is_empty() {
+            s.push_str("\nMotions failing each check (a motion may fail several)\n\n");
+            s.extend(failing);
+        }
         s.push_str(&format!(
             "\nGeneration: {:.1} ms per motion (batches of {GENERATE_BATCH}).\n",
             self.generate_ms_per_motion
@@ -672,6 +716,16 @@ mod tests {
         let md = report.markdown();
         assert!(md.contains("| g0 | 1024 |"), "{md}");
         assert!(md.contains("Reference-only diagnostics"));
+        assert!(g0.failing.is_empty(), "written before the breakdown");
+        assert!(!md.contains("failing each check"), "{md}");
+        let mut broken = report.clone();
+        let row = broken.rows.iter_mut().find(|r| r.row == "g0").unwrap();
+        row.failing = BTreeMap::from([("joint_jump".into(), 128), ("joint_limit".into(), 1)]);
+        let md = broken.markdown();
+        assert!(
+            md.contains("- g0: joint_jump 12.5 %, joint_limit 0.1 %"),
+            "{md}"
+        );
     }
 
     #[test]

@@ -19,7 +19,7 @@ use crate::config::FlowConfig;
 use crate::cpu::{CpuCond, CpuFlow};
 use crate::model::{FlowModel, TextBatch};
 use crate::prompt::Prompt;
-use crate::sample::{self, Padding, SdeConfig, SdeTrajectory, Solver};
+use crate::sample::{self, GuidanceInterval, Padding, SdeConfig, SdeTrajectory, Solver};
 use crate::stats::{FPS, Frame, FrameStats};
 use crate::{FlowError, Result};
 
@@ -55,6 +55,8 @@ pub struct SampleOptions {
     pub solver: Solver,
     /// Classifier-free guidance weight `w`; 1 skips the unconditional pass.
     pub guidance: f64,
+    /// The flow times guided with `w`; the conditional velocity alone elsewhere.
+    pub guidance_interval: GuidanceInterval,
     pub seed: u64,
 }
 
@@ -64,6 +66,7 @@ impl Default for SampleOptions {
             steps: EVALUATION_STEPS,
             solver: Solver::Euler,
             guidance: 1.0,
+            guidance_interval: GuidanceInterval::default(),
             seed: 0,
         }
     }
@@ -246,14 +249,39 @@ impl Generator {
         let (padding, x1, _) = self.start(texts, frames, options.seed)?;
         let text = self.text_batch(texts)?;
         let (steps, solver) = (options.steps, options.solver);
+        let interval = options.guidance_interval;
+        interval.check()?;
+        // Outside the interval the conditional velocity alone: its own condition, without the
+        // unconditional pass (a full interval never uses it).
+        let partial = options.guidance != 1.0 && !interval.is_full();
         let x0 = match backend {
             Backend::Candle => {
-                let cond = self.model.prepare(&text, options.guidance)?;
-                sample::ode(&self.model, &cond, &x1, &padding, steps, solver)?
+                let guided = self.model.prepare(&text, options.guidance)?;
+                let plain = partial
+                    .then(|| self.model.prepare(&text, 1.0))
+                    .transpose()?;
+                let cond_at = |s: f64| match &plain {
+                    Some(plain) if !interval.contains(s) => plain,
+                    _ => &guided,
+                };
+                sample::ode_by_level(&self.model, cond_at, &x1, &padding, steps, solver)?
             }
             Backend::Cpu => {
-                let (net, cond) = self.cpu_field(&text, options.guidance)?;
-                sample::ode(&net, &cond, &x1, &padding, steps, solver)?
+                let (net, guided) = self.cpu_field(&text, options.guidance)?;
+                let plain = partial
+                    .then(|| {
+                        net.prepare(
+                            &text.pooled.flatten_all()?.to_vec1()?,
+                            &text.token_rows()?,
+                            1.0,
+                        )
+                    })
+                    .transpose()?;
+                let cond_at = |s: f64| match &plain {
+                    Some(plain) if !interval.contains(s) => plain,
+                    _ => &guided,
+                };
+                sample::ode_by_level(&net, cond_at, &x1, &padding, steps, solver)?
             }
         };
         self.motions(&x0, &padding)

@@ -54,7 +54,9 @@ pub use generator::{
 };
 pub use model::{FlowModel, ProjectedText, TextBatch, TextCond};
 pub use prompt::{Prompt, PromptEmbedding, TokenRows};
-pub use sample::{Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField};
+pub use sample::{
+    GuidanceInterval, Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField,
+};
 pub use stats::{FPS, Frame, FrameStats, STD_FLOOR};
 pub use train::{FlowExample, FlowLoss, FlowTrainer, flow_matching_loss};
 

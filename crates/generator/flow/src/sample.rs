@@ -167,6 +167,64 @@ fn level(s: f64, batch: usize, device: &Device) -> Result<Tensor> {
     Ok(Tensor::full(s as f32, batch, device)?)
 }
 
+/// The flow times at which classifier-free guidance is applied: `lo < s <= hi`; elsewhere the
+/// velocity is the conditional one alone. After Kynkaanniemi et al. 2024 ("Applying guidance in
+/// a limited interval improves sample and distribution quality in diffusion models"): guidance at
+/// the noisiest levels narrows what is sampled, and near the data it adds detail the data lacks.
+/// The default, `(0, 1]`, guides every step.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GuidanceInterval {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl Default for GuidanceInterval {
+    fn default() -> GuidanceInterval {
+        GuidanceInterval { lo: 0.0, hi: 1.0 }
+    }
+}
+
+impl GuidanceInterval {
+    /// Whether a velocity at flow time `s` is guided.
+    pub fn contains(&self, s: f64) -> bool {
+        self.lo < s && s <= self.hi
+    }
+
+    /// Whether every level of a sampler is guided (`(0, 1]` or wider): nothing changes.
+    pub fn is_full(&self) -> bool {
+        self.lo <= 0.0 && self.hi >= 1.0
+    }
+
+    /// Refuses bounds outside `[0, 1]` or an empty interval, naming them.
+    pub fn check(&self) -> Result<()> {
+        if (0.0..=1.0).contains(&self.lo) && (0.0..=1.0).contains(&self.hi) && self.lo < self.hi {
+            Ok(())
+        } else {
+            Err(FlowError::Input(format!(
+                "guidance interval ({}, {}]: needs 0 <= lo < hi <= 1 (flow time; 1 is noise)",
+                self.lo, self.hi
+            )))
+        }
+    }
+}
+
+impl std::str::FromStr for GuidanceInterval {
+    type Err = FlowError;
+
+    /// `LO,HI`, as the command line writes it.
+    fn from_str(text: &str) -> Result<GuidanceInterval> {
+        let bad = || FlowError::Input(format!("guidance interval `{text}`: expected LO,HI"));
+        let (lo, hi) = text.split_once(',').ok_or_else(bad)?;
+        let parse = |v: &str| v.trim().parse::<f64>().map_err(|_| bad());
+        let interval = GuidanceInterval {
+            lo: parse(lo)?,
+            hi: parse(hi)?,
+        };
+        interval.check()?;
+        Ok(interval)
+    }
+}
+
 /// Integrates the flow ODE from `x1` (noise at `s = 1`, `[B,T,D]`) to `s = 0` in `steps` steps.
 pub fn ode<F: VelocityField>(
     field: &F,
@@ -176,6 +234,22 @@ pub fn ode<F: VelocityField>(
     steps: usize,
     solver: Solver,
 ) -> Result<Tensor> {
+    ode_by_level(field, |_| cond, x1, padding, steps, solver)
+}
+
+/// [`ode`] with the condition of each velocity chosen by its flow time (a guided one inside a
+/// [`GuidanceInterval`], the conditional one outside).
+pub fn ode_by_level<'c, F: VelocityField>(
+    field: &F,
+    cond_at: impl Fn(f64) -> &'c F::Cond,
+    x1: &Tensor,
+    padding: &Padding,
+    steps: usize,
+    solver: Solver,
+) -> Result<Tensor>
+where
+    F::Cond: 'c,
+{
     if steps == 0 {
         return Err(FlowError::Input("an ODE needs at least one step".into()));
     }
@@ -185,8 +259,12 @@ pub fn ode<F: VelocityField>(
     for k in 0..steps {
         let (s, next) = (grid[k], grid[k + 1]);
         let dt = next - s;
-        let v =
-            padding.apply(&field.velocity(&x, &level(s, b, device)?, cond, padding.mask())?)?;
+        let v = padding.apply(&field.velocity(
+            &x,
+            &level(s, b, device)?,
+            cond_at(s),
+            padding.mask(),
+        )?)?;
         x = match solver {
             Solver::Euler => (&x + v.affine(dt, 0.0)?)?,
             Solver::Heun => {
@@ -194,7 +272,7 @@ pub fn ode<F: VelocityField>(
                 let v2 = padding.apply(&field.velocity(
                     &guess,
                     &level(next, b, device)?,
-                    cond,
+                    cond_at(next),
                     padding.mask(),
                 )?)?;
                 (&x + (v + v2)?.affine(dt / 2.0, 0.0)?)?

@@ -5,14 +5,15 @@ use std::collections::HashMap;
 
 use candle_core::{Device, Tensor};
 
+use gentrack_device::Backend;
 use gentrack_motion::Motion38;
 use gentrack_rng::Noise;
 
 use crate::sample::{self, HALF_LN_2PI, Padding, SdeConfig, Solver, VelocityField};
 use crate::train::optimiser_path;
 use crate::{
-    FlowConfig, FlowExample, FlowModel, FlowTrainer, FrameStats, Generator, PromptEmbedding,
-    Result, SampleOptions, TextBatch, flow_matching_loss,
+    FlowConfig, FlowExample, FlowModel, FlowTrainer, FrameStats, Generator, GuidanceInterval,
+    PromptEmbedding, Result, SampleOptions, TextBatch, flow_matching_loss,
 };
 
 const DIM: usize = 38;
@@ -657,6 +658,7 @@ fn a_saved_generator_loads_with_identical_velocities_and_metadata() {
         solver: Solver::Heun,
         guidance: 2.0,
         seed: 3,
+        ..SampleOptions::default()
     };
     let texts = [unit_text(1)];
     assert_eq!(
@@ -770,6 +772,7 @@ fn ode_samples_are_bit_identical_for_a_seed_and_independent_of_the_batch() {
             solver,
             guidance: 2.0,
             seed: 77,
+            ..SampleOptions::default()
         };
         let a = g.sample(&texts, &lengths, &opts).unwrap();
         let b = g.sample(&texts, &lengths, &opts).unwrap();
@@ -898,6 +901,7 @@ fn print_the_speed_of_a_4_second_sample() {
             solver,
             guidance: w,
             seed: 1,
+            ..SampleOptions::default()
         };
         report.insert(
             name,
@@ -1104,4 +1108,75 @@ fn a_generator_widened_to_read_text_tokens_keeps_its_weights() {
     );
     let narrow = back.with_text_tokens(2, 0).unwrap_err().to_string();
     assert!(narrow.contains("narrowed"), "{narrow}");
+}
+
+#[test]
+fn guidance_applies_only_on_its_interval_of_flow_times() {
+    let g = randomised_generator(41);
+    let texts = [unit_text(2), unit_text(3)];
+    let guided = SampleOptions {
+        steps: 6,
+        guidance: 3.0,
+        seed: 9,
+        ..SampleOptions::default()
+    };
+    let at = |lo: f64, hi: f64, backend: Backend| {
+        let opts = SampleOptions {
+            guidance_interval: GuidanceInterval { lo, hi },
+            ..guided
+        };
+        g.sample_on(backend, &texts, &[10, 13], &opts).unwrap()
+    };
+    let all = g.sample(&texts, &[10, 13], &guided).unwrap();
+    let none = g
+        .sample(
+            &texts,
+            &[10, 13],
+            &SampleOptions {
+                guidance: 1.0,
+                ..guided
+            },
+        )
+        .unwrap();
+    assert_ne!(all, none);
+    // Every level of the grid (1, 5/6, ..., 1/6) inside: the guided sample; none inside: the
+    // conditional one, bit for bit.
+    assert_eq!(at(0.0, 1.0, Backend::Candle), all);
+    assert_eq!(at(0.0, 0.1, Backend::Candle), none);
+    // Half the steps guided: neither.
+    let half = at(0.5, 1.0, Backend::Candle);
+    assert!(half != all && half != none);
+    // The CPU path agrees (to float tolerance) on the same split.
+    let cpu = at(0.5, 1.0, Backend::Cpu);
+    for (a, b) in half.iter().zip(&cpu) {
+        let diff = a
+            .data
+            .iter()
+            .flatten()
+            .zip(b.data.iter().flatten())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f64, f64::max);
+        assert!(diff < 1e-3, "{diff}");
+    }
+    // Parsed from the command line's `LO,HI`; an empty or out-of-range interval is refused.
+    assert_eq!(
+        "0.2, 1".parse::<GuidanceInterval>().unwrap(),
+        GuidanceInterval { lo: 0.2, hi: 1.0 }
+    );
+    for bad in ["1,0.2", "0,1.5", "-0.1,1", "0.3", "a,b"] {
+        let err = bad.parse::<GuidanceInterval>().unwrap_err().to_string();
+        assert!(err.contains("guidance interval"), "{bad}: {err}");
+    }
+    let err = g
+        .sample(
+            &texts,
+            &[10, 13],
+            &SampleOptions {
+                guidance_interval: GuidanceInterval { lo: 0.6, hi: 0.4 },
+                ..guided
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("0.6"), "{err}");
 }
