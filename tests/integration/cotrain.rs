@@ -245,14 +245,11 @@ fn two_loop_rounds_run_on_the_service_set_and_report() {
     assert!(dir.path().join("bench/loop.md").is_file());
 }
 
-/// A generator that reads the caption's tokens (`train generator --text-tokens`) runs the loop:
-/// its candidates, validation samples and rehearsal pairs carry the encoder's token outputs (a
-/// batch without them is refused by the network), and FlowGRPO and the rehearsal update it.
-#[test]
-fn a_loop_aligns_a_generator_that_reads_text_tokens() {
-    let (dir, library, corpus) = library_and_corpus(40);
+/// Rewrites the loop config at `path` to start from G_0 continued one step as a network that
+/// reads 8 of the caption's tokens (`train generator --init --text-tokens`).
+fn start_from_a_token_network(dir: &Path, corpus: &Path, path: &Path) {
     let g0 = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/generator/g0.safetensors");
-    let tokens = dir.path().join("g0-tokens.safetensors");
+    let tokens = dir.join("g0-tokens.safetensors");
     json(
         &[
             "train",
@@ -273,6 +270,18 @@ fn a_loop_aligns_a_generator_that_reads_text_tokens() {
         ],
         None,
     );
+    let text = std::fs::read_to_string(path)
+        .unwrap()
+        .replace(&g0.display().to_string(), &tokens.display().to_string());
+    std::fs::write(path, text).unwrap();
+}
+
+/// A generator that reads the caption's tokens (`train generator --text-tokens`) runs the loop:
+/// its candidates, validation samples and rehearsal pairs carry the encoder's token outputs (a
+/// batch without them is refused by the network), and FlowGRPO and the rehearsal update it.
+#[test]
+fn a_loop_aligns_a_generator_that_reads_text_tokens() {
+    let (dir, library, corpus) = library_and_corpus(40);
     let set = format!("tokens-{}", std::process::id());
     let path = loop_config(
         dir.path(),
@@ -282,10 +291,7 @@ fn a_loop_aligns_a_generator_that_reads_text_tokens() {
         (1, 192),
         "[loop.grpo]\nrehearse_every = 1",
     );
-    let text = std::fs::read_to_string(&path)
-        .unwrap()
-        .replace(&g0.display().to_string(), &tokens.display().to_string());
-    std::fs::write(&path, text).unwrap();
+    start_from_a_token_network(dir.path(), &corpus, &path);
     let summary = json(
         &["launch", "--config", path.to_str().unwrap(), "--json"],
         None,
@@ -628,6 +634,8 @@ fn a_finished_loop_is_evaluated_into_tables_and_figures() {
     let (dir, library, corpus) = library_and_corpus(300);
     let set = format!("eval-{}", std::process::id());
     let path = loop_config(dir.path(), &library, &corpus, &set, (1, 192), "");
+    // The figures sample the run's generator: one that reads tokens needs them (as G_0 v3 does).
+    start_from_a_token_network(dir.path(), &corpus, &path);
     let summary = json(
         &["launch", "--config", path.to_str().unwrap(), "--json"],
         None,

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, CaseResult, Tracker};
-use gentrack_flow::{Generator, SampleOptions};
+use gentrack_flow::{Generator, PromptEmbedding, SampleOptions};
 use gentrack_motion::{Clip, rep38};
 use gentrack_plot::{Figure, Layer, Mark, Mosaic, Panel, Tile};
 use gentrack_render::{Mannequin, Posed};
@@ -101,30 +101,43 @@ impl World {
     }
 }
 
-/// The suite's first `n` prompts and their embeddings.
-fn prompts(sources: &Sources, n: usize) -> Result<(Vec<String>, Vec<Vec<f32>>), RunError> {
+/// The suite's first `n` prompts.
+fn prompts(sources: &Sources, n: usize) -> Result<Vec<String>, RunError> {
     let mut prompts = gentrack_eval::generator::read_suite(&sources.suite)?;
     prompts.truncate(n);
-    let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-    let emb =
-        gentrack_text::embed_cached(&sources.corpus.join(gentrack_corpus::EMBEDDINGS), &refs)?;
-    Ok((prompts, emb))
+    Ok(prompts)
 }
 
-/// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded.
-fn generate(path: &Path, texts: &[Vec<f32>], guidance: f64) -> Result<Vec<Clip>, RunError> {
+/// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded. Each text is
+/// embedded as the generator reads it: pooled, and with its encoder tokens for a network that
+/// attends over them.
+fn generate(
+    path: &Path,
+    sources: &Sources,
+    texts: &[String],
+    guidance: f64,
+) -> Result<Vec<Clip>, RunError> {
     let g =
         Generator::load(path, &gentrack_policy::candle_device()).map_err(|e| RunError::Load {
             path: path.to_owned(),
             source: Box::new(e),
         })?;
+    let refs: Vec<&str> = texts.iter().map(String::as_str).collect();
+    let input: Vec<PromptEmbedding> = gentrack_text::embed_cached_rows(
+        &sources.corpus.join(gentrack_corpus::EMBEDDINGS),
+        &refs,
+        g.config().text_tokens,
+    )?
+    .into_iter()
+    .map(PromptEmbedding::from)
+    .collect();
     let frames = (gentrack_eval::generator::PROMPT_SECONDS * gentrack_flow::FPS).round() as usize;
     let options = SampleOptions {
         guidance,
         seed: 0,
         ..SampleOptions::default()
     };
-    g.sample(texts, &vec![frames; texts.len()], &options)?
+    g.sample(&input, &vec![frames; input.len()], &options)?
         .iter()
         .map(|m| Ok(rep38::decode(m)?))
         .collect()
@@ -314,11 +327,11 @@ pub fn draw(inputs: &Inputs, out: &Path) -> crate::Result<Drawn> {
     let mut world = World::new()?;
     let mut executor = world.tracker(&inputs.executor)?;
     let mut trained = world.tracker(&inputs.tracker)?;
-    let (texts, emb) = prompts(&inputs.sources, GAP_PROMPTS)?;
+    let texts = prompts(&inputs.sources, GAP_PROMPTS)?;
     // Qualitative: prompt 0 from both generators, one held-out reference under both trackers.
-    let first = std::slice::from_ref(&emb[0]);
-    let g0 = generate(&inputs.g0, first, inputs.guidance)?.remove(0);
-    let aligned_all = generate(&inputs.aligned, &emb, inputs.guidance)?;
+    let first = std::slice::from_ref(&texts[0]);
+    let g0 = generate(&inputs.g0, &inputs.sources, first, inputs.guidance)?.remove(0);
+    let aligned_all = generate(&inputs.aligned, &inputs.sources, &texts, inputs.guidance)?;
     let (clip_id, heldout_clip) = heldout_reference(&inputs.sources)?;
     let rows = [
         ("G_0 / T_0", world.run(&mut executor, "g0", g0)?),
