@@ -396,20 +396,8 @@ pub struct EvalGeneratorArgs {
     /// Length of prompts that are not corpus captions (s).
     #[arg(long, default_value_t = gentrack_eval::generator::PROMPT_SECONDS)]
     pub seconds: f64,
-    /// ODE steps.
-    #[arg(long, default_value_t = gentrack_flow::EVALUATION_STEPS)]
-    pub steps: usize,
-    #[arg(long, default_value = "euler")]
-    pub solver: String,
-    /// Classifier-free guidance weight (1 = none).
-    #[arg(long, default_value_t = gentrack_flow::DEFAULT_GUIDANCE)]
-    pub guidance: f64,
-    /// Flow times guided, `LO,HI` (1 is noise): the conditional velocity alone outside
-    /// `(LO, HI]`.
-    #[arg(long, default_value = "0,1")]
-    pub guidance_interval: gentrack_flow::GuidanceInterval,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
     /// Motions per row executed by the tracker (0: none), the first of the suite.
     #[arg(long, default_value_t = 64)]
     pub execute: usize,
@@ -434,8 +422,6 @@ pub struct GenerateArgs {
     /// Length of the motion (s, at most the generator's window).
     #[arg(long, default_value_t = gentrack_eval::generator::PROMPT_SECONDS)]
     pub seconds: f64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
     /// Output files: `.npz` (mjlab layout), `.csv` (LAFAN1-G1), `.mcap`, or the G1 rendered:
     /// `.png` (six phases) or `.apng` (animated); repeat for several.
     #[arg(long, required = true)]
@@ -443,6 +429,23 @@ pub struct GenerateArgs {
     /// Generator checkpoint (default: the shipped G_0 v3, assets/generator/g0v3.safetensors).
     #[arg(long)]
     pub ckpt: Option<PathBuf>,
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Whether sampling holds the joints inside the robot's limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum JointLimits {
+    Hold,
+    Free,
+}
+
+/// How a generator samples: the ODE, guidance, the joint range and the seed (`generate` and
+/// `eval generator`).
+#[derive(Debug, Clone, Args)]
+pub struct SamplingArgs {
     /// ODE steps.
     #[arg(long, default_value_t = gentrack_flow::EVALUATION_STEPS)]
     pub steps: usize,
@@ -456,8 +459,16 @@ pub struct GenerateArgs {
     /// `(LO, HI]`.
     #[arg(long, default_value = "0,1")]
     pub guidance_interval: gentrack_flow::GuidanceInterval,
-    #[arg(long)]
-    pub json: bool,
+    /// hold: every step's clean prediction is clipped into the robot's hard joint limits, so
+    /// that no sampled joint leaves them; free: the plain ODE.
+    #[arg(long, value_enum, default_value = "hold")]
+    pub joint_limits: JointLimits,
+    /// Smooth every step's clean prediction over time with a Gaussian kernel of this standard
+    /// deviation (frames at 30 FPS; 0: none).
+    #[arg(long, default_value_t = gentrack_flow::DEFAULT_SMOOTHING_FRAMES)]
+    pub smooth_frames: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Args)]

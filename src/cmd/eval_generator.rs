@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use gentrack_eval::generator::{
     FRESH, GeneratorEvaluation, GeneratorReport, PromptSplit, SUITE, TMR, evaluate_generator,
 };
-use gentrack_flow::SampleOptions;
 
 use crate::cli::{EvalGeneratorArgs, GeneratorCurvesArgs};
 
@@ -71,13 +70,7 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
             None => super::corpus::default_dir()?,
         },
         seconds: args.seconds,
-        sample: SampleOptions {
-            steps: args.steps,
-            solver: super::generator::solver(&args.solver)?,
-            guidance: args.guidance,
-            guidance_interval: args.guidance_interval,
-            seed: args.seed,
-        },
+        sample: super::generator::sample_options(&args.sampling)?,
         execute: args.execute,
         tracker: or_asset(&args.tracker, JUDGE)?,
         engine: args.engine.parse()?,

@@ -13,7 +13,7 @@ use gentrack_motion::{Motion38, formats, rep38};
 use gentrack_rng::Noise;
 
 use super::loss_log::{CaptionRows, LossLog, step_bar};
-use crate::cli::{GenerateArgs, TrainGeneratorArgs};
+use crate::cli::{GenerateArgs, JointLimits, SamplingArgs, TrainGeneratorArgs};
 use gentrack_records::TrainRate;
 
 /// The shipped generator `generate` and `eval generator` use: G_0 v3, better than G_0 v2 and G_0
@@ -203,12 +203,26 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
     )
 }
 
-pub(crate) fn solver(name: &str) -> anyhow::Result<Solver> {
+fn solver(name: &str) -> anyhow::Result<Solver> {
     match name {
         "euler" => Ok(Solver::Euler),
         "heun" => Ok(Solver::Heun),
         other => bail!("--solver {other}: expected euler or heun"),
     }
+}
+
+/// The sampling flags as the generator's options.
+pub(crate) fn sample_options(args: &SamplingArgs) -> anyhow::Result<SampleOptions> {
+    anyhow::ensure!(args.steps >= 1, "--steps: must be positive");
+    Ok(SampleOptions {
+        steps: args.steps,
+        solver: solver(&args.solver)?,
+        guidance: args.guidance,
+        guidance_interval: args.guidance_interval,
+        hold_joint_limits: args.joint_limits == JointLimits::Hold,
+        smoothing_frames: args.smooth_frames,
+        seed: args.seed,
+    })
 }
 
 /// Writes a generated motion in the format its extension names.
@@ -241,8 +255,7 @@ pub(crate) fn write_motion(
 }
 
 pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
-    let solver = solver(&args.solver)?;
-    anyhow::ensure!(args.steps >= 1, "--steps: must be positive");
+    let options = sample_options(&args.sampling)?;
     anyhow::ensure!(!args.text.trim().is_empty(), "the text is empty");
     for out in &args.out {
         super::pictures::check_motion_out(out)?;
@@ -271,13 +284,6 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     }
     let text = [PromptEmbedding { pooled, tokens }];
     let clock = std::time::Instant::now();
-    let options = SampleOptions {
-        steps: args.steps,
-        solver,
-        guidance: args.guidance,
-        guidance_interval: args.guidance_interval,
-        seed: args.seed,
-    };
     let motion = generator
         .sample(&text, &[frames], &options)?
         .pop()
@@ -290,7 +296,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     );
     let meta = [
         ("text", args.text.clone()),
-        ("seed", args.seed.to_string()),
+        ("seed", options.seed.to_string()),
         ("generator", ckpt.display().to_string()),
     ];
     for out in &args.out {
@@ -300,8 +306,10 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         "text": args.text,
         "frames": motion.data.len(),
         "seconds": (motion.data.len() - 1) as f64 / gentrack_robot::constants::MOTION_FPS,
-        "seed": args.seed,
-        "steps": args.steps,
+        "seed": options.seed,
+        "steps": options.steps,
+        "hold_joint_limits": options.hold_joint_limits,
+        "smoothing_frames": options.smoothing_frames,
         "generate_ms": generate_ms,
         "valid": reasons.is_empty(),
         "admitted": gentrack_motion::validity::admits(&reasons),

@@ -233,6 +233,12 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     };
     let first = generate("a", "7");
     assert_eq!(first["frames"], 61);
+    // The shipped sampling: the joints held in their limits, the clean prediction smoothed.
+    assert_eq!(first["hold_joint_limits"], true);
+    assert_eq!(
+        first["smoothing_frames"],
+        gentrack_flow::DEFAULT_SMOOTHING_FRAMES
+    );
     generate("b", "7");
     generate("c", "8");
     let read = |name: &str| std::fs::read(dir.join(name)).unwrap();

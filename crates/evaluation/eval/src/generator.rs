@@ -219,10 +219,35 @@ pub struct GeneratorReport {
     /// Reports from before it guided every step.
     #[serde(default)]
     pub guidance_interval: gentrack_flow::GuidanceInterval,
+    /// Whether sampling clipped each step into the joint limits (reports from before it could
+    /// did not).
+    #[serde(default)]
+    pub hold_joint_limits: bool,
+    /// The Gaussian smoothing's standard deviation (frames) of each step's clean prediction; 0
+    /// (and in reports from before it existed) none.
+    #[serde(default)]
+    pub smoothing_frames: f64,
     pub seed: u64,
     pub engine: String,
     pub generate_ms_per_motion: f64,
     pub rows: Vec<SourceRow>,
+}
+
+/// What `generator` reads for `texts`, through the caches of the corpus at `corpus`: each
+/// pooled embedding and, for a network that reads text tokens, the encoder's token outputs.
+pub fn prompt_input(
+    corpus: &Path,
+    generator: &Generator,
+    texts: &[&str],
+) -> Result<Vec<PromptEmbedding>, RunError> {
+    Ok(gentrack_text::embed_cached_rows(
+        &corpus.join(gentrack_corpus::EMBEDDINGS),
+        texts,
+        generator.config().text_tokens,
+    )?
+    .into_iter()
+    .map(PromptEmbedding::from)
+    .collect())
 }
 
 /// Reads a suite: one prompt a line, blank lines skipped.
@@ -371,16 +396,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         .map(|t| t.map_or(fallback, |i| i.frames).min(max_frames))
         .collect();
     let refs: Vec<&str> = prompts.iter().map(String::as_str).collect();
-    // A generator that reads text tokens gets each prompt's encoder outputs beside the pooled
-    // embedding (through the corpus's token cache); retrieval and the metrics use the pooled one.
-    let prompt_input: Vec<PromptEmbedding> = gentrack_text::embed_cached_rows(
-        &e.corpus.join(gentrack_corpus::EMBEDDINGS),
-        &refs,
-        generator.config().text_tokens,
-    )?
-    .into_iter()
-    .map(PromptEmbedding::from)
-    .collect();
+    // Retrieval and the metrics use the pooled embedding.
+    let prompt_input = prompt_input(&e.corpus, &generator, &refs)?;
     let prompt_emb: Vec<&[f32]> = prompt_input.iter().map(|p| p.pooled.as_slice()).collect();
 
     let b = bar(prompts.len(), "generating");
@@ -577,6 +594,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         solver: e.sample.solver,
         guidance: e.sample.guidance,
         guidance_interval: e.sample.guidance_interval,
+        hold_joint_limits: e.sample.hold_joint_limits,
+        smoothing_frames: e.sample.smoothing_frames,
         seed: e.sample.seed,
         engine: e.engine.name().to_owned(),
         generate_ms_per_motion: generate_ms,
@@ -606,7 +625,7 @@ impl GeneratorReport {
     /// diagnostics.
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "{} on {}{} ({} prompts; {} {} steps, w = {}{}; TMR-G1 {})\n\n\
+            "{} on {}{} ({} prompts; {} {} steps, w = {}{}{}{}; TMR-G1 {})\n\n\
              | source | motions | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity | Succ (%) | E_joint (rad) | E_key (m) |\n\
              |---|---|---|---|---|---|---|---|---|---|---|\n",
             self.generator.display(),
@@ -630,6 +649,16 @@ impl GeneratorReport {
                     " on flow times ({}, {}]",
                     self.guidance_interval.lo, self.guidance_interval.hi
                 )
+            },
+            if self.hold_joint_limits {
+                ", held in the joint limits"
+            } else {
+                ""
+            },
+            if self.smoothing_frames > 0.0 {
+                format!(", smoothed over {} frames", self.smoothing_frames)
+            } else {
+                String::new()
             },
             self.tmr.display(),
         );

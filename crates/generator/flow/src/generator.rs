@@ -13,13 +13,16 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 
 use gentrack_device::Backend;
-use gentrack_motion::Motion38;
+use gentrack_motion::{Motion38, rep38};
+use gentrack_robot::constants::JOINTS;
 
 use crate::config::FlowConfig;
 use crate::cpu::{CpuCond, CpuFlow};
 use crate::model::{FlowModel, TextBatch};
 use crate::prompt::Prompt;
-use crate::sample::{self, GuidanceInterval, Padding, SdeConfig, SdeTrajectory, Solver};
+use crate::sample::{
+    self, CleanProjection, GuidanceInterval, Padding, SdeConfig, SdeTrajectory, Solver,
+};
 use crate::stats::{FPS, Frame, FrameStats};
 use crate::{FlowError, Result};
 
@@ -57,6 +60,12 @@ pub struct SampleOptions {
     pub guidance: f64,
     /// The flow times guided with `w`; the conditional velocity alone elsewhere.
     pub guidance_interval: GuidanceInterval,
+    /// Whether every step clips its clean prediction into the robot's hard joint limits
+    /// ([`Generator::joint_bounds`]), so that no sampled joint leaves them.
+    pub hold_joint_limits: bool,
+    /// Standard deviation (frames) of the Gaussian smoothing of every step's clean prediction
+    /// ([`CleanProjection::with_smoothing`]); 0 for none.
+    pub smoothing_frames: f64,
     pub seed: u64,
 }
 
@@ -67,6 +76,8 @@ impl Default for SampleOptions {
             solver: Solver::Euler,
             guidance: 1.0,
             guidance_interval: GuidanceInterval::default(),
+            hold_joint_limits: false,
+            smoothing_frames: 0.0,
             seed: 0,
         }
     }
@@ -215,14 +226,26 @@ impl Generator {
         Ok((padding, x1, streams))
     }
 
+    /// `projection` clipping into the robot's hard joint limits on the joint channels of a
+    /// normalised frame, the root's channels free ([`SampleOptions::hold_joint_limits`]).
+    pub fn joint_bounds(&self, projection: CleanProjection) -> Result<CleanProjection> {
+        let (mut lo, mut hi) = (
+            vec![f32::NEG_INFINITY; rep38::FRAME_DIM],
+            vec![f32::INFINITY; rep38::FRAME_DIM],
+        );
+        for (j, spec) in JOINTS.iter().enumerate() {
+            let k = rep38::Q + j;
+            let (mean, std) = (f64::from(self.stats.mean[k]), f64::from(self.stats.std[k]));
+            lo[k] = ((spec.lower - mean) / std) as f32;
+            hi[k] = ((spec.upper - mean) / std) as f32;
+        }
+        projection.with_bounds(&lo, &hi, self.model.device())
+    }
+
     /// The network on the CPU path with its condition for `text` at `guidance`.
     fn cpu_field(&self, text: &TextBatch, guidance: f64) -> Result<(CpuFlow, CpuCond)> {
         let net = CpuFlow::from_model(&self.model)?;
-        let cond = net.prepare(
-            &text.pooled.flatten_all()?.to_vec1()?,
-            &text.token_rows()?,
-            guidance,
-        )?;
+        let cond = cpu_cond(&net, text, guidance)?;
         Ok((net, cond))
     }
 
@@ -254,34 +277,25 @@ impl Generator {
         // Outside the interval the conditional velocity alone: its own condition, without the
         // unconditional pass (a full interval never uses it).
         let partial = options.guidance != 1.0 && !interval.is_full();
+        let mut projection = CleanProjection::default().with_smoothing(options.smoothing_frames)?;
+        if options.hold_joint_limits {
+            projection = self.joint_bounds(projection)?;
+        }
+        let bounds = Some(&projection);
         let x0 = match backend {
             Backend::Candle => {
                 let guided = self.model.prepare(&text, options.guidance)?;
                 let plain = partial
                     .then(|| self.model.prepare(&text, 1.0))
                     .transpose()?;
-                let cond_at = |s: f64| match &plain {
-                    Some(plain) if !interval.contains(s) => plain,
-                    _ => &guided,
-                };
-                sample::ode_by_level(&self.model, cond_at, &x1, &padding, steps, solver)?
+                let cond_at = interval.choose(&guided, plain.as_ref());
+                sample::ode_by_level(&self.model, cond_at, &x1, &padding, steps, solver, bounds)?
             }
             Backend::Cpu => {
                 let (net, guided) = self.cpu_field(&text, options.guidance)?;
-                let plain = partial
-                    .then(|| {
-                        net.prepare(
-                            &text.pooled.flatten_all()?.to_vec1()?,
-                            &text.token_rows()?,
-                            1.0,
-                        )
-                    })
-                    .transpose()?;
-                let cond_at = |s: f64| match &plain {
-                    Some(plain) if !interval.contains(s) => plain,
-                    _ => &guided,
-                };
-                sample::ode_by_level(&net, cond_at, &x1, &padding, steps, solver)?
+                let plain = partial.then(|| cpu_cond(&net, &text, 1.0)).transpose()?;
+                let cond_at = interval.choose(&guided, plain.as_ref());
+                sample::ode_by_level(&net, cond_at, &x1, &padding, steps, solver, bounds)?
             }
         };
         self.motions(&x0, &padding)
@@ -516,4 +530,13 @@ pub(crate) fn write_safetensors(
     let bytes = safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
         .map_err(|e| e.to_string())?;
     gentrack_atomic::write_bytes(path, &bytes).map_err(|e| e.to_string())
+}
+
+/// The CPU path's condition for `text` at guidance `guidance`.
+fn cpu_cond(net: &CpuFlow, text: &TextBatch, guidance: f64) -> Result<CpuCond> {
+    net.prepare(
+        &text.pooled.flatten_all()?.to_vec1()?,
+        &text.token_rows()?,
+        guidance,
+    )
 }

@@ -48,6 +48,15 @@ pub use config::{FlowConfig, SmoothnessSpace, TEXT_DIM, TIME_FREQ_DIM, TimeSampl
 /// suite (G_0, 10 Euler steps): w = 1 / 2.5 / 4 give R@1 0.084 / 0.160 / 0.185, FID 0.57 / 0.52 /
 /// 0.49, structurally valid 75 / 75 / 69 %; stronger guidance buys retrieval with validity.
 pub const DEFAULT_GUIDANCE: f64 = 2.5;
+
+/// The Gaussian smoothing (standard deviation, frames) of each step's clean prediction that
+/// `gentrack generate` and `gentrack eval generator` sample with, beside holding the joint
+/// limits ([`SampleOptions`]). Chosen on the generator-validation prompts (G_0 v3, w = 2.5, 20
+/// Euler steps, limits held; README, G_0 v3 section): 0, 0.5, 0.6, 0.75 and 1 frames gave jerk
+/// 587, 209, 110, 48 and 21 m/s^3 (the validation motions' 100), R@1 0.820, 0.815, 0.812, 0.807
+/// and 0.805, FID 0.147, 0.152, 0.155, 0.158 and 0.165. 0.6 is the narrowest width whose jerk is
+/// within twice the truth's; wider ones smooth away motion the truth has.
+pub const DEFAULT_SMOOTHING_FRAMES: f64 = 0.6;
 pub use generator::{
     EVALUATION_STEPS, FORMAT, FRAME_LAYOUT, Generator, Provenance, SampleOptions, SdeSample,
     TEXT_ENCODER,
@@ -55,7 +64,8 @@ pub use generator::{
 pub use model::{FlowModel, ProjectedText, TextBatch, TextCond};
 pub use prompt::{Prompt, PromptEmbedding, TokenRows};
 pub use sample::{
-    GuidanceInterval, Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow, Solver, VelocityField,
+    CleanProjection, GuidanceInterval, Padding, SdeConfig, SdeStep, SdeTrajectory, SdeWindow,
+    Solver, VelocityField,
 };
 pub use stats::{FPS, Frame, FrameStats, STD_FLOOR};
 pub use train::{FlowExample, FlowLoss, FlowTrainer, flow_matching_loss};

@@ -190,6 +190,15 @@ impl GuidanceInterval {
         self.lo < s && s <= self.hi
     }
 
+    /// The condition of the velocity at each flow time: `guided` inside the interval, `plain`
+    /// outside (`guided` everywhere without one).
+    pub fn choose<'c, C>(self, guided: &'c C, plain: Option<&'c C>) -> impl Fn(f64) -> &'c C {
+        move |s| match plain {
+            Some(plain) if !self.contains(s) => plain,
+            _ => guided,
+        }
+    }
+
     /// Whether every level of a sampler is guided (`(0, 1]` or wider): nothing changes.
     pub fn is_full(&self) -> bool {
         self.lo <= 0.0 && self.hi >= 1.0
@@ -225,6 +234,136 @@ impl std::str::FromStr for GuidanceInterval {
     }
 }
 
+/// What the ODE holds each step's clean prediction to: a box per channel (the robot's hard
+/// joint limits, for one) and a temporal smoothing of each clip's frames, each optional.
+///
+/// The ODE projects as static thresholding does (Saharia et al. 2022, "Photorealistic
+/// text-to-image diffusion models with deep language understanding"): each step predicts the
+/// clean motion `x0 = x - s v` and the noise `eps = x + (1 - s) v`, projects `x0` to `P(x0)` and
+/// moves to the next level along the projected pair, `x' = (1 - s') P(x0) + s' eps`, which is the
+/// Euler step plus `(1 - s') (P(x0) - x0)`. Where the projection changes nothing it is the Euler
+/// step to the bit; the last step (`s' = 0`) lands on `P(x0)`. Guidance extrapolates past what
+/// either branch predicts, which is where a sample leaves the range the data spans; the
+/// network's residual error near the data is frame-to-frame wobble, which the smoothing takes out.
+#[derive(Debug, Clone, Default)]
+pub struct CleanProjection {
+    bounds: Option<CleanBounds>,
+    /// Standard deviation (frames) of the Gaussian kernel; 0 for none.
+    smoothing_frames: f64,
+}
+
+#[derive(Debug, Clone)]
+struct CleanBounds {
+    /// `[1, 1, D]`.
+    lo: Tensor,
+    /// `[1, 1, D]`.
+    hi: Tensor,
+}
+
+/// Kernel half-width in standard deviations: the weight beyond is below 1e-4 of the centre's.
+const KERNEL_REACH: f64 = 4.3;
+
+impl CleanProjection {
+    /// Clips into the box `lo[k] <= x0[k] <= hi[k]` (infinite where a channel is free), after any
+    /// smoothing; refuses `lo > hi` or NaN, naming the channel.
+    pub fn with_bounds(self, lo: &[f32], hi: &[f32], device: &Device) -> Result<CleanProjection> {
+        if lo.len() != hi.len() {
+            return Err(FlowError::Input(format!(
+                "clean bounds: {} lower and {} upper bounds",
+                lo.len(),
+                hi.len()
+            )));
+        }
+        if let Some(k) = (0..lo.len()).find(|&k| lo[k].is_nan() || hi[k].is_nan() || lo[k] > hi[k])
+        {
+            return Err(FlowError::Input(format!(
+                "clean bounds: channel {k} has lower {} above upper {}",
+                lo[k], hi[k]
+            )));
+        }
+        let row = |v: &[f32]| Tensor::from_slice(v, (1, 1, v.len()), device);
+        Ok(CleanProjection {
+            bounds: Some(CleanBounds {
+                lo: row(lo)?,
+                hi: row(hi)?,
+            }),
+            ..self
+        })
+    }
+
+    /// Smooths every channel of each clip over its own valid frames with a Gaussian kernel of
+    /// standard deviation `frames`, renormalised where it reaches past a clip's ends (so a
+    /// constant stays constant to its last frame); 0 smooths nothing.
+    pub fn with_smoothing(self, frames: f64) -> Result<CleanProjection> {
+        if !(frames.is_finite() && frames >= 0.0) {
+            return Err(FlowError::Input(format!(
+                "smoothing of {frames} frames: needs a finite width of 0 or more"
+            )));
+        }
+        Ok(CleanProjection {
+            smoothing_frames: frames,
+            ..self
+        })
+    }
+
+    /// Whether the projection changes anything.
+    pub fn is_identity(&self) -> bool {
+        self.bounds.is_none() && self.smoothing_frames == 0.0
+    }
+
+    /// `x [B, T, D]` projected, clip by clip over `padding`'s valid frames (padding stays 0).
+    pub fn project(&self, x: &Tensor, padding: &Padding) -> Result<Tensor> {
+        let mut x = x.clone();
+        if self.smoothing_frames > 0.0 {
+            x = self.smooth(&x, padding)?;
+        }
+        if let Some(b) = &self.bounds {
+            x = padding.apply(&x.broadcast_maximum(&b.lo)?.broadcast_minimum(&b.hi)?)?;
+        }
+        Ok(x)
+    }
+
+    fn smooth(&self, x: &Tensor, padding: &Padding) -> Result<Tensor> {
+        let sigma = self.smoothing_frames;
+        let reach = (KERNEL_REACH * sigma).ceil() as usize;
+        let kernel: Vec<f64> = (0..=reach)
+            .map(|d| (-0.5 * (d as f64 / sigma).powi(2)).exp())
+            .collect();
+        let (batch, frames, dim) = x.dims3()?;
+        let rows = x.to_device(&Device::Cpu)?.flatten_all()?.to_vec1::<f32>()?;
+        let mut out = vec![0f32; rows.len()];
+        for (b, &len) in padding.lengths().iter().enumerate() {
+            let clip = &rows[b * frames * dim..][..len * dim];
+            let into = &mut out[b * frames * dim..][..len * dim];
+            for t in 0..len {
+                let (first, last) = (t.saturating_sub(reach), (t + reach).min(len - 1));
+                let mut acc = vec![0f64; dim];
+                let mut total = 0f64;
+                for u in first..=last {
+                    let w = kernel[t.abs_diff(u)];
+                    total += w;
+                    for (a, v) in acc.iter_mut().zip(&clip[u * dim..(u + 1) * dim]) {
+                        *a += w * f64::from(*v);
+                    }
+                }
+                for (o, a) in into[t * dim..(t + 1) * dim].iter_mut().zip(&acc) {
+                    *o = (a / total) as f32;
+                }
+            }
+        }
+        Ok(Tensor::from_vec(out, (batch, frames, dim), x.device())?)
+    }
+
+    /// The step from `x` at level `s` to level `next` along the velocity `v` (Euler's), with
+    /// the clean prediction projected (see the type's docs).
+    fn step(&self, x: &Tensor, v: &Tensor, s: f64, next: f64, padding: &Padding) -> Result<Tensor> {
+        let euler = (x + v.affine(next - s, 0.0)?)?;
+        let x0 = (x - v.affine(s, 0.0)?)?;
+        let pushed = (self.project(&x0, padding)? - x0)?;
+        Ok((euler + pushed.affine(1.0 - next, 0.0)?)?)
+    }
+}
+
 /// Integrates the flow ODE from `x1` (noise at `s = 1`, `[B,T,D]`) to `s = 0` in `steps` steps.
 pub fn ode<F: VelocityField>(
     field: &F,
@@ -234,11 +373,13 @@ pub fn ode<F: VelocityField>(
     steps: usize,
     solver: Solver,
 ) -> Result<Tensor> {
-    ode_by_level(field, |_| cond, x1, padding, steps, solver)
+    ode_by_level(field, |_| cond, x1, padding, steps, solver, None)
 }
 
 /// [`ode`] with the condition of each velocity chosen by its flow time (a guided one inside a
-/// [`GuidanceInterval`], the conditional one outside).
+/// [`GuidanceInterval`], the conditional one outside) and, with `projection`, each step's clean
+/// prediction projected ([`CleanProjection`]; Heun's step along the mean of its two velocities,
+/// its predictor not).
 pub fn ode_by_level<'c, F: VelocityField>(
     field: &F,
     cond_at: impl Fn(f64) -> &'c F::Cond,
@@ -246,6 +387,7 @@ pub fn ode_by_level<'c, F: VelocityField>(
     padding: &Padding,
     steps: usize,
     solver: Solver,
+    projection: Option<&CleanProjection>,
 ) -> Result<Tensor>
 where
     F::Cond: 'c,
@@ -265,8 +407,10 @@ where
             cond_at(s),
             padding.mask(),
         )?)?;
-        x = match solver {
-            Solver::Euler => (&x + v.affine(dt, 0.0)?)?,
+        // Heun's step is along the mean of its two velocities, kept as their sum times
+        // `dt / 2` where nothing is clipped: the same bits as before bounds existed.
+        let (v, mean_of) = match solver {
+            Solver::Euler => (v, 1.0),
             Solver::Heun => {
                 let guess = (&x + v.affine(dt, 0.0)?)?;
                 let v2 = padding.apply(&field.velocity(
@@ -275,8 +419,12 @@ where
                     cond_at(next),
                     padding.mask(),
                 )?)?;
-                (&x + (v + v2)?.affine(dt / 2.0, 0.0)?)?
+                ((v + v2)?, 0.5)
             }
+        };
+        x = match projection.filter(|p| !p.is_identity()) {
+            None => (&x + v.affine(dt * mean_of, 0.0)?)?,
+            Some(p) => padding.apply(&p.step(&x, &v.affine(mean_of, 0.0)?, s, next, padding)?)?,
         }
         // Sampling needs no gradient: without this every step's graph stays alive through `x`
         // (50 steps of a batch of 32 ran out of 24 GiB).

@@ -1180,3 +1180,137 @@ fn guidance_applies_only_on_its_interval_of_flow_times() {
         .to_string();
     assert!(err.contains("0.6"), "{err}");
 }
+
+#[test]
+fn held_joint_limits_keep_every_sampled_joint_inside_them() {
+    use gentrack_motion::rep38::Q;
+    use gentrack_robot::constants::JOINTS;
+    // A randomised network under identity statistics samples joints a radian or more from the
+    // mean: free, many leave the G1's limits.
+    let g = randomised_generator(43);
+    let texts = [unit_text(4), unit_text(5)];
+    let lengths = [12, 17];
+    let outside = |motions: &[Motion38]| {
+        motions
+            .iter()
+            .flat_map(|m| &m.data)
+            .flat_map(|f| {
+                JOINTS
+                    .iter()
+                    .enumerate()
+                    .map(move |(j, spec)| (spec.lower - f[Q + j]).max(f[Q + j] - spec.upper))
+            })
+            .filter(|&over| over > 1e-5)
+            .count()
+    };
+    for solver in [Solver::Euler, Solver::Heun] {
+        let free = SampleOptions {
+            steps: 6,
+            solver,
+            guidance: 2.5,
+            seed: 3,
+            ..SampleOptions::default()
+        };
+        let held = SampleOptions {
+            hold_joint_limits: true,
+            ..free
+        };
+        let loose = g.sample(&texts, &lengths, &free).unwrap();
+        assert!(
+            outside(&loose) > 0,
+            "{solver:?}: the free sample stays inside"
+        );
+        for backend in [Backend::Candle, Backend::Cpu] {
+            let kept = g.sample_on(backend, &texts, &lengths, &held).unwrap();
+            assert_eq!(outside(&kept), 0, "{solver:?} on {backend:?}");
+            assert_eq!(
+                kept.iter().map(|m| m.data.len()).collect::<Vec<_>>(),
+                lengths
+            );
+        }
+    }
+}
+
+#[test]
+fn clean_bounds_that_clip_nothing_leave_the_ode_bit_for_bit() {
+    let g = randomised_generator(44);
+    let texts = [unit_text(6), unit_text(7)];
+    let padding = g.padding(&[9, 14]).unwrap();
+    let cond = g
+        .model
+        .prepare(&g.text_batch(&texts).unwrap(), 2.0)
+        .unwrap();
+    let x1 = padding.gaussian(&mut sample::streams(2, 2), DIM).unwrap();
+    let wide = sample::CleanProjection::default()
+        .with_bounds(&[-1e30; DIM], &[1e30; DIM], &Device::Cpu)
+        .unwrap();
+    let bits = |x: &Tensor| -> Vec<u32> {
+        x.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    for solver in [Solver::Euler, Solver::Heun] {
+        let free = sample::ode(&g.model, &cond, &x1, &padding, 5, solver).unwrap();
+        let bounded =
+            sample::ode_by_level(&g.model, |_| &cond, &x1, &padding, 5, solver, Some(&wide))
+                .unwrap();
+        assert_eq!(bits(&free), bits(&bounded), "{solver:?}");
+    }
+    // A box upside down is refused, naming its channel.
+    let mut lo = [0f32; DIM];
+    lo[11] = 2.0;
+    let err = sample::CleanProjection::default()
+        .with_bounds(&lo, &[1.0; DIM], &Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("channel 11"), "{err}");
+}
+
+#[test]
+fn smoothing_keeps_constants_and_padding_and_takes_out_wobble() {
+    let padding = Padding::new(&[20, 7], 2, &Device::Cpu).unwrap();
+    let constant = vec![[0.7f32; DIM]; 20];
+    let wobbly = random_frames(7, 3);
+    let x = frames_tensor(&[constant, wobbly.clone()], &padding, 0.0);
+    let smooth = sample::CleanProjection::default()
+        .with_smoothing(1.5)
+        .unwrap()
+        .project(&x, &padding)
+        .unwrap()
+        .to_vec3::<f32>()
+        .unwrap();
+    // A constant clip is left constant to its ends (the kernel renormalises there).
+    for f in &smooth[0][..20] {
+        assert!(f.iter().all(|v| (v - 0.7).abs() < 1e-5), "{f:?}");
+    }
+    // Padding stays 0.
+    assert!(smooth[1][7..].iter().flatten().all(|v| *v == 0.0));
+    // Noise loses most of its second difference (what jerk grows from).
+    let second = |rows: &[[f32; DIM]]| -> f64 {
+        (2..rows.len())
+            .flat_map(|t| (0..DIM).map(move |k| (t, k)))
+            .map(|(t, k)| f64::from(rows[t][k] - 2.0 * rows[t - 1][k] + rows[t - 2][k]).powi(2))
+            .sum()
+    };
+    let after: Vec<[f32; DIM]> = smooth[1][..7]
+        .iter()
+        .map(|f| std::array::from_fn(|k| f[k]))
+        .collect();
+    assert!(
+        second(&after) < 0.1 * second(&wobbly),
+        "{} against {}",
+        second(&after),
+        second(&wobbly)
+    );
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        let err = sample::CleanProjection::default()
+            .with_smoothing(bad)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("smoothing"), "{err}");
+    }
+}

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use gentrack_engines::{EngineKind, EngineSpec};
 use gentrack_eval::{Case, CaseResult, Tracker};
-use gentrack_flow::{Generator, PromptEmbedding, SampleOptions};
+use gentrack_flow::{Generator, SampleOptions};
 use gentrack_motion::{Clip, rep38};
 use gentrack_plot::{Figure, Layer, Mark, Mosaic, Panel, Tile};
 use gentrack_render::{Mannequin, Posed};
@@ -108,9 +108,8 @@ fn prompts(sources: &Sources, n: usize) -> Result<Vec<String>, RunError> {
     Ok(prompts)
 }
 
-/// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded. Each text is
-/// embedded as the generator reads it: pooled, and with its encoder tokens for a network that
-/// attends over them.
+/// Deterministic samples (ODE, seed 0) of `generator` for `texts`, decoded, each text embedded
+/// as the generator reads it.
 fn generate(
     path: &Path,
     sources: &Sources,
@@ -123,14 +122,7 @@ fn generate(
             source: Box::new(e),
         })?;
     let refs: Vec<&str> = texts.iter().map(String::as_str).collect();
-    let input: Vec<PromptEmbedding> = gentrack_text::embed_cached_rows(
-        &sources.corpus.join(gentrack_corpus::EMBEDDINGS),
-        &refs,
-        g.config().text_tokens,
-    )?
-    .into_iter()
-    .map(PromptEmbedding::from)
-    .collect();
+    let input = gentrack_eval::generator::prompt_input(&sources.corpus, &g, &refs)?;
     let frames = (gentrack_eval::generator::PROMPT_SECONDS * gentrack_flow::FPS).round() as usize;
     let options = SampleOptions {
         guidance,
