@@ -2,7 +2,8 @@
 # Generator recipes at equal budget (issue 22 item 1): each row trains from scratch by
 # `gentrack train generator` (batch 32, seed 0, the corpus's generator-training items: its
 # validation items held out) and is evaluated after every stage on the generator-validation
-# prompts (`eval generator --split validation`, w = 2.5, no execution), never on the suite:
+# prompts (`eval generator --split validation`, w = 2.5, no execution, the plain ODE: the
+# sampler's projection would hide what a recipe does to validity and jerk), never on the suite:
 #   base   today's recipe (G_0's)
 #   ema    the same with a moving average of the weights (decay 0.999) as the sampled generator
 #   vel    joint-velocity and -acceleration terms on the implied clean motion (weights 1 and 1)
@@ -48,7 +49,8 @@ for row in ${ROWS:-base ema}; do
     # shellcheck disable=SC2086
     "${gentrack[@]}" train generator --steps "$steps" --batch 32 --seed 0 --save-every 100 \
       ${flags[$row]} --out "$out" --json > "runs/generator-recipes/$row.train@$steps.json"
-    "${gentrack[@]}" eval generator --ckpt "$out" --split validation --execute 0 --json \
+    "${gentrack[@]}" eval generator --ckpt "$out" --split validation --execute 0 \
+      --joint-limits free --smooth-frames 0 --json \
       > "runs/generator-recipes/$row@$steps.json"
   done
 done
