@@ -61,7 +61,7 @@ pub struct SampleOptions {
     /// The flow times guided with `w`; the conditional velocity alone elsewhere.
     pub guidance_interval: GuidanceInterval,
     /// Whether every step clips its clean prediction into the robot's hard joint limits
-    /// ([`Generator::joint_bounds`]), so that no sampled joint leaves them.
+    /// ([`Generator::projection`]), so that no sampled joint leaves them.
     pub hold_joint_limits: bool,
     /// Standard deviation (frames) of the Gaussian smoothing of every step's clean prediction
     /// ([`CleanProjection::with_smoothing`]); 0 for none.
@@ -226,20 +226,27 @@ impl Generator {
         Ok((padding, x1, streams))
     }
 
-    /// `projection` clipping into the robot's hard joint limits on the joint channels of a
-    /// normalised frame, the root's channels free ([`SampleOptions::hold_joint_limits`]).
-    pub fn joint_bounds(&self, projection: CleanProjection) -> Result<CleanProjection> {
-        let (mut lo, mut hi) = (
-            vec![f32::NEG_INFINITY; rep38::FRAME_DIM],
-            vec![f32::INFINITY; rep38::FRAME_DIM],
+    /// What the ODE holds each step's clean prediction to under `options`: its smoothing and,
+    /// where it holds the joint limits, the robot's hard limits normalised as frames are (the
+    /// root's channels free).
+    pub fn projection(&self, options: &SampleOptions) -> Result<CleanProjection> {
+        let projection = CleanProjection::default().with_smoothing(options.smoothing_frames)?;
+        if !options.hold_joint_limits {
+            return Ok(projection);
+        }
+        let (mut lower, mut upper) = (
+            [f64::NEG_INFINITY; rep38::FRAME_DIM],
+            [f64::INFINITY; rep38::FRAME_DIM],
         );
         for (j, spec) in JOINTS.iter().enumerate() {
-            let k = rep38::Q + j;
-            let (mean, std) = (f64::from(self.stats.mean[k]), f64::from(self.stats.std[k]));
-            lo[k] = ((spec.lower - mean) / std) as f32;
-            hi[k] = ((spec.upper - mean) / std) as f32;
+            lower[rep38::Q + j] = spec.lower;
+            upper[rep38::Q + j] = spec.upper;
         }
-        projection.with_bounds(&lo, &hi, self.model.device())
+        let limits = self.stats.normalize(&Motion38 {
+            fps: FPS,
+            data: vec![lower, upper],
+        });
+        projection.with_bounds(&limits[0], &limits[1], self.model.device())
     }
 
     /// The network on the CPU path with its condition for `text` at `guidance`.
@@ -277,11 +284,7 @@ impl Generator {
         // Outside the interval the conditional velocity alone: its own condition, without the
         // unconditional pass (a full interval never uses it).
         let partial = options.guidance != 1.0 && !interval.is_full();
-        let mut projection = CleanProjection::default().with_smoothing(options.smoothing_frames)?;
-        if options.hold_joint_limits {
-            projection = self.joint_bounds(projection)?;
-        }
-        let bounds = Some(&projection);
+        let projection = self.projection(options)?;
         let x0 = match backend {
             Backend::Candle => {
                 let guided = self.model.prepare(&text, options.guidance)?;
@@ -289,13 +292,21 @@ impl Generator {
                     .then(|| self.model.prepare(&text, 1.0))
                     .transpose()?;
                 let cond_at = interval.choose(&guided, plain.as_ref());
-                sample::ode_by_level(&self.model, cond_at, &x1, &padding, steps, solver, bounds)?
+                sample::ode_by_level(
+                    &self.model,
+                    cond_at,
+                    &x1,
+                    &padding,
+                    steps,
+                    solver,
+                    &projection,
+                )?
             }
             Backend::Cpu => {
                 let (net, guided) = self.cpu_field(&text, options.guidance)?;
                 let plain = partial.then(|| cpu_cond(&net, &text, 1.0)).transpose()?;
                 let cond_at = interval.choose(&guided, plain.as_ref());
-                sample::ode_by_level(&net, cond_at, &x1, &padding, steps, solver, bounds)?
+                sample::ode_by_level(&net, cond_at, &x1, &padding, steps, solver, &projection)?
             }
         };
         self.motions(&x0, &padding)

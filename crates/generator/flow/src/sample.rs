@@ -332,12 +332,13 @@ impl CleanProjection {
         let (batch, frames, dim) = x.dims3()?;
         let rows = x.to_device(&Device::Cpu)?.flatten_all()?.to_vec1::<f32>()?;
         let mut out = vec![0f32; rows.len()];
+        let mut acc = vec![0f64; dim];
         for (b, &len) in padding.lengths().iter().enumerate() {
             let clip = &rows[b * frames * dim..][..len * dim];
             let into = &mut out[b * frames * dim..][..len * dim];
             for t in 0..len {
                 let (first, last) = (t.saturating_sub(reach), (t + reach).min(len - 1));
-                let mut acc = vec![0f64; dim];
+                acc.fill(0.0);
                 let mut total = 0f64;
                 for u in first..=last {
                     let w = kernel[t.abs_diff(u)];
@@ -355,7 +356,7 @@ impl CleanProjection {
     }
 
     /// The step from `x` at level `s` to level `next` along the velocity `v` (Euler's), with
-    /// the clean prediction projected (see the type's docs).
+    /// the clean prediction projected (see the type's docs); 0 on padding, as `x` and `v` are.
     fn step(&self, x: &Tensor, v: &Tensor, s: f64, next: f64, padding: &Padding) -> Result<Tensor> {
         let euler = (x + v.affine(next - s, 0.0)?)?;
         let x0 = (x - v.affine(s, 0.0)?)?;
@@ -373,12 +374,19 @@ pub fn ode<F: VelocityField>(
     steps: usize,
     solver: Solver,
 ) -> Result<Tensor> {
-    ode_by_level(field, |_| cond, x1, padding, steps, solver, None)
+    ode_by_level(
+        field,
+        |_| cond,
+        x1,
+        padding,
+        steps,
+        solver,
+        &CleanProjection::default(),
+    )
 }
 
 /// [`ode`] with the condition of each velocity chosen by its flow time (a guided one inside a
-/// [`GuidanceInterval`], the conditional one outside) and, with `projection`, each step's clean
-/// prediction projected ([`CleanProjection`]; Heun's step along the mean of its two velocities,
+/// [`GuidanceInterval`], the conditional one outside) and each step's clean prediction projected ([`CleanProjection`]; Heun's step along the mean of its two velocities,
 /// its predictor not).
 pub fn ode_by_level<'c, F: VelocityField>(
     field: &F,
@@ -387,7 +395,7 @@ pub fn ode_by_level<'c, F: VelocityField>(
     padding: &Padding,
     steps: usize,
     solver: Solver,
-    projection: Option<&CleanProjection>,
+    projection: &CleanProjection,
 ) -> Result<Tensor>
 where
     F::Cond: 'c,
@@ -422,9 +430,10 @@ where
                 ((v + v2)?, 0.5)
             }
         };
-        x = match projection.filter(|p| !p.is_identity()) {
-            None => (&x + v.affine(dt * mean_of, 0.0)?)?,
-            Some(p) => padding.apply(&p.step(&x, &v.affine(mean_of, 0.0)?, s, next, padding)?)?,
+        x = if projection.is_identity() {
+            (&x + v.affine(dt * mean_of, 0.0)?)?
+        } else {
+            projection.step(&x, &v.affine(mean_of, 0.0)?, s, next, padding)?
         }
         // Sampling needs no gradient: without this every step's graph stays alive through `x`
         // (50 steps of a batch of 32 ran out of 24 GiB).

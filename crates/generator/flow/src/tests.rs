@@ -1256,8 +1256,7 @@ fn clean_bounds_that_clip_nothing_leave_the_ode_bit_for_bit() {
     for solver in [Solver::Euler, Solver::Heun] {
         let free = sample::ode(&g.model, &cond, &x1, &padding, 5, solver).unwrap();
         let bounded =
-            sample::ode_by_level(&g.model, |_| &cond, &x1, &padding, 5, solver, Some(&wide))
-                .unwrap();
+            sample::ode_by_level(&g.model, |_| &cond, &x1, &padding, 5, solver, &wide).unwrap();
         assert_eq!(bits(&free), bits(&bounded), "{solver:?}");
     }
     // A box upside down is refused, naming its channel.
