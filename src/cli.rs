@@ -442,6 +442,13 @@ pub enum JointLimits {
     Free,
 }
 
+/// Whether a sampled motion is settled on the ground after sampling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Ground {
+    Settle,
+    Free,
+}
+
 /// How a generator samples: the ODE, guidance, the joint range and the seed (`generate` and
 /// `eval generator`).
 #[derive(Debug, Clone, Args)]
@@ -467,6 +474,10 @@ pub struct SamplingArgs {
     /// deviation (frames at 30 FPS; 0: none).
     #[arg(long, default_value_t = gentrack_flow::DEFAULT_SMOOTHING_FRAMES)]
     pub smooth_frames: f64,
+    /// settle: each sampled motion is lifted out of the ground and its pelvis path corrected so
+    /// that standing feet do not slide (chosen on validation); free: the motion as sampled.
+    #[arg(long, value_enum, default_value = "settle")]
+    pub ground: Ground,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }

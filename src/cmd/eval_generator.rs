@@ -71,6 +71,7 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
         },
         seconds: args.seconds,
         sample: super::generator::sample_options(&args.sampling)?,
+        settle_on_ground: args.sampling.ground == crate::cli::Ground::Settle,
         execute: args.execute,
         tracker: or_asset(&args.tracker, JUDGE)?,
         engine: args.engine.parse()?,

@@ -284,10 +284,18 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     }
     let text = [PromptEmbedding { pooled, tokens }];
     let clock = std::time::Instant::now();
-    let motion = generator
+    let mut motion = generator
         .sample(&text, &[frames], &options)?
         .pop()
         .expect("one motion per text");
+    let settle = args.sampling.ground == crate::cli::Ground::Settle;
+    if settle {
+        motion = gentrack_motion::contact::settle_on_ground(
+            &motion,
+            gentrack_motion::g1_model()?,
+            gentrack_motion::g1()?,
+        )?;
+    }
     let generate_ms = clock.elapsed().as_secs_f64() * 1e3;
     let reasons = gentrack_motion::validity::check_motion38(
         &motion,
@@ -310,6 +318,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         "steps": options.steps,
         "hold_joint_limits": options.hold_joint_limits,
         "smoothing_frames": options.smoothing_frames,
+        "settle_on_ground": settle,
         "generate_ms": generate_ms,
         "valid": reasons.is_empty(),
         "admitted": gentrack_motion::validity::admits(&reasons),

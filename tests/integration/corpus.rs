@@ -239,6 +239,8 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
         first["smoothing_frames"],
         gentrack_flow::DEFAULT_SMOOTHING_FRAMES
     );
+    // ... and settled on the ground.
+    assert_eq!(first["settle_on_ground"], true);
     generate("b", "7");
     generate("c", "8");
     let read = |name: &str| std::fs::read(dir.join(name)).unwrap();

@@ -291,6 +291,7 @@ pub fn generator_row(
             seed: protocol.seed,
             ..SampleOptions::default()
         },
+        settle_on_ground: false,
         execute: protocol.execute,
         tracker: protocol.executor.clone(),
         engine: protocol.engine.parse()?,

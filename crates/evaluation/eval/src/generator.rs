@@ -147,6 +147,9 @@ pub struct GeneratorEvaluation {
     /// The ODE sampler (each batch of [`GENERATE_BATCH`] prompts offsets its seed by its first
     /// prompt, so a prompt's motion does not depend on the batch size).
     pub sample: SampleOptions,
+    /// Each generated motion settled on the ground after sampling
+    /// ([`gentrack_motion::contact::settle_on_ground`]).
+    pub settle_on_ground: bool,
     /// Motions per row the tracker executes (0: none), the first of the suite.
     pub execute: usize,
     pub tracker: PathBuf,
@@ -227,6 +230,10 @@ pub struct GeneratorReport {
     /// (and in reports from before it existed) none.
     #[serde(default)]
     pub smoothing_frames: f64,
+    /// Whether each sampled motion was settled on the ground (reports from before it could were
+    /// not).
+    #[serde(default)]
+    pub settle_on_ground: bool,
     pub seed: u64,
     pub engine: String,
     pub generate_ms_per_motion: f64,
@@ -400,6 +407,8 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
     let prompt_input = prompt_input(&e.corpus, &generator, &refs)?;
     let prompt_emb: Vec<&[f32]> = prompt_input.iter().map(|p| p.pooled.as_slice()).collect();
 
+    let model = Model::load_g1()?;
+    let kin = Kinematics::new(&model);
     let b = bar(prompts.len(), "generating");
     let clock = std::time::Instant::now();
     let mut generated = Vec::with_capacity(prompts.len());
@@ -414,6 +423,11 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         b.set_position(end as u64);
     }
     b.finish_and_clear();
+    if e.settle_on_ground {
+        for (_, m) in &mut generated {
+            *m = gentrack_motion::contact::settle_on_ground(m, &model, &kin)?;
+        }
+    }
     let generate_ms = clock.elapsed().as_secs_f64() * 1e3 / prompts.len() as f64;
 
     // The nearest training clip by caption embedding: retrieval, not generation.
@@ -482,8 +496,6 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
     let reference_latents = tmr.encode_motions(&test_motions)?;
     let text_latents = tmr.encode_texts(&prompt_emb)?;
 
-    let model = Model::load_g1()?;
-    let kin = Kinematics::new(&model);
     let mut tracker = if e.execute > 0 {
         Some(Tracker::load(&e.tracker, &model)?)
     } else {
@@ -596,6 +608,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
         guidance_interval: e.sample.guidance_interval,
         hold_joint_limits: e.sample.hold_joint_limits,
         smoothing_frames: e.sample.smoothing_frames,
+        settle_on_ground: e.settle_on_ground,
         seed: e.sample.seed,
         engine: e.engine.name().to_owned(),
         generate_ms_per_motion: generate_ms,
@@ -625,7 +638,7 @@ impl GeneratorReport {
     /// diagnostics.
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "{} on {}{} ({} prompts; {} {} steps, w = {}{}{}{}; TMR-G1 {})\n\n\
+            "{} on {}{} ({} prompts; {} {} steps, w = {}{}{}{}{}; TMR-G1 {})\n\n\
              | source | motions | R@1 | R@2 | R@3 | MM-Dist | FID | Diversity | Succ (%) | E_joint (rad) | E_key (m) |\n\
              |---|---|---|---|---|---|---|---|---|---|---|\n",
             self.generator.display(),
@@ -659,6 +672,11 @@ impl GeneratorReport {
                 format!(", smoothed over {} frames", self.smoothing_frames)
             } else {
                 String::new()
+            },
+            if self.settle_on_ground {
+                ", settled on the ground"
+            } else {
+                ""
             },
             self.tmr.display(),
         );

@@ -56,7 +56,7 @@ pub struct ReferenceConfig {
 impl Default for ReferenceConfig {
     fn default() -> Self {
         ReferenceConfig {
-            contact_height_m: 0.04,
+            contact_height_m: gentrack_motion::contact::CONTACT_HEIGHT_M,
             limit_margin_fraction: 0.02,
         }
     }
