@@ -510,8 +510,12 @@ fn the_shipped_generator_reproduces_its_committed_table() {
     let rows = validation["rows"].as_array().unwrap();
     assert_eq!(rows[0]["row"], "ground truth (validation motions)");
     let r1 = |k: usize| rows[k]["r_precision_top1"].as_f64().unwrap();
+    let fid = |k: usize| rows[k]["fid"].as_f64().unwrap();
     assert!(rows.iter().all(|r| r["motions"] == 64), "{validation}");
-    assert!(r1(0) > r1(1) && r1(1) > 1.0 / 32.0, "{validation}");
+    // TMR-G1 separates the validation motions' actions; the shipped generator can retrieve its
+    // prompts as well as they do (it ties the truth on these 64), but its motions are not theirs.
+    assert!(r1(0) > 0.9 && r1(1) > 1.0 / 32.0, "{validation}");
+    assert!(fid(1) > fid(0), "{validation}");
     assert!(
         rows[2]["fid"].as_f64().unwrap() > 0.0,
         "the baseline found the motions themselves"
