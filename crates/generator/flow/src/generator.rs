@@ -34,7 +34,7 @@ pub const FRAME_LAYOUT: &str = "dx,dy,z,r6,q29";
 pub const TEXT_ENCODER: &str = "all-MiniLM-L6-v2 (mean-pooled, L2-normalised)";
 
 /// Where a set of weights came from.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Provenance {
     /// The command line that trained it.
     pub command: String,
@@ -42,6 +42,9 @@ pub struct Provenance {
     /// Optimiser steps taken.
     pub steps: usize,
     pub git_revision: Option<String>,
+    /// Seconds the trainer spent in those steps, summed over every stretch that resumed the run
+    /// ([`crate::FlowTrainer::save`]); 0 in files written before it was recorded.
+    pub train_wall_s: f64,
 }
 
 /// ODE steps of evaluation and generation, more than the FlowGRPO SDE trains with (its 10,
@@ -401,6 +404,7 @@ impl Generator {
             ("training_command".to_owned(), p.command.clone()),
             ("seed".to_owned(), p.seed.to_string()),
             ("steps".to_owned(), p.steps.to_string()),
+            ("train_wall_s".to_owned(), p.train_wall_s.to_string()),
         ]);
         if let Some(rev) = &p.git_revision {
             meta.insert("git_revision".to_owned(), rev.clone());
@@ -480,11 +484,18 @@ impl Generator {
         let steps = field("steps")?
             .parse()
             .map_err(|e| bad(format!("metadata `steps`: {e}")))?;
+        let train_wall_s = match meta.get("train_wall_s") {
+            Some(v) => v
+                .parse()
+                .map_err(|e| bad(format!("metadata `train_wall_s`: {e}")))?,
+            None => 0.0,
+        };
         let provenance = Provenance {
             command: field("training_command")?,
             seed,
             steps,
             git_revision: meta.get("git_revision").cloned(),
+            train_wall_s,
         };
         let model = FlowModel::new(config, device, 0)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device)?;

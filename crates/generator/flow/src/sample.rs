@@ -386,8 +386,9 @@ pub fn ode<F: VelocityField>(
 }
 
 /// [`ode`] with the condition of each velocity chosen by its flow time (a guided one inside a
-/// [`GuidanceInterval`], the conditional one outside) and each step's clean prediction projected ([`CleanProjection`]; Heun's step along the mean of its two velocities,
-/// its predictor not).
+/// [`GuidanceInterval`], the conditional one outside) and each step's clean prediction
+/// projected ([`CleanProjection`]; Heun's step along the mean of its two velocities, its
+/// predictor not).
 pub fn ode_by_level<'c, F: VelocityField>(
     field: &F,
     cond_at: impl Fn(f64) -> &'c F::Cond,

@@ -602,6 +602,14 @@ fn a_resumed_run_continues_exactly_where_it_stopped() {
         vars_bits(&resumed.generator().model),
         vars_bits(&straight.generator().model)
     );
+    // The steps' time is recorded and the resumed stretch adds to it.
+    let saved = Generator::load(&path, &Device::Cpu).unwrap().provenance;
+    assert_eq!(
+        saved.train_wall_s,
+        first.generator().provenance.train_wall_s
+    );
+    assert!(saved.train_wall_s > 0.0);
+    assert!(resumed.generator().provenance.train_wall_s > saved.train_wall_s);
     // Fresh moments at the same step would not continue the same way.
     let g = Generator::load(&path, &Device::Cpu).unwrap();
     let mut restarted = FlowTrainer::new(g, 2e-3, 5).unwrap();
@@ -645,6 +653,7 @@ fn a_saved_generator_loads_with_identical_velocities_and_metadata() {
     g.provenance.command = "gentrack train-generator --steps 3".into();
     g.provenance.steps = 3;
     g.provenance.git_revision = Some("deadbeef".into());
+    g.provenance.train_wall_s = 12.345_678;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("g.safetensors");
     g.save(&path).unwrap();

@@ -43,7 +43,7 @@ use gentrack_rng::Noise;
 use crate::average::WeightAverage;
 use crate::config::{FlowConfig, SmoothnessSpace, TimeSampling};
 use crate::cpu::learner::CpuLearner;
-use crate::generator::{Generator, read_metadata, write_safetensors};
+use crate::generator::{Generator, Provenance, read_metadata, write_safetensors};
 use crate::model::{FlowModel, TextBatch};
 use crate::prompt::TokenRows;
 use crate::sample::Padding;
@@ -356,6 +356,14 @@ pub struct FlowTrainer {
     average: Option<WeightAverage>,
 }
 
+/// Adds the seconds `f` takes to the generator's recorded training time.
+fn timed<T>(provenance: &mut Provenance, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    let clock = std::time::Instant::now();
+    let out = f();
+    provenance.train_wall_s += clock.elapsed().as_secs_f64();
+    out
+}
+
 impl FlowTrainer {
     /// Starts training `generator` with Adam at `learning_rate`, drawing from `seed`, on
     /// candle's autograd (what FlowGRPO's objectives differentiate through).
@@ -364,9 +372,10 @@ impl FlowTrainer {
     }
 
     /// [`FlowTrainer::new`] with the update on `backend`: [`Backend::Cpu`] runs the
-    /// flow-matching step on [`crate::cpu`]'s network (same numbers to float tolerance).
+    /// flow-matching step on [`crate::cpu`]'s network (same numbers to float tolerance). The
+    /// steps and their time count from 0, as the fresh moments do.
     pub fn with_backend(
-        generator: Generator,
+        mut generator: Generator,
         learning_rate: f64,
         seed: u64,
         backend: Backend,
@@ -379,6 +388,7 @@ impl FlowTrainer {
                 Learner::Cpu(Box::new(CpuLearner::new(&generator.model, learning_rate)?))
             }
         };
+        generator.provenance.train_wall_s = 0.0;
         Ok(FlowTrainer {
             generator,
             learner,
@@ -437,7 +447,10 @@ impl FlowTrainer {
                 "this trainer updates through candle's optimiser, not the CPU path's".into(),
             ));
         };
-        let loss = cpu.flow_matching_step(batch, seed, weight, &self.generator.model)?;
+        let model = &self.generator.model;
+        let loss = timed(&mut self.generator.provenance, || {
+            cpu.flow_matching_step(batch, seed, weight, model)
+        })?;
         self.generator.provenance.steps = cpu.steps();
         Ok(loss)
     }
@@ -450,7 +463,8 @@ impl FlowTrainer {
                 "this trainer updates through candle's optimiser, not the CPU path's".into(),
             ));
         };
-        cpu.apply(&self.generator.model)?;
+        let model = &self.generator.model;
+        timed(&mut self.generator.provenance, || cpu.apply(model))?;
         self.generator.provenance.steps = cpu.steps();
         Ok(())
     }
@@ -488,18 +502,25 @@ impl FlowTrainer {
     /// One Adam step on `batch`; returns the batch's loss before the step.
     pub fn train_step(&mut self, batch: &[FlowExample]) -> Result<f32> {
         let seed = step_seed(self.seed, self.steps());
-        let loss = match &mut self.learner {
-            Learner::Candle(adam) => {
-                let loss = flow_matching_loss(&self.generator.model, batch, seed)?;
-                let grads = loss.total.backward()?;
-                adam.step(&grads)?;
-                loss.total.to_scalar::<f32>()?
+        let Generator {
+            model, provenance, ..
+        } = &mut self.generator;
+        let (learner, average) = (&mut self.learner, &mut self.average);
+        let loss = timed(provenance, || {
+            let loss = match learner {
+                Learner::Candle(adam) => {
+                    let loss = flow_matching_loss(model, batch, seed)?;
+                    let grads = loss.total.backward()?;
+                    adam.step(&grads)?;
+                    loss.total.to_scalar::<f32>()?
+                }
+                Learner::Cpu(cpu) => cpu.flow_matching_step(batch, seed, 1.0, model)?,
+            };
+            if let Some(average) = average {
+                average.update(model)?;
             }
-            Learner::Cpu(cpu) => cpu.flow_matching_step(batch, seed, 1.0, &self.generator.model)?,
-        };
-        if let Some(average) = &mut self.average {
-            average.update(&self.generator.model)?;
-        }
+            Ok(loss)
+        })?;
         self.generator.provenance.steps = self.steps();
         Ok(loss)
     }
@@ -634,7 +655,9 @@ impl FlowTrainer {
                 )
             }
         };
+        let train_wall_s = generator.provenance.train_wall_s;
         let mut trainer = FlowTrainer::with_backend(generator, learning_rate, seed, backend)?;
+        trainer.generator.provenance.train_wall_s = train_wall_s;
         trainer.average = average;
         match &mut trainer.learner {
             Learner::Candle(adam) => adam.load_state(&tensors, steps, &shown)?,

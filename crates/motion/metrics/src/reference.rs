@@ -34,10 +34,10 @@
 //! walking skate rises to 0.08-0.36 m/s because push-off counts as contact. A clip floating more
 //! than ~5 mm loses its contacts (skate then reads 0), which `contact_frac` shows.
 
-use gentrack_motion::Clip;
+use gentrack_motion::{Clip, contact};
 use gentrack_robot::constants::{FOOT_BODIES, JOINTS, NUM_BODIES, NUM_JOINTS, TRACKED_BODIES};
 use gentrack_robot::{Kinematics, Model};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 /// Frames needed for one third difference (jerk).
 pub const MIN_FRAMES: usize = 4;
@@ -56,7 +56,7 @@ pub struct ReferenceConfig {
 impl Default for ReferenceConfig {
     fn default() -> Self {
         ReferenceConfig {
-            contact_height_m: gentrack_motion::contact::CONTACT_HEIGHT_M,
+            contact_height_m: contact::CONTACT_HEIGHT_M,
             limit_margin_fraction: 0.02,
         }
     }
@@ -140,20 +140,21 @@ pub fn reference_quality(
         .collect();
     let planar_speed = |a: &Point3<f64>, b: &Point3<f64>| (b.xy() - a.xy()).norm() * fps;
 
+    let feet: Vec<[Vector3<f64>; 2]> = pos
+        .iter()
+        .map(|f| FOOT_BODIES.map(|b| f[b].coords))
+        .collect();
     let (mut skate_sum, mut contacts) = (0.0, 0usize);
     for t in 1..n {
-        for &foot in &FOOT_BODIES {
-            let (a, b) = (&pos[t - 1][foot], &pos[t][foot]);
-            if a.z < config.contact_height_m && b.z < config.contact_height_m {
-                skate_sum += planar_speed(a, b);
-                contacts += 1;
-            }
+        for slide in contact::standing_slides(&feet[t - 1], &feet[t], config.contact_height_m) {
+            skate_sum += slide.norm() * fps;
+            contacts += 1;
         }
     }
 
     let (mut depth_sum, mut depth_max) = (0.0, 0.0f64);
     for frame in &poses {
-        let depth = (-model.lowest_collider_z(frame)).max(0.0);
+        let depth = contact::penetration_depth_m(model, frame);
         depth_sum += depth;
         depth_max = depth_max.max(depth);
     }

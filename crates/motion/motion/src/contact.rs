@@ -14,7 +14,7 @@
 
 use gentrack_robot::constants::FOOT_BODIES;
 use gentrack_robot::{Kinematics, Model};
-use nalgebra::Vector2;
+use nalgebra::{Isometry3, Vector2, Vector3};
 
 use crate::MotionError;
 use crate::rep38::{self, DX, DY, Motion38, Z};
@@ -22,6 +22,26 @@ use crate::rep38::{self, DX, DY, Motion38, Z};
 /// Height (m) of the ankle-roll link origin below which a foot is in contact: a flat foot on the
 /// ground holds it at 0.035 (the sole cylinders reach 35 mm below it).
 pub const CONTACT_HEIGHT_M: f64 = 0.04;
+
+/// Depth (m) below the ground of the lowest collider of a frame's body poses; 0 when none sinks.
+pub fn penetration_depth_m(model: &Model, poses: &[Isometry3<f64>]) -> f64 {
+    (-model.lowest_collider_z(poses)).max(0.0)
+}
+
+/// The planar slide (m) from one frame to the next of each foot in contact at both, from the feet's
+/// positions ([`FOOT_BODIES`] order) at the two frames: what skating measures and what settling
+/// undoes.
+pub fn standing_slides<'a>(
+    before: &'a [Vector3<f64>; 2],
+    now: &'a [Vector3<f64>; 2],
+    contact_height_m: f64,
+) -> impl Iterator<Item = Vector2<f64>> + 'a {
+    before
+        .iter()
+        .zip(now)
+        .filter(move |(b, n)| b.z < contact_height_m && n.z < contact_height_m)
+        .map(|(b, n)| n.xy() - b.xy())
+}
 
 /// The motion with its pelvis raised wherever a collider sinks below the ground (by the depth of
 /// the lowest one) and its planar displacement corrected so that feet in contact at two
@@ -37,22 +57,17 @@ pub fn settle_on_ground(
     let mut feet = Vec::with_capacity(clip.frames());
     for (t, frame) in settled.data.iter_mut().enumerate() {
         let poses = kin.body_poses(&clip.root_pose(t), &clip.joints[t]);
-        let depth = (-model.lowest_collider_z(&poses)).max(0.0);
+        let depth = penetration_depth_m(model, &poses);
         frame[Z] += depth;
-        feet.push(FOOT_BODIES.map(|b| {
-            let p = poses[b].translation.vector;
-            (p.xy(), p.z + depth)
-        }));
+        feet.push(FOOT_BODIES.map(|b| poses[b].translation.vector + Vector3::z() * depth));
     }
     // The decoded clip is in the canonical frame, where `dx, dy` are the pelvis's own planar
     // displacements, so a correction of the feet's path is one of `dx, dy` directly.
     for t in 1..feet.len() {
         let (mut slide, mut standing) = (Vector2::zeros(), 0usize);
-        for (before, now) in feet[t - 1].iter().zip(&feet[t]) {
-            if before.1 < CONTACT_HEIGHT_M && now.1 < CONTACT_HEIGHT_M {
-                slide += now.0 - before.0;
-                standing += 1;
-            }
+        for s in standing_slides(&feet[t - 1], &feet[t], CONTACT_HEIGHT_M) {
+            slide += s;
+            standing += 1;
         }
         if standing > 0 {
             slide /= standing as f64;
