@@ -146,6 +146,9 @@ pub enum CorpusCommand {
     Build(CorpusBuildArgs),
     /// Statistics of a built corpus (clips, hours, actions, words).
     Stats(CorpusStatsArgs),
+    /// The prompts of a suite whose test motions hold out one thing (a composition, a phrasing, a
+    /// registry clip), written as a suite of their own for `eval generator --suite`.
+    Suite(CorpusSuiteArgs),
 }
 
 #[derive(Debug, Args)]
@@ -170,6 +173,32 @@ pub struct CorpusBuildArgs {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub library: LibraryArg,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What a suite's test motions hold out of training (`gentrack_corpus::HeldOut`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HeldOutArg {
+    Composition,
+    Phrasing,
+    RegistryClip,
+}
+
+#[derive(Debug, Args)]
+pub struct CorpusSuiteArgs {
+    /// Keep the prompts whose test motion holds out this.
+    #[arg(long)]
+    pub held_out: HeldOutArg,
+    /// The suite to read (default: the shipped one, assets/generator/suite.txt).
+    #[arg(long)]
+    pub suite: Option<PathBuf>,
+    /// Corpus folder (default data/corpus).
+    #[arg(long)]
+    pub corpus: Option<PathBuf>,
+    /// Where to write the kept prompts, one a line.
+    #[arg(long)]
+    pub out: PathBuf,
     #[arg(long)]
     pub json: bool,
 }

@@ -1,4 +1,5 @@
-//! `gentrack corpus`: build the generator's corpus and its prompt suite, and report statistics.
+//! `gentrack corpus`: build the generator's corpus and its prompt suite, report statistics, and
+//! split a suite by what its test motions hold out.
 
 use std::path::PathBuf;
 
@@ -6,10 +7,10 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use gentrack_compose::Composer;
-use gentrack_corpus::{Corpus, CorpusConfig, RegistryCaptions};
+use gentrack_corpus::{Corpus, CorpusConfig, HeldOut, RegistryCaptions, Role};
 use gentrack_splits::SplitSet;
 
-use crate::cli::{CorpusBuildArgs, CorpusStatsArgs};
+use crate::cli::{CorpusBuildArgs, CorpusStatsArgs, CorpusSuiteArgs, HeldOutArg};
 
 pub(crate) fn default_dir() -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join("data").join("corpus"))
@@ -171,6 +172,77 @@ pub fn stats(args: CorpusStatsArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&stats)?);
     } else {
         print_stats(&stats);
+    }
+    Ok(())
+}
+
+/// The suite's prompts whose test motion (the first test item with the prompt as a caption, as
+/// `eval generator` finds the ground truth) holds out `args.held_out`; a prompt that is no test
+/// item's caption is refused, naming its line.
+pub fn suite(args: CorpusSuiteArgs) -> anyhow::Result<()> {
+    let dir = match args.corpus {
+        Some(p) => p,
+        None => default_dir()?,
+    };
+    let corpus = Corpus::load(&dir)?;
+    let path = match args.suite {
+        Some(p) => p,
+        None => gentrack_assets::project_root()?.join(gentrack_eval::generator::SUITE),
+    };
+    let prompts = gentrack_eval::generator::read_suite(&path)?;
+    let mut item_of = std::collections::HashMap::new();
+    for item in corpus.items_of(Role::Test) {
+        for c in &item.captions {
+            item_of.entry(c.as_str()).or_insert(item);
+        }
+    }
+    let want = match args.held_out {
+        HeldOutArg::Composition => HeldOut::Composition,
+        HeldOutArg::Phrasing => HeldOut::Phrasing,
+        HeldOutArg::RegistryClip => HeldOut::RegistryClip,
+    };
+    let mut kept = Vec::new();
+    for (line, prompt) in prompts.iter().enumerate() {
+        let item = item_of.get(prompt.as_str()).with_context(|| {
+            format!(
+                "{}: prompt {} ({prompt:?}) is the caption of no test item of the corpus at {}",
+                path.display(),
+                line + 1,
+                dir.display()
+            )
+        })?;
+        if item.held_out() == Some(want) {
+            kept.push(prompt.as_str());
+        }
+    }
+    anyhow::ensure!(
+        !kept.is_empty(),
+        "{}: no prompt's test motion holds out a {want:?}",
+        path.display()
+    );
+    let mut text = kept.join("\n");
+    text.push('\n');
+    gentrack_atomic::write_bytes(&args.out, text.as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "suite": path.display().to_string(),
+                "held_out": want,
+                "prompts": prompts.len(),
+                "kept_prompts": kept.len(),
+                "out": args.out.display().to_string(),
+            })
+        );
+    } else {
+        println!(
+            "{} of {} prompts of {} hold out a {want:?}: {}",
+            kept.len(),
+            prompts.len(),
+            path.display(),
+            args.out.display()
+        );
     }
     Ok(())
 }

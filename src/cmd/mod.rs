@@ -50,6 +50,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Generate(args) => generator::generate(args),
         Command::Corpus(crate::cli::CorpusCommand::Build(args)) => corpus::build(args),
         Command::Corpus(crate::cli::CorpusCommand::Stats(args)) => corpus::stats(args),
+        Command::Corpus(crate::cli::CorpusCommand::Suite(args)) => corpus::suite(args),
         Command::Launch(args) => launch::launch(args),
         Command::Join(args) => launch::join(args),
         Command::Report(args) => report::run(args),

@@ -384,6 +384,58 @@ fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
         built == committed,
         "assets/generator/suite.txt is not what `gentrack corpus build` makes"
     );
+    // The suite split by what its test motions hold out: the three parts are the suite, in order.
+    let mut parts = Vec::new();
+    for kind in ["composition", "phrasing", "registry-clip"] {
+        let part = dir.path().join(format!("{kind}.txt"));
+        let args = [
+            "corpus",
+            "suite",
+            "--held-out",
+            kind,
+            "--out",
+            part.to_str().unwrap(),
+        ];
+        let report = json(
+            &[&args[..], &["--corpus", out.to_str().unwrap(), "--json"]].concat(),
+            None,
+        );
+        let text = std::fs::read_to_string(&part).unwrap();
+        assert_eq!(report["kept_prompts"], text.lines().count(), "{report}");
+        parts.push(text);
+    }
+    let mut lines: Vec<&str> = parts.iter().flat_map(|p| p.lines()).collect();
+    assert!(parts.iter().all(|p| !p.is_empty()), "a kind is missing");
+    lines.sort_unstable();
+    let mut suite: Vec<&str> = committed.lines().collect();
+    suite.sort_unstable();
+    assert_eq!(lines, suite);
+    // A prompt that is no test motion's caption is refused, naming the file and its line.
+    let odd = dir.path().join("odd-suite.txt");
+    std::fs::write(&odd, format!("{}\nwalk like nobody wrote it\n", suite[0])).unwrap();
+    let refused = gentrack(
+        &[
+            "corpus",
+            "suite",
+            "--held-out",
+            "phrasing",
+            "--suite",
+            odd.to_str().unwrap(),
+            "--corpus",
+            out.to_str().unwrap(),
+            "--out",
+            dir.path().join("no.txt").to_str().unwrap(),
+        ],
+        None,
+    );
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("odd-suite.txt") && err.contains("prompt 2"),
+        "{err}"
+    );
+    assert!(!dir.path().join("no.txt").exists());
+
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed = std::fs::read_to_string(root.join("assets/splits/wild.toml")).unwrap();
     let built = std::fs::read_to_string(out.join("wild.toml")).unwrap();

@@ -124,6 +124,34 @@ pub struct Item {
     pub frames: usize,
 }
 
+/// What a test item holds out of training: the kinds of prompt the suite mixes, measured apart
+/// (`gentrack corpus suite --held-out`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HeldOut {
+    /// A procedural motion of a composition no training item has.
+    Composition,
+    /// A procedural motion of a composition not held out (one that training items may have),
+    /// captioned only in held-out phrasings.
+    Phrasing,
+    /// A window of a registry clip of the tracker's test splits.
+    RegistryClip,
+}
+
+impl Item {
+    /// What this item holds out of training; `None` for a training item.
+    pub fn held_out(&self) -> Option<HeldOut> {
+        match (self.role, &self.origin) {
+            (Role::Train, _) => None,
+            (Role::Test, Origin::Registry { .. }) => Some(HeldOut::RegistryClip),
+            (Role::Test, Origin::Procedural { .. }) if held_out_composition(&self.composition) => {
+                Some(HeldOut::Composition)
+            }
+            (Role::Test, Origin::Procedural { .. }) => Some(HeldOut::Phrasing),
+        }
+    }
+}
+
 /// The caption-embedding cache in a corpus folder (`gentrack_text::embed_cached`).
 pub const EMBEDDINGS: &str = "embeddings.safetensors";
 

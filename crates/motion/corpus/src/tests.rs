@@ -4,7 +4,7 @@ use gentrack_compose::Composer;
 use gentrack_library::Library;
 use gentrack_splits::SplitSet;
 
-use crate::{Corpus, CorpusConfig, Origin, RegistryCaptions, Role, held_out_composition};
+use crate::{Corpus, CorpusConfig, HeldOut, Origin, RegistryCaptions, Role, held_out_composition};
 
 /// The registry library in a scratch folder, built once for this test binary.
 fn library() -> &'static (tempfile::TempDir, Library) {
@@ -323,4 +323,46 @@ fn the_generators_validation_items_are_training_motions_no_generator_or_tracker_
     for (p, item) in prompts.iter().zip(&validation) {
         assert_eq!(p, &item.captions[0]);
     }
+}
+
+#[test]
+fn every_test_item_names_what_it_holds_out() {
+    let corpus = build(60, 2);
+    let train_compositions: std::collections::HashSet<&str> = corpus
+        .items_of(Role::Train)
+        .map(|i| i.composition.as_str())
+        .collect();
+    let mut seen = std::collections::BTreeMap::new();
+    for item in &corpus.items {
+        let kind = item.held_out();
+        assert_eq!(kind.is_none(), item.role == Role::Train, "{}", item.id);
+        match kind {
+            Some(HeldOut::Composition) => {
+                assert!(
+                    !train_compositions.contains(item.composition.as_str()),
+                    "{}",
+                    item.id
+                )
+            }
+            Some(HeldOut::Phrasing) => {
+                assert!(!held_out_composition(&item.composition), "{}", item.id);
+                assert!(
+                    matches!(item.origin, Origin::Procedural { .. }),
+                    "{}",
+                    item.id
+                )
+            }
+            Some(HeldOut::RegistryClip) => {
+                assert!(
+                    matches!(item.origin, Origin::Registry { .. }),
+                    "{}",
+                    item.id
+                )
+            }
+            None => {}
+        }
+        *seen.entry(format!("{kind:?}")).or_insert(0) += 1;
+    }
+    // Every kind occurs, so the suite's kinds can be measured apart.
+    assert_eq!(seen.len(), 4, "{seen:?}");
 }
