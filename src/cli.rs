@@ -185,6 +185,16 @@ pub enum HeldOutArg {
     RegistryClip,
 }
 
+impl From<HeldOutArg> for gentrack_corpus::HeldOut {
+    fn from(arg: HeldOutArg) -> gentrack_corpus::HeldOut {
+        match arg {
+            HeldOutArg::Composition => gentrack_corpus::HeldOut::Composition,
+            HeldOutArg::Phrasing => gentrack_corpus::HeldOut::Phrasing,
+            HeldOutArg::RegistryClip => gentrack_corpus::HeldOut::RegistryClip,
+        }
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct CorpusSuiteArgs {
     /// Keep the prompts whose test motion holds out this.
@@ -387,6 +397,14 @@ pub struct TrainGeneratorArgs {
     /// run's choice (absent: uniform, or the --init generator's).
     #[arg(long)]
     pub time_sampling: Option<gentrack_flow::TimeSampling>,
+    /// Noise on a training clip's text condition (pooled embedding and token rows), as a multiple
+    /// of each row's root mean square; a new run's choice (absent: 0, or the --init generator's).
+    #[arg(long)]
+    pub text_noise: Option<f64>,
+    /// Probability that a training clip's token row (any but the first) is hidden; a new run's
+    /// choice (absent: 0, or the --init generator's).
+    #[arg(long)]
+    pub token_dropout: Option<f64>,
     /// Most encoder tokens of a caption the network reads beside its pooled embedding (0: the
     /// pooled one only); a new run's choice (absent: 0, or the --init generator's). With --init
     /// of a generator that reads fewer, its weights start the wider network and the token
@@ -404,8 +422,9 @@ pub struct EvalGeneratorArgs {
     pub ckpt: Option<PathBuf>,
     /// `test`: the suite's prompts against the test motions (the tables); `validation`: the
     /// corpus's generator-validation prompts (training motions no generator trains on), where
-    /// recipes and sampling settings are chosen; `fresh`: hand-written prompts of test motions
-    /// (assets/generator/fresh.toml).
+    /// recipes and sampling settings are chosen; `validation-wording`: the same motions asked for
+    /// in synonyms no caption uses (how the generator takes wording it has not read); `fresh`:
+    /// hand-written prompts of test motions (assets/generator/fresh.toml).
     #[arg(long, default_value = "test")]
     pub split: String,
     /// Prompts of the test split, one a line (default: the shipped suite,

@@ -15,11 +15,20 @@
 #   tok-vspace a new run from `tok`'s checkpoint (`--init`, fresh Adam moments) with vspace's
 #          terms: G_0 v2's second stretch on the token network (run `tok` first)
 #   tok-vspace3 the same with both terms weighted 3: smoothness bought harder, at what retrieval
+#   noise  text-condition noise of half each embedding row's rms (`--text-noise 0.5`): robustness
+#          to wording the generator never read
+#   tokdrop a quarter of the token rows (all but the first) hidden (`--token-dropout 0.25`)
+# Rows named g0v3-<row> start from the shipped G_0 v3 (`--init`, fresh Adam moments, its
+# network and loss: text tokens and vspace's terms) with the row's flags over it; g0v3-base
+# is its recipe continued, the control of g0v3-noise and g0v3-tokdrop (12-25).
 # Rows named g0v2-<row> start from the shipped G_0 v2 instead (`--init`, fresh Adam moments) and
 # keep its loss's choices (vspace's terms since 12-23) but for the row's own: g0v2-base is G_0 v2's
 # recipe continued, the control of g0v2-drop2 and g0v2-lognorm (on 12-23 they started from the
 # 9,300-step checkpoint, G_0's loss: g0v2-base was today's recipe, g0v2-vel and g0v2-vspace
 # added the terms).
+# SPLITS lists the prompt splits each stage is evaluated on (default "validation"; also
+# validation-wording: the same motions in synonyms no caption uses; runs/generator-recipes/
+# <row>@<steps>.<split>.json for a split but validation).
 # STAGES lists the cumulative steps of the stages (default "1000 2000"); ROWS picks rows, so two
 # run side by side on 2 cores (RAYON_NUM_THREADS=1 each). A stage already trained resumes
 # (bit-exact). Writes data/generator-recipes/<row>.safetensors (+ optimiser file, metrics, curves)
@@ -36,9 +45,12 @@ declare -A flags=(
   [drop2]="--cond-dropout 0.2"
   [lognorm]="--time-sampling logit-normal:0,1"
   [tok]="--text-tokens 32"
+  [noise]="--text-noise 0.5"
+  [tokdrop]="--token-dropout 0.25"
 )
 for row in "${!flags[@]}"; do
   flags[g0v2-$row]="--init assets/generator/g0v2.safetensors ${flags[$row]}"
+  flags[g0v3-$row]="--init assets/generator/g0v3.safetensors ${flags[$row]}"
 done
 flags[tok-vspace]="--init data/generator-recipes/tok.safetensors ${flags[tok]} ${flags[vspace]}"
 flags[tok-vspace3]="--init data/generator-recipes/tok.safetensors ${flags[tok]} \
@@ -49,8 +61,11 @@ for row in ${ROWS:-base ema}; do
     # shellcheck disable=SC2086
     "${gentrack[@]}" train generator --steps "$steps" --batch 32 --seed 0 --save-every 100 \
       ${flags[$row]} --out "$out" --json > "runs/generator-recipes/$row.train@$steps.json"
-    "${gentrack[@]}" eval generator --ckpt "$out" --split validation --execute 0 \
-      --joint-limits free --smooth-frames 0 --json \
-      > "runs/generator-recipes/$row@$steps.json"
+    for split in ${SPLITS:-validation}; do
+      if [ "$split" = validation ]; then tag=""; else tag=".$split"; fi
+      "${gentrack[@]}" eval generator --ckpt "$out" --split "$split" --execute 0 \
+        --joint-limits free --smooth-frames 0 --json \
+        > "runs/generator-recipes/$row@$steps$tag.json"
+    done
   done
 done

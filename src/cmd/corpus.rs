@@ -10,7 +10,7 @@ use gentrack_compose::Composer;
 use gentrack_corpus::{Corpus, CorpusConfig, HeldOut, RegistryCaptions, Role};
 use gentrack_splits::SplitSet;
 
-use crate::cli::{CorpusBuildArgs, CorpusStatsArgs, CorpusSuiteArgs, HeldOutArg};
+use crate::cli::{CorpusBuildArgs, CorpusStatsArgs, CorpusSuiteArgs};
 
 pub(crate) fn default_dir() -> anyhow::Result<PathBuf> {
     Ok(gentrack_assets::project_root()?.join("data").join("corpus"))
@@ -190,17 +190,8 @@ pub fn suite(args: CorpusSuiteArgs) -> anyhow::Result<()> {
         None => gentrack_assets::project_root()?.join(gentrack_eval::generator::SUITE),
     };
     let prompts = gentrack_eval::generator::read_suite(&path)?;
-    let mut item_of = std::collections::HashMap::new();
-    for item in corpus.items_of(Role::Test) {
-        for c in &item.captions {
-            item_of.entry(c.as_str()).or_insert(item);
-        }
-    }
-    let want = match args.held_out {
-        HeldOutArg::Composition => HeldOut::Composition,
-        HeldOutArg::Phrasing => HeldOut::Phrasing,
-        HeldOutArg::RegistryClip => HeldOut::RegistryClip,
-    };
+    let item_of = gentrack_corpus::first_item_by_caption(corpus.items_of(Role::Test));
+    let want = HeldOut::from(args.held_out);
     let mut kept = Vec::new();
     for (line, prompt) in prompts.iter().enumerate() {
         let item = item_of.get(prompt.as_str()).with_context(|| {

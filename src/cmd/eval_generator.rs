@@ -42,8 +42,11 @@ fn settings(args: &EvalGeneratorArgs) -> anyhow::Result<GeneratorEvaluation> {
         .parse()
         .map_err(|e| anyhow::anyhow!("--split {e}"))?;
     anyhow::ensure!(
-        split != PromptSplit::Validation || args.suite.is_none(),
-        "--suite: the validation split's prompts are the corpus's own; leave --suite out"
+        !matches!(
+            split,
+            PromptSplit::Validation | PromptSplit::ValidationWording
+        ) || args.suite.is_none(),
+        "--suite: the validation splits' prompts are the corpus's own; leave --suite out"
     );
     let or_asset = |flag: &Option<PathBuf>, rel: &str| match flag {
         Some(p) => Ok(p.clone()),

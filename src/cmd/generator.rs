@@ -27,7 +27,7 @@ type ReadChoice = fn(&FlowConfig) -> String;
 
 /// The loss's choices `train generator` sets by flag, each with how a config reads it: a new run
 /// takes them, a resumed one must ask for its own or nothing.
-const TRAINING_CHOICES: [(&str, ReadChoice); 5] = [
+const TRAINING_CHOICES: [(&str, ReadChoice); 7] = [
     ("--joint-velocity-weight", |c| {
         c.joint_velocity_weight.to_string()
     }),
@@ -39,6 +39,8 @@ const TRAINING_CHOICES: [(&str, ReadChoice); 5] = [
     }),
     ("--cond-dropout", |c| c.cond_dropout.to_string()),
     ("--time-sampling", |c| c.time_sampling.to_string()),
+    ("--text-noise", |c| c.text_noise.to_string()),
+    ("--token-dropout", |c| c.token_dropout.to_string()),
 ];
 
 /// The choices the flags name, over `c`.
@@ -57,6 +59,12 @@ fn apply_training_choices(args: &TrainGeneratorArgs, c: &mut FlowConfig) {
     }
     if let Some(t) = args.time_sampling {
         c.time_sampling = t;
+    }
+    if let Some(s) = args.text_noise {
+        c.text_noise = s;
+    }
+    if let Some(p) = args.token_dropout {
+        c.token_dropout = p;
     }
 }
 
@@ -135,7 +143,7 @@ pub fn train(args: TrainGeneratorArgs) -> anyhow::Result<()> {
             .set_training_choices(|c| apply_training_choices(&args, c))
             .context(
                 "--joint-velocity-weight / --joint-acceleration-weight / --smoothness-space / \
-                 --cond-dropout / --time-sampling",
+                 --cond-dropout / --time-sampling / --text-noise / --token-dropout",
             )?;
         let mut trainer =
             FlowTrainer::with_backend(generator, args.learning_rate, args.seed, backend)?;

@@ -340,6 +340,10 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
         &[corpus, "no validation prompts"],
     );
     refused(
+        &["--split", "validation-wording"],
+        &[corpus, "no validation-wording prompts"],
+    );
+    refused(
         &[
             "--split",
             "validation",
@@ -354,7 +358,10 @@ fn generator_trains_generates_and_is_evaluated(dir: &std::path::Path, corpus: &s
     );
     refused(
         &["--split", "train"],
-        &["--split", "expected test, validation or fresh"],
+        &[
+            "--split",
+            "expected test, validation, validation-wording or fresh",
+        ],
     );
 }
 
@@ -435,6 +442,42 @@ fn the_default_corpus_build_reproduces_the_committed_suite_and_wild_split() {
         "{err}"
     );
     assert!(!dir.path().join("no.txt").exists());
+
+    // The reworded validation prompts: most validation motions get one, and their synonyms are
+    // in no caption of the corpus (training, held out or the registry's) nor any fresh prompt.
+    let corpus = gentrack_corpus::Corpus::load(&out).unwrap();
+    let reworded = corpus.generator_validation_reworded();
+    let motions = corpus.generator_validation().count();
+    assert!(
+        reworded.len() * 10 >= motions * 9,
+        "{} of {motions}",
+        reworded.len()
+    );
+    let words = |s: &str| -> Vec<String> {
+        s.split(|c: char| !c.is_alphanumeric())
+            .filter(|w| !w.is_empty())
+            .map(str::to_lowercase)
+            .collect()
+    };
+    let fresh = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/generator/fresh.toml"),
+    )
+    .unwrap();
+    let written: std::collections::BTreeSet<String> = corpus
+        .items
+        .iter()
+        .flat_map(|i| i.captions.iter())
+        .flat_map(|c| words(c))
+        .chain(words(&fresh))
+        .collect();
+    for (_, to) in gentrack_compose::reword::REWORDINGS {
+        assert!(!written.contains(to), "`{to}` is written by a caption");
+    }
+    assert!(
+        reworded
+            .iter()
+            .all(|(text, item)| !item.captions.contains(text))
+    );
 
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let committed = std::fs::read_to_string(root.join("assets/splits/wild.toml")).unwrap();

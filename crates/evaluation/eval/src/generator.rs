@@ -7,7 +7,7 @@
 //! diagnostics (validity, foot skate, penetration, jerk, limit saturation, root speed), and,
 //! with a tracker, its first `execute` motions executed in physics (Succ, E_joint, E_key).
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use gentrack_corpus::{Corpus, Item, Role};
@@ -100,6 +100,10 @@ pub enum PromptSplit {
     /// ([`Corpus::generator_validation`]), the baseline drawn from what generators train on:
     /// where recipes and sampling settings are chosen.
     Validation,
+    /// The generator-validation motions asked for in wording no caption uses
+    /// ([`Corpus::generator_validation_reworded`]): how the generator takes words it has not
+    /// read, as the suite's held-out phrasings ask, without reading the suite.
+    ValidationWording,
     /// Prompts written by hand for test motions ([`FRESH`]), phrased like none of the templates:
     /// what a new user types. FID's reference and the baseline as for the test split.
     Fresh,
@@ -110,6 +114,7 @@ impl PromptSplit {
         match self {
             PromptSplit::Test => "test",
             PromptSplit::Validation => "validation",
+            PromptSplit::ValidationWording => "validation-wording",
             PromptSplit::Fresh => "fresh",
         }
     }
@@ -121,11 +126,12 @@ impl std::str::FromStr for PromptSplit {
         [
             PromptSplit::Test,
             PromptSplit::Validation,
+            PromptSplit::ValidationWording,
             PromptSplit::Fresh,
         ]
         .into_iter()
         .find(|p| p.name() == s)
-        .ok_or_else(|| format!("`{s}`: expected test, validation or fresh"))
+        .ok_or_else(|| format!("`{s}`: expected test, validation, validation-wording or fresh"))
     }
 }
 
@@ -308,12 +314,7 @@ fn load_error(path: &Path) -> impl FnOnce(gentrack_flow::FlowError) -> RunError 
 
 /// Each prompt's ground truth: the first of `items` that has it as a caption.
 fn truth_by_caption<'c>(items: &[&'c Item], prompts: &[String]) -> Vec<Option<&'c Item>> {
-    let mut index: HashMap<&str, &'c Item> = HashMap::new();
-    for item in items {
-        for c in &item.captions {
-            index.entry(c.as_str()).or_insert(item);
-        }
-    }
+    let index = gentrack_corpus::first_item_by_caption(items.iter().copied());
     prompts
         .iter()
         .map(|p| index.get(p.as_str()).copied())
@@ -345,6 +346,20 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
                 prompts,
                 truth,
                 items,
+                corpus.generator_training(),
+            )
+        }
+        PromptSplit::ValidationWording => {
+            let (prompts, truth) = corpus
+                .generator_validation_reworded()
+                .into_iter()
+                .map(|(text, item)| (text, Some(item)))
+                .unzip();
+            (
+                e.corpus.clone(),
+                prompts,
+                truth,
+                corpus.generator_validation().collect(),
                 corpus.generator_training(),
             )
         }
@@ -475,7 +490,7 @@ pub fn evaluate_generator(e: &GeneratorEvaluation) -> Result<GeneratorReport, Ru
             label: format!(
                 "ground truth ({} motions)",
                 match e.split {
-                    PromptSplit::Validation => "validation",
+                    PromptSplit::Validation | PromptSplit::ValidationWording => "validation",
                     PromptSplit::Test | PromptSplit::Fresh => "test",
                 }
             ),
@@ -646,6 +661,8 @@ impl GeneratorReport {
             match self.split {
                 PromptSplit::Test => "",
                 PromptSplit::Validation => "'s generator-validation prompts",
+                PromptSplit::ValidationWording =>
+                    "'s generator-validation prompts, reworded in synonyms no caption uses",
                 PromptSplit::Fresh => " (hand-written prompts of test motions)",
             },
             self.prompts,

@@ -134,6 +134,14 @@ pub struct FlowConfig {
     /// the pooled embedding only). A pooled vector averages "left" and "right", "fast" and "slow"
     /// into one direction; tokens let every block's attention read the words it needs.
     pub text_tokens: usize,
+    /// Gaussian noise added to a training clip's text condition, its pooled embedding and each
+    /// token row, with a standard deviation of this many times the row's own root mean square;
+    /// 0 (every generator before 12-25). A prompt in words the generator never read lands near,
+    /// not on, the embeddings it trained on; noise teaches it the neighbourhood.
+    pub text_noise: f64,
+    /// Probability that a training clip's token row (any but the first) is hidden from the
+    /// network, as padding is; 0. A word it cannot read must be made up for by the others.
+    pub token_dropout: f64,
 }
 
 impl Default for FlowConfig {
@@ -153,6 +161,8 @@ impl Default for FlowConfig {
             joint_acceleration_weight: 0.0,
             smoothness_space: SmoothnessSpace::Motion,
             text_tokens: 0,
+            text_noise: 0.0,
+            token_dropout: 0.0,
         }
     }
 }
@@ -212,7 +222,14 @@ impl FlowConfig {
                 self.cond_dropout
             ));
         }
+        if !(0.0..1.0).contains(&self.token_dropout) {
+            return Err(format!(
+                "`token_dropout` must lie in [0, 1), got {}",
+                self.token_dropout
+            ));
+        }
         for (name, w) in [
+            ("text_noise", self.text_noise),
             ("joint_velocity_weight", self.joint_velocity_weight),
             ("joint_acceleration_weight", self.joint_acceleration_weight),
         ] {

@@ -24,6 +24,11 @@
 //! `sum_b e_b len_b / sum_b len_b`. A residual constant over a clip's frames costs these terms
 //! nothing: they charge only the frame-to-frame wobble that jerk measures.
 //!
+//! Where the config asks for them, a clip's text condition is perturbed before the network reads
+//! it ([`FlowConfig::text_noise`], [`FlowConfig::token_dropout`]), from a stream of its own
+//! (`Noise::fork(seed ^ TEXT_PERTURBATION_SALT, b)`), so a run without them draws what it drew
+//! before they existed.
+//!
 //! Randomness: clip `b` of a batch draws, from its own stream `Noise::fork(seed, b)`, whether its
 //! text is dropped, its `s`, the start of its window when it is longer than `max_frames`, then its
 //! noise for its valid frames: its loss does not depend on the rest of the batch. The trainer's
@@ -105,6 +110,46 @@ fn draw_time(sampling: TimeSampling, noise: &mut Noise) -> f64 {
     }
 }
 
+/// Salt of the streams that perturb the text condition (see the module docs).
+const TEXT_PERTURBATION_SALT: u64 = 0x7_E470_015E;
+
+/// Adds to each number of `row` a normal draw of `scale` times the row's root mean square: the
+/// same relative perturbation whatever the scale of the encoder output the row holds.
+fn add_relative_noise(row: &mut [f32], scale: f64, noise: &mut Noise) {
+    let rms = (row.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>() / row.len() as f64).sqrt();
+    for x in row {
+        *x += (scale * rms * noise.normal()) as f32;
+    }
+}
+
+/// [`FlowConfig::text_noise`] and [`FlowConfig::token_dropout`] on the clips whose text is kept.
+fn perturb_text(
+    c: &FlowConfig,
+    seed: u64,
+    drop: &[bool],
+    text: &mut [f32],
+    tokens: &mut TokenRows,
+) {
+    let k = c.text_dim;
+    for (b, _) in drop.iter().enumerate().filter(|(_, d)| !**d) {
+        let mut noise = Noise::fork(seed ^ TEXT_PERTURBATION_SALT, b as u64);
+        add_relative_noise(&mut text[b * k..(b + 1) * k], c.text_noise, &mut noise);
+        for l in 0..tokens.len {
+            let at = b * tokens.len + l;
+            if !tokens.valid[at] {
+                continue;
+            }
+            let row = &mut tokens.rows[at * k..(at + 1) * k];
+            if l > 0 && noise.chance(c.token_dropout) {
+                tokens.valid[at] = false;
+                row.fill(0.0);
+            } else {
+                add_relative_noise(row, c.text_noise, &mut noise);
+            }
+        }
+    }
+}
+
 /// A batch's draws (see the module docs): the noised frames, the regression target, the flow
 /// times, which texts are dropped, and the padding.
 pub(crate) struct Draws {
@@ -169,6 +214,11 @@ impl Draws {
                 }
             }
         }
+        let mut text: Vec<f32> = batch.iter().flat_map(|e| e.text.iter().copied()).collect();
+        let mut tokens = TokenRows::of(c, batch)?;
+        if c.text_noise > 0.0 || c.token_dropout > 0.0 {
+            perturb_text(c, seed, &drop, &mut text, &mut tokens);
+        }
         Ok(Draws {
             xs,
             target,
@@ -176,8 +226,8 @@ impl Draws {
             drop,
             lengths,
             frames: t,
-            text: batch.iter().flat_map(|e| e.text.iter().copied()).collect(),
-            tokens: TokenRows::of(c, batch)?,
+            text,
+            tokens,
         })
     }
 

@@ -11,6 +11,8 @@
 //! - [`caption`]: captions from varied phrasings, with a held-out set of phrasings for test prompts.
 //! - [`widen`]: training captions rewritten as people type them (subjects, requests, connectors,
 //!   digits, dropped articles), never in a held-out phrasing.
+//! - [`reword`]: training captions in synonyms no caption uses, for validation prompts in wording
+//!   the generator has not read.
 //!
 //! The motions are kinematically plausible, not dynamically feasible: nothing here balances the
 //! robot. Closing that gap is what GenTrack's loop is for.
@@ -29,6 +31,7 @@ pub mod caption;
 pub mod ik;
 pub mod program;
 pub mod render;
+pub mod reword;
 pub mod widen;
 
 pub use program::{Base, Program, Segment, Upper};

@@ -464,3 +464,61 @@ fn widened_captions_keep_what_they_say_and_use_no_held_out_phrasing() {
     assert_eq!(extra.len(), 2);
     assert!(extra[0] != extra[1] && extra.iter().all(|e| !train[..3].contains(e)));
 }
+
+#[test]
+fn reworded_captions_use_words_no_caption_writes_and_keep_the_rest() {
+    use crate::reword::{REWORDINGS, reword};
+    use crate::widen::widened;
+    use std::collections::BTreeSet;
+    let mut n = Noise::new(11);
+    let mut train: Vec<String> = Vec::new();
+    let mut every_word = BTreeSet::new();
+    for _ in 0..400 {
+        let prog = draw_program(&mut n);
+        let c = captions(&prog, &mut n, Phrasing::Train, 3);
+        let wide = widened(&c, &mut n, 3);
+        every_word.extend(words(&caption(&prog, &mut n, Phrasing::HeldOut)));
+        every_word.extend(c.iter().chain(&wide).flat_map(|x| words(x)));
+        train.extend(c);
+        train.extend(wide);
+    }
+    let synonyms: BTreeSet<String> = REWORDINGS.iter().flat_map(|(_, to)| words(to)).collect();
+    let read: Vec<&String> = synonyms.intersection(&every_word).collect();
+    assert!(read.is_empty(), "captions already write {read:?}");
+    let swapped: BTreeSet<&str> = REWORDINGS.iter().map(|(from, _)| *from).collect();
+    let mut changed = 0;
+    for c in &train {
+        let Some(r) = reword(c) else {
+            assert!(words(c).all(|w| !swapped.contains(w.as_str())), "{c:?}");
+            continue;
+        };
+        changed += 1;
+        assert_ne!(&r, c);
+        // Word for word: every word kept or swapped for its synonym, punctuation and case kept.
+        let (before, after): (Vec<String>, Vec<String>) = (words(c).collect(), words(&r).collect());
+        assert_eq!(before.len(), after.len(), "{c:?} -> {r:?}");
+        for (b, a) in before.iter().zip(&after) {
+            let expect = REWORDINGS
+                .iter()
+                .find(|(from, _)| from == b)
+                .map_or(b.as_str(), |(_, to)| to);
+            assert_eq!(a, expect, "{c:?} -> {r:?}");
+        }
+        assert_eq!(
+            c.starts_with(char::is_uppercase),
+            r.starts_with(char::is_uppercase),
+            "{c:?} -> {r:?}"
+        );
+        assert_eq!(c.ends_with('.'), r.ends_with('.'));
+    }
+    assert!(
+        changed * 10 >= train.len() * 7,
+        "{changed} of {} reworded",
+        train.len()
+    );
+    assert_eq!(reword("Clap the hands."), None);
+    assert_eq!(
+        reword("A person walks forward, then jumps.").as_deref(),
+        Some("A human strides onward, subsequently springs.")
+    );
+}

@@ -107,6 +107,20 @@ pub enum Origin {
     },
 }
 
+/// Each caption of `items` with the first of them that has it: how a prompt that is a corpus
+/// caption finds its motion (a caption two motions share belongs to the first).
+pub fn first_item_by_caption<'c>(
+    items: impl IntoIterator<Item = &'c Item>,
+) -> std::collections::HashMap<&'c str, &'c Item> {
+    let mut index = std::collections::HashMap::new();
+    for item in items {
+        for c in &item.captions {
+            index.entry(c.as_str()).or_insert(item);
+        }
+    }
+    index
+}
+
 /// One text-motion pair (several captions of one motion).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Item {
@@ -126,7 +140,7 @@ pub struct Item {
 
 /// What a test item holds out of training: the kinds of prompt the suite mixes, measured apart
 /// (`gentrack corpus suite --held-out`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum HeldOut {
     /// A procedural motion of a composition no training item has.
@@ -481,6 +495,20 @@ impl Corpus {
     pub fn generator_validation_prompts(&self) -> Vec<String> {
         self.generator_validation()
             .filter_map(|i| i.captions.first().cloned())
+            .collect()
+    }
+
+    /// The generator's validation prompts in wording it has not read: each validation item's
+    /// first caption that [`gentrack_compose::reword::reword`] changes, reworded, with its item
+    /// (an item none of whose captions has a word to swap is left out).
+    pub fn generator_validation_reworded(&self) -> Vec<(String, &Item)> {
+        self.generator_validation()
+            .filter_map(|i| {
+                i.captions
+                    .iter()
+                    .find_map(|c| gentrack_compose::reword::reword(c))
+                    .map(|text| (text, i))
+            })
             .collect()
     }
 

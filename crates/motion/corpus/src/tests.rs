@@ -361,7 +361,7 @@ fn every_test_item_names_what_it_holds_out() {
             }
             None => {}
         }
-        *seen.entry(format!("{kind:?}")).or_insert(0) += 1;
+        *seen.entry(kind).or_insert(0) += 1;
     }
     // Every kind occurs, so the suite's kinds can be measured apart.
     assert_eq!(seen.len(), 4, "{seen:?}");

@@ -383,7 +383,12 @@ fn assert_weights_close(a: &[Vec<f32>], b: &[Vec<f32>], names: &[String]) {
 #[test]
 fn a_cpu_training_step_is_the_candle_trainers() {
     use gentrack_device::Backend;
-    for config in [config(), token_config()] {
+    let perturbed = FlowConfig {
+        text_noise: 0.5,
+        token_dropout: 0.3,
+        ..token_config()
+    };
+    for config in [config(), token_config(), perturbed] {
         let batch = examples(&config);
         let (mut cpu, mut candle) = (
             trainer(Backend::Cpu, &config),
@@ -591,4 +596,81 @@ fn sampling_agrees(config: FlowConfig) {
             assert!(log_ratio.abs() < 1e-6, "step {k}, clip {c}: {log_ratio}");
         }
     }
+}
+
+#[test]
+fn text_perturbation_touches_only_kept_texts_and_never_the_first_token() {
+    use crate::train::Draws;
+    let base = FlowConfig {
+        cond_dropout: 0.5,
+        ..token_config()
+    };
+    let perturbed = FlowConfig {
+        text_noise: 0.5,
+        token_dropout: 0.5,
+        ..base.clone()
+    };
+    let batch = examples(&base);
+    let k = base.text_dim;
+    let rms = |v: &[f32]| (v.iter().map(|x| x * x).sum::<f32>() / v.len() as f32).sqrt();
+    let (mut hidden, mut eligible, mut kept_texts) = (0, 0, 0);
+    for seed in 0..16 {
+        let (a, b) = (
+            Draws::new(&base, &batch, seed).unwrap(),
+            Draws::new(&perturbed, &batch, seed).unwrap(),
+        );
+        // The flow's own draws are those of the run without perturbation.
+        assert_eq!(
+            (&a.xs, &a.target, &a.times, &a.drop),
+            (&b.xs, &b.target, &b.times, &b.drop)
+        );
+        assert_eq!(a.tokens.len, b.tokens.len);
+        let l = a.tokens.len;
+        for (i, &dropped) in a.drop.iter().enumerate() {
+            let (pa, pb) = (&a.text[i * k..][..k], &b.text[i * k..][..k]);
+            let row = |d: &Draws, t: usize| d.tokens.rows[(i * l + t) * k..][..k].to_vec();
+            if dropped {
+                assert_eq!(
+                    pa, pb,
+                    "a dropped text stays as it was (the null embedding replaces it)"
+                );
+                assert_eq!(a.tokens.valid[i * l..][..l], b.tokens.valid[i * l..][..l]);
+                continue;
+            }
+            kept_texts += 1;
+            let diff: Vec<f32> = pa.iter().zip(pb).map(|(x, y)| y - x).collect();
+            let ratio = rms(&diff) / rms(pa);
+            assert!(
+                (0.4..0.6).contains(&ratio),
+                "pooled noise {ratio} of its rms"
+            );
+            assert!(b.tokens.valid[i * l], "the first token is never hidden");
+            for t in 0..l {
+                match (a.tokens.valid[i * l + t], b.tokens.valid[i * l + t]) {
+                    (false, v) => assert!(!v, "padding stays padding"),
+                    (true, false) => {
+                        hidden += 1;
+                        eligible += 1;
+                        assert!(row(&b, t).iter().all(|&x| x == 0.0));
+                    }
+                    (true, true) => {
+                        eligible += usize::from(t > 0);
+                        let (ra, rb) = (row(&a, t), row(&b, t));
+                        let d: Vec<f32> = ra.iter().zip(&rb).map(|(x, y)| y - x).collect();
+                        let ratio = rms(&d) / rms(&ra);
+                        assert!(
+                            (0.4..0.6).contains(&ratio),
+                            "token noise {ratio} of its rms"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    assert!(kept_texts > 16, "{kept_texts} kept texts");
+    let share = hidden as f64 / eligible as f64;
+    assert!(
+        (0.35..0.65).contains(&share),
+        "{hidden} of {eligible} tokens hidden"
+    );
 }
